@@ -1,0 +1,207 @@
+//! The data model shared by every part of railcal: sessions (what was captured) and
+//! calibrations (what was solved). Plain data, no I/O: `crate::files` reads and writes
+//! these as the version-1 JSON contract of `docs/formats.md`.
+//!
+//! Frames: a scan point at angle θ (degrees, counter-clockwise seen from +z) and range ρ
+//! (mm) is (ρ cos θ, ρ sin θ, 0) in the lidar frame. A fixed world point satisfies
+//! P(0) = P(k) + d_k v with d_k = rail_mm[k] − rail_mm[0] (paper eq. 2).
+
+use serde::{Deserialize, Serialize};
+
+/// Which side of the scan plane increasing `rail_mm` moves the lidar toward; it fixes the
+/// sign of v_z, which scans of a sphere cannot tell (the mirror ambiguity).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub enum RailToward {
+    /// v_z > 0 (the default).
+    #[default]
+    #[serde(rename = "+z")]
+    PlusZ,
+    /// v_z < 0.
+    #[serde(rename = "-z")]
+    MinusZ,
+}
+
+impl RailToward {
+    /// The sign v_z must have: +1 or −1.
+    pub fn sign(self) -> f64 {
+        match self {
+            RailToward::PlusZ => 1.0,
+            RailToward::MinusZ => -1.0,
+        }
+    }
+
+    /// The text used in files and on the command line: "+z" or "-z".
+    pub fn as_str(self) -> &'static str {
+        match self {
+            RailToward::PlusZ => "+z",
+            RailToward::MinusZ => "-z",
+        }
+    }
+}
+
+/// Lidar metadata recorded with a session (all optional).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct LidarInfo {
+    /// Model name, e.g. "Delta-2A".
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub model: Option<String>,
+    /// Range quantisation step of the device.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub range_resolution_mm: Option<f64>,
+    /// Nominal angular step between returns.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub angle_step_deg: Option<f64>,
+    /// Fields this version does not know, kept so a round trip loses nothing.
+    #[serde(flatten)]
+    pub extra: serde_json::Map<String, serde_json::Value>,
+}
+
+/// Rail metadata recorded with a session (all optional).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct RailInfo {
+    /// Controller model, e.g. "GRBL".
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub model: Option<String>,
+    /// Controller axis letter, e.g. "Z".
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub axis: Option<String>,
+    /// Fields this version does not know, kept so a round trip loses nothing.
+    #[serde(flatten)]
+    pub extra: serde_json::Map<String, serde_json::Value>,
+}
+
+/// One revolution (full or partial) of returns taken at one rail stop.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct Scan {
+    /// Beam angles, degrees, counter-clockwise seen from +z.
+    pub angle_deg: Vec<f64>,
+    /// Ranges, mm, parallel to `angle_deg`; 0 (or not finite) marks an invalid return.
+    pub range_mm: Vec<f64>,
+    /// Return intensities, parallel to `angle_deg` when present.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub intensity: Option<Vec<f64>>,
+}
+
+impl Scan {
+    /// Whether return `i` is valid: a finite, positive range.
+    pub fn is_valid(&self, i: usize) -> bool {
+        self.range_mm.get(i).is_some_and(|r| r.is_finite() && *r > 0.0)
+    }
+
+    /// Number of valid returns.
+    pub fn valid_count(&self) -> usize {
+        (0..self.range_mm.len()).filter(|&i| self.is_valid(i)).count()
+    }
+}
+
+/// All scans taken while the rail stood still at one position.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct Stop {
+    /// The rail's reported position.
+    pub rail_mm: f64,
+    /// One or more scans taken at this position.
+    pub scans: Vec<Scan>,
+}
+
+impl Stop {
+    /// Number of valid returns over all scans of the stop.
+    pub fn valid_count(&self) -> usize {
+        self.scans.iter().map(Scan::valid_count).sum()
+    }
+}
+
+/// A capture: scans of a target (normally a sphere of known radius) at several rail stops.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Session {
+    /// Radius of the calibration sphere; absent for sessions of other objects.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sphere_radius_mm: Option<f64>,
+    /// Sign convention for v_z.
+    #[serde(default)]
+    pub rail_toward: RailToward,
+    /// Lidar metadata.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lidar: Option<LidarInfo>,
+    /// Rail metadata.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rail: Option<RailInfo>,
+    /// Free text.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub notes: Option<String>,
+    /// The stops, in capture order; stop 0 defines the reference frame.
+    pub stops: Vec<Stop>,
+}
+
+impl Session {
+    /// d_k = rail_mm[k] − rail_mm[0] for every stop (paper eq. 2).
+    pub fn travel_mm(&self) -> Vec<f64> {
+        let base = self.stops.first().map_or(0.0, |s| s.rail_mm);
+        self.stops.iter().map(|s| s.rail_mm - base).collect()
+    }
+}
+
+/// One record of the error curve (the paper's Fig. 4): E_m and v_m at iteration m.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct IterationRecord {
+    /// Iteration number; 0 is the initial estimate.
+    pub m: usize,
+    /// The paper's E (eq. 11) at this iterate.
+    pub mean_abs_residual_mm: f64,
+    /// v_m.
+    pub direction: [f64; 3],
+}
+
+/// Which solver produced a calibration.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Method {
+    /// Joint maximum-likelihood estimate of (centre, v[, r]) by Levenberg-Marquardt.
+    #[default]
+    Joint,
+    /// The paper's alternating scheme (eq. 3-11), our baseline.
+    Paper,
+}
+
+impl Method {
+    /// The name used in files and on the command line.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Method::Joint => "joint",
+            Method::Paper => "paper",
+        }
+    }
+}
+
+/// The result of a calibration: the rail direction in the lidar frame and how well it fits.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Calibration {
+    /// Unit direction v of rail travel in the lidar frame.
+    pub direction: [f64; 3],
+    /// Sign convention that fixed v_z.
+    pub rail_toward: RailToward,
+    /// Angle between v and the scan-plane normal (0, 0, ±1).
+    pub angle_from_scan_normal_deg: f64,
+    /// Sphere centre in the frame of stop 0.
+    pub sphere_center_mm: [f64; 3],
+    /// Sphere radius used (or estimated, when `radius_estimated`).
+    pub sphere_radius_mm: f64,
+    /// Whether the radius was a free parameter of the fit.
+    pub radius_estimated: bool,
+    /// Which solver ran.
+    pub method: Method,
+    /// The paper's E (eq. 11) at the final estimate.
+    pub mean_abs_residual_mm: f64,
+    /// RMS of the geometric residuals at the final estimate.
+    pub rms_residual_mm: f64,
+    /// 1-sigma cone half-angle of v.
+    pub direction_uncertainty_deg: f64,
+    /// Stops that contributed points.
+    pub stops_used: usize,
+    /// Points that contributed.
+    pub points_used: usize,
+    /// The error curve, m = 0 first.
+    pub iterations: Vec<IterationRecord>,
+    /// Fields this version does not know, kept so a round trip loses nothing.
+    #[serde(flatten)]
+    pub extra: serde_json::Map<String, serde_json::Value>,
+}

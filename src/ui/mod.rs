@@ -1,0 +1,1 @@
+//! The egui workbench: panels and app state, talking to worker threads over channels.
