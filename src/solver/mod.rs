@@ -1,5 +1,6 @@
 //! Pure maths, no I/O: circle fits, sphere finding, the paper's solver and the joint solver.
 
+pub mod assemble;
 pub mod circle;
 pub mod noise;
 
