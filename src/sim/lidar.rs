@@ -15,7 +15,9 @@
 //!    different objects, the beam straddles a depth edge (a silhouette) and with
 //!    probability `mixed_pixel_prob` returns a mixed pixel: the edge angle θ_e inside the
 //!    footprint is found by bisection, w = (θ_e − (θ − α))/(2α) is the share of the
-//!    footprint on the θ − α side, and the true range is w·t₋ + (1 − w)·t₊;
+//!    footprint on the θ − α side, and the true range is w·t₋ + (1 − w)·t₊, where t₋ and
+//!    t₊ are the ranges of the rays through the middles of the two parts of the footprint
+//!    (the noise then uses the incidence of the larger part);
 //! 4. range noise from [`RangeNoise`]: ρ = t + bias + σ_ρ(ι)·N(0, 1) with
 //!    σ_ρ = σ₀/max(cos ι, f), cos ι = |u·n|; then quantisation ρ ← q·round(ρ/q);
 //! 5. a measured range outside [min_range, max_range] reads 0 (no return).
@@ -418,10 +420,22 @@ fn measure(
                         h = m;
                     }
                 }
-                let w = ((0.5 * (l + h) - (angle - alpha)) / (2.0 * alpha)).clamp(0.0, 1.0);
-                let dir_a = beam_dir(angle - alpha);
-                let dir_b = beam_dir(angle + alpha);
-                let (ca, cb) = (a.cos_incidence(&dir_a), b.cos_incidence(&dir_b));
+                let edge = 0.5 * (l + h);
+                let w = ((edge - (angle - alpha)) / (2.0 * alpha)).clamp(0.0, 1.0);
+                // Each side is represented by the ray through the middle of its part of
+                // the footprint (falling back to the footprint edge).
+                let (mid_a, mid_b) = (0.5 * (angle - alpha + edge), 0.5 * (edge + angle + alpha));
+                let a = cast(mid_a)
+                    .filter(|x| x.object == a.object)
+                    .map_or((a, angle - alpha), |x| (x, mid_a));
+                let b = cast(mid_b)
+                    .filter(|x| x.object == b.object)
+                    .map_or((b, angle + alpha), |x| (x, mid_b));
+                let (ca, cb) = (
+                    a.0.cos_incidence(&beam_dir(a.1)),
+                    b.0.cos_incidence(&beam_dir(b.1)),
+                );
+                let (a, b) = (a.0, b.0);
                 let t = w * a.t_mm + (1.0 - w) * b.t_mm;
                 let c = if w >= 0.5 { ca } else { cb };
                 let refl = w * a.reflectivity + (1.0 - w) * b.reflectivity;
