@@ -1,7 +1,20 @@
 //! Pure maths, no I/O: circle fits, sphere finding, the paper's solver and the joint solver.
 
 pub mod circle;
+pub mod crlb;
+pub mod geometry;
+pub mod initial;
+pub mod joint;
 pub mod noise;
+pub mod solution;
+
+pub use solution::{Solution, SolveError};
+
+#[cfg(test)]
+use noise::RangeNoise;
+#[cfg(test)]
+#[path = "../../tests/common/synth.rs"]
+pub(crate) mod synth;
 
 use nalgebra::Point2;
 

@@ -1,0 +1,160 @@
+//! Fisher information, covariance and the Cramér-Rao bound of the rail direction, from the
+//! one residual model of [`super::geometry`].
+//!
+//! With Gaussian residuals of σ_g,i (from [`RangeNoise`] at the true incidence angle), the
+//! Fisher information of θ = (c, a, b[, r]) is F = Σ ∇e_i ∇e_iᵀ / σ_g,i². Any unbiased
+//! estimator of v then has E[a² + b²] ≥ trace((F⁻¹)_vv), so the RMS angle error is at least
+//! √trace((F⁻¹)_vv) ([`direction_bound_deg`]). (To first order, the range model
+//! ρ_i = ρ(θ_i; θ) + noise gives the same F: ∂ρ/∂θ = −∇e / cos ι and σ_g = σ_ρ cos ι.)
+
+use nalgebra::{DMatrix, Matrix2, Matrix6, Point3, Vector3};
+
+use super::StopPoints;
+use super::geometry::{self, Loss, RailSphere, TangentBasis};
+use super::noise::RangeNoise;
+use super::solution::{Covariance, SolveError};
+
+/// Smallest reciprocal condition number (of the Jacobi-scaled matrix) we invert.
+const MIN_RCOND: f64 = 1e-13;
+
+/// Number of parameters: 5, or 6 with a free radius.
+pub fn parameter_count(free_radius: bool) -> usize {
+    if free_radius { 6 } else { 5 }
+}
+
+/// Inverse of a symmetric positive-definite p×p matrix, Jacobi-scaled for conditioning.
+///
+/// # Errors
+/// [`SolveError::Degenerate`] when the matrix is singular or nearly so.
+pub fn inverse_spd(m: &DMatrix<f64>) -> Result<DMatrix<f64>, SolveError> {
+    let p = m.nrows();
+    let mut scale = nalgebra::DVector::<f64>::zeros(p);
+    for i in 0..p {
+        let d = m[(i, i)];
+        if !(d.is_finite() && d > 0.0) {
+            return Err(SolveError::Degenerate(format!(
+                "normal matrix diagonal entry {i} is {d}: a parameter is not determined"
+            )));
+        }
+        scale[i] = 1.0 / d.sqrt();
+    }
+    let scaled = DMatrix::from_fn(p, p, |r, c| m[(r, c)] * scale[r] * scale[c]);
+    let eig = scaled.clone().symmetric_eigen();
+    let (lo, hi) = eig
+        .eigenvalues
+        .iter()
+        .fold((f64::INFINITY, 0.0f64), |(lo, hi), &x| {
+            (lo.min(x), hi.max(x))
+        });
+    if lo.is_nan() || lo <= MIN_RCOND * hi {
+        return Err(SolveError::Degenerate(format!(
+            "singular normal equations (reciprocal condition {:.2e})",
+            lo / hi
+        )));
+    }
+    let inv = scaled
+        .cholesky()
+        .ok_or_else(|| SolveError::Degenerate("normal matrix is not positive definite".into()))?
+        .inverse();
+    Ok(DMatrix::from_fn(p, p, |r, c| {
+        inv[(r, c)] * scale[r] * scale[c]
+    }))
+}
+
+fn top_left(m: &Matrix6<f64>, p: usize) -> DMatrix<f64> {
+    DMatrix::from_fn(p, p, |r, c| m[(r, c)])
+}
+
+/// Fisher information F = Σ ∇e ∇eᵀ / σ_g² at `model` (p×p, p = [`parameter_count`]), with
+/// σ_g from `noise` at each point's incidence under `model`. Also returns the tangent basis
+/// its v-parameters refer to.
+pub fn fisher_information(
+    stops: &[StopPoints],
+    model: &RailSphere,
+    noise: &RangeNoise,
+    free_radius: bool,
+) -> (DMatrix<f64>, TangentBasis) {
+    let refs: Vec<&StopPoints> = stops.iter().collect();
+    let mut weights = Vec::new();
+    geometry::noise_weights_into(&refs, model, Some(noise), &mut weights);
+    let basis = TangentBasis::at(&model.direction);
+    let ne = geometry::normal_equations(
+        &refs,
+        model,
+        &basis,
+        Some(&weights),
+        Loss::None,
+        free_radius,
+    );
+    (top_left(&ne.jtwj, parameter_count(free_radius)), basis)
+}
+
+/// The Cramér-Rao bound on the RMS angle error of v, degrees: √trace((F⁻¹)_vv) with F the
+/// Fisher information at the true parameters. `stops` should hold noise-free points (the
+/// Jacobian is evaluated at them); the bound is infinite when F is singular.
+pub fn direction_bound_deg(
+    true_center: &Point3<f64>,
+    true_direction: &Vector3<f64>,
+    radius_mm: f64,
+    stops: &[StopPoints],
+    noise: &RangeNoise,
+    free_radius: bool,
+) -> f64 {
+    let model = RailSphere {
+        center_mm: *true_center,
+        direction: true_direction.normalize(),
+        radius_mm,
+    };
+    let (f, _) = fisher_information(stops, &model, noise, free_radius);
+    match inverse_spd(&f) {
+        Ok(inv) => {
+            let t = inv[(geometry::DIRECTION, geometry::DIRECTION)]
+                + inv[(geometry::DIRECTION + 1, geometry::DIRECTION + 1)];
+            t.max(0.0).sqrt().to_degrees()
+        }
+        Err(_) => f64::INFINITY,
+    }
+}
+
+/// The estimate's covariance σ̂² (JᵀWJ)⁻¹ at `model` (W: noise weights times the loss's IRLS
+/// weights; σ̂² = Σ w e² / (N − p)).
+///
+/// # Errors
+/// [`SolveError::Degenerate`] when JᵀWJ is singular or N ≤ p.
+pub fn covariance_at(
+    stops: &[&StopPoints],
+    model: &RailSphere,
+    noise: Option<&RangeNoise>,
+    loss: Loss,
+    free_radius: bool,
+) -> Result<Covariance, SolveError> {
+    let p = parameter_count(free_radius);
+    let mut weights = Vec::new();
+    geometry::noise_weights_into(stops, model, noise, &mut weights);
+    let basis = TangentBasis::at(&model.direction);
+    let ne = geometry::normal_equations(stops, model, &basis, Some(&weights), loss, free_radius);
+    if ne.points <= p {
+        return Err(SolveError::Degenerate(format!(
+            "{} points cannot determine {p} parameters with a residual variance",
+            ne.points
+        )));
+    }
+    let dof = ne.points - p;
+    let sigma2 = ne.weighted_sq / dof as f64;
+    let inv = inverse_spd(&top_left(&ne.jtwj, p))?;
+    let parameters = inv * sigma2;
+    let d = geometry::DIRECTION;
+    let direction_tangent = Matrix2::new(
+        parameters[(d, d)],
+        parameters[(d, d + 1)],
+        parameters[(d + 1, d)],
+        parameters[(d + 1, d + 1)],
+    );
+    Ok(Covariance {
+        parameters,
+        direction_tangent,
+        tangent_basis: [basis.e1, basis.e2],
+        residual_variance: sigma2,
+        degrees_of_freedom: dof,
+    })
+}

@@ -1,0 +1,319 @@
+//! The joint method: maximum-likelihood estimate of (sphere centre c, rail direction v[,
+//! radius r]) by Levenberg-Marquardt on the geometric residual e = ‖p + d_k v − c‖ − r
+//! (model, parameterisation and Jacobian in [`super::geometry`]).
+//!
+//! Cost: Σ w_i ρ(e_i), w_i = 1/σ_g,i² from the noise model at the current estimate's
+//! incidence angles (1 without one), ρ the robust loss (applied to the residual in mm).
+//! Each iteration freezes the noise weights at the current estimate, builds JᵀWJ (with the
+//! loss's IRLS weights) and Jᵀ W ψ(e) point by point (no dense Jacobian, no allocation),
+//! and tries damped steps (JᵀWJ + λ diag JᵀWJ) δ = −g until the frozen-weight cost falls.
+//!
+//! Start: [`super::initial::closed_form`]. The cost is mirror-symmetric in (v_z, c_z); the
+//! sign `rail_toward` asks for is applied at the end. Termination is data
+//! ([`Termination`]); the last iterate is always returned.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use nalgebra::Vector6;
+
+use super::StopPoints;
+pub use super::geometry::Loss;
+use super::geometry::{self, RailSphere, TangentBasis};
+use super::initial::closed_form_on;
+use super::noise::RangeNoise;
+use super::solution::{
+    Assembly, Convergence, Solution, SolveError, Termination, assemble, record, usable_stops,
+};
+use crate::model::{IterationRecord, Method, RailToward};
+
+/// Convergence tolerances of the joint solver.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Tolerances {
+    /// Stop when the step is below this, relative: ‖δc‖/(‖c‖ + r), ‖(δa, δb)‖ (rad) and
+    /// |δr|/r all below it. Default: 1e-12.
+    pub step: f64,
+    /// Stop when the cost falls by less than this fraction. Default: 1e-15.
+    pub cost: f64,
+    /// Stop when every gradient entry, scaled by √diag(JᵀWJ), is below this times √cost.
+    /// Default: 1e-12.
+    pub gradient: f64,
+}
+
+impl Default for Tolerances {
+    fn default() -> Self {
+        Tolerances {
+            step: 1e-12,
+            cost: 1e-15,
+            gradient: 1e-12,
+        }
+    }
+}
+
+/// Options of [`solve`].
+#[derive(Debug, Clone)]
+pub struct JointOptions {
+    /// Sphere radius, mm: fixed, or ignored (the closed form starts it) with `free_radius`.
+    /// No default: `Default` leaves NaN, which [`solve`] rejects unless `free_radius`.
+    pub radius_mm: f64,
+    /// Estimate the radius too. Default: false.
+    pub free_radius: bool,
+    /// Robust loss. Default: none.
+    pub loss: Loss,
+    /// Range-noise model for per-point weights 1/σ_g². Default: none (unit weights).
+    pub noise: Option<RangeNoise>,
+    /// Sign convention of v_z. Default: +z.
+    pub rail_toward: RailToward,
+    /// Iteration limit. Default: 100.
+    pub max_iterations: usize,
+    /// Convergence tolerances.
+    pub tolerances: Tolerances,
+    /// Raised by another thread to stop early; checked every iteration. Default: none.
+    pub cancel: Option<Arc<AtomicBool>>,
+}
+
+impl Default for JointOptions {
+    fn default() -> Self {
+        JointOptions {
+            radius_mm: f64::NAN,
+            free_radius: false,
+            loss: Loss::None,
+            noise: None,
+            rail_toward: RailToward::PlusZ,
+            max_iterations: 100,
+            tolerances: Tolerances::default(),
+            cancel: None,
+        }
+    }
+}
+
+impl JointOptions {
+    /// Default options with a known radius.
+    pub fn with_radius(radius_mm: f64) -> JointOptions {
+        JointOptions {
+            radius_mm,
+            ..JointOptions::default()
+        }
+    }
+}
+
+/// Joint solve without an observer. See [`solve_with_observer`].
+///
+/// # Errors
+/// Invalid input only (see [`SolveError`]).
+pub fn solve(stops: &[StopPoints], opts: &JointOptions) -> Result<Solution, SolveError> {
+    solve_with_observer(stops, opts, &mut |_| {})
+}
+
+/// Joint solve; `observer` sees E_m and v_m of the initial estimate (m = 0) and of every
+/// accepted iteration.
+///
+/// # Errors
+/// Invalid input only: too few usable stops or points, one rail position, non-finite input,
+/// a missing radius, invalid options, singular normal equations.
+pub fn solve_with_observer(
+    stops: &[StopPoints],
+    opts: &JointOptions,
+    observer: &mut dyn FnMut(&IterationRecord),
+) -> Result<Solution, SolveError> {
+    let radius_ok = opts.radius_mm.is_finite() && opts.radius_mm > 0.0;
+    if !opts.free_radius && !radius_ok {
+        return Err(SolveError::MissingRadius {
+            radius_mm: opts.radius_mm,
+        });
+    }
+    if !opts.loss.is_valid() {
+        return Err(SolveError::InvalidOption(format!(
+            "loss {:?}: scale must be > 0",
+            opts.loss
+        )));
+    }
+    if let Some(n) = &opts.noise
+        && !(n.sigma_mm.is_finite() && n.sigma_mm > 0.0)
+    {
+        return Err(SolveError::InvalidOption(format!(
+            "noise σ₀ must be positive, got {} mm",
+            n.sigma_mm
+        )));
+    }
+    let usable = usable_stops(stops)?;
+    let radius = (!opts.free_radius).then_some(opts.radius_mm);
+    let init = closed_form_on(&usable.stops, usable.points, radius, opts.rail_toward)?;
+    let start = RailSphere {
+        center_mm: init.center_mm,
+        direction: init.direction,
+        radius_mm: init.radius_mm,
+    };
+    let (model, iterations, termination) =
+        levenberg_marquardt(&usable.stops, start, opts, observer);
+    assemble(Assembly {
+        method: Method::Joint,
+        stops: &usable.stops,
+        model,
+        rail_toward: opts.rail_toward,
+        free_radius: opts.free_radius,
+        noise: opts.noise.as_ref(),
+        loss: opts.loss,
+        iterations,
+        termination,
+        warnings: usable.warnings,
+    })
+}
+
+/// Initial damping, relative to diag(JᵀWJ).
+const LAMBDA_START: f64 = 1e-4;
+/// Damping above which no step is tried any more.
+const LAMBDA_MAX: f64 = 1e16;
+
+/// LM on `stops` from `start`. Returns the last iterate, the error curve, the termination.
+pub(crate) fn levenberg_marquardt(
+    stops: &[&StopPoints],
+    start: RailSphere,
+    opts: &JointOptions,
+    observer: &mut dyn FnMut(&IterationRecord),
+) -> (RailSphere, Vec<IterationRecord>, Termination) {
+    let noise = opts.noise.as_ref();
+    let tol = opts.tolerances;
+    let mut model = start;
+    let mut iterations = Vec::with_capacity(opts.max_iterations.min(1000) + 1);
+    let first = record(0, stops, &model);
+    observer(&first);
+    iterations.push(first);
+    let total: usize = stops.iter().map(|s| s.points_mm.len()).sum();
+    let mut weights = Vec::with_capacity(total);
+    let mut lambda = LAMBDA_START;
+    let mut termination = Termination::MaxIterations;
+    for m in 1..=opts.max_iterations {
+        if opts
+            .cancel
+            .as_ref()
+            .is_some_and(|c| c.load(Ordering::Relaxed))
+        {
+            termination = Termination::Cancelled;
+            break;
+        }
+        geometry::noise_weights_into(stops, &model, noise, &mut weights);
+        let w = noise.map(|_| weights.as_slice());
+        let basis = TangentBasis::at(&model.direction);
+        let ne = geometry::normal_equations(stops, &model, &basis, w, opts.loss, opts.free_radius);
+        // Scaled gradient test: |g_j| / √H_jj against √cost.
+        let grad_small = (0..6).all(|j| {
+            let h = ne.jtwj[(j, j)].max(f64::MIN_POSITIVE);
+            ne.gradient[j].abs() / h.sqrt() <= tol.gradient * (2.0 * ne.cost).sqrt().max(1e-300)
+        });
+        if grad_small || ne.cost == 0.0 {
+            termination = Termination::Converged {
+                criterion: Convergence::Gradient,
+            };
+            break;
+        }
+        let mut accepted = None;
+        while lambda <= LAMBDA_MAX {
+            let mut damped = ne.jtwj;
+            for j in 0..6 {
+                damped[(j, j)] += lambda * ne.jtwj[(j, j)].max(1e-300);
+            }
+            let step: Option<Vector6<f64>> = damped.cholesky().map(|c| c.solve(&(-ne.gradient)));
+            let Some(step) = step.filter(|s| s.iter().all(|x| x.is_finite())) else {
+                lambda *= 10.0;
+                continue;
+            };
+            let trial = geometry::retract(&model, &basis, &step, opts.free_radius);
+            let trial_cost = geometry::cost(stops, &trial, w, opts.loss);
+            if trial_cost.is_finite() && trial_cost < ne.cost && trial.radius_mm > 0.0 {
+                lambda = (lambda / 3.0).max(1e-12);
+                accepted = Some((trial, trial_cost, step));
+                break;
+            }
+            lambda *= 4.0;
+        }
+        let Some((trial, trial_cost, step)) = accepted else {
+            termination = Termination::Converged {
+                criterion: Convergence::NoFurtherDecrease,
+            };
+            break;
+        };
+        model = trial;
+        let rec = record(m, stops, &model);
+        observer(&rec);
+        iterations.push(rec);
+        let scale = model.center_mm.coords.norm() + model.radius_mm;
+        let dc = step.fixed_rows::<3>(geometry::CENTER).norm() / scale;
+        let dv = step.fixed_rows::<2>(geometry::DIRECTION).norm();
+        let dr = if opts.free_radius {
+            step[geometry::RADIUS].abs() / model.radius_mm
+        } else {
+            0.0
+        };
+        if dc <= tol.step && dv <= tol.step && dr <= tol.step {
+            termination = Termination::Converged {
+                criterion: Convergence::StepSize,
+            };
+            break;
+        }
+        if ne.cost - trial_cost <= tol.cost * ne.cost {
+            termination = Termination::Converged {
+                criterion: Convergence::CostChange,
+            };
+            break;
+        }
+    }
+    (model, iterations, termination)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::solver::synth::{Scene, angle_between};
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha20Rng;
+
+    const EXACT_ANGLE_RAD: f64 = 1e-9;
+    const EXACT_MM: f64 = 1e-7;
+
+    #[test]
+    fn noise_free_joint_is_exact_with_known_and_free_radius() {
+        let mut rng = ChaCha20Rng::seed_from_u64(5);
+        let mut scene = Scene::paper_like();
+        scene.noise = None;
+        let stops = scene.scan(&mut rng);
+        for free in [false, true] {
+            let opts = JointOptions {
+                free_radius: free,
+                ..JointOptions::with_radius(114.0)
+            };
+            let sol = solve(&stops, &opts).expect("solve");
+            let angle = angle_between(&sol.direction, &scene.direction);
+            assert!(angle < EXACT_ANGLE_RAD, "{angle} < {EXACT_ANGLE_RAD}?");
+            assert!((sol.sphere_center_mm - scene.center_mm).norm() < EXACT_MM);
+            assert!((sol.sphere_radius_mm - 114.0).abs() < EXACT_MM);
+            assert!(sol.termination.was_successful(), "{:?}", sol.termination);
+            assert!(sol.rms_residual_mm < 1e-8);
+            assert_eq!(sol.radius_estimated, free);
+        }
+    }
+
+    #[test]
+    fn observer_sees_every_iteration_and_cancel_stops_at_once() {
+        let mut rng = ChaCha20Rng::seed_from_u64(6);
+        let stops = Scene::paper_like().scan(&mut rng);
+        let mut seen = Vec::new();
+        let opts = JointOptions {
+            noise: Some(RangeNoise::default()),
+            ..JointOptions::with_radius(114.0)
+        };
+        let sol = solve_with_observer(&stops, &opts, &mut |r| seen.push(r.clone())).expect("solve");
+        assert!(seen.len() >= 2);
+        assert_eq!(seen, sol.iterations);
+        assert_eq!(seen[0].m, 0);
+        let cancel = Arc::new(AtomicBool::new(true));
+        let opts = JointOptions {
+            cancel: Some(cancel),
+            ..opts
+        };
+        let sol = solve(&stops, &opts).expect("solve");
+        assert_eq!(sol.termination, Termination::Cancelled);
+        assert_eq!(sol.iterations.len(), 1);
+        assert!(sol.direction.iter().all(|x| x.is_finite()));
+    }
+}
