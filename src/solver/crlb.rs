@@ -10,7 +10,7 @@
 use nalgebra::{DMatrix, Matrix2, Matrix6, Point3, Vector3};
 
 use super::StopPoints;
-use super::geometry::{self, Loss, RailSphere, TangentBasis};
+use super::geometry::{self, Loss, NoiseOrder, RailSphere, TangentBasis};
 use super::noise::RangeNoise;
 use super::solution::{Covariance, SolveError};
 
@@ -76,7 +76,7 @@ pub fn fisher_information(
 ) -> (DMatrix<f64>, TangentBasis) {
     let refs: Vec<&StopPoints> = stops.iter().collect();
     let mut weights = Vec::new();
-    geometry::noise_weights_into(&refs, model, Some(noise), &mut weights);
+    geometry::noise_terms_into(&refs, model, Some(noise), NoiseOrder::First, &mut weights);
     let basis = TangentBasis::at(&model.direction);
     let ne = geometry::normal_equations(
         &refs,
@@ -125,14 +125,15 @@ pub fn covariance_at(
     stops: &[&StopPoints],
     model: &RailSphere,
     noise: Option<&RangeNoise>,
+    order: NoiseOrder,
     loss: Loss,
     free_radius: bool,
 ) -> Result<Covariance, SolveError> {
     let p = parameter_count(free_radius);
-    let mut weights = Vec::new();
-    geometry::noise_weights_into(stops, model, noise, &mut weights);
+    let mut terms = Vec::new();
+    geometry::noise_terms_into(stops, model, noise, order, &mut terms);
     let basis = TangentBasis::at(&model.direction);
-    let ne = geometry::normal_equations(stops, model, &basis, Some(&weights), loss, free_radius);
+    let ne = geometry::normal_equations(stops, model, &basis, Some(&terms), loss, free_radius);
     if ne.points <= p {
         return Err(SolveError::Degenerate(format!(
             "{} points cannot determine {p} parameters with a residual variance",

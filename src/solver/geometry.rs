@@ -19,8 +19,9 @@
 //!
 //! # Noise weights
 //! The lidar sits at the origin of its own frame, so the beam direction of p is u = p/‖p‖
-//! (a translation leaves it unchanged in frame 0). The incidence cosine is cos ι = |u·n| and
-//! the residual's σ is [`RangeNoise::geometric_sigma_mm`]; the weight is 1/σ².
+//! (a translation leaves it unchanged in frame 0). The incidence cosine is cos ι = |u·n| with
+//! n the normal where that beam meets the model sphere ([`beam_cos_incidence`]), and the
+//! residual's σ is [`RangeNoise::geometric_sigma_mm`]; the weight is 1/σ².
 //!
 //! Units: mm for lengths, radians for the tangent parameters.
 
@@ -142,7 +143,7 @@ pub struct PointTerm {
     pub residual_mm: f64,
     /// ∂e/∂θ (layout as in the module docs; the radius entry is −1 even when it is fixed).
     pub gradient: Vector6<f64>,
-    /// cos ι = |u·n|, with u the beam direction and n the sphere normal at the point.
+    /// cos ι = |u·n| of the point's beam u at the model sphere ([`beam_cos_incidence`]).
     pub cos_incidence: f64,
 }
 
@@ -162,12 +163,7 @@ pub fn point_term(
     } else {
         Vector3::zeros()
     };
-    let range = p.coords.norm();
-    let cos_incidence = if range > 0.0 {
-        ((p.x * n.x + p.y * n.y) / range).abs()
-    } else {
-        1.0
-    };
+    let cos_incidence = beam_cos_incidence(model, p, travel_mm);
     PointTerm {
         residual_mm: dist - model.radius_mm,
         gradient: Vector6::new(
@@ -182,15 +178,88 @@ pub fn point_term(
     }
 }
 
-/// Weight 1/σ_g² of a residual at incidence cosine `cos_incidence`; 1 without a noise model.
+/// cos ι of the beam through `p` where it meets the model sphere: with u = p/‖p‖ the beam
+/// direction and c_k = c − d v the centre in the stop's frame, the beam's closest approach to
+/// the centre is δ² = ‖c_k‖² − (u·c_k)², and at the (near) intersection |u·n| = √(r² − δ²)/r
+/// (0 when the beam misses the model sphere). It depends on the beam angle and the
+/// parameters only, not on the point's range noise: the normal at the noisy point itself
+/// would tilt by (range error)/r, which at grazing incidence changes the weight 1/σ_g² by
+/// a large factor in step with the residual's sign and biases the fit.
 #[inline]
-pub fn noise_weight(noise: Option<&RangeNoise>, cos_incidence: f64) -> f64 {
-    match noise {
-        Some(n) => {
-            let s = n.geometric_sigma_mm(cos_incidence);
-            1.0 / (s * s)
+pub fn beam_cos_incidence(model: &RailSphere, p: &Point2<f64>, travel_mm: f64) -> f64 {
+    let range = p.coords.norm();
+    if range <= 0.0 {
+        return 1.0;
+    }
+    let (ux, uy) = (p.x / range, p.y / range);
+    let c = &model.center_mm;
+    let v = &model.direction;
+    let ck = Vector3::new(
+        c.x - travel_mm * v.x,
+        c.y - travel_mm * v.y,
+        c.z - travel_mm * v.z,
+    );
+    let along = ux * ck.x + uy * ck.y;
+    let closest_sq = ck.norm_squared() - along * along;
+    let r = model.radius_mm;
+    if r <= 0.0 {
+        return 0.0;
+    }
+    ((r * r - closest_sq).max(0.0).sqrt() / r).min(1.0)
+}
+
+/// How the range-noise model turns into per-point residual statistics.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum NoiseOrder {
+    /// First order: e has mean 0 and σ_g = [`RangeNoise::geometric_sigma_mm`]. This is the
+    /// model of the Cramér-Rao bound.
+    First,
+    /// Second order in the range error s along the beam: e ≈ −s cos ι + s² sin²ι/(2r), so
+    /// E[e] = σ_ρ² sin²ι/(2r) and Var e = σ_g² + σ_ρ⁴ sin⁴ι/(2r²). At grazing incidence the
+    /// range noise is largest (σ₀/f) and the quadratic term is comparable to the linear
+    /// one; ignoring it biases the fit and over-weights silhouette points. The solver's
+    /// default.
+    #[default]
+    Second,
+}
+
+/// Per-point residual statistics from the noise model: the weight 1/Var e and the expected
+/// residual E[e], subtracted before weighting.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PointNoise {
+    /// 1/Var e, 1/mm².
+    pub weight: f64,
+    /// E[e], mm.
+    pub offset_mm: f64,
+}
+
+impl PointNoise {
+    /// Unit weight, no offset (no noise model).
+    pub const UNIT: PointNoise = PointNoise {
+        weight: 1.0,
+        offset_mm: 0.0,
+    };
+
+    /// The statistics at incidence cosine `cos_incidence` on a sphere of `radius_mm`.
+    pub fn at(noise: &RangeNoise, order: NoiseOrder, cos_incidence: f64, radius_mm: f64) -> Self {
+        let c = cos_incidence.abs().min(1.0);
+        let sg = noise.geometric_sigma_mm(c);
+        match order {
+            NoiseOrder::First => PointNoise {
+                weight: 1.0 / (sg * sg),
+                offset_mm: 0.0,
+            },
+            NoiseOrder::Second => {
+                let sr2 = noise.range_sigma_mm(c).powi(2);
+                let sin2 = 1.0 - c * c;
+                let r = radius_mm.max(f64::MIN_POSITIVE);
+                let var = sg * sg + sr2 * sr2 * sin2 * sin2 / (2.0 * r * r);
+                PointNoise {
+                    weight: 1.0 / var,
+                    offset_mm: sr2 * sin2 / (2.0 * r),
+                }
+            }
         }
-        None => 1.0,
     }
 }
 
@@ -270,37 +339,37 @@ pub struct NormalEquations {
     pub points: usize,
 }
 
-/// Recomputes the per-point noise weights of `model` into `weights` (one per point, stops in
-/// order, points in order). Reuses the allocation.
-pub fn noise_weights_into(
+/// Recomputes the per-point noise statistics at `model` into `out` (one per point, stops in
+/// order, points in order; unit weights without a noise model). Reuses the allocation.
+pub fn noise_terms_into(
     stops: &[&StopPoints],
     model: &RailSphere,
     noise: Option<&RangeNoise>,
-    weights: &mut Vec<f64>,
+    order: NoiseOrder,
+    out: &mut Vec<PointNoise>,
 ) {
-    weights.clear();
-    let basis = TangentBasis::at(&model.direction);
+    out.clear();
     for s in stops {
         for p in &s.points_mm {
-            let w = match noise {
-                Some(_) => noise_weight(
-                    noise,
-                    point_term(model, &basis, p, s.travel_mm).cos_incidence,
-                ),
-                None => 1.0,
-            };
-            weights.push(w);
+            out.push(match noise {
+                Some(n) => {
+                    let cos = beam_cos_incidence(model, p, s.travel_mm);
+                    PointNoise::at(n, order, cos, model.radius_mm)
+                }
+                None => PointNoise::UNIT,
+            });
         }
     }
 }
 
-/// Accumulates the normal equations at `model`. `weights` are per-point noise weights as from
-/// [`noise_weights_into`] (`None`: all 1), `loss` adds IRLS weights.
+/// Accumulates the normal equations at `model`. `noise` holds per-point statistics as from
+/// [`noise_terms_into`] (`None`: unit weights, no offsets); the residual used is e − E[e];
+/// `loss` adds IRLS weights.
 pub fn normal_equations(
     stops: &[&StopPoints],
     model: &RailSphere,
     basis: &TangentBasis,
-    weights: Option<&[f64]>,
+    noise: Option<&[PointNoise]>,
     loss: Loss,
     free_radius: bool,
 ) -> NormalEquations {
@@ -312,9 +381,13 @@ pub fn normal_equations(
     for s in stops {
         for p in &s.points_mm {
             let term = point_term(model, basis, p, s.travel_mm);
-            let w_noise = weights.and_then(|w| w.get(i)).copied().unwrap_or(1.0);
+            let pn = noise
+                .and_then(|w| w.get(i))
+                .copied()
+                .unwrap_or(PointNoise::UNIT);
             i += 1;
-            let e = term.residual_mm;
+            let w_noise = pn.weight;
+            let e = term.residual_mm - pn.offset_mm;
             let w = w_noise * loss.irls_weight(e);
             let g = &term.gradient;
             // Symmetric rank-1 update, lower triangle only; mirrored below.
@@ -351,15 +424,23 @@ pub fn normal_equations(
     }
 }
 
-/// The cost Σ w ρ(e) at `model` with frozen per-point weights (no allocation).
-pub fn cost(stops: &[&StopPoints], model: &RailSphere, weights: Option<&[f64]>, loss: Loss) -> f64 {
+/// The cost Σ w ρ(e − E[e]) at `model` with frozen per-point noise statistics (no allocation).
+pub fn cost(
+    stops: &[&StopPoints],
+    model: &RailSphere,
+    noise: Option<&[PointNoise]>,
+    loss: Loss,
+) -> f64 {
     let mut total = 0.0;
     let mut i = 0usize;
     for s in stops {
         for p in &s.points_mm {
-            let w = weights.and_then(|w| w.get(i)).copied().unwrap_or(1.0);
+            let pn = noise
+                .and_then(|w| w.get(i))
+                .copied()
+                .unwrap_or(PointNoise::UNIT);
             i += 1;
-            total += w * loss.rho(model.residual_mm(p, s.travel_mm));
+            total += pn.weight * loss.rho(model.residual_mm(p, s.travel_mm) - pn.offset_mm);
         }
     }
     total

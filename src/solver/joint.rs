@@ -2,8 +2,13 @@
 //! radius r]) by Levenberg-Marquardt on the geometric residual e = ‖p + d_k v − c‖ − r
 //! (model, parameterisation and Jacobian in [`super::geometry`]).
 //!
-//! Cost: Σ w_i ρ(e_i), w_i = 1/σ_g,i² from the noise model at the current estimate's
-//! incidence angles (1 without one), ρ the robust loss (applied to the residual in mm).
+//! Cost: Σ w_i ρ(e_i − E[e_i]), with w_i = 1/Var e_i and E[e_i] from the noise model to
+//! second order in the range error ([`NoiseOrder::Second`]) at the incidence angle the
+//! current estimate predicts for each beam (unit weights, no offset without a noise model),
+//! ρ the robust loss (applied to the residual in mm). The first-order weights 1/σ_g² alone
+//! are not enough: at grazing incidence σ_g → 0 while the residual's quadratic term in the
+//! (then largest) range noise does not, and the fit lands ~4× the Cramér-Rao bound on the
+//! paper-like scenario instead of ~1.03× (tests/solver_accuracy.rs).
 //! Each iteration freezes the noise weights at the current estimate, builds JᵀWJ (with the
 //! loss's IRLS weights) and Jᵀ W ψ(e) point by point (no dense Jacobian, no allocation),
 //! and tries damped steps (JᵀWJ + λ diag JᵀWJ) δ = −g until the frozen-weight cost falls.
@@ -19,6 +24,7 @@ use nalgebra::Vector6;
 
 use super::StopPoints;
 pub use super::geometry::Loss;
+use super::geometry::NoiseOrder;
 use super::geometry::{self, RailSphere, TangentBasis};
 use super::initial::closed_form_on;
 use super::noise::RangeNoise;
@@ -153,6 +159,7 @@ pub fn solve_with_observer(
         rail_toward: opts.rail_toward,
         free_radius: opts.free_radius,
         noise: opts.noise.as_ref(),
+        noise_order: NoiseOrder::Second,
         loss: opts.loss,
         iterations,
         termination,
@@ -192,7 +199,7 @@ pub(crate) fn levenberg_marquardt(
             termination = Termination::Cancelled;
             break;
         }
-        geometry::noise_weights_into(stops, &model, noise, &mut weights);
+        geometry::noise_terms_into(stops, &model, noise, NoiseOrder::Second, &mut weights);
         let w = noise.map(|_| weights.as_slice());
         let basis = TangentBasis::at(&model.direction);
         let ne = geometry::normal_equations(stops, &model, &basis, w, opts.loss, opts.free_radius);

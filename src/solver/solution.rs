@@ -437,6 +437,7 @@ pub(crate) struct Assembly<'a> {
     pub rail_toward: RailToward,
     pub free_radius: bool,
     pub noise: Option<&'a super::noise::RangeNoise>,
+    pub noise_order: geometry::NoiseOrder,
     pub loss: geometry::Loss,
     pub iterations: Vec<IterationRecord>,
     pub termination: Termination,
@@ -452,7 +453,14 @@ pub(crate) fn assemble(a: Assembly<'_>) -> Result<Solution, SolveError> {
             model.center_mm, model.direction, model.radius_mm
         )));
     }
-    let covariance = super::crlb::covariance_at(a.stops, &model, a.noise, a.loss, a.free_radius)?;
+    let covariance = super::crlb::covariance_at(
+        a.stops,
+        &model,
+        a.noise,
+        a.noise_order,
+        a.loss,
+        a.free_radius,
+    )?;
     let (stats, mean_abs, rms) = residual_statistics(a.stops, &model);
     let mut warnings = a.warnings;
     if a.free_radius && one_sided(&stats, model.radius_mm) {

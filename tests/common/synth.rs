@@ -51,15 +51,23 @@ impl Scene {
     /// Scans every stop. `rng` drives the noise and the per-stop angle jitter.
     pub fn scan<R: Rng>(&self, rng: &mut R) -> Vec<StopPoints> {
         let beams = (360.0 / self.angle_step_deg).round() as usize;
+        // All offsets first, so a noise-free scan with the same seed has the same beams.
+        let offsets: Vec<f64> = self
+            .travels_mm
+            .iter()
+            .map(|_| {
+                if self.jitter {
+                    rng.random::<f64>() * self.angle_step_deg
+                } else {
+                    0.0
+                }
+            })
+            .collect();
         self.travels_mm
             .iter()
             .enumerate()
             .map(|(k, &d)| {
-                let offset = if self.jitter {
-                    rng.random::<f64>() * self.angle_step_deg
-                } else {
-                    0.0
-                };
+                let offset = offsets[k];
                 let o = Point3::from(self.direction * d);
                 let mut points = Vec::new();
                 for i in 0..beams {
