@@ -2,7 +2,20 @@
 
 pub mod assemble;
 pub mod circle;
+pub mod crlb;
+pub mod geometry;
+pub mod initial;
+pub mod joint;
 pub mod noise;
+pub mod solution;
+
+pub use solution::{Solution, SolveError};
+
+#[cfg(test)]
+use noise::RangeNoise;
+#[cfg(test)]
+#[path = "../../tests/common/synth.rs"]
+pub(crate) mod synth;
 
 use nalgebra::Point2;
 
