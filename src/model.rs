@@ -39,34 +39,29 @@ impl RailToward {
     }
 }
 
-/// Lidar metadata recorded with a session (all optional).
-#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+/// Lidar metadata recorded with a session (all optional). Its serde impls (in
+/// `crate::files`) write the known fields first, then `extra`.
+#[derive(Debug, Clone, Default, PartialEq)]
 pub struct LidarInfo {
     /// Model name, e.g. "Delta-2A".
-    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub model: Option<String>,
     /// Range quantisation step of the device.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub range_resolution_mm: Option<f64>,
     /// Nominal angular step between returns.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub angle_step_deg: Option<f64>,
     /// Fields this version does not know, kept so a round trip loses nothing.
-    #[serde(flatten)]
     pub extra: serde_json::Map<String, serde_json::Value>,
 }
 
-/// Rail metadata recorded with a session (all optional).
-#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+/// Rail metadata recorded with a session (all optional). Its serde impls (in
+/// `crate::files`) write the known fields first, then `extra`.
+#[derive(Debug, Clone, Default, PartialEq)]
 pub struct RailInfo {
     /// Controller model, e.g. "GRBL".
-    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub model: Option<String>,
     /// Controller axis letter, e.g. "Z".
-    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub axis: Option<String>,
     /// Fields this version does not know, kept so a round trip loses nothing.
-    #[serde(flatten)]
     pub extra: serde_json::Map<String, serde_json::Value>,
 }
 
@@ -85,12 +80,16 @@ pub struct Scan {
 impl Scan {
     /// Whether return `i` is valid: a finite, positive range.
     pub fn is_valid(&self, i: usize) -> bool {
-        self.range_mm.get(i).is_some_and(|r| r.is_finite() && *r > 0.0)
+        self.range_mm
+            .get(i)
+            .is_some_and(|r| r.is_finite() && *r > 0.0)
     }
 
     /// Number of valid returns.
     pub fn valid_count(&self) -> usize {
-        (0..self.range_mm.len()).filter(|&i| self.is_valid(i)).count()
+        (0..self.range_mm.len())
+            .filter(|&i| self.is_valid(i))
+            .count()
     }
 }
 
@@ -111,22 +110,20 @@ impl Stop {
 }
 
 /// A capture: scans of a target (normally a sphere of known radius) at several rail stops.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+///
+/// Its serde impls (in `crate::files`) are the version-1 file form, `format` and `version`
+/// included, and deserializing applies the contract's checks.
+#[derive(Debug, Clone, PartialEq)]
 pub struct Session {
     /// Radius of the calibration sphere; absent for sessions of other objects.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub sphere_radius_mm: Option<f64>,
     /// Sign convention for v_z.
-    #[serde(default)]
     pub rail_toward: RailToward,
     /// Lidar metadata.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub lidar: Option<LidarInfo>,
     /// Rail metadata.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub rail: Option<RailInfo>,
     /// Free text.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub notes: Option<String>,
     /// The stops, in capture order; stop 0 defines the reference frame.
     pub stops: Vec<Stop>,
@@ -173,7 +170,10 @@ impl Method {
 }
 
 /// The result of a calibration: the rail direction in the lidar frame and how well it fits.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+///
+/// Its serde impls (in `crate::files`) are the version-1 file form, `format` and `version`
+/// included (never kept in `extra`), and deserializing applies the contract's checks.
+#[derive(Debug, Clone, PartialEq)]
 pub struct Calibration {
     /// Unit direction v of rail travel in the lidar frame.
     pub direction: [f64; 3],
@@ -202,6 +202,5 @@ pub struct Calibration {
     /// The error curve, m = 0 first.
     pub iterations: Vec<IterationRecord>,
     /// Fields this version does not know, kept so a round trip loses nothing.
-    #[serde(flatten)]
     pub extra: serde_json::Map<String, serde_json::Value>,
 }
