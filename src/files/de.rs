@@ -526,12 +526,8 @@ pub(crate) fn path_string(path: &serde_path_to_error::Path) -> String {
                 }
                 out.push_str(key);
             }
-            Segment::Unknown => {
-                if !out.is_empty() {
-                    out.push('.');
-                }
-                out.push('?');
-            }
+            // A key not read yet (e.g. a syntax error inside it): the path stops at its map.
+            Segment::Unknown => {}
         }
     }
     out
