@@ -85,12 +85,16 @@ pub struct Scan {
 impl Scan {
     /// Whether return `i` is valid: a finite, positive range.
     pub fn is_valid(&self, i: usize) -> bool {
-        self.range_mm.get(i).is_some_and(|r| r.is_finite() && *r > 0.0)
+        self.range_mm
+            .get(i)
+            .is_some_and(|r| r.is_finite() && *r > 0.0)
     }
 
     /// Number of valid returns.
     pub fn valid_count(&self) -> usize {
-        (0..self.range_mm.len()).filter(|&i| self.is_valid(i)).count()
+        (0..self.range_mm.len())
+            .filter(|&i| self.is_valid(i))
+            .count()
     }
 }
 

@@ -67,7 +67,11 @@ pub fn circle_fit_stats(points: &[Point2<f64>], circle: Circle) -> CircleFit {
     let sum_sq: f64 = points.iter().map(|p| circle.residual_mm(p).powi(2)).sum();
     CircleFit {
         circle,
-        rms_mm: if n > 0 { (sum_sq / n as f64).sqrt() } else { 0.0 },
+        rms_mm: if n > 0 {
+            (sum_sq / n as f64).sqrt()
+        } else {
+            0.0
+        },
         arc_deg: arc_coverage_deg(points, &circle.center_mm),
         points: n,
     }
@@ -87,7 +91,10 @@ pub fn fit_taubin(points: &[Point2<f64>]) -> Result<Circle, CircleError> {
         return Err(CircleError::NonFinite);
     }
     let nf = n as f64;
-    let mean = points.iter().fold(Vector2::zeros(), |acc, p| acc + p.coords) / nf;
+    let mean = points
+        .iter()
+        .fold(Vector2::zeros(), |acc, p| acc + p.coords)
+        / nf;
     let (mut mxx, mut myy, mut mxy, mut mxz, mut myz, mut mzz) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
     for p in points {
         let x = p.x - mean.x;
@@ -274,7 +281,9 @@ mod tests {
 
     #[test]
     fn collinear_and_tiny_inputs_are_errors() {
-        let line: Vec<_> = (0..10).map(|i| Point2::new(i as f64, 2.0 * i as f64)).collect();
+        let line: Vec<_> = (0..10)
+            .map(|i| Point2::new(i as f64, 2.0 * i as f64))
+            .collect();
         assert_eq!(fit_circle(&line), Err(CircleError::Degenerate));
         assert_eq!(fit_circle(&line[..2]), Err(CircleError::TooFewPoints(2)));
         let same = vec![Point2::new(1.0, 1.0); 5];

@@ -2,6 +2,7 @@
 
 pub mod circle;
 pub mod noise;
+pub mod sphere_find;
 
 use nalgebra::Point2;
 

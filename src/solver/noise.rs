@@ -21,7 +21,11 @@ pub struct RangeNoise {
 impl Default for RangeNoise {
     /// The paper's Delta-2 lidar: σ₀ = 0.8 mm, f = 0.2, q = 0.25 mm.
     fn default() -> Self {
-        RangeNoise { sigma_mm: 0.8, grazing_floor: 0.2, quantisation_mm: 0.25 }
+        RangeNoise {
+            sigma_mm: 0.8,
+            grazing_floor: 0.2,
+            quantisation_mm: 0.25,
+        }
     }
 }
 
@@ -52,7 +56,11 @@ mod tests {
 
     #[test]
     fn noise_grows_at_grazing_incidence_up_to_the_floor() {
-        let n = RangeNoise { sigma_mm: 1.0, grazing_floor: 0.25, quantisation_mm: 0.0 };
+        let n = RangeNoise {
+            sigma_mm: 1.0,
+            grazing_floor: 0.25,
+            quantisation_mm: 0.0,
+        };
         assert!((n.gaussian_sigma_mm(1.0) - 1.0).abs() < 1e-12);
         assert!((n.gaussian_sigma_mm(0.5) - 2.0).abs() < 1e-12);
         assert!((n.gaussian_sigma_mm(0.1) - 4.0).abs() < 1e-12);
@@ -62,7 +70,11 @@ mod tests {
 
     #[test]
     fn quantisation_adds_its_variance() {
-        let n = RangeNoise { sigma_mm: 0.0, grazing_floor: 0.2, quantisation_mm: 0.25 };
+        let n = RangeNoise {
+            sigma_mm: 0.0,
+            grazing_floor: 0.2,
+            quantisation_mm: 0.25,
+        };
         assert!((n.range_sigma_mm(1.0) - 0.25 / 12f64.sqrt()).abs() < 1e-12);
     }
 }

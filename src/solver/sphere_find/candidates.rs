@@ -1,0 +1,543 @@
+//! Circle candidates from segments, and the robust consistency search across stops.
+//!
+//! A candidate is a segment whose circle fit could be a slice of the ball seen from
+//! outside: radius at most r_B (plus a tolerance), a small RMS against the range noise,
+//! the centre beyond the arc (convex toward the lidar), a chord of at most 2 r_B.
+//!
+//! Consistency: a sphere of centre c (frame of stop 0) seen from stop k (travel d_k) cuts
+//! the lidar plane in a circle of centre m_k = (c − d_k v)_xy and radius ρ_k with
+//! ρ_k² + h_k² = r_B², h_k = c_z − d_k v_z. Hypotheses (c, v) come from pairs of candidates
+//! at different rail positions (the centre track through both, v_z from |v| = 1, c_z from
+//! the known-radius profile) and are scored MSAC-style by how many stops have a
+//! candidate consistent with them; the best is re-estimated on its inliers (LO-RANSAC).
+//! A pole of another radius has constant slice radii and fails the known-radius profile.
+
+use nalgebra::{Point2, Point3, Vector2, Vector3};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha20Rng;
+
+use crate::solver::circle::{Circle, fit_taubin, refine_geometric};
+
+use super::segment::{PreparedScan, Segment};
+
+/// Limits a segment's circle must meet to be a candidate.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct CandidateLimits {
+    /// Fewest returns in a segment.
+    pub min_points: usize,
+    /// Largest accepted circle radius, mm.
+    pub max_radius_mm: f64,
+    /// Largest accepted RMS of the geometric residuals, mm.
+    pub max_rms_mm: f64,
+}
+
+/// A segment whose circle could be a slice of the ball.
+#[derive(Debug, Clone)]
+pub(crate) struct Candidate {
+    /// Position of the stop in the session.
+    pub stop: usize,
+    /// d_k of the stop, mm.
+    pub travel_mm: f64,
+    /// The returns in the lidar plane.
+    pub points: Vec<Point2<f64>>,
+    /// The fitted circle.
+    pub circle: Circle,
+}
+
+/// Why a segment was not a candidate (for the "what was seen" part of errors).
+#[derive(Debug, Clone, Copy, Default)]
+pub(crate) struct CandidateStats {
+    /// Segments examined (with enough returns).
+    pub segments: usize,
+    /// Rejected: chord longer than 2 r_B.
+    pub too_wide: usize,
+    /// Rejected: radius too large (walls, floor, big objects).
+    pub too_large: usize,
+    /// Rejected: concave toward the lidar, or lidar inside the circle.
+    pub concave: usize,
+    /// Rejected: residuals too large for a circle (corners, clutter).
+    pub rough: usize,
+    /// The smallest radius among the circles rejected only for their size.
+    pub smallest_rejected_radius_mm: Option<f64>,
+}
+
+/// Tests one segment; returns its (possibly trimmed) candidate.
+pub(crate) fn candidate_from_segment(
+    scan: &PreparedScan,
+    seg: &Segment,
+    stop: usize,
+    travel_mm: f64,
+    limits: &CandidateLimits,
+    stats: &mut CandidateStats,
+) -> Option<Candidate> {
+    let n = scan.len();
+    if seg.len < limits.min_points.max(3) || seg.len > n {
+        return None;
+    }
+    stats.segments += 1;
+    let first = scan.point(seg.start);
+    let last = scan.point((seg.start + seg.len - 1) % n);
+    if (last - first).norm() > 2.0 * limits.max_radius_mm {
+        stats.too_wide += 1;
+        return None;
+    }
+    let mut points: Vec<Point2<f64>> = seg.positions(n).map(|i| scan.point(i)).collect();
+    let Ok(taubin) = fit_taubin(&points) else {
+        stats.too_large += 1;
+        return None;
+    };
+    // Screen on the cheap algebraic fit before refining.
+    if taubin.radius_mm.is_nan() || taubin.radius_mm > 1.5 * limits.max_radius_mm {
+        stats.too_large += 1;
+        note_radius(stats, taubin.radius_mm);
+        return None;
+    }
+    let mut circle = refine_geometric(&points, taubin);
+    let mut rms = rms_of(&points, &circle);
+    if rms > limits.max_rms_mm && points.len() > limits.min_points {
+        // One trimming pass: a mixed pixel or a stray return at an end of the segment
+        // must not hide a good arc.
+        let cut = 2.5 * limits.max_rms_mm;
+        let keep: Vec<usize> = (0..points.len())
+            .filter(|&j| circle.residual_mm(&points[j]).abs() <= cut)
+            .collect();
+        if keep.len() >= limits.min_points && keep.len() * 10 >= points.len() * 7 {
+            points = keep.iter().map(|&j| points[j]).collect();
+            if let Ok(t) = fit_taubin(&points) {
+                circle = refine_geometric(&points, t);
+                rms = rms_of(&points, &circle);
+            }
+        }
+    }
+    if !(circle.radius_mm <= limits.max_radius_mm && circle.radius_mm > 0.0) {
+        stats.too_large += 1;
+        note_radius(stats, circle.radius_mm);
+        return None;
+    }
+    if !convex_toward_lidar(&points, &circle) {
+        stats.concave += 1;
+        return None;
+    }
+    if rms.is_nan() || rms > limits.max_rms_mm {
+        stats.rough += 1;
+        return None;
+    }
+    Some(Candidate {
+        stop,
+        travel_mm,
+        points,
+        circle,
+    })
+}
+
+fn note_radius(stats: &mut CandidateStats, r: f64) {
+    if r.is_finite() {
+        stats.smallest_rejected_radius_mm =
+            Some(stats.smallest_rejected_radius_mm.map_or(r, |s| s.min(r)));
+    }
+}
+
+fn rms_of(points: &[Point2<f64>], c: &Circle) -> f64 {
+    let n = points.len().max(1) as f64;
+    (points.iter().map(|p| c.residual_mm(p).powi(2)).sum::<f64>() / n).sqrt()
+}
+
+/// The lidar (origin) is outside the circle and the arc faces it: the mean cosine between
+/// the outward normals and the directions to the lidar is clearly positive.
+fn convex_toward_lidar(points: &[Point2<f64>], c: &Circle) -> bool {
+    let centre = c.center_mm.coords;
+    if centre.norm() <= c.radius_mm {
+        return false;
+    }
+    let mut sum = 0.0;
+    for p in points {
+        let normal = (p.coords - centre).normalize();
+        let to_lidar = -p.coords.normalize();
+        sum += normal.dot(&to_lidar);
+    }
+    let mean = sum / points.len().max(1) as f64;
+    mean.is_finite() && mean > 0.2
+}
+
+/// A sphere hypothesis: centre in the frame of stop 0 and the rail direction v.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct Hypothesis {
+    /// Sphere centre c, frame of stop 0, mm.
+    pub center: Point3<f64>,
+    /// Unit rail direction v in the lidar frame.
+    pub direction: Vector3<f64>,
+}
+
+impl Hypothesis {
+    /// The sphere centre in the frame of a stop with travel `d`: c − d v.
+    pub fn center_at(&self, travel_mm: f64) -> Point3<f64> {
+        self.center - travel_mm * self.direction
+    }
+}
+
+/// Settings of the consistency search.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct ConsensusParams {
+    /// Known sphere radius, mm.
+    pub radius_mm: f64,
+    /// Sign of v_z (rail_toward).
+    pub vz_sign: f64,
+    /// Largest |v_xy| accepted (sine of the largest tilt of the rail from the scan normal).
+    pub max_vxy: f64,
+    /// Inlier tolerance of a candidate circle against a hypothesis, mm.
+    pub tolerance_mm: f64,
+    /// Smallest rail separation of a minimal pair, mm.
+    pub min_pair_travel_mm: f64,
+    /// Most hypotheses drawn.
+    pub max_hypotheses: usize,
+    /// RNG seed (the search is deterministic for a given input).
+    pub seed: u64,
+}
+
+/// One circle observation as the consistency step sees it.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct CircleObs {
+    /// d_k, mm.
+    pub travel_mm: f64,
+    /// Circle centre in the lidar plane of stop k.
+    pub center: Point2<f64>,
+    /// Circle radius.
+    pub radius_mm: f64,
+}
+
+/// How far a circle is from the slice a hypothesis predicts, in mm of sphere residual:
+/// |√(ρ² + h²) − r_B| (the residual of the circle's points if the centres agreed) plus
+/// (ρ/r_B)·|m − m̂| (what a centre offset adds at most).
+pub(crate) fn circle_error_mm(h: &Hypothesis, obs: &CircleObs, radius_mm: f64) -> f64 {
+    let c = h.center_at(obs.travel_mm);
+    let offset = (obs.center - Point2::new(c.x, c.y)).norm();
+    let rho = obs.radius_mm;
+    ((rho * rho + c.z * c.z).sqrt() - radius_mm).abs() + rho / radius_mm * offset
+}
+
+/// Least-squares hypothesis from circle observations at ≥ 2 rail positions: the centre
+/// track m_k = c_xy − d_k v_xy by linear least squares, v_z = ±√(1 − |v_xy|²), then c_z
+/// minimising Σ (√(ρ_k² + (c_z − d_k v_z)²) − r_B)² (global scan over the sign choices,
+/// then Gauss-Newton). `None` when degenerate or |v_xy| too large.
+pub(crate) fn fit_hypothesis(
+    obs: &[CircleObs],
+    p: &ConsensusParams,
+    cz_hint: Option<f64>,
+) -> Option<Hypothesis> {
+    let n = obs.len();
+    if n < 2 {
+        return None;
+    }
+    let nf = n as f64;
+    let mean_d = obs.iter().map(|o| o.travel_mm).sum::<f64>() / nf;
+    let mean_m = obs
+        .iter()
+        .fold(Vector2::zeros(), |a, o| a + o.center.coords)
+        / nf;
+    let (mut sdd, mut sdm) = (0.0, Vector2::zeros());
+    for o in obs {
+        let dd = o.travel_mm - mean_d;
+        sdd += dd * dd;
+        sdm += dd * (o.center.coords - mean_m);
+    }
+    if sdd.is_nan() || sdd <= 1e-9 * (1.0 + mean_d * mean_d) {
+        return None;
+    }
+    // m = a − d b  ⇒  slope of m against d is −b.
+    let vxy = -sdm / sdd;
+    let cxy = mean_m + mean_d * vxy;
+    let s2 = vxy.norm_squared();
+    if s2.is_nan() || s2.sqrt() > p.max_vxy {
+        return None;
+    }
+    let vz = p.vz_sign * (1.0 - s2).max(0.0).sqrt();
+    let r = p.radius_mm;
+    let cost = |cz: f64| -> f64 {
+        obs.iter()
+            .map(|o| {
+                let h = cz - o.travel_mm * vz;
+                ((o.radius_mm * o.radius_mm + h * h).sqrt() - r).powi(2)
+            })
+            .sum()
+    };
+    // Global scan: every sign choice of every observation's h_k (subsampled when many).
+    let stride = (n / 32).max(1);
+    let mut best = (f64::INFINITY, 0.0);
+    let mut consider = |cz: f64| {
+        let c = cost(cz);
+        if c < best.0 {
+            best = (c, cz);
+        }
+    };
+    if let Some(hint) = cz_hint {
+        consider(hint);
+    }
+    for o in obs.iter().step_by(stride) {
+        let q = (r * r - o.radius_mm * o.radius_mm).max(0.0).sqrt();
+        consider(o.travel_mm * vz + q);
+        consider(o.travel_mm * vz - q);
+    }
+    let (mut cur_cost, mut cz) = best;
+    for _ in 0..20 {
+        let (mut jtj, mut jtr) = (0.0, 0.0);
+        for o in obs {
+            let h = cz - o.travel_mm * vz;
+            let rr = (o.radius_mm * o.radius_mm + h * h).sqrt();
+            if rr <= 0.0 {
+                continue;
+            }
+            let j = h / rr;
+            jtj += j * j;
+            jtr += j * (rr - r);
+        }
+        if jtj <= 1e-12 {
+            break;
+        }
+        let mut step = -jtr / jtj;
+        let mut improved = false;
+        for _ in 0..8 {
+            let trial = cz + step;
+            let c = cost(trial);
+            if c < cur_cost {
+                cz = trial;
+                cur_cost = c;
+                improved = true;
+                break;
+            }
+            step *= 0.5;
+        }
+        if !improved || step.abs() < 1e-9 {
+            break;
+        }
+    }
+    let center = Point3::new(cxy.x, cxy.y, cz);
+    let direction = Vector3::new(vxy.x, vxy.y, vz);
+    (center.coords.iter().all(|x| x.is_finite()) && direction.iter().all(|x| x.is_finite()))
+        .then_some(Hypothesis { center, direction })
+}
+
+/// Result of the consistency search.
+#[derive(Debug, Clone)]
+pub(crate) struct Consensus {
+    /// The best hypothesis (re-estimated on its inliers).
+    pub hypothesis: Hypothesis,
+    /// Per stop position: the index of its consistent candidate, if any.
+    pub inlier_of_stop: Vec<Option<usize>>,
+    /// Number of stops with a consistent candidate.
+    pub stops: usize,
+    /// Number of distinct rail positions among them.
+    pub distinct_travel: usize,
+}
+
+/// MSAC score and per-stop best inliers of a hypothesis.
+fn score(
+    h: &Hypothesis,
+    cands: &[CircleObs],
+    by_stop: &[Vec<usize>],
+    p: &ConsensusParams,
+    inliers: &mut Vec<Option<usize>>,
+) -> f64 {
+    let t2 = p.tolerance_mm * p.tolerance_mm;
+    let mut total = 0.0;
+    inliers.clear();
+    for list in by_stop {
+        let mut best: Option<(f64, usize)> = None;
+        for &i in list {
+            let e = circle_error_mm(h, &cands[i], p.radius_mm);
+            let e2 = e * e;
+            if e2 < t2 && best.is_none_or(|b| e2 < b.0) {
+                best = Some((e2, i));
+            }
+        }
+        if let Some((e2, _)) = best {
+            total += 1.0 - e2 / t2;
+        }
+        inliers.push(best.map(|b| b.1));
+    }
+    total
+}
+
+fn distinct_travel(obs: &[CircleObs], tol: f64) -> usize {
+    let mut d: Vec<f64> = obs.iter().map(|o| o.travel_mm).collect();
+    d.sort_by(f64::total_cmp);
+    let mut count = 0;
+    let mut last = f64::NEG_INFINITY;
+    for x in d {
+        if x - last > tol {
+            count += 1;
+            last = x;
+        }
+    }
+    count
+}
+
+/// Robust search for the hypothesis most stops agree on. `stop_count` is the number of
+/// stops; candidates carry their stop position. `None` when no pair of candidates at two
+/// rail positions gives a valid hypothesis.
+pub(crate) fn consensus(
+    cands: &[CircleObs],
+    cand_stop: &[usize],
+    stop_count: usize,
+    p: &ConsensusParams,
+) -> Option<Consensus> {
+    let mut by_stop: Vec<Vec<usize>> = vec![Vec::new(); stop_count];
+    for (i, &s) in cand_stop.iter().enumerate() {
+        if let Some(list) = by_stop.get_mut(s) {
+            list.push(i);
+        }
+    }
+    let n = cands.len();
+    if n < 2 {
+        return None;
+    }
+    let mut rng = ChaCha20Rng::seed_from_u64(p.seed);
+    let mut best: Option<(f64, Hypothesis)> = None;
+    let mut inliers = Vec::with_capacity(stop_count);
+    // Exhaustive over pairs when that is cheap, otherwise random pairs.
+    let pairs_total = n * (n - 1) / 2;
+    let exhaustive = pairs_total <= p.max_hypotheses;
+    let draws = if exhaustive {
+        pairs_total
+    } else {
+        p.max_hypotheses
+    };
+    let mut pair_iter = (0..n).flat_map(|i| (i + 1..n).map(move |j| (i, j)));
+    for _ in 0..draws {
+        let (i, j) = if exhaustive {
+            match pair_iter.next() {
+                Some(ij) => ij,
+                None => break,
+            }
+        } else {
+            (rng.random_range(0..n), rng.random_range(0..n))
+        };
+        if cand_stop[i] == cand_stop[j]
+            || (cands[i].travel_mm - cands[j].travel_mm).abs() < p.min_pair_travel_mm
+        {
+            continue;
+        }
+        let Some(h) = fit_hypothesis(&[cands[i], cands[j]], p, None) else {
+            continue;
+        };
+        let s = score(&h, cands, &by_stop, p, &mut inliers);
+        if best.as_ref().is_none_or(|b| s > b.0) {
+            // Local optimisation: re-estimate on the inliers with a looser tolerance,
+            // then with the nominal one, keeping whatever scores best.
+            let (s_lo, h_lo) = local_optimise(h, s, cands, &by_stop, p);
+            best = Some((s_lo, h_lo));
+        }
+    }
+    let (_, h) = best?;
+    score(&h, cands, &by_stop, p, &mut inliers);
+    let used: Vec<CircleObs> = inliers.iter().flatten().map(|&i| cands[i]).collect();
+    Some(Consensus {
+        hypothesis: h,
+        stops: used.len(),
+        distinct_travel: distinct_travel(&used, p.min_pair_travel_mm.clamp(1e-6, 1e-3)),
+        inlier_of_stop: inliers,
+    })
+}
+
+fn local_optimise(
+    h0: Hypothesis,
+    s0: f64,
+    cands: &[CircleObs],
+    by_stop: &[Vec<usize>],
+    p: &ConsensusParams,
+) -> (f64, Hypothesis) {
+    let mut best = (s0, h0);
+    let mut h = h0;
+    let mut inliers = Vec::new();
+    for widen in [2.0, 1.5, 1.0, 1.0] {
+        let loose = ConsensusParams {
+            tolerance_mm: p.tolerance_mm * widen,
+            ..*p
+        };
+        score(&h, cands, by_stop, &loose, &mut inliers);
+        let obs: Vec<CircleObs> = inliers.iter().flatten().map(|&i| cands[i]).collect();
+        let Some(refit) = fit_hypothesis(&obs, p, Some(h.center.z)) else {
+            break;
+        };
+        let s = score(&refit, cands, by_stop, p, &mut inliers);
+        h = refit;
+        if s > best.0 {
+            best = (s, refit);
+        }
+    }
+    best
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn params() -> ConsensusParams {
+        ConsensusParams {
+            radius_mm: 114.0,
+            vz_sign: 1.0,
+            max_vxy: 0.9,
+            tolerance_mm: 5.0,
+            min_pair_travel_mm: 2.0,
+            max_hypotheses: 2000,
+            seed: 1,
+        }
+    }
+
+    fn truth() -> Hypothesis {
+        Hypothesis {
+            center: Point3::new(40.0, 498.0, 86.5),
+            direction: Vector3::new(0.064, -0.0778, 0.0).map(|x| x)
+                + Vector3::new(0.0, 0.0, (1.0f64 - 0.064 * 0.064 - 0.0778 * 0.0778).sqrt()),
+        }
+    }
+
+    fn slice(h: &Hypothesis, d: f64) -> Option<CircleObs> {
+        let c = h.center_at(d);
+        let rho2 = 114.0f64.powi(2) - c.z * c.z;
+        (rho2 > 0.0).then(|| CircleObs {
+            travel_mm: d,
+            center: Point2::new(c.x, c.y),
+            radius_mm: rho2.sqrt(),
+        })
+    }
+
+    #[test]
+    fn exact_slices_give_the_hypothesis_back() {
+        let t = truth();
+        let obs: Vec<_> = (0..35).filter_map(|k| slice(&t, 5.0 * k as f64)).collect();
+        let h = fit_hypothesis(&obs, &params(), None).expect("fit");
+        assert!((h.center - t.center).norm() < 1e-6, "{:?}", h.center);
+        assert!((h.direction - t.direction).norm() < 1e-9);
+        // A pair far apart is enough.
+        let h2 = fit_hypothesis(&[obs[2], obs[30]], &params(), None).expect("pair");
+        assert!((h2.center - t.center).norm() < 1e-6, "{:?}", h2.center);
+    }
+
+    #[test]
+    fn a_pole_of_constant_radius_loses_to_the_sphere() {
+        let t = truth();
+        let mut obs = Vec::new();
+        let mut stop = Vec::new();
+        for k in 0..35 {
+            let d = 5.0 * k as f64;
+            if let Some(o) = slice(&t, d) {
+                obs.push(o);
+                stop.push(k);
+            }
+            // A 60 mm pole elsewhere, seen at every stop, on the same kind of track.
+            obs.push(CircleObs {
+                travel_mm: d,
+                center: Point2::new(-300.0 - 0.064 * d, 700.0 + 0.0778 * d),
+                radius_mm: 60.0,
+            });
+            stop.push(k);
+        }
+        let c = consensus(&obs, &stop, 35, &params()).expect("consensus");
+        assert_eq!(c.stops, 35);
+        assert!((c.hypothesis.center - t.center).norm() < 1e-3);
+        for (k, i) in c.inlier_of_stop.iter().enumerate() {
+            let i = i.expect("inlier");
+            assert!(obs[i].radius_mm != 60.0, "stop {k} took the pole");
+        }
+    }
+}

@@ -1,0 +1,559 @@
+//! Automatic finding of the calibration sphere's returns in raw full-revolution scans.
+//!
+//! Pipeline (all steps robust; nothing is tuned to a particular scene):
+//! 1. **Segment** each scan ([`segment`]): valid returns ordered by angle, cut at range
+//!    jumps by Borges & Aldon's adaptive breakpoint detector (threshold growing with range
+//!    and angular step, plus 3 σ_ρ) and at gaps longer than `max_dropouts` missing
+//!    returns; the first and last segment are joined across the 0/360° seam. Several
+//!    revolutions at one stop are segmented separately and pooled.
+//! 2. **Candidates** ([`candidates`]): segments of at least `min_segment_points` returns
+//!    whose circle (Taubin, refined geometrically) has radius ≤ r_B (1 + tolerance) + 3 σ,
+//!    RMS ≤ 3 σ, a chord ≤ 2 r_B and faces the lidar (convex; lidar outside the circle).
+//!    Walls, floor, box faces and corners fail here; poles and other round things may pass.
+//! 3. **Consistency across stops**: slices of one sphere have centres
+//!    m_k = (c − d_k v)_xy on a straight track linear in d_k and radii
+//!    ρ_k² = r_B² − (c_z − d_k v_z)². MSAC over hypotheses from pairs of candidates at
+//!    different rail positions, scored by the stops with a consistent candidate, locally
+//!    re-estimated on the inliers. At least `min_stops` stops must agree.
+//! 4. **Preliminary fit and re-selection** ([`select`]): the sphere (known radius) is fitted
+//!    to the consistent candidates' points, then every return of every stop close to the
+//!    predicted slice and on the visible side is re-selected (an occluder that splits an
+//!    arc no longer matters), gated by residual with σ from the noise model scaled by a MAD
+//!    estimate, and with mixed pixels at the silhouette rejected. Fit and re-selection are
+//!    iterated `refinements` times.
+//! 5. **Report** per stop: the points, the returns they came from, a circle fit with its
+//!    arc coverage, and the rejected returns counted by reason.
+//!
+//! With a region of interest only the returns inside it are considered; the consistency
+//! and residual steps still run.
+
+mod candidates;
+mod roi;
+mod segment;
+mod select;
+
+use std::fmt::Write as _;
+
+use nalgebra::{Point2, Point3, Vector3};
+
+use crate::model::{RailToward, Stop};
+use crate::solver::StopPoints;
+use crate::solver::circle::{CircleFit, fit_circle};
+use crate::solver::noise::RangeNoise;
+
+pub use roi::{Roi, RoiParseError};
+
+use candidates::{
+    Candidate, CandidateLimits, CandidateStats, CircleObs, ConsensusParams, Hypothesis,
+    candidate_from_segment, consensus, fit_hypothesis,
+};
+use segment::{PreparedScan, SegmentParams, prepare_scan};
+use select::{SelectParams, Selection, chosen_points, reselect};
+
+/// Seed of the consistency search's sampling: the result is deterministic for an input.
+const CONSENSUS_SEED: u64 = 0x5EED_5F1E;
+
+/// Settings of the sphere finder. `Default` suits a Delta-2-class lidar and a ball of
+/// any size; only `roi` and `noise` normally need setting.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FindOptions {
+    /// Region of interest: when set, only returns inside it are considered.
+    /// Default: none (automatic).
+    pub roi: Option<Roi>,
+    /// The lidar's range noise. Default: [`RangeNoise::default`].
+    pub noise: RangeNoise,
+    /// Fewest returns in a segment for it to become a circle candidate. Default: 5.
+    pub min_segment_points: usize,
+    /// λ of the adaptive breakpoint detector, degrees: surfaces seen at more than
+    /// 90° − λ incidence are cut. Default: 10.
+    pub breakpoint_lambda_deg: f64,
+    /// Consecutive missing returns tolerated inside a segment. Default: 2.
+    pub max_dropouts: usize,
+    /// Relative tolerance on the ball radius for candidate circles (a label is rarely
+    /// exact). Default: 0.05.
+    pub radius_tolerance: f64,
+    /// Largest angle between the rail direction and the scan-plane normal, degrees.
+    /// Default: 60.
+    pub max_tilt_deg: f64,
+    /// κ: returns are selected within κ σ of the preliminary sphere. Default: 4.
+    pub gate_sigmas: f64,
+    /// Beams meeting the ball with cos(incidence) below this are at the silhouette.
+    /// Default: 0.3.
+    pub silhouette_cos: f64,
+    /// Fit / re-select rounds after the first selection. Default: 2.
+    pub refinements: usize,
+    /// Most hypotheses drawn by the consistency search. Default: 1500.
+    pub max_hypotheses: usize,
+    /// Fewest stops in which the sphere must be found. Default: 3.
+    pub min_stops: usize,
+}
+
+impl Default for FindOptions {
+    fn default() -> Self {
+        FindOptions {
+            roi: None,
+            noise: RangeNoise::default(),
+            min_segment_points: 5,
+            breakpoint_lambda_deg: 10.0,
+            max_dropouts: 2,
+            radius_tolerance: 0.05,
+            max_tilt_deg: 60.0,
+            gate_sigmas: 4.0,
+            silhouette_cos: 0.3,
+            refinements: 2,
+            max_hypotheses: 1500,
+            min_stops: 3,
+        }
+    }
+}
+
+/// Returns of one stop that were not taken, by reason.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Rejections {
+    /// Zero, negative or non-finite range (or angle).
+    pub invalid: usize,
+    /// Valid, but outside the region of interest.
+    pub outside_roi: usize,
+    /// Not near the sphere: the rest of the scene (walls, floor, occluders in front).
+    pub background: usize,
+    /// Near the sphere's slice, but the residual exceeds the gate (outliers, noise tails).
+    pub residual_gate: usize,
+    /// At the ball's edge and off its surface: mixed pixels blended with the background,
+    /// grazing returns.
+    pub silhouette: usize,
+}
+
+impl Rejections {
+    /// All rejected returns.
+    pub fn total(&self) -> usize {
+        self.invalid + self.outside_roi + self.background + self.residual_gate + self.silhouette
+    }
+}
+
+/// The sphere's returns found at one stop.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StopDetection {
+    /// Index of the stop in the session.
+    pub stop_index: usize,
+    /// d_k = rail_mm[k] − rail_mm[0].
+    pub travel_mm: f64,
+    /// The selected returns in the lidar plane: (ρ cos θ, ρ sin θ).
+    pub points_mm: Vec<Point2<f64>>,
+    /// (scan index in the stop, return index in the scan) of each point, parallel to
+    /// `points_mm`.
+    pub returns: Vec<(usize, usize)>,
+    /// Circle fit of the selected points (at least 3), with arc coverage.
+    pub circle: Option<CircleFit>,
+    /// What was not taken, and why.
+    pub rejected: Rejections,
+    /// Why the stop has few or no points, when it does.
+    pub note: Option<String>,
+}
+
+/// The sphere found in a session.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SphereDetection {
+    /// Every stop of the session, in order (stops without the sphere are empty).
+    pub stops: Vec<StopDetection>,
+    /// Things the user should know (all-invalid stops, weak detections...).
+    pub warnings: Vec<String>,
+    /// The preliminary sphere used for re-selection: (unit rail direction v, sphere
+    /// centre in the frame of stop 0). A starting point for the solvers, not a result.
+    pub preliminary: Option<(Vector3<f64>, Point3<f64>)>,
+    /// Robust residual scale found in the data, in units of the noise model's σ (≥ 1;
+    /// well above 1 means the lidar is noisier than `FindOptions::noise` says).
+    pub residual_scale: f64,
+}
+
+impl SphereDetection {
+    /// The solvers' input: the stops with at least 3 sphere points (enough for a circle;
+    /// fewer are grazing slices near the ball's poles), with `stop_index` and `travel_mm`.
+    pub fn stop_points(&self) -> Vec<StopPoints> {
+        self.stops
+            .iter()
+            .filter(|s| s.points_mm.len() >= 3)
+            .map(|s| StopPoints {
+                stop_index: s.stop_index,
+                travel_mm: s.travel_mm,
+                points_mm: s.points_mm.clone(),
+            })
+            .collect()
+    }
+
+    /// Number of stops with at least 3 sphere points.
+    pub fn stops_found(&self) -> usize {
+        self.stops.iter().filter(|s| s.points_mm.len() >= 3).count()
+    }
+}
+
+/// Why the sphere could not be found.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum FindError {
+    /// The sphere radius is not a positive finite number.
+    #[error("sphere radius must be a positive number of mm, got {0}")]
+    InvalidRadius(f64),
+    /// The session has no stops.
+    #[error("the session has no stops")]
+    NoStops,
+    /// A stop's rail position is not finite.
+    #[error("stop {stop}: rail position {rail_mm} is not a finite number")]
+    InvalidRail {
+        /// Index of the stop.
+        stop: usize,
+        /// The offending value.
+        rail_mm: f64,
+    },
+    /// The region of interest is invalid.
+    #[error("invalid region of interest: {0}")]
+    InvalidRoi(#[source] RoiParseError),
+    /// No object consistent with one sphere was seen.
+    #[error("no sphere found: {0}")]
+    NoSphere(String),
+    /// The sphere was found at too few stops.
+    #[error("the sphere was found at only {found} stop(s), at least {needed} are needed: {detail}")]
+    TooFewStops {
+        /// Stops where it was found.
+        found: usize,
+        /// Stops needed.
+        needed: usize,
+        /// What was seen.
+        detail: String,
+    },
+}
+
+/// Finds the sphere's returns at every stop (see the module docs).
+///
+/// `stops` are the session's stops in order; d_k = rail_mm[k] − rail_mm[0].
+///
+/// # Errors
+/// Invalid radius, ROI or rail positions; no sphere-like object consistent across
+/// `min_stops` stops; the sphere found at fewer than `min_stops` stops after re-selection.
+pub fn find_sphere(
+    stops: &[Stop],
+    radius_mm: f64,
+    rail_toward: RailToward,
+    opts: &FindOptions,
+) -> Result<SphereDetection, FindError> {
+    if !(radius_mm.is_finite() && radius_mm > 0.0) {
+        return Err(FindError::InvalidRadius(radius_mm));
+    }
+    let Some(first) = stops.first() else {
+        return Err(FindError::NoStops);
+    };
+    if let Some(roi) = &opts.roi {
+        roi.validate().map_err(FindError::InvalidRoi)?;
+    }
+    for (k, s) in stops.iter().enumerate() {
+        if !s.rail_mm.is_finite() {
+            return Err(FindError::InvalidRail {
+                stop: k,
+                rail_mm: s.rail_mm,
+            });
+        }
+    }
+    let travel: Vec<f64> = stops.iter().map(|s| s.rail_mm - first.rail_mm).collect();
+    let noise = opts.noise;
+    let sigma = noise.range_sigma_mm(1.0).max(1e-6);
+    let min_stops = opts.min_stops.max(3);
+
+    // 1. Prepare and segment every scan.
+    let seg_params = SegmentParams {
+        lambda_rad: opts.breakpoint_lambda_deg.clamp(1.0, 45.0).to_radians(),
+        sigma_range_mm: sigma,
+        max_dropouts: opts.max_dropouts,
+    };
+    let limits = CandidateLimits {
+        min_points: opts.min_segment_points.max(3),
+        max_radius_mm: radius_mm * (1.0 + opts.radius_tolerance.max(0.0)) + 3.0 * sigma,
+        max_rms_mm: 3.0 * sigma,
+    };
+    let mut prepared: Vec<Vec<PreparedScan>> = Vec::with_capacity(stops.len());
+    let mut rejections: Vec<Rejections> = vec![Rejections::default(); stops.len()];
+    let mut cands: Vec<Candidate> = Vec::new();
+    let mut stats = CandidateStats::default();
+    for (k, stop) in stops.iter().enumerate() {
+        let mut list = Vec::with_capacity(stop.scans.len());
+        for (s, scan) in stop.scans.iter().enumerate() {
+            let (prep, counts) = prepare_scan(scan, s, opts.roi.as_ref());
+            rejections[k].invalid += counts.invalid;
+            rejections[k].outside_roi += counts.outside_roi;
+            for seg in segment::segment(&prep, &seg_params) {
+                if let Some(c) =
+                    candidate_from_segment(&prep, &seg, k, travel[k], &limits, &mut stats)
+                {
+                    cands.push(c);
+                }
+            }
+            list.push(prep);
+        }
+        prepared.push(list);
+    }
+    let mut warnings = Vec::new();
+    let empty: Vec<usize> = (0..stops.len())
+        .filter(|&k| prepared[k].iter().all(|p| p.len() == 0))
+        .collect();
+    if !empty.is_empty() {
+        warnings.push(format!(
+            "{} stop(s) have no valid returns{}: {}",
+            empty.len(),
+            if opts.roi.is_some() {
+                " inside the region of interest"
+            } else {
+                ""
+            },
+            list_indices(&empty)
+        ));
+    }
+
+    // 2-3. Consistency across stops.
+    let described = describe_candidates(&cands, &stats, stops.len(), limits.max_radius_mm);
+    if cands.is_empty() {
+        return Err(FindError::NoSphere(described));
+    }
+    let consensus_params = ConsensusParams {
+        radius_mm,
+        vz_sign: rail_toward.sign(),
+        max_vxy: opts.max_tilt_deg.clamp(0.0, 89.0).to_radians().sin(),
+        tolerance_mm: (6.0 * sigma).max(0.04 * radius_mm),
+        min_pair_travel_mm: (0.02 * radius_mm).max(4.0 * sigma).max(1e-3),
+        max_hypotheses: opts.max_hypotheses.max(50),
+        seed: CONSENSUS_SEED,
+    };
+    let obs: Vec<CircleObs> = cands
+        .iter()
+        .map(|c| CircleObs {
+            travel_mm: c.travel_mm,
+            center: c.circle.center_mm,
+            radius_mm: c.circle.radius_mm,
+        })
+        .collect();
+    let cand_stop: Vec<usize> = cands.iter().map(|c| c.stop).collect();
+    let Some(cons) = consensus(&obs, &cand_stop, stops.len(), &consensus_params) else {
+        return Err(FindError::NoSphere(format!(
+            "{described}; no two of them at different rail positions fit one sphere of radius \
+             {radius_mm} mm"
+        )));
+    };
+    if cons.stops < min_stops || cons.distinct_travel < 2 {
+        return Err(FindError::NoSphere(format!(
+            "no circle of radius <= {:.0} mm consistent with one sphere across >= {min_stops} \
+             stops; best: {} stop(s) at {} rail position(s); {described}",
+            limits.max_radius_mm, cons.stops, cons.distinct_travel
+        )));
+    }
+
+    // 4. Preliminary fit on the consistent candidates, then re-select and refit.
+    let select_params = SelectParams {
+        radius_mm,
+        noise,
+        gate_sigmas: opts.gate_sigmas.max(1.0),
+        silhouette_cos: opts.silhouette_cos.clamp(0.0, 1.0),
+        lambda_rad: seg_params.lambda_rad,
+    };
+    let mut hyp = cons.hypothesis;
+    let seed_points: Vec<StopPoints> = cons
+        .inlier_of_stop
+        .iter()
+        .enumerate()
+        .filter_map(|(k, i)| {
+            i.map(|i| StopPoints {
+                stop_index: k,
+                travel_mm: travel[k],
+                points_mm: cands[i].points.clone(),
+            })
+        })
+        .collect();
+    if let Some(h) = preliminary_fit(&seed_points, hyp, &consensus_params) {
+        hyp = h;
+    }
+    let mut selection: Selection = reselect(&prepared, &travel, &hyp, &select_params);
+    for _ in 0..opts.refinements {
+        let pts = selection_points(&prepared, &travel, &selection);
+        match preliminary_fit(&pts, hyp, &consensus_params) {
+            Some(h) => hyp = h,
+            None => break,
+        }
+        selection = reselect(&prepared, &travel, &hyp, &select_params);
+    }
+
+    // 5. Report.
+    let mut out = Vec::with_capacity(stops.len());
+    for (k, sel) in selection.stops.iter().enumerate() {
+        let points_mm = chosen_points(&prepared[k], &sel.chosen);
+        let returns: Vec<(usize, usize)> = sel
+            .chosen
+            .iter()
+            .map(|&(s, pos)| (prepared[k][s].scan_index, prepared[k][s].index[pos]))
+            .collect();
+        let circle = if points_mm.len() >= 3 {
+            fit_circle(&points_mm).ok()
+        } else {
+            None
+        };
+        let mut rejected = rejections[k];
+        rejected.background = sel.background;
+        rejected.residual_gate = sel.residual_gate;
+        rejected.silhouette = sel.silhouette;
+        let h_k = hyp.center_at(travel[k]).z;
+        let note = if prepared[k].iter().all(|p| p.len() == 0) {
+            Some("no valid returns".to_string())
+        } else if h_k.abs() >= radius_mm {
+            Some(format!(
+                "the scan plane misses the sphere here (|h| = {:.1} mm >= r = {radius_mm} mm)",
+                h_k.abs()
+            ))
+        } else if points_mm.len() < 3 {
+            Some(format!(
+                "only {} sphere return(s) (predicted slice radius {:.1} mm)",
+                points_mm.len(),
+                (radius_mm * radius_mm - h_k * h_k).max(0.0).sqrt()
+            ))
+        } else if circle.is_none() {
+            Some("the selected points are degenerate for a circle fit".to_string())
+        } else {
+            None
+        };
+        out.push(StopDetection {
+            stop_index: k,
+            travel_mm: travel[k],
+            points_mm,
+            returns,
+            circle,
+            rejected,
+            note,
+        });
+    }
+    let detection = SphereDetection {
+        stops: out,
+        warnings,
+        preliminary: Some((hyp.direction, hyp.center)),
+        residual_scale: selection.scale,
+    };
+    let found = detection.stops_found();
+    if found < min_stops {
+        return Err(FindError::TooFewStops {
+            found,
+            needed: min_stops,
+            detail: format!(
+                "the consistent object was seen at {} stop(s) before re-selection",
+                cons.stops
+            ),
+        });
+    }
+    let mut detection = detection;
+    if selection.scale > 2.0 {
+        detection.warnings.push(format!(
+            "the sphere's residuals are {:.1}x the noise model's sigma: is the noise \
+             setting right?",
+            selection.scale
+        ));
+    }
+    let missing: Vec<usize> = detection
+        .stops
+        .iter()
+        .filter(|s| s.points_mm.len() < 3 && s.note.as_deref() != Some("no valid returns"))
+        .map(|s| s.stop_index)
+        .collect();
+    if !missing.is_empty() {
+        detection.warnings.push(format!(
+            "no sphere (fewer than 3 returns) at {} stop(s): {}",
+            missing.len(),
+            list_indices(&missing)
+        ));
+    }
+    Ok(detection)
+}
+
+/// Every selected point, grouped per stop, as the solvers take them.
+fn selection_points(
+    prepared: &[Vec<PreparedScan>],
+    travel: &[f64],
+    sel: &Selection,
+) -> Vec<StopPoints> {
+    sel.stops
+        .iter()
+        .enumerate()
+        .filter(|(_, s)| !s.chosen.is_empty())
+        .map(|(k, s)| StopPoints {
+            stop_index: k,
+            travel_mm: travel[k],
+            points_mm: chosen_points(&prepared[k], &s.chosen),
+        })
+        .collect()
+}
+
+/// Preliminary sphere (known radius) from stops' points: per-stop circles and the
+/// least-squares track and radius profile of the consistency step.
+fn preliminary_fit(
+    stops: &[StopPoints],
+    current: Hypothesis,
+    params: &ConsensusParams,
+) -> Option<Hypothesis> {
+    let obs: Vec<CircleObs> = stops
+        .iter()
+        .filter(|s| s.points_mm.len() >= 5)
+        .filter_map(|s| {
+            let fit = fit_circle(&s.points_mm).ok()?;
+            Some(CircleObs {
+                travel_mm: s.travel_mm,
+                center: fit.circle.center_mm,
+                radius_mm: fit.circle.radius_mm,
+            })
+        })
+        .collect();
+    if obs.len() < 3 {
+        return None;
+    }
+    fit_hypothesis(&obs, params, Some(current.center.z))
+}
+
+fn list_indices(v: &[usize]) -> String {
+    let mut s = String::new();
+    for (i, k) in v.iter().take(12).enumerate() {
+        if i > 0 {
+            s.push_str(", ");
+        }
+        write!(s, "{k}").ok(); // Writing to a String cannot fail.
+    }
+    if v.len() > 12 {
+        write!(s, ", ... ({} more)", v.len() - 12).ok(); // Writing to a String cannot fail.
+    }
+    s
+}
+
+/// A one-line account of the candidates seen, for error messages.
+fn describe_candidates(
+    cands: &[Candidate],
+    stats: &CandidateStats,
+    stop_count: usize,
+    max_radius_mm: f64,
+) -> String {
+    let mut s = format!(
+        "{} circle candidate(s) of radius <= {max_radius_mm:.0} mm in {} of {stop_count} stops \
+         ({} segments examined: {} wider than the ball, {} too large a radius",
+        cands.len(),
+        {
+            let mut st: Vec<usize> = cands.iter().map(|c| c.stop).collect();
+            st.dedup();
+            st.len()
+        },
+        stats.segments,
+        stats.too_wide,
+        stats.too_large,
+    );
+    if let Some(r) = stats.smallest_rejected_radius_mm {
+        write!(s, " (smallest {r:.0} mm)").ok(); // Writing to a String cannot fail.
+    }
+    write!(s, ", {} concave, {} not round)", stats.concave, stats.rough).ok(); // Writing to a String cannot fail.
+    if !cands.is_empty() {
+        let mut radii: Vec<f64> = cands.iter().map(|c| c.circle.radius_mm).collect();
+        radii.sort_by(f64::total_cmp);
+        write!(
+            s,
+            "; median candidate radius {:.1} mm",
+            radii[radii.len() / 2]
+        )
+        .ok(); // Writing to a String cannot fail.
+    }
+    s
+}

@@ -1,0 +1,368 @@
+//! Per-scan preparation and segmentation.
+//!
+//! A scan's valid returns are ordered by angle and cut into segments where the range jumps
+//! (Borges & Aldon's adaptive breakpoint detector, 2004) or where more returns are
+//! missing than a dropout or two explains. The last and the first segment are joined
+//! across the 0/360° seam when they are continuous there.
+//!
+//! Adaptive breakpoint: consecutive returns at ranges ρ₁, ρ₂ and angular step Δφ belong to
+//! one surface when |ρ₂ − ρ₁| ≤ ρ·sin Δφ / sin(λ − Δφ) + 3σ_ρ, with ρ = min(ρ₁, ρ₂),
+//! λ the shallowest surface angle to the beam still taken as continuous (λ = 10° means
+//! incidence up to 80°) and σ_ρ the range noise. The threshold grows with range and step.
+
+use std::f64::consts::TAU;
+
+use crate::model::Scan;
+
+use super::roi::Roi;
+
+/// One scan's valid returns inside the region of interest, ordered by angle.
+#[derive(Debug, Clone, Default)]
+pub(crate) struct PreparedScan {
+    /// Index of the scan in its stop.
+    pub scan_index: usize,
+    /// Index of each return in the scan's arrays.
+    pub index: Vec<usize>,
+    /// Beam angle, radians in [0, 2π), non-decreasing.
+    pub angle_rad: Vec<f64>,
+    /// Range, mm (finite, > 0).
+    pub range_mm: Vec<f64>,
+    /// Angular step between neighbouring returns (median), radians; 0 if unknown.
+    pub step_rad: f64,
+}
+
+impl PreparedScan {
+    /// Number of returns.
+    pub fn len(&self) -> usize {
+        self.range_mm.len()
+    }
+
+    /// The return at position `i` in the lidar plane: (ρ cos θ, ρ sin θ).
+    pub fn point(&self, i: usize) -> nalgebra::Point2<f64> {
+        let (s, c) = self.angle_rad[i].sin_cos();
+        nalgebra::Point2::new(self.range_mm[i] * c, self.range_mm[i] * s)
+    }
+}
+
+/// Counts of returns a scan's preparation set aside.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub(crate) struct PrepareCounts {
+    /// Returns with a zero, negative or non-finite range or a non-finite angle.
+    pub invalid: usize,
+    /// Valid returns outside the region of interest.
+    pub outside_roi: usize,
+}
+
+/// Collects a scan's valid returns (inside `roi` when given), ordered by angle.
+pub(crate) fn prepare_scan(
+    scan: &Scan,
+    scan_index: usize,
+    roi: Option<&Roi>,
+) -> (PreparedScan, PrepareCounts) {
+    let n = scan.angle_deg.len().min(scan.range_mm.len());
+    let mut counts = PrepareCounts {
+        invalid: scan.angle_deg.len().max(scan.range_mm.len()) - n,
+        outside_roi: 0,
+    };
+    let mut rows: Vec<(f64, f64, usize)> = Vec::with_capacity(n);
+    for i in 0..n {
+        let (a, r) = (scan.angle_deg[i], scan.range_mm[i]);
+        if !(r.is_finite() && r > 0.0 && a.is_finite()) {
+            counts.invalid += 1;
+            continue;
+        }
+        if roi.is_some_and(|roi| !roi.contains(a, r)) {
+            counts.outside_roi += 1;
+            continue;
+        }
+        let mut t = a.to_radians().rem_euclid(TAU);
+        if t >= TAU {
+            t = 0.0;
+        }
+        rows.push((t, r, i));
+    }
+    order_by_angle(&mut rows);
+    let mut prepared = PreparedScan {
+        scan_index,
+        index: rows.iter().map(|r| r.2).collect(),
+        angle_rad: rows.iter().map(|r| r.0).collect(),
+        range_mm: rows.iter().map(|r| r.1).collect(),
+        step_rad: 0.0,
+    };
+    prepared.step_rad = median_step(&prepared.angle_rad);
+    (prepared, counts)
+}
+
+/// Sorts by angle; a revolution that merely starts at a random angle (one wrap) is rotated
+/// in O(n) instead of sorted.
+fn order_by_angle(rows: &mut [(f64, f64, usize)]) {
+    let n = rows.len();
+    if n < 2 {
+        return;
+    }
+    let descents: Vec<usize> = (1..n).filter(|&i| rows[i].0 < rows[i - 1].0).collect();
+    match descents.as_slice() {
+        [] => {}
+        [at] if rows[n - 1].0 <= rows[0].0 => rows.rotate_left(*at),
+        _ => rows.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.2.cmp(&b.2))),
+    }
+}
+
+/// Median of the positive differences of sorted angles (0 when there are none).
+fn median_step(angles: &[f64]) -> f64 {
+    let mut diffs: Vec<f64> = angles
+        .windows(2)
+        .map(|w| w[1] - w[0])
+        .filter(|d| *d > 1e-9)
+        .collect();
+    if diffs.is_empty() {
+        return 0.0;
+    }
+    let mid = diffs.len() / 2;
+    let (_, m, _) = diffs.select_nth_unstable_by(mid, f64::total_cmp);
+    *m
+}
+
+/// Parameters of the segmenter.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct SegmentParams {
+    /// λ of the adaptive breakpoint detector, radians.
+    pub lambda_rad: f64,
+    /// Range noise σ_ρ, mm.
+    pub sigma_range_mm: f64,
+    /// Consecutive missing returns tolerated inside a segment.
+    pub max_dropouts: usize,
+}
+
+/// A run of consecutive returns of a prepared scan: positions `start, start+1, ...`
+/// modulo the scan's length (a segment joined across the seam wraps).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) struct Segment {
+    /// First position.
+    pub start: usize,
+    /// Number of returns.
+    pub len: usize,
+}
+
+impl Segment {
+    /// Positions of the segment's returns in a scan of `n` returns.
+    pub fn positions(&self, n: usize) -> impl Iterator<Item = usize> + '_ {
+        let start = self.start;
+        (0..self.len).map(move |j| (start + j) % n.max(1))
+    }
+}
+
+/// Whether two neighbouring returns (angular separation `dphi_rad`) lie on one surface.
+fn continuous(r1: f64, r2: f64, dphi_rad: f64, step_rad: f64, p: &SegmentParams) -> bool {
+    if dphi_rad.is_nan() || dphi_rad < 0.0 {
+        return false;
+    }
+    if step_rad > 0.0 && dphi_rad > (p.max_dropouts as f64 + 1.5) * step_rad {
+        return false;
+    }
+    if dphi_rad >= p.lambda_rad {
+        return false;
+    }
+    let d_max =
+        r1.min(r2) * dphi_rad.sin() / (p.lambda_rad - dphi_rad).sin() + 3.0 * p.sigma_range_mm;
+    (r2 - r1).abs() <= d_max
+}
+
+/// Cuts a prepared scan into segments (see the module docs), joining across the seam.
+pub(crate) fn segment(scan: &PreparedScan, p: &SegmentParams) -> Vec<Segment> {
+    let n = scan.len();
+    if n == 0 {
+        return Vec::new();
+    }
+    let (a, r) = (&scan.angle_rad, &scan.range_mm);
+    let mut segments = Vec::new();
+    let mut start = 0;
+    for i in 1..n {
+        if !continuous(r[i - 1], r[i], a[i] - a[i - 1], scan.step_rad, p) {
+            segments.push(Segment {
+                start,
+                len: i - start,
+            });
+            start = i;
+        }
+    }
+    segments.push(Segment {
+        start,
+        len: n - start,
+    });
+    if segments.len() > 1 {
+        let seam_gap = a[0] + TAU - a[n - 1];
+        if continuous(r[n - 1], r[0], seam_gap, scan.step_rad, p) {
+            let first = segments.remove(0);
+            if let Some(last) = segments.last_mut() {
+                last.len += first.len;
+            }
+        }
+    }
+    segments
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const STEP_DEG: f64 = 0.72;
+
+    fn params() -> SegmentParams {
+        SegmentParams {
+            lambda_rad: 10f64.to_radians(),
+            sigma_range_mm: 0.8,
+            max_dropouts: 2,
+        }
+    }
+
+    /// A full revolution starting at `start_deg` with ranges from `range(angle_deg)`.
+    fn revolution(start_deg: f64, range: impl Fn(f64) -> f64) -> Scan {
+        let n = (360.0 / STEP_DEG).round() as usize;
+        let angle_deg: Vec<f64> = (0..n)
+            .map(|i| (start_deg + i as f64 * STEP_DEG).rem_euclid(360.0))
+            .collect();
+        let range_mm = angle_deg.iter().map(|&a| range(a)).collect();
+        Scan {
+            angle_deg,
+            range_mm,
+            intensity: None,
+        }
+    }
+
+    fn segment_angles(scan: &PreparedScan, s: &Segment) -> Vec<f64> {
+        s.positions(scan.len())
+            .map(|i| scan.angle_rad[i].to_degrees())
+            .collect()
+    }
+
+    #[test]
+    fn rotated_revolution_is_ordered_and_step_estimated() {
+        let scan = revolution(123.4, |_| 1000.0);
+        let (prep, counts) = prepare_scan(&scan, 0, None);
+        assert_eq!(counts, PrepareCounts::default());
+        assert_eq!(prep.len(), 500);
+        assert!(prep.angle_rad.windows(2).all(|w| w[0] <= w[1]));
+        assert!((prep.step_rad.to_degrees() - STEP_DEG).abs() < 1e-9);
+        // Original indices follow the rotation.
+        assert_eq!(
+            prep.index[0],
+            scan.angle_deg.iter().position(|&a| a < 0.5).expect("0")
+        );
+    }
+
+    #[test]
+    fn constant_range_ring_is_one_segment() {
+        let (prep, _) = prepare_scan(&revolution(17.0, |_| 800.0), 0, None);
+        let segs = segment(&prep, &params());
+        assert_eq!(segs, vec![Segment { start: 0, len: 500 }]);
+    }
+
+    #[test]
+    fn a_jump_splits_and_the_seam_is_joined() {
+        // An object at 500 mm spanning 350..10 deg (through the seam) in front of a
+        // 2000 mm background.
+        let scan = revolution(200.0, |a| {
+            if !(10.0..350.0).contains(&a) {
+                500.0
+            } else {
+                2000.0
+            }
+        });
+        let (prep, _) = prepare_scan(&scan, 0, None);
+        let segs = segment(&prep, &params());
+        assert_eq!(segs.len(), 2, "{segs:?}");
+        let total: usize = segs.iter().map(|s| s.len).sum();
+        assert_eq!(total, prep.len());
+        let near = segs
+            .iter()
+            .find(|s| prep.range_mm[s.start] == 500.0)
+            .expect("near segment");
+        let angles = segment_angles(&prep, near);
+        assert!(angles.len() >= 27 && angles.len() <= 29, "{}", angles.len());
+        assert!(
+            angles[0] > 349.0 && angles[angles.len() - 1] < 10.0,
+            "{angles:?}"
+        );
+    }
+
+    #[test]
+    fn dropouts_are_tolerated_but_gaps_split() {
+        let mut scan = revolution(0.0, |_| 1000.0);
+        // Two consecutive dropouts at 100 deg: tolerated.
+        for i in [139, 140] {
+            scan.range_mm[i] = 0.0;
+        }
+        // Five consecutive dropouts at 200 deg and a NaN: a gap.
+        for i in 278..283 {
+            scan.range_mm[i] = if i == 280 { f64::NAN } else { 0.0 };
+        }
+        let (prep, counts) = prepare_scan(&scan, 0, None);
+        assert_eq!(counts.invalid, 7);
+        let segs = segment(&prep, &params());
+        assert_eq!(
+            segs.len(),
+            1,
+            "the gap splits the ring into one arc: {segs:?}"
+        );
+        let angles = segment_angles(&prep, &segs[0]);
+        // The arc starts right after the gap and wraps through the seam.
+        assert!((angles[0] - 283.0 * STEP_DEG).abs() < 1e-6, "{}", angles[0]);
+        assert!((angles[angles.len() - 1] - 277.0 * STEP_DEG).abs() < 1e-6);
+    }
+
+    #[test]
+    fn adaptive_threshold_grows_with_range() {
+        // A 30 mm step between neighbours: a break at 300 mm, not at 5000 mm.
+        let p = params();
+        let step = STEP_DEG.to_radians();
+        assert!(!continuous(300.0, 330.0, step, step, &p));
+        assert!(continuous(5000.0, 5030.0, step, step, &p));
+        // Noise-sized steps never break.
+        assert!(continuous(300.0, 302.0, step, step, &p));
+        // A surface seen at 60 degrees incidence is continuous (dρ ≈ ρ tan ι Δφ).
+        let r = 1000.0;
+        assert!(continuous(
+            r,
+            r + r * 60f64.to_radians().tan() * step,
+            step,
+            step,
+            &p
+        ));
+    }
+
+    #[test]
+    fn roi_and_odd_inputs() {
+        let scan = revolution(0.0, |a| {
+            if (40.0..50.0).contains(&a) {
+                300.0
+            } else {
+                900.0
+            }
+        });
+        let roi: Roi = "30:60:0:500".parse().expect("roi");
+        let (prep, counts) = prepare_scan(&scan, 0, Some(&roi));
+        assert!(prep.range_mm.iter().all(|&r| r == 300.0));
+        assert_eq!(counts.outside_roi + prep.len(), 500);
+        let empty = Scan::default();
+        let (prep, _) = prepare_scan(&empty, 0, None);
+        assert!(segment(&prep, &params()).is_empty());
+        let one = Scan {
+            angle_deg: vec![5.0],
+            range_mm: vec![10.0],
+            intensity: None,
+        };
+        let (prep, _) = prepare_scan(&one, 0, None);
+        assert_eq!(
+            segment(&prep, &params()),
+            vec![Segment { start: 0, len: 1 }]
+        );
+        let mismatched = Scan {
+            angle_deg: vec![1.0, 2.0, 3.0],
+            range_mm: vec![10.0],
+            intensity: None,
+        };
+        let (prep, counts) = prepare_scan(&mismatched, 0, None);
+        assert_eq!((prep.len(), counts.invalid), (1, 2));
+    }
+}

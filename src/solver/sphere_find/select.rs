@@ -1,0 +1,215 @@
+//! Re-selection of every return close to a sphere hypothesis, with residual and
+//! silhouette gates.
+//!
+//! For stop k the sphere centre in the lidar frame is c_k = c − d_k v, at height h_k above
+//! the scan plane. A return p (in the plane, beam direction u) has the sphere residual
+//! e = ‖p − c_k‖ − r_B. The beam's closest approach to c_k is b = √(‖c_k‖² − (c_k·u)²); it
+//! hits the ball when b < r_B, at incidence cos ι = √(r_B² − b²)/r_B. The noise model gives
+//! the residual's σ at that incidence (σ_g = σ_ρ(ι)·cos ι, smallest at the silhouette,
+//! where a range error hardly moves a point off the surface, so mixed pixels there stand out
+//! in range). σ is scaled by a robust (MAD) estimate from the data, never below the
+//! model. A return is selected when it is on the visible side (before the beam's closest
+//! approach) and |e − median e| ≤ κ σ.
+
+use nalgebra::Point2;
+
+use crate::solver::noise::RangeNoise;
+
+use super::candidates::Hypothesis;
+use super::segment::PreparedScan;
+
+/// Settings of the re-selection.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct SelectParams {
+    /// Known sphere radius, mm.
+    pub radius_mm: f64,
+    /// The lidar's noise model.
+    pub noise: RangeNoise,
+    /// κ: the residual gate in σ.
+    pub gate_sigmas: f64,
+    /// Beams with cos ι below this (or just missing the ball) are at the silhouette.
+    pub silhouette_cos: f64,
+    /// λ of the breakpoint detector, radians: a mixed pixel is separated by a range jump
+    /// from the background beside it.
+    pub lambda_rad: f64,
+}
+
+/// What the re-selection decided for one stop.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub(crate) struct StopSelection {
+    /// Selected returns: (prepared-scan position in the stop, position in the scan).
+    pub chosen: Vec<(usize, usize)>,
+    /// Near the slice, residual too large.
+    pub residual_gate: usize,
+    /// At the ball's edge and not on its surface (mixed pixels, grazing returns).
+    pub silhouette: usize,
+    /// Everything else the stop saw (inside the ROI).
+    pub background: usize,
+}
+
+/// Result of a re-selection over all stops.
+#[derive(Debug, Clone, Default)]
+pub(crate) struct Selection {
+    /// Per stop.
+    pub stops: Vec<StopSelection>,
+    /// Robust scale of the residuals against the noise model (≥ 1).
+    pub scale: f64,
+}
+
+/// A return examined near the ball.
+struct Eval {
+    stop: usize,
+    scan: usize,
+    pos: usize,
+    /// Residual over its model σ.
+    z: f64,
+    residual_mm: f64,
+    visible: bool,
+    edge: bool,
+    /// In front of the neighbouring return farther from the ball's centre direction by
+    /// more than a breakpoint: between the ball and the background.
+    before_background: bool,
+}
+
+fn wrap_pi(a: f64) -> f64 {
+    (a + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI
+}
+
+fn median(v: &mut [f64]) -> Option<f64> {
+    if v.is_empty() {
+        return None;
+    }
+    let mid = v.len() / 2;
+    let (_, m, _) = v.select_nth_unstable_by(mid, f64::total_cmp);
+    Some(*m)
+}
+
+/// Re-selects the sphere's returns in every stop given a hypothesis.
+pub(crate) fn reselect(
+    scans: &[Vec<PreparedScan>],
+    travel_mm: &[f64],
+    h: &Hypothesis,
+    p: &SelectParams,
+) -> Selection {
+    let r = p.radius_mm;
+    let sigma0 = p.noise.range_sigma_mm(1.0).max(1e-6);
+    let floor_sigma = 0.3 * sigma0;
+    let near_mm = 0.1 * r + 10.0 * sigma0;
+    let mut evals: Vec<Eval> = Vec::new();
+    for (k, stop_scans) in scans.iter().enumerate() {
+        let Some(&d) = travel_mm.get(k) else { continue };
+        let c = h.center_at(d);
+        let dist_xy = c.x.hypot(c.y);
+        let margin = near_mm;
+        if c.z.abs() >= r + margin {
+            continue;
+        }
+        let phi_c = c.y.atan2(c.x);
+        let full_window = dist_xy <= r + margin;
+        let half = if full_window {
+            std::f64::consts::PI
+        } else {
+            ((r + margin) / dist_xy).asin()
+        };
+        let c_norm2 = c.coords.norm_squared();
+        for (s, scan) in stop_scans.iter().enumerate() {
+            let n = scan.len();
+            // Beyond the edge by up to 1.5 angular steps counts as the silhouette.
+            let step = scan.step_rad.max(1e-4);
+            for pos in 0..n {
+                let off = wrap_pi(scan.angle_rad[pos] - phi_c);
+                if !full_window && off.abs() > half + 2.0 * step {
+                    continue;
+                }
+                let rho = scan.range_mm[pos];
+                let (sin_t, cos_t) = scan.angle_rad[pos].sin_cos();
+                let t = c.x * cos_t + c.y * sin_t;
+                let b2 = (c_norm2 - t * t).max(0.0);
+                let hits = t > 0.0 && b2 < r * r;
+                let cos_i = if hits {
+                    ((r * r - b2).sqrt() / r).min(1.0)
+                } else {
+                    0.0
+                };
+                let px = rho * cos_t - c.x;
+                let py = rho * sin_t - c.y;
+                let e = (px * px + py * py + c.z * c.z).sqrt() - r;
+                let sigma = p.noise.geometric_sigma_mm(cos_i).hypot(floor_sigma);
+                let beyond_mm = b2.sqrt() - r;
+                let edge = t > 0.0
+                    && (cos_i < p.silhouette_cos)
+                    && beyond_mm <= 1.5 * step * t + 3.0 * sigma0;
+                let before_background = edge && n >= 2 && {
+                    let prev = (pos + n - 1) % n;
+                    let next = (pos + 1) % n;
+                    let off_prev = wrap_pi(scan.angle_rad[prev] - phi_c).abs();
+                    let off_next = wrap_pi(scan.angle_rad[next] - phi_c).abs();
+                    let out = if off_prev > off_next { prev } else { next };
+                    let dphi = wrap_pi(scan.angle_rad[out] - scan.angle_rad[pos]).abs();
+                    let jump = if dphi < p.lambda_rad {
+                        rho * dphi.sin() / (p.lambda_rad - dphi).sin() + 3.0 * sigma0
+                    } else {
+                        f64::INFINITY
+                    };
+                    scan.range_mm[out] > rho + jump
+                };
+                evals.push(Eval {
+                    stop: k,
+                    scan: s,
+                    pos,
+                    z: e / sigma,
+                    residual_mm: e,
+                    visible: t > 0.0 && rho <= t + 3.0 * sigma0,
+                    edge,
+                    before_background,
+                });
+            }
+        }
+    }
+    // Robust scale and centre of the normalised residuals near the surface, floored by the
+    // noise model (scale ≥ 1); two rounds so a noisier lidar widens its own window.
+    let (mut scale, mut offset) = (1.0, 0.0);
+    for _ in 0..2 {
+        let window = 10.0 * scale;
+        let mut zs: Vec<f64> = evals
+            .iter()
+            .filter(|e| e.visible && (e.z - offset).abs() <= window)
+            .map(|e| e.z)
+            .collect();
+        if zs.len() < 10 {
+            break;
+        }
+        let med = median(&mut zs).unwrap_or(0.0);
+        let mut dev: Vec<f64> = zs.iter().map(|z| (z - med).abs()).collect();
+        let mad = median(&mut dev).unwrap_or(0.0);
+        scale = (1.4826 * mad).max(1.0);
+        offset = med.clamp(-2.0, 2.0);
+    }
+    let gate = p.gate_sigmas * scale;
+    let mut stops: Vec<StopSelection> = vec![StopSelection::default(); scans.len()];
+    for e in &evals {
+        let sel = &mut stops[e.stop];
+        if e.visible && (e.z - offset).abs() <= gate {
+            sel.chosen.push((e.scan, e.pos));
+        } else if e.edge
+            && (e.residual_mm.abs() <= near_mm || (e.residual_mm > 0.0 && e.before_background))
+        {
+            sel.silhouette += 1;
+        } else if e.residual_mm.abs() <= near_mm {
+            sel.residual_gate += 1;
+        }
+    }
+    for (k, sel) in stops.iter_mut().enumerate() {
+        let total: usize = scans
+            .get(k)
+            .map_or(0, |v| v.iter().map(PreparedScan::len).sum());
+        sel.background = total - sel.chosen.len() - sel.residual_gate - sel.silhouette;
+        sel.chosen.sort_unstable();
+    }
+    Selection { stops, scale }
+}
+
+/// The selected points of one stop in its lidar plane.
+pub(crate) fn chosen_points(scans: &[PreparedScan], chosen: &[(usize, usize)]) -> Vec<Point2<f64>> {
+    chosen.iter().map(|&(s, pos)| scans[s].point(pos)).collect()
+}
