@@ -39,6 +39,8 @@ use nalgebra::{Point2, Point3, Vector3};
 use crate::model::{RailToward, Stop};
 use crate::solver::StopPoints;
 use crate::solver::circle::{CircleFit, fit_circle};
+use crate::solver::geometry::Loss;
+use crate::solver::joint::{self, JointOptions};
 use crate::solver::noise::RangeNoise;
 
 pub use roi::{Roi, RoiParseError};
@@ -363,13 +365,13 @@ pub fn find_sphere(
             })
         })
         .collect();
-    if let Some(h) = preliminary_fit(&seed_points, hyp, &consensus_params) {
+    if let Some(h) = preliminary_fit(&seed_points, hyp, &consensus_params, &noise, rail_toward) {
         hyp = h;
     }
     let mut selection: Selection = reselect(&prepared, &travel, &hyp, &select_params);
     for _ in 0..opts.refinements {
         let pts = selection_points(&prepared, &travel, &selection);
-        match preliminary_fit(&pts, hyp, &consensus_params) {
+        match preliminary_fit(&pts, hyp, &consensus_params, &noise, rail_toward) {
             Some(h) => hyp = h,
             None => break,
         }
@@ -482,14 +484,47 @@ fn selection_points(
         .collect()
 }
 
-/// Preliminary sphere (known radius) from stops' points: per-stop circles and the
-/// least-squares track and radius profile of the consistency step.
+/// Preliminary sphere (known radius) from stops' points: the joint solver (closed-form
+/// start, Levenberg-Marquardt, Huber loss at 2 σ so a stray return cannot drag it); if
+/// that fails, the per-stop circles' least-squares track and radius profile of the
+/// consistency step.
 fn preliminary_fit(
     stops: &[StopPoints],
     current: Hypothesis,
     params: &ConsensusParams,
+    noise: &RangeNoise,
+    rail_toward: RailToward,
 ) -> Option<Hypothesis> {
-    let obs: Vec<CircleObs> = stops
+    let sigma = noise.range_sigma_mm(1.0).max(1e-6);
+    let usable: Vec<StopPoints> = stops
+        .iter()
+        .filter(|s| s.points_mm.len() >= 3)
+        .cloned()
+        .collect();
+    let joint_opts = JointOptions {
+        loss: Loss::Huber {
+            scale_mm: 2.0 * sigma,
+        },
+        rail_toward,
+        max_iterations: 50,
+        ..JointOptions::with_radius(params.radius_mm)
+    };
+    if let Ok(sol) = joint::solve(&usable, &joint_opts) {
+        let h = Hypothesis {
+            center: sol.sphere_center_mm,
+            direction: sol.direction,
+        };
+        let finite = h
+            .center
+            .coords
+            .iter()
+            .chain(h.direction.iter())
+            .all(|x| x.is_finite());
+        if finite && h.direction.xy().norm() <= params.max_vxy {
+            return Some(h);
+        }
+    }
+    let obs: Vec<CircleObs> = usable
         .iter()
         .filter(|s| s.points_mm.len() >= 5)
         .filter_map(|s| {
