@@ -8,6 +8,7 @@ pub mod initial;
 pub mod joint;
 pub mod noise;
 pub mod solution;
+pub mod sphere_find;
 
 pub use solution::{Solution, SolveError};
 
