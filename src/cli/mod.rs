@@ -1,6 +1,137 @@
 //! The headless subcommands of the `railcal` binary.
+//!
+//! Exit codes: 0 success, 1 a solve failed (no sphere found, degenerate data), 2 bad input
+//! or usage. Errors go to stderr, one line where possible.
 
-/// Runs the command line and returns the process exit code.
+mod assemble;
+mod inspect;
+mod simulate;
+mod solve;
+
+use std::ffi::OsString;
+use std::io::Write;
+
+use clap::{Parser, Subcommand};
+
+/// railcal: calibrate a 2D lidar on a linear rail with a sphere of known radius.
+#[derive(Debug, Parser)]
+#[command(name = "railcal", version, about, long_about = None)]
+pub struct Cli {
+    /// The subcommand; none opens the workbench.
+    #[command(subcommand)]
+    pub command: Option<Command>,
+}
+
+/// The headless subcommands.
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Find the sphere in a session and solve for the rail direction v.
+    Solve(solve::SolveArgs),
+    /// Write a simulated session with known truth.
+    Simulate(simulate::SimulateArgs),
+    /// Map every return to the frame of stop 0 with a calibration and write a PLY cloud.
+    Assemble(assemble::AssembleArgs),
+    /// Say what a session file holds.
+    Inspect(inspect::InspectArgs),
+}
+
+/// How a subcommand failed; decides the exit code.
+#[derive(Debug, thiserror::Error)]
+pub enum CliError {
+    /// Bad input or usage: exit code 2.
+    #[error("{0}")]
+    Input(String),
+    /// The solve failed on valid input: exit code 1.
+    #[error("{0}")]
+    Solve(String),
+}
+
+impl CliError {
+    /// The process exit code for this failure.
+    pub fn exit_code(&self) -> i32 {
+        match self {
+            CliError::Input(_) => 2,
+            CliError::Solve(_) => 1,
+        }
+    }
+}
+
+impl From<crate::files::FileError> for CliError {
+    fn from(e: crate::files::FileError) -> Self {
+        CliError::Input(e.to_string())
+    }
+}
+
+/// Where a subcommand writes: the report (stdout) and diagnostics (stderr).
+pub struct Output<'a> {
+    /// The report: a human summary, or one JSON document.
+    pub out: &'a mut dyn Write,
+    /// Warnings and errors.
+    pub err: &'a mut dyn Write,
+}
+
+/// Runs the command line of the process and returns its exit code.
 pub fn main() -> i32 {
-    0
+    let stdout = std::io::stdout();
+    let stderr = std::io::stderr();
+    let mut out = stdout.lock();
+    let mut err = stderr.lock();
+    run(
+        std::env::args_os(),
+        &mut Output {
+            out: &mut out,
+            err: &mut err,
+        },
+    )
+}
+
+/// Runs one command line (argv[0] first) and returns the exit code.
+pub fn run<I, T>(args: I, io: &mut Output<'_>) -> i32
+where
+    I: IntoIterator<Item = T>,
+    T: Into<OsString> + Clone,
+{
+    let cli = match Cli::try_parse_from(args) {
+        Ok(cli) => cli,
+        Err(e) => {
+            // Help and version go to stdout with code 0; usage errors to stderr with 2.
+            let code = if e.use_stderr() { 2 } else { 0 };
+            let text = e.render().to_string();
+            let sink: &mut dyn Write = if e.use_stderr() {
+                &mut *io.err
+            } else {
+                &mut *io.out
+            };
+            // A closed pipe is not worth a second error.
+            sink.write_all(text.as_bytes()).ok();
+            return code;
+        }
+    };
+    let result = match cli.command {
+        Some(Command::Solve(args)) => solve::run(&args, io),
+        Some(Command::Simulate(args)) => simulate::run(&args, io),
+        Some(Command::Assemble(args)) => assemble::run(&args, io),
+        Some(Command::Inspect(args)) => inspect::run(&args, io),
+        None => {
+            let help = <Cli as clap::CommandFactory>::command()
+                .render_help()
+                .to_string();
+            io.out.write_all(help.as_bytes()).ok();
+            Ok(())
+        }
+    };
+    match result {
+        Ok(()) => 0,
+        Err(e) => {
+            writeln!(io.err, "railcal: error: {e}").ok();
+            e.exit_code()
+        }
+    }
+}
+
+/// Writes a line of the report; a broken pipe is reported as bad output, not a panic.
+fn write_report(io: &mut Output<'_>, text: &str) -> Result<(), CliError> {
+    io.out
+        .write_all(text.as_bytes())
+        .map_err(|e| CliError::Input(format!("writing the report: {e}")))
 }

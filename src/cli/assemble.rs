@@ -1,0 +1,76 @@
+//! `railcal assemble SESSION --calib CALIB.json --out cloud.ply`: every valid return mapped
+//! to the frame of stop 0 (eq. 8) as a PLY point cloud.
+
+use std::fmt::Write as _;
+use std::path::PathBuf;
+
+use clap::Args;
+use nalgebra::Vector3;
+
+use super::{CliError, Output, write_report};
+use crate::files::{self, ply::PlyPoint};
+use crate::solver::assemble::assemble;
+
+/// Arguments of `railcal assemble`.
+#[derive(Debug, Args)]
+pub struct AssembleArgs {
+    /// The session file.
+    pub session: PathBuf,
+    /// The calibration file whose direction v maps the stops.
+    #[arg(long)]
+    pub calib: PathBuf,
+    /// Where to write the PLY cloud.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Write binary little-endian PLY instead of ASCII.
+    #[arg(long)]
+    pub binary: bool,
+}
+
+/// Runs `railcal assemble`.
+pub fn run(args: &AssembleArgs, io: &mut Output<'_>) -> Result<(), CliError> {
+    let loaded = files::read_session(&args.session)?;
+    for w in &loaded.warnings {
+        writeln!(io.err, "railcal: warning: {w}").ok();
+    }
+    let calib = files::read_calibration(&args.calib)?;
+    if calib.rail_toward != loaded.session.rail_toward {
+        writeln!(
+            io.err,
+            "railcal: warning: the calibration was solved with rail toward {} but the session says {}; using the calibration's direction as it is",
+            calib.rail_toward.as_str(),
+            loaded.session.rail_toward.as_str()
+        )
+        .ok();
+    }
+    let [x, y, z] = calib.direction;
+    let v = Vector3::new(x, y, z);
+    let cloud = assemble(&loaded.session.stops, &v);
+    let points: Vec<PlyPoint> = cloud
+        .iter()
+        .map(|p| PlyPoint {
+            xyz_mm: [p.position_mm.x, p.position_mm.y, p.position_mm.z],
+            intensity: p.intensity as f32,
+            stop: u32::try_from(p.stop_index).unwrap_or(u32::MAX),
+        })
+        .collect();
+    files::ply::write_ply(&args.out, &points, args.binary)?;
+    let mut t = String::new();
+    writeln!(
+        t,
+        "wrote {} points from {} stops to {} ({}), v = [{:.6}, {:.6}, {:.6}]",
+        points.len(),
+        loaded.session.stops.len(),
+        args.out.display(),
+        if args.binary {
+            "binary PLY"
+        } else {
+            "ASCII PLY"
+        },
+        x,
+        y,
+        z
+    )
+    .ok();
+    write_report(io, &t)
+}

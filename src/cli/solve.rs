@@ -1,0 +1,340 @@
+//! `railcal solve SESSION`: find the sphere in every stop, solve for the rail direction v,
+//! print a summary (or the calibration document with `--json`), write it with `--out`.
+
+use std::fmt::Write as _;
+use std::path::PathBuf;
+
+use clap::{Args, ValueEnum};
+
+use super::{CliError, Output, write_report};
+use crate::files;
+use crate::model::{Calibration, Session};
+use crate::solver::Solution;
+use crate::solver::joint::{self, JointOptions, Loss};
+use crate::solver::noise::RangeNoise;
+use crate::solver::sphere_find::{FindOptions, Roi, SphereDetection, find_sphere};
+
+/// Solver choice on the command line.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum MethodArg {
+    /// Joint maximum-likelihood fit of centre and direction (default).
+    Joint,
+    /// The paper's alternating method (Liu et al. 2025), the baseline.
+    Paper,
+}
+
+/// Robust loss choice on the command line.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum LossArg {
+    /// Plain least squares.
+    None,
+    /// Huber: quadratic within the scale, linear beyond.
+    Huber,
+    /// Cauchy: down-weights large residuals strongly.
+    Cauchy,
+}
+
+/// Arguments of `railcal solve`.
+#[derive(Debug, Args)]
+pub struct SolveArgs {
+    /// The session file.
+    pub session: PathBuf,
+    /// Which solver.
+    #[arg(long, value_enum, default_value_t = MethodArg::Joint)]
+    pub method: MethodArg,
+    /// Estimate the sphere radius too (joint method).
+    #[arg(long)]
+    pub free_radius: bool,
+    /// Robust loss of the joint method.
+    #[arg(long, value_enum, default_value_t = LossArg::None)]
+    pub loss: LossArg,
+    /// Scale of the robust loss, mm.
+    #[arg(long, default_value_t = 2.0)]
+    pub loss_scale_mm: f64,
+    /// Region of interest for the sphere: A0:A1:R0:R1 (degrees, mm); overrides the
+    /// automatic choice.
+    #[arg(long)]
+    pub roi: Option<Roi>,
+    /// Use this sphere radius instead of the session's, mm.
+    #[arg(long)]
+    pub sphere_radius_mm: Option<f64>,
+    /// Range noise σ₀ of the lidar at normal incidence, mm (weights the joint fit).
+    #[arg(long, default_value_t = RangeNoise::default().sigma_mm)]
+    pub noise_mm: f64,
+    /// Write the calibration document here (atomically).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Print the calibration document on stdout instead of the summary.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Runs `railcal solve`.
+pub fn run(args: &SolveArgs, io: &mut Output<'_>) -> Result<(), CliError> {
+    let loaded = files::read_session(&args.session)?;
+    for w in &loaded.warnings {
+        writeln!(io.err, "railcal: warning: {w}").ok();
+    }
+    let radius_mm = match args.sphere_radius_mm {
+        Some(r) if r.is_finite() && r > 0.0 => r,
+        Some(r) => {
+            return Err(CliError::Input(format!(
+                "--sphere-radius-mm {r}: must be a positive number"
+            )));
+        }
+        None => loaded.require_sphere_radius()?,
+    };
+    if !(args.loss_scale_mm.is_finite() && args.loss_scale_mm > 0.0) {
+        return Err(CliError::Input(format!(
+            "--loss-scale-mm {}: must be a positive number",
+            args.loss_scale_mm
+        )));
+    }
+    if !(args.noise_mm.is_finite() && args.noise_mm > 0.0) {
+        return Err(CliError::Input(format!(
+            "--noise-mm {}: must be a positive number",
+            args.noise_mm
+        )));
+    }
+    let session = &loaded.session;
+    let noise = noise_model(session, args.noise_mm);
+    let find_opts = FindOptions {
+        roi: args.roi,
+        noise,
+        ..FindOptions::default()
+    };
+    let detection = find_sphere(&session.stops, radius_mm, session.rail_toward, &find_opts)
+        .map_err(|e| CliError::Solve(format!("{}: finding the sphere: {e}", loaded.source)))?;
+    let stops = detection.stop_points();
+    let solution = match args.method {
+        MethodArg::Joint => {
+            let loss = match args.loss {
+                LossArg::None => Loss::None,
+                LossArg::Huber => Loss::Huber {
+                    scale_mm: args.loss_scale_mm,
+                },
+                LossArg::Cauchy => Loss::Cauchy {
+                    scale_mm: args.loss_scale_mm,
+                },
+            };
+            let opts = JointOptions {
+                radius_mm,
+                free_radius: args.free_radius,
+                loss,
+                noise: Some(noise),
+                rail_toward: session.rail_toward,
+                ..JointOptions::default()
+            };
+            joint::solve(&stops, &opts)
+        }
+        MethodArg::Paper => {
+            return Err(CliError::Input(
+                "--method paper: not available in this build".into(),
+            ));
+        }
+    }
+    .map_err(|e| CliError::Solve(format!("{}: solving: {e}", loaded.source)))?;
+    for w in &solution.warnings {
+        writeln!(io.err, "railcal: warning: {w}").ok();
+    }
+    let calibration = solution.to_calibration();
+    if let Some(out) = &args.out {
+        files::write_calibration(out, &calibration)?;
+    }
+    if args.json {
+        write_report(
+            io,
+            &format!("{}\n", files::calibration_to_json(&calibration)),
+        )
+    } else {
+        let text = summary(
+            &loaded.source,
+            session,
+            radius_mm,
+            &detection,
+            &solution,
+            &calibration,
+            args,
+        );
+        write_report(io, &text)
+    }
+}
+
+/// The lidar's noise model: σ₀ from the command line, quantisation from the session's
+/// lidar metadata when it states one.
+fn noise_model(session: &Session, sigma_mm: f64) -> RangeNoise {
+    let default = RangeNoise::default();
+    let quantisation_mm = session
+        .lidar
+        .as_ref()
+        .and_then(|l| l.range_resolution_mm)
+        .filter(|q| q.is_finite() && *q >= 0.0)
+        .unwrap_or(default.quantisation_mm);
+    RangeNoise {
+        sigma_mm,
+        quantisation_mm,
+        ..default
+    }
+}
+
+/// The human summary of a solve.
+fn summary(
+    source: &str,
+    session: &Session,
+    radius_mm: f64,
+    detection: &SphereDetection,
+    solution: &Solution,
+    calibration: &Calibration,
+    args: &SolveArgs,
+) -> String {
+    let mut t = String::new();
+    let valid: usize = session.stops.iter().map(|s| s.valid_count()).sum();
+    let v = solution.direction;
+    let c = solution.sphere_center_mm;
+    writeln!(
+        t,
+        "{source}: {} stops, {valid} valid returns, sphere radius {radius_mm:.3} mm, rail toward {}",
+        session.stops.len(),
+        session.rail_toward.as_str()
+    )
+    .ok();
+    let loss = match args.loss {
+        LossArg::None => "least squares".to_string(),
+        LossArg::Huber => format!("Huber loss, scale {} mm", args.loss_scale_mm),
+        LossArg::Cauchy => format!("Cauchy loss, scale {} mm", args.loss_scale_mm),
+    };
+    let method = match args.method {
+        MethodArg::Joint => format!(
+            "joint ({}, {loss})",
+            if args.free_radius {
+                "free radius"
+            } else {
+                "known radius"
+            }
+        ),
+        MethodArg::Paper => "paper (Liu et al. 2025, eq. 3-11)".to_string(),
+    };
+    writeln!(t, "method                 {method}").ok();
+    writeln!(
+        t,
+        "direction v            [{:.6}, {:.6}, {:.6}]",
+        v.x, v.y, v.z
+    )
+    .ok();
+    writeln!(
+        t,
+        "uncertainty (1σ cone)  {:.4}°",
+        solution.direction_sigma_deg
+    )
+    .ok();
+    writeln!(
+        t,
+        "angle from scan normal {:.4}°",
+        calibration.angle_from_scan_normal_deg
+    )
+    .ok();
+    writeln!(
+        t,
+        "sphere centre          [{:.3}, {:.3}, {:.3}] mm (frame of stop 0)",
+        c.x, c.y, c.z
+    )
+    .ok();
+    match solution.radius_sigma_mm {
+        Some(s) if solution.radius_estimated => {
+            writeln!(
+                t,
+                "sphere radius          {:.3} ± {s:.3} mm (estimated; stated {radius_mm:.3})",
+                solution.sphere_radius_mm
+            )
+        }
+        _ => writeln!(
+            t,
+            "sphere radius          {:.3} mm (known)",
+            solution.sphere_radius_mm
+        ),
+    }
+    .ok();
+    writeln!(
+        t,
+        "E (eq. 11)             {:.4} mm    RMS residual {:.4} mm",
+        solution.mean_abs_residual_mm, solution.rms_residual_mm
+    )
+    .ok();
+    writeln!(
+        t,
+        "used                   {} points in {} of {} stops",
+        solution.points_used,
+        solution.stops_used,
+        session.stops.len()
+    )
+    .ok();
+    let iterations = solution.iterations.len().saturating_sub(1);
+    writeln!(
+        t,
+        "iterations             {iterations} ({:?})",
+        solution.termination
+    )
+    .ok();
+    if let (Some(first), Some(last)) = (solution.iterations.first(), solution.iterations.last()) {
+        writeln!(
+            t,
+            "error curve            E_0 = {:.4} mm -> E_{} = {:.4} mm",
+            first.mean_abs_residual_mm, last.m, last.mean_abs_residual_mm
+        )
+        .ok();
+    }
+    for w in &detection.warnings {
+        writeln!(t, "note                   {w}").ok();
+    }
+    for w in &solution.warnings {
+        writeln!(t, "warning                {w}").ok();
+    }
+    writeln!(t).ok();
+    writeln!(
+        t,
+        " stop    rail_mm  points  rejected (background/gate/edge/other)  circle_r_mm  arc_deg     h_mm  rms_mm  max_mm"
+    )
+    .ok();
+    for d in &detection.stops {
+        let r = &d.rejected;
+        let other = r.total() - r.background - r.residual_gate - r.silhouette;
+        let rejected = format!(
+            "{} ({}/{}/{}/{})",
+            r.total(),
+            r.background,
+            r.residual_gate,
+            r.silhouette,
+            other
+        );
+        let (circle_r, arc) = d.circle.map_or(("-".to_string(), "-".to_string()), |f| {
+            (
+                format!("{:.3}", f.circle.radius_mm),
+                format!("{:.1}", f.arc_deg),
+            )
+        });
+        let residual = solution.stops.iter().find(|s| s.stop_index == d.stop_index);
+        let (h, rms, max) =
+            residual.map_or(("-".to_string(), "-".to_string(), "-".to_string()), |s| {
+                (
+                    format!("{:.3}", s.h_mm),
+                    format!("{:.3}", s.rms_mm),
+                    format!("{:.3}", s.max_abs_mm),
+                )
+            });
+        let rail_mm = session
+            .stops
+            .get(d.stop_index)
+            .map_or(f64::NAN, |s| s.rail_mm);
+        writeln!(
+            t,
+            "{:>5}  {rail_mm:>9.3}  {:>6}  {rejected:>38}  {circle_r:>11}  {arc:>7}  {h:>7}  {rms:>6}  {max:>6}",
+            d.stop_index,
+            d.points_mm.len(),
+        )
+        .ok();
+        if let Some(note) = &d.note {
+            writeln!(t, "       note: {note}").ok();
+        }
+    }
+    t
+}
