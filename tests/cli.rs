@@ -1,0 +1,269 @@
+//! The headless subcommands, end to end: exit codes, what they print and write.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use railcal::cli::{Output, run};
+use railcal::files;
+
+fn data(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/data")
+        .join(name)
+}
+
+/// Runs a command line in-process; returns (exit code, stdout, stderr).
+fn railcal(args: &[&str]) -> (i32, String, String) {
+    let mut out = Vec::new();
+    let mut err = Vec::new();
+    let argv = std::iter::once("railcal").chain(args.iter().copied());
+    let code = run(
+        argv,
+        &mut Output {
+            out: &mut out,
+            err: &mut err,
+        },
+    );
+    (
+        code,
+        String::from_utf8_lossy(&out).into_owned(),
+        String::from_utf8_lossy(&err).into_owned(),
+    )
+}
+
+fn truth_direction(name: &str) -> [f64; 3] {
+    let text = std::fs::read_to_string(data(name)).unwrap();
+    let t: serde_json::Value = serde_json::from_str(&text).unwrap();
+    let d = t["direction"].as_array().unwrap();
+    [
+        d[0].as_f64().unwrap(),
+        d[1].as_f64().unwrap(),
+        d[2].as_f64().unwrap(),
+    ]
+}
+
+fn angle_deg(a: [f64; 3], b: [f64; 3]) -> f64 {
+    let dot: f64 = a.iter().zip(&b).map(|(x, y)| x * y).sum();
+    let na: f64 = a.iter().map(|x| x * x).sum::<f64>().sqrt();
+    let nb: f64 = b.iter().map(|x| x * x).sum::<f64>().sqrt();
+    (dot / (na * nb)).clamp(-1.0, 1.0).acos().to_degrees()
+}
+
+#[test]
+fn solve_samples_lands_within_three_sigma_of_the_truth() {
+    for (session, truth) in [
+        ("paper_like.session.json", "paper_like.truth.json"),
+        ("cluttered.session.json", "cluttered.truth.json"),
+    ] {
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("calib.json");
+        let path = data(session);
+        let (code, stdout, stderr) = railcal(&[
+            "solve",
+            path.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        assert_eq!(code, 0, "{session}: {stderr}");
+        assert!(stdout.contains("direction v"), "{stdout}");
+        assert!(stdout.contains("E (eq. 11)"), "{stdout}");
+        let calib = files::read_calibration(&out).unwrap();
+        let error = angle_deg(calib.direction, truth_direction(truth));
+        let sigma = calib.direction_uncertainty_deg;
+        assert!(sigma > 0.0 && sigma < 1.0, "{session}: sigma {sigma}");
+        assert!(
+            error < 3.0 * sigma,
+            "{session}: error {error}° > 3 × {sigma}°"
+        );
+        assert_eq!(calib.stops_used, 35, "{session}");
+    }
+}
+
+#[test]
+fn solve_json_prints_exactly_the_calibration_document() {
+    let path = data("paper_like.session.json");
+    let (code, stdout, stderr) = railcal(&["solve", path.to_str().unwrap(), "--json"]);
+    assert_eq!(code, 0, "{stderr}");
+    let calib = files::parse_calibration(stdout.as_bytes(), "stdout").unwrap();
+    assert_eq!(calib.method, railcal::model::Method::Joint);
+    assert!(!calib.iterations.is_empty());
+    assert_eq!(calib.iterations[0].m, 0);
+}
+
+#[test]
+fn bad_input_exits_2_naming_the_file_and_field() {
+    let dir = tempfile::tempdir().unwrap();
+    let bad = dir.path().join("bad.session.json");
+    std::fs::write(
+        &bad,
+        r#"{"format":"railcal-session","version":1,"sphere_radius_mm":114,
+            "stops":[{"rail_mm":0,"scans":[{"angle_deg":[0,1],"range_mm":[500,"x"]}]}]}"#,
+    )
+    .unwrap();
+    let (code, _, stderr) = railcal(&["solve", bad.to_str().unwrap()]);
+    assert_eq!(code, 2, "{stderr}");
+    assert!(stderr.contains("bad.session.json"), "{stderr}");
+    assert!(stderr.contains("stops[0].scans[0].range_mm[1]"), "{stderr}");
+    assert_eq!(stderr.trim().lines().count(), 1, "one line: {stderr}");
+
+    let missing = dir.path().join("nowhere.json");
+    let (code, _, stderr) = railcal(&["solve", missing.to_str().unwrap()]);
+    assert_eq!(code, 2);
+    assert!(stderr.contains("nowhere.json"), "{stderr}");
+
+    let (code, _, stderr) = railcal(&["solve"]);
+    assert_eq!(code, 2, "usage error: {stderr}");
+    let (code, _, stderr) = railcal(&["simulate", "--scenario", "nope", "--out", "x.json"]);
+    assert_eq!(code, 2);
+    assert!(stderr.contains("unknown scenario"), "{stderr}");
+}
+
+#[test]
+fn a_session_without_a_sphere_fails_the_solve_with_exit_1() {
+    // Valid file, but the only thing in view is a flat wall.
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("wall.session.json");
+    let stops: Vec<String> = (0..5)
+        .map(|k| {
+            let angles: Vec<String> = (0..200)
+                .map(|i| format!("{}", 45.0 + 0.45 * i as f64))
+                .collect();
+            let ranges: Vec<String> = (0..200)
+                .map(|i| {
+                    let t = (45.0 + 0.45 * i as f64).to_radians();
+                    format!("{:.2}", 900.0 / t.sin())
+                })
+                .collect();
+            format!(
+                r#"{{"rail_mm":{},"scans":[{{"angle_deg":[{}],"range_mm":[{}]}}]}}"#,
+                5 * k,
+                angles.join(","),
+                ranges.join(",")
+            )
+        })
+        .collect();
+    let text = format!(
+        r#"{{"format":"railcal-session","version":1,"sphere_radius_mm":114,"stops":[{}]}}"#,
+        stops.join(",")
+    );
+    std::fs::write(&path, text).unwrap();
+    let (code, _, stderr) = railcal(&["solve", path.to_str().unwrap()]);
+    assert_eq!(code, 1, "{stderr}");
+    assert!(stderr.contains("finding the sphere"), "{stderr}");
+}
+
+#[test]
+fn simulate_then_solve_recovers_the_simulated_direction() {
+    let dir = tempfile::tempdir().unwrap();
+    let session = dir.path().join("s.json");
+    let truth = dir.path().join("t.json");
+    let (code, _, stderr) = railcal(&[
+        "simulate",
+        "--scenario",
+        "tilted",
+        "--seed",
+        "5",
+        "--out",
+        session.to_str().unwrap(),
+        "--truth",
+        truth.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{stderr}");
+    let calib_path = dir.path().join("c.json");
+    let (code, _, stderr) = railcal(&[
+        "solve",
+        session.to_str().unwrap(),
+        "--out",
+        calib_path.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{stderr}");
+    let t: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&truth).unwrap()).unwrap();
+    let d = t["direction"].as_array().unwrap();
+    let true_v = [
+        d[0].as_f64().unwrap(),
+        d[1].as_f64().unwrap(),
+        d[2].as_f64().unwrap(),
+    ];
+    let calib = files::read_calibration(&calib_path).unwrap();
+    let error = angle_deg(calib.direction, true_v);
+    assert!(
+        error < 3.0 * calib.direction_uncertainty_deg,
+        "{error}° vs σ {}",
+        calib.direction_uncertainty_deg
+    );
+    assert!(
+        calib.angle_from_scan_normal_deg > 15.0,
+        "a tilted rig: {}",
+        calib.angle_from_scan_normal_deg
+    );
+}
+
+#[test]
+fn assemble_writes_every_valid_return_as_ply() {
+    let dir = tempfile::tempdir().unwrap();
+    let calib = dir.path().join("c.json");
+    let session = data("paper_like.session.json");
+    let (code, _, stderr) = railcal(&[
+        "solve",
+        session.to_str().unwrap(),
+        "--out",
+        calib.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{stderr}");
+    let loaded = files::read_session(&session).unwrap();
+    let valid: usize = loaded.session.stops.iter().map(|s| s.valid_count()).sum();
+    for binary in [false, true] {
+        let ply = dir.path().join(if binary { "b.ply" } else { "a.ply" });
+        let mut args = vec![
+            "assemble",
+            session.to_str().unwrap(),
+            "--calib",
+            calib.to_str().unwrap(),
+            "--out",
+            ply.to_str().unwrap(),
+        ];
+        if binary {
+            args.push("--binary");
+        }
+        let (code, stdout, stderr) = railcal(&args);
+        assert_eq!(code, 0, "{stderr}");
+        assert!(
+            stdout.contains(&format!("wrote {valid} points")),
+            "{stdout}"
+        );
+        let points = files::ply::read_ply(&std::fs::read(&ply).unwrap(), "cloud").unwrap();
+        assert_eq!(points.len(), valid);
+        assert_eq!(points.last().unwrap().stop, 34);
+    }
+}
+
+#[test]
+fn inspect_reports_stops_and_the_sphere_found() {
+    let path = data("cluttered.session.json");
+    let (code, stdout, stderr) = railcal(&["inspect", path.to_str().unwrap()]);
+    assert_eq!(code, 0, "{stderr}");
+    assert!(stdout.contains("stops          35"), "{stdout}");
+    assert!(
+        stdout.contains("sphere found   in 35 of 35 stops"),
+        "{stdout}"
+    );
+}
+
+#[test]
+fn the_binary_exits_with_the_documented_codes() {
+    let exe = env!("CARGO_BIN_EXE_railcal");
+    let ok = Command::new(exe)
+        .args(["inspect", data("paper_like.session.json").to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert_eq!(ok.status.code(), Some(0));
+    let bad = Command::new(exe)
+        .args(["solve", "/nonexistent/x.json"])
+        .output()
+        .unwrap();
+    assert_eq!(bad.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("/nonexistent/x.json"));
+    let usage = Command::new(exe).args(["frobnicate"]).output().unwrap();
+    assert_eq!(usage.status.code(), Some(2));
+}
