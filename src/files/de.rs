@@ -560,16 +560,37 @@ pub(crate) fn precheck<'a>(bytes: &'a [u8], file: &str) -> Result<&'a [u8], File
     Ok(bytes)
 }
 
-/// Parses `bytes` as one JSON document into `T`, recording the path of any error; rejects
-/// trailing characters.
+/// Parses `bytes` as one JSON document into `T`; rejects trailing characters.
+///
+/// The first pass runs without path tracking (it costs about a quarter of the parse time
+/// on big sessions); only when it fails is the input parsed again under
+/// `serde_path_to_error` to find the JSON path of the error. Parsing is deterministic, so
+/// the second pass fails at the same place.
 pub(crate) fn parse_json<'de, T: Deserialize<'de>>(
     bytes: &'de [u8],
     file: &str,
 ) -> Result<T, FileError> {
     let bytes = precheck(bytes, file)?;
     let mut de = serde_json::Deserializer::from_slice(bytes);
-    let value: T = serde_path_to_error::deserialize(&mut de).map_err(|e| json_error(file, e))?;
-    de.end()
-        .map_err(|e| json_error_at(file, String::new(), &e))?;
-    Ok(value)
+    match T::deserialize(&mut de).and_then(|v| de.end().map(|()| v)) {
+        Ok(v) => Ok(v),
+        Err(fast_err) => Err(locate_error::<T>(bytes, file, &fast_err)),
+    }
+}
+
+/// The error of [`parse_json`], with its JSON path found by a second, tracked parse.
+fn locate_error<'de, T: Deserialize<'de>>(
+    bytes: &'de [u8],
+    file: &str,
+    fast_err: &serde_json::Error,
+) -> FileError {
+    let mut de = serde_json::Deserializer::from_slice(bytes);
+    match serde_path_to_error::deserialize::<_, T>(&mut de) {
+        Err(e) => json_error(file, e),
+        Ok(_) => match de.end() {
+            Err(e) => json_error_at(file, String::new(), &e),
+            // Not reached (the same input gives the same result); report the first error.
+            Ok(()) => json_error_at(file, String::new(), fast_err),
+        },
+    }
 }
