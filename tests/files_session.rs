@@ -1,6 +1,9 @@
 //! The session file contract (docs/formats.md): every rejection rule, warnings, samples and
 //! round trips.
 
+// Helpers outside #[test] functions unwrap too, as tests do (clippy.toml allows it there).
+#![allow(clippy::unwrap_used)]
+
 use std::path::{Path, PathBuf};
 
 use railcal::files::{

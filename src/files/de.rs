@@ -574,7 +574,7 @@ pub(crate) fn parse_json<'de, T: Deserialize<'de>>(
     let mut de = serde_json::Deserializer::from_slice(bytes);
     match T::deserialize(&mut de).and_then(|v| de.end().map(|()| v)) {
         Ok(v) => Ok(v),
-        Err(fast_err) => Err(locate_error::<T>(bytes, file, &fast_err)),
+        Err(fast_err) => Err(top_level_wording(locate_error::<T>(bytes, file, &fast_err))),
     }
 }
 
@@ -592,5 +592,26 @@ fn locate_error<'de, T: Deserialize<'de>>(
             // Not reached (the same input gives the same result); report the first error.
             Ok(()) => json_error_at(file, String::new(), fast_err),
         },
+    }
+}
+
+/// "the top level must be a JSON object" instead of "expected an object".
+fn top_level_wording(e: FileError) -> FileError {
+    match e {
+        FileError::Invalid {
+            file,
+            path,
+            message,
+            position,
+        } if path.is_empty() && message.starts_with("expected an object, found ") => {
+            let found = message.trim_start_matches("expected an object, found ");
+            FileError::Invalid {
+                file,
+                path,
+                message: format!("the top level must be a JSON object, found {found}"),
+                position,
+            }
+        }
+        other => other,
     }
 }

@@ -184,8 +184,12 @@ pub fn read_ply(bytes: &[u8], source: &str) -> Result<Vec<PlyPoint>, FileError> 
                     let w = words
                         .next()
                         .ok_or_else(|| err(format!("vertex {v}: ends before {name}")))?;
-                    w.parse::<f64>()
-                        .map_err(|_| err(format!("vertex {v}: {name}: not a number: {w:?}")))?
+                    ty.parse_text(w).ok_or_else(|| {
+                        err(format!(
+                            "vertex {v}: {name}: not a PLY {} value: {w:?}",
+                            ty.name()
+                        ))
+                    })?
                 }
                 None => {
                     let size = ty.size();
@@ -247,6 +251,34 @@ impl Scalar {
             "double" | "float64" => Scalar::F64,
             _ => return None,
         })
+    }
+
+    /// The PLY type name.
+    fn name(self) -> &'static str {
+        match self {
+            Scalar::I8 => "char",
+            Scalar::U8 => "uchar",
+            Scalar::I16 => "short",
+            Scalar::U16 => "ushort",
+            Scalar::I32 => "int",
+            Scalar::U32 => "uint",
+            Scalar::F32 => "float",
+            Scalar::F64 => "double",
+        }
+    }
+
+    /// Parses an ascii value as this type would hold it (so a float reads as an f32).
+    fn parse_text(self, w: &str) -> Option<f64> {
+        match self {
+            Scalar::F32 => w.parse::<f32>().ok().map(f64::from),
+            Scalar::F64 => w.parse::<f64>().ok(),
+            Scalar::I8 => w.parse::<i8>().ok().map(f64::from),
+            Scalar::U8 => w.parse::<u8>().ok().map(f64::from),
+            Scalar::I16 => w.parse::<i16>().ok().map(f64::from),
+            Scalar::U16 => w.parse::<u16>().ok().map(f64::from),
+            Scalar::I32 => w.parse::<i32>().ok().map(f64::from),
+            Scalar::U32 => w.parse::<u32>().ok().map(f64::from),
+        }
     }
 
     fn size(self) -> usize {

@@ -61,7 +61,7 @@ pub fn read_session(path: &Path) -> Result<LoadedSession, FileError> {
 /// # Errors
 /// See [`read_session`].
 pub fn parse_session(bytes: &[u8], source: &str) -> Result<LoadedSession, FileError> {
-    let raw: RawSession = fde::parse_json(bytes, source).map_err(top_level_wording)?;
+    let raw: RawSession = fde::parse_json(bytes, source)?;
     let session = raw.into_session().map_err(|e| e.in_file(source))?;
     let warnings = check_session(&session).map_err(|e| e.in_file(source))?;
     Ok(LoadedSession {
@@ -297,27 +297,6 @@ impl<'de> Deserialize<'de> for LidarInfo {
 impl<'de> Deserialize<'de> for RailInfo {
     fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
         deserialize_object(d)
-    }
-}
-
-/// "the top level must be a JSON object" instead of "expected an object".
-fn top_level_wording(e: FileError) -> FileError {
-    match e {
-        FileError::Invalid {
-            file,
-            path,
-            message,
-            position,
-        } if path.is_empty() && message.starts_with("expected an object, found ") => {
-            let found = message.trim_start_matches("expected an object, found ");
-            FileError::Invalid {
-                file,
-                path,
-                message: format!("the top level must be a JSON object, found {found}"),
-                position,
-            }
-        }
-        other => other,
     }
 }
 
