@@ -462,6 +462,13 @@ fn files_session_rejects_non_finite_angles() {
         .replace("[0.0,0.72,1.44]", "[0.0,1e999,1.44]");
     let e = parse_session(text.as_bytes(), "t.json").unwrap_err();
     assert_eq!(e.json_path(), Some("stops[0].scans[0].angle_deg[1]"), "{e}");
+    // A 400-digit integer is out of range too, not an infinity carried on.
+    let huge = format!("1{}", "0".repeat(400));
+    let text = base()
+        .to_string()
+        .replace("[0.0,0.72,1.44]", &format!("[0.0,{huge},1.44]"));
+    let e = parse_session(text.as_bytes(), "t.json").unwrap_err();
+    assert_eq!(e.json_path(), Some("stops[0].scans[0].angle_deg[1]"), "{e}");
     let mut s = parse(&base()).unwrap().session;
     s.stops[0].scans[0].angle_deg[2] = f64::NAN;
     let e = validate_session(&s, "mem").unwrap_err();

@@ -17,6 +17,25 @@
 //!   `v_z` must not contradict `rail_toward`; it is normalised when read.
 //! - A leading UTF-8 byte-order mark is skipped; `null` is never taken for "absent".
 //!
+//! ```
+//! use railcal::files::parse_session;
+//!
+//! let text = r#"{"format": "railcal-session", "version": 1, "sphere_radius_mm": 114,
+//!   "stops": [{"rail_mm": 0, "scans": [{"angle_deg": [0, 0.72], "range_mm": [812.25, "abc"]}]}]}"#;
+//! let e = parse_session(text.as_bytes(), "paper.json").unwrap_err();
+//! assert_eq!(e.json_path(), Some("stops[0].scans[0].range_mm[1]"));
+//! assert_eq!(
+//!     e.to_string(),
+//!     r#"paper.json: stops[0].scans[0].range_mm[1]: expected a number, found a string "abc""#
+//! );
+//!
+//! // With a 0 there instead (an invalid return), the file is accepted.
+//! let fixed = text.replace("\"abc\"", "0");
+//! let loaded = parse_session(fixed.as_bytes(), "paper.json").unwrap();
+//! assert_eq!(loaded.session.stops[0].valid_count(), 1);
+//! assert!(loaded.warnings.is_empty());
+//! ```
+//!
 //! Writing checks the same contract first (so what is written can be read back), puts
 //! `format` and `version` first, and goes through [`write_atomic`].
 
