@@ -166,11 +166,16 @@ fn every_scenario_simulates_and_sees_its_sphere() {
                 .all(|s| s.scans.len() == cfg.revolutions_per_stop)
         );
         for (k, &n) in truth.stats.clean_sphere_returns_per_stop.iter().enumerate() {
-            assert!(
-                n >= 5 * cfg.revolutions_per_stop,
-                "{name} stop {k}: {n} sphere returns"
-            );
+            if cfg.scene.sphere.is_some() {
+                assert!(
+                    n >= 5 * cfg.revolutions_per_stop,
+                    "{name} stop {k}: {n} sphere returns"
+                );
+            } else {
+                assert_eq!(n, 0);
+            }
         }
+        assert_eq!(session.sphere_radius_mm, cfg.written_sphere_radius_mm());
         // Labels agree with the ranges written.
         for (k, stop) in session.stops.iter().enumerate() {
             for (j, scan) in stop.scans.iter().enumerate() {
@@ -229,4 +234,146 @@ fn big_scenario_has_its_size() {
             .iter()
             .all(|&n| n > 60)
     );
+}
+
+#[test]
+fn box_validation_returns_lie_on_the_box_faces() {
+    let cfg = scenario("box-validation").unwrap().noise_free();
+    let (session, truth) = simulate(&cfg, 4001);
+    assert!(session.sphere_radius_mm.is_none() && truth.sphere_center_mm.is_none());
+    let b = &cfg.scene.boxes[1];
+    let dot = |a: [f64; 3], b: [f64; 3]| a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
+    let unit = |a: [f64; 3]| {
+        let l = dot(a, a).sqrt();
+        [a[0] / l, a[1] / l, a[2] / l]
+    };
+    let w = unit(b.up);
+    let a0 = b.axis;
+    let a = unit([
+        a0[0] - dot(a0, w) * w[0],
+        a0[1] - dot(a0, w) * w[1],
+        a0[2] - dot(a0, w) * w[2],
+    ]);
+    let bb = [
+        w[1] * a[2] - w[2] * a[1],
+        w[2] * a[0] - w[0] * a[2],
+        w[0] * a[1] - w[1] * a[0],
+    ];
+    let mut faces_seen = std::collections::BTreeSet::new();
+    let mut count = 0;
+    for (k, stop) in session.stops.iter().enumerate() {
+        let scan = &stop.scans[0];
+        for (i, l) in truth.labels[k][0].iter().enumerate() {
+            if l.object != Some(ObjectId::Box(1)) || !scan.is_valid(i) {
+                continue;
+            }
+            let p = frame0_point(&session, &truth, k, scan.angle_deg[i], scan.range_mm[i]);
+            let q = [
+                p[0] - b.center_mm[0],
+                p[1] - b.center_mm[1],
+                p[2] - b.center_mm[2],
+            ];
+            let local = [dot(q, a), dot(q, bb), dot(q, w)];
+            // On the surface: inside every slab, and on the boundary of one.
+            let mut on_face = None;
+            for j in 0..3 {
+                assert!(local[j].abs() <= b.half_mm[j] + 1e-9, "stop {k}: {local:?}");
+                if (local[j].abs() - b.half_mm[j]).abs() < 1e-9 {
+                    on_face = Some((j, local[j] > 0.0));
+                }
+            }
+            faces_seen.insert(on_face.expect("on a face"));
+            count += 1;
+        }
+    }
+    // The top and the two faces toward the lidar, as in the paper's Fig. 6.
+    assert_eq!(faces_seen.len(), 3, "{faces_seen:?}");
+    assert!(faces_seen.contains(&(2, true)), "top face seen");
+    assert!(count > 10_000, "{count}");
+}
+
+/// Equal up to 1 ulp-ish in every number: serde_json's default float parser is not
+/// exactly round-trip (its `float_roundtrip` feature would be).
+fn assert_json_close(a: &serde_json::Value, b: &serde_json::Value, path: &str) {
+    use serde_json::Value;
+    match (a, b) {
+        (Value::Number(x), Value::Number(y)) => {
+            let (x, y) = (x.as_f64().unwrap(), y.as_f64().unwrap());
+            assert!(
+                (x - y).abs() <= 4.0 * f64::EPSILON * x.abs().max(y.abs()),
+                "{path}: {x} vs {y}"
+            );
+        }
+        (Value::Array(x), Value::Array(y)) => {
+            assert_eq!(x.len(), y.len(), "{path}");
+            for (i, (x, y)) in x.iter().zip(y).enumerate() {
+                assert_json_close(x, y, &format!("{path}[{i}]"));
+            }
+        }
+        (Value::Object(x), Value::Object(y)) => {
+            assert_eq!(
+                x.keys().collect::<Vec<_>>(),
+                y.keys().collect::<Vec<_>>(),
+                "{path}"
+            );
+            for (k, x) in x {
+                assert_json_close(x, &y[k], &format!("{path}.{k}"));
+            }
+        }
+        _ => assert_eq!(a, b, "{path}"),
+    }
+}
+
+#[test]
+fn configs_round_trip_through_json() {
+    for (name, _) in SCENARIOS {
+        let cfg = scenario(name).unwrap();
+        let json = serde_json::to_string(&cfg).unwrap();
+        let back: railcal::sim::SimConfig = serde_json::from_str(&json).unwrap();
+        assert_eq!(back.name, cfg.name);
+        assert_json_close(
+            &serde_json::to_value(&back).unwrap(),
+            &serde_json::to_value(&cfg).unwrap(),
+            name,
+        );
+    }
+}
+
+#[test]
+fn invalid_configs_are_errors_not_panics() {
+    use railcal::sim::{SimError, try_simulate};
+    let good = scenario("paper-like").unwrap();
+    let mut wrong_sign = good.clone();
+    wrong_sign.rail_toward = RailToward::MinusZ;
+    let mut no_stops = good.clone();
+    no_stops.rail_mm.clear();
+    let mut nan_rail = good.clone();
+    nan_rail.rail_mm[3] = f64::NAN;
+    let mut zero_dir = good.clone();
+    zero_dir.direction = [0.0; 3];
+    let mut no_revs = good.clone();
+    no_revs.revolutions_per_stop = 0;
+    let mut bad_label = good.clone();
+    bad_label.file_sphere_radius_mm = Some(-1.0);
+    let mut bad_sphere = good.clone();
+    bad_sphere.scene.sphere.as_mut().unwrap().radius_mm = 0.0;
+    let mut bad_lidar = good.clone();
+    bad_lidar.lidar.outlier_prob = -0.1;
+    for (what, cfg) in [
+        ("wrong sign", wrong_sign),
+        ("no stops", no_stops),
+        ("nan rail", nan_rail),
+        ("zero direction", zero_dir),
+        ("no revolutions", no_revs),
+        ("bad label", bad_label),
+        ("bad sphere", bad_sphere),
+        ("bad lidar", bad_lidar),
+    ] {
+        let e = try_simulate(&cfg, 1).expect_err(what);
+        assert!(!e.to_string().is_empty());
+        if what == "bad sphere" {
+            assert!(matches!(e, SimError::Scene(_)), "{e}");
+        }
+    }
+    assert!(try_simulate(&good, 1).is_ok());
 }

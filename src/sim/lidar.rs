@@ -22,8 +22,8 @@
 //!    σ_ρ = σ₀/max(cos ι, f), cos ι = |u·n|; then quantisation ρ ← q·round(ρ/q);
 //! 5. a measured range outside [min_range, max_range] reads 0 (no return).
 //!
-//! Intensity (0-255, integer valued): 255·R·(0.25 + 0.75 cos ι)·1000/(1000 + ρ) with R
-//! the object's reflectivity, times a 5 % log-normal speckle; 0 for no return, low random
+//! Intensity (0-255, integer valued): 255·R·(0.4 + 0.6 cos ι)/(1 + (ρ/4 m)²) with R the
+//! object's reflectivity, times a 5 % log-normal speckle; 0 for no return, low random
 //! values for outliers, the footprint-weighted blend for mixed pixels.
 
 use nalgebra::{Point3, Vector3};
@@ -289,8 +289,8 @@ fn wrap_deg(a: f64, resolution_deg: f64) -> f64 {
 }
 
 fn intensity(hit_reflectivity: f64, cos_inc: f64, range_mm: f64, speckle: f64) -> f64 {
-    let raw =
-        255.0 * hit_reflectivity * (0.25 + 0.75 * cos_inc) * 1000.0 / (1000.0 + range_mm.max(0.0));
+    let falloff = 1.0 / (1.0 + (range_mm / 4000.0).powi(2));
+    let raw = 255.0 * hit_reflectivity * (0.4 + 0.6 * cos_inc) * falloff;
     (raw * speckle).round().clamp(1.0, 255.0)
 }
 

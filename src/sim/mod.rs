@@ -151,6 +151,16 @@ impl SimConfig {
     }
 }
 
+/// The lidar origin in frame 0 after `travel_mm` of rail travel from stop 0: o = d·v
+/// (paper eq. 2 with P(k) = 0). `direction` must be the unit v.
+pub fn lidar_origin_mm(direction: [f64; 3], travel_mm: f64) -> Point3<f64> {
+    Point3::new(
+        travel_mm * direction[0],
+        travel_mm * direction[1],
+        travel_mm * direction[2],
+    )
+}
+
 /// Simulates a session.
 ///
 /// # Errors
@@ -164,8 +174,7 @@ pub fn try_simulate(cfg: &SimConfig, seed: u64) -> Result<(Session, Truth), SimE
     let mut stops = Vec::with_capacity(cfg.rail_mm.len());
     let mut labels = Vec::with_capacity(cfg.rail_mm.len());
     for &rail_mm in &cfg.rail_mm {
-        let d = rail_mm - rail0;
-        let origin = Point3::new(d * v[0], d * v[1], d * v[2]);
+        let origin = lidar_origin_mm(v, rail_mm - rail0);
         let mut scans = Vec::with_capacity(cfg.revolutions_per_stop);
         let mut stop_labels = Vec::with_capacity(cfg.revolutions_per_stop);
         for _ in 0..cfg.revolutions_per_stop {
@@ -210,6 +219,19 @@ pub fn try_simulate(cfg: &SimConfig, seed: u64) -> Result<(Session, Truth), SimE
 
 /// Simulates a session: seeded and deterministic (the same configuration and seed give
 /// identical sessions).
+///
+/// ```
+/// use railcal::sim::{scenario, simulate};
+///
+/// let cfg = scenario("paper-like").expect("a named scenario");
+/// let (session, truth) = simulate(&cfg, 1001);
+/// assert_eq!(session.stops.len(), 35);
+/// assert_eq!(session.sphere_radius_mm, Some(114.0));
+/// // Stop 17 (d = 85 mm) passes 2 mm below the sphere centre.
+/// assert!((truth.stats.h_mm_per_stop[17] - 2.0).abs() < 1e-9);
+/// assert!(truth.stats.clean_sphere_returns_per_stop.iter().all(|&n| n > 20));
+/// assert_eq!(simulate(&cfg, 1001).0, session);
+/// ```
 ///
 /// # Panics
 /// If the configuration is invalid; use [`try_simulate`] for configurations from outside

@@ -54,6 +54,10 @@ pub const SCENARIOS: &[(&str, &str)] = &[
         "noise-free",
         "paper-like with a perfect lidar: no noise, quantisation or dropout",
     ),
+    (
+        "box-validation",
+        "the paper's section 2.2: a 300x200x220 mm box on a table, vertical scan plane, 500 stops x 1 mm, no sphere",
+    ),
 ];
 
 /// The configuration of a named scenario (see [`SCENARIOS`]), or `None` for an unknown
@@ -70,6 +74,7 @@ pub fn scenario(name: &str) -> Option<SimConfig> {
         "wrong-label" => wrong_label(),
         "big" => big(),
         "noise-free" => noise_free(),
+        "box-validation" => box_validation(),
         _ => return None,
     };
     Some(cfg)
@@ -102,7 +107,7 @@ fn wall(name: &str, point_xy: [f64; 2], normal_xy: [f64; 2], up: [f64; 3]) -> Pl
         normal: arr(n),
         offset_mm: n.dot(&p),
         bounds: None,
-        reflectivity: 0.7,
+        reflectivity: 0.75,
     }
 }
 
@@ -113,7 +118,7 @@ fn floor(below_mm: f64, up: [f64; 3]) -> PlaneShape {
         normal: up,
         offset_mm: -below_mm,
         bounds: None,
-        reflectivity: 0.4,
+        reflectivity: 0.5,
     }
 }
 
@@ -134,7 +139,7 @@ fn pole(
         axis: up,
         radius_mm,
         height_mm: Some(height_mm),
-        reflectivity: 0.8,
+        reflectivity: 0.85,
     }
 }
 
@@ -148,7 +153,7 @@ fn sphere(
     SphereShape {
         center_mm: [center_xy[0], center_xy[1], z_offset_mm + d_mid_mm * v[2]],
         radius_mm,
-        reflectivity: 0.5,
+        reflectivity: 0.75,
     }
 }
 
@@ -209,7 +214,7 @@ fn cluttered() -> SimConfig {
                 up: v,
                 axis: [1.0, 0.3, 0.0],
                 half_mm: [200.0, 120.0, 500.0],
-                reflectivity: 0.6,
+                reflectivity: 0.65,
             }],
             cylinders: vec![pole("pole r=30", [-120.0, 410.0], 30.0, 250.0, 1500.0, v)],
         },
@@ -296,7 +301,7 @@ fn minus_z() -> SimConfig {
             sphere: Some(SphereShape {
                 center_mm: [40.0, 498.0, -(2.0 + 85.0 * p[2])],
                 radius_mm: 114.0,
-                reflectivity: 0.5,
+                reflectivity: 0.75,
             }),
             planes: vec![
                 wall("wall y=1600", [0.0, 1600.0], [0.0, -1.0], v),
@@ -374,6 +379,57 @@ fn noise_free() -> SimConfig {
         name: "noise-free".to_owned(),
         notes: "paper-like with a perfect lidar: no noise, quantisation or dropout".to_owned(),
         ..paper_like().noise_free()
+    }
+}
+
+/// The paper's validation (section 2.2): a 300 × 200 × 220 mm instrument box, yawed 45°,
+/// on a table 420 mm below the lidar, which scans a vertical plane while the rail moves it
+/// horizontally (parallel to the table) in 500 steps of 1 mm. No sphere. World axes in
+/// frame 0: along = v, up = ŷ made ⟂ v, lateral = up × v; the box stands at (along 250,
+/// lateral 300) on the table top.
+fn box_validation() -> SimConfig {
+    let v = normalized(PAPER_DIRECTION);
+    let along = vec3(v);
+    let up = (Vector3::y() - along * along.y).normalize();
+    let lateral = up.cross(&along);
+    let table_top_mm = -420.0;
+    let table_thickness_mm = 30.0;
+    let box_half_mm = [150.0, 100.0, 110.0];
+    let yaw = 45f64.to_radians();
+    let box_axis = along * yaw.cos() + lateral * yaw.sin();
+    let at = |a: f64, l: f64, u: f64| arr(along * a + lateral * l + up * u);
+    SimConfig {
+        name: "box-validation".to_owned(),
+        notes: "300x200x220 mm box (yaw 45 degrees) on a table 420 mm below, scan plane ~vertical, rail horizontal, 500 stops x 1 mm; no sphere".to_owned(),
+        scene: Scene {
+            sphere: None,
+            planes: vec![floor(1200.0, arr(up))],
+            boxes: vec![
+                BoxShape {
+                    name: "table".to_owned(),
+                    center_mm: at(250.0, 150.0, table_top_mm - 0.5 * table_thickness_mm),
+                    up: arr(up),
+                    axis: arr(along),
+                    half_mm: [700.0, 500.0, 0.5 * table_thickness_mm],
+                    reflectivity: 0.5,
+                },
+                BoxShape {
+                    name: "instrument box".to_owned(),
+                    center_mm: at(250.0, 300.0, table_top_mm + box_half_mm[2]),
+                    up: arr(up),
+                    axis: arr(box_axis),
+                    half_mm: box_half_mm,
+                    reflectivity: 0.7,
+                },
+            ],
+            cylinders: Vec::new(),
+        },
+        file_sphere_radius_mm: None,
+        direction: v,
+        rail_toward: RailToward::PlusZ,
+        rail_mm: rail(500, 1.0),
+        revolutions_per_stop: 1,
+        lidar: delta2(0.005),
     }
 }
 
