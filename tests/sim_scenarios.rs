@@ -298,7 +298,7 @@ fn assert_json_close(a: &serde_json::Value, b: &serde_json::Value, path: &str) {
     use serde_json::Value;
     match (a, b) {
         (Value::Number(x), Value::Number(y)) => {
-            let (x, y) = (x.as_f64().unwrap(), y.as_f64().unwrap());
+            let (x, y) = (x.as_f64().expect("f64"), y.as_f64().expect("f64"));
             assert!(
                 (x - y).abs() <= 4.0 * f64::EPSILON * x.abs().max(y.abs()),
                 "{path}: {x} vs {y}"

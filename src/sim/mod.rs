@@ -3,7 +3,7 @@
 //! # Frames
 //! Everything is expressed in the lidar frame of stop 0 ("frame 0"), in mm. The lidar
 //! frames of all stops are parallel (pure translation, paper eq. 2):
-//! P(0) = P(k) + d_k v with d_k = rail_mm[k] − rail_mm[0], so the lidar origin of stop k
+//! P(0) = P(k) + d_k v with d_k = `rail_mm[k] − rail_mm[0]`, so the lidar origin of stop k
 //! is o_k = d_k·v in frame 0 and the beam at angle θ has direction u = (cos θ, sin θ, 0).
 //! A beam's nearest hit at distance t gives the range ρ = t (before the lidar's errors,
 //! see [`lidar`]). The scan plane of stop k is z = d_k v_z, so the true signed distance
@@ -11,7 +11,7 @@
 //!
 //! # Use
 //! [`simulate`] turns a [`SimConfig`] and a seed into a [`Session`] and its [`Truth`];
-//! [`scenario`] gives the named configurations listed in [`SCENARIOS`]. The lower level
+//! [`scenario()`] gives the named configurations listed in [`SCENARIOS`]. The lower level
 //! ([`Scene::prepare`], [`scan_revolution`]) simulates one revolution at a time for a
 //! virtual lidar streaming in real time.
 //!
@@ -235,7 +235,7 @@ pub fn try_simulate(cfg: &SimConfig, seed: u64) -> Result<(Session, Truth), SimE
 ///
 /// # Panics
 /// If the configuration is invalid; use [`try_simulate`] for configurations from outside
-/// (files, command line). Every named [`scenario`] is valid.
+/// (files, command line). Every named [`scenario()`] is valid.
 pub fn simulate(cfg: &SimConfig, seed: u64) -> (Session, Truth) {
     match try_simulate(cfg, seed) {
         Ok(x) => x,

@@ -36,7 +36,7 @@ pub struct TruthStats {
     /// h_k: signed distance from the scan plane of stop k to the sphere centre,
     /// c_z − d_k v_z (empty without a sphere).
     pub h_mm_per_stop: Vec<f64>,
-    /// d_k = rail_mm[k] − rail_mm[0].
+    /// d_k = `rail_mm[k] − rail_mm[0]`.
     pub d_mm_per_stop: Vec<f64>,
 }
 
