@@ -88,6 +88,10 @@ fn noise_free_h_k_is_the_signed_plane_to_centre_distance() {
             let ck = [c[0] - d * v[0], c[1] - d * v[1]];
             assert!((c[2] - d * v[2] - h).abs() < 1e-12);
             let rk = (r * r - h * h).sqrt();
+            let circle = truth.stats.circle_per_stop[k].expect("plane cuts the sphere");
+            assert!((circle.radius_mm - rk).abs() < 1e-12);
+            assert!((circle.center_mm[0] - ck[0]).abs() < 1e-12);
+            assert!((circle.center_mm[1] - ck[1]).abs() < 1e-12);
             let mut n = 0;
             for (j, scan) in stop.scans.iter().enumerate() {
                 for i in 0..scan.range_mm.len() {

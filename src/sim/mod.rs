@@ -40,7 +40,7 @@ pub use scene::{
     BoxShape, CylinderShape, Hit, ObjectId, PlaneBounds, PlaneShape, PreparedScene, Ray, Scene,
     SceneError, SphereShape,
 };
-pub use truth::{TRUTH_FORMAT, Truth, TruthStats};
+pub use truth::{TRUTH_FORMAT, TrueCircle, Truth, TruthStats};
 
 /// Everything that defines a simulated session (apart from the seed).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -38,6 +38,19 @@ pub struct TruthStats {
     pub h_mm_per_stop: Vec<f64>,
     /// d_k = `rail_mm[k] − rail_mm[0]`.
     pub d_mm_per_stop: Vec<f64>,
+    /// The true circle the scan plane of stop k cuts from the sphere, in stop k's own
+    /// frame: centre (c_x − d_k v_x, c_y − d_k v_y) and radius √(r² − h_k²); `None` when
+    /// the plane misses the sphere (|h_k| ≥ r). Empty without a sphere.
+    pub circle_per_stop: Vec<Option<TrueCircle>>,
+}
+
+/// A circle in a stop's scan plane (paper eq. 3-4 without noise).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct TrueCircle {
+    /// Centre (x_k, y_k) in the stop's own lidar frame, mm.
+    pub center_mm: [f64; 2],
+    /// Radius r_k, mm.
+    pub radius_mm: f64,
 }
 
 /// Ground truth of a simulated session.
@@ -96,6 +109,23 @@ impl Truth {
                 .collect(),
             None => Vec::new(),
         };
+        let circle_per_stop = match sphere {
+            Some(s) => d_mm_per_stop
+                .iter()
+                .zip(&h_mm_per_stop)
+                .map(|(d, h)| {
+                    let r2 = s.radius_mm * s.radius_mm - h * h;
+                    (r2 > 0.0).then(|| TrueCircle {
+                        center_mm: [
+                            s.center_mm[0] - d * direction[0],
+                            s.center_mm[1] - d * direction[1],
+                        ],
+                        radius_mm: r2.sqrt(),
+                    })
+                })
+                .collect(),
+            None => Vec::new(),
+        };
         let sphere_hits: Vec<Vec<Vec<bool>>> = labels
             .iter()
             .map(|stop| {
@@ -134,6 +164,7 @@ impl Truth {
             mixed_pixels: count(ReturnKind::Mixed),
             h_mm_per_stop,
             d_mm_per_stop,
+            circle_per_stop,
         };
         Truth {
             format: TRUTH_FORMAT.to_owned(),
