@@ -3,7 +3,6 @@
 //! `cargo test --release --test solver_accuracy -- --ignored --nocapture`.
 
 use nalgebra::Vector3;
-use railcal::model::RailToward;
 use railcal::solver::noise::RangeNoise;
 use railcal::solver::{StopPoints, crlb, joint};
 use rand::SeedableRng;
@@ -17,6 +16,9 @@ struct Figures {
     joint_rms_deg: f64,
     crlb_rms_deg: f64,
     reported_sigma_rms_deg: f64,
+    second_order_rms_deg: f64,
+    paper_rms_deg: f64,
+    nominal_deg: f64,
 }
 
 fn run(draws: usize, seed: u64) -> Figures {
@@ -37,7 +39,8 @@ fn run(draws: usize, seed: u64) -> Figures {
         noise: Some(noise),
         ..joint::JointOptions::with_radius(114.0)
     };
-    let (mut sum_sq, mut bound_sq, mut sigma_sq) = (0.0, 0.0, 0.0);
+    let (mut sum_sq, mut bound_sq, mut sigma_sq, mut second_sq) = (0.0, 0.0, 0.0, 0.0);
+    let mut paper_sq = 0.0;
     for i in 0..draws {
         let s = seed.wrapping_mul(1_000_003).wrapping_add(i as u64);
         let stops: Vec<StopPoints> = scene.scan(&mut ChaCha20Rng::seed_from_u64(s));
@@ -50,7 +53,28 @@ fn run(draws: usize, seed: u64) -> Figures {
             &noise,
             false,
         );
+        let truth = railcal::solver::geometry::RailSphere {
+            center_mm: scene.center_mm,
+            direction: scene.direction,
+            radius_mm: scene.radius_mm,
+        };
+        let b2 = crlb::direction_sigma_deg(
+            &clean,
+            &truth,
+            &noise,
+            railcal::solver::geometry::NoiseOrder::Second,
+            false,
+        );
+        second_sq += b2 * b2;
         let sol = joint::solve(&stops, &opts).expect("joint");
+        let paper = railcal::solver::paper::solve(
+            &stops,
+            &railcal::solver::paper::PaperOptions::with_radius(114.0),
+        )
+        .expect("paper");
+        paper_sq += angle_between(&paper.direction, &scene.direction)
+            .to_degrees()
+            .powi(2);
         let e = angle_between(&sol.direction, &scene.direction).to_degrees();
         sum_sq += e * e;
         bound_sq += b * b;
@@ -61,6 +85,9 @@ fn run(draws: usize, seed: u64) -> Figures {
         joint_rms_deg: (sum_sq / n).sqrt(),
         crlb_rms_deg: (bound_sq / n).sqrt(),
         reported_sigma_rms_deg: (sigma_sq / n).sqrt(),
+        second_order_rms_deg: (second_sq / n).sqrt(),
+        paper_rms_deg: (paper_sq / n).sqrt(),
+        nominal_deg: angle_between(&Vector3::z(), &scene.direction).to_degrees(),
     }
 }
 
@@ -75,12 +102,18 @@ fn paper_like_joint_is_near_the_cramer_rao_bound() {
         1,
     );
     println!(
-        "joint RMS {:.5}°, CRLB {:.5}°, ratio {:.3}, reported σ {:.5}°",
+        "joint RMS {:.5}°, CRLB {:.5}°, ratio {:.3}, reported σ {:.5}°, second-order bound {:.5}°",
         f.joint_rms_deg,
         f.crlb_rms_deg,
         f.joint_rms_deg / f.crlb_rms_deg,
-        f.reported_sigma_rms_deg
+        f.reported_sigma_rms_deg,
+        f.second_order_rms_deg
     );
-    let _ = (Vector3::<f64>::zeros(), RailToward::PlusZ);
+    println!(
+        "paper RMS {:.5}° ({:.2}x CRLB); v = (0,0,1) is {:.3}° off",
+        f.paper_rms_deg,
+        f.paper_rms_deg / f.crlb_rms_deg,
+        f.nominal_deg
+    );
     assert!(f.joint_rms_deg < 1.05 * f.crlb_rms_deg);
 }

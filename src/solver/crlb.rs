@@ -72,11 +72,12 @@ pub fn fisher_information(
     stops: &[StopPoints],
     model: &RailSphere,
     noise: &RangeNoise,
+    order: NoiseOrder,
     free_radius: bool,
 ) -> (DMatrix<f64>, TangentBasis) {
     let refs: Vec<&StopPoints> = stops.iter().collect();
     let mut weights = Vec::new();
-    geometry::noise_terms_into(&refs, model, Some(noise), NoiseOrder::First, &mut weights);
+    geometry::noise_terms_into(&refs, model, Some(noise), order, &mut weights);
     let basis = TangentBasis::at(&model.direction);
     let ne = geometry::normal_equations(
         &refs,
@@ -90,8 +91,9 @@ pub fn fisher_information(
 }
 
 /// The Cramér-Rao bound on the RMS angle error of v, degrees: √trace((F⁻¹)_vv) with F the
-/// Fisher information at the true parameters. `stops` should hold noise-free points (the
-/// Jacobian is evaluated at them); the bound is infinite when F is singular.
+/// Fisher information at the true parameters (first-order noise model). `stops` should hold
+/// noise-free points (the Jacobian is evaluated at them); the bound is infinite when F is
+/// singular.
 pub fn direction_bound_deg(
     true_center: &Point3<f64>,
     true_direction: &Vector3<f64>,
@@ -105,7 +107,21 @@ pub fn direction_bound_deg(
         direction: true_direction.normalize(),
         radius_mm,
     };
-    let (f, _) = fisher_information(stops, &model, noise, free_radius);
+    direction_sigma_deg(stops, &model, noise, NoiseOrder::First, free_radius)
+}
+
+/// √trace((F⁻¹)_vv) in degrees for the Fisher information of [`fisher_information`] with
+/// the given noise order (infinite when F is singular). With [`NoiseOrder::First`] at the
+/// truth this is the Cramér-Rao bound; with [`NoiseOrder::Second`] it is the asymptotic RMS
+/// error of the joint solver's weighted geometric fit.
+pub fn direction_sigma_deg(
+    stops: &[StopPoints],
+    model: &RailSphere,
+    noise: &RangeNoise,
+    order: NoiseOrder,
+    free_radius: bool,
+) -> f64 {
+    let (f, _) = fisher_information(stops, model, noise, order, free_radius);
     match inverse_spd(&f) {
         Ok(inv) => {
             let t = inv[(geometry::DIRECTION, geometry::DIRECTION)]

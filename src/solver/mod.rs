@@ -6,6 +6,7 @@ pub mod geometry;
 pub mod initial;
 pub mod joint;
 pub mod noise;
+pub mod paper;
 pub mod solution;
 
 pub use solution::{Solution, SolveError};
