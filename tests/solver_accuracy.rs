@@ -35,8 +35,14 @@ fn run(draws: usize, seed: u64) -> Figures {
         quantisation_mm: env("QUANT", 0.25),
     };
     scene.noise = Some(noise);
+    let residual = match std::env::var("RESIDUAL").as_deref() {
+        Ok("first") => joint::ResidualModel::FirstOrder,
+        Ok("second") => joint::ResidualModel::SecondOrder,
+        _ => joint::ResidualModel::AlongBeam,
+    };
     let opts = joint::JointOptions {
         noise: Some(noise),
+        residual,
         ..joint::JointOptions::with_radius(114.0)
     };
     let (mut sum_sq, mut bound_sq, mut sigma_sq, mut second_sq) = (0.0, 0.0, 0.0, 0.0);
@@ -62,7 +68,7 @@ fn run(draws: usize, seed: u64) -> Figures {
             &clean,
             &truth,
             &noise,
-            railcal::solver::geometry::NoiseOrder::Second,
+            railcal::solver::geometry::ResidualModel::SecondOrder,
             false,
         );
         second_sq += b2 * b2;

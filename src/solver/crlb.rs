@@ -10,7 +10,7 @@
 use nalgebra::{DMatrix, Matrix2, Matrix6, Point3, Vector3};
 
 use super::StopPoints;
-use super::geometry::{self, Loss, NoiseOrder, RailSphere, TangentBasis};
+use super::geometry::{self, Loss, RailSphere, ResidualModel, TangentBasis};
 use super::noise::RangeNoise;
 use super::solution::{Covariance, SolveError};
 
@@ -72,7 +72,7 @@ pub fn fisher_information(
     stops: &[StopPoints],
     model: &RailSphere,
     noise: &RangeNoise,
-    order: NoiseOrder,
+    order: ResidualModel,
     free_radius: bool,
 ) -> (DMatrix<f64>, TangentBasis) {
     let refs: Vec<&StopPoints> = stops.iter().collect();
@@ -107,18 +107,18 @@ pub fn direction_bound_deg(
         direction: true_direction.normalize(),
         radius_mm,
     };
-    direction_sigma_deg(stops, &model, noise, NoiseOrder::First, free_radius)
+    direction_sigma_deg(stops, &model, noise, ResidualModel::FirstOrder, free_radius)
 }
 
 /// √trace((F⁻¹)_vv) in degrees for the Fisher information of [`fisher_information`] with
-/// the given noise order (infinite when F is singular). With [`NoiseOrder::First`] at the
-/// truth this is the Cramér-Rao bound; with [`NoiseOrder::Second`] it is the asymptotic RMS
+/// the given noise order (infinite when F is singular). With [`ResidualModel::FirstOrder`] at the
+/// truth this is the Cramér-Rao bound; with [`ResidualModel::AlongBeam`] it is the asymptotic RMS
 /// error of the joint solver's weighted geometric fit.
 pub fn direction_sigma_deg(
     stops: &[StopPoints],
     model: &RailSphere,
     noise: &RangeNoise,
-    order: NoiseOrder,
+    order: ResidualModel,
     free_radius: bool,
 ) -> f64 {
     let (f, _) = fisher_information(stops, model, noise, order, free_radius);
@@ -141,7 +141,7 @@ pub fn covariance_at(
     stops: &[&StopPoints],
     model: &RailSphere,
     noise: Option<&RangeNoise>,
-    order: NoiseOrder,
+    order: ResidualModel,
     loss: Loss,
     free_radius: bool,
 ) -> Result<Covariance, SolveError> {

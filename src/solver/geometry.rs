@@ -178,18 +178,33 @@ pub fn point_term(
     }
 }
 
-/// cos ι of the beam through `p` where it meets the model sphere: with u = p/‖p‖ the beam
-/// direction and c_k = c − d v the centre in the stop's frame, the beam's closest approach to
-/// the centre is δ² = ‖c_k‖² − (u·c_k)², and at the (near) intersection |u·n| = √(r² − δ²)/r
-/// (0 when the beam misses the model sphere). It depends on the beam angle and the
-/// parameters only, not on the point's range noise: the normal at the noisy point itself
-/// would tilt by (range error)/r, which at grazing incidence changes the weight 1/σ_g² by
-/// a large factor in step with the residual's sign and biases the fit.
+/// Where the beam of point `p` (from the lidar at d v, direction u = p/‖p‖) meets the model
+/// sphere. With c_k = c − d v the centre seen from the lidar, a = u·c_k the centre's
+/// distance along the beam and δ² = ‖c_k‖² − a² the beam's closest approach:
+/// ρ_model = a − √(r² − δ²) and cos ι = √(r² − δ²)/r. For a beam that misses (δ > r) the
+/// square root is taken as 0, which continues ρ_model and cos ι continuously.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BeamHit {
+    /// ρ_model, mm.
+    pub range_mm: f64,
+    /// |u·n| at the hit (0 for a miss).
+    pub cos_incidence: f64,
+    /// Whether the beam meets the sphere.
+    pub hits: bool,
+}
+
+/// The beam of `p` against the model sphere ([`BeamHit`]). A point at the origin (no beam)
+/// is reported as a head-on hit at its own range.
 #[inline]
-pub fn beam_cos_incidence(model: &RailSphere, p: &Point2<f64>, travel_mm: f64) -> f64 {
+pub fn beam_hit(model: &RailSphere, p: &Point2<f64>, travel_mm: f64) -> BeamHit {
     let range = p.coords.norm();
-    if range <= 0.0 {
-        return 1.0;
+    let r = model.radius_mm;
+    if range <= 0.0 || r <= 0.0 {
+        return BeamHit {
+            range_mm: range,
+            cos_incidence: 1.0,
+            hits: true,
+        };
     }
     let (ux, uy) = (p.x / range, p.y / range);
     let c = &model.center_mm;
@@ -200,67 +215,143 @@ pub fn beam_cos_incidence(model: &RailSphere, p: &Point2<f64>, travel_mm: f64) -
         c.z - travel_mm * v.z,
     );
     let along = ux * ck.x + uy * ck.y;
-    let closest_sq = ck.norm_squared() - along * along;
-    let r = model.radius_mm;
-    if r <= 0.0 {
-        return 0.0;
+    let depth_sq = r * r - (ck.norm_squared() - along * along);
+    let depth = depth_sq.max(0.0).sqrt();
+    BeamHit {
+        range_mm: along - depth,
+        cos_incidence: (depth / r).min(1.0),
+        hits: depth_sq > 0.0,
     }
-    ((r * r - closest_sq).max(0.0).sqrt() / r).min(1.0)
 }
 
-/// How the range-noise model turns into per-point residual statistics.
+/// cos ι of the beam through `p` where it meets the model sphere ([`beam_hit`]). It depends
+/// on the beam angle and the parameters only, not on the point's range noise: the normal
+/// at the noisy point itself would tilt by (range error)/r, which at grazing incidence
+/// changes the weight 1/σ_g² by a large factor in step with the residual's sign and biases
+/// the fit.
+#[inline]
+pub fn beam_cos_incidence(model: &RailSphere, p: &Point2<f64>, travel_mm: f64) -> f64 {
+    beam_hit(model, p, travel_mm).cos_incidence
+}
+
+/// Smallest model incidence cosine at which [`ResidualModel::AlongBeam`] uses the
+/// along-beam residual; below it (and for beams that miss) the second-order geometric one.
+/// The along-beam residual's curvature in the parameters grows like 1/(r cos² ι).
+pub const ALONG_BEAM_MIN_COS: f64 = 0.03;
+
+/// How the range-noise model turns a point into a weighted residual.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub enum NoiseOrder {
-    /// First order: e has mean 0 and σ_g = [`RangeNoise::geometric_sigma_mm`]. This is the
-    /// model of the Cramér-Rao bound.
-    First,
-    /// Second order in the range error s along the beam: e ≈ −s cos ι + s² sin²ι/(2r), so
-    /// E[e] = σ_ρ² sin²ι/(2r) and Var e = σ_g² + σ_ρ⁴ sin⁴ι/(2r²). At grazing incidence the
-    /// range noise is largest (σ₀/f) and the quadratic term is comparable to the linear
-    /// one; ignoring it biases the fit and over-weights silhouette points. The solver's
-    /// default.
+pub enum ResidualModel {
+    /// Geometric residual e, mean 0, σ_g = [`RangeNoise::geometric_sigma_mm`]: the model of
+    /// the Cramér-Rao bound (to first order every model below has this Fisher information).
+    FirstOrder,
+    /// Geometric residual to second order in the range error s along the beam:
+    /// e ≈ −s cos ι + s² sin²ι/(2r), so E[e] = σ_ρ² sin²ι/(2r) (subtracted) and
+    /// Var e = σ_g² + σ_ρ⁴ sin⁴ι/(2r²). At grazing incidence the range noise is largest
+    /// (σ₀/f) and the quadratic term rivals the linear one.
+    SecondOrder,
+    /// The range error along the beam, scaled to the surface normal: ẽ = −κ (ρ − ρ_model(θ))
+    /// with κ = cos ι frozen at the current estimate, σ = σ_g(κ). It is exactly linear in the
+    /// range noise, so it is the Gaussian likelihood of the measured ranges (the efficient
+    /// estimator); to first order ẽ = e. Beams with cos ι < [`ALONG_BEAM_MIN_COS`] (or
+    /// missing the model sphere) use [`ResidualModel::SecondOrder`]. The solvers' choice.
     #[default]
-    Second,
+    AlongBeam,
 }
 
-/// Per-point residual statistics from the noise model: the weight 1/Var e and the expected
-/// residual E[e], subtracted before weighting.
+/// Per-point residual statistics from the noise model, frozen for one iteration.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PointNoise {
-    /// 1/Var e, 1/mm².
+    /// 1/Var of the residual, 1/mm².
     pub weight: f64,
-    /// E[e], mm.
+    /// Expected geometric residual, subtracted (second order only), mm.
     pub offset_mm: f64,
+    /// κ > 0: use the along-beam residual scaled by κ; 0: the geometric residual.
+    pub beam_cos: f64,
 }
 
 impl PointNoise {
-    /// Unit weight, no offset (no noise model).
+    /// Unit weight, geometric residual, no offset (no noise model).
     pub const UNIT: PointNoise = PointNoise {
         weight: 1.0,
         offset_mm: 0.0,
+        beam_cos: 0.0,
     };
 
-    /// The statistics at incidence cosine `cos_incidence` on a sphere of `radius_mm`.
-    pub fn at(noise: &RangeNoise, order: NoiseOrder, cos_incidence: f64, radius_mm: f64) -> Self {
+    /// The statistics of a point whose beam meets the model sphere at `cos_incidence`
+    /// (0 for a miss) on a sphere of `radius_mm`.
+    pub fn at(
+        noise: &RangeNoise,
+        model: ResidualModel,
+        cos_incidence: f64,
+        radius_mm: f64,
+    ) -> Self {
         let c = cos_incidence.abs().min(1.0);
         let sg = noise.geometric_sigma_mm(c);
-        match order {
-            NoiseOrder::First => PointNoise {
-                weight: 1.0 / (sg * sg),
-                offset_mm: 0.0,
-            },
-            NoiseOrder::Second => {
-                let sr2 = noise.range_sigma_mm(c).powi(2);
-                let sin2 = 1.0 - c * c;
-                let r = radius_mm.max(f64::MIN_POSITIVE);
-                let var = sg * sg + sr2 * sr2 * sin2 * sin2 / (2.0 * r * r);
-                PointNoise {
-                    weight: 1.0 / var,
-                    offset_mm: sr2 * sin2 / (2.0 * r),
-                }
+        let first = PointNoise {
+            weight: 1.0 / (sg * sg),
+            offset_mm: 0.0,
+            beam_cos: 0.0,
+        };
+        let second = || {
+            let sr2 = noise.range_sigma_mm(c).powi(2);
+            let sin2 = 1.0 - c * c;
+            let r = radius_mm.max(f64::MIN_POSITIVE);
+            let var = sg * sg + sr2 * sr2 * sin2 * sin2 / (2.0 * r * r);
+            PointNoise {
+                weight: 1.0 / var,
+                offset_mm: sr2 * sin2 / (2.0 * r),
+                beam_cos: 0.0,
             }
+        };
+        match model {
+            ResidualModel::FirstOrder => first,
+            ResidualModel::SecondOrder => second(),
+            ResidualModel::AlongBeam if c >= ALONG_BEAM_MIN_COS => PointNoise {
+                beam_cos: c,
+                ..first
+            },
+            ResidualModel::AlongBeam => second(),
         }
     }
+}
+
+/// The residual of point `p` under frozen statistics `pn`: the along-beam ẽ = −κ (‖p‖ −
+/// ρ_model) when `pn.beam_cos` = κ > 0, else the geometric e − E[e].
+#[inline]
+pub fn residual_with(model: &RailSphere, p: &Point2<f64>, travel_mm: f64, pn: &PointNoise) -> f64 {
+    if pn.beam_cos > 0.0 {
+        let hit = beam_hit(model, p, travel_mm);
+        -pn.beam_cos * (p.coords.norm() - hit.range_mm)
+    } else {
+        model.residual_mm(p, travel_mm) - pn.offset_mm
+    }
+}
+
+/// Residual and gradient of point `p` under frozen statistics `pn`. For the along-beam
+/// residual, implicit differentiation of E(θ, ρ_model(θ)) = 0 (E the geometric residual of
+/// the point at range ρ on the beam, ∂E/∂ρ = u·n = −cos ι) gives ∂ρ_model/∂θ = ∇E(H)/cos ι
+/// at the hit H, so ∂ẽ/∂θ = κ ∇E(H) / cos ι: the geometric gradient of [`point_term`] at H.
+#[inline]
+pub fn term_with(
+    model: &RailSphere,
+    basis: &TangentBasis,
+    p: &Point2<f64>,
+    travel_mm: f64,
+    pn: &PointNoise,
+) -> (f64, Vector6<f64>) {
+    if pn.beam_cos > 0.0 {
+        let hit = beam_hit(model, p, travel_mm);
+        let range = p.coords.norm();
+        if hit.hits && hit.cos_incidence > 0.0 && range > 0.0 {
+            let at_hit = Point2::from(p.coords * (hit.range_mm / range));
+            let t = point_term(model, basis, &at_hit, travel_mm);
+            let e = -pn.beam_cos * (range - hit.range_mm);
+            return (e, t.gradient * (pn.beam_cos / hit.cos_incidence));
+        }
+    }
+    let t = point_term(model, basis, p, travel_mm);
+    (t.residual_mm - pn.offset_mm, t.gradient)
 }
 
 /// A robust loss ρ applied to each residual (in mm) of the least-squares cost Σ w ρ(e).
@@ -345,7 +436,7 @@ pub fn noise_terms_into(
     stops: &[&StopPoints],
     model: &RailSphere,
     noise: Option<&RangeNoise>,
-    order: NoiseOrder,
+    residual: ResidualModel,
     out: &mut Vec<PointNoise>,
 ) {
     out.clear();
@@ -354,7 +445,7 @@ pub fn noise_terms_into(
             out.push(match noise {
                 Some(n) => {
                     let cos = beam_cos_incidence(model, p, s.travel_mm);
-                    PointNoise::at(n, order, cos, model.radius_mm)
+                    PointNoise::at(n, residual, cos, model.radius_mm)
                 }
                 None => PointNoise::UNIT,
             });
@@ -363,8 +454,8 @@ pub fn noise_terms_into(
 }
 
 /// Accumulates the normal equations at `model`. `noise` holds per-point statistics as from
-/// [`noise_terms_into`] (`None`: unit weights, no offsets); the residual used is e − E[e];
-/// `loss` adds IRLS weights.
+/// [`noise_terms_into`] (`None`: unit weights, geometric residual); the residual of each
+/// point is [`term_with`]'s; `loss` adds IRLS weights.
 pub fn normal_equations(
     stops: &[&StopPoints],
     model: &RailSphere,
@@ -380,16 +471,14 @@ pub fn normal_equations(
     let mut i = 0usize;
     for s in stops {
         for p in &s.points_mm {
-            let term = point_term(model, basis, p, s.travel_mm);
             let pn = noise
                 .and_then(|w| w.get(i))
                 .copied()
                 .unwrap_or(PointNoise::UNIT);
             i += 1;
+            let (e, g) = term_with(model, basis, p, s.travel_mm, &pn);
             let w_noise = pn.weight;
-            let e = term.residual_mm - pn.offset_mm;
             let w = w_noise * loss.irls_weight(e);
-            let g = &term.gradient;
             // Symmetric rank-1 update, lower triangle only; mirrored below.
             for c in 0..6 {
                 let wg = w * g[c];
@@ -424,7 +513,7 @@ pub fn normal_equations(
     }
 }
 
-/// The cost Σ w ρ(e − E[e]) at `model` with frozen per-point noise statistics (no allocation).
+/// The cost Σ w ρ(residual) at `model` with frozen per-point noise statistics (no allocation).
 pub fn cost(
     stops: &[&StopPoints],
     model: &RailSphere,
@@ -440,7 +529,7 @@ pub fn cost(
                 .copied()
                 .unwrap_or(PointNoise::UNIT);
             i += 1;
-            total += pn.weight * loss.rho(model.residual_mm(p, s.travel_mm) - pn.offset_mm);
+            total += pn.weight * loss.rho(residual_with(model, p, s.travel_mm, &pn));
         }
     }
     total
@@ -468,6 +557,9 @@ mod tests {
     /// O(ε·|e|/h) are both far below this for mm-scale geometry.
     const JAC_TOL: f64 = 1e-6;
     const FD_STEP: f64 = 1e-5;
+    /// The along-beam residual is more curved (∝ 1/(r cos³ι)); cos ι ≥ 0.1 keeps the
+    /// central-difference truncation error below this.
+    const JAC_TOL_ALONG_BEAM: f64 = 1e-5;
 
     fn random_model(rng: &mut ChaCha20Rng) -> RailSphere {
         let tilt: f64 = rng.random_range(0.0..25f64.to_radians());
@@ -513,6 +605,73 @@ mod tests {
             assert!((term.residual_mm - model.residual_mm(&p, d)).abs() < 1e-12);
         }
         assert_eq!(checked, 1200);
+    }
+
+    #[test]
+    fn along_beam_jacobian_matches_central_differences() {
+        // Points near (not on) the sphere of a random model, seen along their beams; κ frozen.
+        let mut rng = ChaCha20Rng::seed_from_u64(43);
+        let noise = RangeNoise::default();
+        let mut checked = 0;
+        for _ in 0..400 {
+            let model = random_model(&mut rng);
+            let basis = TangentBasis::at(&model.direction);
+            let d: f64 = rng.random_range(-150.0..150.0);
+            let ck = model.center_mm - model.direction * d;
+            // A beam in the scan plane toward a point of the sphere's slice, range perturbed.
+            let theta = ck.y.atan2(ck.x) + rng.random_range(-0.15..0.15);
+            let u = Vector3::new(theta.cos(), theta.sin(), 0.0);
+            let probe = Point2::new(u.x, u.y);
+            let hit = beam_hit(&model, &probe, d);
+            if !hit.hits || hit.cos_incidence < 0.1 {
+                continue;
+            }
+            let rho = hit.range_mm + rng.random_range(-3.0..3.0);
+            let p = Point2::new(rho * u.x, rho * u.y);
+            let pn = PointNoise::at(
+                &noise,
+                ResidualModel::AlongBeam,
+                hit.cos_incidence,
+                model.radius_mm,
+            );
+            assert!(pn.beam_cos > 0.0);
+            let (e, g) = term_with(&model, &basis, &p, d, &pn);
+            assert!((e - residual_with(&model, &p, d, &pn)).abs() < 1e-12);
+            for k in 0..6 {
+                let mut step = Vector6::zeros();
+                step[k] = FD_STEP;
+                let plus = residual_with(&retract(&model, &basis, &step, true), &p, d, &pn);
+                let minus = residual_with(&retract(&model, &basis, &(-step), true), &p, d, &pn);
+                let fd = (plus - minus) / (2.0 * FD_STEP);
+                let err = (fd - g[k]).abs();
+                assert!(
+                    err < JAC_TOL_ALONG_BEAM,
+                    "param {k}: fd {fd} vs {}: {err} < {JAC_TOL_ALONG_BEAM}?",
+                    g[k]
+                );
+                checked += 1;
+            }
+        }
+        assert!(checked >= 600, "only {checked} derivatives checked");
+    }
+
+    #[test]
+    fn along_beam_residual_is_the_range_error_times_cos() {
+        // A head-on beam: ρ_model = distance − r, κ = 1, so ẽ = −(ρ − ρ_model) = e exactly.
+        let model = RailSphere {
+            center_mm: Point3::new(0.0, 500.0, 0.0),
+            direction: Vector3::z(),
+            radius_mm: 100.0,
+        };
+        let noise = RangeNoise::default();
+        let pn = PointNoise::at(&noise, ResidualModel::AlongBeam, 1.0, 100.0);
+        let p = Point2::new(0.0, 402.5);
+        assert!((residual_with(&model, &p, 0.0, &pn) - (-2.5)).abs() < 1e-12);
+        assert!((model.residual_mm(&p, 0.0) - (-2.5)).abs() < 1e-12);
+        // Grazing beams fall back to the second-order geometric residual.
+        let pn = PointNoise::at(&noise, ResidualModel::AlongBeam, 0.01, 100.0);
+        assert_eq!(pn.beam_cos, 0.0);
+        assert!(pn.offset_mm > 0.0);
     }
 
     #[test]

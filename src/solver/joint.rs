@@ -2,13 +2,17 @@
 //! radius r]) by Levenberg-Marquardt on the geometric residual e = ‖p + d_k v − c‖ − r
 //! (model, parameterisation and Jacobian in [`super::geometry`]).
 //!
-//! Cost: Σ w_i ρ(e_i − E[e_i]), with w_i = 1/Var e_i and E[e_i] from the noise model to
-//! second order in the range error ([`NoiseOrder::Second`]) at the incidence angle the
-//! current estimate predicts for each beam (unit weights, no offset without a noise model),
-//! ρ the robust loss (applied to the residual in mm). The first-order weights 1/σ_g² alone
-//! are not enough: at grazing incidence σ_g → 0 while the residual's quadratic term in the
-//! (then largest) range noise does not, and the fit lands ~4× the Cramér-Rao bound on the
-//! paper-like scenario instead of ~1.03× (tests/solver_accuracy.rs).
+//! Cost: Σ w_i ρ(e_i) with ρ the robust loss (applied to the residual in mm). Without a noise
+//! model e_i is the geometric residual with unit weights. With one, each point's residual
+//! and weight follow [`ResidualModel`] at the incidence angle the current estimate predicts
+//! for its beam; the default, [`ResidualModel::AlongBeam`], uses the range error along the
+//! beam scaled to the surface normal (to first order the geometric residual, exactly linear
+//! in the range noise: the Gaussian likelihood of the ranges), w_i = 1/σ_g,i², and the
+//! second-order geometric residual for grazing beams. The geometric residual with
+//! first-order weights 1/σ_g² alone is not enough: at grazing incidence σ_g → 0 while the
+//! residual's quadratic term in the (then largest) range noise does not; on the paper-like
+//! scenario it lands ~4× the Cramér-Rao bound, the second-order geometric residual ~1.04×,
+//! the along-beam residual ~1.00× (tests/solver_accuracy.rs).
 //! Each iteration freezes the noise weights at the current estimate, builds JᵀWJ (with the
 //! loss's IRLS weights) and Jᵀ W ψ(e) point by point (no dense Jacobian, no allocation),
 //! and tries damped steps (JᵀWJ + λ diag JᵀWJ) δ = −g until the frozen-weight cost falls.
@@ -23,9 +27,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use nalgebra::Vector6;
 
 use super::StopPoints;
-pub use super::geometry::Loss;
-use super::geometry::NoiseOrder;
 use super::geometry::{self, RailSphere, TangentBasis};
+pub use super::geometry::{Loss, ResidualModel};
 use super::initial::closed_form_on;
 use super::noise::RangeNoise;
 use super::solution::{
@@ -68,6 +71,10 @@ pub struct JointOptions {
     pub loss: Loss,
     /// Range-noise model for per-point weights 1/σ_g². Default: none (unit weights).
     pub noise: Option<RangeNoise>,
+    /// How the noise model weights each point (with `noise` only). Default: along-beam.
+    /// [`ResidualModel::FirstOrder`] is the Cramér-Rao bound's model but a poor fit weighting
+    /// (it trusts silhouette points far too much).
+    pub residual: ResidualModel,
     /// Sign convention of v_z. Default: +z.
     pub rail_toward: RailToward,
     /// Iteration limit. Default: 100.
@@ -85,6 +92,7 @@ impl Default for JointOptions {
             free_radius: false,
             loss: Loss::None,
             noise: None,
+            residual: ResidualModel::AlongBeam,
             rail_toward: RailToward::PlusZ,
             max_iterations: 100,
             tolerances: Tolerances::default(),
@@ -159,7 +167,7 @@ pub fn solve_with_observer(
         rail_toward: opts.rail_toward,
         free_radius: opts.free_radius,
         noise: opts.noise.as_ref(),
-        noise_order: NoiseOrder::Second,
+        residual_model: opts.residual,
         loss: opts.loss,
         iterations,
         termination,
@@ -199,7 +207,7 @@ pub(crate) fn levenberg_marquardt(
             termination = Termination::Cancelled;
             break;
         }
-        geometry::noise_terms_into(stops, &model, noise, NoiseOrder::Second, &mut weights);
+        geometry::noise_terms_into(stops, &model, noise, opts.residual, &mut weights);
         let w = noise.map(|_| weights.as_slice());
         let basis = TangentBasis::at(&model.direction);
         let ne = geometry::normal_equations(stops, &model, &basis, w, opts.loss, opts.free_radius);

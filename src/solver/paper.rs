@@ -39,7 +39,7 @@ use nalgebra::{Matrix3, Point3, Vector3};
 
 use super::StopPoints;
 use super::circle::fit_circle;
-use super::geometry::{Loss, NoiseOrder, RailSphere};
+use super::geometry::{Loss, RailSphere, ResidualModel};
 use super::noise::RangeNoise;
 use super::solution::{
     Assembly, Convergence, Solution, SolveError, SolveWarning, Termination, assemble,
@@ -386,7 +386,7 @@ pub fn solve_with_observer(
         rail_toward: opts.rail_toward,
         free_radius: false,
         noise: opts.noise.as_ref(),
-        noise_order: NoiseOrder::Second,
+        residual_model: ResidualModel::AlongBeam,
         loss: Loss::None,
         iterations,
         termination,

@@ -437,7 +437,7 @@ pub(crate) struct Assembly<'a> {
     pub rail_toward: RailToward,
     pub free_radius: bool,
     pub noise: Option<&'a super::noise::RangeNoise>,
-    pub noise_order: geometry::NoiseOrder,
+    pub residual_model: geometry::ResidualModel,
     pub loss: geometry::Loss,
     pub iterations: Vec<IterationRecord>,
     pub termination: Termination,
@@ -457,7 +457,7 @@ pub(crate) fn assemble(a: Assembly<'_>) -> Result<Solution, SolveError> {
         a.stops,
         &model,
         a.noise,
-        a.noise_order,
+        a.residual_model,
         a.loss,
         a.free_radius,
     )?;
