@@ -54,6 +54,8 @@ use select::{SelectParams, Selection, chosen_points, reselect};
 
 /// Seed of the consistency search's sampling: the result is deterministic for an input.
 const CONSENSUS_SEED: u64 = 0x5EED_5F1E;
+/// About how many points the preliminary sphere fit uses (dense sessions are thinned).
+const PRELIMINARY_POINTS: usize = 4000;
 
 /// Settings of the sphere finder. `Default` suits a Delta-2-class lidar and a ball of
 /// any size; only `roi` and `noise` normally need setting.
@@ -496,17 +498,28 @@ fn preliminary_fit(
     rail_toward: RailToward,
 ) -> Option<Hypothesis> {
     let sigma = noise.range_sigma_mm(1.0).max(1e-6);
+    // The preliminary sphere only has to be good to a fraction of the gate: thin dense
+    // sessions to about PRELIMINARY_POINTS points (every n-th return of each stop).
+    let total: usize = stops.iter().map(|s| s.points_mm.len()).sum();
+    let stride = total.div_ceil(PRELIMINARY_POINTS).max(1);
     let usable: Vec<StopPoints> = stops
         .iter()
         .filter(|s| s.points_mm.len() >= 3)
-        .cloned()
+        .map(|s| {
+            let k = stride.min(s.points_mm.len() / 3).max(1);
+            StopPoints {
+                stop_index: s.stop_index,
+                travel_mm: s.travel_mm,
+                points_mm: s.points_mm.iter().step_by(k).copied().collect(),
+            }
+        })
         .collect();
     let joint_opts = JointOptions {
         loss: Loss::Huber {
             scale_mm: 2.0 * sigma,
         },
         rail_toward,
-        max_iterations: 50,
+        max_iterations: 30,
         ..JointOptions::with_radius(params.radius_mm)
     };
     if let Ok(sol) = joint::solve(&usable, &joint_opts) {

@@ -75,9 +75,12 @@ pub(crate) fn prepare_scan(
             counts.outside_roi += 1;
             continue;
         }
-        let mut t = a.to_radians().rem_euclid(TAU);
-        if t >= TAU {
-            t = 0.0;
+        let mut t = a.to_radians();
+        if !(0.0..TAU).contains(&t) {
+            t = t.rem_euclid(TAU);
+            if t >= TAU {
+                t = 0.0;
+            }
         }
         rows.push((t, r, i));
     }
@@ -152,20 +155,68 @@ impl Segment {
     }
 }
 
+/// sin Δφ / sin(λ − Δφ) of the adaptive breakpoint threshold, or `None` when Δφ ≥ λ.
+fn breakpoint_ratio(dphi_rad: f64, lambda_rad: f64) -> Option<f64> {
+    (dphi_rad < lambda_rad).then(|| dphi_rad.sin() / (lambda_rad - dphi_rad).sin())
+}
+
+/// The breakpoint test of one scan, with the ratio cached for whole multiples of the
+/// scan's angular step (the common case: neighbours, or a dropout or two between).
+struct Breakpoints<'a> {
+    params: &'a SegmentParams,
+    step_rad: f64,
+    /// ratio[m] for Δφ = (m + 1) step.
+    ratio: Vec<Option<f64>>,
+}
+
+impl<'a> Breakpoints<'a> {
+    fn new(params: &'a SegmentParams, step_rad: f64) -> Self {
+        let ratio = if step_rad > 0.0 {
+            (1..=params.max_dropouts + 1)
+                .map(|m| breakpoint_ratio(m as f64 * step_rad, params.lambda_rad))
+                .collect()
+        } else {
+            Vec::new()
+        };
+        Breakpoints {
+            params,
+            step_rad,
+            ratio,
+        }
+    }
+
+    /// Whether two neighbouring returns (angular separation `dphi_rad`) lie on one surface.
+    fn continuous(&self, r1: f64, r2: f64, dphi_rad: f64) -> bool {
+        let p = self.params;
+        if dphi_rad.is_nan() || dphi_rad < 0.0 {
+            return false;
+        }
+        let step = self.step_rad;
+        if step > 0.0 && dphi_rad > (p.max_dropouts as f64 + 1.5) * step {
+            return false;
+        }
+        let mut cached = None;
+        if step > 0.0 {
+            let m = (dphi_rad / step).round();
+            if m >= 1.0 && (dphi_rad - m * step).abs() <= 1e-6 * step {
+                cached = self.ratio.get(m as usize - 1).copied();
+            }
+        }
+        let ratio = match cached {
+            Some(r) => r,
+            None => breakpoint_ratio(dphi_rad, p.lambda_rad),
+        };
+        let Some(ratio) = ratio else {
+            return false;
+        };
+        (r2 - r1).abs() <= r1.min(r2) * ratio + 3.0 * p.sigma_range_mm
+    }
+}
+
 /// Whether two neighbouring returns (angular separation `dphi_rad`) lie on one surface.
+#[cfg(test)]
 fn continuous(r1: f64, r2: f64, dphi_rad: f64, step_rad: f64, p: &SegmentParams) -> bool {
-    if dphi_rad.is_nan() || dphi_rad < 0.0 {
-        return false;
-    }
-    if step_rad > 0.0 && dphi_rad > (p.max_dropouts as f64 + 1.5) * step_rad {
-        return false;
-    }
-    if dphi_rad >= p.lambda_rad {
-        return false;
-    }
-    let d_max =
-        r1.min(r2) * dphi_rad.sin() / (p.lambda_rad - dphi_rad).sin() + 3.0 * p.sigma_range_mm;
-    (r2 - r1).abs() <= d_max
+    Breakpoints::new(p, step_rad).continuous(r1, r2, dphi_rad)
 }
 
 /// Cuts a prepared scan into segments (see the module docs), joining across the seam.
@@ -175,10 +226,11 @@ pub(crate) fn segment(scan: &PreparedScan, p: &SegmentParams) -> Vec<Segment> {
         return Vec::new();
     }
     let (a, r) = (&scan.angle_rad, &scan.range_mm);
+    let test = Breakpoints::new(p, scan.step_rad);
     let mut segments = Vec::new();
     let mut start = 0;
     for i in 1..n {
-        if !continuous(r[i - 1], r[i], a[i] - a[i - 1], scan.step_rad, p) {
+        if !test.continuous(r[i - 1], r[i], a[i] - a[i - 1]) {
             segments.push(Segment {
                 start,
                 len: i - start,
@@ -192,7 +244,7 @@ pub(crate) fn segment(scan: &PreparedScan, p: &SegmentParams) -> Vec<Segment> {
     });
     if segments.len() > 1 {
         let seam_gap = a[0] + TAU - a[n - 1];
-        if continuous(r[n - 1], r[0], seam_gap, scan.step_rad, p) {
+        if test.continuous(r[n - 1], r[0], seam_gap) {
             let first = segments.remove(0);
             if let Some(last) = segments.last_mut() {
                 last.len += first.len;

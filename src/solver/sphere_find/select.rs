@@ -75,6 +75,25 @@ fn wrap_pi(a: f64) -> f64 {
     (a + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI
 }
 
+/// Position ranges of the sorted angles (in [0, 2π)) within `half` of `centre`: one range,
+/// or two when the window wraps through the seam.
+fn angle_window(angles: &[f64], centre: f64, half: f64) -> [(usize, usize); 2] {
+    use std::f64::consts::TAU;
+    let n = angles.len();
+    if half >= std::f64::consts::PI {
+        return [(0, n), (0, 0)];
+    }
+    let lo = (centre - half).rem_euclid(TAU);
+    let hi = lo + 2.0 * half;
+    let first_at_or_above = |x: f64| angles.partition_point(|&a| a < x);
+    let first_above = |x: f64| angles.partition_point(|&a| a <= x);
+    if hi < TAU {
+        [(first_at_or_above(lo), first_above(hi)), (0, 0)]
+    } else {
+        [(first_at_or_above(lo), n), (0, first_above(hi - TAU))]
+    }
+}
+
 fn median(v: &mut [f64]) -> Option<f64> {
     if v.is_empty() {
         return None;
@@ -116,11 +135,12 @@ pub(crate) fn reselect(
             let n = scan.len();
             // Beyond the edge by up to 1.5 angular steps counts as the silhouette.
             let step = scan.step_rad.max(1e-4);
-            for pos in 0..n {
-                let off = wrap_pi(scan.angle_rad[pos] - phi_c);
-                if !full_window && off.abs() > half + 2.0 * step {
-                    continue;
-                }
+            let window = if full_window {
+                [(0, n), (0, 0)]
+            } else {
+                angle_window(&scan.angle_rad, phi_c, half + 2.0 * step)
+            };
+            for pos in window.into_iter().flat_map(|(a, b)| a..b) {
                 let rho = scan.range_mm[pos];
                 let (sin_t, cos_t) = scan.angle_rad[pos].sin_cos();
                 let t = c.x * cos_t + c.y * sin_t;
