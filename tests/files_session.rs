@@ -1,6 +1,9 @@
 //! The session file contract (docs/formats.md): every rejection rule, warnings, samples and
 //! round trips.
 
+// Helpers outside #[test] functions unwrap too, as tests do (clippy.toml allows it there).
+#![allow(clippy::unwrap_used)]
+
 use std::path::{Path, PathBuf};
 
 use railcal::files::{
@@ -457,6 +460,13 @@ fn files_session_rejects_non_finite_angles() {
     let text = base()
         .to_string()
         .replace("[0.0,0.72,1.44]", "[0.0,1e999,1.44]");
+    let e = parse_session(text.as_bytes(), "t.json").unwrap_err();
+    assert_eq!(e.json_path(), Some("stops[0].scans[0].angle_deg[1]"), "{e}");
+    // A 400-digit integer is out of range too, not an infinity carried on.
+    let huge = format!("1{}", "0".repeat(400));
+    let text = base()
+        .to_string()
+        .replace("[0.0,0.72,1.44]", &format!("[0.0,{huge},1.44]"));
     let e = parse_session(text.as_bytes(), "t.json").unwrap_err();
     assert_eq!(e.json_path(), Some("stops[0].scans[0].angle_deg[1]"), "{e}");
     let mut s = parse(&base()).unwrap().session;

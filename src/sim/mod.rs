@@ -3,7 +3,7 @@
 //! # Frames
 //! Everything is expressed in the lidar frame of stop 0 ("frame 0"), in mm. The lidar
 //! frames of all stops are parallel (pure translation, paper eq. 2):
-//! P(0) = P(k) + d_k v with d_k = rail_mm[k] − rail_mm[0], so the lidar origin of stop k
+//! P(0) = P(k) + d_k v with d_k = `rail_mm[k] − rail_mm[0]`, so the lidar origin of stop k
 //! is o_k = d_k·v in frame 0 and the beam at angle θ has direction u = (cos θ, sin θ, 0).
 //! A beam's nearest hit at distance t gives the range ρ = t (before the lidar's errors,
 //! see [`lidar`]). The scan plane of stop k is z = d_k v_z, so the true signed distance
@@ -11,7 +11,7 @@
 //!
 //! # Use
 //! [`simulate`] turns a [`SimConfig`] and a seed into a [`Session`] and its [`Truth`];
-//! [`scenario`] gives the named configurations listed in [`SCENARIOS`]. The lower level
+//! [`scenario()`] gives the named configurations listed in [`SCENARIOS`]. The lower level
 //! ([`Scene::prepare`], [`scan_revolution`]) simulates one revolution at a time for a
 //! virtual lidar streaming in real time.
 //!
@@ -40,7 +40,7 @@ pub use scene::{
     BoxShape, CylinderShape, Hit, ObjectId, PlaneBounds, PlaneShape, PreparedScene, Ray, Scene,
     SceneError, SphereShape,
 };
-pub use truth::{TRUTH_FORMAT, Truth, TruthStats};
+pub use truth::{TRUTH_FORMAT, TrueCircle, Truth, TruthStats};
 
 /// Everything that defines a simulated session (apart from the seed).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -151,6 +151,16 @@ impl SimConfig {
     }
 }
 
+/// The lidar origin in frame 0 after `travel_mm` of rail travel from stop 0: o = d·v
+/// (paper eq. 2 with P(k) = 0). `direction` must be the unit v.
+pub fn lidar_origin_mm(direction: [f64; 3], travel_mm: f64) -> Point3<f64> {
+    Point3::new(
+        travel_mm * direction[0],
+        travel_mm * direction[1],
+        travel_mm * direction[2],
+    )
+}
+
 /// Simulates a session.
 ///
 /// # Errors
@@ -164,8 +174,7 @@ pub fn try_simulate(cfg: &SimConfig, seed: u64) -> Result<(Session, Truth), SimE
     let mut stops = Vec::with_capacity(cfg.rail_mm.len());
     let mut labels = Vec::with_capacity(cfg.rail_mm.len());
     for &rail_mm in &cfg.rail_mm {
-        let d = rail_mm - rail0;
-        let origin = Point3::new(d * v[0], d * v[1], d * v[2]);
+        let origin = lidar_origin_mm(v, rail_mm - rail0);
         let mut scans = Vec::with_capacity(cfg.revolutions_per_stop);
         let mut stop_labels = Vec::with_capacity(cfg.revolutions_per_stop);
         for _ in 0..cfg.revolutions_per_stop {
@@ -211,9 +220,22 @@ pub fn try_simulate(cfg: &SimConfig, seed: u64) -> Result<(Session, Truth), SimE
 /// Simulates a session: seeded and deterministic (the same configuration and seed give
 /// identical sessions).
 ///
+/// ```
+/// use railcal::sim::{scenario, simulate};
+///
+/// let cfg = scenario("paper-like").expect("a named scenario");
+/// let (session, truth) = simulate(&cfg, 1001);
+/// assert_eq!(session.stops.len(), 35);
+/// assert_eq!(session.sphere_radius_mm, Some(114.0));
+/// // Stop 17 (d = 85 mm) passes 2 mm below the sphere centre.
+/// assert!((truth.stats.h_mm_per_stop[17] - 2.0).abs() < 1e-9);
+/// assert!(truth.stats.clean_sphere_returns_per_stop.iter().all(|&n| n > 20));
+/// assert_eq!(simulate(&cfg, 1001).0, session);
+/// ```
+///
 /// # Panics
 /// If the configuration is invalid; use [`try_simulate`] for configurations from outside
-/// (files, command line). Every named [`scenario`] is valid.
+/// (files, command line). Every named [`scenario()`] is valid.
 pub fn simulate(cfg: &SimConfig, seed: u64) -> (Session, Truth) {
     match try_simulate(cfg, seed) {
         Ok(x) => x,
