@@ -12,6 +12,7 @@ use crate::model::{Calibration, Session};
 use crate::solver::Solution;
 use crate::solver::joint::{self, JointOptions, Loss};
 use crate::solver::noise::RangeNoise;
+use crate::solver::paper::{self, Exclude, PaperOptions};
 use crate::solver::sphere_find::{FindOptions, Roi, SphereDetection, find_sphere};
 
 /// Solver choice on the command line.
@@ -61,6 +62,16 @@ pub struct SolveArgs {
     /// Range noise σ₀ of the lidar at normal incidence, mm (weights the joint fit).
     #[arg(long, default_value_t = RangeNoise::default().sigma_mm)]
     pub noise_mm: f64,
+    /// Paper method: leave out the N stops nearest the sphere centre from the initial
+    /// estimate (eq. 7). Default: the paper's 18 of 35, in proportion.
+    #[arg(long, conflicts_with = "exclude_h_below_mm")]
+    pub exclude_nearest: Option<usize>,
+    /// Paper method: leave out the stops with |h_k| below this from the initial estimate, mm.
+    #[arg(long)]
+    pub exclude_h_below_mm: Option<f64>,
+    /// Iteration limit (default: 20 for the paper method, 100 for the joint method).
+    #[arg(long)]
+    pub max_iterations: Option<usize>,
     /// Write the calibration document here (atomically).
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -123,19 +134,52 @@ pub fn run(args: &SolveArgs, io: &mut Output<'_>) -> Result<(), CliError> {
                 loss,
                 noise: Some(noise),
                 rail_toward: session.rail_toward,
+                max_iterations: args
+                    .max_iterations
+                    .unwrap_or(JointOptions::default().max_iterations),
                 ..JointOptions::default()
             };
             joint::solve(&stops, &opts)
         }
         MethodArg::Paper => {
-            return Err(CliError::Input(
-                "--method paper: not available in this build".into(),
-            ));
+            if args.free_radius || args.loss != LossArg::None {
+                return Err(CliError::Input(
+                    "--method paper: the paper's method has a known radius and no robust loss; drop --free-radius and --loss".into(),
+                ));
+            }
+            let exclude = match (args.exclude_nearest, args.exclude_h_below_mm) {
+                (Some(n), _) => Exclude::NearestCount(n),
+                (None, Some(h)) if h.is_finite() && h >= 0.0 => Exclude::AbsHBelowMm(h),
+                (None, Some(h)) => {
+                    return Err(CliError::Input(format!(
+                        "--exclude-h-below-mm {h}: must be a number >= 0"
+                    )));
+                }
+                (None, None) => Exclude::PaperFraction,
+            };
+            let defaults = PaperOptions::default();
+            let opts = PaperOptions {
+                exclude,
+                max_iterations: args.max_iterations.unwrap_or(defaults.max_iterations),
+                radius_mm,
+                rail_toward: session.rail_toward,
+                noise: Some(noise),
+                ..defaults
+            };
+            paper::solve(&stops, &opts)
         }
     }
     .map_err(|e| CliError::Solve(format!("{}: solving: {e}", loaded.source)))?;
-    for w in &solution.warnings {
-        writeln!(io.err, "railcal: warning: {w}").ok();
+    if args.json {
+        // The summary carries the warnings; with --json stdout is the document alone.
+        for w in detection
+            .warnings
+            .iter()
+            .map(|w| w.to_string())
+            .chain(solution.warnings.iter().map(|w| w.to_string()))
+        {
+            writeln!(io.err, "railcal: warning: {w}").ok();
+        }
     }
     let calibration = solution.to_calibration();
     if let Some(out) = &args.out {
