@@ -381,3 +381,24 @@ fn invalid_configs_are_errors_not_panics() {
     }
     assert!(try_simulate(&good, 1).is_ok());
 }
+
+#[test]
+fn virtual_lidar_streams_the_same_revolutions_as_simulate() {
+    use railcal::sim::VirtualLidar;
+    let cfg = scenario("faults").unwrap();
+    let (session, truth) = simulate(&cfg, 77);
+    let mut lidar = VirtualLidar::new(&cfg, 77).unwrap();
+    assert_eq!(lidar.direction(), truth.direction);
+    for (k, stop) in session.stops.iter().enumerate() {
+        for (j, scan) in stop.scans.iter().enumerate() {
+            let (s, l) = lidar.revolution_labelled(stop.rail_mm - cfg.rail_mm[0]);
+            assert_eq!(&s, scan, "stop {k} revolution {j}");
+            assert_eq!(l, truth.labels[k][j]);
+        }
+    }
+    // It keeps streaming, with fresh noise and start angles.
+    let a = lidar.revolution(0.0);
+    let b = lidar.revolution(0.0);
+    assert_ne!(a, b);
+    assert_eq!(a.range_mm.len(), 500);
+}

@@ -315,13 +315,10 @@ pub fn scan_revolution_labelled(
     rng: &mut impl Rng,
 ) -> (Scan, Vec<ReturnLabel>) {
     let n = lidar.rays_per_revolution();
-    let mut scan = Scan {
-        angle_deg: Vec::with_capacity(n),
-        range_mm: Vec::with_capacity(n),
-        intensity: Some(Vec::with_capacity(n)),
-    };
-    let mut labels = Vec::with_capacity(n);
+    let mut angles = Vec::with_capacity(n);
+    let mut ranges = Vec::with_capacity(n);
     let mut intensities = Vec::with_capacity(n);
+    let mut labels = Vec::with_capacity(n);
     let cast = |angle_deg: f64| {
         scene.cast(&Ray {
             origin: origin_mm,
@@ -366,12 +363,16 @@ pub fn scan_revolution_labelled(
         } else {
             measure(&cast, angle, hit, &dir, lidar, rng, &mut label)
         };
-        scan.angle_deg.push(angle);
-        scan.range_mm.push(range);
+        angles.push(angle);
+        ranges.push(range);
         intensities.push(inten);
         labels.push(label);
     }
-    scan.intensity = Some(intensities);
+    let scan = Scan {
+        angle_deg: angles,
+        range_mm: ranges,
+        intensity: Some(intensities),
+    };
     (scan, labels)
 }
 

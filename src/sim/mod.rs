@@ -12,8 +12,9 @@
 //! # Use
 //! [`simulate`] turns a [`SimConfig`] and a seed into a [`Session`] and its [`Truth`];
 //! [`scenario()`] gives the named configurations listed in [`SCENARIOS`]. The lower level
-//! ([`Scene::prepare`], [`scan_revolution`]) simulates one revolution at a time for a
-//! virtual lidar streaming in real time.
+//! simulates one revolution at a time, for a virtual lidar streaming in real time:
+//! [`VirtualLidar::revolution`] (scene, lidar model, rail direction and RNG in one), or
+//! [`Scene::prepare`] + [`scan_revolution`] with your own origin, start angle and RNG.
 //!
 //! The same seed and configuration always give the same session, bit for bit: the only
 //! randomness is one `ChaCha20Rng::seed_from_u64(seed)`, consumed in stop, revolution and
@@ -29,7 +30,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha20Rng;
 use serde::{Deserialize, Serialize};
 
-use crate::model::{LidarInfo, RailInfo, RailToward, Session, Stop};
+use crate::model::{LidarInfo, RailInfo, RailToward, Scan, Session, Stop};
 
 pub use lidar::{
     LidarError, LidarModel, ReturnKind, ReturnLabel, beam_dir, scan_revolution,
@@ -151,6 +152,62 @@ impl SimConfig {
     }
 }
 
+/// A simulated lidar riding the rail through a fixed scene, one revolution at a time: what
+/// a virtual rig streams. [`simulate`] is built on it, so the revolutions a `VirtualLidar`
+/// yields for the same configuration, seed and sequence of travels are exactly those of
+/// the simulated session.
+#[derive(Debug, Clone)]
+pub struct VirtualLidar {
+    scene: PreparedScene,
+    lidar: LidarModel,
+    direction: [f64; 3],
+    rng: ChaCha20Rng,
+}
+
+impl VirtualLidar {
+    /// A virtual lidar for `cfg`'s scene, lidar model and rail direction (its `rail_mm`
+    /// and `revolutions_per_stop` are not used), seeded with `seed`.
+    ///
+    /// # Errors
+    /// The configuration is invalid ([`SimConfig::validate`]).
+    pub fn new(cfg: &SimConfig, seed: u64) -> Result<VirtualLidar, SimError> {
+        cfg.validate()?;
+        Ok(VirtualLidar {
+            scene: cfg.scene.prepare()?,
+            lidar: cfg.lidar.clone(),
+            direction: cfg.unit_direction()?,
+            rng: ChaCha20Rng::seed_from_u64(seed),
+        })
+    }
+
+    /// The true unit rail direction v.
+    pub fn direction(&self) -> [f64; 3] {
+        self.direction
+    }
+
+    /// The lidar model.
+    pub fn lidar(&self) -> &LidarModel {
+        &self.lidar
+    }
+
+    /// One revolution with the lidar `travel_mm` along the rail from the reference stop
+    /// (origin d·v in frame 0), with its per-beam truth.
+    pub fn revolution_labelled(&mut self, travel_mm: f64) -> (Scan, Vec<ReturnLabel>) {
+        let start = if self.lidar.random_start {
+            self.rng.random_range(0.0..360.0)
+        } else {
+            0.0
+        };
+        let origin = lidar_origin_mm(self.direction, travel_mm);
+        scan_revolution_labelled(&self.scene, &self.lidar, origin, start, &mut self.rng)
+    }
+
+    /// One revolution with the lidar `travel_mm` along the rail from the reference stop.
+    pub fn revolution(&mut self, travel_mm: f64) -> Scan {
+        self.revolution_labelled(travel_mm).0
+    }
+}
+
 /// The lidar origin in frame 0 after `travel_mm` of rail travel from stop 0: o = d·v
 /// (paper eq. 2 with P(k) = 0). `direction` must be the unit v.
 pub fn lidar_origin_mm(direction: [f64; 3], travel_mm: f64) -> Point3<f64> {
@@ -166,31 +223,22 @@ pub fn lidar_origin_mm(direction: [f64; 3], travel_mm: f64) -> Point3<f64> {
 /// # Errors
 /// The configuration is invalid ([`SimConfig::validate`]).
 pub fn try_simulate(cfg: &SimConfig, seed: u64) -> Result<(Session, Truth), SimError> {
-    cfg.validate()?;
-    let prepared = cfg.scene.prepare()?;
-    let v = cfg.unit_direction()?;
-    let mut rng = ChaCha20Rng::seed_from_u64(seed);
+    let mut lidar = VirtualLidar::new(cfg, seed)?;
     let rail0 = cfg.rail_mm.first().copied().unwrap_or(0.0);
     let mut stops = Vec::with_capacity(cfg.rail_mm.len());
     let mut labels = Vec::with_capacity(cfg.rail_mm.len());
     for &rail_mm in &cfg.rail_mm {
-        let origin = lidar_origin_mm(v, rail_mm - rail0);
         let mut scans = Vec::with_capacity(cfg.revolutions_per_stop);
         let mut stop_labels = Vec::with_capacity(cfg.revolutions_per_stop);
         for _ in 0..cfg.revolutions_per_stop {
-            let start = if cfg.lidar.random_start {
-                rng.random_range(0.0..360.0)
-            } else {
-                0.0
-            };
-            let (scan, l) =
-                scan_revolution_labelled(&prepared, &cfg.lidar, origin, start, &mut rng);
+            let (scan, l) = lidar.revolution_labelled(rail_mm - rail0);
             scans.push(scan);
             stop_labels.push(l);
         }
         stops.push(Stop { rail_mm, scans });
         labels.push(stop_labels);
     }
+    let v = lidar.direction();
     let q = cfg.lidar.noise.quantisation_mm;
     let session = Session {
         sphere_radius_mm: cfg.written_sphere_radius_mm(),
