@@ -402,3 +402,27 @@ fn virtual_lidar_streams_the_same_revolutions_as_simulate() {
     assert_ne!(a, b);
     assert_eq!(a.range_mm.len(), 500);
 }
+
+#[test]
+fn near_outliers_hit_the_sphere_band() {
+    let (session, truth) = simulate(&scenario("near-outliers").unwrap(), 12);
+    let (mut on_sphere, mut within_5mm) = (0, 0);
+    for (k, stop) in session.stops.iter().enumerate() {
+        for (j, scan) in stop.scans.iter().enumerate() {
+            for (i, l) in truth.labels[k][j].iter().enumerate() {
+                if l.kind == ReturnKind::Outlier && l.object == Some(ObjectId::Sphere) {
+                    on_sphere += 1;
+                    let e = scan.range_mm[i] - l.true_range_mm.unwrap();
+                    assert!(e.abs() <= 25.125, "{e}");
+                    if e.abs() < 5.0 {
+                        within_5mm += 1;
+                    }
+                }
+            }
+        }
+    }
+    // ~3 % of ~1120 sphere beams, a fifth of them within 5 mm of the surface.
+    assert!((15..=60).contains(&on_sphere), "{on_sphere}");
+    assert!(within_5mm >= 2, "{within_5mm}");
+    assert!(truth.stats.outliers > 300, "{}", truth.stats.outliers);
+}

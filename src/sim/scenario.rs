@@ -55,6 +55,10 @@ pub const SCENARIOS: &[(&str, &str)] = &[
         "paper-like with a perfect lidar: no noise, quantisation or dropout",
     ),
     (
+        "near-outliers",
+        "paper-like with 3 % outliers within +-25 mm of the true range (they reach the sphere's residual band: for robust losses)",
+    ),
+    (
         "box-validation",
         "the paper's section 2.2: a 300x200x220 mm box on a table, vertical scan plane, 500 stops x 1 mm, no sphere",
     ),
@@ -74,6 +78,7 @@ pub fn scenario(name: &str) -> Option<SimConfig> {
         "wrong-label" => wrong_label(),
         "big" => big(),
         "noise-free" => noise_free(),
+        "near-outliers" => near_outliers(),
         "box-validation" => box_validation(),
         _ => return None,
     };
@@ -379,6 +384,19 @@ fn noise_free() -> SimConfig {
         name: "noise-free".to_owned(),
         notes: "paper-like with a perfect lidar: no noise, quantisation or dropout".to_owned(),
         ..paper_like().noise_free()
+    }
+}
+
+fn near_outliers() -> SimConfig {
+    SimConfig {
+        name: "near-outliers".to_owned(),
+        notes: "paper-like with 3 % outliers uniform within +-25 mm of the true range".to_owned(),
+        lidar: LidarModel {
+            outlier_prob: 0.03,
+            outlier_spread_mm: Some(25.0),
+            ..delta2(0.005)
+        },
+        ..paper_like()
     }
 }
 
