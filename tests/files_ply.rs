@@ -130,3 +130,25 @@ fn files_ply_reader_rejects_malformed() {
         assert!(e.to_string().contains(needle), "{e} should contain {needle}");
     }
 }
+
+proptest::proptest! {
+    #![proptest_config(proptest::prelude::ProptestConfig { cases: 1000, ..Default::default() })]
+
+    /// The reader never panics: random bytes, and written files with random edits.
+    #[test]
+    fn files_ply_reader_never_panics(
+        noise in proptest::collection::vec(proptest::prelude::any::<u8>(), 0..200),
+        edits in proptest::collection::vec((proptest::prelude::any::<usize>(), proptest::prelude::any::<u8>()), 0..4),
+        binary in proptest::prelude::any::<bool>(),
+    ) {
+        read_ply(&noise, "noise.ply").ok(); // Ok or Err are both fine: no panic is the point.
+        let mut bytes = ply_bytes(&cloud()[..5], binary);
+        for (at, b) in edits {
+            let n = bytes.len();
+            bytes[at % n] = b;
+        }
+        if let Ok(points) = read_ply(&bytes, "edited.ply") {
+            proptest::prop_assert!(points.len() <= 5 || !binary);
+        }
+    }
+}
