@@ -180,9 +180,17 @@ fn files_calibration_extra_never_holds_format_or_version() {
     assert_eq!(c.extra.len(), 1);
 }
 
+/// A valid session file (in the written layout).
+fn parse_session_text() -> Vec<u8> {
+    let text = r#"{"format":"railcal-session","version":1,"sphere_radius_mm":114.0,
+        "stops":[{"rail_mm":0.0,"scans":[{"angle_deg":[0.0],"range_mm":[812.25]}]}]}"#;
+    let loaded = parse_session(text.as_bytes(), "s.json").unwrap();
+    railcal::files::session_to_json(&loaded.session).into_bytes()
+}
+
 #[test]
 fn files_calibration_rejects_session_file() {
-    let s = std::fs::read("/work/shared/data/paper_like.session.json").unwrap();
+    let s = parse_session_text();
     let e = parse_calibration(&s, "s.json").unwrap_err();
     assert_eq!(
         e.to_string(),

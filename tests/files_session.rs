@@ -18,8 +18,41 @@ const SAMPLES: [&str; 3] = [
     "box_validation.session.json",
 ];
 
+/// Where the sample sessions may be: the repository's test data, then the shared folder.
+const SAMPLE_DIRS: [&str; 2] = [
+    concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data"),
+    "/work/shared/data",
+];
+
+/// The sample `name`, if present on this machine.
+fn find_sample(name: &str) -> Option<PathBuf> {
+    SAMPLE_DIRS
+        .iter()
+        .map(|d| Path::new(d).join(name))
+        .find(|p| p.exists())
+}
+
+/// The sample `name`; paper_like is committed with the repository's test data, so this one
+/// must always be found.
 fn sample(name: &str) -> PathBuf {
-    Path::new("/work/shared/data").join(name)
+    find_sample(name).unwrap_or_else(|| panic!("sample {name} not found in {SAMPLE_DIRS:?}"))
+}
+
+/// The samples present here (paper_like at least), reporting the ones skipped.
+fn present_samples() -> Vec<&'static str> {
+    let found: Vec<&str> = SAMPLES
+        .iter()
+        .copied()
+        .filter(|n| find_sample(n).is_some())
+        .collect();
+    for n in SAMPLES.iter().filter(|n| !found.contains(n)) {
+        eprintln!("note: sample {n} not on this machine: skipped");
+    }
+    assert!(
+        found.contains(&"paper_like.session.json"),
+        "paper_like must be present"
+    );
+    found
 }
 
 /// A small valid session: two stops, one with intensity, one scan each.
@@ -649,7 +682,7 @@ fn files_session_deep_nesting_is_an_error_not_a_crash() {
 
 #[test]
 fn files_session_reads_samples() {
-    for name in SAMPLES {
+    for name in present_samples() {
         let l = read_session(&sample(name)).unwrap();
         assert!(!l.session.stops.is_empty(), "{name}");
         let valid: usize = l.session.stops.iter().map(Stop::valid_count).sum();
@@ -668,7 +701,10 @@ fn files_session_reads_samples() {
     assert_eq!(paper.session.sphere_radius_mm, Some(114.0));
     assert_eq!(paper.session.stops.len(), 35);
     assert_eq!(paper.session.travel_mm()[34], 170.0);
-    let boxv = read_session(&sample("box_validation.session.json")).unwrap();
+    let Some(box_path) = find_sample("box_validation.session.json") else {
+        return;
+    };
+    let boxv = read_session(&box_path).unwrap();
     assert_eq!(
         boxv.session.sphere_radius_mm, None,
         "no sphere in the box session"
@@ -686,7 +722,7 @@ fn files_session_reads_samples() {
 #[test]
 fn files_session_round_trip_samples() {
     let dir = tempfile::tempdir().unwrap();
-    for name in SAMPLES {
+    for name in present_samples() {
         let first = read_session(&sample(name)).unwrap();
         let out = dir.path().join(name);
         write_session(&out, &first.session).unwrap();

@@ -138,8 +138,9 @@ pub fn calibration_to_json(c: &Calibration) -> String {
 
 /// Compact JSON of a value that cannot fail to serialize (no maps with non-string keys).
 fn compact<T: Serialize + ?Sized>(v: &T) -> String {
-    // Serializing these types into a String cannot fail: no non-string map keys, no I/O.
-    serde_json::to_string(v).unwrap_or_else(|e| format!("null /* {e} */"))
+    // Infallible: these types have only string map keys and no failing Serialize impl, and
+    // writing into a String does no I/O.
+    serde_json::to_string(v).expect("plain data serializes to a String")
 }
 
 fn norm(v: &[f64; 3]) -> f64 {
