@@ -224,7 +224,7 @@ fn files_calibration_rejects_bad_format_and_version() {
     expect_err(&v, "version", "missing");
     let mut v = base();
     set(&mut v, "/version", json!(2));
-    expect_err(&v, "version", "version 2 is not supported");
+    expect_err(&v, "version", "version: 2 is not supported");
 }
 
 #[test]

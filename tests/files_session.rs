@@ -271,11 +271,11 @@ fn files_session_rejects_bad_version() {
     for (bad, needle) in [
         (
             json!(2),
-            "version 2 is not supported: this reader understands version 1 only",
+            "version: 2 is not supported: this reader understands version 1 only",
         ),
-        (json!(0), "version 0 is not supported"),
-        (json!(-1), "version -1 is not supported"),
-        (json!(1.5), "version 1.5 is not supported"),
+        (json!(0), "version: 0 is not supported"),
+        (json!(-1), "version: -1 is not supported"),
+        (json!(1.5), "version: 1.5 is not supported"),
         (json!("1"), "expected the number 1, found a string \"1\""),
         (json!(null), "expected the number 1, found null"),
     ] {

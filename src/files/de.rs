@@ -414,7 +414,7 @@ impl<'de> Visitor<'de> for ExpectVersion {
             Ok(())
         } else {
             Err(E::custom(format_args!(
-                "version {v} is not supported: this reader understands version {VERSION} only"
+                "{v} is not supported: this reader understands version {VERSION} only"
             )))
         }
     }
@@ -429,7 +429,7 @@ impl<'de> Visitor<'de> for ExpectVersion {
             Ok(())
         } else {
             Err(E::custom(format_args!(
-                "version {v} is not supported: this reader understands version {VERSION} only"
+                "{v} is not supported: this reader understands version {VERSION} only"
             )))
         }
     }
@@ -491,10 +491,10 @@ pub(crate) fn json_error_at(file: &str, path: String, inner: &serde_json::Error)
             file: file.to_owned(),
             line,
             column,
-            message: format!(
-                "the file ends too early, is it truncated? ({})",
-                message.replace('`', "'")
-            ),
+            message: match message.strip_prefix("EOF while parsing ") {
+                Some(what) => format!("the file ends in the middle of {what}: is it truncated?"),
+                None => format!("the file ends too early: is it truncated? ({message})"),
+            },
             path: Some(path),
         },
         serde_json::error::Category::Syntax | serde_json::error::Category::Io => {
