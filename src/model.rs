@@ -4,7 +4,7 @@
 //!
 //! Frames: a scan point at angle θ (degrees, counter-clockwise seen from +z) and range ρ
 //! (mm) is (ρ cos θ, ρ sin θ, 0) in the lidar frame. A fixed world point satisfies
-//! P(0) = P(k) + d_k v with d_k = rail_mm[k] − rail_mm[0] (paper eq. 2).
+//! P(0) = P(k) + d_k v with d_k = rail_mm\[k\] − rail_mm\[0\] (paper eq. 2).
 
 use serde::{Deserialize, Serialize};
 
@@ -130,7 +130,7 @@ pub struct Session {
 }
 
 impl Session {
-    /// d_k = rail_mm[k] − rail_mm[0] for every stop (paper eq. 2).
+    /// d_k = rail_mm\[k\] − rail_mm\[0\] for every stop (paper eq. 2).
     pub fn travel_mm(&self) -> Vec<f64> {
         let base = self.stops.first().map_or(0.0, |s| s.rail_mm);
         self.stops.iter().map(|s| s.rail_mm - base).collect()
