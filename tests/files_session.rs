@@ -866,3 +866,14 @@ fn files_session_float_values_round_trip_exactly() {
     let back = parse_session(session_to_json(&s).as_bytes(), "t.json").unwrap();
     assert_eq!(back.session, s);
 }
+
+#[test]
+fn files_error_and_session_cross_threads() {
+    fn assert_send_sync<T: Send + Sync + 'static>() {}
+    assert_send_sync::<FileError>();
+    assert_send_sync::<railcal::files::LoadedSession>();
+    // FileError is a std error with the OS error as its source.
+    let e = read_session(Path::new("/nonexistent-dir/s.json")).unwrap_err();
+    let source = std::error::Error::source(&e).expect("io source");
+    assert!(source.to_string().contains("No such file"), "{source}");
+}
