@@ -16,7 +16,9 @@ const MAX_TEMP_ATTEMPTS: u32 = 64;
 static TEMP_COUNTER: AtomicU64 = AtomicU64::new(0);
 
 /// Replaces `path` with `bytes` atomically (temp file in the same directory + fsync +
-/// rename). On failure the previous content of `path`, if any, is left as it was.
+/// rename). On failure the previous content of `path`, if any, is left as it was. A file
+/// being replaced keeps its permissions; a symbolic link is followed (its target is
+/// replaced, the link stays).
 ///
 /// # Errors
 /// The OS error, naming `path` and the step that failed.
@@ -31,6 +33,19 @@ where
     F: FnOnce(&mut File) -> io::Result<()>,
 {
     let name = path.display().to_string();
+    // Replace what a symbolic link points to, not the link itself.
+    let resolved;
+    let path = if fs::symlink_metadata(path).is_ok_and(|m| m.file_type().is_symlink()) {
+        resolved = fs::canonicalize(path).map_err(|e| FileError::io(&name, IoOp::Write, e))?;
+        resolved.as_path()
+    } else {
+        path
+    };
+    // A file being replaced keeps its permissions.
+    let permissions = fs::metadata(path)
+        .ok()
+        .filter(|m| m.is_file())
+        .map(|m| m.permissions());
     let Some(file_name) = path.file_name() else {
         return Err(FileError::io(
             &name,
@@ -44,7 +59,9 @@ where
     };
     let (tmp_path, mut file) = create_temp(&dir, &file_name.to_string_lossy())
         .map_err(|e| FileError::io(&name, IoOp::Write, e))?;
-    let result = fill(&mut file)
+    let result = permissions
+        .map_or(Ok(()), |p| file.set_permissions(p))
+        .and_then(|()| fill(&mut file))
         .map_err(|e| FileError::io(&name, IoOp::Write, e))
         .and_then(|()| {
             file.sync_all()
@@ -150,6 +167,30 @@ mod tests {
             ),
             "{err}"
         );
+        assert_eq!(leftovers(dir.path()), Vec::<String>::new());
+    }
+
+    #[cfg(unix)]
+    #[test]
+    fn files_atomic_keeps_permissions_and_follows_symlinks() {
+        use std::os::unix::fs::PermissionsExt;
+        let dir = tempfile::tempdir().unwrap();
+        let target = dir.path().join("real.json");
+        fs::write(&target, b"old").unwrap();
+        fs::set_permissions(&target, fs::Permissions::from_mode(0o640)).unwrap();
+        let link = dir.path().join("link.json");
+        std::os::unix::fs::symlink(&target, &link).unwrap();
+        write_atomic(&link, b"new").unwrap();
+        assert!(
+            fs::symlink_metadata(&link)
+                .unwrap()
+                .file_type()
+                .is_symlink(),
+            "link kept"
+        );
+        assert_eq!(fs::read(&target).unwrap(), b"new");
+        let mode = fs::metadata(&target).unwrap().permissions().mode() & 0o777;
+        assert_eq!(mode, 0o640);
         assert_eq!(leftovers(dir.path()), Vec::<String>::new());
     }
 
