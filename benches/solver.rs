@@ -38,17 +38,31 @@ fn benches(c: &mut Criterion) {
         let r = s.sphere_radius_mm.expect("radius");
         let stops = sphere_points(&s);
         let middle = &stops[stops.len() / 2].points_mm;
-        c.bench_function(&format!("{scenario}/circle fit (one stop, {} points)", middle.len()), |b| {
-            b.iter(|| fit_circle(black_box(middle)))
-        });
+        c.bench_function(
+            &format!("{scenario}/circle fit (one stop, {} points)", middle.len()),
+            |b| b.iter(|| fit_circle(black_box(middle))),
+        );
         c.bench_function(&format!("{scenario}/find sphere"), |b| {
-            b.iter(|| find_sphere(black_box(&s.stops), r, s.rail_toward, &FindOptions::default()))
+            b.iter(|| {
+                find_sphere(
+                    black_box(&s.stops),
+                    r,
+                    s.rail_toward,
+                    &FindOptions::default(),
+                )
+            })
         });
-        let joint_opts = JointOptions { noise: Some(noise), ..JointOptions::with_radius(r) };
+        let joint_opts = JointOptions {
+            noise: Some(noise),
+            ..JointOptions::with_radius(r)
+        };
         c.bench_function(&format!("{scenario}/joint solve"), |b| {
             b.iter(|| joint::solve(black_box(&stops), &joint_opts))
         });
-        let paper_opts = PaperOptions { radius_mm: r, ..PaperOptions::default() };
+        let paper_opts = PaperOptions {
+            radius_mm: r,
+            ..PaperOptions::default()
+        };
         c.bench_function(&format!("{scenario}/paper solve"), |b| {
             b.iter(|| paper::solve(black_box(&stops), &paper_opts))
         });
@@ -68,13 +82,22 @@ fn benches(c: &mut Criterion) {
         calib_path.to_str().expect("path"),
         "--json",
     ];
-    c.bench_function(&format!("big/railcal solve ({size_mb:.1} MB: read, find, solve, write)"), |b| {
-        b.iter(|| {
-            let (mut out, mut err) = (Vec::new(), Vec::new());
-            let code = run(argv, &mut Output { out: &mut out, err: &mut err });
-            assert_eq!(code, 0, "{}", String::from_utf8_lossy(&err));
-        })
-    });
+    c.bench_function(
+        &format!("big/railcal solve ({size_mb:.1} MB: read, find, solve, write)"),
+        |b| {
+            b.iter(|| {
+                let (mut out, mut err) = (Vec::new(), Vec::new());
+                let code = run(
+                    argv,
+                    &mut Output {
+                        out: &mut out,
+                        err: &mut err,
+                    },
+                );
+                assert_eq!(code, 0, "{}", String::from_utf8_lossy(&err));
+            })
+        },
+    );
 }
 
 criterion_group! {

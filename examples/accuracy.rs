@@ -47,7 +47,11 @@ impl Tally {
 }
 
 fn angle_deg(a: &Vector3<f64>, b: &Vector3<f64>) -> f64 {
-    a.normalize().dot(&b.normalize()).clamp(-1.0, 1.0).acos().to_degrees()
+    a.normalize()
+        .dot(&b.normalize())
+        .clamp(-1.0, 1.0)
+        .acos()
+        .to_degrees()
 }
 
 fn parse_args() -> Result<(usize, String, u64), String> {
@@ -84,8 +88,12 @@ fn main() -> ExitCode {
     let noise = config.lidar.noise;
     let mut bound_known_sq = 0.0;
     let mut bound_free_sq = 0.0;
-    let (mut joint_known, mut joint_free, mut paper_tally, mut naive) =
-        (Tally::default(), Tally::default(), Tally::default(), Tally::default());
+    let (mut joint_known, mut joint_free, mut paper_tally, mut naive) = (
+        Tally::default(),
+        Tally::default(),
+        Tally::default(),
+        Tally::default(),
+    );
     let mut found = 0usize;
     let mut clean = 0usize;
     let start = std::time::Instant::now();
@@ -119,7 +127,11 @@ fn main() -> ExitCode {
                     }
                 }
                 clean += points_mm.len();
-                StopPoints { stop_index: k, travel_mm: stop.rail_mm - base, points_mm }
+                StopPoints {
+                    stop_index: k,
+                    travel_mm: stop.rail_mm - base,
+                    points_mm,
+                }
             })
             .collect();
         let b = crlb::direction_bound_deg(&true_center, &true_v, radius, &exact, &noise, false);
@@ -127,17 +139,21 @@ fn main() -> ExitCode {
         bound_known_sq += b * b;
         bound_free_sq += bf * bf;
 
-        let find_opts = FindOptions { noise, ..FindOptions::default() };
-        let detection = match find_sphere(&session.stops, file_radius, session.rail_toward, &find_opts) {
-            Ok(d) => d,
-            Err(e) => {
-                eprintln!("draw {draw} (seed {seed}): sphere not found: {e}");
-                for t in [&mut joint_known, &mut joint_free, &mut paper_tally] {
-                    t.failures += 1;
-                }
-                continue;
-            }
+        let find_opts = FindOptions {
+            noise,
+            ..FindOptions::default()
         };
+        let detection =
+            match find_sphere(&session.stops, file_radius, session.rail_toward, &find_opts) {
+                Ok(d) => d,
+                Err(e) => {
+                    eprintln!("draw {draw} (seed {seed}): sphere not found: {e}");
+                    for t in [&mut joint_known, &mut joint_free, &mut paper_tally] {
+                        t.failures += 1;
+                    }
+                    continue;
+                }
+            };
         let stops = detection.stop_points();
         found += stops.iter().map(|s| s.points_mm.len()).sum::<usize>();
         let known = JointOptions {
@@ -145,7 +161,10 @@ fn main() -> ExitCode {
             rail_toward: session.rail_toward,
             ..JointOptions::with_radius(file_radius)
         };
-        let free = JointOptions { free_radius: true, ..known.clone() };
+        let free = JointOptions {
+            free_radius: true,
+            ..known.clone()
+        };
         let paper_opts = PaperOptions {
             radius_mm: file_radius,
             rail_toward: session.rail_toward,
@@ -183,7 +202,9 @@ fn main() -> ExitCode {
         clean as f64 / draws as f64
     );
     println!();
-    println!("| estimator | RMS angle error of v (deg) | / Cramer-Rao bound | mean reported 1-sigma (deg) | within 3 reported sigma | failures |");
+    println!(
+        "| estimator | RMS angle error of v (deg) | / Cramer-Rao bound | mean reported 1-sigma (deg) | within 3 reported sigma | failures |"
+    );
     println!("|---|---|---|---|---|---|");
     println!("| Cramer-Rao bound, known radius | {bound_known:.4} | 1.000 | | | |");
     println!("| Cramer-Rao bound, free radius | {bound_free:.4} | 1.000 | | | |");
@@ -198,7 +219,11 @@ fn main() -> ExitCode {
             t.failures
         );
     };
-    row("joint, known radius (railcal default)", &joint_known, bound_known);
+    row(
+        "joint, known radius (railcal default)",
+        &joint_known,
+        bound_known,
+    );
     row("joint, free radius", &joint_free, bound_free);
     row("paper (Liu et al. 2025)", &paper_tally, bound_known);
     println!(
@@ -207,6 +232,9 @@ fn main() -> ExitCode {
         naive.rms_deg() / bound_known
     );
     println!();
-    println!("{:.2} s for {draws} draws (simulate, find, 3 solves each)", elapsed.as_secs_f64());
+    println!(
+        "{:.2} s for {draws} draws (simulate, find, 3 solves each)",
+        elapsed.as_secs_f64()
+    );
     ExitCode::SUCCESS
 }

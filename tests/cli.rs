@@ -1,4 +1,5 @@
 //! The headless subcommands, end to end: exit codes, what they print and write.
+#![allow(clippy::unwrap_used)] // test helpers may panic on bad fixtures
 
 use std::path::{Path, PathBuf};
 use std::process::Command;

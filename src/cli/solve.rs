@@ -186,10 +186,7 @@ pub fn run(args: &SolveArgs, io: &mut Output<'_>) -> Result<(), CliError> {
         files::write_calibration(out, &calibration)?;
     }
     if args.json {
-        write_report(
-            io,
-            &format!("{}\n", files::calibration_to_json(&calibration)),
-        )
+        write_report(io, &files::calibration_to_json(&calibration))
     } else {
         let text = summary(
             &loaded.source,
