@@ -1,2 +1,9 @@
 //! Lidar and rail drivers, the simulated rig and the capture sequencer (no egui here).
-//! Protocol parsers take bytes and give values; the serial port loops stay apart.
+//!
+//! Protocol modules (`*/protocol` style: [`lidar::delta2`], [`lidar::ldrobot`],
+//! [`lidar::rplidar`], [`rail::grbl`]) are sans-IO: they take bytes and give values, use
+//! neither `std::io` nor `std::time`, never panic, and resynchronise after corruption. The
+//! serial-port loops, threads and channels sit on top of them.
+
+pub mod lidar;
+pub mod rail;
