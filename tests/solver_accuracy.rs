@@ -123,3 +123,74 @@ fn paper_like_joint_is_near_the_cramer_rao_bound() {
     );
     assert!(f.joint_rms_deg < 1.05 * f.crlb_rms_deg);
 }
+
+#[test]
+#[ignore = "timing: run in release with --ignored"]
+fn paper_like_joint_solve_timing() {
+    let scene = Scene::paper_like();
+    let stops = scene.scan(&mut ChaCha20Rng::seed_from_u64(3));
+    let points: usize = stops.iter().map(|s| s.points_mm.len()).sum();
+    for (name, noise) in [
+        ("noise model", Some(RangeNoise::default())),
+        ("unweighted", None),
+    ] {
+        let opts = joint::JointOptions {
+            noise,
+            ..joint::JointOptions::with_radius(114.0)
+        };
+        let mut times = Vec::new();
+        let mut iterations = 0;
+        for _ in 0..200 {
+            let t = std::time::Instant::now();
+            let sol = joint::solve(&stops, &opts).expect("joint");
+            times.push(t.elapsed().as_secs_f64());
+            iterations = sol.iterations.len() - 1;
+        }
+        times.sort_by(f64::total_cmp);
+        let median_ms = times[times.len() / 2] * 1e3;
+        println!(
+            "joint ({name}): {points} points, {iterations} iterations, median {median_ms:.3} ms"
+        );
+        assert!(median_ms < 1.0, "{median_ms} ms < 1 ms?");
+    }
+    let opts = railcal::solver::paper::PaperOptions::with_radius(114.0);
+    let t = std::time::Instant::now();
+    let sol = railcal::solver::paper::solve(&stops, &opts).expect("paper");
+    println!(
+        "paper: {} iterations, {:.3} ms",
+        sol.iterations.len() - 1,
+        t.elapsed().as_secs_f64() * 1e3
+    );
+}
+
+#[test]
+#[ignore = "diagnostics"]
+fn paper_like_joint_trace() {
+    let scene = Scene::paper_like();
+    let stops = scene.scan(&mut ChaCha20Rng::seed_from_u64(3));
+    let t = std::time::Instant::now();
+    for _ in 0..100 {
+        railcal::solver::initial::closed_form(
+            &stops,
+            Some(114.0),
+            railcal::model::RailToward::PlusZ,
+        )
+        .expect("cf");
+    }
+    println!("closed form {:.3} ms", t.elapsed().as_secs_f64() * 10.0);
+    let residual = match std::env::var("RESIDUAL").as_deref() {
+        Ok("first") => joint::ResidualModel::FirstOrder,
+        Ok("second") => joint::ResidualModel::SecondOrder,
+        _ => joint::ResidualModel::AlongBeam,
+    };
+    let opts = joint::JointOptions {
+        noise: Some(RangeNoise::default()),
+        residual,
+        ..joint::JointOptions::with_radius(114.0)
+    };
+    let sol = joint::solve(&stops, &opts).expect("joint");
+    for r in &sol.iterations {
+        println!("{} {:.9} {:?}", r.m, r.mean_abs_residual_mm, r.direction);
+    }
+    println!("{:?}", sol.termination);
+}

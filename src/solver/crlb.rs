@@ -61,6 +61,34 @@ pub fn inverse_spd(m: &DMatrix<f64>) -> Result<DMatrix<f64>, SolveError> {
     }))
 }
 
+/// Huber's robust residual variance (see [`covariance_at`]).
+fn robust_residual_variance(
+    stops: &[&StopPoints],
+    model: &RailSphere,
+    basis: &TangentBasis,
+    terms: &[geometry::PointNoise],
+    loss: Loss,
+    dof: usize,
+) -> f64 {
+    let (mut sum_psi2, mut sum_dpsi, mut n) = (0.0, 0.0, 0usize);
+    let mut i = 0usize;
+    for s in stops {
+        for p in &s.points_mm {
+            let pn = terms.get(i).copied().unwrap_or(geometry::PointNoise::UNIT);
+            i += 1;
+            let (e, _) = geometry::term_with(model, basis, p, s.travel_mm, &pn);
+            let x = pn.loss_scale * e;
+            let r = pn.weight.sqrt() * e;
+            sum_psi2 += (loss.irls_weight(x) * r).powi(2);
+            sum_dpsi += loss.psi_prime(x);
+            n += 1;
+        }
+    }
+    // Guard against a loss that rejects nearly everything.
+    let mean_dpsi = (sum_dpsi / n.max(1) as f64).max(0.05);
+    sum_psi2 / dof.max(1) as f64 / (mean_dpsi * mean_dpsi)
+}
+
 fn top_left(m: &Matrix6<f64>, p: usize) -> DMatrix<f64> {
     DMatrix::from_fn(p, p, |r, c| m[(r, c)])
 }
@@ -132,8 +160,11 @@ pub fn direction_sigma_deg(
     }
 }
 
-/// The estimate's covariance σ̂² (JᵀWJ)⁻¹ at `model` (W: noise weights times the loss's IRLS
-/// weights; σ̂² = Σ w e² / (N − p)).
+/// The estimate's covariance σ̂² (JᵀWJ)⁻¹ at `model`, W the noise weights. For least squares
+/// σ̂² = Σ w e² / (N − p); for a robust loss it is Huber's M-estimator scale (Huber 1981,
+/// §7.6): σ̂² = [Σ ψ(r)² / (N − p)] / [mean ψ'(r)]² over the whitened residuals r = √w e
+/// (the loss seen in the units of [`Loss`]'s documentation), which discounts the points the
+/// loss discounts instead of letting outliers inflate σ̂².
 ///
 /// # Errors
 /// [`SolveError::Degenerate`] when JᵀWJ is singular or N ≤ p.
@@ -149,7 +180,8 @@ pub fn covariance_at(
     let mut terms = Vec::new();
     geometry::noise_terms_into(stops, model, noise, order, &mut terms);
     let basis = TangentBasis::at(&model.direction);
-    let ne = geometry::normal_equations(stops, model, &basis, Some(&terms), loss, free_radius);
+    let ne =
+        geometry::normal_equations(stops, model, &basis, Some(&terms), Loss::None, free_radius);
     if ne.points <= p {
         return Err(SolveError::Degenerate(format!(
             "{} points cannot determine {p} parameters with a residual variance",
@@ -157,7 +189,10 @@ pub fn covariance_at(
         )));
     }
     let dof = ne.points - p;
-    let sigma2 = ne.weighted_sq / dof as f64;
+    let sigma2 = match loss {
+        Loss::None => ne.weighted_sq / dof as f64,
+        _ => robust_residual_variance(stops, model, &basis, &terms, loss, dof),
+    };
     let inv = inverse_spd(&top_left(&ne.jtwj, p))?;
     let parameters = inv * sigma2;
     let d = geometry::DIRECTION;

@@ -268,6 +268,10 @@ pub struct PointNoise {
     pub offset_mm: f64,
     /// κ > 0: use the along-beam residual scaled by κ; 0: the geometric residual.
     pub beam_cos: f64,
+    /// t = σ_ref/σ_i (σ_ref: the range σ at normal incidence): the robust loss sees t·e, so
+    /// its scale (in mm at normal incidence) is applied in units of each point's own σ.
+    /// 1 without a noise model.
+    pub loss_scale: f64,
 }
 
 impl PointNoise {
@@ -276,6 +280,7 @@ impl PointNoise {
         weight: 1.0,
         offset_mm: 0.0,
         beam_cos: 0.0,
+        loss_scale: 1.0,
     };
 
     /// The statistics of a point whose beam meets the model sphere at `cos_incidence`
@@ -288,10 +293,12 @@ impl PointNoise {
     ) -> Self {
         let c = cos_incidence.abs().min(1.0);
         let sg = noise.geometric_sigma_mm(c);
+        let sigma_ref = noise.range_sigma_mm(1.0);
         let first = PointNoise {
             weight: 1.0 / (sg * sg),
             offset_mm: 0.0,
             beam_cos: 0.0,
+            loss_scale: sigma_ref / sg,
         };
         let second = || {
             let sr2 = noise.range_sigma_mm(c).powi(2);
@@ -302,6 +309,7 @@ impl PointNoise {
                 weight: 1.0 / var,
                 offset_mm: sr2 * sin2 / (2.0 * r),
                 beam_cos: 0.0,
+                loss_scale: sigma_ref * var.sqrt().recip(),
             }
         };
         match model {
@@ -354,7 +362,12 @@ pub fn term_with(
     (t.residual_mm - pn.offset_mm, t.gradient)
 }
 
-/// A robust loss ρ applied to each residual (in mm) of the least-squares cost Σ w ρ(e).
+/// A robust loss ρ applied to each residual of the least-squares cost. Without a noise model
+/// the cost is Σ ρ(e) with e in mm; with one it is Σ ρ(t e)/σ_ref², t = σ_ref/σ_i, i.e. the
+/// residual in units of its own σ, expressed in mm at normal incidence (σ_ref = the range σ
+/// there): the scale is "mm for a point seen head-on", and a silhouette point with a
+/// quarter of that σ is cut at a quarter of the scale. For plain least squares both are
+/// Σ w e²/2.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub enum Loss {
     /// Plain least squares, ρ(e) = e²/2.
@@ -400,6 +413,25 @@ impl Loss {
                 if a <= s { 1.0 } else { s / a }
             }
             Loss::Cauchy { scale_mm: s } => 1.0 / (1.0 + e * e / (s * s)),
+        }
+    }
+
+    /// ψ'(e) = ρ''(e).
+    #[inline]
+    pub fn psi_prime(&self, e: f64) -> f64 {
+        match *self {
+            Loss::None => 1.0,
+            Loss::Huber { scale_mm: s } => {
+                if e.abs() <= s {
+                    1.0
+                } else {
+                    0.0
+                }
+            }
+            Loss::Cauchy { scale_mm: s } => {
+                let u = e * e / (s * s);
+                (1.0 - u) / ((1.0 + u) * (1.0 + u))
+            }
         }
     }
 
@@ -478,7 +510,8 @@ pub fn normal_equations(
             i += 1;
             let (e, g) = term_with(model, basis, p, s.travel_mm, &pn);
             let w_noise = pn.weight;
-            let w = w_noise * loss.irls_weight(e);
+            let t = pn.loss_scale;
+            let w = w_noise * loss.irls_weight(t * e);
             // Symmetric rank-1 update, lower triangle only; mirrored below.
             for c in 0..6 {
                 let wg = w * g[c];
@@ -487,7 +520,7 @@ pub fn normal_equations(
                 }
             }
             gradient += g * (w * e);
-            cost += w_noise * loss.rho(e);
+            cost += w_noise * loss.rho(t * e) / (t * t);
             weighted_sq += w * e * e;
         }
     }
@@ -513,14 +546,16 @@ pub fn normal_equations(
     }
 }
 
-/// The cost Σ w ρ(residual) at `model` with frozen per-point noise statistics (no allocation).
+/// The cost Σ w ρ(residual) at `model` with frozen per-point noise statistics, and the
+/// paper's E (mean |geometric residual|) in the same pass (no allocation).
 pub fn cost(
     stops: &[&StopPoints],
     model: &RailSphere,
     noise: Option<&[PointNoise]>,
     loss: Loss,
-) -> f64 {
+) -> (f64, f64) {
     let mut total = 0.0;
+    let mut sum_abs = 0.0;
     let mut i = 0usize;
     for s in stops {
         for p in &s.points_mm {
@@ -529,10 +564,18 @@ pub fn cost(
                 .copied()
                 .unwrap_or(PointNoise::UNIT);
             i += 1;
-            total += pn.weight * loss.rho(residual_with(model, p, s.travel_mm, &pn));
+            let geometric = model.residual_mm(p, s.travel_mm);
+            sum_abs += geometric.abs();
+            let e = if pn.beam_cos > 0.0 {
+                residual_with(model, p, s.travel_mm, &pn)
+            } else {
+                geometric - pn.offset_mm
+            };
+            let t = pn.loss_scale;
+            total += pn.weight * loss.rho(t * e) / (t * t);
         }
     }
-    total
+    (total, if i == 0 { 0.0 } else { sum_abs / i as f64 })
 }
 
 /// The paper's E (eq. 11) over the given stops: mean |e| (0 when there are no points).
@@ -716,6 +759,13 @@ mod tests {
             for e in [-5.0, -1.0, -0.2, 0.3, 1.2, 4.0] {
                 let h = 1e-6;
                 let d = (loss.rho(e + h) - loss.rho(e - h)) / (2.0 * h);
+                let d2 = (loss.rho(e + h) - 2.0 * loss.rho(e) + loss.rho(e - h)) / (h * h);
+                if (e.abs() - 1.5).abs() > 1e-3 {
+                    assert!(
+                        (d2 - loss.psi_prime(e)).abs() < 1e-3,
+                        "{loss:?} ψ' at {e}: {d2}"
+                    );
+                }
                 assert!(
                     (d - loss.irls_weight(e) * e).abs() < 1e-7,
                     "{loss:?} at {e}"

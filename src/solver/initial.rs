@@ -6,7 +6,7 @@
 //! |p|² + d² = 2x c_x + 2y c_y − 2d (x v_x + y v_y) + 2d B − A,
 //!
 //! linear in θ = (c_x, c_y, v_x, v_y, A = ‖c‖² − r², B = v·c). We solve it by least squares
-//! (SVD) after centring the data (p̄ = mean point, d̄ = mean travel; the problem is the same
+//! (normal equations, Jacobi-scaled, symmetric eigendecomposition) after centring the data (p̄ = mean point, d̄ = mean travel; the problem is the same
 //! with p' = p − p̄, d' = d − d̄, c' = c − p̄ − d̄ v) and scaling every length by its RMS
 //! spread s, so the six columns are O(1). Then v_z = ±√(1 − v_x² − v_y²), the sign by
 //! `rail_toward` (clamped at 0 when noise makes the radicand negative; a v_z that small means
@@ -21,14 +21,15 @@
 //! the paper-like scenario allows). Both are exact on noise-free data; LM refines either.
 //! With a free radius, r = √(‖c‖² − A); with a known radius the given r is returned.
 
-use nalgebra::{DMatrix, DVector, Point3, Vector3};
+use nalgebra::{Matrix6, Point3, Vector3, Vector6};
 
 use super::StopPoints;
 use super::solution::{SolveError, usable_stops};
 use crate::model::RailToward;
 
-/// Smallest σ_min/σ_max of the scaled design matrix we accept.
-const MIN_SINGULAR_RATIO: f64 = 1e-10;
+/// Smallest λ_min/λ_max of the Jacobi-scaled normal matrix we accept (σ_min/σ_max of the
+/// scaled design matrix ≥ 1e-7).
+const MIN_EIGEN_RATIO: f64 = 1e-14;
 /// Smallest |v_z| we accept (the rail within ~0.06° of the scan plane is degenerate).
 const MIN_ABS_VZ: f64 = 1e-3;
 
@@ -90,41 +91,63 @@ pub(crate) fn closed_form_on(
             "the points have no spread ({scale} mm)"
         )));
     }
-    let mut a = DMatrix::<f64>::zeros(points, 6);
-    let mut b = DVector::<f64>::zeros(points);
-    let mut row = 0;
+    // Normal equations of the centred, scaled system, accumulated without a dense matrix;
+    // Jacobi-scaled and solved by a symmetric eigendecomposition, which also gives the rank.
+    let mut ata = Matrix6::<f64>::zeros();
+    let mut atb = Vector6::<f64>::zeros();
     for s in stops {
         let d = (s.travel_mm - md) / scale;
         for p in &s.points_mm {
             let x = (p.x - mx) / scale;
             let y = (p.y - my) / scale;
-            a[(row, 0)] = 2.0 * x;
-            a[(row, 1)] = 2.0 * y;
-            a[(row, 2)] = -2.0 * d * x;
-            a[(row, 3)] = -2.0 * d * y;
-            a[(row, 4)] = -1.0;
-            a[(row, 5)] = 2.0 * d;
-            b[row] = x * x + y * y + d * d;
-            row += 1;
+            let row = Vector6::new(2.0 * x, 2.0 * y, -2.0 * d * x, -2.0 * d * y, -1.0, 2.0 * d);
+            let rhs = x * x + y * y + d * d;
+            for c in 0..6 {
+                for r in c..6 {
+                    ata[(r, c)] += row[r] * row[c];
+                }
+            }
+            atb += row * rhs;
         }
     }
-    let svd = a.svd(true, true);
-    let (lo, hi) = svd
-        .singular_values
+    for c in 0..6 {
+        for r in (c + 1)..6 {
+            ata[(c, r)] = ata[(r, c)];
+        }
+    }
+    let mut jacobi = Vector6::<f64>::zeros();
+    for i in 0..6 {
+        let dii = ata[(i, i)];
+        if dii.is_nan() || dii <= 0.0 {
+            return Err(SolveError::Degenerate(format!(
+                "the closed-form system has an empty column {i}: the points do not determine a \
+                 sphere and a rail direction"
+            )));
+        }
+        jacobi[i] = 1.0 / dii.sqrt();
+    }
+    let scaled = Matrix6::from_fn(|r, c| ata[(r, c)] * jacobi[r] * jacobi[c]);
+    let eig = scaled.symmetric_eigen();
+    let (lo, hi) = eig
+        .eigenvalues
         .iter()
         .fold((f64::INFINITY, 0.0f64), |(lo, hi), &x| {
             (lo.min(x), hi.max(x))
         });
-    if !(hi > 0.0 && lo > MIN_SINGULAR_RATIO * hi) {
+    if lo.is_nan() || lo <= MIN_EIGEN_RATIO * hi {
         return Err(SolveError::Degenerate(format!(
-            "the closed-form system is singular (singular value ratio {:.2e}): the points do not \
+            "the closed-form system is singular (eigenvalue ratio {:.2e}): the points do not \
              determine a sphere and a rail direction",
             lo / hi
         )));
     }
-    let theta = svd
-        .solve(&b, 0.0)
-        .map_err(|e| SolveError::Degenerate(format!("closed-form solve failed: {e}")))?;
+    let rhs_scaled = atb.component_mul(&jacobi);
+    let mut y = Vector6::<f64>::zeros();
+    for (k, lambda) in eig.eigenvalues.iter().enumerate() {
+        let q = eig.eigenvectors.column(k);
+        y += q * (q.dot(&rhs_scaled) / lambda);
+    }
+    let theta = y.component_mul(&jacobi);
     let (cx, cy, vx, vy, big_a, big_b) =
         (theta[0], theta[1], theta[2], theta[3], theta[4], theta[5]);
     let vz2 = 1.0 - vx * vx - vy * vy;

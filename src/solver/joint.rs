@@ -40,8 +40,12 @@ use crate::model::{IterationRecord, Method, RailToward};
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Tolerances {
     /// Stop when the step is below this, relative: ‖δc‖/(‖c‖ + r), ‖(δa, δb)‖ (rad) and
-    /// |δr|/r all below it. Default: 1e-12.
+    /// |δr|/r all below it. Default: 1e-10.
     pub step: f64,
+    /// Stop when the step is below this many standard deviations of the estimate:
+    /// √(δᵀ JᵀWJ δ) ≤ this × σ̂, σ̂² the weighted residual variance. It never triggers on
+    /// noise-free data (σ̂ → 0), where `step` ends the iteration. Default: 1e-4.
+    pub step_sigma: f64,
     /// Stop when the cost falls by less than this fraction. Default: 1e-15.
     pub cost: f64,
     /// Stop when every gradient entry, scaled by √diag(JᵀWJ), is below this times √cost.
@@ -52,7 +56,8 @@ pub struct Tolerances {
 impl Default for Tolerances {
     fn default() -> Self {
         Tolerances {
-            step: 1e-12,
+            step: 1e-10,
+            step_sigma: 1e-4,
             cost: 1e-15,
             gradient: 1e-12,
         }
@@ -175,6 +180,14 @@ pub fn solve_with_observer(
     })
 }
 
+/// The per-point noise statistics (weights, κ, offsets) are recomputed at the first this
+/// many iterations and then kept. Recomputing them every iteration turns LM into a
+/// fixed-point iteration that converges only linearly (the weights of grazing beams are
+/// very sensitive to the estimate: factor ~0.6 per iteration on the paper-like scenario);
+/// after a few refreshes the estimate the weights come from is within a small fraction of
+/// σ of the final one, so freezing them changes the estimate by far less than its σ.
+const NOISE_REFRESHES: usize = 2;
+
 /// Initial damping, relative to diag(JᵀWJ).
 const LAMBDA_START: f64 = 1e-4;
 /// Damping above which no step is tried any more.
@@ -207,7 +220,9 @@ pub(crate) fn levenberg_marquardt(
             termination = Termination::Cancelled;
             break;
         }
-        geometry::noise_terms_into(stops, &model, noise, opts.residual, &mut weights);
+        if m <= NOISE_REFRESHES {
+            geometry::noise_terms_into(stops, &model, noise, opts.residual, &mut weights);
+        }
         let w = noise.map(|_| weights.as_slice());
         let basis = TangentBasis::at(&model.direction);
         let ne = geometry::normal_equations(stops, &model, &basis, w, opts.loss, opts.free_radius);
@@ -234,22 +249,26 @@ pub(crate) fn levenberg_marquardt(
                 continue;
             };
             let trial = geometry::retract(&model, &basis, &step, opts.free_radius);
-            let trial_cost = geometry::cost(stops, &trial, w, opts.loss);
+            let (trial_cost, trial_mean_abs) = geometry::cost(stops, &trial, w, opts.loss);
             if trial_cost.is_finite() && trial_cost < ne.cost && trial.radius_mm > 0.0 {
                 lambda = (lambda / 3.0).max(1e-12);
-                accepted = Some((trial, trial_cost, step));
+                accepted = Some((trial, trial_cost, trial_mean_abs, step));
                 break;
             }
             lambda *= 4.0;
         }
-        let Some((trial, trial_cost, step)) = accepted else {
+        let Some((trial, trial_cost, trial_mean_abs, step)) = accepted else {
             termination = Termination::Converged {
                 criterion: Convergence::NoFurtherDecrease,
             };
             break;
         };
         model = trial;
-        let rec = record(m, stops, &model);
+        let rec = IterationRecord {
+            m,
+            mean_abs_residual_mm: trial_mean_abs,
+            direction: [model.direction.x, model.direction.y, model.direction.z],
+        };
         observer(&rec);
         iterations.push(rec);
         let scale = model.center_mm.coords.norm() + model.radius_mm;
@@ -260,7 +279,13 @@ pub(crate) fn levenberg_marquardt(
         } else {
             0.0
         };
-        if dc <= tol.step && dv <= tol.step && dr <= tol.step {
+        let dof = ne
+            .points
+            .saturating_sub(crate::solver::crlb::parameter_count(opts.free_radius));
+        let sigma2 = ne.weighted_sq / dof.max(1) as f64;
+        let mahalanobis2 = step.dot(&(ne.jtwj * step));
+        let within_sigma = mahalanobis2 <= tol.step_sigma * tol.step_sigma * sigma2;
+        if (dc <= tol.step && dv <= tol.step && dr <= tol.step) || within_sigma {
             termination = Termination::Converged {
                 criterion: Convergence::StepSize,
             };

@@ -130,3 +130,22 @@ pub fn hit(o: &Point3<f64>, u: &Vector3<f64>, c: &Point3<f64>, r: f64) -> Option
 pub fn angle_between(a: &Vector3<f64>, b: &Vector3<f64>) -> f64 {
     a.cross(b).norm().atan2(a.dot(b))
 }
+
+/// Replaces about `fraction` of all points by gross outliers: the range moved along the beam
+/// by ±(20..150) mm (mixed pixels, reflections). Returns how many were replaced.
+pub fn add_outliers<R: Rng>(stops: &mut [StopPoints], fraction: f64, rng: &mut R) -> usize {
+    let mut count = 0;
+    for s in stops.iter_mut() {
+        for p in s.points_mm.iter_mut() {
+            if rng.random::<f64>() < fraction {
+                let range = p.coords.norm();
+                let jump =
+                    rng.random_range(20.0..150.0) * if rng.random::<bool>() { 1.0 } else { -1.0 };
+                let scale = ((range + jump) / range).max(0.05);
+                *p = Point2::from(p.coords * scale);
+                count += 1;
+            }
+        }
+    }
+    count
+}
