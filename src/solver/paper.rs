@@ -192,11 +192,19 @@ pub fn signed_heights(
         .collect()
 }
 
-/// How many stops eq. 7 excludes, of `stops`, by `exclude` and the `heights` |h_k|.
-fn excluded_set(exclude: Exclude, heights: &[f64]) -> Vec<bool> {
+/// Which stops eq. 7 excludes, by `exclude` and the `heights` |h_k|. Ties in |h| (several
+/// circles clamped to h = 0) rank the larger circle nearer, then the smaller travel, so the
+/// choice never depends on input order.
+fn excluded_set(exclude: Exclude, heights: &[f64], radii: &[f64], travel: &[f64]) -> Vec<bool> {
     let n = heights.len();
     let mut by_abs: Vec<usize> = (0..n).collect();
-    by_abs.sort_by(|&a, &b| heights[a].abs().total_cmp(&heights[b].abs()));
+    by_abs.sort_by(|&a, &b| {
+        heights[a]
+            .abs()
+            .total_cmp(&heights[b].abs())
+            .then(radii[b].total_cmp(&radii[a]))
+            .then(travel[a].total_cmp(&travel[b]))
+    });
     let count = match exclude {
         Exclude::PaperFraction => {
             (PAPER_EXCLUDED.0 as f64 * n as f64 / PAPER_EXCLUDED.1 as f64).round() as usize
@@ -293,7 +301,7 @@ pub fn solve_with_observer(
     let centre_in_frame = |c: &CircleStop<'_>| Vector3::new(c.center.0, c.center.1, c.h_mm);
 
     // Eq. 6/7 with the near-centre exclusion, keeping at least two stops.
-    let excluded = excluded_set(opts.exclude, &heights);
+    let excluded = excluded_set(opts.exclude, &heights, &radii, &travel);
     let candidate = |k: usize| k != reference && !tol_d(circles[k].stop.travel_mm);
     let mut chosen: Vec<usize> = (0..circles.len())
         .filter(|&k| candidate(k) && !excluded[k])
@@ -592,13 +600,14 @@ mod tests {
     #[test]
     fn exclusion_counts() {
         let h: Vec<f64> = (0..35).map(|k| 85.0 - 5.0 * k as f64).collect();
-        let ex = excluded_set(Exclude::PaperFraction, &h);
+        let zeros = vec![0.0; h.len()];
+        let ex = excluded_set(Exclude::PaperFraction, &h, &zeros, &zeros);
         assert_eq!(ex.iter().filter(|x| **x).count(), 18);
         // The 18 with the smallest |h|.
         assert!(ex[17] && !ex[0] && !ex[34]);
-        let ex = excluded_set(Exclude::AbsHBelowMm(12.0), &h);
+        let ex = excluded_set(Exclude::AbsHBelowMm(12.0), &h, &zeros, &zeros);
         assert_eq!(ex.iter().filter(|x| **x).count(), 5);
-        let ex = excluded_set(Exclude::NearestCount(40), &h);
+        let ex = excluded_set(Exclude::NearestCount(40), &h, &zeros, &zeros);
         assert!(ex.iter().all(|x| *x));
     }
 
