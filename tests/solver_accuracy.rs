@@ -1,127 +1,151 @@
-//! Monte-Carlo accuracy of the solvers against the Cramér-Rao bound on the paper-like
-//! scenario. Ignored by default (slow in debug); run with
-//! `cargo test --release --test solver_accuracy -- --ignored --nocapture`.
+//! Monte-Carlo accuracy on the paper-like scenario (r = 114 mm, 35 stops 5 mm apart
+//! straddling the centre ~500 mm away, v ≈ 5.8° from the scan normal, σ₀ = 0.8 mm with the
+//! grazing floor 0.2, 0.25 mm quantisation, 0.72° step): RMS angle error of v for the joint
+//! method (known and free radius), the paper's method and v = (0, 0, 1), against the
+//! Cramér-Rao bound. Ignored by default; run with
+//! `cargo test --release --test solver_accuracy -- --ignored --nocapture`
+//! (`DRAWS=n` sets the number of noise draws, default 1000; `RESIDUAL=first|second|along`
+//! picks the joint method's residual model).
 
 use nalgebra::Vector3;
+use railcal::solver::geometry::{RailSphere, ResidualModel};
 use railcal::solver::noise::RangeNoise;
-use railcal::solver::{StopPoints, crlb, joint};
+use railcal::solver::paper::{self, PaperOptions};
+use railcal::solver::{crlb, joint};
 use rand::SeedableRng;
 use rand_chacha::ChaCha20Rng;
 
 #[path = "common/synth.rs"]
 mod synth;
+use railcal::solver::StopPoints;
 use synth::{Scene, angle_between};
 
-struct Figures {
-    joint_rms_deg: f64,
-    crlb_rms_deg: f64,
-    reported_sigma_rms_deg: f64,
-    second_order_rms_deg: f64,
-    paper_rms_deg: f64,
-    nominal_deg: f64,
+#[derive(Default)]
+struct Rms {
+    sum_sq: f64,
+    n: usize,
 }
 
-fn run(draws: usize, seed: u64) -> Figures {
-    let mut scene = Scene::paper_like();
-    let env = |k: &str, d: f64| {
-        std::env::var(k)
-            .ok()
-            .and_then(|v| v.parse().ok())
-            .unwrap_or(d)
-    };
-    let noise = RangeNoise {
-        sigma_mm: 0.8,
-        grazing_floor: env("FLOOR", 0.2),
-        quantisation_mm: env("QUANT", 0.25),
-    };
-    scene.noise = Some(noise);
-    let residual = match std::env::var("RESIDUAL").as_deref() {
-        Ok("first") => joint::ResidualModel::FirstOrder,
-        Ok("second") => joint::ResidualModel::SecondOrder,
-        _ => joint::ResidualModel::AlongBeam,
-    };
-    let opts = joint::JointOptions {
-        noise: Some(noise),
-        residual,
-        ..joint::JointOptions::with_radius(114.0)
-    };
-    let (mut sum_sq, mut bound_sq, mut sigma_sq, mut second_sq) = (0.0, 0.0, 0.0, 0.0);
-    let mut paper_sq = 0.0;
-    for i in 0..draws {
-        let s = seed.wrapping_mul(1_000_003).wrapping_add(i as u64);
-        let stops: Vec<StopPoints> = scene.scan(&mut ChaCha20Rng::seed_from_u64(s));
-        let clean = scene.scan_noise_free(&mut ChaCha20Rng::seed_from_u64(s));
-        let b = crlb::direction_bound_deg(
-            &scene.center_mm,
-            &scene.direction,
-            scene.radius_mm,
-            &clean,
-            &noise,
-            false,
-        );
-        let truth = railcal::solver::geometry::RailSphere {
-            center_mm: scene.center_mm,
-            direction: scene.direction,
-            radius_mm: scene.radius_mm,
-        };
-        let b2 = crlb::direction_sigma_deg(
-            &clean,
-            &truth,
-            &noise,
-            railcal::solver::geometry::ResidualModel::SecondOrder,
-            false,
-        );
-        second_sq += b2 * b2;
-        let sol = joint::solve(&stops, &opts).expect("joint");
-        let paper = railcal::solver::paper::solve(
-            &stops,
-            &railcal::solver::paper::PaperOptions::with_radius(114.0),
-        )
-        .expect("paper");
-        paper_sq += angle_between(&paper.direction, &scene.direction)
-            .to_degrees()
-            .powi(2);
-        let e = angle_between(&sol.direction, &scene.direction).to_degrees();
-        sum_sq += e * e;
-        bound_sq += b * b;
-        sigma_sq += sol.direction_sigma_deg.powi(2);
+impl Rms {
+    fn add(&mut self, x: f64) {
+        self.sum_sq += x * x;
+        self.n += 1;
     }
-    let n = draws as f64;
-    Figures {
-        joint_rms_deg: (sum_sq / n).sqrt(),
-        crlb_rms_deg: (bound_sq / n).sqrt(),
-        reported_sigma_rms_deg: (sigma_sq / n).sqrt(),
-        second_order_rms_deg: (second_sq / n).sqrt(),
-        paper_rms_deg: (paper_sq / n).sqrt(),
-        nominal_deg: angle_between(&Vector3::z(), &scene.direction).to_degrees(),
+    fn get(&self) -> f64 {
+        (self.sum_sq / self.n.max(1) as f64).sqrt()
     }
+}
+
+fn env_usize(key: &str, default: usize) -> usize {
+    std::env::var(key)
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(default)
 }
 
 #[test]
 #[ignore = "Monte Carlo: run in release with --ignored"]
 fn paper_like_joint_is_near_the_cramer_rao_bound() {
-    let f = run(
-        std::env::var("DRAWS")
-            .ok()
-            .and_then(|v| v.parse().ok())
-            .unwrap_or(1000),
-        1,
+    let scene = Scene::paper_like();
+    let noise = RangeNoise::default();
+    let truth = RailSphere {
+        center_mm: scene.center_mm,
+        direction: scene.direction,
+        radius_mm: scene.radius_mm,
+    };
+    let residual = match std::env::var("RESIDUAL").as_deref() {
+        Ok("first") => ResidualModel::FirstOrder,
+        Ok("second") => ResidualModel::SecondOrder,
+        _ => ResidualModel::AlongBeam,
+    };
+    let known = joint::JointOptions {
+        noise: Some(noise),
+        residual,
+        ..joint::JointOptions::with_radius(114.0)
+    };
+    let free = joint::JointOptions {
+        free_radius: true,
+        ..known.clone()
+    };
+    let draws = env_usize("DRAWS", 1000);
+    let (mut j, mut jf, mut p, mut bound, mut bound_free, mut sigma) = (
+        Rms::default(),
+        Rms::default(),
+        Rms::default(),
+        Rms::default(),
+        Rms::default(),
+        Rms::default(),
+    );
+    let mut second_order = Rms::default();
+    for i in 0..draws {
+        let seed = 0x5eed_0000 + i as u64;
+        let stops: Vec<StopPoints> = scene.scan(&mut ChaCha20Rng::seed_from_u64(seed));
+        // The same beams without noise: the Fisher information at the truth.
+        let clean = scene.scan_noise_free(&mut ChaCha20Rng::seed_from_u64(seed));
+        let b = |free_radius| {
+            crlb::direction_bound_deg(
+                &scene.center_mm,
+                &scene.direction,
+                114.0,
+                &clean,
+                &noise,
+                free_radius,
+            )
+        };
+        bound.add(b(false));
+        bound_free.add(b(true));
+        second_order.add(crlb::direction_sigma_deg(
+            &clean,
+            &truth,
+            &noise,
+            ResidualModel::SecondOrder,
+            false,
+        ));
+        let sol = joint::solve(&stops, &known).expect("joint");
+        j.add(angle_between(&sol.direction, &scene.direction).to_degrees());
+        sigma.add(sol.direction_sigma_deg);
+        let sol = joint::solve(&stops, &free).expect("joint, free radius");
+        jf.add(angle_between(&sol.direction, &scene.direction).to_degrees());
+        let sol = paper::solve(&stops, &PaperOptions::with_radius(114.0)).expect("paper");
+        p.add(angle_between(&sol.direction, &scene.direction).to_degrees());
+    }
+    let nominal = angle_between(&Vector3::z(), &scene.direction).to_degrees();
+    let crlb = bound.get();
+    println!("paper-like scenario, {draws} noise draws, RMS angle error of v:");
+    println!("| method                  | RMS error (deg) | / CRLB |");
+    println!("|-------------------------|-----------------|--------|");
+    println!("| Cramér-Rao bound        | {crlb:.4}          | 1.000  |");
+    println!(
+        "| joint (known radius)    | {:.4}          | {:.3}  |",
+        j.get(),
+        j.get() / crlb
     );
     println!(
-        "joint RMS {:.5}°, CRLB {:.5}°, ratio {:.3}, reported σ {:.5}°, second-order bound {:.5}°",
-        f.joint_rms_deg,
-        f.crlb_rms_deg,
-        f.joint_rms_deg / f.crlb_rms_deg,
-        f.reported_sigma_rms_deg,
-        f.second_order_rms_deg
+        "| joint (free radius)     | {:.4}          | {:.3}  | (free-radius bound {:.4})",
+        jf.get(),
+        jf.get() / bound_free.get(),
+        bound_free.get()
     );
     println!(
-        "paper RMS {:.5}° ({:.2}x CRLB); v = (0,0,1) is {:.3}° off",
-        f.paper_rms_deg,
-        f.paper_rms_deg / f.crlb_rms_deg,
-        f.nominal_deg
+        "| paper (eq. 3-11)        | {:.4}          | {:.3}  |",
+        p.get(),
+        p.get() / crlb
     );
-    assert!(f.joint_rms_deg < 1.05 * f.crlb_rms_deg);
+    println!(
+        "| v = (0, 0, 1)           | {nominal:.4}          | {:.1}  |",
+        nominal / crlb
+    );
+    println!(
+        "joint's reported σ (RMS over draws) {:.4}°; second-order geometric bound {:.4}°",
+        sigma.get(),
+        second_order.get()
+    );
+    assert!(
+        j.get() < 1.05 * crlb,
+        "joint {} vs 1.05 × CRLB {}",
+        j.get(),
+        1.05 * crlb
+    );
 }
 
 #[test]
@@ -153,44 +177,13 @@ fn paper_like_joint_solve_timing() {
         );
         assert!(median_ms < 1.0, "{median_ms} ms < 1 ms?");
     }
-    let opts = railcal::solver::paper::PaperOptions::with_radius(114.0);
-    let t = std::time::Instant::now();
-    let sol = railcal::solver::paper::solve(&stops, &opts).expect("paper");
-    println!(
-        "paper: {} iterations, {:.3} ms",
-        sol.iterations.len() - 1,
-        t.elapsed().as_secs_f64() * 1e3
-    );
-}
-
-#[test]
-#[ignore = "diagnostics"]
-fn paper_like_joint_trace() {
-    let scene = Scene::paper_like();
-    let stops = scene.scan(&mut ChaCha20Rng::seed_from_u64(3));
-    let t = std::time::Instant::now();
-    for _ in 0..100 {
-        railcal::solver::initial::closed_form(
-            &stops,
-            Some(114.0),
-            railcal::model::RailToward::PlusZ,
-        )
-        .expect("cf");
+    let opts = PaperOptions::with_radius(114.0);
+    let mut times = Vec::new();
+    for _ in 0..50 {
+        let t = std::time::Instant::now();
+        paper::solve(&stops, &opts).expect("paper");
+        times.push(t.elapsed().as_secs_f64());
     }
-    println!("closed form {:.3} ms", t.elapsed().as_secs_f64() * 10.0);
-    let residual = match std::env::var("RESIDUAL").as_deref() {
-        Ok("first") => joint::ResidualModel::FirstOrder,
-        Ok("second") => joint::ResidualModel::SecondOrder,
-        _ => joint::ResidualModel::AlongBeam,
-    };
-    let opts = joint::JointOptions {
-        noise: Some(RangeNoise::default()),
-        residual,
-        ..joint::JointOptions::with_radius(114.0)
-    };
-    let sol = joint::solve(&stops, &opts).expect("joint");
-    for r in &sol.iterations {
-        println!("{} {:.9} {:?}", r.m, r.mean_abs_residual_mm, r.direction);
-    }
-    println!("{:?}", sol.termination);
+    times.sort_by(f64::total_cmp);
+    println!("paper: median {:.3} ms", times[times.len() / 2] * 1e3);
 }

@@ -281,3 +281,27 @@ fn max_iterations_is_reported_with_the_last_iterate() {
     );
     assert!(sol.direction.iter().all(|x| x.is_finite()));
 }
+
+#[test]
+fn cancel_from_the_observer_stops_after_that_iteration() {
+    use std::sync::Arc;
+    use std::sync::atomic::{AtomicBool, Ordering};
+    let stops = Scene::paper_like().scan(&mut ChaCha20Rng::seed_from_u64(43));
+    let cancel = Arc::new(AtomicBool::new(false));
+    let opts = JointOptions {
+        cancel: Some(cancel.clone()),
+        ..weighted(114.0)
+    };
+    let mut seen = 0;
+    let sol = joint::solve_with_observer(&stops, &opts, &mut |r| {
+        seen += 1;
+        if r.m == 2 {
+            cancel.store(true, Ordering::Relaxed);
+        }
+    })
+    .expect("joint");
+    assert_eq!(sol.termination, Termination::Cancelled);
+    assert_eq!(seen, 3);
+    assert_eq!(sol.iterations.len(), 3);
+    assert!(sol.direction_sigma_deg.is_finite());
+}

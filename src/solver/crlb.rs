@@ -210,3 +210,112 @@ pub fn covariance_at(
         degrees_of_freedom: dof,
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::solver::synth::Scene;
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha20Rng;
+
+    fn clean_paper_like() -> (Scene, Vec<StopPoints>) {
+        let mut scene = Scene::paper_like();
+        scene.noise = None;
+        let stops = scene.scan(&mut ChaCha20Rng::seed_from_u64(4));
+        (scene, stops)
+    }
+
+    #[test]
+    fn bound_scales_with_sigma_and_grows_with_a_free_radius() {
+        let (scene, stops) = clean_paper_like();
+        let bound = |noise: &RangeNoise, free| {
+            direction_bound_deg(
+                &scene.center_mm,
+                &scene.direction,
+                114.0,
+                &stops,
+                noise,
+                free,
+            )
+        };
+        // No grazing floor, no quantisation: σ_g = σ₀ cos ι, so F ∝ 1/σ₀².
+        let n1 = RangeNoise {
+            sigma_mm: 0.8,
+            grazing_floor: 1.0,
+            quantisation_mm: 0.0,
+        };
+        let n2 = RangeNoise {
+            sigma_mm: 1.6,
+            ..n1
+        };
+        let (b1, b2) = (bound(&n1, false), bound(&n2, false));
+        assert!(b1.is_finite() && b1 > 0.0);
+        assert!((b2 / b1 - 2.0).abs() < 1e-9, "{b2} / {b1}");
+        let d = RangeNoise::default();
+        assert!(bound(&d, true) >= bound(&d, false));
+        // Fewer stops, less information.
+        let half: Vec<StopPoints> = stops.iter().step_by(2).cloned().collect();
+        let b_half =
+            direction_bound_deg(&scene.center_mm, &scene.direction, 114.0, &half, &d, false);
+        assert!(b_half > bound(&d, false));
+    }
+
+    #[test]
+    fn singular_information_gives_an_infinite_bound() {
+        let (scene, stops) = clean_paper_like();
+        // One stop only: the direction is not observable.
+        let one = vec![stops[10].clone()];
+        let b = direction_bound_deg(
+            &scene.center_mm,
+            &scene.direction,
+            114.0,
+            &one,
+            &RangeNoise::default(),
+            false,
+        );
+        assert!(b.is_infinite());
+    }
+
+    #[test]
+    fn covariance_at_truth_matches_the_inverse_information() {
+        // With residuals of exactly unit weighted variance the covariance is F⁻¹: use the
+        // noisy scan, and compare the direction block with the bound within 15%.
+        let scene = Scene::paper_like();
+        let noisy = scene.scan(&mut ChaCha20Rng::seed_from_u64(4));
+        let clean = scene.scan_noise_free(&mut ChaCha20Rng::seed_from_u64(4));
+        let noise = RangeNoise::default();
+        let model = RailSphere {
+            center_mm: scene.center_mm,
+            direction: scene.direction,
+            radius_mm: 114.0,
+        };
+        let refs: Vec<&StopPoints> = noisy.iter().collect();
+        let cov = covariance_at(
+            &refs,
+            &model,
+            Some(&noise),
+            ResidualModel::FirstOrder,
+            Loss::None,
+            false,
+        )
+        .expect("covariance");
+        let sigma = cov.direction_tangent.trace().sqrt().to_degrees();
+        let bound = direction_bound_deg(
+            &scene.center_mm,
+            &scene.direction,
+            114.0,
+            &clean,
+            &noise,
+            false,
+        );
+        assert!(
+            (sigma / bound - 1.0).abs() < 0.15,
+            "σ {sigma}° vs bound {bound}°"
+        );
+        assert_eq!(cov.parameters.nrows(), 5);
+        assert_eq!(
+            cov.degrees_of_freedom,
+            refs.iter().map(|s| s.points_mm.len()).sum::<usize>() - 5
+        );
+    }
+}
