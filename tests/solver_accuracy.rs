@@ -77,6 +77,7 @@ fn paper_like_joint_is_near_the_cramer_rao_bound() {
         Rms::default(),
     );
     let mut second_order = Rms::default();
+    let (mut worst, mut beyond_3_sigma) = (0.0f64, 0usize);
     for i in 0..draws {
         let seed = 0x5eed_0000 + i as u64;
         let stops: Vec<StopPoints> = scene.scan(&mut ChaCha20Rng::seed_from_u64(seed));
@@ -102,8 +103,21 @@ fn paper_like_joint_is_near_the_cramer_rao_bound() {
             false,
         ));
         let sol = joint::solve(&stops, &known).expect("joint");
-        j.add(angle_between(&sol.direction, &scene.direction).to_degrees());
+        let err = angle_between(&sol.direction, &scene.direction).to_degrees();
+        j.add(err);
         sigma.add(sol.direction_sigma_deg);
+        let z = err / sol.direction_sigma_deg;
+        worst = worst.max(z);
+        if z > 3.0 {
+            beyond_3_sigma += 1;
+            if std::env::var("VERBOSE").is_ok() {
+                println!(
+                    "draw {i}: error {err:.4}° = {z:.2} σ, {:?}, {} iterations",
+                    sol.termination,
+                    sol.iterations.len()
+                );
+            }
+        }
         let sol = joint::solve(&stops, &free).expect("joint, free radius");
         jf.add(angle_between(&sol.direction, &scene.direction).to_degrees());
         let sol = paper::solve(&stops, &PaperOptions::with_radius(114.0)).expect("paper");
@@ -139,6 +153,12 @@ fn paper_like_joint_is_near_the_cramer_rao_bound() {
         "joint's reported σ (RMS over draws) {:.4}°; second-order geometric bound {:.4}°",
         sigma.get(),
         second_order.get()
+    );
+    println!(
+        "joint (known radius): largest error {worst:.2} σ (its reported σ); {beyond_3_sigma} of \
+         {draws} draws beyond 3 σ (a 1-D Gaussian: {:.1}, isotropic 2-D: {:.1})",
+        draws as f64 * 0.0027,
+        draws as f64 * (-9f64).exp()
     );
     assert!(
         j.get() < 1.05 * crlb,

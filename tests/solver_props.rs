@@ -23,6 +23,8 @@ const EXACT_ANGLE_RAD: f64 = 1e-8;
 const EXACT_FREE_ANGLE_RAD: f64 = 1e-7;
 /// Reordering input only reorders floating-point sums.
 const REORDER_ANGLE_RAD: f64 = 1e-8;
+/// ... up to the solver's convergence slack, in units of the estimate's σ.
+const REORDER_SIGMA: f64 = 1e-3;
 
 #[derive(Debug, Clone)]
 struct Geometry {
@@ -210,10 +212,14 @@ proptest! {
         }
         shuffled.shuffle(&mut rng);
         let other = joint::solve(&shuffled, &opts).expect("joint");
+        // Reordering only reorders floating-point sums, but the iteration stops once a step
+        // is below 1e-4 σ (`Tolerances::step_sigma`), so two orders may stop a hair apart.
+        let sigma_rad = base.direction_sigma_deg.to_radians();
         let a = angle_between(&base.direction, &other.direction);
-        prop_assert!(a < REORDER_ANGLE_RAD, "joint reordered: {}", a);
-        prop_assert!((base.sphere_center_mm - other.sphere_center_mm).norm() < 1e-6);
-        prop_assert!((base.direction_sigma_deg - other.direction_sigma_deg).abs() < 1e-9 * (1.0 + base.direction_sigma_deg));
+        prop_assert!(a < REORDER_ANGLE_RAD.max(REORDER_SIGMA * sigma_rad), "joint reordered: {} (σ {})", a, sigma_rad);
+        let sigma_c = (0..3).map(|k| base.covariance.parameters[(k, k)]).sum::<f64>().sqrt();
+        prop_assert!((base.sphere_center_mm - other.sphere_center_mm).norm() < 1e-6 + REORDER_SIGMA * sigma_c);
+        prop_assert!((base.direction_sigma_deg - other.direction_sigma_deg).abs() < REORDER_SIGMA * base.direction_sigma_deg, "σ {} vs {}", base.direction_sigma_deg, other.direction_sigma_deg);
         // The paper's method too (its h signs come from rail order, not input order).
         let popts = PaperOptions { rail_toward: toward, ..PaperOptions::with_radius(g.radius_mm) };
         let (p1, p2) = (paper::solve(&stops, &popts), paper::solve(&shuffled, &popts));

@@ -17,11 +17,16 @@
 //! ∂e/∂c = −n, ∂e/∂a = d n·e₁, ∂e/∂b = d n·e₂, ∂e/∂r = −1 (the derivative of
 //! normalize(v + a e₁) at a = 0 is e₁ because e₁ ⊥ v and ‖v‖ = 1).
 //!
-//! # Noise weights
+//! # Noise model, weights and the along-beam residual
 //! The lidar sits at the origin of its own frame, so the beam direction of p is u = p/‖p‖
 //! (a translation leaves it unchanged in frame 0). The incidence cosine is cos ι = |u·n| with
-//! n the normal where that beam meets the model sphere ([`beam_cos_incidence`]), and the
-//! residual's σ is [`RangeNoise::geometric_sigma_mm`]; the weight is 1/σ².
+//! n the normal where that beam meets the model sphere ([`beam_hit`]; not the normal at the
+//! noisy point, whose tilt correlates with the noise). [`ResidualModel`] turns the range
+//! noise into per-point statistics ([`PointNoise`], frozen for an iteration): first order
+//! (σ_g = [`RangeNoise::geometric_sigma_mm`], the Cramér-Rao bound's model), second order
+//! (bias and variance of e from the quadratic term in the range error), or the along-beam
+//! residual ẽ = −κ (ρ − ρ_model(θ)) (the range likelihood, to first order equal to e, with
+//! its gradient from [`point_term`] at the beam's hit point: [`term_with`]).
 //!
 //! Units: mm for lengths, radians for the tangent parameters.
 
@@ -483,6 +488,37 @@ pub fn noise_terms_into(
             });
         }
     }
+}
+
+/// Keeps frozen along-beam statistics honest: every point using the along-beam residual whose
+/// beam, under `model`, now meets the sphere at cos ι below [`ALONG_BEAM_MIN_COS`] or below
+/// half its frozen κ gets fresh statistics (usually the second-order geometric residual).
+/// Near tangency ∂ρ_model/∂θ grows like 1/cos ι, and a fit could otherwise chase one
+/// grazing beam's residual by turning that beam tangent. Returns how many points changed.
+pub fn revalidate_noise_terms(
+    stops: &[&StopPoints],
+    model: &RailSphere,
+    noise: &RangeNoise,
+    residual: ResidualModel,
+    terms: &mut [PointNoise],
+) -> usize {
+    let mut changed = 0;
+    let mut i = 0usize;
+    for s in stops {
+        for p in &s.points_mm {
+            if let Some(pn) = terms.get_mut(i)
+                && pn.beam_cos > 0.0
+            {
+                let cos = beam_cos_incidence(model, p, s.travel_mm);
+                if cos < ALONG_BEAM_MIN_COS || cos < 0.5 * pn.beam_cos {
+                    *pn = PointNoise::at(noise, residual, cos, model.radius_mm);
+                    changed += 1;
+                }
+            }
+            i += 1;
+        }
+    }
+    changed
 }
 
 /// Accumulates the normal equations at `model`. `noise` holds per-point statistics as from

@@ -11,11 +11,16 @@
 //! second-order geometric residual for grazing beams. The geometric residual with
 //! first-order weights 1/σ_g² alone is not enough: at grazing incidence σ_g → 0 while the
 //! residual's quadratic term in the (then largest) range noise does not; on the paper-like
-//! scenario it lands ~4× the Cramér-Rao bound, the second-order geometric residual ~1.04×,
-//! the along-beam residual ~1.00× (tests/solver_accuracy.rs).
-//! Each iteration freezes the noise weights at the current estimate, builds JᵀWJ (with the
-//! loss's IRLS weights) and Jᵀ W ψ(e) point by point (no dense Jacobian, no allocation),
-//! and tries damped steps (JᵀWJ + λ diag JᵀWJ) δ = −g until the frozen-weight cost falls.
+//! scenario it lands 4.1× the Cramér-Rao bound (1.57× with σ_g taken at the noisy point's
+//! own normal), the second-order geometric residual 1.04×, the along-beam residual 1.01×
+//! (tests/solver_accuracy.rs). The robust loss sees each residual in units of its own σ
+//! (see [`Loss`]).
+//!
+//! Each iteration builds JᵀWJ (with the loss's IRLS weights) and Jᵀ W ψ(e) point by point
+//! (no dense Jacobian, no allocation in the loop) and tries damped steps
+//! (JᵀWJ + λ diag JᵀWJ) δ = −g until the cost, with the same frozen noise statistics,
+//! falls. The noise statistics are recomputed at the current estimate for the first
+//! [`NOISE_REFRESHES`] iterations, then kept (see there).
 //!
 //! Start: [`super::initial::closed_form`]. The cost is mirror-symmetric in (v_z, c_z); the
 //! sign `rail_toward` asks for is applied at the end. Termination is data
@@ -184,9 +189,12 @@ pub fn solve_with_observer(
 /// many iterations and then kept. Recomputing them every iteration turns LM into a
 /// fixed-point iteration that converges only linearly (the weights of grazing beams are
 /// very sensitive to the estimate: factor ~0.6 per iteration on the paper-like scenario);
-/// after a few refreshes the estimate the weights come from is within a small fraction of
-/// σ of the final one, so freezing them changes the estimate by far less than its σ.
-const NOISE_REFRESHES: usize = 2;
+/// after two refreshes the weights come from an estimate within a few % of σ of the final
+/// one, and the estimate moves by a few % of σ against full re-weighting, with no change in
+/// the Monte-Carlo accuracy (1.013× the bound with 2 refreshes, 1.016× re-weighting every
+/// iteration, 2000 draws each). After that only along-beam points whose beam has turned
+/// (nearly) tangent are refreshed ([`geometry::revalidate_noise_terms`]).
+pub const NOISE_REFRESHES: usize = 2;
 
 /// Initial damping, relative to diag(JᵀWJ).
 const LAMBDA_START: f64 = 1e-4;
@@ -222,6 +230,8 @@ pub(crate) fn levenberg_marquardt(
         }
         if m <= NOISE_REFRESHES {
             geometry::noise_terms_into(stops, &model, noise, opts.residual, &mut weights);
+        } else if let Some(n) = noise {
+            geometry::revalidate_noise_terms(stops, &model, n, opts.residual, &mut weights);
         }
         let w = noise.map(|_| weights.as_slice());
         let basis = TangentBasis::at(&model.direction);
