@@ -115,8 +115,11 @@ impl PaperOptions {
 /// when v_z < 0. The stop with the largest circle (the first one, in rail order, on ties)
 /// is nearest the centre: stops at smaller travel get sign +s, stops at larger travel −s
 /// (s = `rail_toward.sign()`). The largest circle itself, and any stop at its position:
-/// - at the end of travel (no stop on one side), every stop is on one side: −s if it is
-///   first, +s if it is last;
+/// - at the end of travel (no stop on one side), every other stop is on one side of the
+///   centre, with |h| linear in travel; the peak is on their side (−s if it is first, +s if
+///   last: all on one side) unless their |h| trend, extrapolated to the peak's travel, has
+///   crossed zero (the centre lies between the peak and its neighbour): then the opposite
+///   sign. With fewer than two other rail positions: all on one side;
 /// - otherwise its neighbours' circles decide: the centre lies toward the neighbour with
 ///   the larger circle (mean over stops at the nearest travel on each side), so with the
 ///   smaller-travel neighbour's circle larger the stop is past the centre (−s), with the
@@ -164,9 +167,33 @@ pub fn signed_heights(
         .filter(|&k| travel_mm[k] > d_peak + tol)
         .map(|k| travel_mm[k])
         .reduce(f64::min);
+    // At an end of travel all other stops lie on one side of the centre, so their |h| is
+    // linear in travel; extrapolated to the peak it stays ≥ 0 if the peak is on their side
+    // too, and goes negative if the line crossed zero (the centre) before the peak.
+    let end_sign = |same_side: f64, crossed: f64| -> f64 {
+        let others: Vec<usize> = (0..n)
+            .filter(|&k| (travel_mm[k] - d_peak).abs() > tol)
+            .collect();
+        let m = others.len() as f64;
+        let mean_d = others.iter().map(|&k| travel_mm[k]).sum::<f64>() / m.max(1.0);
+        let mean_h = others.iter().map(|&k| magnitude[k]).sum::<f64>() / m.max(1.0);
+        let sdd: f64 = others
+            .iter()
+            .map(|&k| (travel_mm[k] - mean_d).powi(2))
+            .sum();
+        let sdh: f64 = others
+            .iter()
+            .map(|&k| (travel_mm[k] - mean_d) * (magnitude[k] - mean_h))
+            .sum();
+        if others.len() < 2 || sdd <= tol * tol {
+            return same_side;
+        }
+        let predicted = mean_h + sdh / sdd * (d_peak - mean_d);
+        if predicted >= 0.0 { same_side } else { crossed }
+    };
     let peak_sign = match (left, right) {
-        (None, _) => -s,
-        (Some(_), None) => s,
+        (None, _) => end_sign(-s, s),
+        (Some(_), None) => end_sign(s, -s),
         (Some(l), Some(r)) => {
             let (rl, rr) = (mean_radius_at(l), mean_radius_at(r));
             if rl > rr {
@@ -569,6 +596,22 @@ mod tests {
             &signed_heights(&travel, &radii(&h), R, RailToward::PlusZ),
             &h,
         );
+        // The centre between the last two stops, nearer the last: the others' |h| trend
+        // (26, 16, 6) crosses zero before travel 30, so the last stop is on the other side.
+        let h = [26.0, 16.0, 6.0, -4.0];
+        assert_heights(
+            &signed_heights(&travel, &radii(&h), R, RailToward::PlusZ),
+            &h,
+        );
+        // The same at the first stop, with −z (h rises with travel).
+        let h = [-4.0, 6.0, 16.0, 26.0];
+        assert_heights(
+            &signed_heights(&travel, &radii(&h), R, RailToward::MinusZ),
+            &h,
+        );
+        // Only one other rail position: all on one side (the centre before the first stop).
+        let got = signed_heights(&[0.0, 10.0], &radii(&[3.0, 13.0]), R, RailToward::PlusZ);
+        assert_heights(&got, &[-3.0, -13.0]);
     }
 
     #[test]
