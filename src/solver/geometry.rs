@@ -251,7 +251,7 @@ pub enum ResidualModel {
     /// the Cramér-Rao bound (to first order every model below has this Fisher information).
     FirstOrder,
     /// Geometric residual to second order in the range error s along the beam:
-    /// e ≈ −s cos ι + s² sin²ι/(2r), so E[e] = σ_ρ² sin²ι/(2r) (subtracted) and
+    /// e ≈ −s cos ι + s² sin²ι/(2r), so E(e) = σ_ρ² sin²ι/(2r) (subtracted) and
     /// Var e = σ_g² + σ_ρ⁴ sin⁴ι/(2r²). At grazing incidence the range noise is largest
     /// (σ₀/f) and the quadratic term rivals the linear one.
     SecondOrder,
@@ -330,7 +330,7 @@ impl PointNoise {
 }
 
 /// The residual of point `p` under frozen statistics `pn`: the along-beam ẽ = −κ (‖p‖ −
-/// ρ_model) when `pn.beam_cos` = κ > 0, else the geometric e − E[e].
+/// ρ_model) when `pn.beam_cos` = κ > 0, else the geometric e − E(e).
 #[inline]
 pub fn residual_with(model: &RailSphere, p: &Point2<f64>, travel_mm: f64, pn: &PointNoise) -> f64 {
     if pn.beam_cos > 0.0 {

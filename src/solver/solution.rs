@@ -3,9 +3,11 @@
 //! checks both solvers share.
 //!
 //! Uncertainty: the parameter covariance is σ̂² (JᵀWJ)⁻¹ at the final estimate, with J the
-//! Jacobian of [`super::geometry`], W the noise weights 1/σ_g² (unit without a noise model)
-//! times the robust loss's IRLS weights, and σ̂² = Σ w e² / (N − p) the weighted residual
-//! variance with N points and p parameters (5, or 6 with a free radius).
+//! Jacobian of [`super::geometry`] (of the residual the solver used), W the noise weights
+//! (unit without a noise model), and σ̂² = Σ w e² / (N − p) the weighted residual variance
+//! with N points and p parameters (5, or 6 with a free radius); with a robust loss σ̂² is
+//! Huber's M-estimator scale instead ([`super::crlb::covariance_at`]). The paper's method
+//! reports the same quantities at its final estimate.
 //!
 //! `direction_sigma_deg` is √(trace Σ_vv) in degrees, Σ_vv the 2×2 covariance of the
 //! tangent parameters (a, b) of v. Since a and b are small rotations of v in orthonormal
