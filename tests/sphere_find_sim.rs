@@ -3,9 +3,9 @@
 
 use nalgebra::Vector3;
 use railcal::model::{Scan, Session};
-use railcal::sim::{Truth, scenario, simulate};
+use railcal::sim::{CylinderShape, Truth, scenario, simulate};
 use railcal::solver::joint::{self, JointOptions};
-use railcal::solver::sphere_find::{FindOptions, SphereDetection, find_sphere};
+use railcal::solver::sphere_find::{FindError, FindOptions, Roi, SphereDetection, find_sphere};
 
 /// Precision and recall of a detection against the truth's clean sphere hits.
 #[derive(Debug, Clone, Copy)]
@@ -175,4 +175,296 @@ fn stop_with_all_invalid_returns_is_tolerated() {
     );
     assert_eq!(det.stops.len(), session.stops.len());
     assert_eq!(det.stop_points().len(), session.stops.len() - 3);
+}
+
+/// Finds with `opts` and returns the detection with its score.
+fn find_and_score(
+    session: &Session,
+    truth: &Truth,
+    opts: &FindOptions,
+) -> (SphereDetection, Score) {
+    let det = find_sphere(
+        &session.stops,
+        session.sphere_radius_mm.expect("radius"),
+        session.rail_toward,
+        opts,
+    )
+    .expect("sphere found");
+    let s = score(&det, truth);
+    (det, s)
+}
+
+/// Number of stops whose selected returns (of scan 0) form more than one run of
+/// neighbouring beams, i.e. arcs split by something in front of the ball.
+fn split_stops(det: &SphereDetection, session: &Session) -> usize {
+    det.stops
+        .iter()
+        .filter(|s| {
+            let n = session.stops[s.stop_index].scans[0].range_mm.len();
+            let mut idx: Vec<usize> = s.returns.iter().filter(|r| r.0 == 0).map(|r| r.1).collect();
+            idx.sort_unstable();
+            // Gaps between consecutive selected beams, circularly; one gap is the rest of
+            // the revolution, more than one (beyond dropouts) is a split arc.
+            let gaps = idx
+                .windows(2)
+                .map(|w| w[1] - w[0])
+                .chain(idx.first().zip(idx.last()).map(|(f, l)| f + n - l))
+                .filter(|&g| g > 4)
+                .count();
+            gaps > 1
+        })
+        .count()
+}
+
+#[test]
+fn an_occluder_splitting_every_arc_is_recovered_by_reselection() {
+    let mut cfg = scenario("paper-like").expect("scenario");
+    let v = cfg.direction;
+    let c = cfg.scene.sphere.as_ref().expect("sphere").center_mm;
+    // A 12 mm pole halfway between the lidar and the ball, in front of its centre: every
+    // stop sees the ball as two arcs.
+    cfg.scene.cylinders.push(CylinderShape {
+        name: "occluder".into(),
+        // Through (c_x/2, c_y/2, 0), along v (the scene's "up").
+        base_mm: [
+            0.5 * c[0] - 1000.0 * v[0],
+            0.5 * c[1] - 1000.0 * v[1],
+            -1000.0 * v[2],
+        ],
+        axis: v,
+        radius_mm: 12.0,
+        height_mm: None,
+        reflectivity: 0.6,
+    });
+    let (session, truth) = simulate(&cfg, 21);
+    let (det, s) = find_and_score(&session, &truth, &FindOptions::default());
+    let split = split_stops(&det, &session);
+    eprintln!(
+        "occluded: precision {:.4} recall {:.4}, {split} split stops",
+        s.precision(),
+        s.recall()
+    );
+    assert!(
+        split >= session.stops.len() - 2,
+        "only {split} stops split: the test is vacuous"
+    );
+    assert!(s.precision() >= 0.995, "precision {}", s.precision());
+    assert!(s.recall() >= 0.98, "recall {}", s.recall());
+    // The occluder's returns are background, not sphere.
+    for stop in &det.stops {
+        assert!(stop.rejected.background > 0);
+    }
+}
+
+#[test]
+fn cluttered_pole_partly_occluding_is_handled() {
+    let cfg = scenario("cluttered").expect("scenario");
+    let (session, truth) = simulate(&cfg, 22);
+    let (_, s) = find_and_score(&session, &truth, &FindOptions::default());
+    assert!(s.precision() >= 0.995 && s.recall() >= 0.98, "{s:?}");
+}
+
+#[test]
+fn a_noisier_lidar_than_configured_is_still_found() {
+    let mut cfg = scenario("cluttered").expect("scenario");
+    cfg.lidar.noise.sigma_mm = 2.5;
+    let (session, truth) = simulate(&cfg, 23);
+    // The finder is told the default (0.8 mm) noise: it must notice and widen.
+    let (det, s) = find_and_score(&session, &truth, &FindOptions::default());
+    eprintln!(
+        "noisy: sigma used {:.2} mm, scale {:.2}, precision {:.4} recall {:.4}",
+        det.range_sigma_mm,
+        det.residual_scale,
+        s.precision(),
+        s.recall()
+    );
+    assert!(
+        det.range_sigma_mm > 1.8,
+        "noise not noticed: {}",
+        det.range_sigma_mm
+    );
+    assert!(s.precision() >= 0.98 && s.recall() >= 0.95, "{s:?}");
+    assert!(
+        det.warnings.iter().any(|w| w.contains("range noise")),
+        "{:?}",
+        det.warnings
+    );
+}
+
+#[test]
+fn mixed_pixels_and_near_outliers_are_rejected() {
+    let mut cfg = scenario("paper-like").expect("scenario");
+    cfg.lidar.mixed_pixel_prob = 1.0;
+    cfg.lidar.outlier_prob = 0.05;
+    // Outliers within ±40 mm of the true range: many land near the ball.
+    cfg.lidar.outlier_spread_mm = Some(40.0);
+    let (session, truth) = simulate(&cfg, 24);
+    assert!(
+        truth.stats.mixed_pixels > 30,
+        "vacuous: {} mixed pixels",
+        truth.stats.mixed_pixels
+    );
+    let (det, s) = find_and_score(&session, &truth, &FindOptions::default());
+    let silhouette: usize = det.stops.iter().map(|s| s.rejected.silhouette).sum();
+    let gated: usize = det.stops.iter().map(|s| s.rejected.residual_gate).sum();
+    eprintln!(
+        "mixed/outliers: {} mixed, {} outliers; precision {:.4} recall {:.4}; rejected \
+         silhouette {silhouette}, residual {gated}",
+        truth.stats.mixed_pixels,
+        truth.stats.outliers,
+        s.precision(),
+        s.recall()
+    );
+    assert!(s.precision() >= 0.98, "precision {}", s.precision());
+    assert!(s.recall() >= 0.95, "recall {}", s.recall());
+    assert!(
+        silhouette > 0 && gated > 0,
+        "rejections not reported: {silhouette} {gated}"
+    );
+}
+
+#[test]
+fn roi_override_restricts_the_search() {
+    let cfg = scenario("distractor").expect("scenario");
+    let (session, truth) = simulate(&cfg, 25);
+    let c = cfg.scene.sphere.as_ref().expect("sphere").center_mm;
+    let dir_deg = c[1].atan2(c[0]).to_degrees();
+    let dist = c[0].hypot(c[1]);
+    let roi: Roi = format!(
+        "{}:{}:{}:{}",
+        dir_deg - 20.0,
+        dir_deg + 20.0,
+        dist - 250.0,
+        dist + 150.0
+    )
+    .parse()
+    .expect("roi");
+    let opts = FindOptions {
+        roi: Some(roi),
+        ..FindOptions::default()
+    };
+    let (det, s) = find_and_score(&session, &truth, &opts);
+    assert!(s.precision() >= 0.995 && s.recall() >= 0.98, "{s:?}");
+    for stop in &det.stops {
+        assert!(stop.rejected.outside_roi > 0);
+        for p in &stop.points_mm {
+            let a = p.y.atan2(p.x).to_degrees();
+            assert!(
+                (a - dir_deg).abs() <= 20.0 + 1e-9,
+                "point at {a} deg outside the ROI"
+            );
+        }
+    }
+    // An ROI that holds only the distractor pole: no sphere there, and a clear error.
+    let pole = &cfg.scene.cylinders[0];
+    let pole_deg = pole.base_mm[1].atan2(pole.base_mm[0]).to_degrees();
+    let pole_roi: Roi = format!("{}:{}:0:8000", pole_deg - 6.0, pole_deg + 6.0)
+        .parse()
+        .expect("roi");
+    let err = find_sphere(
+        &session.stops,
+        114.0,
+        session.rail_toward,
+        &FindOptions {
+            roi: Some(pole_roi),
+            ..FindOptions::default()
+        },
+    )
+    .expect_err("the pole is not the sphere");
+    eprintln!("pole-only ROI: {err}");
+    assert!(
+        matches!(err, FindError::NoSphere(_) | FindError::TooFewStops { .. }),
+        "{err}"
+    );
+}
+
+#[test]
+fn no_sphere_at_all_is_a_clear_error() {
+    let mut cfg = scenario("distractor").expect("scenario");
+    cfg.scene.sphere = None;
+    cfg.file_sphere_radius_mm = Some(114.0);
+    let (session, _) = simulate(&cfg, 26);
+    let err = find_sphere(
+        &session.stops,
+        114.0,
+        session.rail_toward,
+        &FindOptions::default(),
+    )
+    .expect_err("no sphere in the scene");
+    let msg = err.to_string();
+    eprintln!("no sphere: {msg}");
+    assert!(
+        matches!(err, FindError::NoSphere(_) | FindError::TooFewStops { .. }),
+        "{msg}"
+    );
+    assert!(msg.contains("114"), "the message names the radius: {msg}");
+}
+
+#[test]
+fn bad_arguments_are_errors() {
+    let cfg = scenario("paper-like").expect("scenario");
+    let (mut session, _) = simulate(&cfg, 27);
+    let o = FindOptions::default();
+    let t = session.rail_toward;
+    for r in [0.0, -5.0, f64::NAN, f64::INFINITY] {
+        assert!(matches!(
+            find_sphere(&session.stops, r, t, &o),
+            Err(FindError::InvalidRadius(_))
+        ));
+    }
+    assert_eq!(find_sphere(&[], 114.0, t, &o), Err(FindError::NoStops));
+    let bad_roi = Roi {
+        angle_min_deg: 10.0,
+        angle_max_deg: 10.0,
+        range_min_mm: 0.0,
+        range_max_mm: 1.0,
+    };
+    assert!(matches!(
+        find_sphere(
+            &session.stops,
+            114.0,
+            t,
+            &FindOptions {
+                roi: Some(bad_roi),
+                ..o.clone()
+            }
+        ),
+        Err(FindError::InvalidRoi(_))
+    ));
+    session.stops[3].rail_mm = f64::NAN;
+    assert!(matches!(
+        find_sphere(&session.stops, 114.0, t, &o),
+        Err(FindError::InvalidRail { stop: 3, .. })
+    ));
+    // All stops at one rail position: the track cannot be told from a pole.
+    for s in &mut session.stops {
+        s.rail_mm = 7.0;
+    }
+    let err = find_sphere(&session.stops, 114.0, t, &o).expect_err("one position");
+    eprintln!("one position: {err}");
+}
+
+#[test]
+fn big_session_is_found_fast() {
+    let cfg = scenario("big").expect("scenario");
+    let (session, truth) = simulate(&cfg, 28);
+    let opts = FindOptions::default();
+    let mut best = std::time::Duration::MAX;
+    let mut det = None;
+    for _ in 0..3 {
+        let t = std::time::Instant::now();
+        det = Some(find_sphere(&session.stops, 114.0, session.rail_toward, &opts).expect("found"));
+        best = best.min(t.elapsed());
+    }
+    let det = det.expect("ran");
+    let s = score(&det, &truth);
+    eprintln!(
+        "big: {} stops, best of 3 {best:?}, precision {:.4} recall {:.4}",
+        session.stops.len(),
+        s.precision(),
+        s.recall()
+    );
+    assert!(s.precision() >= 0.995 && s.recall() >= 0.99, "{s:?}");
+    // Generous bound (test profile, shared machine); the release figure is far lower.
+    assert!(best < std::time::Duration::from_millis(1500), "{best:?}");
 }

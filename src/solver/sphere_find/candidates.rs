@@ -215,6 +215,30 @@ pub(crate) fn circle_error_mm(h: &Hypothesis, obs: &CircleObs, radius_mm: f64) -
     ((rho * rho + c.z * c.z).sqrt() - radius_mm).abs() + rho / radius_mm * offset
 }
 
+/// Sphere profile against constant radius: the residual sums of squares of the circles'
+/// radii about the sphere's slice profile ρ̂_k = √(r_B² − h_k²) and about their mean (a
+/// pole or cylinder along the same track). The profile is "flat", i.e. it does not tell a
+/// sphere from a pole, unless the constant radius fits clearly worse:
+/// RSS_const > 4 RSS_sphere + n σ_ρ².
+pub(crate) fn profile_is_flat(
+    h: &Hypothesis,
+    obs: &[CircleObs],
+    radius_mm: f64,
+    sigma_radius_mm: f64,
+) -> (bool, f64, f64) {
+    let n = obs.len().max(1) as f64;
+    let mean = obs.iter().map(|o| o.radius_mm).sum::<f64>() / n;
+    let (mut rss_sphere, mut rss_const) = (0.0, 0.0);
+    for o in obs {
+        let hz = h.center_at(o.travel_mm).z;
+        let predicted = (radius_mm * radius_mm - hz * hz).max(0.0).sqrt();
+        rss_sphere += (o.radius_mm - predicted).powi(2);
+        rss_const += (o.radius_mm - mean).powi(2);
+    }
+    let flat = rss_const <= 4.0 * rss_sphere + n * sigma_radius_mm * sigma_radius_mm;
+    (flat, rss_sphere, rss_const)
+}
+
 /// Least-squares hypothesis from circle observations at ≥ 2 rail positions: the centre
 /// track m_k = c_xy − d_k v_xy by linear least squares, v_z = ±√(1 − |v_xy|²), then c_z
 /// minimising Σ (√(ρ_k² + (c_z − d_k v_z)²) − r_B)² (global scan over the sign choices,
@@ -325,6 +349,8 @@ pub(crate) struct Consensus {
     pub inlier_of_stop: Vec<Option<usize>>,
     /// Number of stops with a consistent candidate.
     pub stops: usize,
+    /// Number of stops whose scans see through where the ball would be.
+    pub contradicted: usize,
     /// Number of distinct rail positions among them.
     pub distinct_travel: usize,
 }
@@ -379,6 +405,7 @@ pub(crate) fn consensus(
     cand_stop: &[usize],
     stop_count: usize,
     p: &ConsensusParams,
+    contradicted: &dyn Fn(&Hypothesis) -> usize,
 ) -> Option<Consensus> {
     let mut by_stop: Vec<Vec<usize>> = vec![Vec::new(); stop_count];
     for (i, &s) in cand_stop.iter().enumerate() {
@@ -423,8 +450,13 @@ pub(crate) fn consensus(
         if best.as_ref().is_none_or(|b| s > b.0) {
             // Local optimisation: re-estimate on the inliers with a looser tolerance,
             // then with the nominal one, keeping whatever scores best.
+            // Each stop that contradicts it (free space) costs as much as a perfect
+            // supporting stop earns.
             let (s_lo, h_lo) = local_optimise(h, s, cands, &by_stop, p);
-            best = Some((s_lo, h_lo));
+            let penalised = s_lo - contradicted(&h_lo) as f64;
+            if best.as_ref().is_none_or(|b| penalised > b.0) {
+                best = Some((penalised, h_lo));
+            }
         }
     }
     let (_, h) = best?;
@@ -432,6 +464,7 @@ pub(crate) fn consensus(
     let used: Vec<CircleObs> = inliers.iter().flatten().map(|&i| cands[i]).collect();
     Some(Consensus {
         hypothesis: h,
+        contradicted: contradicted(&h),
         stops: used.len(),
         distinct_travel: distinct_travel(&used, p.min_pair_travel_mm.clamp(1e-6, 1e-3)),
         inlier_of_stop: inliers,
@@ -532,7 +565,7 @@ mod tests {
             });
             stop.push(k);
         }
-        let c = consensus(&obs, &stop, 35, &params()).expect("consensus");
+        let c = consensus(&obs, &stop, 35, &params(), &|_| 0).expect("consensus");
         assert_eq!(c.stops, 35);
         assert!((c.hypothesis.center - t.center).norm() < 1e-3);
         for (k, i) in c.inlier_of_stop.iter().enumerate() {

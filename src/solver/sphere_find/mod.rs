@@ -54,6 +54,9 @@ use select::{SelectParams, Selection, chosen_points, reselect};
 
 /// Seed of the consistency search's sampling: the result is deterministic for an input.
 const CONSENSUS_SEED: u64 = 0x5EED_5F1E;
+/// Largest change of the rail direction a preliminary fit may make from the consistency
+/// step's estimate (10°).
+const MAX_PRELIMINARY_SWING_RAD: f64 = 10.0 * std::f64::consts::PI / 180.0;
 /// About how many points the preliminary sphere fit uses (dense sessions are thinned).
 const PRELIMINARY_POINTS: usize = 4000;
 
@@ -77,7 +80,7 @@ pub struct FindOptions {
     /// exact). Default: 0.05.
     pub radius_tolerance: f64,
     /// Largest angle between the rail direction and the scan-plane normal, degrees.
-    /// Default: 60.
+    /// Default: 45.
     pub max_tilt_deg: f64,
     /// κ: returns are selected within κ σ of the preliminary sphere. Default: 4.
     pub gate_sigmas: f64,
@@ -101,7 +104,7 @@ impl Default for FindOptions {
             breakpoint_lambda_deg: 10.0,
             max_dropouts: 2,
             radius_tolerance: 0.05,
-            max_tilt_deg: 60.0,
+            max_tilt_deg: 45.0,
             gate_sigmas: 4.0,
             silhouette_cos: 0.3,
             refinements: 2,
@@ -167,6 +170,9 @@ pub struct SphereDetection {
     /// Robust residual scale found in the data, in units of the noise model's σ (≥ 1;
     /// well above 1 means the lidar is noisier than `FindOptions::noise` says).
     pub residual_scale: f64,
+    /// Range noise σ_ρ (normal incidence) the finder worked with: the noise model's, or
+    /// the one estimated from the scans when that is larger.
+    pub range_sigma_mm: f64,
 }
 
 impl SphereDetection {
@@ -256,11 +262,39 @@ pub fn find_sphere(
         }
     }
     let travel: Vec<f64> = stops.iter().map(|s| s.rail_mm - first.rail_mm).collect();
-    let noise = opts.noise;
-    let sigma = noise.range_sigma_mm(1.0).max(1e-6);
+    let model_sigma = opts.noise.range_sigma_mm(1.0).max(1e-6);
     let min_stops = opts.min_stops.max(3);
 
-    // 1. Prepare and segment every scan.
+    // 1. Prepare every scan; estimate the range noise from the data (floored by the
+    // model) so a lidar noisier than configured is not mistaken for clutter.
+    let mut prepared: Vec<Vec<PreparedScan>> = Vec::with_capacity(stops.len());
+    let mut rejections: Vec<Rejections> = vec![Rejections::default(); stops.len()];
+    for (k, stop) in stops.iter().enumerate() {
+        let mut list = Vec::with_capacity(stop.scans.len());
+        for (s, scan) in stop.scans.iter().enumerate() {
+            let (prep, counts) = prepare_scan(scan, s, opts.roi.as_ref());
+            rejections[k].invalid += counts.invalid;
+            rejections[k].outside_roi += counts.outside_roi;
+            list.push(prep);
+        }
+        prepared.push(list);
+    }
+    let all_scans: Vec<&PreparedScan> = prepared.iter().flatten().collect();
+    let data_sigma =
+        segment::estimate_range_sigma_mm(&all_scans, 0.1 * radius_mm).filter(|s| s.is_finite());
+    let sigma = data_sigma.map_or(model_sigma, |s| s.max(model_sigma));
+    let noise = if sigma > model_sigma {
+        RangeNoise {
+            sigma_mm: (sigma * sigma - opts.noise.quantisation_mm.powi(2) / 12.0)
+                .max(0.0)
+                .sqrt(),
+            ..opts.noise
+        }
+    } else {
+        opts.noise
+    };
+
+    // Segment every scan and keep the sphere-like circles.
     let seg_params = SegmentParams {
         lambda_rad: opts.breakpoint_lambda_deg.clamp(1.0, 45.0).to_radians(),
         sigma_range_mm: sigma,
@@ -271,26 +305,18 @@ pub fn find_sphere(
         max_radius_mm: radius_mm * (1.0 + opts.radius_tolerance.max(0.0)) + 3.0 * sigma,
         max_rms_mm: 3.0 * sigma,
     };
-    let mut prepared: Vec<Vec<PreparedScan>> = Vec::with_capacity(stops.len());
-    let mut rejections: Vec<Rejections> = vec![Rejections::default(); stops.len()];
     let mut cands: Vec<Candidate> = Vec::new();
     let mut stats = CandidateStats::default();
-    for (k, stop) in stops.iter().enumerate() {
-        let mut list = Vec::with_capacity(stop.scans.len());
-        for (s, scan) in stop.scans.iter().enumerate() {
-            let (prep, counts) = prepare_scan(scan, s, opts.roi.as_ref());
-            rejections[k].invalid += counts.invalid;
-            rejections[k].outside_roi += counts.outside_roi;
-            for seg in segment::segment(&prep, &seg_params) {
+    for (k, list) in prepared.iter().enumerate() {
+        for prep in list {
+            for seg in segment::segment(prep, &seg_params) {
                 if let Some(c) =
-                    candidate_from_segment(&prep, &seg, k, travel[k], &limits, &mut stats)
+                    candidate_from_segment(prep, &seg, k, travel[k], &limits, &mut stats)
                 {
                     cands.push(c);
                 }
             }
-            list.push(prep);
         }
-        prepared.push(list);
     }
     let mut warnings = Vec::new();
     let empty: Vec<usize> = (0..stops.len())
@@ -332,17 +358,71 @@ pub fn find_sphere(
         })
         .collect();
     let cand_stop: Vec<usize> = cands.iter().map(|c| c.stop).collect();
-    let Some(cons) = consensus(&obs, &cand_stop, stops.len(), &consensus_params) else {
+    let free_space_margin_mm = 2.0 * consensus_params.tolerance_mm;
+    let contradicted = |h: &Hypothesis| {
+        select::contradicted_stops(&prepared, &travel, h, radius_mm, free_space_margin_mm)
+    };
+    let Some(cons) = consensus(
+        &obs,
+        &cand_stop,
+        stops.len(),
+        &consensus_params,
+        &contradicted,
+    ) else {
         return Err(FindError::NoSphere(format!(
             "{described}; no two of them at different rail positions fit one sphere of radius \
              {radius_mm} mm"
         )));
     };
-    if cons.stops < min_stops || cons.distinct_travel < 2 {
+    if cons.stops < min_stops || cons.distinct_travel < 2 || cons.contradicted >= cons.stops {
+        let mut radii: Vec<f64> = cons
+            .inlier_of_stop
+            .iter()
+            .flatten()
+            .map(|&i| cands[i].circle.radius_mm)
+            .collect();
+        radii.sort_by(f64::total_cmp);
+        let median = radii.get(radii.len() / 2).copied().unwrap_or(f64::NAN);
+        let mut best = format!(
+            "circles of median radius {median:.1} mm at {} stop(s) ({} rail position(s))",
+            cons.stops, cons.distinct_travel
+        );
+        if cons.contradicted > 0 {
+            write!(
+                best,
+                ", but at {} stop(s) the scans see through where that sphere would be",
+                cons.contradicted
+            )
+            .ok(); // Writing to a String cannot fail.
+        }
         return Err(FindError::NoSphere(format!(
             "no circle of radius <= {:.0} mm consistent with one sphere across >= {min_stops} \
-             stops; best: {} stop(s) at {} rail position(s); {described}",
-            limits.max_radius_mm, cons.stops, cons.distinct_travel
+             stops; best: {best}; {described}",
+            limits.max_radius_mm
+        )));
+    }
+
+    // A pole of another radius can match the known-radius profile at a few stops; the
+    // sphere's slices must show the profile's variation, not a constant radius.
+    let inlier_obs: Vec<CircleObs> = cons
+        .inlier_of_stop
+        .iter()
+        .flatten()
+        .map(|&i| obs[i])
+        .collect();
+    let (flat, rss_sphere, rss_const) =
+        candidates::profile_is_flat(&cons.hypothesis, &inlier_obs, radius_mm, 0.5 * sigma);
+    if flat {
+        let n = inlier_obs.len().max(1) as f64;
+        let mean = inlier_obs.iter().map(|o| o.radius_mm).sum::<f64>() / n;
+        return Err(FindError::NoSphere(format!(
+            "the best candidate, circles at {} stop(s) of mean radius {mean:.1} mm, keeps a \
+             nearly constant radius (rms spread {:.2} mm against {:.2} mm about a sphere's \
+             profile of radius {radius_mm} mm): a pole or cylinder, not the sphere (more rail \
+             travel or a region of interest would tell); {described}",
+            inlier_obs.len(),
+            (rss_const / n).sqrt(),
+            (rss_sphere / n).sqrt(),
         )));
     }
 
@@ -432,6 +512,7 @@ pub fn find_sphere(
         warnings,
         preliminary: Some((hyp.direction, hyp.center)),
         residual_scale: selection.scale,
+        range_sigma_mm: sigma,
     };
     let found = detection.stops_found();
     if found < min_stops {
@@ -445,6 +526,12 @@ pub fn find_sphere(
         });
     }
     let mut detection = detection;
+    if sigma > 1.5 * model_sigma {
+        detection.warnings.push(format!(
+            "the scans' range noise (about {sigma:.2} mm) is above the noise model's \
+             ({model_sigma:.2} mm); the finder used the larger"
+        ));
+    }
     if selection.scale > 2.0 {
         detection.warnings.push(format!(
             "the sphere's residuals are {:.1}x the noise model's sigma: is the noise \
@@ -527,13 +614,17 @@ fn preliminary_fit(
             center: sol.sphere_center_mm,
             direction: sol.direction,
         };
+        // A fit that swings the rail direction far from the consistency step's has locked
+        // onto something else (a few grazing slices admit odd spheres): keep the latter.
+        let swing = h.direction.angle(&current.direction);
         let finite = h
             .center
             .coords
             .iter()
             .chain(h.direction.iter())
             .all(|x| x.is_finite());
-        if finite && h.direction.xy().norm() <= params.max_vxy {
+        if finite && h.direction.xy().norm() <= params.max_vxy && swing <= MAX_PRELIMINARY_SWING_RAD
+        {
             return Some(h);
         }
     }

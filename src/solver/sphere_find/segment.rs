@@ -418,3 +418,80 @@ mod tests {
         assert_eq!((prep.len(), counts.invalid), (1, 2));
     }
 }
+
+/// Robust estimate of the range noise σ_ρ from the scans themselves: the median of
+/// |ρ_{i−1} − 2ρ_i + ρ_{i+1}| over triples of neighbours one step apart on smooth
+/// surfaces (each change below `max_jump_mm` and 5 % of the range), over 1.652
+/// (= 0.6745·√6, the median of |N(0, 6σ²)| in σ). Surface curvature and quantisation
+/// inflate it slightly; the caller floors it by the noise model. `None` with too few
+/// triples.
+pub(crate) fn estimate_range_sigma_mm(scans: &[&PreparedScan], max_jump_mm: f64) -> Option<f64> {
+    // Subsample big sessions: about 200k triples are plenty for a median.
+    let total: usize = scans.iter().map(|s| s.len()).sum();
+    let stride = (total / 200_000).max(1);
+    let mut second: Vec<f64> = Vec::with_capacity(total / stride + 1);
+    for scan in scans {
+        let (a, r) = (&scan.angle_rad, &scan.range_mm);
+        let step = scan.step_rad;
+        if step <= 0.0 {
+            continue;
+        }
+        let one_step = |d: f64| (d - step).abs() <= 0.25 * step;
+        let mut i = 1;
+        while i + 1 < r.len() {
+            let (d1, d2) = (r[i] - r[i - 1], r[i + 1] - r[i]);
+            let limit = max_jump_mm.min(0.05 * r[i]);
+            if one_step(a[i] - a[i - 1])
+                && one_step(a[i + 1] - a[i])
+                && d1.abs() <= limit
+                && d2.abs() <= limit
+            {
+                second.push((d2 - d1).abs());
+            }
+            i += stride;
+        }
+    }
+    if second.len() < 50 {
+        return None;
+    }
+    let mid = second.len() / 2;
+    let (_, m, _) = second.select_nth_unstable_by(mid, f64::total_cmp);
+    Some(*m / 1.652)
+}
+
+#[cfg(test)]
+mod noise_tests {
+    use super::*;
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha20Rng;
+    use rand_distr::{Distribution, Normal};
+
+    #[test]
+    fn range_noise_is_estimated_from_a_noisy_wall() {
+        for sigma in [0.5, 3.0] {
+            let mut rng = ChaCha20Rng::seed_from_u64(3);
+            let noise = Normal::new(0.0, sigma).expect("normal");
+            let n = 500;
+            let step = 0.72f64.to_radians();
+            // A wall 1500 mm away (ρ = D / cos θ) seen over ±60°.
+            let angle_rad: Vec<f64> = (0..n).map(|i| -1.0 + i as f64 * step * 0.5).collect();
+            let range_mm: Vec<f64> = angle_rad
+                .iter()
+                .map(|a| 1500.0 / a.cos() + noise.sample(&mut rng))
+                .collect();
+            let scan = PreparedScan {
+                scan_index: 0,
+                index: (0..n).collect(),
+                angle_rad: angle_rad.iter().map(|a| a.rem_euclid(TAU)).collect(),
+                range_mm,
+                step_rad: step * 0.5,
+            };
+            // Not sorted across the seam, but the triples only look at neighbours.
+            let est = estimate_range_sigma_mm(&[&scan], 50.0).expect("estimate");
+            assert!(
+                (est / sigma - 1.0).abs() < 0.15,
+                "sigma {sigma}: estimated {est}"
+            );
+        }
+    }
+}

@@ -233,3 +233,61 @@ pub(crate) fn reselect(
 pub(crate) fn chosen_points(scans: &[PreparedScan], chosen: &[(usize, usize)]) -> Vec<Point2<f64>> {
     chosen.iter().map(|&(s, pos)| scans[s].point(pos)).collect()
 }
+
+/// Free-space check of a hypothesis: at how many stops the scans see *through* where the
+/// ball would be. Beams that would meet the hypothetical ball well inside its silhouette
+/// (cos ι ≥ ½) must return at its surface (within `margin_mm`) or in front of it (an
+/// occluder); a return from behind it means there is no ball there. A stop where most
+/// such beams see through (at least 3) contradicts the hypothesis; so does a lidar inside
+/// the ball. This is what tells a pole of another radius, which matches the known-radius
+/// slice profile at a few stops, from the sphere, which matches at all of them.
+pub(crate) fn contradicted_stops(
+    scans: &[Vec<PreparedScan>],
+    travel_mm: &[f64],
+    h: &Hypothesis,
+    radius_mm: f64,
+    margin_mm: f64,
+) -> usize {
+    let r = radius_mm;
+    let core2 = 0.75 * r * r; // b ≤ r·sin 60°, i.e. cos ι ≥ ½
+    let mut contradicted = 0;
+    for (k, stop_scans) in scans.iter().enumerate() {
+        let Some(&d) = travel_mm.get(k) else { continue };
+        let c = h.center_at(d);
+        let c_norm2 = c.coords.norm_squared();
+        if c_norm2 <= r * r {
+            contradicted += 1;
+            continue;
+        }
+        let in_plane2 = core2 - c.z * c.z;
+        if in_plane2 <= 0.0 {
+            continue;
+        }
+        let dist_xy = c.x.hypot(c.y);
+        let phi_c = c.y.atan2(c.x);
+        let half = (in_plane2.sqrt() / dist_xy).min(1.0).asin();
+        let (mut through, mut total) = (0usize, 0usize);
+        for scan in stop_scans {
+            for pos in angle_window(&scan.angle_rad, phi_c, half)
+                .into_iter()
+                .flat_map(|(a, b)| a..b)
+            {
+                let (sin_t, cos_t) = scan.angle_rad[pos].sin_cos();
+                let t = c.x * cos_t + c.y * sin_t;
+                let b2 = c_norm2 - t * t;
+                if t <= 0.0 || b2 > core2 {
+                    continue;
+                }
+                let predicted = t - (r * r - b2).sqrt();
+                total += 1;
+                if scan.range_mm[pos] > predicted + margin_mm {
+                    through += 1;
+                }
+            }
+        }
+        if through >= 3 && 2 * through > total {
+            contradicted += 1;
+        }
+    }
+    contradicted
+}
