@@ -1,7 +1,9 @@
 //! Automatic sphere finding on the two sample sessions in ../shared/data, scored against
 //! their truth files (per-stop clean sphere return counts).
 
+use nalgebra::Vector3;
 use railcal::model::Session;
+use railcal::solver::joint::{self, JointOptions};
 use railcal::solver::sphere_find::{FindOptions, find_sphere};
 
 const DATA_DIR: &str = "/work/shared/data";
@@ -50,6 +52,37 @@ fn check_counts(name: &str) {
         worst <= 3,
         "{name}: worst per-stop count difference {worst} > 3"
     );
+    assert!(det.warnings.is_empty(), "{name}: {:?}", det.warnings);
+
+    // A joint fit on the selection lands within 3 sigma of the true v.
+    let sol = joint::solve(
+        &det.stop_points(),
+        &JointOptions {
+            rail_toward: session.rail_toward,
+            ..JointOptions::with_radius(session.sphere_radius_mm.expect("radius"))
+        },
+    )
+    .expect("joint solve");
+    let t: Vec<f64> = truth["direction"]
+        .as_array()
+        .expect("direction")
+        .iter()
+        .map(|x| x.as_f64().expect("number"))
+        .collect();
+    let truth_v = Vector3::new(t[0], t[1], t[2]).normalize();
+    let err_deg = sol.direction.angle(&truth_v).to_degrees();
+    eprintln!(
+        "{name}: v error {err_deg:.3} deg, sigma {:.3} deg",
+        sol.direction_sigma_deg
+    );
+    assert!(
+        err_deg < 3.0 * sol.direction_sigma_deg,
+        "{name}: v off by {err_deg} deg > 3 x {}",
+        sol.direction_sigma_deg
+    );
+    // The preliminary sphere is a starting point, but a good one.
+    let (v0, _) = det.preliminary.expect("preliminary");
+    assert!(v0.angle(&truth_v).to_degrees() < 1.0);
 }
 
 #[test]
