@@ -16,7 +16,7 @@ use nalgebra::{Point2, Point3, Vector2, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha20Rng;
 
-use crate::solver::circle::{Circle, fit_taubin, refine_geometric};
+use crate::solver::circle::{Circle, fit_taubin};
 
 use super::segment::{PreparedScan, Segment};
 
@@ -92,7 +92,9 @@ pub(crate) fn candidate_from_segment(
         note_radius(stats, taubin.radius_mm);
         return None;
     }
-    let mut circle = refine_geometric(&points, taubin);
+    // Taubin's fit is nearly unbiased on these arcs and plenty for screening and for the
+    // consistency step; the geometric refinement is kept for the reported circles.
+    let mut circle = taubin;
     let mut rms = rms_of(&points, &circle);
     if rms > limits.max_rms_mm && points.len() > limits.min_points {
         // One trimming pass: a mixed pixel or a stray return at an end of the segment
@@ -104,7 +106,7 @@ pub(crate) fn candidate_from_segment(
         if keep.len() >= limits.min_points && keep.len() * 10 >= points.len() * 7 {
             points = keep.iter().map(|&j| points[j]).collect();
             if let Ok(t) = fit_taubin(&points) {
-                circle = refine_geometric(&points, t);
+                circle = t;
                 rms = rms_of(&points, &circle);
             }
         }
@@ -429,7 +431,12 @@ pub(crate) fn consensus(
         p.max_hypotheses
     };
     let mut pair_iter = (0..n).flat_map(|i| (i + 1..n).map(move |j| (i, j)));
-    for _ in 0..draws {
+    // Random draws stop early once the best hypothesis's support makes an all-inlier pair
+    // certain enough to have been drawn (Fischler & Bolles' adaptive count).
+    let mut needed = draws;
+    let mut drawn = 0usize;
+    while drawn < draws.min(needed) {
+        drawn += 1;
         let (i, j) = if exhaustive {
             match pair_iter.next() {
                 Some(ij) => ij,
@@ -456,6 +463,11 @@ pub(crate) fn consensus(
             let penalised = s_lo - contradicted(&h_lo) as f64;
             if best.as_ref().is_none_or(|b| penalised > b.0) {
                 best = Some((penalised, h_lo));
+                if !exhaustive {
+                    score(&h_lo, cands, &by_stop, p, &mut inliers);
+                    let support = inliers.iter().flatten().count();
+                    needed = adaptive_draws(support as f64 / n as f64);
+                }
             }
         }
     }
@@ -469,6 +481,19 @@ pub(crate) fn consensus(
         distinct_travel: distinct_travel(&used, p.min_pair_travel_mm.clamp(1e-6, 1e-3)),
         inlier_of_stop: inliers,
     })
+}
+
+/// Random pairs needed to draw one all-inlier pair with probability 1 − 10⁻⁴ when a
+/// fraction `w` of the candidates are inliers (never fewer than 200).
+fn adaptive_draws(w: f64) -> usize {
+    const MIN_DRAWS: usize = 200;
+    let w2 = (w * w).clamp(1e-6, 1.0 - 1e-12);
+    let n = (1e-4f64).ln() / (1.0 - w2).ln();
+    if n.is_finite() {
+        (n.ceil() as usize).max(MIN_DRAWS)
+    } else {
+        usize::MAX
+    }
 }
 
 fn local_optimise(

@@ -154,7 +154,8 @@ pub(crate) fn reselect(
                 let px = rho * cos_t - c.x;
                 let py = rho * sin_t - c.y;
                 let e = (px * px + py * py + c.z * c.z).sqrt() - r;
-                let sigma = p.noise.geometric_sigma_mm(cos_i).hypot(floor_sigma);
+                let g = p.noise.geometric_sigma_mm(cos_i);
+                let sigma = (g * g + floor_sigma * floor_sigma).sqrt();
                 let beyond_mm = b2.sqrt() - r;
                 let edge = t > 0.0
                     && (cos_i < p.silhouette_cos)
