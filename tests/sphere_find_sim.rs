@@ -468,3 +468,100 @@ fn big_session_is_found_fast() {
     // Generous bound (test profile, shared machine); the release figure is far lower.
     assert!(best < std::time::Duration::from_millis(1500), "{best:?}");
 }
+
+/// Moves the scenario's sphere to `xy` (the scan plane `2` mm below its centre at the
+/// middle stop).
+fn move_sphere(cfg: &mut railcal::sim::SimConfig, xy: [f64; 2]) {
+    let v = Vector3::from(cfg.direction).normalize();
+    let (first, last) = (cfg.rail_mm[0], cfg.rail_mm[cfg.rail_mm.len() - 1]);
+    let c = Vector3::new(xy[0], xy[1], 2.0) + v * ((first + last) / 2.0 - first);
+    cfg.scene.sphere.as_mut().expect("sphere").center_mm = [c.x, c.y, c.z];
+}
+
+/// A pole of radius `r` through (x, y, 0), parallel to the rail.
+fn pole(cfg: &railcal::sim::SimConfig, xy: [f64; 2], r: f64) -> CylinderShape {
+    let v = Vector3::from(cfg.direction).normalize();
+    let b = Vector3::new(xy[0], xy[1], 0.0) - v * 1000.0;
+    CylinderShape {
+        name: format!("pole r={r}"),
+        base_mm: [b.x, b.y, b.z],
+        axis: cfg.direction,
+        radius_mm: r,
+        height_mm: None,
+        reflectivity: 0.6,
+    }
+}
+
+fn check_config(cfg: &railcal::sim::SimConfig, seed: u64, what: &str) -> (SphereDetection, Score) {
+    let (session, truth) = simulate(cfg, seed);
+    let (det, s) = find_and_score(&session, &truth, &FindOptions::default());
+    eprintln!(
+        "{what}: precision {:.4} recall {:.4}",
+        s.precision(),
+        s.recall()
+    );
+    assert!(s.truth > 0, "vacuous");
+    assert!(
+        s.precision() >= 0.995 && s.recall() >= 0.98,
+        "{what}: {s:?}"
+    );
+    // Every return is accounted for exactly once.
+    for stop in &det.stops {
+        let total: usize = session.stops[stop.stop_index]
+            .scans
+            .iter()
+            .map(|s| s.range_mm.len())
+            .sum();
+        assert_eq!(
+            stop.rejected.total() + stop.points_mm.len(),
+            total,
+            "{what}: stop {}",
+            stop.stop_index
+        );
+    }
+    (det, s)
+}
+
+#[test]
+fn ball_across_the_0_360_seam() {
+    let mut cfg = scenario("paper-like").expect("scenario");
+    move_sphere(&mut cfg, [600.0, 5.0]);
+    let (session, _) = simulate(&cfg, 31);
+    // The ball's returns straddle 0°.
+    let a = &session.stops[0].scans[0].angle_deg;
+    let r = &session.stops[0].scans[0].range_mm;
+    assert!(
+        a.iter()
+            .zip(r)
+            .any(|(a, r)| *a > 350.0 && *r > 0.0 && *r < 700.0)
+    );
+    assert!(
+        a.iter()
+            .zip(r)
+            .any(|(a, r)| *a < 10.0 && *r > 0.0 && *r < 700.0)
+    );
+    for seed in 31..35 {
+        check_config(&cfg, seed, "seam");
+    }
+}
+
+#[test]
+fn five_stops_are_enough() {
+    let mut cfg = scenario("paper-like").expect("scenario");
+    cfg.rail_mm = (0..5).map(|k| 25.0 + 30.0 * k as f64).collect();
+    move_sphere(&mut cfg, [40.0, 498.0]);
+    let (det, _) = check_config(&cfg, 32, "five stops");
+    assert_eq!(det.stops_found(), 5);
+}
+
+#[test]
+fn a_pole_nearly_as_big_as_the_ball_and_legs_are_not_taken() {
+    let mut cfg = scenario("paper-like").expect("scenario");
+    let big = pole(&cfg, [-320.0, 600.0], 110.0);
+    let leg1 = pole(&cfg, [-150.0, 760.0], 55.0);
+    let leg2 = pole(&cfg, [250.0, 380.0], 50.0);
+    cfg.scene.cylinders.extend([big, leg1, leg2]);
+    for seed in 33..36 {
+        check_config(&cfg, seed, "poles and legs");
+    }
+}

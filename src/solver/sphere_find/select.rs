@@ -292,3 +292,151 @@ pub(crate) fn contradicted_stops(
     }
     contradicted
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::{Point3, Vector3};
+
+    const R: f64 = 100.0;
+    const STEP_DEG: f64 = 0.5;
+
+    fn params() -> SelectParams {
+        SelectParams {
+            radius_mm: R,
+            noise: RangeNoise::default(),
+            gate_sigmas: 4.0,
+            silhouette_cos: 0.3,
+            lambda_rad: 10f64.to_radians(),
+        }
+    }
+
+    /// A ball of radius R centred at (0, 600, h) in front of a wall at y = 1500, one exact
+    /// revolution; the true ball returns' positions are returned too.
+    fn scene(h: f64) -> (PreparedScan, Vec<usize>) {
+        let n = (360.0 / STEP_DEG) as usize;
+        let c = Vector3::new(0.0, 600.0, h);
+        let (mut angle_rad, mut range_mm, mut ball) = (Vec::new(), Vec::new(), Vec::new());
+        for i in 0..n {
+            let a = (i as f64 * STEP_DEG).to_radians();
+            let (s, co) = a.sin_cos();
+            let t = c.x * co + c.y * s;
+            let b2 = c.norm_squared() - t * t;
+            let wall = if s > 0.05 { 1500.0 / s } else { 0.0 };
+            let r = if t > 0.0 && b2 < R * R {
+                ball.push(angle_rad.len());
+                t - (R * R - b2).sqrt()
+            } else {
+                wall
+            };
+            if r > 0.0 {
+                angle_rad.push(a);
+                range_mm.push(r);
+            }
+        }
+        let len = range_mm.len();
+        let scan = PreparedScan {
+            scan_index: 0,
+            index: (0..len).collect(),
+            angle_rad,
+            range_mm,
+            step_rad: STEP_DEG.to_radians(),
+        };
+        (scan, ball)
+    }
+
+    fn truth(h: f64) -> Hypothesis {
+        Hypothesis {
+            center: Point3::new(0.0, 600.0, h),
+            direction: Vector3::z(),
+        }
+    }
+
+    #[test]
+    fn exact_ball_is_selected_and_the_rest_is_background() {
+        let (scan, ball) = scene(30.0);
+        let total = scan.len();
+        let sel = reselect(&[vec![scan]], &[0.0], &truth(30.0), &params());
+        let s = &sel.stops[0];
+        let chosen: Vec<usize> = s.chosen.iter().map(|c| c.1).collect();
+        assert_eq!(chosen, ball);
+        assert_eq!((s.residual_gate, s.silhouette), (0, 0));
+        assert_eq!(s.background + chosen.len(), total);
+        assert!(
+            (sel.scale - 1.0).abs() < 1e-12,
+            "noise-free data: the model floor holds"
+        );
+    }
+
+    #[test]
+    fn mixed_pixel_at_the_edge_and_an_outlier_are_rejected_by_reason() {
+        let (mut scan, ball) = scene(0.0);
+        // Mixed pixel: the last ball return blended half-way with the wall behind it.
+        let edge = *ball.last().expect("ball");
+        let wall_next = scan.range_mm[edge + 1];
+        scan.range_mm[edge] = 0.5 * (scan.range_mm[edge] + wall_next);
+        // Outlier: a return in the middle of the ball 12 mm behind the surface.
+        let mid = ball[ball.len() / 2];
+        scan.range_mm[mid] += 12.0;
+        let total = scan.len();
+        let sel = reselect(&[vec![scan]], &[0.0], &truth(0.0), &params());
+        let s = &sel.stops[0];
+        let chosen: Vec<usize> = s.chosen.iter().map(|c| c.1).collect();
+        assert!(!chosen.contains(&edge) && !chosen.contains(&mid));
+        assert_eq!(chosen.len(), ball.len() - 2);
+        assert_eq!(s.silhouette, 1, "{s:?}");
+        assert_eq!(s.residual_gate, 1, "{s:?}");
+        assert_eq!(
+            s.background + s.silhouette + s.residual_gate + chosen.len(),
+            total
+        );
+    }
+
+    #[test]
+    fn free_space_contradicts_a_ball_where_the_scan_sees_through() {
+        let (scan, _) = scene(0.0);
+        let scans = vec![vec![scan]];
+        let margin = 10.0;
+        assert_eq!(
+            contradicted_stops(&scans, &[0.0], &truth(0.0), R, margin),
+            0
+        );
+        // A ball 200 mm to the side: the wall is seen right through it.
+        let beside = Hypothesis {
+            center: Point3::new(250.0, 600.0, 0.0),
+            direction: Vector3::z(),
+        };
+        assert_eq!(contradicted_stops(&scans, &[0.0], &beside, R, margin), 1);
+        // A ball in front of the real one: its returns are behind it, also a contradiction.
+        let front = Hypothesis {
+            center: Point3::new(0.0, 450.0, 0.0),
+            direction: Vector3::z(),
+        };
+        assert_eq!(contradicted_stops(&scans, &[0.0], &front, R, margin), 1);
+        // A ball behind the real one is merely occluded.
+        let behind = Hypothesis {
+            center: Point3::new(0.0, 900.0, 0.0),
+            direction: Vector3::z(),
+        };
+        assert_eq!(contradicted_stops(&scans, &[0.0], &behind, R, margin), 0);
+        // The lidar inside the ball.
+        let around = Hypothesis {
+            center: Point3::new(10.0, 0.0, 0.0),
+            direction: Vector3::z(),
+        };
+        assert_eq!(contradicted_stops(&scans, &[0.0], &around, R, margin), 1);
+    }
+
+    #[test]
+    fn angle_windows_wrap_through_the_seam() {
+        let angles: Vec<f64> = (0..360).map(|i| (i as f64).to_radians()).collect();
+        let w = angle_window(&angles, 0.0, 5.5f64.to_radians());
+        let mut got: Vec<usize> = w.into_iter().flat_map(|(a, b)| a..b).collect();
+        got.sort_unstable();
+        let mut want: Vec<usize> = (0..=5).chain(355..360).collect();
+        want.sort_unstable();
+        assert_eq!(got, want);
+        let w = angle_window(&angles, 90f64.to_radians(), 2.5f64.to_radians());
+        assert_eq!(w, [(88, 93), (0, 0)]);
+    }
+}
