@@ -137,7 +137,7 @@ fn faults_mixed_pixels_outliers_revolutions_shuffled() {
 
 #[test]
 fn wrong_label() {
-    check_scenario("wrong-label", 8, 0.98, 0.9);
+    check_scenario("wrong-label", 8, 0.995, 0.98);
 }
 
 #[test]

@@ -427,7 +427,7 @@ pub fn find_sphere(
     }
 
     // 4. Preliminary fit on the consistent candidates, then re-select and refit.
-    let select_params = SelectParams {
+    let mut select_params = SelectParams {
         radius_mm,
         noise,
         gate_sigmas: opts.gate_sigmas.max(1.0),
@@ -447,18 +447,38 @@ pub fn find_sphere(
             })
         })
         .collect();
-    if let Some(h) = preliminary_fit(&seed_points, hyp, &consensus_params, &noise, rail_toward) {
+    let surface_tolerance = opts.radius_tolerance.max(0.0);
+    if let Some((h, r)) = preliminary_fit(
+        &seed_points,
+        hyp,
+        &consensus_params,
+        &noise,
+        rail_toward,
+        surface_tolerance,
+    ) {
         hyp = h;
+        select_params.radius_mm = r;
     }
     let mut selection: Selection = reselect(&prepared, &travel, &hyp, &select_params);
     for _ in 0..opts.refinements {
         let pts = selection_points(&prepared, &travel, &selection);
-        match preliminary_fit(&pts, hyp, &consensus_params, &noise, rail_toward) {
-            Some(h) => hyp = h,
+        match preliminary_fit(
+            &pts,
+            hyp,
+            &consensus_params,
+            &noise,
+            rail_toward,
+            surface_tolerance,
+        ) {
+            Some((h, r)) => {
+                hyp = h;
+                select_params.radius_mm = r;
+            }
             None => break,
         }
         selection = reselect(&prepared, &travel, &hyp, &select_params);
     }
+    let surface_radius_mm = select_params.radius_mm;
 
     // 5. Report.
     let mut out = Vec::with_capacity(stops.len());
@@ -481,16 +501,19 @@ pub fn find_sphere(
         let h_k = hyp.center_at(travel[k]).z;
         let note = if prepared[k].iter().all(|p| p.len() == 0) {
             Some("no valid returns".to_string())
-        } else if h_k.abs() >= radius_mm {
+        } else if h_k.abs() >= surface_radius_mm {
             Some(format!(
-                "the scan plane misses the sphere here (|h| = {:.1} mm >= r = {radius_mm} mm)",
-                h_k.abs()
+                "the scan plane misses the sphere here (|h| = {:.1} mm >= r = {:.1} mm)",
+                h_k.abs(),
+                surface_radius_mm
             ))
         } else if points_mm.len() < 3 {
             Some(format!(
                 "only {} sphere return(s) (predicted slice radius {:.1} mm)",
                 points_mm.len(),
-                (radius_mm * radius_mm - h_k * h_k).max(0.0).sqrt()
+                (surface_radius_mm * surface_radius_mm - h_k * h_k)
+                    .max(0.0)
+                    .sqrt()
             ))
         } else if circle.is_none() {
             Some("the selected points are degenerate for a circle fit".to_string())
@@ -573,17 +596,22 @@ fn selection_points(
         .collect()
 }
 
-/// Preliminary sphere (known radius) from stops' points: the joint solver (closed-form
-/// start, Levenberg-Marquardt, Huber loss at 2 σ so a stray return cannot drag it); if
-/// that fails, the per-stop circles' least-squares track and radius profile of the
-/// consistency step.
+/// Preliminary sphere from stops' points, and the radius of the surface to select on:
+/// the joint solver (closed-form start, Levenberg-Marquardt, Huber loss at 2 σ so a stray
+/// return cannot drag it) with the known radius, then with the radius free; the free
+/// surface is used when its radius is within `radius_tolerance` of the known one (a
+/// ball's label is rarely exact, and a wrong radius pushes its silhouette returns out of
+/// the gate). If the solver fails, the per-stop circles' least-squares track and radius
+/// profile of the consistency step. Fits that swing the direction by more than 10° from
+/// `current` are refused.
 fn preliminary_fit(
     stops: &[StopPoints],
     current: Hypothesis,
     params: &ConsensusParams,
     noise: &RangeNoise,
     rail_toward: RailToward,
-) -> Option<Hypothesis> {
+    radius_tolerance: f64,
+) -> Option<(Hypothesis, f64)> {
     let sigma = noise.range_sigma_mm(1.0).max(1e-6);
     // The preliminary sphere only has to be good to a fraction of the gate: thin dense
     // sessions to about PRELIMINARY_POINTS points (every n-th return of each stop).
@@ -601,32 +629,51 @@ fn preliminary_fit(
             }
         })
         .collect();
+    let known = params.radius_mm;
+    let accept = |sol: &crate::solver::Solution| -> Option<(Hypothesis, f64)> {
+        let h = Hypothesis {
+            center: sol.sphere_center_mm,
+            direction: sol.direction,
+        };
+        let finite = h
+            .center
+            .coords
+            .iter()
+            .chain(h.direction.iter())
+            .chain(std::iter::once(&sol.sphere_radius_mm))
+            .all(|x| x.is_finite());
+        // A fit that swings the rail direction far from the consistency step's has locked
+        // onto something else (a few grazing slices admit odd spheres).
+        let swing = h.direction.angle(&current.direction);
+        (finite && h.direction.xy().norm() <= params.max_vxy && swing <= MAX_PRELIMINARY_SWING_RAD)
+            .then_some((h, sol.sphere_radius_mm))
+    };
     let joint_opts = JointOptions {
         loss: Loss::Huber {
             scale_mm: 2.0 * sigma,
         },
         rail_toward,
         max_iterations: 30,
-        ..JointOptions::with_radius(params.radius_mm)
+        ..JointOptions::with_radius(known)
     };
-    if let Ok(sol) = joint::solve(&usable, &joint_opts) {
-        let h = Hypothesis {
-            center: sol.sphere_center_mm,
-            direction: sol.direction,
+    let fixed = joint::solve(&usable, &joint_opts)
+        .ok()
+        .and_then(|s| accept(&s));
+    if let Some((h_fixed, _)) = fixed {
+        let free_opts = JointOptions {
+            free_radius: true,
+            ..joint_opts
         };
-        // A fit that swings the rail direction far from the consistency step's has locked
-        // onto something else (a few grazing slices admit odd spheres): keep the latter.
-        let swing = h.direction.angle(&current.direction);
-        let finite = h
-            .center
-            .coords
-            .iter()
-            .chain(h.direction.iter())
-            .all(|x| x.is_finite());
-        if finite && h.direction.xy().norm() <= params.max_vxy && swing <= MAX_PRELIMINARY_SWING_RAD
+        let free = joint::solve(&usable, &free_opts)
+            .ok()
+            .and_then(|s| accept(&s));
+        if let Some((h, r)) = free
+            && (r - known).abs() <= radius_tolerance * known
+            && h.direction.angle(&h_fixed.direction) <= MAX_PRELIMINARY_SWING_RAD
         {
-            return Some(h);
+            return Some((h, r));
         }
+        return fixed;
     }
     let obs: Vec<CircleObs> = usable
         .iter()
@@ -643,7 +690,7 @@ fn preliminary_fit(
     if obs.len() < 3 {
         return None;
     }
-    fit_hypothesis(&obs, params, Some(current.center.z))
+    fit_hypothesis(&obs, params, Some(current.center.z)).map(|h| (h, known))
 }
 
 fn list_indices(v: &[usize]) -> String {
