@@ -10,7 +10,7 @@
 use nalgebra::{DMatrix, Matrix2, Matrix6, Point3, Vector3};
 
 use super::StopPoints;
-use super::geometry::{self, Loss, RailSphere, TangentBasis};
+use super::geometry::{self, Loss, RailSphere, ResidualModel, TangentBasis};
 use super::noise::RangeNoise;
 use super::solution::{Covariance, SolveError};
 
@@ -61,6 +61,34 @@ pub fn inverse_spd(m: &DMatrix<f64>) -> Result<DMatrix<f64>, SolveError> {
     }))
 }
 
+/// Huber's robust residual variance (see [`covariance_at`]).
+fn robust_residual_variance(
+    stops: &[&StopPoints],
+    model: &RailSphere,
+    basis: &TangentBasis,
+    terms: &[geometry::PointNoise],
+    loss: Loss,
+    dof: usize,
+) -> f64 {
+    let (mut sum_psi2, mut sum_dpsi, mut n) = (0.0, 0.0, 0usize);
+    let mut i = 0usize;
+    for s in stops {
+        for p in &s.points_mm {
+            let pn = terms.get(i).copied().unwrap_or(geometry::PointNoise::UNIT);
+            i += 1;
+            let (e, _) = geometry::term_with(model, basis, p, s.travel_mm, &pn);
+            let x = pn.loss_scale * e;
+            let r = pn.weight.sqrt() * e;
+            sum_psi2 += (loss.irls_weight(x) * r).powi(2);
+            sum_dpsi += loss.psi_prime(x);
+            n += 1;
+        }
+    }
+    // Guard against a loss that rejects nearly everything.
+    let mean_dpsi = (sum_dpsi / n.max(1) as f64).max(0.05);
+    sum_psi2 / dof.max(1) as f64 / (mean_dpsi * mean_dpsi)
+}
+
 fn top_left(m: &Matrix6<f64>, p: usize) -> DMatrix<f64> {
     DMatrix::from_fn(p, p, |r, c| m[(r, c)])
 }
@@ -72,11 +100,12 @@ pub fn fisher_information(
     stops: &[StopPoints],
     model: &RailSphere,
     noise: &RangeNoise,
+    order: ResidualModel,
     free_radius: bool,
 ) -> (DMatrix<f64>, TangentBasis) {
     let refs: Vec<&StopPoints> = stops.iter().collect();
     let mut weights = Vec::new();
-    geometry::noise_weights_into(&refs, model, Some(noise), &mut weights);
+    geometry::noise_terms_into(&refs, model, Some(noise), order, &mut weights);
     let basis = TangentBasis::at(&model.direction);
     let ne = geometry::normal_equations(
         &refs,
@@ -90,8 +119,9 @@ pub fn fisher_information(
 }
 
 /// The Cramér-Rao bound on the RMS angle error of v, degrees: √trace((F⁻¹)_vv) with F the
-/// Fisher information at the true parameters. `stops` should hold noise-free points (the
-/// Jacobian is evaluated at them); the bound is infinite when F is singular.
+/// Fisher information at the true parameters (first-order noise model). `stops` should hold
+/// noise-free points (the Jacobian is evaluated at them); the bound is infinite when F is
+/// singular.
 pub fn direction_bound_deg(
     true_center: &Point3<f64>,
     true_direction: &Vector3<f64>,
@@ -105,7 +135,21 @@ pub fn direction_bound_deg(
         direction: true_direction.normalize(),
         radius_mm,
     };
-    let (f, _) = fisher_information(stops, &model, noise, free_radius);
+    direction_sigma_deg(stops, &model, noise, ResidualModel::FirstOrder, free_radius)
+}
+
+/// √trace((F⁻¹)_vv) in degrees for the Fisher information of [`fisher_information`] with
+/// the given noise order (infinite when F is singular). With [`ResidualModel::FirstOrder`] at the
+/// truth this is the Cramér-Rao bound; with [`ResidualModel::AlongBeam`] it is the asymptotic RMS
+/// error of the joint solver's weighted geometric fit.
+pub fn direction_sigma_deg(
+    stops: &[StopPoints],
+    model: &RailSphere,
+    noise: &RangeNoise,
+    order: ResidualModel,
+    free_radius: bool,
+) -> f64 {
+    let (f, _) = fisher_information(stops, model, noise, order, free_radius);
     match inverse_spd(&f) {
         Ok(inv) => {
             let t = inv[(geometry::DIRECTION, geometry::DIRECTION)]
@@ -116,8 +160,11 @@ pub fn direction_bound_deg(
     }
 }
 
-/// The estimate's covariance σ̂² (JᵀWJ)⁻¹ at `model` (W: noise weights times the loss's IRLS
-/// weights; σ̂² = Σ w e² / (N − p)).
+/// The estimate's covariance σ̂² (JᵀWJ)⁻¹ at `model`, W the noise weights. For least squares
+/// σ̂² = Σ w e² / (N − p); for a robust loss it is Huber's M-estimator scale (Huber 1981,
+/// §7.6): σ̂² = [Σ ψ(r)² / (N − p)] / [mean ψ'(r)]² over the whitened residuals r = √w e
+/// (the loss seen in the units of [`Loss`]'s documentation), which discounts the points the
+/// loss discounts instead of letting outliers inflate σ̂².
 ///
 /// # Errors
 /// [`SolveError::Degenerate`] when JᵀWJ is singular or N ≤ p.
@@ -125,14 +172,16 @@ pub fn covariance_at(
     stops: &[&StopPoints],
     model: &RailSphere,
     noise: Option<&RangeNoise>,
+    order: ResidualModel,
     loss: Loss,
     free_radius: bool,
 ) -> Result<Covariance, SolveError> {
     let p = parameter_count(free_radius);
-    let mut weights = Vec::new();
-    geometry::noise_weights_into(stops, model, noise, &mut weights);
+    let mut terms = Vec::new();
+    geometry::noise_terms_into(stops, model, noise, order, &mut terms);
     let basis = TangentBasis::at(&model.direction);
-    let ne = geometry::normal_equations(stops, model, &basis, Some(&weights), loss, free_radius);
+    let ne =
+        geometry::normal_equations(stops, model, &basis, Some(&terms), Loss::None, free_radius);
     if ne.points <= p {
         return Err(SolveError::Degenerate(format!(
             "{} points cannot determine {p} parameters with a residual variance",
@@ -140,7 +189,10 @@ pub fn covariance_at(
         )));
     }
     let dof = ne.points - p;
-    let sigma2 = ne.weighted_sq / dof as f64;
+    let sigma2 = match loss {
+        Loss::None => ne.weighted_sq / dof as f64,
+        _ => robust_residual_variance(stops, model, &basis, &terms, loss, dof),
+    };
     let inv = inverse_spd(&top_left(&ne.jtwj, p))?;
     let parameters = inv * sigma2;
     let d = geometry::DIRECTION;

@@ -19,8 +19,9 @@
 //!
 //! # Noise weights
 //! The lidar sits at the origin of its own frame, so the beam direction of p is u = p/‖p‖
-//! (a translation leaves it unchanged in frame 0). The incidence cosine is cos ι = |u·n| and
-//! the residual's σ is [`RangeNoise::geometric_sigma_mm`]; the weight is 1/σ².
+//! (a translation leaves it unchanged in frame 0). The incidence cosine is cos ι = |u·n| with
+//! n the normal where that beam meets the model sphere ([`beam_cos_incidence`]), and the
+//! residual's σ is [`RangeNoise::geometric_sigma_mm`]; the weight is 1/σ².
 //!
 //! Units: mm for lengths, radians for the tangent parameters.
 
@@ -142,7 +143,7 @@ pub struct PointTerm {
     pub residual_mm: f64,
     /// ∂e/∂θ (layout as in the module docs; the radius entry is −1 even when it is fixed).
     pub gradient: Vector6<f64>,
-    /// cos ι = |u·n|, with u the beam direction and n the sphere normal at the point.
+    /// cos ι = |u·n| of the point's beam u at the model sphere ([`beam_cos_incidence`]).
     pub cos_incidence: f64,
 }
 
@@ -162,12 +163,7 @@ pub fn point_term(
     } else {
         Vector3::zeros()
     };
-    let range = p.coords.norm();
-    let cos_incidence = if range > 0.0 {
-        ((p.x * n.x + p.y * n.y) / range).abs()
-    } else {
-        1.0
-    };
+    let cos_incidence = beam_cos_incidence(model, p, travel_mm);
     PointTerm {
         residual_mm: dist - model.radius_mm,
         gradient: Vector6::new(
@@ -182,19 +178,196 @@ pub fn point_term(
     }
 }
 
-/// Weight 1/σ_g² of a residual at incidence cosine `cos_incidence`; 1 without a noise model.
+/// Where the beam of point `p` (from the lidar at d v, direction u = p/‖p‖) meets the model
+/// sphere. With c_k = c − d v the centre seen from the lidar, a = u·c_k the centre's
+/// distance along the beam and δ² = ‖c_k‖² − a² the beam's closest approach:
+/// ρ_model = a − √(r² − δ²) and cos ι = √(r² − δ²)/r. For a beam that misses (δ > r) the
+/// square root is taken as 0, which continues ρ_model and cos ι continuously.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BeamHit {
+    /// ρ_model, mm.
+    pub range_mm: f64,
+    /// |u·n| at the hit (0 for a miss).
+    pub cos_incidence: f64,
+    /// Whether the beam meets the sphere.
+    pub hits: bool,
+}
+
+/// The beam of `p` against the model sphere ([`BeamHit`]). A point at the origin (no beam)
+/// is reported as a head-on hit at its own range.
 #[inline]
-pub fn noise_weight(noise: Option<&RangeNoise>, cos_incidence: f64) -> f64 {
-    match noise {
-        Some(n) => {
-            let s = n.geometric_sigma_mm(cos_incidence);
-            1.0 / (s * s)
-        }
-        None => 1.0,
+pub fn beam_hit(model: &RailSphere, p: &Point2<f64>, travel_mm: f64) -> BeamHit {
+    let range = p.coords.norm();
+    let r = model.radius_mm;
+    if range <= 0.0 || r <= 0.0 {
+        return BeamHit {
+            range_mm: range,
+            cos_incidence: 1.0,
+            hits: true,
+        };
+    }
+    let (ux, uy) = (p.x / range, p.y / range);
+    let c = &model.center_mm;
+    let v = &model.direction;
+    let ck = Vector3::new(
+        c.x - travel_mm * v.x,
+        c.y - travel_mm * v.y,
+        c.z - travel_mm * v.z,
+    );
+    let along = ux * ck.x + uy * ck.y;
+    let depth_sq = r * r - (ck.norm_squared() - along * along);
+    let depth = depth_sq.max(0.0).sqrt();
+    BeamHit {
+        range_mm: along - depth,
+        cos_incidence: (depth / r).min(1.0),
+        hits: depth_sq > 0.0,
     }
 }
 
-/// A robust loss ρ applied to each residual (in mm) of the least-squares cost Σ w ρ(e).
+/// cos ι of the beam through `p` where it meets the model sphere ([`beam_hit`]). It depends
+/// on the beam angle and the parameters only, not on the point's range noise: the normal
+/// at the noisy point itself would tilt by (range error)/r, which at grazing incidence
+/// changes the weight 1/σ_g² by a large factor in step with the residual's sign and biases
+/// the fit.
+#[inline]
+pub fn beam_cos_incidence(model: &RailSphere, p: &Point2<f64>, travel_mm: f64) -> f64 {
+    beam_hit(model, p, travel_mm).cos_incidence
+}
+
+/// Smallest model incidence cosine at which [`ResidualModel::AlongBeam`] uses the
+/// along-beam residual; below it (and for beams that miss) the second-order geometric one.
+/// The along-beam residual's curvature in the parameters grows like 1/(r cos² ι).
+pub const ALONG_BEAM_MIN_COS: f64 = 0.03;
+
+/// How the range-noise model turns a point into a weighted residual.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum ResidualModel {
+    /// Geometric residual e, mean 0, σ_g = [`RangeNoise::geometric_sigma_mm`]: the model of
+    /// the Cramér-Rao bound (to first order every model below has this Fisher information).
+    FirstOrder,
+    /// Geometric residual to second order in the range error s along the beam:
+    /// e ≈ −s cos ι + s² sin²ι/(2r), so E[e] = σ_ρ² sin²ι/(2r) (subtracted) and
+    /// Var e = σ_g² + σ_ρ⁴ sin⁴ι/(2r²). At grazing incidence the range noise is largest
+    /// (σ₀/f) and the quadratic term rivals the linear one.
+    SecondOrder,
+    /// The range error along the beam, scaled to the surface normal: ẽ = −κ (ρ − ρ_model(θ))
+    /// with κ = cos ι frozen at the current estimate, σ = σ_g(κ). It is exactly linear in the
+    /// range noise, so it is the Gaussian likelihood of the measured ranges (the efficient
+    /// estimator); to first order ẽ = e. Beams with cos ι < [`ALONG_BEAM_MIN_COS`] (or
+    /// missing the model sphere) use [`ResidualModel::SecondOrder`]. The solvers' choice.
+    #[default]
+    AlongBeam,
+}
+
+/// Per-point residual statistics from the noise model, frozen for one iteration.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PointNoise {
+    /// 1/Var of the residual, 1/mm².
+    pub weight: f64,
+    /// Expected geometric residual, subtracted (second order only), mm.
+    pub offset_mm: f64,
+    /// κ > 0: use the along-beam residual scaled by κ; 0: the geometric residual.
+    pub beam_cos: f64,
+    /// t = σ_ref/σ_i (σ_ref: the range σ at normal incidence): the robust loss sees t·e, so
+    /// its scale (in mm at normal incidence) is applied in units of each point's own σ.
+    /// 1 without a noise model.
+    pub loss_scale: f64,
+}
+
+impl PointNoise {
+    /// Unit weight, geometric residual, no offset (no noise model).
+    pub const UNIT: PointNoise = PointNoise {
+        weight: 1.0,
+        offset_mm: 0.0,
+        beam_cos: 0.0,
+        loss_scale: 1.0,
+    };
+
+    /// The statistics of a point whose beam meets the model sphere at `cos_incidence`
+    /// (0 for a miss) on a sphere of `radius_mm`.
+    pub fn at(
+        noise: &RangeNoise,
+        model: ResidualModel,
+        cos_incidence: f64,
+        radius_mm: f64,
+    ) -> Self {
+        let c = cos_incidence.abs().min(1.0);
+        let sg = noise.geometric_sigma_mm(c);
+        let sigma_ref = noise.range_sigma_mm(1.0);
+        let first = PointNoise {
+            weight: 1.0 / (sg * sg),
+            offset_mm: 0.0,
+            beam_cos: 0.0,
+            loss_scale: sigma_ref / sg,
+        };
+        let second = || {
+            let sr2 = noise.range_sigma_mm(c).powi(2);
+            let sin2 = 1.0 - c * c;
+            let r = radius_mm.max(f64::MIN_POSITIVE);
+            let var = sg * sg + sr2 * sr2 * sin2 * sin2 / (2.0 * r * r);
+            PointNoise {
+                weight: 1.0 / var,
+                offset_mm: sr2 * sin2 / (2.0 * r),
+                beam_cos: 0.0,
+                loss_scale: sigma_ref * var.sqrt().recip(),
+            }
+        };
+        match model {
+            ResidualModel::FirstOrder => first,
+            ResidualModel::SecondOrder => second(),
+            ResidualModel::AlongBeam if c >= ALONG_BEAM_MIN_COS => PointNoise {
+                beam_cos: c,
+                ..first
+            },
+            ResidualModel::AlongBeam => second(),
+        }
+    }
+}
+
+/// The residual of point `p` under frozen statistics `pn`: the along-beam ẽ = −κ (‖p‖ −
+/// ρ_model) when `pn.beam_cos` = κ > 0, else the geometric e − E[e].
+#[inline]
+pub fn residual_with(model: &RailSphere, p: &Point2<f64>, travel_mm: f64, pn: &PointNoise) -> f64 {
+    if pn.beam_cos > 0.0 {
+        let hit = beam_hit(model, p, travel_mm);
+        -pn.beam_cos * (p.coords.norm() - hit.range_mm)
+    } else {
+        model.residual_mm(p, travel_mm) - pn.offset_mm
+    }
+}
+
+/// Residual and gradient of point `p` under frozen statistics `pn`. For the along-beam
+/// residual, implicit differentiation of E(θ, ρ_model(θ)) = 0 (E the geometric residual of
+/// the point at range ρ on the beam, ∂E/∂ρ = u·n = −cos ι) gives ∂ρ_model/∂θ = ∇E(H)/cos ι
+/// at the hit H, so ∂ẽ/∂θ = κ ∇E(H) / cos ι: the geometric gradient of [`point_term`] at H.
+#[inline]
+pub fn term_with(
+    model: &RailSphere,
+    basis: &TangentBasis,
+    p: &Point2<f64>,
+    travel_mm: f64,
+    pn: &PointNoise,
+) -> (f64, Vector6<f64>) {
+    if pn.beam_cos > 0.0 {
+        let hit = beam_hit(model, p, travel_mm);
+        let range = p.coords.norm();
+        if hit.hits && hit.cos_incidence > 0.0 && range > 0.0 {
+            let at_hit = Point2::from(p.coords * (hit.range_mm / range));
+            let t = point_term(model, basis, &at_hit, travel_mm);
+            let e = -pn.beam_cos * (range - hit.range_mm);
+            return (e, t.gradient * (pn.beam_cos / hit.cos_incidence));
+        }
+    }
+    let t = point_term(model, basis, p, travel_mm);
+    (t.residual_mm - pn.offset_mm, t.gradient)
+}
+
+/// A robust loss ρ applied to each residual of the least-squares cost. Without a noise model
+/// the cost is Σ ρ(e) with e in mm; with one it is Σ ρ(t e)/σ_ref², t = σ_ref/σ_i, i.e. the
+/// residual in units of its own σ, expressed in mm at normal incidence (σ_ref = the range σ
+/// there): the scale is "mm for a point seen head-on", and a silhouette point with a
+/// quarter of that σ is cut at a quarter of the scale. For plain least squares both are
+/// Σ w e²/2.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub enum Loss {
     /// Plain least squares, ρ(e) = e²/2.
@@ -243,6 +416,25 @@ impl Loss {
         }
     }
 
+    /// ψ'(e) = ρ''(e).
+    #[inline]
+    pub fn psi_prime(&self, e: f64) -> f64 {
+        match *self {
+            Loss::None => 1.0,
+            Loss::Huber { scale_mm: s } => {
+                if e.abs() <= s {
+                    1.0
+                } else {
+                    0.0
+                }
+            }
+            Loss::Cauchy { scale_mm: s } => {
+                let u = e * e / (s * s);
+                (1.0 - u) / ((1.0 + u) * (1.0 + u))
+            }
+        }
+    }
+
     /// Whether the scale (if any) is finite and positive.
     pub fn is_valid(&self) -> bool {
         match *self {
@@ -270,37 +462,37 @@ pub struct NormalEquations {
     pub points: usize,
 }
 
-/// Recomputes the per-point noise weights of `model` into `weights` (one per point, stops in
-/// order, points in order). Reuses the allocation.
-pub fn noise_weights_into(
+/// Recomputes the per-point noise statistics at `model` into `out` (one per point, stops in
+/// order, points in order; unit weights without a noise model). Reuses the allocation.
+pub fn noise_terms_into(
     stops: &[&StopPoints],
     model: &RailSphere,
     noise: Option<&RangeNoise>,
-    weights: &mut Vec<f64>,
+    residual: ResidualModel,
+    out: &mut Vec<PointNoise>,
 ) {
-    weights.clear();
-    let basis = TangentBasis::at(&model.direction);
+    out.clear();
     for s in stops {
         for p in &s.points_mm {
-            let w = match noise {
-                Some(_) => noise_weight(
-                    noise,
-                    point_term(model, &basis, p, s.travel_mm).cos_incidence,
-                ),
-                None => 1.0,
-            };
-            weights.push(w);
+            out.push(match noise {
+                Some(n) => {
+                    let cos = beam_cos_incidence(model, p, s.travel_mm);
+                    PointNoise::at(n, residual, cos, model.radius_mm)
+                }
+                None => PointNoise::UNIT,
+            });
         }
     }
 }
 
-/// Accumulates the normal equations at `model`. `weights` are per-point noise weights as from
-/// [`noise_weights_into`] (`None`: all 1), `loss` adds IRLS weights.
+/// Accumulates the normal equations at `model`. `noise` holds per-point statistics as from
+/// [`noise_terms_into`] (`None`: unit weights, geometric residual); the residual of each
+/// point is [`term_with`]'s; `loss` adds IRLS weights.
 pub fn normal_equations(
     stops: &[&StopPoints],
     model: &RailSphere,
     basis: &TangentBasis,
-    weights: Option<&[f64]>,
+    noise: Option<&[PointNoise]>,
     loss: Loss,
     free_radius: bool,
 ) -> NormalEquations {
@@ -311,12 +503,15 @@ pub fn normal_equations(
     let mut i = 0usize;
     for s in stops {
         for p in &s.points_mm {
-            let term = point_term(model, basis, p, s.travel_mm);
-            let w_noise = weights.and_then(|w| w.get(i)).copied().unwrap_or(1.0);
+            let pn = noise
+                .and_then(|w| w.get(i))
+                .copied()
+                .unwrap_or(PointNoise::UNIT);
             i += 1;
-            let e = term.residual_mm;
-            let w = w_noise * loss.irls_weight(e);
-            let g = &term.gradient;
+            let (e, g) = term_with(model, basis, p, s.travel_mm, &pn);
+            let w_noise = pn.weight;
+            let t = pn.loss_scale;
+            let w = w_noise * loss.irls_weight(t * e);
             // Symmetric rank-1 update, lower triangle only; mirrored below.
             for c in 0..6 {
                 let wg = w * g[c];
@@ -325,7 +520,7 @@ pub fn normal_equations(
                 }
             }
             gradient += g * (w * e);
-            cost += w_noise * loss.rho(e);
+            cost += w_noise * loss.rho(t * e) / (t * t);
             weighted_sq += w * e * e;
         }
     }
@@ -351,18 +546,36 @@ pub fn normal_equations(
     }
 }
 
-/// The cost Σ w ρ(e) at `model` with frozen per-point weights (no allocation).
-pub fn cost(stops: &[&StopPoints], model: &RailSphere, weights: Option<&[f64]>, loss: Loss) -> f64 {
+/// The cost Σ w ρ(residual) at `model` with frozen per-point noise statistics, and the
+/// paper's E (mean |geometric residual|) in the same pass (no allocation).
+pub fn cost(
+    stops: &[&StopPoints],
+    model: &RailSphere,
+    noise: Option<&[PointNoise]>,
+    loss: Loss,
+) -> (f64, f64) {
     let mut total = 0.0;
+    let mut sum_abs = 0.0;
     let mut i = 0usize;
     for s in stops {
         for p in &s.points_mm {
-            let w = weights.and_then(|w| w.get(i)).copied().unwrap_or(1.0);
+            let pn = noise
+                .and_then(|w| w.get(i))
+                .copied()
+                .unwrap_or(PointNoise::UNIT);
             i += 1;
-            total += w * loss.rho(model.residual_mm(p, s.travel_mm));
+            let geometric = model.residual_mm(p, s.travel_mm);
+            sum_abs += geometric.abs();
+            let e = if pn.beam_cos > 0.0 {
+                residual_with(model, p, s.travel_mm, &pn)
+            } else {
+                geometric - pn.offset_mm
+            };
+            let t = pn.loss_scale;
+            total += pn.weight * loss.rho(t * e) / (t * t);
         }
     }
-    total
+    (total, if i == 0 { 0.0 } else { sum_abs / i as f64 })
 }
 
 /// The paper's E (eq. 11) over the given stops: mean |e| (0 when there are no points).
@@ -387,6 +600,9 @@ mod tests {
     /// O(ε·|e|/h) are both far below this for mm-scale geometry.
     const JAC_TOL: f64 = 1e-6;
     const FD_STEP: f64 = 1e-5;
+    /// The along-beam residual is more curved (∝ 1/(r cos³ι)); cos ι ≥ 0.1 keeps the
+    /// central-difference truncation error below this.
+    const JAC_TOL_ALONG_BEAM: f64 = 1e-5;
 
     fn random_model(rng: &mut ChaCha20Rng) -> RailSphere {
         let tilt: f64 = rng.random_range(0.0..25f64.to_radians());
@@ -435,6 +651,73 @@ mod tests {
     }
 
     #[test]
+    fn along_beam_jacobian_matches_central_differences() {
+        // Points near (not on) the sphere of a random model, seen along their beams; κ frozen.
+        let mut rng = ChaCha20Rng::seed_from_u64(43);
+        let noise = RangeNoise::default();
+        let mut checked = 0;
+        for _ in 0..400 {
+            let model = random_model(&mut rng);
+            let basis = TangentBasis::at(&model.direction);
+            let d: f64 = rng.random_range(-150.0..150.0);
+            let ck = model.center_mm - model.direction * d;
+            // A beam in the scan plane toward a point of the sphere's slice, range perturbed.
+            let theta = ck.y.atan2(ck.x) + rng.random_range(-0.15..0.15);
+            let u = Vector3::new(theta.cos(), theta.sin(), 0.0);
+            let probe = Point2::new(u.x, u.y);
+            let hit = beam_hit(&model, &probe, d);
+            if !hit.hits || hit.cos_incidence < 0.1 {
+                continue;
+            }
+            let rho = hit.range_mm + rng.random_range(-3.0..3.0);
+            let p = Point2::new(rho * u.x, rho * u.y);
+            let pn = PointNoise::at(
+                &noise,
+                ResidualModel::AlongBeam,
+                hit.cos_incidence,
+                model.radius_mm,
+            );
+            assert!(pn.beam_cos > 0.0);
+            let (e, g) = term_with(&model, &basis, &p, d, &pn);
+            assert!((e - residual_with(&model, &p, d, &pn)).abs() < 1e-12);
+            for k in 0..6 {
+                let mut step = Vector6::zeros();
+                step[k] = FD_STEP;
+                let plus = residual_with(&retract(&model, &basis, &step, true), &p, d, &pn);
+                let minus = residual_with(&retract(&model, &basis, &(-step), true), &p, d, &pn);
+                let fd = (plus - minus) / (2.0 * FD_STEP);
+                let err = (fd - g[k]).abs();
+                assert!(
+                    err < JAC_TOL_ALONG_BEAM,
+                    "param {k}: fd {fd} vs {}: {err} < {JAC_TOL_ALONG_BEAM}?",
+                    g[k]
+                );
+                checked += 1;
+            }
+        }
+        assert!(checked >= 600, "only {checked} derivatives checked");
+    }
+
+    #[test]
+    fn along_beam_residual_is_the_range_error_times_cos() {
+        // A head-on beam: ρ_model = distance − r, κ = 1, so ẽ = −(ρ − ρ_model) = e exactly.
+        let model = RailSphere {
+            center_mm: Point3::new(0.0, 500.0, 0.0),
+            direction: Vector3::z(),
+            radius_mm: 100.0,
+        };
+        let noise = RangeNoise::default();
+        let pn = PointNoise::at(&noise, ResidualModel::AlongBeam, 1.0, 100.0);
+        let p = Point2::new(0.0, 402.5);
+        assert!((residual_with(&model, &p, 0.0, &pn) - (-2.5)).abs() < 1e-12);
+        assert!((model.residual_mm(&p, 0.0) - (-2.5)).abs() < 1e-12);
+        // Grazing beams fall back to the second-order geometric residual.
+        let pn = PointNoise::at(&noise, ResidualModel::AlongBeam, 0.01, 100.0);
+        assert_eq!(pn.beam_cos, 0.0);
+        assert!(pn.offset_mm > 0.0);
+    }
+
+    #[test]
     fn tangent_basis_is_orthonormal() {
         let mut rng = ChaCha20Rng::seed_from_u64(3);
         for _ in 0..100 {
@@ -476,6 +759,13 @@ mod tests {
             for e in [-5.0, -1.0, -0.2, 0.3, 1.2, 4.0] {
                 let h = 1e-6;
                 let d = (loss.rho(e + h) - loss.rho(e - h)) / (2.0 * h);
+                let d2 = (loss.rho(e + h) - 2.0 * loss.rho(e) + loss.rho(e - h)) / (h * h);
+                if (e.abs() - 1.5).abs() > 1e-3 {
+                    assert!(
+                        (d2 - loss.psi_prime(e)).abs() < 1e-3,
+                        "{loss:?} ψ' at {e}: {d2}"
+                    );
+                }
                 assert!(
                     (d - loss.irls_weight(e) * e).abs() < 1e-7,
                     "{loss:?} at {e}"

@@ -2,8 +2,17 @@
 //! radius r]) by Levenberg-Marquardt on the geometric residual e = ‖p + d_k v − c‖ − r
 //! (model, parameterisation and Jacobian in [`super::geometry`]).
 //!
-//! Cost: Σ w_i ρ(e_i), w_i = 1/σ_g,i² from the noise model at the current estimate's
-//! incidence angles (1 without one), ρ the robust loss (applied to the residual in mm).
+//! Cost: Σ w_i ρ(e_i) with ρ the robust loss (applied to the residual in mm). Without a noise
+//! model e_i is the geometric residual with unit weights. With one, each point's residual
+//! and weight follow [`ResidualModel`] at the incidence angle the current estimate predicts
+//! for its beam; the default, [`ResidualModel::AlongBeam`], uses the range error along the
+//! beam scaled to the surface normal (to first order the geometric residual, exactly linear
+//! in the range noise: the Gaussian likelihood of the ranges), w_i = 1/σ_g,i², and the
+//! second-order geometric residual for grazing beams. The geometric residual with
+//! first-order weights 1/σ_g² alone is not enough: at grazing incidence σ_g → 0 while the
+//! residual's quadratic term in the (then largest) range noise does not; on the paper-like
+//! scenario it lands ~4× the Cramér-Rao bound, the second-order geometric residual ~1.04×,
+//! the along-beam residual ~1.00× (tests/solver_accuracy.rs).
 //! Each iteration freezes the noise weights at the current estimate, builds JᵀWJ (with the
 //! loss's IRLS weights) and Jᵀ W ψ(e) point by point (no dense Jacobian, no allocation),
 //! and tries damped steps (JᵀWJ + λ diag JᵀWJ) δ = −g until the frozen-weight cost falls.
@@ -18,8 +27,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use nalgebra::Vector6;
 
 use super::StopPoints;
-pub use super::geometry::Loss;
 use super::geometry::{self, RailSphere, TangentBasis};
+pub use super::geometry::{Loss, ResidualModel};
 use super::initial::closed_form_on;
 use super::noise::RangeNoise;
 use super::solution::{
@@ -31,8 +40,12 @@ use crate::model::{IterationRecord, Method, RailToward};
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Tolerances {
     /// Stop when the step is below this, relative: ‖δc‖/(‖c‖ + r), ‖(δa, δb)‖ (rad) and
-    /// |δr|/r all below it. Default: 1e-12.
+    /// |δr|/r all below it. Default: 1e-10.
     pub step: f64,
+    /// Stop when the step is below this many standard deviations of the estimate:
+    /// √(δᵀ JᵀWJ δ) ≤ this × σ̂, σ̂² the weighted residual variance. It never triggers on
+    /// noise-free data (σ̂ → 0), where `step` ends the iteration. Default: 1e-4.
+    pub step_sigma: f64,
     /// Stop when the cost falls by less than this fraction. Default: 1e-15.
     pub cost: f64,
     /// Stop when every gradient entry, scaled by √diag(JᵀWJ), is below this times √cost.
@@ -43,7 +56,8 @@ pub struct Tolerances {
 impl Default for Tolerances {
     fn default() -> Self {
         Tolerances {
-            step: 1e-12,
+            step: 1e-10,
+            step_sigma: 1e-4,
             cost: 1e-15,
             gradient: 1e-12,
         }
@@ -62,6 +76,10 @@ pub struct JointOptions {
     pub loss: Loss,
     /// Range-noise model for per-point weights 1/σ_g². Default: none (unit weights).
     pub noise: Option<RangeNoise>,
+    /// How the noise model weights each point (with `noise` only). Default: along-beam.
+    /// [`ResidualModel::FirstOrder`] is the Cramér-Rao bound's model but a poor fit weighting
+    /// (it trusts silhouette points far too much).
+    pub residual: ResidualModel,
     /// Sign convention of v_z. Default: +z.
     pub rail_toward: RailToward,
     /// Iteration limit. Default: 100.
@@ -79,6 +97,7 @@ impl Default for JointOptions {
             free_radius: false,
             loss: Loss::None,
             noise: None,
+            residual: ResidualModel::AlongBeam,
             rail_toward: RailToward::PlusZ,
             max_iterations: 100,
             tolerances: Tolerances::default(),
@@ -153,12 +172,21 @@ pub fn solve_with_observer(
         rail_toward: opts.rail_toward,
         free_radius: opts.free_radius,
         noise: opts.noise.as_ref(),
+        residual_model: opts.residual,
         loss: opts.loss,
         iterations,
         termination,
         warnings: usable.warnings,
     })
 }
+
+/// The per-point noise statistics (weights, κ, offsets) are recomputed at the first this
+/// many iterations and then kept. Recomputing them every iteration turns LM into a
+/// fixed-point iteration that converges only linearly (the weights of grazing beams are
+/// very sensitive to the estimate: factor ~0.6 per iteration on the paper-like scenario);
+/// after a few refreshes the estimate the weights come from is within a small fraction of
+/// σ of the final one, so freezing them changes the estimate by far less than its σ.
+const NOISE_REFRESHES: usize = 2;
 
 /// Initial damping, relative to diag(JᵀWJ).
 const LAMBDA_START: f64 = 1e-4;
@@ -192,7 +220,9 @@ pub(crate) fn levenberg_marquardt(
             termination = Termination::Cancelled;
             break;
         }
-        geometry::noise_weights_into(stops, &model, noise, &mut weights);
+        if m <= NOISE_REFRESHES {
+            geometry::noise_terms_into(stops, &model, noise, opts.residual, &mut weights);
+        }
         let w = noise.map(|_| weights.as_slice());
         let basis = TangentBasis::at(&model.direction);
         let ne = geometry::normal_equations(stops, &model, &basis, w, opts.loss, opts.free_radius);
@@ -219,22 +249,26 @@ pub(crate) fn levenberg_marquardt(
                 continue;
             };
             let trial = geometry::retract(&model, &basis, &step, opts.free_radius);
-            let trial_cost = geometry::cost(stops, &trial, w, opts.loss);
+            let (trial_cost, trial_mean_abs) = geometry::cost(stops, &trial, w, opts.loss);
             if trial_cost.is_finite() && trial_cost < ne.cost && trial.radius_mm > 0.0 {
                 lambda = (lambda / 3.0).max(1e-12);
-                accepted = Some((trial, trial_cost, step));
+                accepted = Some((trial, trial_cost, trial_mean_abs, step));
                 break;
             }
             lambda *= 4.0;
         }
-        let Some((trial, trial_cost, step)) = accepted else {
+        let Some((trial, trial_cost, trial_mean_abs, step)) = accepted else {
             termination = Termination::Converged {
                 criterion: Convergence::NoFurtherDecrease,
             };
             break;
         };
         model = trial;
-        let rec = record(m, stops, &model);
+        let rec = IterationRecord {
+            m,
+            mean_abs_residual_mm: trial_mean_abs,
+            direction: [model.direction.x, model.direction.y, model.direction.z],
+        };
         observer(&rec);
         iterations.push(rec);
         let scale = model.center_mm.coords.norm() + model.radius_mm;
@@ -245,7 +279,13 @@ pub(crate) fn levenberg_marquardt(
         } else {
             0.0
         };
-        if dc <= tol.step && dv <= tol.step && dr <= tol.step {
+        let dof = ne
+            .points
+            .saturating_sub(crate::solver::crlb::parameter_count(opts.free_radius));
+        let sigma2 = ne.weighted_sq / dof.max(1) as f64;
+        let mahalanobis2 = step.dot(&(ne.jtwj * step));
+        let within_sigma = mahalanobis2 <= tol.step_sigma * tol.step_sigma * sigma2;
+        if (dc <= tol.step && dv <= tol.step && dr <= tol.step) || within_sigma {
             termination = Termination::Converged {
                 criterion: Convergence::StepSize,
             };
