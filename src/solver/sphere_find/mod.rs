@@ -1,31 +1,56 @@
 //! Automatic finding of the calibration sphere's returns in raw full-revolution scans.
 //!
-//! Pipeline (all steps robust; nothing is tuned to a particular scene):
-//! 1. **Segment** each scan ([`segment`]): valid returns ordered by angle, cut at range
-//!    jumps by Borges & Aldon's adaptive breakpoint detector (threshold growing with range
-//!    and angular step, plus 3 σ_ρ) and at gaps longer than `max_dropouts` missing
-//!    returns; the first and last segment are joined across the 0/360° seam. Several
-//!    revolutions at one stop are segmented separately and pooled.
-//! 2. **Candidates** ([`candidates`]): segments of at least `min_segment_points` returns
-//!    whose circle (Taubin, refined geometrically) has radius ≤ r_B (1 + tolerance) + 3 σ,
-//!    RMS ≤ 3 σ, a chord ≤ 2 r_B and faces the lidar (convex; lidar outside the circle).
-//!    Walls, floor, box faces and corners fail here; poles and other round things may pass.
-//! 3. **Consistency across stops**: slices of one sphere have centres
-//!    m_k = (c − d_k v)_xy on a straight track linear in d_k and radii
-//!    ρ_k² = r_B² − (c_z − d_k v_z)². MSAC over hypotheses from pairs of candidates at
-//!    different rail positions, scored by the stops with a consistent candidate, locally
-//!    re-estimated on the inliers. At least `min_stops` stops must agree.
-//! 4. **Preliminary fit and re-selection** ([`select`]): the sphere (known radius) is fitted
-//!    to the consistent candidates' points, then every return of every stop close to the
-//!    predicted slice and on the visible side is re-selected (an occluder that splits an
-//!    arc no longer matters), gated by residual with σ from the noise model scaled by a MAD
-//!    estimate, and with mixed pixels at the silhouette rejected. Fit and re-selection are
-//!    iterated `refinements` times.
-//! 5. **Report** per stop: the points, the returns they came from, a circle fit with its
-//!    arc coverage, and the rejected returns counted by reason.
+//! Nothing here is tuned to a scene: every threshold is a multiple of the range noise σ
+//! (the noise model's σ_ρ, or the one measured in the scans when larger), of the ball
+//! radius r_B, or of the lidar's angular step.
 //!
-//! With a region of interest only the returns inside it are considered; the consistency
-//! and residual steps still run.
+//! 0. **Noise**: σ_ρ is estimated from the scans (median |second difference| of range along
+//!    smooth surfaces, over 0.6745·√6) and floored by `FindOptions::noise`, so a lidar
+//!    noisier than configured widens every gate instead of losing the ball.
+//! 1. **Segment** each scan: valid returns ordered by angle, cut at range jumps by Borges
+//!    & Aldon's adaptive breakpoint detector, |Δρ| > ρ sin Δφ / sin(λ − Δφ) + 3 σ_ρ with
+//!    λ = 10° (surfaces seen at up to 80° incidence stay whole, so a ball's arc survives
+//!    to its grazing ends), and at gaps of more than `max_dropouts` (2) missing returns;
+//!    the last and first segments are joined across the 0/360° seam when continuous there.
+//!    Several revolutions at one stop are segmented separately and pooled.
+//! 2. **Candidates**: segments of ≥ `min_segment_points` (5) returns whose Taubin circle
+//!    has radius ≤ r_B (1 + 5 %) + 3 σ (a label is rarely exact), RMS ≤ 3 σ (one trimming
+//!    pass at 7.5 σ forgives a mixed pixel at an end), a chord ≤ twice that radius, the
+//!    lidar outside the circle and the arc facing it (mean cos between outward normals and
+//!    the view > 0.2). Walls, floor, box faces and corners fail; poles and legs may pass.
+//! 3. **Consistency across stops**: a sphere's slices have centres m_k = (c − d_k v)_xy on a
+//!    straight track linear in d_k and radii with ρ_k² + (c_z − d_k v_z)² = r_B².
+//!    Hypotheses (c, v) come from pairs of candidates at rail positions ≥ max(0.02 r_B,
+//!    4 σ) apart (exhaustively when there are few pairs, else seeded random pairs with
+//!    Fischler & Bolles' adaptive count); each is scored MSAC-style (Σ over stops of
+//!    1 − e²/T², T = max(6 σ, 0.04 r_B), e the circle's sphere residual) and locally
+//!    re-estimated on its inliers. The search penalises free-space violations (a stop
+//!    whose scans see through where the ball would be costs one stop), requires
+//!    ≥ `min_stops` (3) agreeing stops at ≥ 2 rail positions, and refuses a best
+//!    hypothesis whose circles keep a constant radius as well as they follow the sphere's
+//!    profile (RSS_const ≤ 4 RSS_sphere + n (σ/2)²): that is a pole, not the ball.
+//! 4. **Preliminary fit and re-selection**: the joint solver (known radius, Huber at 2 σ;
+//!    then with the radius free, used if within 5 % of the label) fits the consistent
+//!    candidates' points; every return of every stop is then re-examined near the
+//!    predicted slice: selected when on the visible side and its sphere residual is within
+//!    κ = 4 σ_g of the median, σ_g being the noise model's residual σ at the beam's
+//!    incidence (with a floor of 0.3 σ for the fit's own error), scaled by the robust (MAD)
+//!    scale of the data when that exceeds 1. An occluder that splits an arc no longer
+//!    matters. Returns at the silhouette (cos ι < 0.3, or just beyond the edge) that fail
+//!    the gate, including mixed pixels between the ball and the background, are counted
+//!    as `silhouette`; other failures within 0.1 r_B + 10 σ as `residual_gate`. Fit and
+//!    re-selection are iterated `refinements` (2) times.
+//! 5. **Report** per stop: the points and the returns they came from, a circle fit
+//!    ([`fit_circle`]) with its arc coverage, the rejected returns by reason (every return
+//!    of the stop is counted once: selected, invalid, outside the ROI, background,
+//!    residual gate or silhouette), and a note when a stop has no sphere.
+//!
+//! With a region of interest only the returns inside it are considered; the consistency,
+//! pole and residual checks still run.
+//!
+//! Cost: O(n) per scan plus O(n log n) only for scans that are not one rotated revolution;
+//! the re-selection looks only at beams in each stop's predicted angular window (binary
+//! search). The 300-stop × 2000-ray case takes a few tens of ms on one core.
 
 mod candidates;
 mod roi;
@@ -142,7 +167,7 @@ impl Rejections {
 pub struct StopDetection {
     /// Index of the stop in the session.
     pub stop_index: usize,
-    /// d_k = rail_mm[k] − rail_mm[0].
+    /// d_k = `rail_mm[k] − rail_mm[0]`.
     pub travel_mm: f64,
     /// The selected returns in the lidar plane: (ρ cos θ, ρ sin θ).
     pub points_mm: Vec<Point2<f64>>,
@@ -233,7 +258,7 @@ pub enum FindError {
 
 /// Finds the sphere's returns at every stop (see the module docs).
 ///
-/// `stops` are the session's stops in order; d_k = rail_mm[k] − rail_mm[0].
+/// `stops` are the session's stops in order; d_k = `rail_mm[k] − rail_mm[0]`.
 ///
 /// # Errors
 /// Invalid radius, ROI or rail positions; no sphere-like object consistent across
