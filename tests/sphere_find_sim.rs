@@ -565,3 +565,52 @@ fn a_pole_nearly_as_big_as_the_ball_and_legs_are_not_taken() {
         check_config(&cfg, seed, "poles and legs");
     }
 }
+
+#[test]
+fn a_second_ball_is_reported_and_only_one_is_taken() {
+    let mut a = scenario("paper-like").expect("scenario");
+    a.lidar.random_start = false;
+    a.lidar.dropout_prob = 0.0;
+    let mut b = a.clone();
+    move_sphere(&mut b, [-420.0, 720.0]);
+    let (mut session, truth_a) = simulate(&a, 41);
+    let (session_b, truth_b) = simulate(&b, 42);
+    // Both balls in one scene: per beam, the nearer return wins.
+    for (sa, sb) in session.stops.iter_mut().zip(&session_b.stops) {
+        for (xa, xb) in sa.scans.iter_mut().zip(&sb.scans) {
+            assert_eq!(xa.angle_deg, xb.angle_deg);
+            for (ra, rb) in xa.range_mm.iter_mut().zip(&xb.range_mm) {
+                if *rb > 0.0 && (*ra <= 0.0 || rb < ra) {
+                    *ra = *rb;
+                }
+            }
+        }
+    }
+    let det = run(&session);
+    eprintln!("two balls: {:?}", det.warnings);
+    assert!(
+        det.warnings
+            .iter()
+            .any(|w| w.contains("second sphere-like object")),
+        "{:?}",
+        det.warnings
+    );
+    let on = |truth: &Truth| {
+        det.stops
+            .iter()
+            .flat_map(|s| {
+                s.returns
+                    .iter()
+                    .map(move |&(sc, i)| truth.sphere_hits[s.stop_index][sc][i])
+            })
+            .filter(|&b| b)
+            .count()
+    };
+    let (na, nb) = (on(&truth_a), on(&truth_b));
+    let selected: usize = det.stops.iter().map(|s| s.returns.len()).sum();
+    assert!(
+        na.max(nb) as f64 >= 0.99 * selected as f64,
+        "mixed: {na} + {nb} of {selected}"
+    );
+    assert!(na.min(nb) == 0, "points from both balls: {na}, {nb}");
+}

@@ -451,6 +451,58 @@ pub fn find_sphere(
         )));
     }
 
+    // A second object consistent with a sphere of the same radius (another ball?) is
+    // worth a warning: the one with more support was taken.
+    let mut rival_warning = None;
+    {
+        let taken: Vec<bool> = {
+            let mut t = vec![false; cands.len()];
+            for &i in cons.inlier_of_stop.iter().flatten() {
+                t[i] = true;
+            }
+            t
+        };
+        let rest: Vec<usize> = (0..cands.len()).filter(|&i| !taken[i]).collect();
+        let rest_obs: Vec<CircleObs> = rest.iter().map(|&i| obs[i]).collect();
+        let rest_stop: Vec<usize> = rest.iter().map(|&i| cand_stop[i]).collect();
+        if let Some(rival) = consensus(
+            &rest_obs,
+            &rest_stop,
+            stops.len(),
+            &consensus_params,
+            &contradicted,
+        ) {
+            let rival_inliers: Vec<CircleObs> = rival
+                .inlier_of_stop
+                .iter()
+                .flatten()
+                .map(|&i| rest_obs[i])
+                .collect();
+            let (rival_flat, _, _) = candidates::profile_is_flat(
+                &rival.hypothesis,
+                &rival_inliers,
+                radius_mm,
+                0.5 * sigma,
+            );
+            let far = (rival.hypothesis.center - cons.hypothesis.center).norm() > radius_mm;
+            if far
+                && !rival_flat
+                && rival.stops >= min_stops
+                && rival.distinct_travel >= 2
+                && rival.contradicted < rival.stops
+                && 2 * rival.stops >= cons.stops
+            {
+                let c = rival.hypothesis.center;
+                rival_warning = Some(format!(
+                    "a second sphere-like object of radius about {radius_mm} mm is consistent \
+                     across {} stop(s) near ({:.0}, {:.0}, {:.0}) mm; the one seen at {} stop(s) \
+                     was taken (set a region of interest to choose)",
+                    rival.stops, c.x, c.y, c.z, cons.stops
+                ));
+            }
+        }
+    }
+
     // 4. Preliminary fit on the consistent candidates, then re-select and refit.
     let mut select_params = SelectParams {
         radius_mm,
@@ -574,6 +626,20 @@ pub fn find_sphere(
         });
     }
     let mut detection = detection;
+    detection.warnings.extend(rival_warning);
+    let contradicting = select::contradicted_stops(
+        &prepared,
+        &travel,
+        &hyp,
+        surface_radius_mm,
+        free_space_margin_mm,
+    );
+    if contradicting > 0 {
+        detection.warnings.push(format!(
+            "at {contradicting} stop(s) the scans see through where the fitted sphere would be: \
+             check the detection"
+        ));
+    }
     if sigma > 1.5 * model_sigma {
         detection.warnings.push(format!(
             "the scans' range noise (about {sigma:.2} mm) is above the noise model's \
