@@ -614,3 +614,80 @@ fn a_second_ball_is_reported_and_only_one_is_taken() {
     );
     assert!(na.min(nb) == 0, "points from both balls: {na}, {nb}");
 }
+
+/// Paper-like scene with `n` poles of radius 20-110 mm scattered around (none touching the
+/// ball or the lidar).
+fn forest(seed: u64, n: usize) -> railcal::sim::SimConfig {
+    use rand::{Rng, SeedableRng};
+    let mut cfg = scenario("paper-like").expect("scenario");
+    let mut rng = rand_chacha::ChaCha20Rng::seed_from_u64(seed);
+    let c = cfg.scene.sphere.as_ref().expect("sphere").center_mm;
+    while cfg.scene.cylinders.len() < n {
+        let x: f64 = rng.random_range(-1100.0..1100.0);
+        let y: f64 = rng.random_range(-1100.0..1500.0);
+        let r: f64 = rng.random_range(20.0..110.0);
+        if (x - c[0]).hypot(y - c[1]) > r + 140.0 && x.hypot(y) > r + 100.0 {
+            let p = pole(&cfg, [x, y], r);
+            cfg.scene.cylinders.push(p);
+        }
+    }
+    cfg
+}
+
+#[test]
+fn a_forest_of_poles_does_not_fool_the_finder() {
+    let mut found = 0;
+    for seed in 0..6 {
+        let cfg = forest(seed, 25);
+        let (session, truth) = simulate(&cfg, 600 + seed);
+        if truth.stats.clean_sphere_returns < 100 {
+            continue; // The forest hides the ball: another test covers that.
+        }
+        let (_, s) = find_and_score(&session, &truth, &FindOptions::default());
+        assert!(
+            s.precision() >= 0.995 && s.recall() >= 0.98,
+            "forest seed {seed}: {s:?}"
+        );
+        found += 1;
+    }
+    assert!(
+        found >= 4,
+        "vacuous: the ball was visible in only {found} forests"
+    );
+}
+
+#[test]
+fn a_ball_hidden_in_a_forest_is_not_invented() {
+    // Forest 40 of seed 6 hides the ball completely behind poles.
+    let cfg = forest(6, 40);
+    let (session, truth) = simulate(&cfg, 706);
+    if truth.stats.clean_sphere_returns > 0 {
+        // The placement differs from the one this test was written for: hide it outright.
+        let mut cfg = cfg;
+        let c = cfg.scene.sphere.as_ref().expect("sphere").center_mm;
+        let p = pole(&cfg, [0.6 * c[0], 0.6 * c[1]], 140.0);
+        cfg.scene.cylinders.push(p);
+        let (session, truth) = simulate(&cfg, 706);
+        assert_eq!(truth.stats.clean_sphere_returns, 0);
+        let err = run_err(&session);
+        eprintln!("hidden: {err}");
+        return;
+    }
+    let err = run_err(&session);
+    eprintln!("hidden: {err}");
+}
+
+fn run_err(session: &Session) -> FindError {
+    let err = find_sphere(
+        &session.stops,
+        114.0,
+        session.rail_toward,
+        &FindOptions::default(),
+    )
+    .expect_err("no ball is visible");
+    assert!(
+        matches!(err, FindError::NoSphere(_) | FindError::TooFewStops { .. }),
+        "{err}"
+    );
+    err
+}

@@ -190,6 +190,8 @@ pub(crate) struct ConsensusParams {
     pub tolerance_mm: f64,
     /// Smallest rail separation of a minimal pair, mm.
     pub min_pair_travel_mm: f64,
+    /// σ of a candidate circle's radius, for the constant-radius (pole) test, mm.
+    pub sigma_radius_mm: f64,
     /// Most hypotheses drawn.
     pub max_hypotheses: usize,
     /// RNG seed (the search is deterministic for a given input).
@@ -353,6 +355,11 @@ pub(crate) struct Consensus {
     pub stops: usize,
     /// Number of stops whose scans see through where the ball would be.
     pub contradicted: usize,
+    /// Every hypothesis found had a constant-radius profile (a pole); this is the best.
+    pub flat: bool,
+    /// Every minimal hypothesis drawn that was not pole-like: (candidate, candidate,
+    /// stops supporting it), to measure what chance alignments reach.
+    pub draws: Vec<(usize, usize, usize)>,
     /// Number of distinct rail positions among them.
     pub distinct_travel: usize,
 }
@@ -431,6 +438,13 @@ pub(crate) fn consensus(
         p.max_hypotheses
     };
     let mut pair_iter = (0..n).flat_map(|i| (i + 1..n).map(move |j| (i, j)));
+    let occupied: Vec<usize> = (0..by_stop.len())
+        .filter(|&k| !by_stop[k].is_empty())
+        .collect();
+    let mut compatible: Vec<usize> = Vec::new();
+    let mut best_flat: Option<(f64, Hypothesis)> = None;
+    // (pair, support) of every minimal hypothesis, to measure chance alignments.
+    let mut drawn_support: Vec<(usize, usize, usize)> = Vec::new();
     // Random draws stop early once the best hypothesis's support makes an all-inlier pair
     // certain enough to have been drawn (Fischler & Bolles' adaptive count).
     let mut needed = draws;
@@ -443,7 +457,21 @@ pub(crate) fn consensus(
                 None => break,
             }
         } else {
-            (rng.random_range(0..n), rng.random_range(0..n))
+            // Guided draw: a random candidate, a random other stop, and there a random
+            // candidate whose centre could be on the same track (within |Δd| sin(tilt)
+            // plus the tolerance): in a forest of poles this keeps pairs on one object.
+            let i = rng.random_range(0..n);
+            let k = occupied[rng.random_range(0..occupied.len())];
+            let reach = |j: usize| {
+                let dd = (cands[i].travel_mm - cands[j].travel_mm).abs();
+                (cands[i].center - cands[j].center).norm() <= dd * p.max_vxy + 2.0 * p.tolerance_mm
+            };
+            compatible.clear();
+            compatible.extend(by_stop[k].iter().copied().filter(|&j| reach(j)));
+            if compatible.is_empty() {
+                continue;
+            }
+            (i, compatible[rng.random_range(0..compatible.len())])
         };
         if cand_stop[i] == cand_stop[j]
             || (cands[i].travel_mm - cands[j].travel_mm).abs() < p.min_pair_travel_mm
@@ -454,6 +482,15 @@ pub(crate) fn consensus(
             continue;
         };
         let s = score(&h, cands, &by_stop, p, &mut inliers);
+        let support = inliers.iter().flatten().count();
+        // Pole-like (constant radius) alignments are systematic, not chance: not counted.
+        let chance_like = support < 3 || {
+            let obs: Vec<CircleObs> = inliers.iter().flatten().map(|&k| cands[k]).collect();
+            !profile_is_flat(&h, &obs, p.radius_mm, p.sigma_radius_mm).0
+        };
+        if chance_like {
+            drawn_support.push((i, j, support));
+        }
         if best.as_ref().is_none_or(|b| s > b.0) {
             // Local optimisation: re-estimate on the inliers with a looser tolerance,
             // then with the nominal one, keeping whatever scores best.
@@ -461,20 +498,36 @@ pub(crate) fn consensus(
             // supporting stop earns.
             let (s_lo, h_lo) = local_optimise(h, s, cands, &by_stop, p);
             let penalised = s_lo - contradicted(&h_lo) as f64;
+            // A hypothesis whose circles keep a constant radius is a pole mimicking the
+            // known-radius profile over a band of stops: kept aside, never taken.
+            score(&h_lo, cands, &by_stop, p, &mut inliers);
+            let inlier_obs: Vec<CircleObs> = inliers.iter().flatten().map(|&i| cands[i]).collect();
+            if profile_is_flat(&h_lo, &inlier_obs, p.radius_mm, p.sigma_radius_mm).0 {
+                if best_flat.as_ref().is_none_or(|b| penalised > b.0) {
+                    best_flat = Some((penalised, h_lo));
+                }
+                continue;
+            }
             if best.as_ref().is_none_or(|b| penalised > b.0) {
                 best = Some((penalised, h_lo));
                 if !exhaustive {
-                    score(&h_lo, cands, &by_stop, p, &mut inliers);
-                    let support = inliers.iter().flatten().count();
-                    needed = adaptive_draws(support as f64 / n as f64);
+                    let support = inlier_obs.len();
+                    // P(good pair) ≈ P(first is an inlier) · P(the drawn stop has one);
+                    // the track filter makes the second pick nearly sure.
+                    let good = (support as f64 / n as f64)
+                        * (support as f64 / occupied.len().max(1) as f64);
+                    needed = adaptive_draws(good);
                 }
             }
         }
     }
-    let (_, h) = best?;
+    let flat = best.is_none();
+    let (_, h) = best.or(best_flat)?;
     score(&h, cands, &by_stop, p, &mut inliers);
     let used: Vec<CircleObs> = inliers.iter().flatten().map(|&i| cands[i]).collect();
     Some(Consensus {
+        draws: drawn_support,
+        flat,
         hypothesis: h,
         contradicted: contradicted(&h),
         stops: used.len(),
@@ -483,11 +536,28 @@ pub(crate) fn consensus(
     })
 }
 
-/// Random pairs needed to draw one all-inlier pair with probability 1 − 10⁻⁴ when a
-/// fraction `w` of the candidates are inliers (never fewer than 200).
-fn adaptive_draws(w: f64) -> usize {
+/// Stops that chance alignments of clutter reach: the 95th percentile of the support of
+/// minimal hypotheses drawn from candidates unrelated to any object found (`related`);
+/// `None` when fewer than 20 such draws were made (a clean scene).
+pub(crate) fn chance_support(draws: &[(usize, usize, usize)], related: &[bool]) -> Option<usize> {
+    let unrelated = |i: usize| !related.get(i).copied().unwrap_or(true);
+    let mut junk: Vec<usize> = draws
+        .iter()
+        .filter(|(i, j, _)| unrelated(*i) && unrelated(*j))
+        .map(|t| t.2)
+        .collect();
+    if junk.len() < 20 {
+        return None;
+    }
+    junk.sort_unstable();
+    Some(junk[(junk.len() * 95 / 100).min(junk.len() - 1)])
+}
+
+/// Random pairs needed to draw one all-inlier pair with probability 1 − 10⁻⁴ when a draw
+/// is all-inlier with probability `good` (never fewer than 200).
+fn adaptive_draws(good: f64) -> usize {
     const MIN_DRAWS: usize = 200;
-    let w2 = (w * w).clamp(1e-6, 1.0 - 1e-12);
+    let w2 = good.clamp(1e-6, 1.0 - 1e-12);
     let n = (1e-4f64).ln() / (1.0 - w2).ln();
     if n.is_finite() {
         (n.ceil() as usize).max(MIN_DRAWS)
@@ -536,6 +606,7 @@ mod tests {
             max_vxy: 0.9,
             tolerance_mm: 5.0,
             min_pair_travel_mm: 2.0,
+            sigma_radius_mm: 0.4,
             max_hypotheses: 2000,
             seed: 1,
         }

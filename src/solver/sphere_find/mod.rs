@@ -371,6 +371,7 @@ pub fn find_sphere(
         max_vxy: opts.max_tilt_deg.clamp(0.0, 89.0).to_radians().sin(),
         tolerance_mm: (6.0 * sigma).max(0.04 * radius_mm),
         min_pair_travel_mm: (0.02 * radius_mm).max(4.0 * sigma).max(1e-3),
+        sigma_radius_mm: 0.5 * sigma,
         max_hypotheses: opts.max_hypotheses.max(50),
         seed: CONSENSUS_SEED,
     };
@@ -399,7 +400,57 @@ pub fn find_sphere(
              {radius_mm} mm"
         )));
     };
-    if cons.stops < min_stops || cons.distinct_travel < 2 || cons.contradicted >= cons.stops {
+    // A second object consistent with a sphere of the same radius (another ball?): the
+    // one with more support is taken, with a warning. Found before the acceptance test,
+    // so that it is not mistaken for chance alignments of clutter.
+    let related_to = |h: &Hypothesis, o: &CircleObs| {
+        candidates::circle_error_mm(h, o, radius_mm) <= 2.0 * consensus_params.tolerance_mm
+    };
+    let taken: Vec<bool> = obs
+        .iter()
+        .map(|o| related_to(&cons.hypothesis, o))
+        .collect();
+    let rest: Vec<usize> = (0..cands.len()).filter(|&i| !taken[i]).collect();
+    let rest_obs: Vec<CircleObs> = rest.iter().map(|&i| obs[i]).collect();
+    let rest_stop: Vec<usize> = rest.iter().map(|&i| cand_stop[i]).collect();
+    let rival = consensus(
+        &rest_obs,
+        &rest_stop,
+        stops.len(),
+        &consensus_params,
+        &contradicted,
+    )
+    .filter(|r| {
+        !r.flat
+            && r.stops >= min_stops
+            && r.distinct_travel >= 2
+            && r.contradicted < r.stops
+            && (r.hypothesis.center - cons.hypothesis.center).norm() > radius_mm
+    });
+    let related: Vec<bool> = obs
+        .iter()
+        .zip(&taken)
+        .map(|(o, &t)| t || rival.as_ref().is_some_and(|r| related_to(&r.hypothesis, o)))
+        .collect();
+    // In dense clutter, minimal hypotheses from unrelated candidates line up at a few stops
+    // by chance; the sphere must clearly beat that (by 2 stops) as well as `min_stops`.
+    let chance = candidates::chance_support(&cons.draws, &related).unwrap_or(0);
+    let rival_warning = rival
+        .filter(|r| r.stops >= chance + 2 && 2 * r.stops >= cons.stops)
+        .map(|r| {
+            let c = r.hypothesis.center;
+            format!(
+                "a second sphere-like object of radius about {radius_mm} mm is consistent across \
+             {} stop(s) near ({:.0}, {:.0}, {:.0}) mm; the one seen at {} stop(s) was taken \
+             (set a region of interest to choose)",
+                r.stops, c.x, c.y, c.z, cons.stops
+            )
+        });
+    if cons.stops < min_stops
+        || cons.stops < chance + 2
+        || cons.distinct_travel < 2
+        || cons.contradicted >= cons.stops
+    {
         let mut radii: Vec<f64> = cons
             .inlier_of_stop
             .iter()
@@ -412,6 +463,13 @@ pub fn find_sphere(
             "circles of median radius {median:.1} mm at {} stop(s) ({} rail position(s))",
             cons.stops, cons.distinct_travel
         );
+        if cons.stops < chance + 2 {
+            write!(
+                best,
+                ", no better than chance alignments of the clutter ({chance} stop(s))"
+            )
+            .ok(); // Writing to a String cannot fail.
+        }
         if cons.contradicted > 0 {
             write!(
                 best,
@@ -421,9 +479,8 @@ pub fn find_sphere(
             .ok(); // Writing to a String cannot fail.
         }
         return Err(FindError::NoSphere(format!(
-            "no circle of radius <= {:.0} mm consistent with one sphere across >= {min_stops} \
-             stops; best: {best}; {described}",
-            limits.max_radius_mm
+            "nothing consistent with one sphere of radius {radius_mm} mm across >= {min_stops} \
+             stops; best: {best}; {described}"
         )));
     }
 
@@ -435,9 +492,13 @@ pub fn find_sphere(
         .flatten()
         .map(|&i| obs[i])
         .collect();
-    let (flat, rss_sphere, rss_const) =
-        candidates::profile_is_flat(&cons.hypothesis, &inlier_obs, radius_mm, 0.5 * sigma);
-    if flat {
+    let (_, rss_sphere, rss_const) = candidates::profile_is_flat(
+        &cons.hypothesis,
+        &inlier_obs,
+        radius_mm,
+        consensus_params.sigma_radius_mm,
+    );
+    if cons.flat {
         let n = inlier_obs.len().max(1) as f64;
         let mean = inlier_obs.iter().map(|o| o.radius_mm).sum::<f64>() / n;
         return Err(FindError::NoSphere(format!(
@@ -449,58 +510,6 @@ pub fn find_sphere(
             (rss_const / n).sqrt(),
             (rss_sphere / n).sqrt(),
         )));
-    }
-
-    // A second object consistent with a sphere of the same radius (another ball?) is
-    // worth a warning: the one with more support was taken.
-    let mut rival_warning = None;
-    {
-        let taken: Vec<bool> = {
-            let mut t = vec![false; cands.len()];
-            for &i in cons.inlier_of_stop.iter().flatten() {
-                t[i] = true;
-            }
-            t
-        };
-        let rest: Vec<usize> = (0..cands.len()).filter(|&i| !taken[i]).collect();
-        let rest_obs: Vec<CircleObs> = rest.iter().map(|&i| obs[i]).collect();
-        let rest_stop: Vec<usize> = rest.iter().map(|&i| cand_stop[i]).collect();
-        if let Some(rival) = consensus(
-            &rest_obs,
-            &rest_stop,
-            stops.len(),
-            &consensus_params,
-            &contradicted,
-        ) {
-            let rival_inliers: Vec<CircleObs> = rival
-                .inlier_of_stop
-                .iter()
-                .flatten()
-                .map(|&i| rest_obs[i])
-                .collect();
-            let (rival_flat, _, _) = candidates::profile_is_flat(
-                &rival.hypothesis,
-                &rival_inliers,
-                radius_mm,
-                0.5 * sigma,
-            );
-            let far = (rival.hypothesis.center - cons.hypothesis.center).norm() > radius_mm;
-            if far
-                && !rival_flat
-                && rival.stops >= min_stops
-                && rival.distinct_travel >= 2
-                && rival.contradicted < rival.stops
-                && 2 * rival.stops >= cons.stops
-            {
-                let c = rival.hypothesis.center;
-                rival_warning = Some(format!(
-                    "a second sphere-like object of radius about {radius_mm} mm is consistent \
-                     across {} stop(s) near ({:.0}, {:.0}, {:.0}) mm; the one seen at {} stop(s) \
-                     was taken (set a region of interest to choose)",
-                    rival.stops, c.x, c.y, c.z, cons.stops
-                ));
-            }
-        }
     }
 
     // 4. Preliminary fit on the consistent candidates, then re-select and refit.

@@ -235,29 +235,41 @@ pub(crate) fn chosen_points(scans: &[PreparedScan], chosen: &[(usize, usize)]) -
     chosen.iter().map(|&(s, pos)| scans[s].point(pos)).collect()
 }
 
-/// Free-space check of a hypothesis: at how many stops the scans see *through* where the
-/// ball would be. Beams that would meet the hypothetical ball well inside its silhouette
-/// (cos ι ≥ ½) must return at its surface (within `margin_mm`) or in front of it (an
-/// occluder); a return from behind it means there is no ball there. A stop where most
-/// such beams see through (at least 3) contradicts the hypothesis; so does a lidar inside
-/// the ball. This is what tells a pole of another radius, which matches the known-radius
-/// slice profile at a few stops, from the sphere, which matches at all of them.
-pub(crate) fn contradicted_stops(
+/// Per-stop verdicts of the free-space check (see [`free_space`]).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub(crate) struct FreeSpace {
+    /// Stops whose scans see through where the ball would be (or the lidar inside it).
+    pub through: usize,
+    /// Stops where most beams into the ball's core return at its predicted surface.
+    pub surface: usize,
+    /// Stops where most of those beams return in front of it (an occluder).
+    pub occluded: usize,
+}
+
+/// Free-space check of a hypothesis: beams that would meet the hypothetical ball well
+/// inside its silhouette (cos ι ≥ ½) must return at its surface (within `margin_mm`) or
+/// in front of it (an occluder); a return from behind it means there is no ball there. A
+/// stop where most such beams see through (at least 3) contradicts the hypothesis; so does
+/// a lidar inside the ball. This is what tells a pole of another radius, which matches the
+/// known-radius slice profile at a few stops, from the sphere, which matches at all of
+/// them; and the count of stops whose scans show the predicted surface is evidence that
+/// does not depend on the segmentation.
+pub(crate) fn free_space(
     scans: &[Vec<PreparedScan>],
     travel_mm: &[f64],
     h: &Hypothesis,
     radius_mm: f64,
     margin_mm: f64,
-) -> usize {
+) -> FreeSpace {
     let r = radius_mm;
     let core2 = 0.75 * r * r; // b ≤ r·sin 60°, i.e. cos ι ≥ ½
-    let mut contradicted = 0;
+    let mut out = FreeSpace::default();
     for (k, stop_scans) in scans.iter().enumerate() {
         let Some(&d) = travel_mm.get(k) else { continue };
         let c = h.center_at(d);
         let c_norm2 = c.coords.norm_squared();
         if c_norm2 <= r * r {
-            contradicted += 1;
+            out.through += 1;
             continue;
         }
         let in_plane2 = core2 - c.z * c.z;
@@ -267,7 +279,7 @@ pub(crate) fn contradicted_stops(
         let dist_xy = c.x.hypot(c.y);
         let phi_c = c.y.atan2(c.x);
         let half = (in_plane2.sqrt() / dist_xy).min(1.0).asin();
-        let (mut through, mut total) = (0usize, 0usize);
+        let (mut through, mut surface, mut front, mut total) = (0usize, 0usize, 0usize, 0usize);
         for scan in stop_scans {
             for pos in angle_window(&scan.angle_rad, phi_c, half)
                 .into_iter()
@@ -280,17 +292,37 @@ pub(crate) fn contradicted_stops(
                     continue;
                 }
                 let predicted = t - (r * r - b2).sqrt();
+                let rho = scan.range_mm[pos];
                 total += 1;
-                if scan.range_mm[pos] > predicted + margin_mm {
+                if rho > predicted + margin_mm {
                     through += 1;
+                } else if rho >= predicted - margin_mm {
+                    surface += 1;
+                } else {
+                    front += 1;
                 }
             }
         }
         if through >= 3 && 2 * through > total {
-            contradicted += 1;
+            out.through += 1;
+        } else if surface >= 3 && 2 * surface > total {
+            out.surface += 1;
+        } else if front >= 3 && 2 * front > total {
+            out.occluded += 1;
         }
     }
-    contradicted
+    out
+}
+
+/// Stops that contradict a hypothesis by the free-space check ([`free_space`]).
+pub(crate) fn contradicted_stops(
+    scans: &[Vec<PreparedScan>],
+    travel_mm: &[f64],
+    h: &Hypothesis,
+    radius_mm: f64,
+    margin_mm: f64,
+) -> usize {
+    free_space(scans, travel_mm, h, radius_mm, margin_mm).through
 }
 
 #[cfg(test)]
