@@ -21,14 +21,18 @@
 //! 3. **Consistency across stops**: a sphere's slices have centres m_k = (c − d_k v)_xy on a
 //!    straight track linear in d_k and radii with ρ_k² + (c_z − d_k v_z)² = r_B².
 //!    Hypotheses (c, v) come from pairs of candidates at rail positions ≥ max(0.02 r_B,
-//!    4 σ) apart (exhaustively when there are few pairs, else seeded random pairs with
-//!    Fischler & Bolles' adaptive count); each is scored MSAC-style (Σ over stops of
-//!    1 − e²/T², T = max(6 σ, 0.04 r_B), e the circle's sphere residual) and locally
-//!    re-estimated on its inliers. The search penalises free-space violations (a stop
-//!    whose scans see through where the ball would be costs one stop), requires
-//!    ≥ `min_stops` (3) agreeing stops at ≥ 2 rail positions, and refuses a best
-//!    hypothesis whose circles keep a constant radius as well as they follow the sphere's
-//!    profile (RSS_const ≤ 4 RSS_sphere + n (σ/2)²): that is a pole, not the ball.
+//!    4 σ) apart: all pairs when there are at most `max_hypotheses`, else seeded random
+//!    pairs (the second from a random other stop, among candidates within |Δd| sin(tilt)
+//!    + 2T of the first: same track) with Fischler & Bolles' adaptive count. Each is
+//!    scored MSAC-style (Σ over stops of 1 − e²/T², T = max(6 σ, 0.04 r_B), e the circle's
+//!    sphere residual |√(ρ² + h²) − r_B| + (ρ/r_B)|m − m̂|), locally re-estimated on its
+//!    inliers, and charged one stop per free-space violation (a stop whose beams into the
+//!    ball's core return from behind it). A hypothesis whose circles keep a constant
+//!    radius as well as they follow the sphere's profile (RSS_const ≤ 4 RSS_sphere +
+//!    n (σ/2)²) is a pole and never taken. The best must reach `min_stops` (3) stops at
+//!    ≥ 2 rail positions and beat by 2 stops what chance alignments of unrelated clutter
+//!    reach (95th percentile of the support of minimal hypotheses drawn from candidates
+//!    unrelated to it or to a second sphere-like object, which is reported as a warning).
 //! 4. **Preliminary fit and re-selection**: the joint solver (known radius, Huber at 2 σ;
 //!    then with the radius free, used if within 5 % of the label) fits the consistent
 //!    candidates' points; every return of every stop is then re-examined near the
