@@ -22,8 +22,8 @@
 //!    straight track linear in d_k and radii with ρ_k² + (c_z − d_k v_z)² = r_B².
 //!    Hypotheses (c, v) come from pairs of candidates at rail positions ≥ max(0.02 r_B,
 //!    4 σ) apart: all pairs when there are at most `max_hypotheses`, else seeded random
-//!    pairs (the second from a random other stop, among candidates within |Δd| sin(tilt)
-//!    + 2T of the first: same track) with Fischler & Bolles' adaptive count. Each is
+//!    pairs (the second from a random other stop, among candidates within
+//!    |Δd| sin(tilt) plus 2T of the first: same track) with Fischler & Bolles' adaptive count. Each is
 //!    scored MSAC-style (Σ over stops of 1 − e²/T², T = max(6 σ, 0.04 r_B), e the circle's
 //!    sphere residual |√(ρ² + h²) − r_B| + (ρ/r_B)|m − m̂|), locally re-estimated on its
 //!    inliers, and charged one stop per free-space violation (a stop whose beams into the
