@@ -61,6 +61,34 @@ pub fn inverse_spd(m: &DMatrix<f64>) -> Result<DMatrix<f64>, SolveError> {
     }))
 }
 
+/// Huber's robust residual variance (see [`covariance_at`]).
+fn robust_residual_variance(
+    stops: &[&StopPoints],
+    model: &RailSphere,
+    basis: &TangentBasis,
+    terms: &[geometry::PointNoise],
+    loss: Loss,
+    dof: usize,
+) -> f64 {
+    let (mut sum_psi2, mut sum_dpsi, mut n) = (0.0, 0.0, 0usize);
+    let mut i = 0usize;
+    for s in stops {
+        for p in &s.points_mm {
+            let pn = terms.get(i).copied().unwrap_or(geometry::PointNoise::UNIT);
+            i += 1;
+            let (e, _) = geometry::term_with(model, basis, p, s.travel_mm, &pn);
+            let x = pn.loss_scale * e;
+            let r = pn.weight.sqrt() * e;
+            sum_psi2 += (loss.irls_weight(x) * r).powi(2);
+            sum_dpsi += loss.psi_prime(x);
+            n += 1;
+        }
+    }
+    // Guard against a loss that rejects nearly everything.
+    let mean_dpsi = (sum_dpsi / n.max(1) as f64).max(0.05);
+    sum_psi2 / dof.max(1) as f64 / (mean_dpsi * mean_dpsi)
+}
+
 fn top_left(m: &Matrix6<f64>, p: usize) -> DMatrix<f64> {
     DMatrix::from_fn(p, p, |r, c| m[(r, c)])
 }
@@ -132,8 +160,11 @@ pub fn direction_sigma_deg(
     }
 }
 
-/// The estimate's covariance σ̂² (JᵀWJ)⁻¹ at `model` (W: noise weights times the loss's IRLS
-/// weights; σ̂² = Σ w e² / (N − p)).
+/// The estimate's covariance σ̂² (JᵀWJ)⁻¹ at `model`, W the noise weights. For least squares
+/// σ̂² = Σ w e² / (N − p); for a robust loss it is Huber's M-estimator scale (Huber 1981,
+/// §7.6): σ̂² = [Σ ψ(r)² / (N − p)] / [mean ψ'(r)]² over the whitened residuals r = √w e
+/// (the loss seen in the units of [`Loss`]'s documentation), which discounts the points the
+/// loss discounts instead of letting outliers inflate σ̂².
 ///
 /// # Errors
 /// [`SolveError::Degenerate`] when JᵀWJ is singular or N ≤ p.
@@ -149,7 +180,8 @@ pub fn covariance_at(
     let mut terms = Vec::new();
     geometry::noise_terms_into(stops, model, noise, order, &mut terms);
     let basis = TangentBasis::at(&model.direction);
-    let ne = geometry::normal_equations(stops, model, &basis, Some(&terms), loss, free_radius);
+    let ne =
+        geometry::normal_equations(stops, model, &basis, Some(&terms), Loss::None, free_radius);
     if ne.points <= p {
         return Err(SolveError::Degenerate(format!(
             "{} points cannot determine {p} parameters with a residual variance",
@@ -157,7 +189,10 @@ pub fn covariance_at(
         )));
     }
     let dof = ne.points - p;
-    let sigma2 = ne.weighted_sq / dof as f64;
+    let sigma2 = match loss {
+        Loss::None => ne.weighted_sq / dof as f64,
+        _ => robust_residual_variance(stops, model, &basis, &terms, loss, dof),
+    };
     let inv = inverse_spd(&top_left(&ne.jtwj, p))?;
     let parameters = inv * sigma2;
     let d = geometry::DIRECTION;
@@ -174,4 +209,113 @@ pub fn covariance_at(
         residual_variance: sigma2,
         degrees_of_freedom: dof,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::solver::synth::Scene;
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha20Rng;
+
+    fn clean_paper_like() -> (Scene, Vec<StopPoints>) {
+        let mut scene = Scene::paper_like();
+        scene.noise = None;
+        let stops = scene.scan(&mut ChaCha20Rng::seed_from_u64(4));
+        (scene, stops)
+    }
+
+    #[test]
+    fn bound_scales_with_sigma_and_grows_with_a_free_radius() {
+        let (scene, stops) = clean_paper_like();
+        let bound = |noise: &RangeNoise, free| {
+            direction_bound_deg(
+                &scene.center_mm,
+                &scene.direction,
+                114.0,
+                &stops,
+                noise,
+                free,
+            )
+        };
+        // No grazing floor, no quantisation: σ_g = σ₀ cos ι, so F ∝ 1/σ₀².
+        let n1 = RangeNoise {
+            sigma_mm: 0.8,
+            grazing_floor: 1.0,
+            quantisation_mm: 0.0,
+        };
+        let n2 = RangeNoise {
+            sigma_mm: 1.6,
+            ..n1
+        };
+        let (b1, b2) = (bound(&n1, false), bound(&n2, false));
+        assert!(b1.is_finite() && b1 > 0.0);
+        assert!((b2 / b1 - 2.0).abs() < 1e-9, "{b2} / {b1}");
+        let d = RangeNoise::default();
+        assert!(bound(&d, true) >= bound(&d, false));
+        // Fewer stops, less information.
+        let half: Vec<StopPoints> = stops.iter().step_by(2).cloned().collect();
+        let b_half =
+            direction_bound_deg(&scene.center_mm, &scene.direction, 114.0, &half, &d, false);
+        assert!(b_half > bound(&d, false));
+    }
+
+    #[test]
+    fn singular_information_gives_an_infinite_bound() {
+        let (scene, stops) = clean_paper_like();
+        // One stop only: the direction is not observable.
+        let one = vec![stops[10].clone()];
+        let b = direction_bound_deg(
+            &scene.center_mm,
+            &scene.direction,
+            114.0,
+            &one,
+            &RangeNoise::default(),
+            false,
+        );
+        assert!(b.is_infinite());
+    }
+
+    #[test]
+    fn covariance_at_truth_matches_the_inverse_information() {
+        // With residuals of exactly unit weighted variance the covariance is F⁻¹: use the
+        // noisy scan, and compare the direction block with the bound within 15%.
+        let scene = Scene::paper_like();
+        let noisy = scene.scan(&mut ChaCha20Rng::seed_from_u64(4));
+        let clean = scene.scan_noise_free(&mut ChaCha20Rng::seed_from_u64(4));
+        let noise = RangeNoise::default();
+        let model = RailSphere {
+            center_mm: scene.center_mm,
+            direction: scene.direction,
+            radius_mm: 114.0,
+        };
+        let refs: Vec<&StopPoints> = noisy.iter().collect();
+        let cov = covariance_at(
+            &refs,
+            &model,
+            Some(&noise),
+            ResidualModel::FirstOrder,
+            Loss::None,
+            false,
+        )
+        .expect("covariance");
+        let sigma = cov.direction_tangent.trace().sqrt().to_degrees();
+        let bound = direction_bound_deg(
+            &scene.center_mm,
+            &scene.direction,
+            114.0,
+            &clean,
+            &noise,
+            false,
+        );
+        assert!(
+            (sigma / bound - 1.0).abs() < 0.15,
+            "σ {sigma}° vs bound {bound}°"
+        );
+        assert_eq!(cov.parameters.nrows(), 5);
+        assert_eq!(
+            cov.degrees_of_freedom,
+            refs.iter().map(|s| s.points_mm.len()).sum::<usize>() - 5
+        );
+    }
 }

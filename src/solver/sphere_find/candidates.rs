@@ -16,7 +16,7 @@ use nalgebra::{Point2, Point3, Vector2, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha20Rng;
 
-use crate::solver::circle::{Circle, fit_taubin, refine_geometric};
+use crate::solver::circle::{Circle, fit_taubin};
 
 use super::segment::{PreparedScan, Segment};
 
@@ -92,7 +92,9 @@ pub(crate) fn candidate_from_segment(
         note_radius(stats, taubin.radius_mm);
         return None;
     }
-    let mut circle = refine_geometric(&points, taubin);
+    // Taubin's fit is nearly unbiased on these arcs and plenty for screening and for the
+    // consistency step; the geometric refinement is kept for the reported circles.
+    let mut circle = taubin;
     let mut rms = rms_of(&points, &circle);
     if rms > limits.max_rms_mm && points.len() > limits.min_points {
         // One trimming pass: a mixed pixel or a stray return at an end of the segment
@@ -104,7 +106,7 @@ pub(crate) fn candidate_from_segment(
         if keep.len() >= limits.min_points && keep.len() * 10 >= points.len() * 7 {
             points = keep.iter().map(|&j| points[j]).collect();
             if let Ok(t) = fit_taubin(&points) {
-                circle = refine_geometric(&points, t);
+                circle = t;
                 rms = rms_of(&points, &circle);
             }
         }
@@ -188,6 +190,8 @@ pub(crate) struct ConsensusParams {
     pub tolerance_mm: f64,
     /// Smallest rail separation of a minimal pair, mm.
     pub min_pair_travel_mm: f64,
+    /// σ of a candidate circle's radius, for the constant-radius (pole) test, mm.
+    pub sigma_radius_mm: f64,
     /// Most hypotheses drawn.
     pub max_hypotheses: usize,
     /// RNG seed (the search is deterministic for a given input).
@@ -213,6 +217,30 @@ pub(crate) fn circle_error_mm(h: &Hypothesis, obs: &CircleObs, radius_mm: f64) -
     let offset = (obs.center - Point2::new(c.x, c.y)).norm();
     let rho = obs.radius_mm;
     ((rho * rho + c.z * c.z).sqrt() - radius_mm).abs() + rho / radius_mm * offset
+}
+
+/// Sphere profile against constant radius: the residual sums of squares of the circles'
+/// radii about the sphere's slice profile ρ̂_k = √(r_B² − h_k²) and about their mean (a
+/// pole or cylinder along the same track). The profile is "flat", i.e. it does not tell a
+/// sphere from a pole, unless the constant radius fits clearly worse:
+/// RSS_const > 4 RSS_sphere + n σ_ρ².
+pub(crate) fn profile_is_flat(
+    h: &Hypothesis,
+    obs: &[CircleObs],
+    radius_mm: f64,
+    sigma_radius_mm: f64,
+) -> (bool, f64, f64) {
+    let n = obs.len().max(1) as f64;
+    let mean = obs.iter().map(|o| o.radius_mm).sum::<f64>() / n;
+    let (mut rss_sphere, mut rss_const) = (0.0, 0.0);
+    for o in obs {
+        let hz = h.center_at(o.travel_mm).z;
+        let predicted = (radius_mm * radius_mm - hz * hz).max(0.0).sqrt();
+        rss_sphere += (o.radius_mm - predicted).powi(2);
+        rss_const += (o.radius_mm - mean).powi(2);
+    }
+    let flat = rss_const <= 4.0 * rss_sphere + n * sigma_radius_mm * sigma_radius_mm;
+    (flat, rss_sphere, rss_const)
 }
 
 /// Least-squares hypothesis from circle observations at ≥ 2 rail positions: the centre
@@ -325,6 +353,13 @@ pub(crate) struct Consensus {
     pub inlier_of_stop: Vec<Option<usize>>,
     /// Number of stops with a consistent candidate.
     pub stops: usize,
+    /// Number of stops whose scans see through where the ball would be.
+    pub contradicted: usize,
+    /// Every hypothesis found had a constant-radius profile (a pole); this is the best.
+    pub flat: bool,
+    /// Every minimal hypothesis drawn that was not pole-like: (candidate, candidate,
+    /// stops supporting it), to measure what chance alignments reach.
+    pub draws: Vec<(usize, usize, usize)>,
     /// Number of distinct rail positions among them.
     pub distinct_travel: usize,
 }
@@ -379,6 +414,7 @@ pub(crate) fn consensus(
     cand_stop: &[usize],
     stop_count: usize,
     p: &ConsensusParams,
+    contradicted: &dyn Fn(&Hypothesis) -> usize,
 ) -> Option<Consensus> {
     let mut by_stop: Vec<Vec<usize>> = vec![Vec::new(); stop_count];
     for (i, &s) in cand_stop.iter().enumerate() {
@@ -402,14 +438,40 @@ pub(crate) fn consensus(
         p.max_hypotheses
     };
     let mut pair_iter = (0..n).flat_map(|i| (i + 1..n).map(move |j| (i, j)));
-    for _ in 0..draws {
+    let occupied: Vec<usize> = (0..by_stop.len())
+        .filter(|&k| !by_stop[k].is_empty())
+        .collect();
+    let mut compatible: Vec<usize> = Vec::new();
+    let mut best_flat: Option<(f64, Hypothesis)> = None;
+    // (pair, support) of every minimal hypothesis, to measure chance alignments.
+    let mut drawn_support: Vec<(usize, usize, usize)> = Vec::new();
+    // Random draws stop early once the best hypothesis's support makes an all-inlier pair
+    // certain enough to have been drawn (Fischler & Bolles' adaptive count).
+    let mut needed = draws;
+    let mut drawn = 0usize;
+    while drawn < draws.min(needed) {
+        drawn += 1;
         let (i, j) = if exhaustive {
             match pair_iter.next() {
                 Some(ij) => ij,
                 None => break,
             }
         } else {
-            (rng.random_range(0..n), rng.random_range(0..n))
+            // Guided draw: a random candidate, a random other stop, and there a random
+            // candidate whose centre could be on the same track (within |Δd| sin(tilt)
+            // plus the tolerance): in a forest of poles this keeps pairs on one object.
+            let i = rng.random_range(0..n);
+            let k = occupied[rng.random_range(0..occupied.len())];
+            let reach = |j: usize| {
+                let dd = (cands[i].travel_mm - cands[j].travel_mm).abs();
+                (cands[i].center - cands[j].center).norm() <= dd * p.max_vxy + 2.0 * p.tolerance_mm
+            };
+            compatible.clear();
+            compatible.extend(by_stop[k].iter().copied().filter(|&j| reach(j)));
+            if compatible.is_empty() {
+                continue;
+            }
+            (i, compatible[rng.random_range(0..compatible.len())])
         };
         if cand_stop[i] == cand_stop[j]
             || (cands[i].travel_mm - cands[j].travel_mm).abs() < p.min_pair_travel_mm
@@ -420,22 +482,88 @@ pub(crate) fn consensus(
             continue;
         };
         let s = score(&h, cands, &by_stop, p, &mut inliers);
+        let support = inliers.iter().flatten().count();
+        // Pole-like (constant radius) alignments are systematic, not chance: not counted.
+        let chance_like = support < 3 || {
+            let obs: Vec<CircleObs> = inliers.iter().flatten().map(|&k| cands[k]).collect();
+            !profile_is_flat(&h, &obs, p.radius_mm, p.sigma_radius_mm).0
+        };
+        if chance_like {
+            drawn_support.push((i, j, support));
+        }
         if best.as_ref().is_none_or(|b| s > b.0) {
             // Local optimisation: re-estimate on the inliers with a looser tolerance,
             // then with the nominal one, keeping whatever scores best.
+            // Each stop that contradicts it (free space) costs as much as a perfect
+            // supporting stop earns.
             let (s_lo, h_lo) = local_optimise(h, s, cands, &by_stop, p);
-            best = Some((s_lo, h_lo));
+            let penalised = s_lo - contradicted(&h_lo) as f64;
+            // A hypothesis whose circles keep a constant radius is a pole mimicking the
+            // known-radius profile over a band of stops: kept aside, never taken.
+            score(&h_lo, cands, &by_stop, p, &mut inliers);
+            let inlier_obs: Vec<CircleObs> = inliers.iter().flatten().map(|&i| cands[i]).collect();
+            if profile_is_flat(&h_lo, &inlier_obs, p.radius_mm, p.sigma_radius_mm).0 {
+                if best_flat.as_ref().is_none_or(|b| penalised > b.0) {
+                    best_flat = Some((penalised, h_lo));
+                }
+                continue;
+            }
+            if best.as_ref().is_none_or(|b| penalised > b.0) {
+                best = Some((penalised, h_lo));
+                if !exhaustive {
+                    let support = inlier_obs.len();
+                    // P(good pair) ≈ P(first is an inlier) · P(the drawn stop has one);
+                    // the track filter makes the second pick nearly sure.
+                    let good = (support as f64 / n as f64)
+                        * (support as f64 / occupied.len().max(1) as f64);
+                    needed = adaptive_draws(good);
+                }
+            }
         }
     }
-    let (_, h) = best?;
+    let flat = best.is_none();
+    let (_, h) = best.or(best_flat)?;
     score(&h, cands, &by_stop, p, &mut inliers);
     let used: Vec<CircleObs> = inliers.iter().flatten().map(|&i| cands[i]).collect();
     Some(Consensus {
+        draws: drawn_support,
+        flat,
         hypothesis: h,
+        contradicted: contradicted(&h),
         stops: used.len(),
         distinct_travel: distinct_travel(&used, p.min_pair_travel_mm.clamp(1e-6, 1e-3)),
         inlier_of_stop: inliers,
     })
+}
+
+/// Stops that chance alignments of clutter reach: the 95th percentile of the support of
+/// minimal hypotheses drawn from candidates unrelated to any object found (`related`);
+/// `None` when fewer than 20 such draws were made (a clean scene).
+pub(crate) fn chance_support(draws: &[(usize, usize, usize)], related: &[bool]) -> Option<usize> {
+    let unrelated = |i: usize| !related.get(i).copied().unwrap_or(true);
+    let mut junk: Vec<usize> = draws
+        .iter()
+        .filter(|(i, j, _)| unrelated(*i) && unrelated(*j))
+        .map(|t| t.2)
+        .collect();
+    if junk.len() < 20 {
+        return None;
+    }
+    junk.sort_unstable();
+    Some(junk[(junk.len() * 95 / 100).min(junk.len() - 1)])
+}
+
+/// Random pairs needed to draw one all-inlier pair with probability 1 − 10⁻⁴ when a draw
+/// is all-inlier with probability `good` (never fewer than 200).
+fn adaptive_draws(good: f64) -> usize {
+    const MIN_DRAWS: usize = 200;
+    let w2 = good.clamp(1e-6, 1.0 - 1e-12);
+    let n = (1e-4f64).ln() / (1.0 - w2).ln();
+    if n.is_finite() {
+        (n.ceil() as usize).max(MIN_DRAWS)
+    } else {
+        usize::MAX
+    }
 }
 
 fn local_optimise(
@@ -478,6 +606,7 @@ mod tests {
             max_vxy: 0.9,
             tolerance_mm: 5.0,
             min_pair_travel_mm: 2.0,
+            sigma_radius_mm: 0.4,
             max_hypotheses: 2000,
             seed: 1,
         }
@@ -532,7 +661,7 @@ mod tests {
             });
             stop.push(k);
         }
-        let c = consensus(&obs, &stop, 35, &params()).expect("consensus");
+        let c = consensus(&obs, &stop, 35, &params(), &|_| 0).expect("consensus");
         assert_eq!(c.stops, 35);
         assert!((c.hypothesis.center - t.center).norm() < 1e-3);
         for (k, i) in c.inlier_of_stop.iter().enumerate() {
