@@ -94,6 +94,7 @@ fn main() -> ExitCode {
         Tally::default(),
         Tally::default(),
     );
+    let mut oracle_tally = Tally::default();
     let mut found = 0usize;
     let mut clean = 0usize;
     let start = std::time::Instant::now();
@@ -110,12 +111,14 @@ fn main() -> ExitCode {
 
         // The bound: noise-free clean sphere returns of this draw.
         let base = session.stops.first().map_or(0.0, |s| s.rail_mm);
+        let mut oracle: Vec<StopPoints> = Vec::new();
         let exact: Vec<StopPoints> = session
             .stops
             .iter()
             .enumerate()
             .map(|(k, stop)| {
                 let mut points_mm: Vec<Point2<f64>> = Vec::new();
+                let mut measured_mm: Vec<Point2<f64>> = Vec::new();
                 for (s, scan) in stop.scans.iter().enumerate() {
                     for (i, &angle) in scan.angle_deg.iter().enumerate() {
                         let label = &truth.labels[k][s][i];
@@ -123,9 +126,15 @@ fn main() -> ExitCode {
                             && let Some(range) = label.true_range_mm
                         {
                             points_mm.push(polar_to_plane(angle, range));
+                            measured_mm.push(polar_to_plane(angle, scan.range_mm[i]));
                         }
                     }
                 }
+                oracle.push(StopPoints {
+                    stop_index: k,
+                    travel_mm: stop.rail_mm - base,
+                    points_mm: measured_mm,
+                });
                 clean += points_mm.len();
                 StopPoints {
                     stop_index: k,
@@ -174,6 +183,7 @@ fn main() -> ExitCode {
             (&mut joint_known, joint::solve(&stops, &known)),
             (&mut joint_free, joint::solve(&stops, &free)),
             (&mut paper_tally, paper::solve(&stops, &paper_opts)),
+            (&mut oracle_tally, joint::solve(&oracle, &known)),
         ] {
             match result {
                 Ok(sol) => tally.add(angle_deg(&sol.direction, &true_v), sol.direction_sigma_deg),
@@ -226,6 +236,11 @@ fn main() -> ExitCode {
     );
     row("joint, free radius", &joint_free, bound_free);
     row("paper (Liu et al. 2025)", &paper_tally, bound_known);
+    row(
+        "joint on the true sphere returns (no finder)",
+        &oracle_tally,
+        bound_known,
+    );
     println!(
         "| v = (0,0,1), no calibration | {:.4} | {:.1} | | | |",
         naive.rms_deg(),
