@@ -13,6 +13,7 @@ use crate::solver::Solution;
 use crate::solver::joint::{self, JointOptions, Loss};
 use crate::solver::noise::RangeNoise;
 use crate::solver::paper::{self, Exclude, PaperOptions};
+use crate::solver::solution::{Convergence, Termination};
 use crate::solver::sphere_find::{FindOptions, Roi, SphereDetection, find_sphere};
 
 /// Solver choice on the command line.
@@ -218,6 +219,20 @@ fn noise_model(session: &Session, sigma_mm: f64) -> RangeNoise {
     }
 }
 
+/// Why the solver stopped, in words.
+fn termination_text(t: &Termination) -> &'static str {
+    match t {
+        Termination::Converged { criterion } => match criterion {
+            Convergence::StepSize => "converged: step below tolerance",
+            Convergence::CostChange => "converged: cost no longer falling",
+            Convergence::Gradient => "converged: gradient below tolerance",
+            Convergence::NoFurtherDecrease => "converged: no step lowers the cost",
+        },
+        Termination::MaxIterations => "stopped at the iteration limit, not converged",
+        Termination::Cancelled => "cancelled",
+    }
+}
+
 /// The human summary of a solve.
 fn summary(
     source: &str,
@@ -262,9 +277,14 @@ fn summary(
         v.x, v.y, v.z
     )
     .ok();
+    let caveat = match args.method {
+        MethodArg::Joint => "",
+        // The covariance describes the local fit at the paper's estimate, not its bias.
+        MethodArg::Paper => " (local fit only: excludes the paper method's bias)",
+    };
     writeln!(
         t,
-        "uncertainty (1σ cone)  {:.4}°",
+        "uncertainty (1σ cone)  {:.4}°{caveat}",
         solution.direction_sigma_deg
     )
     .ok();
@@ -312,8 +332,8 @@ fn summary(
     let iterations = solution.iterations.len().saturating_sub(1);
     writeln!(
         t,
-        "iterations             {iterations} ({:?})",
-        solution.termination
+        "iterations             {iterations} ({})",
+        termination_text(&solution.termination)
     )
     .ok();
     if let (Some(first), Some(last)) = (solution.iterations.first(), solution.iterations.last()) {
@@ -333,12 +353,12 @@ fn summary(
     writeln!(t).ok();
     writeln!(
         t,
-        " stop    rail_mm  points  rejected (background/gate/edge/other)  circle_r_mm  arc_deg     h_mm  rms_mm  max_mm"
+        " stop    rail_mm  points  rejected (background/gate/edge/invalid)  circle_r_mm  arc_deg     h_mm  rms_mm  max_mm"
     )
     .ok();
     for d in &detection.stops {
         let r = &d.rejected;
-        let other = r.total() - r.background - r.residual_gate - r.silhouette;
+        let other = r.invalid + r.outside_roi;
         let rejected = format!(
             "{} ({}/{}/{}/{})",
             r.total(),
