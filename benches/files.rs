@@ -9,7 +9,10 @@ use railcal::files::{parse_session, session_to_json};
 use railcal::model::{LidarInfo, RailToward, Scan, Session, Stop};
 use rand::{Rng, SeedableRng};
 
-const BOX_SAMPLE: &str = "/work/shared/data/box_validation.session.json";
+const BOX_SAMPLE: &str = concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/../shared/data/box_validation.session.json"
+);
 const BIG_STOPS: usize = 300;
 const BIG_RAYS: usize = 2000;
 

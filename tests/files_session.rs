@@ -21,7 +21,7 @@ const SAMPLES: [&str; 3] = [
 /// Where the sample sessions may be: the repository's test data, then the shared folder.
 const SAMPLE_DIRS: [&str; 2] = [
     concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data"),
-    "/work/shared/data",
+    concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/data"),
 ];
 
 /// The sample `name`, if present on this machine.

@@ -1,4 +1,4 @@
-//! Automatic sphere finding on the two sample sessions in ../shared/data, scored against
+//! Automatic sphere finding on the two sample sessions (copies of ../shared/data in tests/data), scored against
 //! their truth files (per-stop clean sphere return counts).
 
 use nalgebra::Vector3;
@@ -6,7 +6,7 @@ use railcal::model::Session;
 use railcal::solver::joint::{self, JointOptions};
 use railcal::solver::sphere_find::{FindOptions, find_sphere};
 
-const DATA_DIR: &str = "/work/shared/data";
+const DATA_DIR: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data");
 
 fn load(name: &str) -> Option<(Session, serde_json::Value)> {
     let session = std::fs::read(format!("{DATA_DIR}/{name}.session.json")).ok()?;
