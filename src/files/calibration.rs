@@ -11,7 +11,7 @@ use serde::{Deserialize, Serialize};
 use super::atomic::write_atomic;
 use super::de::{
     self as fde, Bool, CALIBRATION_FORMAT, ExpectFormat, ExpectVersion, Num, Object, SeqOf, Toward,
-    UInt, VERSION, Vec3, deserialize_object, keep, mismatch, reject, set, skip,
+    UInt, VERSION, Vec3, deserialize_object, keep, mismatch, reject, set, set_seeded, skip,
 };
 use super::error::{FileError, Invalid, IoOp};
 use crate::model::{Calibration, IterationRecord, Method};
@@ -263,22 +263,8 @@ struct RawCalibration {
 impl Object for RawCalibration {
     fn field<'de, A: MapAccess<'de>>(&mut self, key: &str, map: &mut A) -> Result<(), A::Error> {
         match key {
-            "format" => {
-                if self.format.is_some() {
-                    return Err(de::Error::custom("duplicate field \"format\""));
-                }
-                map.next_value_seed(ExpectFormat(CALIBRATION_FORMAT))?;
-                self.format = Some(());
-                Ok(())
-            }
-            "version" => {
-                if self.version.is_some() {
-                    return Err(de::Error::custom("duplicate field \"version\""));
-                }
-                map.next_value_seed(ExpectVersion)?;
-                self.version = Some(());
-                Ok(())
-            }
+            "format" => set_seeded(&mut self.format, key, ExpectFormat(CALIBRATION_FORMAT), map),
+            "version" => set_seeded(&mut self.version, key, ExpectVersion, map),
             "direction" => set(&mut self.direction, key, map),
             "rail_toward" => set(&mut self.rail_toward, key, map),
             "angle_from_scan_normal_deg" => set(&mut self.angle_from_scan_normal_deg, key, map),

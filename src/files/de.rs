@@ -337,6 +337,21 @@ pub(crate) fn set<'de, A: MapAccess<'de>, T: Deserialize<'de>>(
     Ok(())
 }
 
+/// Reads a field whose value a seed checks (e.g. `format`, `version`) into `slot`,
+/// rejecting a second occurrence.
+pub(crate) fn set_seeded<'de, A: MapAccess<'de>, S: DeserializeSeed<'de>>(
+    slot: &mut Option<S::Value>,
+    key: &str,
+    seed: S,
+    map: &mut A,
+) -> Result<(), A::Error> {
+    if slot.is_some() {
+        return Err(de::Error::custom(format_args!("duplicate field {key:?}")));
+    }
+    *slot = Some(map.next_value_seed(seed)?);
+    Ok(())
+}
+
 /// Skips the value of an unknown field.
 pub(crate) fn skip<'de, A: MapAccess<'de>>(map: &mut A) -> Result<(), A::Error> {
     map.next_value::<IgnoredAny>().map(|_| ())

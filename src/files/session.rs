@@ -10,7 +10,7 @@ use serde::{Deserialize, Serialize};
 use super::atomic::write_atomic;
 use super::de::{
     self as fde, ExpectFormat, ExpectVersion, NumVec, Object, SESSION_FORMAT, SeqOf, Text, Toward,
-    VERSION, deserialize_object, keep, set, skip,
+    VERSION, deserialize_object, keep, set, set_seeded, skip,
 };
 use super::error::{FileError, Invalid, IoOp};
 use crate::model::{LidarInfo, RailInfo, Scan, Session, Stop};
@@ -165,22 +165,8 @@ struct RawSession {
 impl Object for RawSession {
     fn field<'de, A: MapAccess<'de>>(&mut self, key: &str, map: &mut A) -> Result<(), A::Error> {
         match key {
-            "format" => {
-                if self.format.is_some() {
-                    return Err(de::Error::custom("duplicate field \"format\""));
-                }
-                map.next_value_seed(ExpectFormat(SESSION_FORMAT))?;
-                self.format = Some(());
-                Ok(())
-            }
-            "version" => {
-                if self.version.is_some() {
-                    return Err(de::Error::custom("duplicate field \"version\""));
-                }
-                map.next_value_seed(ExpectVersion)?;
-                self.version = Some(());
-                Ok(())
-            }
+            "format" => set_seeded(&mut self.format, key, ExpectFormat(SESSION_FORMAT), map),
+            "version" => set_seeded(&mut self.version, key, ExpectVersion, map),
             "sphere_radius_mm" => set(&mut self.sphere_radius_mm, key, map),
             "rail_toward" => set(&mut self.rail_toward, key, map),
             "lidar" => set(&mut self.lidar, key, map),
