@@ -8,7 +8,8 @@
 //! # Where a revolution ends
 //!
 //! The device angle θ is unwrapped: u accumulates each step θ_k − θ_{k−1} taken into
-//! (−180°, 180°], so a step across 0° counts as a small step, not a jump of 360°. The sweep
+//! (−180°, 180°], so a step across 0° counts as a small step, not a jump of 360° (u is kept
+//! as θ plus whole turns, so it does not drift). The sweep
 //! direction s (±1; a clockwise vendor converted to our convention sweeps with s = −1) is
 //! read from the stream once the unwrapped angle has moved [`DIRECTION_SWEEP_DEG`] from the
 //! first sample. In progress units p = s·u, a revolution ends at each multiple of 360°, i.e.
@@ -66,7 +67,7 @@ impl Mounting {
     }
 
     /// The description stored in a session's `lidar` metadata:
-    /// `{"mirrored": bool, "angle_offset_deg": number}`.
+    /// `{"mirrored": bool, "angle_offset_deg": number}` (keys come out sorted).
     pub fn to_json(&self) -> serde_json::Value {
         serde_json::json!({
             "mirrored": self.mirrored,
@@ -192,7 +193,12 @@ impl RevolutionAssembler {
                 self.first_u = angle;
                 angle
             }
-            Some((last_angle, last_u)) => last_u + wrap_step(angle - last_angle),
+            Some((last_angle, last_u)) => {
+                // Snap to angle + whole turns so that u does not drift: a sample at exactly
+                // 0° lands exactly on a boundary however many steps came before.
+                let drifting = last_u + wrap_step(angle - last_angle);
+                angle + 360.0 * ((drifting - angle) / 360.0).round()
+            }
         };
         self.last = Some((angle, u));
         let sample = LidarSample {
