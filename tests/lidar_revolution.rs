@@ -120,7 +120,7 @@ fn missing_frames_leave_gaps_not_extra_revolutions() {
     // 16 frames of 22.5° per turn (Delta-2A), clockwise; drop some, including wrap frames.
     let mut rng = ChaCha8Rng::seed_from_u64(8);
     let mut angles = Vec::new();
-    let mut kept_per_turn = vec![0usize; 8];
+    let mut kept_per_turn = [0usize; 8];
     for frame in 0..(16 * 8) {
         let turn = frame / 16;
         let start = (frame % 16) as f64 * 22.5;
@@ -331,7 +331,7 @@ fn ldrobot_packets_assemble_into_revolutions() {
     for s in &scans {
         assert_eq!(s.angle_deg.len(), 450);
         let first = s.angle_deg[0];
-        assert!(first < 1.0 || first > 359.0, "{first}");
+        assert!(!(1.0..=359.0).contains(&first), "{first}");
     }
 }
 

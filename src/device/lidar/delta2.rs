@@ -390,8 +390,8 @@ impl Delta2Decoder {
             FrameSpan::Fixed(span) => span,
             FrameSpan::Auto => {
                 let start = m.start_angle_cdeg % TURN_CDEG;
-                let fits_16 = start % SPAN_16_CDEG == 0;
-                let fits_15 = start % SPAN_15_CDEG == 0;
+                let fits_16 = start.is_multiple_of(SPAN_16_CDEG);
+                let fits_15 = start.is_multiple_of(SPAN_15_CDEG);
                 if fits_15 && !fits_16 {
                     self.inferred_span_cdeg = SPAN_15_CDEG;
                 } else if fits_16 && !fits_15 {
@@ -477,22 +477,21 @@ fn parse_measurement(params: &[u8]) -> Result<Delta2Measurement, Reject> {
         ),
         _ => return Err(Reject::Malformed),
     };
-    let points = points
-        .chunks_exact(POINT_LEN)
-        .filter_map(|p| match p {
-            [signal, d_hi, d_lo] => Some(Delta2Point {
+    let mut parsed = Vec::with_capacity(points.len() / POINT_LEN);
+    for p in points.chunks_exact(POINT_LEN) {
+        if let [signal, d_hi, d_lo] = p {
+            parsed.push(Delta2Point {
                 signal: *signal,
                 distance_q2: u16::from_be_bytes([*d_hi, *d_lo]),
-            }),
-            _ => None,
-        })
-        .collect();
+            });
+        }
+    }
     Ok(Delta2Measurement {
         speed_x20_rps: speed,
         zero_offset_cdeg: i16::from_be_bytes(offset),
         start_angle_cdeg: u16::from_be_bytes(start),
         end_angle_cdeg: end,
-        points,
+        points: parsed,
     })
 }
 

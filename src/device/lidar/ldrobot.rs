@@ -441,11 +441,48 @@ pub const CRC8_TABLE: [u8; 256] = {
     table
 };
 
-/// CRC-8 of `bytes` as LDROBOT computes it: init 0, `crc = T[crc ^ byte]`.
+/// `CRC8_SLICES[k][x]` = T applied k + 1 times to x (T = [`CRC8_TABLE`]), for
+/// slicing-by-4. T is linear over GF(2), so four steps `crc = T[crc ^ b]` over b0..b3 equal
+/// T⁴[crc ^ b0] ^ T³[b1] ^ T²[b2] ^ T[b3]: one dependent lookup per four bytes instead of four.
+const CRC8_SLICES: [[u8; 256]; 4] = {
+    let mut slices = [CRC8_TABLE; 4];
+    let mut k = 1;
+    while k < 4 {
+        let mut x = 0;
+        while x < 256 {
+            slices[k][x] = CRC8_TABLE[slices[k - 1][x] as usize];
+            x += 1;
+        }
+        k += 1;
+    }
+    slices
+};
+
+/// CRC-8 of `bytes` as LDROBOT computes it: init 0, `crc = T[crc ^ byte]` (computed four
+/// bytes at a time; same result).
 pub fn crc8(bytes: &[u8]) -> u8 {
-    bytes.iter().fold(0u8, |crc, &b| {
-        CRC8_TABLE.get(usize::from(crc ^ b)).copied().unwrap_or(0)
-    })
+    let [t1, t2, t3, t4] = &CRC8_SLICES;
+    let mut chunks = bytes.chunks_exact(4);
+    let mut crc = 0u8;
+    for c in &mut chunks {
+        if let [b0, b1, b2, b3] = c {
+            crc = t4[usize::from(crc ^ b0)]
+                ^ t3[usize::from(*b1)]
+                ^ t2[usize::from(*b2)]
+                ^ t1[usize::from(*b3)];
+        }
+    }
+    chunks
+        .remainder()
+        .iter()
+        .fold(crc, |crc, &b| t1[usize::from(crc ^ b)])
+}
+
+/// CRC-8 one byte at a time, straight from the table (the reference for [`crc8`]).
+pub fn crc8_bytewise(bytes: &[u8]) -> u8 {
+    bytes
+        .iter()
+        .fold(0u8, |crc, &b| CRC8_TABLE[usize::from(crc ^ b)])
 }
 
 /// Appends one complete packet (header through CRC) for `message` to `out`. Pure: same input,
@@ -490,6 +527,30 @@ mod tests {
     #[test]
     fn crc8_check_value() {
         assert_eq!(crc8(b"123456789"), 0xC3);
+        assert_eq!(crc8_bytewise(b"123456789"), 0xC3);
+    }
+
+    #[test]
+    fn sliced_crc8_equals_bytewise() {
+        let data: Vec<u8> = (0..200u32).map(|i| (i * 73 + 11) as u8).collect();
+        for len in 0..data.len() {
+            assert_eq!(crc8(&data[..len]), crc8_bytewise(&data[..len]), "{len}");
+        }
+    }
+
+    #[test]
+    fn crc8_table_is_the_bitwise_crc() {
+        for (x, &t) in CRC8_TABLE.iter().enumerate() {
+            let mut crc = x as u8;
+            for _ in 0..8 {
+                crc = if crc & 0x80 != 0 {
+                    (crc << 1) ^ 0x4D
+                } else {
+                    crc << 1
+                };
+            }
+            assert_eq!(t, crc, "{x}");
+        }
     }
 
     #[test]

@@ -88,9 +88,17 @@ pub fn plausibility<D: Decoder>(mut decoder: D, bytes: &[u8]) -> f64 {
 
 /// Normalises an angle in degrees to [0, 360). Non-finite input comes back unchanged.
 pub fn normalize_deg(angle_deg: f64) -> f64 {
-    let r = angle_deg.rem_euclid(360.0);
-    // rem_euclid of a tiny negative number rounds up to exactly 360.
-    if r >= 360.0 { 0.0 } else { r }
+    // Fast paths for the common cases (no division); `+ 0.0` turns −0 into +0.
+    if (0.0..360.0).contains(&angle_deg) {
+        return angle_deg + 0.0;
+    }
+    let r = if (-360.0..0.0).contains(&angle_deg) {
+        angle_deg + 360.0
+    } else {
+        angle_deg.rem_euclid(360.0)
+    };
+    // Both round a tiny negative number up to exactly 360.
+    if r >= 360.0 { 0.0 } else { r + 0.0 }
 }
 
 /// Converts a vendor angle counted clockwise seen from above, in hundredths of a degree
@@ -114,6 +122,13 @@ mod tests {
         let tiny = normalize_deg(-1e-15);
         assert!((0.0..360.0).contains(&tiny), "{tiny}");
         assert!(normalize_deg(f64::NAN).is_nan());
+        assert!(normalize_deg(f64::INFINITY).is_nan());
+        // Never −0 (it would be written as -0.0).
+        assert!(normalize_deg(-0.0).is_sign_positive());
+        assert!(normalize_deg(-360.0).is_sign_positive());
+        assert_eq!(normalize_deg(-360.0), 0.0);
+        assert_eq!(normalize_deg(-720.25), 359.75);
+        assert!(cw_centideg_to_ccw_deg(0.0).is_sign_positive());
     }
 
     #[test]

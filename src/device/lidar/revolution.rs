@@ -285,7 +285,14 @@ fn empty_scan() -> Scan {
 
 /// A difference of angles taken into (−180°, 180°].
 fn wrap_step(diff_deg: f64) -> f64 {
-    let d = diff_deg.rem_euclid(360.0);
+    // Differences of two angles in [0, 360) lie in (−360, 360): no division needed there.
+    let d = if (0.0..360.0).contains(&diff_deg) {
+        diff_deg
+    } else if (-360.0..0.0).contains(&diff_deg) {
+        diff_deg + 360.0
+    } else {
+        diff_deg.rem_euclid(360.0)
+    };
     if d > 180.0 { d - 360.0 } else { d }
 }
 
@@ -300,6 +307,9 @@ mod tests {
         assert_eq!(wrap_step(180.0), 180.0);
         assert_eq!(wrap_step(-180.0), 180.0);
         assert_eq!(wrap_step(10.0), 10.0);
+        assert_eq!(wrap_step(-10.0), -10.0);
+        assert_eq!(wrap_step(730.0), 10.0);
+        assert_eq!(wrap_step(-0.5), -0.5);
     }
 
     #[test]
