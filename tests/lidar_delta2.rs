@@ -489,9 +489,17 @@ fn plausibility_tells_a_clean_stream_from_noise() {
     assert_eq!(plausibility(Delta2Decoder::new(), &[]), 0.0);
 }
 
-/// Feeds `bytes` split at `cuts` (sorted, deduplicated offsets).
+/// Feeds `bytes` split at `cuts` (sorted offsets) into a default decoder.
 fn decode_split(bytes: &[u8], cuts: &[usize]) -> (Vec<Delta2Frame>, DecoderStats, usize) {
-    let mut d = Delta2Decoder::new();
+    decode_split_with(Delta2Decoder::new(), bytes, cuts)
+}
+
+/// Feeds `bytes` split at `cuts` (sorted offsets) into `d`.
+fn decode_split_with(
+    mut d: Delta2Decoder,
+    bytes: &[u8],
+    cuts: &[usize],
+) -> (Vec<Delta2Frame>, DecoderStats, usize) {
     let mut out = Vec::new();
     let mut at = 0;
     for &c in cuts.iter().chain(std::iter::once(&bytes.len())) {
@@ -692,7 +700,16 @@ fn fuzz(n: usize, seed: u64) {
             .map(|_| rng.random_range(0..=input.len()))
             .collect();
         cuts.sort_unstable();
-        let (frames, stats, buffered) = decode_split(&input, &cuts);
+        let config = Delta2Config {
+            span: if rng.random_bool(0.5) {
+                FrameSpan::Auto
+            } else {
+                FrameSpan::Fixed(rng.random())
+            },
+            accept_crc16: rng.random_bool(0.8),
+        };
+        let (frames, stats, buffered) =
+            decode_split_with(Delta2Decoder::with_config(config), &input, &cuts);
         accepted += frames.len();
         check_invariants(&input, &frames, stats, buffered);
     }

@@ -35,6 +35,23 @@
 //!
 //! Baud: units run at 230400 or 115200 and the protocol has no handshake; use
 //! [`super::plausibility`] on a second of bytes at each rate.
+//!
+//! ```
+//! use railcal::device::lidar::Decoder;
+//! use railcal::device::lidar::delta2::{CheckKind, Delta2Decoder, Delta2Message};
+//!
+//! // The Delta-2A protocol document's speed-fault frame, split across two reads.
+//! let frame = [0xAA, 0x00, 0x09, 0x00, 0x61, 0xAE, 0x00, 0x01, 0x69, 0x02, 0x2C];
+//! let mut decoder = Delta2Decoder::new();
+//! let mut frames = Vec::new();
+//! decoder.feed(&frame[..4], &mut frames);
+//! assert!(frames.is_empty());
+//! decoder.feed(&frame[4..], &mut frames);
+//! assert_eq!(frames[0].message, Delta2Message::SpeedFault { speed_x20_rps: 0x69 });
+//! assert_eq!(frames[0].check, CheckKind::Sum16);
+//! assert_eq!(frames[0].speed_rps(), Some(5.25));
+//! assert_eq!(decoder.stats().frames_ok, 1);
+//! ```
 
 use super::{Decoder, DecoderStats, LidarSample, ScanFrame, cw_centideg_to_ccw_deg};
 

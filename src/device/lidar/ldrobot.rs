@@ -35,6 +35,27 @@
 //! (0x54 is common inside data, so the second sync byte matters). ArduPilot's simulator sets
 //! only the low 5 bits (12) and leaves the top bits undefined;
 //! [`LdConfig::any_packet_type`] accepts any VerLen whose low 5 bits are 12.
+//!
+//! ```
+//! use railcal::device::lidar::Decoder;
+//! use railcal::device::lidar::ldrobot::{LdDecoder, LdMessage, encode_frame};
+//! use railcal::device::lidar::revolution::{Mounting, RevolutionAssembler};
+//!
+//! let mut bytes = vec![0x54, 0x54]; // Noise first: skipped and counted.
+//! encode_frame(&LdMessage::Health { error_code: 0x01 }, &mut bytes);
+//! let mut decoder = LdDecoder::new();
+//! let mut frames = Vec::new();
+//! decoder.feed(&bytes, &mut frames);
+//! assert_eq!(frames[0].message, LdMessage::Health { error_code: 0x01 });
+//! assert_eq!(decoder.stats().bytes_skipped, 2);
+//! // Measurement frames go on to revolution assembly.
+//! let mut assembler = RevolutionAssembler::new(Mounting::default());
+//! let mut scans = Vec::new();
+//! for f in &frames {
+//!     assembler.push_frame(f, &mut scans);
+//! }
+//! assert!(scans.is_empty());
+//! ```
 
 use super::{Decoder, DecoderStats, LidarSample, ScanFrame, cw_centideg_to_ccw_deg};
 
