@@ -9,7 +9,9 @@ use railcal::device::lidar::delta2::{
     CheckKind, Delta2Decoder, Delta2Measurement, Delta2Message, Delta2Point, encode_frame,
 };
 use railcal::device::lidar::ldrobot::{self, LdDecoder, LdMeasurement, LdMessage, LdPoint};
-use railcal::device::lidar::revolution::{Mounting, RevolutionAssembler, RevolutionStats};
+use railcal::device::lidar::revolution::{
+    MAX_SAMPLES_PER_REVOLUTION, Mounting, RevolutionAssembler, RevolutionStats,
+};
 use railcal::device::lidar::{Decoder, LidarSample, normalize_deg};
 use railcal::model::{LidarInfo, RailToward, Scan, Session, Stop};
 use rand::{Rng, SeedableRng};
@@ -214,6 +216,42 @@ fn non_finite_angles_are_dropped_and_counted() {
     assert!(a.push(sample(f64::INFINITY, 1.0), true).is_none());
     assert_eq!(a.stats().invalid_samples_dropped, 2);
     assert_eq!(a.in_progress_len(), 0);
+}
+
+#[test]
+fn a_stalled_stream_stays_bounded_and_recovers() {
+    let mut a = RevolutionAssembler::new(Mounting::default());
+    let mut scans = Vec::new();
+    let mut i = 0usize;
+    let mut push = |a: &mut RevolutionAssembler, angle: f64, scans: &mut Vec<Scan>| {
+        scans.extend(a.push(sample(angle, i as f64), false));
+        i += 1;
+    };
+    // Stalled from the start: the direction is never decided.
+    for k in 0..(MAX_SAMPLES_PER_REVOLUTION + 1000) {
+        push(&mut a, 10.0 + 0.01 * (k % 3) as f64, &mut scans);
+        assert!(a.in_progress_len() <= MAX_SAMPLES_PER_REVOLUTION);
+    }
+    assert!(a.stats().overlong_samples_dropped >= MAX_SAMPLES_PER_REVOLUTION as u64);
+    // Turning: revolutions come out.
+    for angle in sweep(10.0, 1.0, 360, 3.0) {
+        push(&mut a, angle, &mut scans);
+    }
+    assert_eq!(scans.len(), 2, "{:?}", a.stats());
+    // Stalled mid-stream: the revolution in progress is dropped, memory stays bounded.
+    let before = a.stats().overlong_samples_dropped;
+    for k in 0..(MAX_SAMPLES_PER_REVOLUTION + 1000) {
+        push(&mut a, 10.0 + 0.01 * (k % 3) as f64, &mut scans);
+        assert!(a.in_progress_len() <= MAX_SAMPLES_PER_REVOLUTION);
+    }
+    assert!(a.stats().overlong_samples_dropped > before);
+    assert_eq!(scans.len(), 2);
+    // Turning again: the first cut only ends the partial turn, then revolutions resume.
+    for angle in sweep(10.0, 1.0, 360, 3.0) {
+        push(&mut a, angle, &mut scans);
+    }
+    assert_eq!(scans.len(), 4, "{:?}", a.stats());
+    assert!(scans.iter().all(|s| s.angle_deg.len() == 360));
 }
 
 #[test]

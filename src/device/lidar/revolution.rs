@@ -36,6 +36,11 @@ use crate::model::{LidarInfo, Scan};
 pub const DIRECTION_SWEEP_DEG: f64 = 30.0;
 /// Least sweep of the current revolution for a protocol start mark to cut it.
 pub const FLAG_MIN_SWEEP_DEG: f64 = 180.0;
+/// Most samples one revolution may hold (STL-27L: 21600 samples/s, so this allows a turn
+/// slower than 0.1 Hz). A stream that stops turning (a stalled motor whose angles only
+/// jitter) would otherwise grow without bound: past this, the revolution in progress is
+/// dropped (counted) and the assembler waits for the next cut as at the start.
+pub const MAX_SAMPLES_PER_REVOLUTION: usize = 1 << 18;
 /// The key under which [`Mounting::record`] stores itself in [`LidarInfo::extra`].
 pub const MOUNTING_KEY: &str = "mounting";
 
@@ -101,6 +106,9 @@ pub struct RevolutionStats {
     pub partial_samples_dropped: u64,
     /// Samples with a non-finite angle, dropped.
     pub invalid_samples_dropped: u64,
+    /// Samples of revolutions that grew past [`MAX_SAMPLES_PER_REVOLUTION`] (or of a
+    /// stream whose direction could not be told within that many samples), dropped.
+    pub overlong_samples_dropped: u64,
 }
 
 /// The sweep direction, once known.
@@ -208,6 +216,12 @@ impl RevolutionAssembler {
         match self.sweep {
             Sweep::Decided { .. } => self.place(sample, u, starts_revolution),
             Sweep::Undecided => {
+                if self.undecided.len() >= MAX_SAMPLES_PER_REVOLUTION {
+                    // Not turning: start over from this sample.
+                    self.stats.overlong_samples_dropped += self.undecided.len() as u64;
+                    self.undecided.clear();
+                    self.first_u = u;
+                }
                 self.undecided.push((sample, u, starts_revolution));
                 if (u - self.first_u).abs() < DIRECTION_SWEEP_DEG {
                     return None;
@@ -262,6 +276,12 @@ impl RevolutionAssembler {
                 next_boundary: boundary + 360.0,
                 revolution_start: p,
             };
+        }
+        if self.current.angle_deg.len() >= MAX_SAMPLES_PER_REVOLUTION {
+            // Not turning any more: drop what there is and wait for a cut, as at the start.
+            self.stats.overlong_samples_dropped += self.current.angle_deg.len() as u64;
+            self.current = empty_scan();
+            self.in_first_partial = true;
         }
         self.current
             .angle_deg
