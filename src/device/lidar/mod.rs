@@ -5,6 +5,8 @@
 //! ranges in mm with 0 marking an invalid return. Vendors that count clockwise are
 //! converted here, before anything is stored.
 
+pub mod rplidar;
+
 /// One return in our convention.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct LidarSample {

@@ -1,0 +1,1215 @@
+//! Device → host: response descriptors, single answers and measurement streams (sans-IO).
+//!
+//! # Response descriptor (7 bytes, little-endian)
+//!
+//! | byte | meaning |
+//! |---|---|
+//! | 0–1 | `A5 5A` |
+//! | 2–5 | u32: bits 0–29 = data length, bits 30–31 = send mode (0 single, 1 multi) |
+//! | 6 | answer (data) type |
+//!
+//! In single mode `length` bytes follow once; in multi mode `length`-byte units follow
+//! forever with no further headers.
+//!
+//! # Single answers
+//!
+//! | type | length | layout |
+//! |---|---|---|
+//! | 0x04 info | 20 | model u8, firmware minor u8, firmware major u8, hardware u8, serial[16] |
+//! | 0x06 health | 3 | status u8 (0 good, 1 warning, 2 error), error code u16 |
+//! | 0x15 sample rate | 4 | t_standard u16 µs, t_express u16 µs |
+//!
+//! Longer single answers (up to [`MAX_SINGLE_LEN`]) are accepted and their extra bytes
+//! ignored (lenient, for firmware that might extend them).
+//!
+//! # Standard scan node (type 0x81, 5 bytes)
+//!
+//! | byte | bits | meaning |
+//! |---|---|---|
+//! | 0 | 0 = S (new revolution), 1 = !S, 2–7 = quality | valid iff S ≠ !S |
+//! | 1 | 0 = C (always 1), 1–7 = angle_q6\[6:0\] | |
+//! | 2 | angle_q6\[14:7\] | vendor angle = angle_q6 / 64 °, clockwise |
+//! | 3–4 | distance_q2 u16 | mm = distance_q2 / 4; 0 = invalid |
+//!
+//! A node also fails when `angle_q6 ≥ 360 · 64` (no device sends that).
+//!
+//! ## Resynchronisation of the standard stream
+//!
+//! A node carries only two check bits, so a misaligned stream passes them about a quarter
+//! of the time. The decoder therefore:
+//!
+//! 1. **Locked**: takes 5 bytes at a time. A node that passes its checks is emitted unless
+//!    its angle is implausible after the last emitted node (forward step above
+//!    `max_step`, or backward more than [`MAX_BACKWARD_STEP_Q6`]). An implausible node is
+//!    still emitted when the *next* node is plausible after it (the reference was the bad
+//!    one, or there was a real gap); otherwise it is dropped and counted.
+//! 2. On a node that fails its checks: count it, and **hunt**. Score each of the five
+//!    byte phases over the next [`HUNT_NODES`] nodes (valid nodes + plausible successive
+//!    pairs) and lock on the best; ties keep the old phase, so a corrupted byte costs only
+//!    its own node. No phase good enough: skip 5 bytes and hunt again.
+//!
+//! All decisions depend only on the bytes, never on how they were split into chunks, so
+//! feeding whole, byte by byte or in random pieces gives identical events.
+//!
+//! # Express capsule (type 0x82, 84 bytes)
+//!
+//! | byte | meaning |
+//! |---|---|
+//! | 0 | high nibble 0xA, low nibble = checksum\[3:0\] |
+//! | 1 | high nibble 0x5, low nibble = checksum\[7:4\] |
+//! | 2–3 | u16: bits 0–14 start angle q6, bit 15 = first capsule after start |
+//! | 4–83 | 16 cabins × {d1 u16, d2 u16, offsets u8} |
+//!
+//! checksum = XOR of bytes 2..=83. Distance_q2 = d & 0xFFFC; angle offset (q3, 6 bits,
+//! unsigned as in the SL-SDK) = offsets nibble (low for d1, high for d2) | (d & 3) << 4.
+//! Sample k of capsule i sits at `start_i + k · (start_{i+1} − start_i) / 32 − offset/8`,
+//! so a capsule decodes when the next one arrives (one capsule of lag). A third-party port
+//! sign-extends the 6-bit offset; the SDK does not, and this follows the SDK.
+//!
+//! # Dense capsule (type 0x85, 84 bytes)
+//!
+//! Same 4-byte head, then 40 × u16 distance in **mm**; sample k at
+//! `start_i + k · (start_{i+1} − start_i) / 40`.
+//!
+//! For both capsule kinds a sample starts a new revolution when its interpolated angle
+//! (before the offset) crosses 0°. (The SDK flags the sample one step earlier.) A capsule
+//! lost to corruption would make the next span cover two capsules; the capsule before the
+//! gap is then decoded with the last good span instead. Spans above
+//! [`MAX_CAPSULE_SPAN_Q6`] drop that capsule's samples (counted).
+//!
+//! Ultra (0x84), HQ (0x83) and ultra-dense (0x86) streams are recognised and reported as
+//! [`DecodeError::UnsupportedStream`]; their bytes are skipped and counted.
+
+use std::collections::VecDeque;
+
+use super::super::{DecoderStats, LidarSample};
+use super::{FULL_TURN_Q6, vendor_to_sample};
+
+/// First descriptor byte.
+pub const ANSWER_SYNC_1: u8 = 0xA5;
+/// Second descriptor byte.
+pub const ANSWER_SYNC_2: u8 = 0x5A;
+/// Descriptor size.
+pub const DESCRIPTOR_LEN: usize = 7;
+/// Low 30 bits of the descriptor's u32: length.
+pub const DESCRIPTOR_LENGTH_MASK: u32 = 0x3FFF_FFFF;
+/// The send mode sits in the top 2 bits.
+pub const DESCRIPTOR_MODE_SHIFT: u32 = 30;
+/// Device-info payload size.
+pub const INFO_LEN: usize = 20;
+/// Health payload size.
+pub const HEALTH_LEN: usize = 3;
+/// Sample-rate payload size.
+pub const SAMPLERATE_LEN: usize = 4;
+/// Longest single answer accepted; longer descriptors are taken for corruption.
+pub const MAX_SINGLE_LEN: usize = 256;
+/// Standard node size.
+pub const NODE_LEN: usize = 5;
+/// Express / dense capsule size.
+pub const CAPSULE_LEN: usize = 84;
+/// Ultra capsule size (recognised, not decoded).
+pub const ULTRA_CAPSULE_LEN: usize = 132;
+/// Node byte 0: start flag.
+pub const NODE_START_BIT: u8 = 0x01;
+/// Node byte 0: inverted start flag.
+pub const NODE_INV_START_BIT: u8 = 0x02;
+/// Node byte 0: quality sits above the two flags.
+pub const NODE_QUALITY_SHIFT: u32 = 2;
+/// Node byte 1: check bit, always 1.
+pub const NODE_CHECK_BIT: u8 = 0x01;
+/// Capsule byte 0 high nibble.
+pub const CAPSULE_SYNC_1: u8 = 0xA;
+/// Capsule byte 1 high nibble.
+pub const CAPSULE_SYNC_2: u8 = 0x5;
+/// Capsule start word: first capsule after start.
+pub const CAPSULE_NEW_SCAN_BIT: u16 = 0x8000;
+/// Capsule start word: angle bits.
+pub const CAPSULE_ANGLE_MASK: u16 = 0x7FFF;
+/// Samples per express capsule.
+pub const EXPRESS_SAMPLES: usize = 32;
+/// Samples per dense capsule.
+pub const DENSE_SAMPLES: usize = 40;
+/// Express distance word: the low 2 bits carry angle-offset bits.
+pub const EXPRESS_DISTANCE_MASK: u16 = 0xFFFC;
+
+/// Default largest forward angle step between successive standard nodes, q6 (20°).
+pub const DEFAULT_MAX_STEP_Q6: u32 = 20 * 64;
+/// Largest backward step between successive standard nodes still taken as jitter, q6 (5°).
+pub const MAX_BACKWARD_STEP_Q6: u32 = 5 * 64;
+/// Nodes scored per candidate phase while hunting.
+pub const HUNT_NODES: usize = 8;
+/// Lowest hunting score (valid nodes + plausible pairs, at most 2·HUNT_NODES − 1) to lock.
+pub const HUNT_MIN_SCORE: u32 = HUNT_NODES as u32;
+/// Largest start-angle span between two successive capsules, q6 (90°).
+pub const MAX_CAPSULE_SPAN_Q6: u32 = 90 * 64;
+/// Consumed bytes kept before the buffer is compacted.
+const COMPACT_AT: usize = 4096;
+
+/// Answer (data) types this decoder knows.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum AnswerType {
+    /// 0x04: device info.
+    DevInfo,
+    /// 0x06: health.
+    DevHealth,
+    /// 0x15: sample rate.
+    SampleRate,
+    /// 0x81: standard 5-byte nodes.
+    Measurement,
+    /// 0x82: express capsules.
+    Capsuled,
+    /// 0x83: HQ capsules (not decoded).
+    Hq,
+    /// 0x84: ultra capsules (not decoded).
+    UltraCapsuled,
+    /// 0x85: dense capsules.
+    DenseCapsuled,
+    /// 0x86: ultra-dense capsules (not decoded).
+    UltraDenseCapsuled,
+}
+
+impl AnswerType {
+    /// The wire code.
+    pub fn code(self) -> u8 {
+        match self {
+            Self::DevInfo => 0x04,
+            Self::DevHealth => 0x06,
+            Self::SampleRate => 0x15,
+            Self::Measurement => 0x81,
+            Self::Capsuled => 0x82,
+            Self::Hq => 0x83,
+            Self::UltraCapsuled => 0x84,
+            Self::DenseCapsuled => 0x85,
+            Self::UltraDenseCapsuled => 0x86,
+        }
+    }
+
+    /// The type for a wire code, if known.
+    pub fn from_code(code: u8) -> Option<Self> {
+        Some(match code {
+            0x04 => Self::DevInfo,
+            0x06 => Self::DevHealth,
+            0x15 => Self::SampleRate,
+            0x81 => Self::Measurement,
+            0x82 => Self::Capsuled,
+            0x83 => Self::Hq,
+            0x84 => Self::UltraCapsuled,
+            0x85 => Self::DenseCapsuled,
+            0x86 => Self::UltraDenseCapsuled,
+            _ => return None,
+        })
+    }
+
+    /// Whether the answer is a measurement stream.
+    pub fn is_stream(self) -> bool {
+        !matches!(self, Self::DevInfo | Self::DevHealth | Self::SampleRate)
+    }
+
+    /// Whether `length` is plausible for this type.
+    fn accepts_length(self, length: usize) -> bool {
+        let min = match self {
+            Self::DevInfo => INFO_LEN,
+            Self::DevHealth => HEALTH_LEN,
+            Self::SampleRate => SAMPLERATE_LEN,
+            Self::Measurement => return length == NODE_LEN,
+            Self::Capsuled | Self::DenseCapsuled => return length == CAPSULE_LEN,
+            Self::UltraCapsuled => return length == ULTRA_CAPSULE_LEN,
+            Self::Hq | Self::UltraDenseCapsuled => 1,
+        };
+        (min..=MAX_SINGLE_LEN).contains(&length)
+    }
+}
+
+/// Descriptor send mode.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SendMode {
+    /// One answer.
+    Single,
+    /// Repeating units.
+    Multi,
+    /// Reserved values 2 and 3 (accepted, reported as is).
+    Reserved(u8),
+}
+
+/// A parsed response descriptor.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Descriptor {
+    /// Data length (single) or unit length (multi), bytes.
+    pub length: u32,
+    /// Send mode from the top two bits.
+    pub mode: SendMode,
+    /// Answer type.
+    pub answer: AnswerType,
+}
+
+impl Descriptor {
+    /// Parses 7 bytes; `None` unless the sync bytes, a known type and a plausible length
+    /// are all there. The send mode is not checked (lenient): the type decides.
+    pub fn parse(bytes: [u8; DESCRIPTOR_LEN]) -> Option<Self> {
+        let [s1, s2, l0, l1, l2, l3, code] = bytes;
+        if s1 != ANSWER_SYNC_1 || s2 != ANSWER_SYNC_2 {
+            return None;
+        }
+        let word = u32::from_le_bytes([l0, l1, l2, l3]);
+        let length = word & DESCRIPTOR_LENGTH_MASK;
+        let answer = AnswerType::from_code(code)?;
+        if !answer.accepts_length(length as usize) {
+            return None;
+        }
+        let mode = match (word >> DESCRIPTOR_MODE_SHIFT) as u8 {
+            0 => SendMode::Single,
+            1 => SendMode::Multi,
+            m => SendMode::Reserved(m),
+        };
+        Some(Self {
+            length,
+            mode,
+            answer,
+        })
+    }
+
+    /// The 7 wire bytes.
+    pub fn encode(&self) -> [u8; DESCRIPTOR_LEN] {
+        let mode = match self.mode {
+            SendMode::Single => 0,
+            SendMode::Multi => 1,
+            SendMode::Reserved(m) => u32::from(m & 3),
+        };
+        let word = (self.length & DESCRIPTOR_LENGTH_MASK) | (mode << DESCRIPTOR_MODE_SHIFT);
+        let [l0, l1, l2, l3] = word.to_le_bytes();
+        [
+            ANSWER_SYNC_1,
+            ANSWER_SYNC_2,
+            l0,
+            l1,
+            l2,
+            l3,
+            self.answer.code(),
+        ]
+    }
+}
+
+/// GET_INFO answer.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct DeviceInfo {
+    /// Model byte: high nibble = series (1 A1, 2 A2, 3 A3, 4 C, 6 S1), low = sub-model.
+    pub model: u8,
+    /// Firmware minor version.
+    pub firmware_minor: u8,
+    /// Firmware major version.
+    pub firmware_major: u8,
+    /// Hardware version.
+    pub hardware: u8,
+    /// Serial number bytes.
+    pub serial: [u8; 16],
+}
+
+impl DeviceInfo {
+    /// Parses the 20-byte payload.
+    pub fn parse(bytes: [u8; INFO_LEN]) -> Self {
+        let [model, firmware_minor, firmware_major, hardware, serial @ ..] = bytes;
+        Self {
+            model,
+            firmware_minor,
+            firmware_major,
+            hardware,
+            serial,
+        }
+    }
+
+    /// The 20 wire bytes.
+    pub fn encode(&self) -> [u8; INFO_LEN] {
+        let mut out = [0u8; INFO_LEN];
+        out[0] = self.model;
+        out[1] = self.firmware_minor;
+        out[2] = self.firmware_major;
+        out[3] = self.hardware;
+        out[4..].copy_from_slice(&self.serial);
+        out
+    }
+
+    /// Serial number as 32 upper-case hex digits (the SDK's order).
+    pub fn serial_hex(&self) -> String {
+        self.serial.iter().map(|b| format!("{b:02X}")).collect()
+    }
+
+    /// Series name from the model's high nibble, if known.
+    pub fn series(&self) -> Option<&'static str> {
+        Some(match self.model >> 4 {
+            1 => "A1",
+            2 => "A2",
+            3 => "A3",
+            4 => "C1",
+            6 => "S1",
+            _ => return None,
+        })
+    }
+
+    /// Native baud rate by the SL-SDK's rule (protocols.md §3.1), if known: A series with
+    /// hardware < 6 → 115200, ≥ 6 → 256000; C → 460800; S1 → 256000.
+    pub fn native_baud(&self) -> Option<u32> {
+        match self.model >> 4 {
+            1..=3 if self.hardware >= 6 => Some(256_000),
+            1..=3 => Some(115_200),
+            4 => Some(460_800),
+            6 => Some(256_000),
+            _ => None,
+        }
+    }
+}
+
+/// Health status.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum HealthStatus {
+    /// 0: good.
+    Good,
+    /// 1: warning (the device still scans).
+    Warning,
+    /// 2: error (protection stop; needs a RESET).
+    Error,
+    /// Any other value.
+    Unknown(u8),
+}
+
+/// GET_HEALTH answer.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Health {
+    /// Status.
+    pub status: HealthStatus,
+    /// Device error code (meaningful with warning/error).
+    pub error_code: u16,
+}
+
+impl Health {
+    /// Parses the 3-byte payload.
+    pub fn parse(bytes: [u8; HEALTH_LEN]) -> Self {
+        let [s, e0, e1] = bytes;
+        let status = match s {
+            0 => HealthStatus::Good,
+            1 => HealthStatus::Warning,
+            2 => HealthStatus::Error,
+            v => HealthStatus::Unknown(v),
+        };
+        Self {
+            status,
+            error_code: u16::from_le_bytes([e0, e1]),
+        }
+    }
+
+    /// The 3 wire bytes.
+    pub fn encode(&self) -> [u8; HEALTH_LEN] {
+        let s = match self.status {
+            HealthStatus::Good => 0,
+            HealthStatus::Warning => 1,
+            HealthStatus::Error => 2,
+            HealthStatus::Unknown(v) => v,
+        };
+        let [e0, e1] = self.error_code.to_le_bytes();
+        [s, e0, e1]
+    }
+}
+
+/// GET_SAMPLERATE answer.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct SampleRate {
+    /// Time per sample in standard scan, µs.
+    pub standard_us: u16,
+    /// Time per sample in express scan, µs.
+    pub express_us: u16,
+}
+
+impl SampleRate {
+    /// Parses the 4-byte payload.
+    pub fn parse(bytes: [u8; SAMPLERATE_LEN]) -> Self {
+        let [a, b, c, d] = bytes;
+        Self {
+            standard_us: u16::from_le_bytes([a, b]),
+            express_us: u16::from_le_bytes([c, d]),
+        }
+    }
+
+    /// The 4 wire bytes.
+    pub fn encode(&self) -> [u8; SAMPLERATE_LEN] {
+        let [a, b] = self.standard_us.to_le_bytes();
+        let [c, d] = self.express_us.to_le_bytes();
+        [a, b, c, d]
+    }
+}
+
+/// Why a standard node failed its checks.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum NodeError {
+    /// Byte 0: S == !S.
+    #[error("start flag equals its inverse")]
+    StartFlags,
+    /// Byte 1: C == 0.
+    #[error("check bit clear")]
+    CheckBit,
+    /// angle_q6 ≥ 360 · 64.
+    #[error("angle_q6 {0} is not below 360°")]
+    Angle(u16),
+}
+
+/// A standard 5-byte scan node, raw fields in wire scaling.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ScanNode {
+    /// S: first node of a new revolution.
+    pub start: bool,
+    /// Quality, 0..=63.
+    pub quality: u8,
+    /// Vendor (clockwise) angle, 1/64 °, below `360 · 64`.
+    pub angle_q6: u16,
+    /// Range, 1/4 mm; 0 = invalid.
+    pub distance_q2: u16,
+}
+
+impl ScanNode {
+    /// Parses and checks 5 wire bytes.
+    #[inline]
+    pub fn parse(bytes: [u8; NODE_LEN]) -> Result<Self, NodeError> {
+        let [b0, b1, b2, d0, d1] = bytes;
+        if (b0 ^ (b0 >> 1)) & NODE_START_BIT == 0 {
+            return Err(NodeError::StartFlags);
+        }
+        if b1 & NODE_CHECK_BIT == 0 {
+            return Err(NodeError::CheckBit);
+        }
+        let angle_q6 = u16::from(b1 >> 1) | (u16::from(b2) << 7);
+        if u32::from(angle_q6) >= FULL_TURN_Q6 {
+            return Err(NodeError::Angle(angle_q6));
+        }
+        Ok(Self {
+            start: b0 & NODE_START_BIT != 0,
+            quality: b0 >> NODE_QUALITY_SHIFT,
+            angle_q6,
+            distance_q2: u16::from_le_bytes([d0, d1]),
+        })
+    }
+
+    /// The 5 wire bytes (quality above 63 and angles above 15 bits are masked).
+    pub fn encode(&self) -> [u8; NODE_LEN] {
+        let flags = if self.start {
+            NODE_START_BIT
+        } else {
+            NODE_INV_START_BIT
+        };
+        let b0 = ((self.quality & 0x3F) << NODE_QUALITY_SHIFT) | flags;
+        let a = self.angle_q6 & 0x7FFF;
+        let b1 = (((a & 0x7F) as u8) << 1) | NODE_CHECK_BIT;
+        let b2 = (a >> 7) as u8;
+        let [d0, d1] = self.distance_q2.to_le_bytes();
+        [b0, b1, b2, d0, d1]
+    }
+}
+
+/// One decoded measurement from any stream, raw fields in wire scaling.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Measurement {
+    /// First sample of a new revolution.
+    pub new_revolution: bool,
+    /// Vendor (clockwise) angle, 1/64 °, in `0..360 · 64`.
+    pub angle_q6: u16,
+    /// Range, 1/4 mm; 0 = invalid. (u32: dense capsules reach 65535 mm.)
+    pub distance_q2: u32,
+    /// Quality (standard nodes 0..=63; capsules report none: 0).
+    pub quality: u8,
+}
+
+impl Measurement {
+    /// In our convention (see [`vendor_to_sample`]).
+    #[inline]
+    pub fn to_sample(&self) -> LidarSample {
+        vendor_to_sample(self.angle_q6, self.distance_q2, self.quality)
+    }
+}
+
+impl From<ScanNode> for Measurement {
+    fn from(n: ScanNode) -> Self {
+        Self {
+            new_revolution: n.start,
+            angle_q6: n.angle_q6,
+            distance_q2: u32::from(n.distance_q2),
+            quality: n.quality,
+        }
+    }
+}
+
+/// Something the decoder produced.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Event {
+    /// A response descriptor.
+    Descriptor(Descriptor),
+    /// GET_INFO answer.
+    Info(DeviceInfo),
+    /// GET_HEALTH answer.
+    Health(Health),
+    /// GET_SAMPLERATE answer.
+    SampleRate(SampleRate),
+    /// A measurement from a standard, express or dense stream.
+    Measurement(Measurement),
+}
+
+/// A decoding failure; the decoder has already resynchronised past it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum DecodeError {
+    /// A standard node failed its check bits.
+    #[error("standard node {bytes:02X?} dropped: {reason}")]
+    BadNode {
+        /// The node's bytes.
+        bytes: [u8; NODE_LEN],
+        /// The failed check.
+        reason: NodeError,
+    },
+    /// A standard node whose angle fits neither neighbour.
+    #[error(
+        "standard node at vendor angle_q6 {angle_q6} dropped: inconsistent with its neighbours"
+    )]
+    ImplausibleNode {
+        /// Its angle.
+        angle_q6: u16,
+    },
+    /// An express/dense capsule failed its checksum.
+    #[error("capsule checksum 0x{computed:02X} != received 0x{received:02X}")]
+    CapsuleChecksum {
+        /// Received checksum.
+        received: u8,
+        /// Computed checksum.
+        computed: u8,
+    },
+    /// A capsule's samples could not be placed (span too large, or a gap with no span
+    /// known yet).
+    #[error("capsule dropped: {samples} samples could not be placed in angle")]
+    CapsuleDropped {
+        /// Samples lost.
+        samples: u32,
+    },
+    /// A measurement stream this decoder does not decode.
+    #[error("answer type 0x{code:02X} is not supported; its bytes are skipped")]
+    UnsupportedStream {
+        /// Answer type code.
+        code: u8,
+    },
+}
+
+/// Decoder counters: the shared [`DecoderStats`] plus RPLIDAR specifics.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct RplidarStats {
+    /// Shared counters: `frames_ok` counts descriptors, single answers, standard nodes and
+    /// capsules that passed; `checksum_failures` capsules; `malformed_frames` standard
+    /// nodes failing their check bits and rejected descriptors; `bytes_skipped` every byte
+    /// not part of an accepted frame.
+    pub common: DecoderStats,
+    /// Standard nodes dropped as inconsistent with both neighbours.
+    pub implausible_nodes: u64,
+    /// Capsule samples that could not be placed.
+    pub capsule_samples_dropped: u64,
+    /// Measurements flagged as a new revolution.
+    pub revolutions: u64,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Lock {
+    Locked,
+    Hunting { keep_phase: bool },
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum CapsuleKind {
+    Express,
+    Dense,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Capsule {
+    start_q6: u16,
+    new_scan: bool,
+    body: [u8; CAPSULE_LEN - 4],
+}
+
+/// The decoder's state.
+#[derive(Debug, Clone, Copy)]
+enum State {
+    /// Looking for `A5 5A` and a valid descriptor.
+    AwaitDescriptor,
+    /// Reading a single answer's payload.
+    Single { answer: AnswerType, length: usize },
+    /// Standard 5-byte nodes.
+    Standard {
+        lock: Lock,
+        last_angle_q6: Option<u16>,
+    },
+    /// Express or dense capsules.
+    Capsules {
+        kind: CapsuleKind,
+        prev: Option<Capsule>,
+        last_span_q6: Option<u32>,
+        gap: bool,
+    },
+    /// A stream type not decoded: swallow.
+    Unsupported,
+}
+
+enum Step {
+    Emit(Result<Event, DecodeError>),
+    Continue,
+    NeedMore,
+}
+
+/// The RPLIDAR response decoder (sans-IO).
+///
+/// Push bytes with [`push_bytes`](Self::push_bytes), pull results with
+/// [`next_event`](Self::next_event) until it returns `None`. After sending a request whose
+/// answer starts with a new descriptor (after STOP, or to switch modes), call
+/// [`reset`](Self::reset) so the decoder looks for a descriptor again.
+///
+/// ```
+/// use railcal::device::lidar::rplidar::{Event, RplidarDecoder};
+/// let mut d = RplidarDecoder::new();
+/// d.push_bytes(&[0xA5, 0x5A, 0x03, 0x00, 0x00, 0x00, 0x06, 0x00, 0x12, 0x34]);
+/// assert!(matches!(d.next_event(), Some(Ok(Event::Descriptor(_)))));
+/// let Some(Ok(Event::Health(h))) = d.next_event() else { panic!() };
+/// assert_eq!(h.error_code, 0x3412);
+/// assert_eq!(d.next_event(), None);
+/// ```
+#[derive(Debug, Clone)]
+pub struct RplidarDecoder {
+    buf: Vec<u8>,
+    pos: usize,
+    state: State,
+    pending: VecDeque<Measurement>,
+    max_step_q6: u32,
+    stats: RplidarStats,
+}
+
+impl Default for RplidarDecoder {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl RplidarDecoder {
+    /// A decoder waiting for a descriptor.
+    pub fn new() -> Self {
+        Self {
+            buf: Vec::with_capacity(2 * COMPACT_AT),
+            pos: 0,
+            state: State::AwaitDescriptor,
+            pending: VecDeque::with_capacity(DENSE_SAMPLES),
+            max_step_q6: DEFAULT_MAX_STEP_Q6,
+            stats: RplidarStats::default(),
+        }
+    }
+
+    /// Largest forward angle step between successive standard nodes before a node counts as
+    /// implausible. Default: 20°. Raise it for very sparse standard scans. Clamped to
+    /// 1/64 °..=180°; non-finite values keep the default.
+    pub fn with_max_angle_step_deg(mut self, deg: f64) -> Self {
+        if deg.is_finite() {
+            self.max_step_q6 = (deg * 64.0).round().clamp(1.0, 180.0 * 64.0) as u32;
+        }
+        self
+    }
+
+    /// Counters so far.
+    pub fn stats(&self) -> RplidarStats {
+        self.stats
+    }
+
+    /// Drops buffered bytes and waits for a new descriptor (counters are kept). Call after
+    /// flushing the port's input and before (or right after) sending a request.
+    pub fn reset(&mut self) {
+        self.buf.clear();
+        self.pos = 0;
+        self.pending.clear();
+        self.state = State::AwaitDescriptor;
+    }
+
+    /// Decodes a standard-node stream that started without a descriptor (e.g. a capture
+    /// cut mid-stream). Buffered bytes are kept.
+    pub fn expect_standard_stream(&mut self) {
+        self.state = State::Standard {
+            lock: Lock::Hunting { keep_phase: false },
+            last_angle_q6: None,
+        };
+    }
+
+    /// Appends received bytes.
+    pub fn push_bytes(&mut self, bytes: &[u8]) {
+        if self.pos > 0 {
+            if self.pos >= self.buf.len() {
+                self.buf.clear();
+                self.pos = 0;
+            } else if self.pos >= COMPACT_AT {
+                self.buf.drain(..self.pos);
+                self.pos = 0;
+            }
+        }
+        self.buf.extend_from_slice(bytes);
+    }
+
+    /// Bytes buffered and not yet consumed.
+    pub fn buffered(&self) -> usize {
+        self.buf.len().saturating_sub(self.pos)
+    }
+
+    /// The next event or error, or `None` when more bytes are needed.
+    pub fn next_event(&mut self) -> Option<Result<Event, DecodeError>> {
+        loop {
+            let step = match self.state {
+                State::AwaitDescriptor => self.step_descriptor(),
+                State::Single { answer, length } => self.step_single(answer, length),
+                State::Standard { .. } => self.step_standard(),
+                State::Capsules { .. } => self.step_capsules(),
+                State::Unsupported => {
+                    let n = self.buffered();
+                    self.skip(n);
+                    Step::NeedMore
+                }
+            };
+            match step {
+                Step::Emit(e) => return Some(e),
+                Step::Continue => {}
+                Step::NeedMore => return None,
+            }
+        }
+    }
+
+    /// Pushes `bytes` and appends every resulting event and error to `out`.
+    pub fn decode(&mut self, bytes: &[u8], out: &mut Vec<Result<Event, DecodeError>>) {
+        self.push_bytes(bytes);
+        while let Some(e) = self.next_event() {
+            out.push(e);
+        }
+    }
+
+    /// Pushes `bytes` and appends only the measurements to `out` (errors are counted in
+    /// [`stats`](Self::stats); other events are dropped). The fast path for streaming.
+    pub fn decode_measurements(&mut self, bytes: &[u8], out: &mut Vec<Measurement>) {
+        self.push_bytes(bytes);
+        while let Some(e) = self.next_event() {
+            if let Ok(Event::Measurement(m)) = e {
+                out.push(m);
+            }
+        }
+    }
+
+    fn skip(&mut self, n: usize) {
+        self.pos += n;
+        self.stats.common.bytes_skipped += n as u64;
+    }
+
+    fn array_at<const N: usize>(&self, at: usize) -> Option<[u8; N]> {
+        let end = at.checked_add(N)?;
+        self.buf.get(at..end)?.try_into().ok()
+    }
+
+    fn step_descriptor(&mut self) -> Step {
+        let rest = self.buf.get(self.pos..).unwrap_or(&[]);
+        // Skip to the next A5.
+        match rest.iter().position(|&b| b == ANSWER_SYNC_1) {
+            Some(0) => {}
+            Some(k) => {
+                self.skip(k);
+                return Step::Continue;
+            }
+            None => {
+                let n = rest.len();
+                self.skip(n);
+                return Step::NeedMore;
+            }
+        }
+        let Some(bytes) = self.array_at::<DESCRIPTOR_LEN>(self.pos) else {
+            // A lone trailing A5 5A..: wait, unless the second byte already rules it out.
+            if rest.get(1).is_some_and(|&b| b != ANSWER_SYNC_2) {
+                self.skip(1);
+                return Step::Continue;
+            }
+            return Step::NeedMore;
+        };
+        let Some(d) = Descriptor::parse(bytes) else {
+            if bytes[1] == ANSWER_SYNC_2 {
+                self.stats.common.malformed_frames += 1;
+            }
+            self.skip(1);
+            return Step::Continue;
+        };
+        self.pos += DESCRIPTOR_LEN;
+        self.stats.common.frames_ok += 1;
+        self.state = match d.answer {
+            AnswerType::DevInfo | AnswerType::DevHealth | AnswerType::SampleRate => State::Single {
+                answer: d.answer,
+                length: d.length as usize,
+            },
+            AnswerType::Measurement => State::Standard {
+                lock: Lock::Hunting { keep_phase: false },
+                last_angle_q6: None,
+            },
+            AnswerType::Capsuled | AnswerType::DenseCapsuled => State::Capsules {
+                kind: if d.answer == AnswerType::Capsuled {
+                    CapsuleKind::Express
+                } else {
+                    CapsuleKind::Dense
+                },
+                prev: None,
+                last_span_q6: None,
+                gap: false,
+            },
+            AnswerType::Hq | AnswerType::UltraCapsuled | AnswerType::UltraDenseCapsuled => {
+                State::Unsupported
+            }
+        };
+        Step::Emit(Ok(Event::Descriptor(d)))
+    }
+
+    fn step_single(&mut self, answer: AnswerType, length: usize) -> Step {
+        let Some(end) = self.pos.checked_add(length) else {
+            return Step::NeedMore;
+        };
+        if self.buf.len() < end {
+            return Step::NeedMore;
+        }
+        let event = match answer {
+            AnswerType::DevInfo => self
+                .array_at(self.pos)
+                .map(DeviceInfo::parse)
+                .map(Event::Info),
+            AnswerType::DevHealth => self
+                .array_at(self.pos)
+                .map(Health::parse)
+                .map(Event::Health),
+            AnswerType::SampleRate => self
+                .array_at(self.pos)
+                .map(SampleRate::parse)
+                .map(Event::SampleRate),
+            _ => None,
+        };
+        self.pos = end;
+        self.state = State::AwaitDescriptor;
+        match event {
+            Some(e) => {
+                self.stats.common.frames_ok += 1;
+                Step::Emit(Ok(e))
+            }
+            // Unreachable by construction (lengths are checked in the descriptor); count.
+            None => {
+                self.stats.common.malformed_frames += 1;
+                Step::Continue
+            }
+        }
+    }
+
+    #[inline]
+    fn plausible(&self, prev_q6: u16, next_q6: u16) -> bool {
+        let d = (u32::from(next_q6) + FULL_TURN_Q6 - u32::from(prev_q6)) % FULL_TURN_Q6;
+        d <= self.max_step_q6 || d >= FULL_TURN_Q6 - MAX_BACKWARD_STEP_Q6
+    }
+
+    #[inline]
+    fn node_at(&self, at: usize) -> Option<Result<ScanNode, NodeError>> {
+        self.array_at::<NODE_LEN>(at).map(ScanNode::parse)
+    }
+
+    fn hunt_score(&self, start: usize) -> u32 {
+        let mut score = 0;
+        let mut prev: Option<u16> = None;
+        for j in 0..HUNT_NODES {
+            match self.node_at(start + j * NODE_LEN) {
+                Some(Ok(n)) => {
+                    score += 1;
+                    if prev.is_some_and(|p| self.plausible(p, n.angle_q6)) {
+                        score += 1;
+                    }
+                    prev = Some(n.angle_q6);
+                }
+                _ => prev = None,
+            }
+        }
+        score
+    }
+
+    fn step_standard(&mut self) -> Step {
+        let State::Standard {
+            lock,
+            last_angle_q6,
+        } = self.state
+        else {
+            return Step::NeedMore;
+        };
+        match lock {
+            Lock::Locked => {
+                let Some(bytes) = self.array_at::<NODE_LEN>(self.pos) else {
+                    return Step::NeedMore;
+                };
+                match ScanNode::parse(bytes) {
+                    Ok(node) => {
+                        let fits = last_angle_q6.is_none_or(|p| self.plausible(p, node.angle_q6));
+                        if !fits {
+                            let Some(next) = self.node_at(self.pos + NODE_LEN) else {
+                                return Step::NeedMore;
+                            };
+                            let next_fits =
+                                next.is_ok_and(|n| self.plausible(node.angle_q6, n.angle_q6));
+                            if !next_fits {
+                                self.skip(NODE_LEN);
+                                self.stats.implausible_nodes += 1;
+                                return Step::Emit(Err(DecodeError::ImplausibleNode {
+                                    angle_q6: node.angle_q6,
+                                }));
+                            }
+                        }
+                        self.pos += NODE_LEN;
+                        self.state = State::Standard {
+                            lock,
+                            last_angle_q6: Some(node.angle_q6),
+                        };
+                        self.stats.common.frames_ok += 1;
+                        if node.start {
+                            self.stats.revolutions += 1;
+                        }
+                        Step::Emit(Ok(Event::Measurement(node.into())))
+                    }
+                    Err(reason) => {
+                        self.stats.common.malformed_frames += 1;
+                        self.skip(1);
+                        self.state = State::Standard {
+                            lock: Lock::Hunting { keep_phase: true },
+                            last_angle_q6,
+                        };
+                        Step::Emit(Err(DecodeError::BadNode { bytes, reason }))
+                    }
+                }
+            }
+            Lock::Hunting { keep_phase } => {
+                let window = HUNT_NODES * NODE_LEN + NODE_LEN - 1;
+                if self.buffered() < window {
+                    return Step::NeedMore;
+                }
+                // Phase 4 (after a failed node at pos − 1) is the old alignment.
+                let order: [usize; NODE_LEN] = if keep_phase {
+                    [4, 0, 1, 2, 3]
+                } else {
+                    [0, 1, 2, 3, 4]
+                };
+                let mut best = (0usize, 0u32);
+                for (i, &phase) in order.iter().enumerate() {
+                    let s = self.hunt_score(self.pos + phase);
+                    if i == 0 || s > best.1 {
+                        best = (phase, s);
+                    }
+                }
+                if best.1 >= HUNT_MIN_SCORE {
+                    self.skip(best.0);
+                    self.state = State::Standard {
+                        lock: Lock::Locked,
+                        last_angle_q6,
+                    };
+                } else {
+                    self.skip(NODE_LEN);
+                    self.state = State::Standard {
+                        lock: Lock::Hunting { keep_phase: false },
+                        last_angle_q6,
+                    };
+                }
+                Step::Continue
+            }
+        }
+    }
+
+    fn step_capsules(&mut self) -> Step {
+        if let Some(m) = self.pending.pop_front() {
+            return Step::Emit(Ok(Event::Measurement(m)));
+        }
+        let State::Capsules {
+            kind,
+            prev,
+            last_span_q6,
+            gap,
+        } = self.state
+        else {
+            return Step::NeedMore;
+        };
+        let Some(bytes) = self.array_at::<CAPSULE_LEN>(self.pos) else {
+            return Step::NeedMore;
+        };
+        let [b0, b1, a0, a1, body @ ..] = bytes;
+        if b0 >> 4 != CAPSULE_SYNC_1 || b1 >> 4 != CAPSULE_SYNC_2 {
+            self.skip(1);
+            self.state = State::Capsules {
+                kind,
+                prev,
+                last_span_q6,
+                gap: true,
+            };
+            return Step::Continue;
+        }
+        let received = (b0 & 0x0F) | ((b1 & 0x0F) << 4);
+        let computed = bytes
+            .get(2..)
+            .unwrap_or(&[])
+            .iter()
+            .fold(0u8, |acc, b| acc ^ b);
+        if received != computed {
+            self.stats.common.checksum_failures += 1;
+            self.skip(1);
+            self.state = State::Capsules {
+                kind,
+                prev,
+                last_span_q6,
+                gap: true,
+            };
+            return Step::Emit(Err(DecodeError::CapsuleChecksum { received, computed }));
+        }
+        self.pos += CAPSULE_LEN;
+        self.stats.common.frames_ok += 1;
+        let word = u16::from_le_bytes([a0, a1]);
+        let current = Capsule {
+            start_q6: word & CAPSULE_ANGLE_MASK,
+            new_scan: word & CAPSULE_NEW_SCAN_BIT != 0,
+            body,
+        };
+        let mut new_span = last_span_q6;
+        let mut error = None;
+        if let Some(p) = prev {
+            let cur = u32::from(current.start_q6) % FULL_TURN_Q6;
+            let before = u32::from(p.start_q6) % FULL_TURN_Q6;
+            let measured = (cur + FULL_TURN_Q6 - before) % FULL_TURN_Q6;
+            let span = if gap || current.new_scan {
+                last_span_q6
+            } else if measured <= MAX_CAPSULE_SPAN_Q6 {
+                new_span = Some(measured);
+                Some(measured)
+            } else {
+                None
+            };
+            match span {
+                Some(s) => self.expand(kind, &p, s),
+                None => {
+                    let samples = match kind {
+                        CapsuleKind::Express => EXPRESS_SAMPLES,
+                        CapsuleKind::Dense => DENSE_SAMPLES,
+                    } as u32;
+                    self.stats.capsule_samples_dropped += u64::from(samples);
+                    error = Some(DecodeError::CapsuleDropped { samples });
+                }
+            }
+        }
+        self.state = State::Capsules {
+            kind,
+            prev: Some(current),
+            last_span_q6: new_span,
+            gap: false,
+        };
+        match error {
+            Some(e) => Step::Emit(Err(e)),
+            None => Step::Continue,
+        }
+    }
+
+    /// Interpolates capsule `c`'s samples over `span_q6` into `pending`.
+    fn expand(&mut self, kind: CapsuleKind, c: &Capsule, span_q6: u32) {
+        let full_q16 = i64::from(FULL_TURN_Q6) << 10;
+        let span_q16 = i64::from(span_q6) << 10;
+        let mut base_q16 = i64::from(c.start_q6) << 10;
+        match kind {
+            CapsuleKind::Express => {
+                let inc_q16 = span_q16 / EXPRESS_SAMPLES as i64;
+                for cabin in c.body.chunks_exact(5) {
+                    let [d1a, d1b, d2a, d2b, offsets] = cabin else {
+                        continue;
+                    };
+                    let d1 = u16::from_le_bytes([*d1a, *d1b]);
+                    let d2 = u16::from_le_bytes([*d2a, *d2b]);
+                    let o1 = i64::from((offsets & 0x0F) | (((d1 & 3) as u8) << 4));
+                    let o2 = i64::from((offsets >> 4) | (((d2 & 3) as u8) << 4));
+                    for (d, o) in [(d1, o1), (d2, o2)] {
+                        // offset q3 → q16: << 13; the angle is q16 >> 10 = q6.
+                        let angle_q6 =
+                            ((base_q16 - (o << 13)) >> 10).rem_euclid(i64::from(FULL_TURN_Q6));
+                        let wrapped = base_q16.rem_euclid(full_q16) < inc_q16.max(1);
+                        self.push_sample(Measurement {
+                            new_revolution: wrapped,
+                            angle_q6: angle_q6 as u16,
+                            distance_q2: u32::from(d & EXPRESS_DISTANCE_MASK),
+                            quality: 0,
+                        });
+                        base_q16 += inc_q16;
+                    }
+                }
+            }
+            CapsuleKind::Dense => {
+                let inc_q16 = span_q16 / DENSE_SAMPLES as i64;
+                for pair in c.body.chunks_exact(2) {
+                    let [lo, hi] = pair else { continue };
+                    let mm = u16::from_le_bytes([*lo, *hi]);
+                    let angle_q6 = (base_q16 >> 10).rem_euclid(i64::from(FULL_TURN_Q6));
+                    let wrapped = base_q16.rem_euclid(full_q16) < inc_q16.max(1);
+                    self.push_sample(Measurement {
+                        new_revolution: wrapped,
+                        angle_q6: angle_q6 as u16,
+                        distance_q2: u32::from(mm) << 2,
+                        quality: 0,
+                    });
+                    base_q16 += inc_q16;
+                }
+            }
+        }
+    }
+
+    fn push_sample(&mut self, m: Measurement) {
+        if m.new_revolution {
+            self.stats.revolutions += 1;
+        }
+        self.pending.push_back(m);
+    }
+}
+
+/// Groups measurements into revolutions (a revolution starts at a measurement flagged
+/// `new_revolution`). Samples before the first flag belong to a partial revolution and
+/// are dropped (counted).
+///
+/// ```
+/// use railcal::device::lidar::rplidar::{Measurement, RevolutionBuilder};
+/// let m = |new_revolution, angle_q6| Measurement { new_revolution, angle_q6, distance_q2: 4, quality: 0 };
+/// let mut b = RevolutionBuilder::default();
+/// assert!(b.push(&m(false, 10)).is_none()); // partial: dropped
+/// assert!(b.push(&m(true, 0)).is_none());
+/// assert!(b.push(&m(false, 64)).is_none());
+/// let rev = b.push(&m(true, 0)).unwrap();
+/// assert_eq!(rev.len(), 2);
+/// assert_eq!(b.partial_dropped(), 1);
+/// ```
+#[derive(Debug, Clone, Default)]
+pub struct RevolutionBuilder {
+    current: Vec<LidarSample>,
+    started: bool,
+    partial_dropped: u64,
+}
+
+impl RevolutionBuilder {
+    /// Adds a measurement; returns the finished revolution when `m` starts a new one.
+    pub fn push(&mut self, m: &Measurement) -> Option<Vec<LidarSample>> {
+        if m.new_revolution {
+            let done = self.started.then(|| std::mem::take(&mut self.current));
+            self.started = true;
+            self.current.push(m.to_sample());
+            done
+        } else {
+            if self.started {
+                self.current.push(m.to_sample());
+            } else {
+                self.partial_dropped += 1;
+            }
+            None
+        }
+    }
+
+    /// Samples of the revolution in progress.
+    pub fn in_progress(&self) -> &[LidarSample] {
+        &self.current
+    }
+
+    /// Samples dropped before the first revolution start.
+    pub fn partial_dropped(&self) -> u64 {
+        self.partial_dropped
+    }
+}
