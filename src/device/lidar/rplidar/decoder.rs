@@ -48,6 +48,16 @@
 //!    pairs) and lock on the best; ties keep the old phase, so a corrupted byte costs only
 //!    its own node. No phase good enough: skip 5 bytes and hunt again.
 //!
+//! 3. Start flags: a corrupted byte 0 can pass its check with S flipped. Real starts come
+//!    once a turn at the encoder index, so a start *confirms* its predecessor when it
+//!    comes at least [`MIN_REVOLUTION_Q6`] of travelled angle later and within
+//!    [`START_ANGLE_TOLERANCE_Q6`] of its angle. Once a start is confirmed, starts that
+//!    break either rule are cleared (counted in `spurious_starts`); when a full turn plus
+//!    [`MISSED_START_SLACK_Q6`] passes without one, the node there gets one (counted in
+//!    `synthesized_starts`). Before any confirmation every start passes and replaces the
+//!    last, so a stream that opens with a start mid-turn (as in the Ferdinand14 capture)
+//!    keeps its next start.
+//!
 //! All decisions depend only on the bytes, never on how they were split into chunks, so
 //! feeding whole, byte by byte or in random pieces gives identical events.
 //!
@@ -140,6 +150,13 @@ pub const MAX_BACKWARD_STEP_Q6: u32 = 5 * 64;
 pub const HUNT_NODES: usize = 8;
 /// Lowest hunting score (valid nodes + plausible pairs, at most 2·HUNT_NODES − 1) to lock.
 pub const HUNT_MIN_SCORE: u32 = HUNT_NODES as u32;
+/// A start flag confirms the previous one when it comes at least this far (travelled
+/// angle, q6) after it (350°)...
+pub const MIN_REVOLUTION_Q6: i64 = 350 * 64;
+/// ...and within this angle (q6) of it (5°): starts sit at the encoder index.
+pub const START_ANGLE_TOLERANCE_Q6: i64 = 5 * 64;
+/// With no start flag after a full turn plus this much (q6, 5°), the decoder sets one.
+pub const MISSED_START_SLACK_Q6: i64 = 5 * 64;
 /// Largest start-angle span between two successive capsules, q6 (90°).
 pub const MAX_CAPSULE_SPAN_Q6: u32 = 90 * 64;
 /// Consumed bytes kept before the buffer is compacted.
@@ -605,6 +622,27 @@ pub struct RplidarStats {
     pub capsule_samples_dropped: u64,
     /// Measurements flagged as a new revolution.
     pub revolutions: u64,
+    /// Standard-node start flags cleared as corrupt (too soon after the last start).
+    pub spurious_starts: u64,
+    /// Standard-node start flags set because a turn passed without one.
+    pub synthesized_starts: u64,
+}
+
+/// Revolution-start tracking for standard nodes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct Starts {
+    /// Angle travelled since the last start, q6.
+    travelled_q6: i64,
+    /// None: no start seen; Some((angle_q6, confirmed)): the last start's angle and
+    /// whether it came a full turn after, and at the angle of, the one before.
+    last: Option<(u16, bool)>,
+}
+
+impl Starts {
+    const NONE: Self = Self {
+        travelled_q6: 0,
+        last: None,
+    };
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -637,6 +675,7 @@ enum State {
     Standard {
         lock: Lock,
         last_angle_q6: Option<u16>,
+        starts: Starts,
     },
     /// Express or dense capsules.
     Capsules {
@@ -730,6 +769,7 @@ impl RplidarDecoder {
         self.state = State::Standard {
             lock: Lock::Hunting { keep_phase: false },
             last_angle_q6: None,
+            starts: Starts::NONE,
         };
     }
 
@@ -843,6 +883,7 @@ impl RplidarDecoder {
             AnswerType::Measurement => State::Standard {
                 lock: Lock::Hunting { keep_phase: false },
                 last_angle_q6: None,
+                starts: Starts::NONE,
             },
             AnswerType::Capsuled | AnswerType::DenseCapsuled => State::Capsules {
                 kind: if d.answer == AnswerType::Capsuled {
@@ -931,6 +972,7 @@ impl RplidarDecoder {
         let State::Standard {
             lock,
             last_angle_q6,
+            starts,
         } = self.state
         else {
             return Step::NeedMore;
@@ -958,15 +1000,14 @@ impl RplidarDecoder {
                             }
                         }
                         self.pos += NODE_LEN;
+                        let (m, starts) = self.track_start(node, last_angle_q6, starts);
                         self.state = State::Standard {
                             lock,
                             last_angle_q6: Some(node.angle_q6),
+                            starts,
                         };
                         self.stats.common.frames_ok += 1;
-                        if node.start {
-                            self.stats.revolutions += 1;
-                        }
-                        Step::Emit(Ok(Event::Measurement(node.into())))
+                        Step::Emit(Ok(Event::Measurement(m)))
                     }
                     Err(reason) => {
                         self.stats.common.malformed_frames += 1;
@@ -974,6 +1015,7 @@ impl RplidarDecoder {
                         self.state = State::Standard {
                             lock: Lock::Hunting { keep_phase: true },
                             last_angle_q6,
+                            starts,
                         };
                         Step::Emit(Err(DecodeError::BadNode { bytes, reason }))
                     }
@@ -1002,17 +1044,70 @@ impl RplidarDecoder {
                     self.state = State::Standard {
                         lock: Lock::Locked,
                         last_angle_q6,
+                        starts,
                     };
                 } else {
                     self.skip(NODE_LEN);
                     self.state = State::Standard {
                         lock: Lock::Hunting { keep_phase: false },
                         last_angle_q6,
+                        starts,
                     };
                 }
                 Step::Continue
             }
         }
+    }
+
+    /// Applies the start-flag rules (module docs) to an accepted node.
+    fn track_start(
+        &mut self,
+        node: ScanNode,
+        last_angle_q6: Option<u16>,
+        mut starts: Starts,
+    ) -> (Measurement, Starts) {
+        let mut m = Measurement::from(node);
+        if let Some(p) = last_angle_q6 {
+            let full = i64::from(FULL_TURN_Q6);
+            let mut d = (i64::from(node.angle_q6) - i64::from(p)).rem_euclid(full);
+            if d > full / 2 {
+                d -= full;
+            }
+            starts.travelled_q6 = starts.travelled_q6.saturating_add(d);
+        }
+        let full = i64::from(FULL_TURN_Q6);
+        match (node.start, starts.last) {
+            (true, None) => {
+                starts.last = Some((node.angle_q6, false));
+                starts.travelled_q6 = 0;
+            }
+            (true, Some((at, confirmed))) => {
+                let mut off = (i64::from(node.angle_q6) - i64::from(at)).rem_euclid(full);
+                off = off.min(full - off);
+                if starts.travelled_q6 >= MIN_REVOLUTION_Q6 && off <= START_ANGLE_TOLERANCE_Q6 {
+                    starts.last = Some((node.angle_q6, true));
+                    starts.travelled_q6 = 0;
+                } else if confirmed {
+                    m.new_revolution = false;
+                    self.stats.spurious_starts += 1;
+                } else {
+                    // The earlier start was never confirmed: this one replaces it.
+                    starts.last = Some((node.angle_q6, false));
+                    starts.travelled_q6 = 0;
+                }
+            }
+            (false, Some((at, _))) if starts.travelled_q6 >= full + MISSED_START_SLACK_Q6 => {
+                m.new_revolution = true;
+                self.stats.synthesized_starts += 1;
+                starts.last = Some((at, true));
+                starts.travelled_q6 = 0;
+            }
+            (false, _) => {}
+        }
+        if m.new_revolution {
+            self.stats.revolutions += 1;
+        }
+        (m, starts)
     }
 
     fn step_capsules(&mut self) -> Step {
