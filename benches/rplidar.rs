@@ -1,7 +1,7 @@
 //! RPLIDAR decode throughput (issue target: >= 100 MB/s): a long standard-node stream
 //! (about 4 MB, 400 revolutions x 2000 nodes from the emulator), decoded in 4 KiB reads
 //! to measurements and converted to samples; the same stream with 1% of bytes corrupted;
-//! and an express-capsule stream.
+//! an express-capsule stream; and the standard stream through the general event API.
 
 use std::hint::black_box;
 
@@ -47,6 +47,19 @@ fn decode(bytes: &[u8]) -> f64 {
     sum
 }
 
+/// The general event API (every event and error wrapped), for comparison.
+fn decode_events(bytes: &[u8]) -> usize {
+    let mut d = RplidarDecoder::new();
+    let mut out = Vec::with_capacity(2 * READ);
+    let mut n = 0;
+    for chunk in bytes.chunks(READ) {
+        out.clear();
+        d.decode(chunk, &mut out);
+        n += out.len();
+    }
+    n
+}
+
 fn bench(c: &mut Criterion) {
     let standard = stream(Request::Scan);
     let mut rng = rand_chacha::ChaCha20Rng::seed_from_u64(1);
@@ -70,6 +83,10 @@ fn bench(c: &mut Criterion) {
         g.throughput(Throughput::Bytes(bytes.len() as u64));
         g.bench_function(name, |b| b.iter(|| decode(black_box(bytes))));
     }
+    g.throughput(Throughput::Bytes(standard.len() as u64));
+    g.bench_function("standard_event_api", |b| {
+        b.iter(|| decode_events(black_box(&standard)))
+    });
     g.finish();
 }
 

@@ -7,8 +7,6 @@
 #![allow(clippy::unwrap_used)]
 
 use proptest::prelude::*;
-use rand::{Rng, SeedableRng};
-use rand_chacha::ChaCha20Rng;
 use railcal::device::lidar::LidarSample;
 use railcal::device::lidar::rplidar::decoder::DecodeError;
 use railcal::device::lidar::rplidar::driver::StartError;
@@ -17,12 +15,14 @@ use railcal::device::lidar::rplidar::{
     NodeError, Request, RevolutionBuilder, RplidarDecoder, RplidarDriver, RplidarEmulator,
     ScanMode, ScanNode, SendMode,
 };
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha20Rng;
 
 /// adamgreen/Ferdinand14 `rplidar/firmware/main.cpp` (protocols.md §3.6, §6): a scripted
 /// RPLIDAR session. Info answer.
 const FERDINAND_INFO: [u8; 27] = [
-    0xA5, 0x5A, 0x14, 0x00, 0x00, 0x00, 0x04, 0x12, 0x34, 0x56, 0x78, 0x9a, 0xbc, 0xde, 0xf0,
-    0x12, 0x34, 0x56, 0x78, 0x9a, 0xbc, 0xde, 0xf0, 0x12, 0x34, 0x56, 0x78,
+    0xA5, 0x5A, 0x14, 0x00, 0x00, 0x00, 0x04, 0x12, 0x34, 0x56, 0x78, 0x9a, 0xbc, 0xde, 0xf0, 0x12,
+    0x34, 0x56, 0x78, 0x9a, 0xbc, 0xde, 0xf0, 0x12, 0x34, 0x56, 0x78,
 ];
 /// Same source: health answer (status 0, error code bytes 12 34).
 const FERDINAND_HEALTH: [u8; 10] = [0xA5, 0x5A, 0x03, 0x00, 0x00, 0x00, 0x06, 0x00, 0x12, 0x34];
@@ -124,7 +124,9 @@ fn measurements(out: &Out) -> Vec<Measurement> {
 }
 
 fn errors(out: &Out) -> Vec<DecodeError> {
-    out.iter().filter_map(|e| e.as_ref().err().copied()).collect()
+    out.iter()
+        .filter_map(|e| e.as_ref().err().copied())
+        .collect()
 }
 
 fn node_measurement(b: [u8; 5]) -> Measurement {
@@ -169,12 +171,20 @@ fn ferdinand_session_decodes_to_the_documented_values() {
     let Ok(Event::Descriptor(di)) = out[0] else {
         panic!("{:?}", out[0])
     };
-    assert_eq!((di.length, di.mode, di.answer), (20, SendMode::Single, AnswerType::DevInfo));
+    assert_eq!(
+        (di.length, di.mode, di.answer),
+        (20, SendMode::Single, AnswerType::DevInfo)
+    );
     let Ok(Event::Info(info)) = out[1] else {
         panic!("{:?}", out[1])
     };
     assert_eq!(
-        (info.model, info.firmware_minor, info.firmware_major, info.hardware),
+        (
+            info.model,
+            info.firmware_minor,
+            info.firmware_major,
+            info.hardware
+        ),
         (0x12, 0x34, 0x56, 0x78)
     );
     assert_eq!(info.serial_hex(), "9ABCDEF0123456789ABCDEF012345678");
@@ -182,19 +192,60 @@ fn ferdinand_session_decodes_to_the_documented_values() {
     let Ok(Event::Health(h)) = out[3] else {
         panic!("{:?}", out[3])
     };
-    assert_eq!(h, Health { status: HealthStatus::Good, error_code: 0x3412 });
+    assert_eq!(
+        h,
+        Health {
+            status: HealthStatus::Good,
+            error_code: 0x3412
+        }
+    );
     let Ok(Event::Descriptor(ds)) = out[4] else {
         panic!("{:?}", out[4])
     };
-    assert_eq!((ds.length, ds.mode, ds.answer), (5, SendMode::Multi, AnswerType::Measurement));
+    assert_eq!(
+        (ds.length, ds.mode, ds.answer),
+        (5, SendMode::Multi, AnswerType::Measurement)
+    );
 
     let m = measurements(&out);
     assert_eq!(m.len(), 49);
     // protocols.md §3.6 table.
-    assert_eq!(m[0], Measurement { new_revolution: true, angle_q6: 0x4E0C, distance_q2: 0x057B, quality: 15 });
-    assert_eq!(m[1], Measurement { new_revolution: false, angle_q6: 0x4E5D, distance_q2: 0x0583, quality: 16 });
-    assert_eq!(m[47], Measurement { new_revolution: false, angle_q6: 0x0027, distance_q2: 0x05DA, quality: 18 });
-    assert_eq!(m[48], Measurement { new_revolution: true, angle_q6: 0x00A6, distance_q2: 0x045F, quality: 16 });
+    assert_eq!(
+        m[0],
+        Measurement {
+            new_revolution: true,
+            angle_q6: 0x4E0C,
+            distance_q2: 0x057B,
+            quality: 15
+        }
+    );
+    assert_eq!(
+        m[1],
+        Measurement {
+            new_revolution: false,
+            angle_q6: 0x4E5D,
+            distance_q2: 0x0583,
+            quality: 16
+        }
+    );
+    assert_eq!(
+        m[47],
+        Measurement {
+            new_revolution: false,
+            angle_q6: 0x0027,
+            distance_q2: 0x05DA,
+            quality: 18
+        }
+    );
+    assert_eq!(
+        m[48],
+        Measurement {
+            new_revolution: true,
+            angle_q6: 0x00A6,
+            distance_q2: 0x045F,
+            quality: 16
+        }
+    );
     let s0 = m[0].to_sample();
     assert!((s0.angle_deg - (360.0 - 312.1875)).abs() < 1e-12);
     assert_eq!(s0.range_mm, 350.75);
@@ -215,11 +266,23 @@ fn scan_node_encode_parse_matches_vendor_bytes() {
         let n = ScanNode::parse(b).unwrap();
         assert_eq!(n.encode(), b);
     }
-    assert_eq!(ScanNode::parse([0x3F, 0x19, 0x9C, 0, 0]), Err(NodeError::StartFlags));
-    assert_eq!(ScanNode::parse([0x3C, 0x19, 0x9C, 0, 0]), Err(NodeError::StartFlags));
-    assert_eq!(ScanNode::parse([0x3D, 0x18, 0x9C, 0, 0]), Err(NodeError::CheckBit));
+    assert_eq!(
+        ScanNode::parse([0x3F, 0x19, 0x9C, 0, 0]),
+        Err(NodeError::StartFlags)
+    );
+    assert_eq!(
+        ScanNode::parse([0x3C, 0x19, 0x9C, 0, 0]),
+        Err(NodeError::StartFlags)
+    );
+    assert_eq!(
+        ScanNode::parse([0x3D, 0x18, 0x9C, 0, 0]),
+        Err(NodeError::CheckBit)
+    );
     // angle_q6 = 0x5A00 = 360°: impossible.
-    assert_eq!(ScanNode::parse([0x3D, 0x01, 0xB4, 0, 0]), Err(NodeError::Angle(23040)));
+    assert_eq!(
+        ScanNode::parse([0x3D, 0x01, 0xB4, 0, 0]),
+        Err(NodeError::Angle(23040))
+    );
 }
 
 #[test]
@@ -228,7 +291,10 @@ fn descriptor_fields_length_mode_and_type() {
     assert_eq!(d.encode(), SCAN_DESCRIPTOR);
     // Express: protocols.md §3.2 `A5 5A 54 00 00 40 82`.
     let e = Descriptor::parse([0xA5, 0x5A, 0x54, 0x00, 0x00, 0x40, 0x82]).unwrap();
-    assert_eq!((e.length, e.mode, e.answer), (84, SendMode::Multi, AnswerType::Capsuled));
+    assert_eq!(
+        (e.length, e.mode, e.answer),
+        (84, SendMode::Multi, AnswerType::Capsuled)
+    );
     // Mode bits are reported but not required (lenient): a scan descriptor with mode 0.
     let s = Descriptor::parse([0xA5, 0x5A, 0x05, 0x00, 0x00, 0x00, 0x81]).unwrap();
     assert_eq!(s.mode, SendMode::Single);
@@ -239,7 +305,11 @@ fn descriptor_fields_length_mode_and_type() {
     assert!(Descriptor::parse([0xA5, 0x5A, 0x00, 0x10, 0x00, 0x00, 0x04]).is_none());
     assert!(Descriptor::parse([0xA5, 0x5A, 0x13, 0x00, 0x00, 0x00, 0x04]).is_none());
     // 30-bit length with the top bits as mode.
-    let big = Descriptor { length: 0x3FFF_FFFF, mode: SendMode::Reserved(3), answer: AnswerType::Hq };
+    let big = Descriptor {
+        length: 0x3FFF_FFFF,
+        mode: SendMode::Reserved(3),
+        answer: AnswerType::Hq,
+    };
     assert_eq!(big.encode(), [0xA5, 0x5A, 0xFF, 0xFF, 0xFF, 0xFF, 0x83]);
 }
 
@@ -271,11 +341,18 @@ fn await_descriptor_rejects_a_bad_descriptor_and_resyncs() {
 fn single_answer_returns_to_await_descriptor() {
     let mut bytes = FERDINAND_HEALTH.to_vec();
     bytes.extend_from_slice(&FERDINAND_HEALTH);
-    bytes.extend_from_slice(&[0xA5, 0x5A, 0x04, 0x00, 0x00, 0x00, 0x15, 0xFA, 0x00, 0x7D, 0x00]);
+    bytes.extend_from_slice(&[
+        0xA5, 0x5A, 0x04, 0x00, 0x00, 0x00, 0x15, 0xFA, 0x00, 0x7D, 0x00,
+    ]);
     let (out, _) = decode_all(&bytes);
-    let kinds: Vec<_> = out.iter().map(|e| std::mem::discriminant(e.as_ref().unwrap())).collect();
+    let kinds: Vec<_> = out
+        .iter()
+        .map(|e| std::mem::discriminant(e.as_ref().unwrap()))
+        .collect();
     assert_eq!(kinds.len(), 6);
-    let Ok(Event::SampleRate(s)) = out[5] else { panic!() };
+    let Ok(Event::SampleRate(s)) = out[5] else {
+        panic!()
+    };
     assert_eq!((s.standard_us, s.express_us), (250, 125));
 }
 
@@ -324,8 +401,20 @@ fn locked_to_hunting_on_a_bad_node_drops_only_that_node() {
     let (out, d) = decode_all(&bytes);
     let errs = errors(&out);
     assert_eq!(errs.len(), 2, "{errs:?}");
-    assert!(matches!(errs[0], DecodeError::BadNode { reason: NodeError::StartFlags, .. }));
-    assert!(matches!(errs[1], DecodeError::BadNode { reason: NodeError::CheckBit, .. }));
+    assert!(matches!(
+        errs[0],
+        DecodeError::BadNode {
+            reason: NodeError::StartFlags,
+            ..
+        }
+    ));
+    assert!(matches!(
+        errs[1],
+        DecodeError::BadNode {
+            reason: NodeError::CheckBit,
+            ..
+        }
+    ));
     let expected: Vec<Measurement> = FERDINAND_NODES
         .iter()
         .enumerate()
@@ -371,7 +460,11 @@ fn dropped_byte_relocks_within_a_few_nodes() {
         let m = measurements(&out);
         let good = m.iter().filter(|x| truth.contains(x)).count();
         let bad = m.len() - good;
-        assert!(good >= truth.len() - 3, "cut {cut}: {good} of {}", truth.len());
+        assert!(
+            good >= truth.len() - 3,
+            "cut {cut}: {good} of {}",
+            truth.len()
+        );
         assert!(bad <= 1, "cut {cut}: {bad} garbage nodes");
     }
 }
@@ -379,7 +472,10 @@ fn dropped_byte_relocks_within_a_few_nodes() {
 #[test]
 fn implausible_node_is_dropped_but_a_real_gap_is_kept() {
     let stream = emulated_scan(Request::Scan, 1, 720, None);
-    let nodes: Vec<[u8; 5]> = stream[7..].chunks_exact(5).map(|c| c.try_into().unwrap()).collect();
+    let nodes: Vec<[u8; 5]> = stream[7..]
+        .chunks_exact(5)
+        .map(|c| c.try_into().unwrap())
+        .collect();
     // (a) node 100's angle high byte corrupted (+128°): passes its bits, fits no neighbour.
     let mut bytes = SCAN_DESCRIPTOR.to_vec();
     for (i, n) in nodes.iter().enumerate() {
@@ -390,11 +486,18 @@ fn implausible_node_is_dropped_but_a_real_gap_is_kept() {
         bytes.extend_from_slice(&n);
     }
     let (out, d) = decode_all(&bytes);
-    assert_eq!(errors(&out), vec![DecodeError::ImplausibleNode { angle_q6: ScanNode::parse({
-        let mut n = nodes[100];
-        n[2] ^= 0x40;
-        n
-    }).unwrap().angle_q6 }]);
+    assert_eq!(
+        errors(&out),
+        vec![DecodeError::ImplausibleNode {
+            angle_q6: ScanNode::parse({
+                let mut n = nodes[100];
+                n[2] ^= 0x40;
+                n
+            })
+            .unwrap()
+            .angle_q6
+        }]
+    );
     assert_eq!(measurements(&out).len(), nodes.len() - 1);
     assert_eq!(d.stats().implausible_nodes, 1);
     // (b) 60 nodes (30°) missing: a real gap, nothing more is dropped.
@@ -412,7 +515,10 @@ fn implausible_node_is_dropped_but_a_real_gap_is_kept() {
 #[test]
 fn corrupt_start_flags_are_cleared_and_missing_ones_set() {
     let stream = emulated_scan(Request::Scan, 4, 360, None);
-    let mut nodes: Vec<[u8; 5]> = stream[7..].chunks_exact(5).map(|c| c.try_into().unwrap()).collect();
+    let mut nodes: Vec<[u8; 5]> = stream[7..]
+        .chunks_exact(5)
+        .map(|c| c.try_into().unwrap())
+        .collect();
     // False starts mid-turn in revolutions 1 and 2 (byte 0 corrupted with S set).
     for i in [360 + 100, 720 + 100] {
         nodes[i][0] = (nodes[i][0] & !0x03) | 0x01;
@@ -423,7 +529,12 @@ fn corrupt_start_flags_are_cleared_and_missing_ones_set() {
     bytes.extend(nodes.iter().flatten());
     let (out, d) = decode_all(&bytes);
     let m = measurements(&out);
-    let starts: Vec<usize> = m.iter().enumerate().filter(|(_, x)| x.new_revolution).map(|(i, _)| i).collect();
+    let starts: Vec<usize> = m
+        .iter()
+        .enumerate()
+        .filter(|(_, x)| x.new_revolution)
+        .map(|(i, _)| i)
+        .collect();
     // Revolution 1's start confirms revolution 0's; both false starts are cleared;
     // revolution 3's lost start is synthesized 5° (+ a step) late.
     assert_eq!(starts[0], 0);
@@ -446,7 +557,10 @@ fn sparse_scans_need_a_wider_step_window() {
     assert_eq!(measurements(&out).len(), 32);
     assert!(errors(&out).is_empty());
     let (out, _) = decode_all(&stream);
-    assert!(measurements(&out).len() < 32, "default window should not lock on 45° steps");
+    assert!(
+        measurements(&out).len() < 32,
+        "default window should not lock on 45° steps"
+    );
 }
 
 #[test]
@@ -467,7 +581,9 @@ fn unsupported_stream_is_reported_and_swallowed() {
     bytes.extend_from_slice(&[0x11; 500]);
     let (out, d) = decode_all(&bytes);
     assert_eq!(out.len(), 1);
-    let Ok(Event::Descriptor(desc)) = out[0] else { panic!() };
+    let Ok(Event::Descriptor(desc)) = out[0] else {
+        panic!()
+    };
     assert_eq!(desc.answer, AnswerType::UltraCapsuled);
     assert_eq!(d.stats().common.bytes_skipped, 500);
 }
@@ -478,7 +594,16 @@ fn unsupported_stream_is_reported_and_swallowed() {
 fn express_round_trip_through_the_emulator() {
     let n = 720; // 0.5° steps: evenly spaced, so offsets are 0 and angles exact
     let revs = 4;
-    let bytes = emulated_scan(Request::ExpressScan { working_mode: 0, flags: 0, param: 0 }, revs, n, None);
+    let bytes = emulated_scan(
+        Request::ExpressScan {
+            working_mode: 0,
+            flags: 0,
+            param: 0,
+        },
+        revs,
+        n,
+        None,
+    );
     assert_eq!(&bytes[..7], &[0xA5, 0x5A, 0x54, 0x00, 0x00, 0x40, 0x82]);
     let (out, d) = decode_all(&bytes);
     assert!(errors(&out).is_empty(), "{:?}", errors(&out));
@@ -494,10 +619,18 @@ fn express_round_trip_through_the_emulator() {
         for s in rev {
             let w = want
                 .iter()
-                .min_by(|a, b| ang(a.angle_deg, s.angle_deg).total_cmp(&ang(b.angle_deg, s.angle_deg)))
+                .min_by(|a, b| {
+                    ang(a.angle_deg, s.angle_deg).total_cmp(&ang(b.angle_deg, s.angle_deg))
+                })
                 .unwrap();
-            assert!(ang(w.angle_deg, s.angle_deg) <= 1.0 / 64.0, "{w:?} vs {s:?}");
-            assert!((w.range_mm - s.range_mm).abs() <= 0.5 + 1e-9, "{w:?} vs {s:?}");
+            assert!(
+                ang(w.angle_deg, s.angle_deg) <= 1.0 / 64.0,
+                "{w:?} vs {s:?}"
+            );
+            assert!(
+                (w.range_mm - s.range_mm).abs() <= 0.5 + 1e-9,
+                "{w:?} vs {s:?}"
+            );
         }
     }
     assert_eq!(d.stats().capsule_samples_dropped, 0);
@@ -507,7 +640,14 @@ fn express_round_trip_through_the_emulator() {
 fn express_uneven_angles_use_the_offset_field() {
     // Jittered angles: the offset field (q3) carries them to within 1/8° + q6.
     let mut emu = RplidarEmulator::new();
-    emu.receive(&Request::ExpressScan { working_mode: 0, flags: 0, param: 0 }.to_bytes());
+    emu.receive(
+        &Request::ExpressScan {
+            working_mode: 0,
+            flags: 0,
+            param: 0,
+        }
+        .to_bytes(),
+    );
     let mut rng = ChaCha20Rng::seed_from_u64(3);
     let mut all = Vec::new();
     for _ in 0..3 {
@@ -525,7 +665,10 @@ fn express_uneven_angles_use_the_offset_field() {
     let m = measurements(&out);
     assert!(m.len() > 1000);
     for s in m.iter().map(Measurement::to_sample) {
-        let best = all.iter().map(|w| ang(w.angle_deg, s.angle_deg) + (w.range_mm - s.range_mm).abs()).fold(f64::MAX, f64::min);
+        let best = all
+            .iter()
+            .map(|w| ang(w.angle_deg, s.angle_deg) + (w.range_mm - s.range_mm).abs())
+            .fold(f64::MAX, f64::min);
         assert!(best <= 1.0 / 8.0 + 1.0 / 64.0 + 0.5 + 1e-9, "{s:?}: {best}");
     }
 }
@@ -533,7 +676,16 @@ fn express_uneven_angles_use_the_offset_field() {
 #[test]
 fn dense_round_trip_through_the_emulator() {
     let n = 800;
-    let bytes = emulated_scan(Request::ExpressScan { working_mode: 5, flags: 0, param: 0 }, 3, n, Some(5));
+    let bytes = emulated_scan(
+        Request::ExpressScan {
+            working_mode: 5,
+            flags: 0,
+            param: 0,
+        },
+        3,
+        n,
+        Some(5),
+    );
     assert_eq!(&bytes[..7], &[0xA5, 0x5A, 0x54, 0x00, 0x00, 0x40, 0x85]);
     let (out, _) = decode_all(&bytes);
     assert!(errors(&out).is_empty());
@@ -545,21 +697,36 @@ fn dense_round_trip_through_the_emulator() {
     let want = room(n, 0.0);
     assert_eq!(full[0].len(), n);
     for s in &full[0] {
-        let w = want.iter().find(|w| ang(w.angle_deg, s.angle_deg) <= 1.0 / 64.0).unwrap();
+        let w = want
+            .iter()
+            .find(|w| ang(w.angle_deg, s.angle_deg) <= 1.0 / 64.0)
+            .unwrap();
         assert!((w.range_mm - s.range_mm).abs() <= 0.5 + 1e-9);
     }
 }
 
 #[test]
 fn corrupted_capsule_costs_only_itself() {
-    let bytes = emulated_scan(Request::ExpressScan { working_mode: 0, flags: 0, param: 0 }, 2, 720, None);
+    let bytes = emulated_scan(
+        Request::ExpressScan {
+            working_mode: 0,
+            flags: 0,
+            param: 0,
+        },
+        2,
+        720,
+        None,
+    );
     let clean = measurements(&decode_all(&bytes).0);
     let mut bad = bytes.clone();
     bad[7 + 84 * 5 + 40] ^= 0x10; // inside capsule 5
     let (out, d) = decode_all(&bad);
     let m = measurements(&out);
     assert_eq!(d.stats().common.checksum_failures, 1);
-    assert!(matches!(errors(&out)[0], DecodeError::CapsuleChecksum { .. }));
+    assert!(matches!(
+        errors(&out)[0],
+        DecodeError::CapsuleChecksum { .. }
+    ));
     // Capsule 4 is decoded with the last good span; capsule 5 is lost.
     let mut want = clean[..5 * 32].to_vec();
     want.extend_from_slice(&clean[6 * 32..]);
@@ -581,7 +748,10 @@ fn standard_round_trip_through_the_emulator() {
     let (out, _) = decode_all(&bytes);
     assert!(errors(&out).is_empty());
     let mut b = RevolutionBuilder::default();
-    let full: Vec<Vec<LidarSample>> = measurements(&out).iter().filter_map(|x| b.push(x)).collect();
+    let full: Vec<Vec<LidarSample>> = measurements(&out)
+        .iter()
+        .filter_map(|x| b.push(x))
+        .collect();
     assert_eq!(full.len(), 2);
     assert_eq!(b.in_progress().len(), n);
     for (r, rev) in full.iter().enumerate() {
@@ -591,14 +761,25 @@ fn standard_round_trip_through_the_emulator() {
         got.sort_by(|a, b| a.angle_deg.total_cmp(&b.angle_deg));
         assert_eq!(got.len(), want.len());
         for (g, w) in got.iter().zip(&want) {
-            assert!(ang(g.angle_deg, w.angle_deg) <= 1.0 / 128.0 + 1e-12, "{g:?} {w:?}");
-            assert!((g.range_mm - w.range_mm).abs() <= 1.0 / 8.0 + 1e-12, "{g:?} {w:?}");
+            assert!(
+                ang(g.angle_deg, w.angle_deg) <= 1.0 / 128.0 + 1e-12,
+                "{g:?} {w:?}"
+            );
+            assert!(
+                (g.range_mm - w.range_mm).abs() <= 1.0 / 8.0 + 1e-12,
+                "{g:?} {w:?}"
+            );
             assert_eq!(g.intensity, w.intensity);
         }
     }
     // Device order: vendor (clockwise) angle ascending = our angle descending.
     let first = &full[0];
-    assert!(first.windows(2).skip(1).all(|w| w[0].angle_deg > w[1].angle_deg));
+    assert!(
+        first
+            .windows(2)
+            .skip(1)
+            .all(|w| w[0].angle_deg > w[1].angle_deg)
+    );
 }
 
 #[test]
@@ -635,7 +816,10 @@ fn emulator_answers_requests_and_honours_stop() {
 
 #[test]
 fn emulator_with_error_health_refuses_to_scan() {
-    let mut emu = RplidarEmulator::new().with_health(Health { status: HealthStatus::Error, error_code: 0x1234 });
+    let mut emu = RplidarEmulator::new().with_health(Health {
+        status: HealthStatus::Error,
+        error_code: 0x1234,
+    });
     emu.receive(&Request::Scan.to_bytes());
     assert!(emu.take_output().is_empty());
     assert!(!emu.push_revolution(&room(10, 0.0)));
@@ -645,7 +829,12 @@ fn emulator_with_error_health_refuses_to_scan() {
 
 /// Runs the driver against the emulator; returns the actions taken and the measurements.
 /// `silent`: the device never answers.
-fn run_driver(driver: &mut RplidarDriver, emu: &mut RplidarEmulator, silent: bool, max_steps: usize) -> (Vec<Action>, Vec<Measurement>) {
+fn run_driver(
+    driver: &mut RplidarDriver,
+    emu: &mut RplidarEmulator,
+    silent: bool,
+    max_steps: usize,
+) -> (Vec<Action>, Vec<Measurement>) {
     let mut actions = Vec::new();
     let mut out = Vec::new();
     for _ in 0..max_steps {
@@ -658,7 +847,11 @@ fn run_driver(driver: &mut RplidarDriver, emu: &mut RplidarEmulator, silent: boo
                 emu.take_output();
             }
             Action::Receive { .. } => {
-                let bytes = if silent { Vec::new() } else { emu.take_output() };
+                let bytes = if silent {
+                    Vec::new()
+                } else {
+                    emu.take_output()
+                };
                 if bytes.is_empty() {
                     driver.on_timeout();
                 } else {
@@ -688,7 +881,12 @@ fn driver_start_sequence_reaches_streaming() {
     let (actions, out) = run_driver(&mut drv, &mut emu, false, 100);
     assert_eq!(
         &emu.received()[1..],
-        &[Request::Stop, Request::GetHealth, Request::GetInfo, Request::Scan]
+        &[
+            Request::Stop,
+            Request::GetHealth,
+            Request::GetInfo,
+            Request::Scan
+        ]
     );
     assert_eq!(actions[0], Action::Send(vec![0xA5, 0x25]));
     assert!(matches!(actions[1], Action::Sleep { micros } if micros >= 1000));
@@ -703,20 +901,31 @@ fn driver_start_sequence_reaches_streaming() {
 
 #[test]
 fn driver_refuses_a_device_in_error_with_a_clear_message() {
-    let mut emu = RplidarEmulator::new().with_health(Health { status: HealthStatus::Error, error_code: 0x1234 });
+    let mut emu = RplidarEmulator::new().with_health(Health {
+        status: HealthStatus::Error,
+        error_code: 0x1234,
+    });
     let mut drv = RplidarDriver::new(ScanMode::Standard, MotorControl::Dtr);
     let (actions, _) = run_driver(&mut drv, &mut emu, false, 100);
-    let Some(Action::Failed(e)) = actions.last() else { panic!("{actions:?}") };
+    let Some(Action::Failed(e)) = actions.last() else {
+        panic!("{actions:?}")
+    };
     assert_eq!(*e, StartError::HealthError { error_code: 0x1234 });
     let msg = e.to_string();
     assert!(msg.contains("ERROR") && msg.contains("0x1234"), "{msg}");
     assert!(!emu.received().contains(&Request::Scan));
-    assert!(!actions.contains(&Action::SetDtr { asserted: false }), "motor must stay off");
+    assert!(
+        !actions.contains(&Action::SetDtr { asserted: false }),
+        "motor must stay off"
+    );
 }
 
 #[test]
 fn driver_accepts_a_warning_health() {
-    let mut emu = RplidarEmulator::new().with_health(Health { status: HealthStatus::Warning, error_code: 7 });
+    let mut emu = RplidarEmulator::new().with_health(Health {
+        status: HealthStatus::Warning,
+        error_code: 7,
+    });
     let mut drv = RplidarDriver::new(ScanMode::Standard, MotorControl::None);
     run_driver(&mut drv, &mut emu, false, 100);
     assert!(drv.is_streaming());
@@ -728,9 +937,23 @@ fn driver_gives_up_on_a_silent_device() {
     let mut emu = RplidarEmulator::new();
     let mut drv = RplidarDriver::new(ScanMode::Standard, MotorControl::None);
     let (actions, _) = run_driver(&mut drv, &mut emu, true, 100);
-    let Some(Action::Failed(e)) = actions.last() else { panic!("{actions:?}") };
-    assert_eq!(*e, StartError::NoAnswer { request: "GET_HEALTH", attempts: 3 });
-    assert_eq!(emu.received().iter().filter(|r| **r == Request::GetHealth).count(), 3);
+    let Some(Action::Failed(e)) = actions.last() else {
+        panic!("{actions:?}")
+    };
+    assert_eq!(
+        *e,
+        StartError::NoAnswer {
+            request: "GET_HEALTH",
+            attempts: 3
+        }
+    );
+    assert_eq!(
+        emu.received()
+            .iter()
+            .filter(|r| **r == Request::GetHealth)
+            .count(),
+        3
+    );
     assert!(e.to_string().contains("baud"));
 }
 
@@ -739,8 +962,14 @@ fn driver_dtr_motor_on_before_scan_and_off_on_stop() {
     let mut emu = RplidarEmulator::new();
     let mut drv = RplidarDriver::new(ScanMode::Standard, MotorControl::Dtr);
     let (actions, _) = run_driver(&mut drv, &mut emu, false, 100);
-    let dtr = actions.iter().position(|a| *a == Action::SetDtr { asserted: false }).unwrap();
-    let scan = actions.iter().position(|a| *a == Action::Send(vec![0xA5, 0x20])).unwrap();
+    let dtr = actions
+        .iter()
+        .position(|a| *a == Action::SetDtr { asserted: false })
+        .unwrap();
+    let scan = actions
+        .iter()
+        .position(|a| *a == Action::Send(vec![0xA5, 0x20]))
+        .unwrap();
     assert!(dtr < scan);
     drv.stop();
     assert_eq!(drv.next_action(), Action::Send(vec![0xA5, 0x25]));
@@ -752,7 +981,10 @@ fn driver_dtr_motor_on_before_scan_and_off_on_stop() {
 #[test]
 fn driver_pwm_motor_and_express_mode() {
     let mut emu = RplidarEmulator::new();
-    let mut drv = RplidarDriver::new(ScanMode::Express { working_mode: 0 }, MotorControl::Pwm(660));
+    let mut drv = RplidarDriver::new(
+        ScanMode::Express { working_mode: 0 },
+        MotorControl::Pwm(660),
+    );
     let (_, out) = run_driver(&mut drv, &mut emu, false, 100);
     assert_eq!(emu.motor_pwm(), Some(660));
     assert_eq!(drv.stream(), Some(AnswerType::Capsuled));
@@ -764,7 +996,10 @@ fn driver_pwm_motor_and_express_mode() {
         }
     }
     assert_eq!(emu.motor_pwm(), Some(0));
-    assert_eq!(emu.mode(), railcal::device::lidar::rplidar::EmulatorMode::Idle);
+    assert_eq!(
+        emu.mode(),
+        railcal::device::lidar::rplidar::EmulatorMode::Idle
+    );
 }
 
 #[test]
@@ -815,7 +1050,10 @@ fn one_percent_corruption_keeps_at_least_99_percent_of_untouched_nodes() {
     let revs = 100;
     let stream = emulated_scan(Request::Scan, revs, n, None);
     let body = &stream[7..];
-    let truth: Vec<Measurement> = body.chunks_exact(5).map(|c| node_measurement(c.try_into().unwrap())).collect();
+    let truth: Vec<Measurement> = body
+        .chunks_exact(5)
+        .map(|c| node_measurement(c.try_into().unwrap()))
+        .collect();
     let (bad, hit) = corrupt(body, 0.01, &mut rng);
     let untouched: Vec<bool> = hit.chunks_exact(5).map(|c| !c.iter().any(|&h| h)).collect();
     let mut bytes = SCAN_DESCRIPTOR.to_vec();
@@ -836,7 +1074,9 @@ fn one_percent_corruption_keeps_at_least_99_percent_of_untouched_nodes() {
         }
     }
     let n_untouched = untouched.iter().filter(|&&u| u).count();
-    let decoded_untouched = (0..truth.len()).filter(|&i| untouched[i] && found[i]).count();
+    let decoded_untouched = (0..truth.len())
+        .filter(|&i| untouched[i] && found[i])
+        .count();
     let ratio = decoded_untouched as f64 / n_untouched as f64;
     println!(
         "1% byte corruption: {decoded_untouched}/{n_untouched} untouched nodes decoded ({:.3}%), \
@@ -848,7 +1088,10 @@ fn one_percent_corruption_keeps_at_least_99_percent_of_untouched_nodes() {
     assert!(n_untouched > 70_000);
     // Corrupted start flags neither split nor merge many revolutions.
     let revs_seen = d.stats().revolutions as i64;
-    assert!((revs_seen - revs as i64).abs() <= 3, "{revs_seen} revolutions for {revs}");
+    assert!(
+        (revs_seen - revs as i64).abs() <= 3,
+        "{revs_seen} revolutions for {revs}"
+    );
     assert!(ratio >= 0.99, "{ratio} >= 0.99?");
     // Emitted values that are not true nodes can only come from touched nodes.
     assert!(garbage <= truth.len() - n_untouched, "{garbage}");
@@ -881,6 +1124,18 @@ proptest! {
             for b in &stream {
                 one.decode(std::slice::from_ref(b), &mut bytewise);
             }
+            // The streaming fast path gives the same measurements and counters.
+            let mut fast = RplidarDecoder::new();
+            let mut fast_out = Vec::new();
+            let mut at = 0;
+            for &c in &cuts {
+                let c = c.clamp(at, stream.len());
+                fast.decode_measurements(&stream[at..c], &mut fast_out);
+                at = c;
+            }
+            fast.decode_measurements(&stream[at..], &mut fast_out);
+            prop_assert_eq!(measurements(&whole), fast_out);
+            prop_assert_eq!(dw.stats(), fast.stats());
             prop_assert_eq!(&whole, &pieces);
             prop_assert_eq!(&whole, &bytewise);
             prop_assert_eq!(dw.stats(), dp.stats());
@@ -924,8 +1179,26 @@ fn fuzz_one_million_inputs() {
     let mut rng = ChaCha20Rng::seed_from_u64(0xF022);
     let mut seeds = vec![ferdinand_session()];
     seeds.push(emulated_scan(Request::Scan, 1, 200, None));
-    seeds.push(emulated_scan(Request::ExpressScan { working_mode: 0, flags: 0, param: 0 }, 1, 200, None));
-    seeds.push(emulated_scan(Request::ExpressScan { working_mode: 2, flags: 0, param: 0 }, 1, 200, Some(2)));
+    seeds.push(emulated_scan(
+        Request::ExpressScan {
+            working_mode: 0,
+            flags: 0,
+            param: 0,
+        },
+        1,
+        200,
+        None,
+    ));
+    seeds.push(emulated_scan(
+        Request::ExpressScan {
+            working_mode: 2,
+            flags: 0,
+            param: 0,
+        },
+        1,
+        200,
+        Some(2),
+    ));
     let mut measurements_seen = 0u64;
     let mut total_bytes = 0u64;
     for i in 0..INPUTS {
@@ -948,13 +1221,26 @@ fn fuzz_one_million_inputs() {
                     2 => {
                         v.remove(at);
                     }
-                    _ => v.insert(at, *[0xA5, 0x5A, 0x00, 0xFF].get(rng.random_range(0..4)).unwrap()),
+                    _ => v.insert(
+                        at,
+                        *[0xA5, 0x5A, 0x00, 0xFF]
+                            .get(rng.random_range(0..4))
+                            .unwrap(),
+                    ),
                 }
             }
             if i % 3 == 0 {
                 let mut p = SCAN_DESCRIPTOR.to_vec();
                 if i % 9 == 0 {
-                    p = vec![0xA5, 0x5A, 0x54, 0x00, 0x00, 0x40, if i % 2 == 0 { 0x82 } else { 0x85 }];
+                    p = vec![
+                        0xA5,
+                        0x5A,
+                        0x54,
+                        0x00,
+                        0x00,
+                        0x40,
+                        if i % 2 == 0 { 0x82 } else { 0x85 },
+                    ];
                 }
                 p.extend_from_slice(&v);
                 v = p;
@@ -990,5 +1276,7 @@ fn fuzz_one_million_inputs() {
             }
         }
     }
-    println!("fuzz: {INPUTS} inputs, {total_bytes} bytes, {measurements_seen} measurements, no panic");
+    println!(
+        "fuzz: {INPUTS} inputs, {total_bytes} bytes, {measurements_seen} measurements, no panic"
+    );
 }

@@ -826,9 +826,13 @@ impl RplidarDecoder {
     /// [`stats`](Self::stats); other events are dropped). The fast path for streaming.
     pub fn decode_measurements(&mut self, bytes: &[u8], out: &mut Vec<Measurement>) {
         self.push_bytes(bytes);
-        while let Some(e) = self.next_event() {
-            if let Ok(Event::Measurement(m)) = e {
-                out.push(m);
+        loop {
+            self.fast_standard(out);
+            out.extend(self.pending.drain(..));
+            match self.next_event() {
+                Some(Ok(Event::Measurement(m))) => out.push(m),
+                Some(_) => {}
+                None => break,
             }
         }
     }
@@ -941,8 +945,47 @@ impl RplidarDecoder {
 
     #[inline]
     fn plausible(&self, prev_q6: u16, next_q6: u16) -> bool {
-        let d = (u32::from(next_q6) + FULL_TURN_Q6 - u32::from(prev_q6)) % FULL_TURN_Q6;
-        d <= self.max_step_q6 || d >= FULL_TURN_Q6 - MAX_BACKWARD_STEP_Q6
+        plausible(self.max_step_q6, prev_q6, next_q6)
+    }
+
+    /// The standard stream's common case without event wrapping: locked, every node
+    /// valid and plausible. Stops (leaving the rest to [`next_event`](Self::next_event))
+    /// at the first node that needs anything else, so results are identical.
+    fn fast_standard(&mut self, out: &mut Vec<Measurement>) {
+        let State::Standard {
+            lock: Lock::Locked,
+            mut last_angle_q6,
+            mut starts,
+        } = self.state
+        else {
+            return;
+        };
+        let max_step = self.max_step_q6;
+        let mut pos = self.pos;
+        let rest = self.buf.get(pos..).unwrap_or(&[]);
+        for chunk in rest.chunks_exact(NODE_LEN) {
+            let Ok(bytes) = <[u8; NODE_LEN]>::try_from(chunk) else {
+                break;
+            };
+            let Ok(node) = ScanNode::parse(bytes) else {
+                break;
+            };
+            if last_angle_q6.is_some_and(|p| !plausible(max_step, p, node.angle_q6)) {
+                break;
+            }
+            pos += NODE_LEN;
+            let (m, s) = track_start(&mut self.stats, node, last_angle_q6, starts);
+            starts = s;
+            last_angle_q6 = Some(node.angle_q6);
+            out.push(m);
+        }
+        self.stats.common.frames_ok += ((pos - self.pos) / NODE_LEN) as u64;
+        self.pos = pos;
+        self.state = State::Standard {
+            lock: Lock::Locked,
+            last_angle_q6,
+            starts,
+        };
     }
 
     #[inline]
@@ -1000,7 +1043,7 @@ impl RplidarDecoder {
                             }
                         }
                         self.pos += NODE_LEN;
-                        let (m, starts) = self.track_start(node, last_angle_q6, starts);
+                        let (m, starts) = track_start(&mut self.stats, node, last_angle_q6, starts);
                         self.state = State::Standard {
                             lock,
                             last_angle_q6: Some(node.angle_q6),
@@ -1057,57 +1100,6 @@ impl RplidarDecoder {
                 Step::Continue
             }
         }
-    }
-
-    /// Applies the start-flag rules (module docs) to an accepted node.
-    fn track_start(
-        &mut self,
-        node: ScanNode,
-        last_angle_q6: Option<u16>,
-        mut starts: Starts,
-    ) -> (Measurement, Starts) {
-        let mut m = Measurement::from(node);
-        if let Some(p) = last_angle_q6 {
-            let full = i64::from(FULL_TURN_Q6);
-            let mut d = (i64::from(node.angle_q6) - i64::from(p)).rem_euclid(full);
-            if d > full / 2 {
-                d -= full;
-            }
-            starts.travelled_q6 = starts.travelled_q6.saturating_add(d);
-        }
-        let full = i64::from(FULL_TURN_Q6);
-        match (node.start, starts.last) {
-            (true, None) => {
-                starts.last = Some((node.angle_q6, false));
-                starts.travelled_q6 = 0;
-            }
-            (true, Some((at, confirmed))) => {
-                let mut off = (i64::from(node.angle_q6) - i64::from(at)).rem_euclid(full);
-                off = off.min(full - off);
-                if starts.travelled_q6 >= MIN_REVOLUTION_Q6 && off <= START_ANGLE_TOLERANCE_Q6 {
-                    starts.last = Some((node.angle_q6, true));
-                    starts.travelled_q6 = 0;
-                } else if confirmed {
-                    m.new_revolution = false;
-                    self.stats.spurious_starts += 1;
-                } else {
-                    // The earlier start was never confirmed: this one replaces it.
-                    starts.last = Some((node.angle_q6, false));
-                    starts.travelled_q6 = 0;
-                }
-            }
-            (false, Some((at, _))) if starts.travelled_q6 >= full + MISSED_START_SLACK_Q6 => {
-                m.new_revolution = true;
-                self.stats.synthesized_starts += 1;
-                starts.last = Some((at, true));
-                starts.travelled_q6 = 0;
-            }
-            (false, _) => {}
-        }
-        if m.new_revolution {
-            self.stats.revolutions += 1;
-        }
-        (m, starts)
     }
 
     fn step_capsules(&mut self) -> Step {
@@ -1256,6 +1248,65 @@ impl RplidarDecoder {
         }
         self.pending.push_back(m);
     }
+}
+
+/// Applies the start-flag rules (module docs) to an accepted node.
+#[inline]
+fn track_start(
+    stats: &mut RplidarStats,
+    node: ScanNode,
+    last_angle_q6: Option<u16>,
+    mut starts: Starts,
+) -> (Measurement, Starts) {
+    let mut m = Measurement::from(node);
+    if let Some(p) = last_angle_q6 {
+        let full = i64::from(FULL_TURN_Q6);
+        let mut d = (i64::from(node.angle_q6) - i64::from(p)).rem_euclid(full);
+        if d > full / 2 {
+            d -= full;
+        }
+        starts.travelled_q6 = starts.travelled_q6.saturating_add(d);
+    }
+    let full = i64::from(FULL_TURN_Q6);
+    match (node.start, starts.last) {
+        (true, None) => {
+            starts.last = Some((node.angle_q6, false));
+            starts.travelled_q6 = 0;
+        }
+        (true, Some((at, confirmed))) => {
+            let mut off = (i64::from(node.angle_q6) - i64::from(at)).rem_euclid(full);
+            off = off.min(full - off);
+            if starts.travelled_q6 >= MIN_REVOLUTION_Q6 && off <= START_ANGLE_TOLERANCE_Q6 {
+                starts.last = Some((node.angle_q6, true));
+                starts.travelled_q6 = 0;
+            } else if confirmed {
+                m.new_revolution = false;
+                stats.spurious_starts += 1;
+            } else {
+                // The earlier start was never confirmed: this one replaces it.
+                starts.last = Some((node.angle_q6, false));
+                starts.travelled_q6 = 0;
+            }
+        }
+        (false, Some((at, _))) if starts.travelled_q6 >= full + MISSED_START_SLACK_Q6 => {
+            m.new_revolution = true;
+            stats.synthesized_starts += 1;
+            starts.last = Some((at, true));
+            starts.travelled_q6 = 0;
+        }
+        (false, _) => {}
+    }
+    if m.new_revolution {
+        stats.revolutions += 1;
+    }
+    (m, starts)
+}
+
+/// Whether `next_q6` may follow `prev_q6` in a standard stream.
+#[inline]
+fn plausible(max_step_q6: u32, prev_q6: u16, next_q6: u16) -> bool {
+    let d = (u32::from(next_q6) + FULL_TURN_Q6 - u32::from(prev_q6)) % FULL_TURN_Q6;
+    d <= max_step_q6 || d >= FULL_TURN_Q6 - MAX_BACKWARD_STEP_Q6
 }
 
 /// Groups measurements into revolutions (a revolution starts at a measurement flagged
