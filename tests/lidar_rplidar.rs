@@ -955,6 +955,15 @@ fn driver_gives_up_on_a_silent_device() {
         3
     );
     assert!(e.to_string().contains("baud"));
+    // Each attempt waits under its own id; repeated polls of one wait keep the id.
+    let ids: Vec<u32> = actions
+        .iter()
+        .filter_map(|a| match a {
+            Action::Receive { wait_id, .. } => Some(*wait_id),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(ids, vec![1, 2, 3]);
 }
 
 #[test]

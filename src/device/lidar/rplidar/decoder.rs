@@ -15,7 +15,7 @@
 //!
 //! | type | length | layout |
 //! |---|---|---|
-//! | 0x04 info | 20 | model u8, firmware minor u8, firmware major u8, hardware u8, serial[16] |
+//! | 0x04 info | 20 | model u8, firmware minor u8, firmware major u8, hardware u8, serial\[16\] |
 //! | 0x06 health | 3 | status u8 (0 good, 1 warning, 2 error), error code u16 |
 //! | 0x15 sample rate | 4 | t_standard u16 µs, t_express u16 µs |
 //!

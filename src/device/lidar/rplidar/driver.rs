@@ -23,10 +23,14 @@
 //!         Action::Send(bytes) => port.write_all(&bytes)?,
 //!         Action::Sleep { micros } => sleep(micros),
 //!         Action::FlushInput => port.clear(Input)?,
-//!         Action::Receive { timeout_ms } => match read(timeout_ms) {
-//!             Some(chunk) => driver.on_bytes(&chunk, &mut samples),
-//!             None => driver.on_timeout(),
-//!         },
+//!         Action::Receive { timeout_ms, wait_id } => {
+//!             let deadline = deadline_for(wait_id, timeout_ms); // kept across calls
+//!             match read_until(deadline) {
+//!                 Some(chunk) => driver.on_bytes(&chunk, &mut samples),
+//!                 None => driver.on_timeout(),
+//!             }
+//!         }
+//!         // No timeout here: the loop reports "no data for N s" as a disconnect itself.
 //!         Action::Stream => { let chunk = read(..)?; driver.on_bytes(&chunk, &mut samples) }
 //!         Action::Failed(e) => return Err(e),
 //!         Action::Stopped => break,
@@ -107,11 +111,14 @@ pub enum Action {
     },
     /// Discard everything in the port's input buffer.
     FlushInput,
-    /// Read; feed bytes to [`RplidarDriver::on_bytes`]; if nothing useful arrives within
-    /// the timeout, call [`RplidarDriver::on_timeout`].
+    /// Read; feed bytes to [`RplidarDriver::on_bytes`]. The timeout runs from the first
+    /// `Receive` with this `wait_id` (bytes that are not the answer do not restart it);
+    /// when it expires, call [`RplidarDriver::on_timeout`].
     Receive {
         /// Milliseconds to wait for the answer.
         timeout_ms: u32,
+        /// Changes with every request sent, so the loop knows when to restart its clock.
+        wait_id: u32,
     },
     /// Scanning: read continuously and feed [`RplidarDriver::on_bytes`].
     Stream,
@@ -174,7 +181,11 @@ enum Phase {
     Drain,
     Flush,
     Ask { what: Await, attempt: u32 },
-    Wait { what: Await, attempt: u32 },
+    Wait {
+        what: Await,
+        attempt: u32,
+        wait_id: u32,
+    },
     MotorOn,
     Streaming,
     Failed(StartError),
@@ -195,6 +206,7 @@ pub struct RplidarDriver {
     health: Option<Health>,
     sample_rate: Option<SampleRate>,
     stream: Option<AnswerType>,
+    requests_sent: u32,
 }
 
 impl RplidarDriver {
@@ -210,6 +222,7 @@ impl RplidarDriver {
             health: None,
             sample_rate: None,
             stream: None,
+            requests_sent: 0,
         }
     }
 
@@ -283,12 +296,18 @@ impl RplidarDriver {
                         Await::Scan => self.mode.request(),
                     };
                     self.decoder.reset();
-                    self.phase = Phase::Wait { what, attempt };
+                    self.requests_sent = self.requests_sent.wrapping_add(1);
+                    self.phase = Phase::Wait {
+                        what,
+                        attempt,
+                        wait_id: self.requests_sent,
+                    };
                     return Action::Send(req.to_bytes());
                 }
-                Phase::Wait { .. } => {
+                Phase::Wait { wait_id, .. } => {
                     return Action::Receive {
                         timeout_ms: self.timeout_ms,
+                        wait_id,
                     };
                 }
                 Phase::MotorOn => {
@@ -333,7 +352,7 @@ impl RplidarDriver {
 
     /// The answer did not arrive in time: retry or fail.
     pub fn on_timeout(&mut self) {
-        if let Phase::Wait { what, attempt } = self.phase {
+        if let Phase::Wait { what, attempt, .. } = self.phase {
             self.phase = if attempt < ANSWER_ATTEMPTS {
                 Phase::Ask {
                     what,
