@@ -1,0 +1,972 @@
+//! [`GrblRail`]: the sans-IO logic of a rail driven by GRBL 1.1 (or grblHAL / FluidNC).
+//!
+//! The caller owns the port and the clock:
+//!
+//! ```text
+//! loop {
+//!     let n = port.read(&mut buf)?;          // with a short timeout
+//!     rail.on_bytes(&buf[..n], now_s());     // monotonic seconds
+//!     port.write_all(&rail.poll(now_s()))?;  // status polls, queued commands, timeouts
+//!     while let Some(ev) = rail.next_event() { … }
+//! }
+//! ```
+//!
+//! Commands ([`GrblRail::connect`], [`move_to`](GrblRail::move_to), …) validate and queue;
+//! nothing leaves before the next [`poll`](GrblRail::poll), which also starts their timers.
+//!
+//! # State machine
+//!
+//! | Link | Entered by | Leaves to |
+//! |---|---|---|
+//! | `Closed` (Disconnected) | start, [`disconnect`](GrblRail::disconnect), timeouts | `Connecting` on [`connect`](GrblRail::connect) |
+//! | `Connecting` | `connect`, [`reset`](GrblRail::reset), a banner while ready | `Ready` on the first status report after a banner (or at once when probing finds a running controller); `Closed` after [`GrblConfig::banner_timeout_s`] twice (second wait after a soft reset) |
+//! | `Ready` | first status report | `Connecting` on an unasked banner; `Closed` on silence |
+//!
+//! Within `Ready` the public [`RailState`] follows the last status report and the
+//! operation in progress: Alarm (latched by `ALARM:N` or an `Alarm` report, cleared by
+//! `$X`'s `ok`, a completed homing, or an `Idle` report), Homing, Hold, Moving, Idle.
+//!
+//! A move is "really stopped" ([`RailEvent::MoveDone`]) only when, after its `ok`, a status
+//! report says `Idle` with the position within [`GrblConfig::tolerance_mm`] of the target.
+//! An `Idle` away from the target before any `Run`/`Jog` was seen is GRBL's known race
+//! (status served before the cycle starts) and is waited out; after `Run`/`Jog` it means the
+//! rail stopped short ([`RailError::StoppedShort`], or [`RailError::Cancelled`] after
+//! [`stop_now`](GrblRail::stop_now)).
+//!
+//! After a critical alarm (ALARM:1/2) GRBL answers nothing until a soft reset, so the silence
+//! timeout is suspended; likewise during homing (`?` is not answered while homing).
+
+use std::collections::VecDeque;
+
+use super::grbl::{
+    self, AxisPosition, GrblCommand, GrblLine, HomingCycle, LineSplitter, MachineState,
+    PositionTracker, StatusReport,
+};
+use super::{RailError, RailEvent, RailLogic, RailState, TravelLimits};
+
+pub use super::grbl::{Axis, Coordinates};
+
+/// Which command moves the rail.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum MoveCommand {
+    /// `$J=…` jogs. Default: with soft limits an out-of-travel jog is only refused
+    /// (error:15) instead of raising a critical alarm, and 0x85 cancels it cleanly.
+    #[default]
+    Jog,
+    /// `G90 G21 G1 …` feed moves.
+    Feed,
+}
+
+/// What [`GrblRail::stop_now`] does.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum StopMode {
+    /// Feed hold (`!`; for a jog, jog cancel 0x85). Default: a held G1 move can resume.
+    #[default]
+    Hold,
+    /// Feed hold, then a soft reset once stopped (flushes the planner; GRBL may then be in
+    /// ALARM:3 and need `$X`).
+    HoldThenReset,
+}
+
+/// How a [`GrblRail`] talks to its controller.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GrblConfig {
+    /// The rail's axis. Default: Z.
+    pub axis: Axis,
+    /// Feed rate for moves, mm/min. Default: 600.
+    pub feed_mm_per_min: f64,
+    /// Travel limits, in `coordinates`. Default: [0, 1000] mm.
+    pub limits: TravelLimits,
+    /// Work or machine coordinates for targets and positions. Default: work.
+    pub coordinates: Coordinates,
+    /// Jog or G1 moves. Default: jog.
+    pub move_command: MoveCommand,
+    /// `$H` or `$H<axis>`. Default: `$H`.
+    pub homing: HomingCycle,
+    /// What stop-now does. Default: feed hold.
+    pub stop_mode: StopMode,
+    /// Soft reset at connect instead of probing with `?` first. Default: false.
+    pub reset_on_connect: bool,
+    /// Status poll interval, s. Default: 0.2 (5 Hz, as the GRBL docs recommend).
+    pub status_interval_s: f64,
+    /// Wait for a banner (each of two tries), s. Default: 2.5 (Arduino bootloader ≈ 2 s).
+    pub banner_timeout_s: f64,
+    /// Wait for `ok`/`error` of a line, s. Default: 3.
+    pub response_timeout_s: f64,
+    /// Silence that counts as a disconnect while polling, s. Default: 2.
+    pub silence_timeout_s: f64,
+    /// Wait for homing to finish, s. Default: 120.
+    pub homing_timeout_s: f64,
+    /// Margin on top of the move's time at the feed rate before it counts as stuck, s.
+    /// Default: 10.
+    pub move_timeout_margin_s: f64,
+    /// How close to the target counts as there, mm. Default: 0.01.
+    pub tolerance_mm: f64,
+}
+
+impl Default for GrblConfig {
+    fn default() -> Self {
+        Self {
+            axis: Axis::Z,
+            feed_mm_per_min: 600.0,
+            limits: TravelLimits {
+                min_mm: 0.0,
+                max_mm: 1000.0,
+            },
+            coordinates: Coordinates::Work,
+            move_command: MoveCommand::Jog,
+            homing: HomingCycle::All,
+            stop_mode: StopMode::Hold,
+            reset_on_connect: false,
+            status_interval_s: 0.2,
+            banner_timeout_s: 2.5,
+            response_timeout_s: 3.0,
+            silence_timeout_s: 2.0,
+            homing_timeout_s: 120.0,
+            move_timeout_margin_s: 10.0,
+            tolerance_mm: 0.01,
+        }
+    }
+}
+
+/// Most positions we will put in a command (keeps lines far below 79 characters).
+const MAX_ABS_POSITION_MM: f64 = 1.0e6;
+
+impl GrblConfig {
+    /// Checks the numbers.
+    ///
+    /// # Errors
+    /// [`RailError::InvalidConfig`] naming the first bad value.
+    pub fn validate(&self) -> Result<(), RailError> {
+        let positive = [
+            ("feed_mm_per_min", self.feed_mm_per_min),
+            ("status_interval_s", self.status_interval_s),
+            ("banner_timeout_s", self.banner_timeout_s),
+            ("response_timeout_s", self.response_timeout_s),
+            ("silence_timeout_s", self.silence_timeout_s),
+            ("homing_timeout_s", self.homing_timeout_s),
+            ("move_timeout_margin_s", self.move_timeout_margin_s),
+            ("tolerance_mm", self.tolerance_mm),
+        ];
+        for (name, v) in positive {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(RailError::InvalidConfig(format!(
+                    "{name} = {v}: must be a positive number"
+                )));
+            }
+        }
+        TravelLimits::new(self.limits.min_mm, self.limits.max_mm)?;
+        if self.limits.min_mm.abs() > MAX_ABS_POSITION_MM
+            || self.limits.max_mm.abs() > MAX_ABS_POSITION_MM
+        {
+            return Err(RailError::InvalidConfig(format!(
+                "travel limits beyond ±{MAX_ABS_POSITION_MM} mm"
+            )));
+        }
+        Ok(())
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Link {
+    Closed,
+    Connecting {
+        /// When the current wait started (stamped at the next poll).
+        since_s: Option<f64>,
+        /// Total wait so far from earlier tries, s.
+        waited_s: f64,
+        reset_sent: bool,
+        banner_seen: bool,
+    },
+    Ready,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum LineKind {
+    Unlock,
+    Home,
+    Move,
+    /// The empty line after an error (clears grblHAL's latched error); its answer is
+    /// swallowed, and a missing one is not an error.
+    Flush,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+struct Pending {
+    kind: LineKind,
+    text: String,
+    sent_s: Option<f64>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct MoveOp {
+    target_mm: f64,
+    accepted: bool,
+    seen_motion: bool,
+    stop_requested: bool,
+    /// Expected duration at the feed rate plus the margin, s.
+    budget_s: f64,
+    accepted_s: Option<f64>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Op {
+    None,
+    Unlock,
+    Home { started_s: Option<f64> },
+    Move(MoveOp),
+}
+
+/// The GRBL rail logic (see the module docs).
+#[derive(Debug, Clone)]
+pub struct GrblRail {
+    cfg: GrblConfig,
+    link: Link,
+    op: Op,
+    pending: VecDeque<Pending>,
+    outbox: Vec<u8>,
+    splitter: LineSplitter,
+    tracker: PositionTracker,
+    events: VecDeque<RailEvent>,
+    machine: Option<MachineState>,
+    position: AxisPosition,
+    /// The alarm latched (code, or 0 when only a status report said Alarm).
+    alarm: Option<u16>,
+    critical_alarm: bool,
+    /// Stop-now asked for a soft reset once GRBL reports `Hold:0`.
+    reset_after_hold: bool,
+    last_rx_s: Option<f64>,
+    next_status_s: Option<f64>,
+    reported_state: RailState,
+    /// Lines received that we could not parse (garbage on the line).
+    pub unrecognized_lines: u64,
+    /// `ok`/`error` answers that matched no line we sent (e.g. after a reset).
+    pub stray_responses: u64,
+}
+
+impl GrblRail {
+    /// A disconnected rail.
+    ///
+    /// # Errors
+    /// [`RailError::InvalidConfig`] / [`RailError::InvalidLimits`] from
+    /// [`GrblConfig::validate`].
+    pub fn new(cfg: GrblConfig) -> Result<Self, RailError> {
+        cfg.validate()?;
+        Ok(Self {
+            cfg,
+            link: Link::Closed,
+            op: Op::None,
+            pending: VecDeque::new(),
+            outbox: Vec::new(),
+            splitter: LineSplitter::new(),
+            tracker: PositionTracker::new(),
+            events: VecDeque::new(),
+            machine: None,
+            position: AxisPosition::default(),
+            alarm: None,
+            critical_alarm: false,
+            reset_after_hold: false,
+            last_rx_s: None,
+            next_status_s: None,
+            reported_state: RailState::Disconnected,
+            unrecognized_lines: 0,
+            stray_responses: 0,
+        })
+    }
+
+    /// The configuration.
+    #[must_use]
+    pub fn config(&self) -> &GrblConfig {
+        &self.cfg
+    }
+
+    /// The last machine state GRBL reported.
+    #[must_use]
+    pub fn machine_state(&self) -> Option<&MachineState> {
+        self.machine.as_ref()
+    }
+
+    /// The last position in machine coordinates, mm.
+    #[must_use]
+    pub fn machine_position_mm(&self) -> Option<f64> {
+        self.position.machine_mm
+    }
+
+    /// The cached work coordinate offset of the rail axis, mm.
+    #[must_use]
+    pub fn wco_mm(&self) -> Option<f64> {
+        self.tracker
+            .wco_mm()
+            .and_then(|w| w.get(self.cfg.axis.index()).copied())
+    }
+
+    /// Lines sent and not yet answered.
+    #[must_use]
+    pub fn outstanding_lines(&self) -> usize {
+        self.pending.len()
+    }
+
+    /// Starts connecting (the port was just opened). Probes with `?` (a running controller
+    /// answers with a status report), falling back to a soft reset and the banner; with
+    /// [`GrblConfig::reset_on_connect`] it soft-resets at once.
+    pub fn connect(&mut self) {
+        self.clear_link();
+        let reset = self.cfg.reset_on_connect;
+        self.outbox.push(if reset {
+            grbl::SOFT_RESET
+        } else {
+            grbl::STATUS_QUERY
+        });
+        self.link = Link::Connecting {
+            since_s: None,
+            waited_s: 0.0,
+            reset_sent: reset,
+            banner_seen: false,
+        };
+        self.update_state();
+    }
+
+    /// The port closed (or the caller gives up): fails the operation in progress.
+    pub fn disconnect(&mut self) {
+        if self.link == Link::Closed {
+            return;
+        }
+        self.fail_op(RailError::Disconnected);
+        self.clear_link();
+        self.link = Link::Closed;
+        self.update_state();
+    }
+
+    /// Soft reset (0x18): flushes GRBL's buffers, forgets pending lines, waits for the
+    /// banner. A move in progress fails with [`RailError::Cancelled`].
+    ///
+    /// # Errors
+    /// [`RailError::NotConnected`].
+    pub fn reset(&mut self) -> Result<(), RailError> {
+        if self.link == Link::Closed {
+            return Err(RailError::NotConnected);
+        }
+        self.fail_op(RailError::Cancelled);
+        self.send_reset();
+        Ok(())
+    }
+
+    /// `$X`: clears the alarm lock without homing.
+    ///
+    /// # Errors
+    /// [`RailError::NotConnected`], [`RailError::Busy`], and [`RailError::Alarm`] after a
+    /// critical alarm (reset first).
+    pub fn unlock(&mut self) -> Result<(), RailError> {
+        self.check_ready_for_command()?;
+        self.check_no_critical()?;
+        self.send_line(GrblCommand::Unlock, LineKind::Unlock);
+        self.op = Op::Unlock;
+        Ok(())
+    }
+
+    /// Feeds received bytes at monotonic time `now_s`.
+    pub fn on_bytes(&mut self, bytes: &[u8], now_s: f64) {
+        if self.link == Link::Closed || bytes.is_empty() {
+            return;
+        }
+        self.last_rx_s = Some(now_s);
+        let mut lines = Vec::new();
+        self.splitter.push(bytes, &mut lines);
+        for line in lines {
+            self.on_line(&line, now_s);
+        }
+        self.update_state();
+    }
+
+    /// Runs the timers at `now_s` and returns the bytes to write (maybe none).
+    pub fn poll(&mut self, now_s: f64) -> Vec<u8> {
+        self.stamp(now_s);
+        self.check_timeouts(now_s);
+        if self.link == Link::Ready && !self.critical_alarm {
+            let due = self.next_status_s.is_none_or(|t| now_s >= t);
+            if due {
+                self.outbox.push(grbl::STATUS_QUERY);
+                self.next_status_s = Some(now_s + self.cfg.status_interval_s);
+            }
+        }
+        self.update_state();
+        std::mem::take(&mut self.outbox)
+    }
+
+    /// The next event, oldest first.
+    pub fn next_event(&mut self) -> Option<RailEvent> {
+        self.events.pop_front()
+    }
+
+    // ---- internals -------------------------------------------------------------------
+
+    fn clear_link(&mut self) {
+        self.op = Op::None;
+        self.pending.clear();
+        self.outbox.clear();
+        self.splitter.clear();
+        self.tracker.clear();
+        self.machine = None;
+        self.alarm = None;
+        self.critical_alarm = false;
+        self.reset_after_hold = false;
+        self.last_rx_s = None;
+        self.next_status_s = None;
+    }
+
+    fn send_reset(&mut self) {
+        self.pending.clear();
+        self.op = Op::None;
+        self.outbox.push(grbl::SOFT_RESET);
+        self.critical_alarm = false;
+        self.reset_after_hold = false;
+        self.tracker.clear();
+        self.link = Link::Connecting {
+            since_s: None,
+            waited_s: 0.0,
+            reset_sent: true,
+            banner_seen: false,
+        };
+        self.update_state();
+    }
+
+    fn send_line(&mut self, cmd: GrblCommand, kind: LineKind) {
+        let text = grbl::line_text(&cmd).unwrap_or_default();
+        grbl::encode(&cmd, &mut self.outbox);
+        self.pending.push_back(Pending {
+            kind,
+            text,
+            sent_s: None,
+        });
+    }
+
+    fn stamp(&mut self, now_s: f64) {
+        for p in &mut self.pending {
+            p.sent_s.get_or_insert(now_s);
+        }
+        if let Link::Connecting { since_s, .. } = &mut self.link {
+            since_s.get_or_insert(now_s);
+        }
+        match &mut self.op {
+            Op::Home { started_s } => {
+                started_s.get_or_insert(now_s);
+            }
+            Op::Move(m) if m.accepted => {
+                m.accepted_s.get_or_insert(now_s);
+            }
+            _ => {}
+        }
+    }
+
+    fn check_timeouts(&mut self, now_s: f64) {
+        match self.link {
+            Link::Closed => {}
+            Link::Connecting {
+                since_s: Some(since),
+                waited_s,
+                reset_sent,
+                banner_seen,
+            } => {
+                let elapsed = now_s - since;
+                if elapsed > self.cfg.banner_timeout_s {
+                    if banner_seen || reset_sent {
+                        let after_s = waited_s + elapsed;
+                        let err = if banner_seen {
+                            RailError::NoStatus { after_s }
+                        } else {
+                            RailError::NoBanner { after_s }
+                        };
+                        self.events.push_back(RailEvent::Error(err));
+                        self.clear_link();
+                        self.link = Link::Closed;
+                    } else {
+                        self.outbox.push(grbl::SOFT_RESET);
+                        self.link = Link::Connecting {
+                            since_s: Some(now_s),
+                            waited_s: waited_s + elapsed,
+                            reset_sent: true,
+                            banner_seen: false,
+                        };
+                    }
+                }
+            }
+            Link::Connecting { since_s: None, .. } => {}
+            Link::Ready => self.check_ready_timeouts(now_s),
+        }
+    }
+
+    fn check_ready_timeouts(&mut self, now_s: f64) {
+        let homing = matches!(self.op, Op::Home { .. });
+        // Line answers.
+        if let Some(front) = self.pending.front()
+            && let Some(sent) = front.sent_s
+        {
+            let limit = if front.kind == LineKind::Home {
+                self.cfg.homing_timeout_s
+            } else {
+                self.cfg.response_timeout_s
+            };
+            let waited = now_s - sent;
+            if waited > limit && !self.critical_alarm {
+                let front = front.clone();
+                self.pending.pop_front();
+                match front.kind {
+                    LineKind::Flush => {} // grblHAL variants may not answer it
+                    LineKind::Home => {
+                        self.op = Op::None;
+                        self.events
+                            .push_back(RailEvent::Error(RailError::HomingTimeout {
+                                after_s: limit,
+                            }));
+                    }
+                    LineKind::Unlock | LineKind::Move => {
+                        let err = RailError::NoResponse {
+                            command: front.text,
+                            after_s: waited,
+                        };
+                        self.fail_op_or_report(err);
+                    }
+                }
+                return;
+            }
+        }
+        // Silence: status requests unanswered.
+        if !homing
+            && !self.critical_alarm
+            && let Some(last) = self.last_rx_s
+        {
+            let silent = now_s - last;
+            if silent > self.cfg.silence_timeout_s {
+                self.fail_op(RailError::Disconnected);
+                self.events
+                    .push_back(RailEvent::Error(RailError::NoStatus { after_s: silent }));
+                self.clear_link();
+                self.link = Link::Closed;
+                return;
+            }
+        }
+        // Stuck move.
+        if let Op::Move(m) = self.op
+            && let Some(t0) = m.accepted_s
+            && !self.is_held()
+            && now_s - t0 > m.budget_s
+        {
+            self.fail_op(RailError::MoveTimeout {
+                target_mm: m.target_mm,
+                after_s: now_s - t0,
+            });
+        }
+    }
+
+    fn is_held(&self) -> bool {
+        matches!(self.machine, Some(MachineState::Hold(_)))
+    }
+
+    /// Fails the move in progress with `err` (as `MoveFailed`), or reports `err` alone.
+    fn fail_op_or_report(&mut self, err: RailError) {
+        if matches!(self.op, Op::Move(_)) {
+            self.fail_op(err);
+        } else {
+            self.op = Op::None;
+            self.events.push_back(RailEvent::Error(err));
+        }
+    }
+
+    /// Ends the operation in progress; a move reports `MoveFailed { error }`.
+    fn fail_op(&mut self, error: RailError) {
+        if let Op::Move(m) = self.op {
+            self.events.push_back(RailEvent::MoveFailed {
+                target_mm: m.target_mm,
+                error,
+            });
+        }
+        self.op = Op::None;
+    }
+
+    fn on_line(&mut self, line: &str, now_s: f64) {
+        match grbl::parse_line(line) {
+            GrblLine::Banner(banner) => self.on_banner(banner.text),
+            GrblLine::Status(report) => self.on_status(&report, now_s),
+            GrblLine::Ok => self.on_response(None, now_s),
+            GrblLine::Error(code) => self.on_response(Some(code), now_s),
+            GrblLine::Alarm(code) => self.on_alarm(code),
+            GrblLine::Message(msg) => {
+                if msg == "Reset to continue" {
+                    self.critical_alarm = true;
+                }
+                self.events.push_back(RailEvent::Message(msg));
+            }
+            GrblLine::Feedback { .. } | GrblLine::Setting { .. } | GrblLine::StartupLine(_) => {}
+            GrblLine::Unrecognized(_) => self.unrecognized_lines += 1,
+        }
+    }
+
+    fn on_banner(&mut self, text: String) {
+        match self.link {
+            Link::Closed => {}
+            Link::Connecting { .. } => {}
+            Link::Ready => {
+                // GRBL reset itself (homing failure, power glitch, someone else's Ctrl-X).
+                self.fail_op_or_report(RailError::UnexpectedReset);
+            }
+        }
+        self.pending.clear();
+        self.op = Op::None;
+        self.critical_alarm = false;
+        self.tracker.clear();
+        self.machine = None;
+        self.link = Link::Connecting {
+            since_s: None,
+            waited_s: 0.0,
+            reset_sent: true,
+            banner_seen: true,
+        };
+        // Ask for the state at once: the banner means GRBL listens again.
+        self.outbox.push(grbl::STATUS_QUERY);
+        self.events
+            .push_back(RailEvent::Connected { firmware: text });
+    }
+
+    fn on_response(&mut self, error: Option<u16>, now_s: f64) {
+        if !matches!(self.link, Link::Ready) {
+            // Stray answers around a reset belong to lines GRBL has flushed.
+            self.stray_responses += 1;
+            return;
+        }
+        let Some(p) = self.pending.pop_front() else {
+            self.stray_responses += 1;
+            return;
+        };
+        if let Some(code) = error {
+            if p.kind == LineKind::Flush {
+                return;
+            }
+            let err = RailError::Rejected {
+                command: p.text,
+                code,
+                message: grbl::error_message(code),
+            };
+            self.fail_op_or_report(err);
+            // grblHAL latches a G-code error until an empty line clears it.
+            self.send_line(GrblCommand::EmptyLine, LineKind::Flush);
+            return;
+        }
+        match (p.kind, self.op) {
+            (LineKind::Move, Op::Move(mut m)) => {
+                if m.stop_requested {
+                    // Stop-now came before GRBL took the line: the real-time byte may have
+                    // been handled before the move began, so send it again.
+                    self.push_stop_byte();
+                }
+                m.accepted = true;
+                m.accepted_s = Some(now_s);
+                self.op = Op::Move(m);
+                self.events.push_back(RailEvent::MoveAccepted {
+                    target_mm: m.target_mm,
+                });
+                // Ask at once rather than wait for the next poll slot.
+                self.next_status_s = Some(now_s);
+            }
+            (LineKind::Unlock, Op::Unlock) => {
+                self.op = Op::None;
+                self.alarm = None;
+                self.next_status_s = Some(now_s);
+            }
+            (LineKind::Home, Op::Home { .. }) => {
+                self.op = Op::None;
+                self.alarm = None;
+                self.events.push_back(RailEvent::Homed);
+                self.next_status_s = Some(now_s);
+            }
+            _ => {}
+        }
+    }
+
+    fn on_alarm(&mut self, code: u16) {
+        let message = grbl::alarm_message(code);
+        self.alarm = Some(code);
+        if grbl::alarm_is_critical(code) {
+            self.critical_alarm = true;
+            // The line that caused it gets no ok until after the reset.
+            self.pending.clear();
+        }
+        self.events.push_back(RailEvent::Alarm {
+            code,
+            message: message.clone(),
+        });
+        match self.op {
+            Op::Move(_) => self.fail_op(RailError::Alarm { code, message }),
+            Op::Home { .. } | Op::Unlock => self.op = Op::None,
+            Op::None => {}
+        }
+    }
+
+    fn on_status(&mut self, report: &StatusReport, now_s: f64) {
+        let Some(state) = report.state.clone() else {
+            return;
+        };
+        if let Link::Connecting { banner_seen, .. } = self.link {
+            // A status answer while connecting: either after the banner, or a running
+            // controller answering the probe.
+            if !banner_seen {
+                self.events.push_back(RailEvent::Connected {
+                    firmware: "GRBL (already running: answered a status request)".to_owned(),
+                });
+            }
+            self.link = Link::Ready;
+            self.next_status_s = Some(now_s + self.cfg.status_interval_s);
+        }
+        self.position = self.tracker.update(report, self.cfg.axis);
+        let position = self.position.get(self.cfg.coordinates);
+        if let Some(p) = position {
+            self.events
+                .push_back(RailEvent::Position { position_mm: p });
+        }
+        match state {
+            MachineState::Alarm if self.alarm.is_none() => self.alarm = Some(0),
+            MachineState::Idle if !matches!(self.op, Op::Unlock) => self.alarm = None,
+            _ => {}
+        }
+        self.machine = Some(state.clone());
+        if let Op::Move(mut m) = self.op {
+            match state {
+                MachineState::Run | MachineState::Jog | MachineState::Hold(_) => {
+                    m.seen_motion = true;
+                    self.op = Op::Move(m);
+                }
+                MachineState::Idle if m.accepted => {
+                    let at_target =
+                        position.is_some_and(|p| (p - m.target_mm).abs() <= self.cfg.tolerance_mm);
+                    if at_target {
+                        self.op = Op::None;
+                        self.events.push_back(RailEvent::MoveDone {
+                            target_mm: m.target_mm,
+                            position_mm: position.unwrap_or(m.target_mm),
+                        });
+                    } else if m.seen_motion || m.stop_requested {
+                        let err = if m.stop_requested {
+                            RailError::Cancelled
+                        } else {
+                            RailError::StoppedShort {
+                                target_mm: m.target_mm,
+                                position_mm: position.unwrap_or(f64::NAN),
+                            }
+                        };
+                        self.fail_op(err);
+                    }
+                }
+                _ => {}
+            }
+        }
+        if self.reset_after_hold && matches!(self.machine, Some(MachineState::Hold(Some(0)))) {
+            self.fail_op(RailError::Cancelled);
+            self.send_reset();
+        }
+    }
+
+    fn public_state(&self) -> RailState {
+        match self.link {
+            Link::Closed => RailState::Disconnected,
+            Link::Connecting { .. } => RailState::Connecting,
+            Link::Ready => {
+                if self.alarm.is_some() || matches!(self.machine, Some(MachineState::Alarm)) {
+                    RailState::Alarm
+                } else if matches!(self.op, Op::Home { .. })
+                    || matches!(self.machine, Some(MachineState::Home))
+                {
+                    RailState::Homing
+                } else if self.is_held() {
+                    RailState::Hold
+                } else if matches!(self.op, Op::Move(_))
+                    || matches!(self.machine, Some(MachineState::Run | MachineState::Jog))
+                {
+                    RailState::Moving
+                } else {
+                    RailState::Idle
+                }
+            }
+        }
+    }
+
+    fn update_state(&mut self) {
+        let s = self.public_state();
+        if s != self.reported_state {
+            self.reported_state = s;
+            self.events.push_back(RailEvent::State(s));
+        }
+    }
+
+    fn check_ready_for_command(&self) -> Result<(), RailError> {
+        if self.link != Link::Ready {
+            return Err(RailError::NotConnected);
+        }
+        let doing = match self.op {
+            Op::None => None,
+            Op::Unlock => Some("unlocking".to_owned()),
+            Op::Home { .. } => Some("homing".to_owned()),
+            Op::Move(m) => Some(format!("a move to {} mm is in progress", m.target_mm)),
+        };
+        if let Some(doing) = doing {
+            return Err(RailError::Busy {
+                state: self.public_state(),
+                doing,
+            });
+        }
+        if self.pending.iter().any(|p| p.kind != LineKind::Flush) {
+            return Err(RailError::Busy {
+                state: self.public_state(),
+                doing: "waiting for the controller to answer".to_owned(),
+            });
+        }
+        Ok(())
+    }
+
+    /// Pushes jog cancel (when jogging; returns true) or feed hold (returns false).
+    fn push_stop_byte(&mut self) -> bool {
+        let jogging = matches!(self.machine, Some(MachineState::Jog))
+            || (matches!(self.op, Op::Move(_)) && self.cfg.move_command == MoveCommand::Jog);
+        self.outbox.push(if jogging {
+            grbl::JOG_CANCEL
+        } else {
+            grbl::FEED_HOLD
+        });
+        jogging
+    }
+
+    fn check_no_critical(&self) -> Result<(), RailError> {
+        if self.critical_alarm {
+            let code = self.alarm.unwrap_or(0);
+            return Err(RailError::Alarm {
+                code,
+                message: format!(
+                    "{}; GRBL ignores everything until a soft reset",
+                    grbl::alarm_message(code)
+                ),
+            });
+        }
+        Ok(())
+    }
+}
+
+impl RailLogic for GrblRail {
+    fn limits(&self) -> TravelLimits {
+        self.cfg.limits
+    }
+
+    fn state(&self) -> RailState {
+        self.public_state()
+    }
+
+    fn position_mm(&self) -> Option<f64> {
+        self.position.get(self.cfg.coordinates)
+    }
+
+    /// Queues a move to `target_mm` (in [`GrblConfig::coordinates`]): a `$J=` jog or a `G1`
+    /// line per [`GrblConfig::move_command`].
+    fn move_to(&mut self, target_mm: f64) -> Result<(), RailError> {
+        // Limits first: an out-of-travel target is refused whatever the state.
+        self.cfg.limits.check(target_mm)?;
+        self.check_ready_for_command()?;
+        if let Some(code) = self.alarm {
+            return Err(if code == 0 {
+                RailError::Locked
+            } else {
+                RailError::Alarm {
+                    code,
+                    message: grbl::alarm_message(code),
+                }
+            });
+        }
+        match &self.machine {
+            Some(MachineState::Idle) => {}
+            Some(other) => {
+                return Err(RailError::Busy {
+                    state: self.public_state(),
+                    doing: format!("the controller reports {other:?}, not Idle"),
+                });
+            }
+            None => return Err(RailError::NotConnected),
+        }
+        let (axis, feed, coordinates) = (
+            self.cfg.axis,
+            self.cfg.feed_mm_per_min,
+            self.cfg.coordinates,
+        );
+        let cmd = match self.cfg.move_command {
+            MoveCommand::Jog => GrblCommand::JogTo {
+                axis,
+                target_mm,
+                feed_mm_per_min: feed,
+                coordinates,
+            },
+            MoveCommand::Feed => GrblCommand::MoveTo {
+                axis,
+                target_mm,
+                feed_mm_per_min: feed,
+                coordinates,
+            },
+        };
+        let distance = self
+            .position_mm()
+            .map_or(self.cfg.limits.max_mm - self.cfg.limits.min_mm, |p| {
+                (target_mm - p).abs()
+            });
+        let budget_s = distance / feed * 60.0 * 1.5 + self.cfg.move_timeout_margin_s;
+        self.send_line(cmd, LineKind::Move);
+        self.op = Op::Move(MoveOp {
+            target_mm,
+            accepted: false,
+            seen_motion: false,
+            stop_requested: false,
+            budget_s,
+            accepted_s: None,
+        });
+        self.update_state();
+        Ok(())
+    }
+
+    /// Feed hold `!` (for a jog: jog cancel 0x85, which ends the jog); with
+    /// [`StopMode::HoldThenReset`] a soft reset follows once GRBL reports `Hold:0`.
+    fn stop_now(&mut self) {
+        if self.link == Link::Closed {
+            return;
+        }
+        if !self.push_stop_byte() && self.cfg.stop_mode == StopMode::HoldThenReset {
+            self.reset_after_hold = true;
+        }
+        if let Op::Move(mut m) = self.op {
+            m.stop_requested = true;
+            self.op = Op::Move(m);
+        }
+        self.next_status_s = None;
+    }
+
+    fn resume(&mut self) -> Result<(), RailError> {
+        if !self.is_held() {
+            return Err(RailError::NotHeld {
+                state: self.public_state(),
+            });
+        }
+        self.outbox.push(grbl::CYCLE_START);
+        self.reset_after_hold = false;
+        if let Op::Move(mut m) = self.op {
+            m.stop_requested = false;
+            self.op = Op::Move(m);
+        }
+        Ok(())
+    }
+
+    /// Queues `$H` (or `$H<axis>`); [`RailEvent::Homed`] follows its `ok`.
+    fn home(&mut self) -> Result<(), RailError> {
+        self.check_ready_for_command()?;
+        self.check_no_critical()?;
+        self.send_line(GrblCommand::Home(self.cfg.homing), LineKind::Home);
+        self.op = Op::Home { started_s: None };
+        self.update_state();
+        Ok(())
+    }
+
+    fn next_event(&mut self) -> Option<RailEvent> {
+        GrblRail::next_event(self)
+    }
+}
