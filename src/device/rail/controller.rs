@@ -605,8 +605,10 @@ impl GrblRail {
         match self.link {
             Link::Closed => {}
             Link::Connecting { .. } => {}
+            // After ALARM:3/6/8/9 the reset is expected (the alarm was already reported).
+            Link::Ready if self.alarm.is_some() => self.fail_op(RailError::UnexpectedReset),
             Link::Ready => {
-                // GRBL reset itself (homing failure, power glitch, someone else's Ctrl-X).
+                // GRBL reset itself (power glitch, someone else's Ctrl-X).
                 self.fail_op_or_report(RailError::UnexpectedReset);
             }
         }
@@ -769,12 +771,14 @@ impl GrblRail {
             Link::Closed => RailState::Disconnected,
             Link::Connecting { .. } => RailState::Connecting,
             Link::Ready => {
-                if self.alarm.is_some() || matches!(self.machine, Some(MachineState::Alarm)) {
-                    RailState::Alarm
-                } else if matches!(self.op, Op::Home { .. })
+                if matches!(self.op, Op::Home { .. })
                     || matches!(self.machine, Some(MachineState::Home))
                 {
+                    // Homing from Alarm is the way out of it.
                     RailState::Homing
+                } else if self.alarm.is_some() || matches!(self.machine, Some(MachineState::Alarm))
+                {
+                    RailState::Alarm
                 } else if self.is_held() {
                     RailState::Hold
                 } else if matches!(self.op, Op::Move(_))
