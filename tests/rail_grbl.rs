@@ -15,6 +15,8 @@ use railcal::device::rail::{
 const DT_S: f64 = 0.01;
 /// Position agreement between the controller's view and the emulator, mm (3 decimals).
 const POS_TOL_MM: f64 = 1e-3;
+/// The same for 4-decimal inch reports (0.00005 in = 0.00127 mm).
+const INCH_REPORT_TOL_MM: f64 = 1.3e-3;
 
 /// A controller wired to an emulator; every byte in both directions is kept.
 struct Rig {
@@ -854,4 +856,55 @@ fn rail_logic_is_object_safe_for_both_rails() {
     assert_send::<GrblRail>();
     assert_send::<GrblEmulator>();
     assert_send::<RailEvent>();
+}
+
+#[test]
+fn settings_are_read_at_connect_and_inch_reports_are_converted() {
+    let emu = EmulatorConfig {
+        report_inches: true,
+        ..emu_cfg()
+    };
+    let mut rig = Rig::new(rail_cfg(), emu);
+    rig.connect();
+    assert!(rig.emu.lines_received.contains(&"$$".to_owned()));
+    assert!(rig.rail.reports_inches());
+    assert_eq!(rig.rail.settings().get("20").map(String::as_str), Some("1"));
+    assert_eq!(
+        rig.rail.settings().get("132").map(String::as_str),
+        Some("500.000")
+    );
+    let wco = rig.rail.wco_mm().unwrap();
+    // 4-decimal inch reports resolve 0.00005 in = 0.00127 mm.
+    assert!((wco + 500.0).abs() < INCH_REPORT_TOL_MM, "{wco}");
+    rig.rail.move_to(123.4).unwrap();
+    rig.run_until(20.0, move_done(123.4))
+        .expect("MoveDone with inch reports");
+    let p = rig.rail.position_mm().unwrap();
+    // WPos = MPos − WCO: two roundings.
+    assert!((p - 123.4).abs() < 2.0 * INCH_REPORT_TOL_MM, "{p}");
+}
+
+#[test]
+fn a_rejected_settings_dump_is_not_an_error() {
+    // FluidNC has few numeric settings: `$$` may be refused.
+    let mut rig = Rig::new(rail_cfg(), emu_cfg());
+    rig.emu.advance(0.5);
+    rig.emu.take_output();
+    rig.emu.inject_error_next_line(3);
+    rig.connect();
+    assert_eq!(rig.rail.state(), RailState::Idle);
+    assert!(rig.rail.settings().is_empty());
+    assert!(rig.errors().is_empty(), "{:?}", rig.errors());
+    let cfg = GrblConfig {
+        read_settings: false,
+        ..rail_cfg()
+    };
+    let mut rig = Rig::new(cfg, emu_cfg());
+    rig.connect();
+    assert_eq!(rig.rail.state(), RailState::Idle);
+    assert!(
+        rig.emu.lines_received.is_empty(),
+        "{:?}",
+        rig.emu.lines_received
+    );
 }

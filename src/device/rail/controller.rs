@@ -36,7 +36,7 @@
 //! After a critical alarm (ALARM:1/2) GRBL answers nothing until a soft reset, so the silence
 //! timeout is suspended; likewise during homing (`?` is not answered while homing).
 
-use std::collections::VecDeque;
+use std::collections::{BTreeMap, VecDeque};
 
 use super::grbl::{
     self, AxisPosition, GrblCommand, GrblLine, HomingCycle, LineSplitter, MachineState,
@@ -102,6 +102,10 @@ pub struct GrblConfig {
     pub move_timeout_margin_s: f64,
     /// How close to the target counts as there, mm. Default: 0.01.
     pub tolerance_mm: f64,
+    /// Read the settings (`$$`) at connect, to learn `$13` (reports in inches) and let
+    /// callers see `$20`/`$22`/`$13x`. Optional because FluidNC has few numeric settings; a
+    /// missing or rejected answer is not an error. Default: true.
+    pub read_settings: bool,
 }
 
 impl Default for GrblConfig {
@@ -125,12 +129,17 @@ impl Default for GrblConfig {
             homing_timeout_s: 120.0,
             move_timeout_margin_s: 10.0,
             tolerance_mm: 0.01,
+            read_settings: true,
         }
     }
 }
 
 /// Most positions we will put in a command (keeps lines far below 79 characters).
 const MAX_ABS_POSITION_MM: f64 = 1.0e6;
+/// Highest feed rate we will put in a command, mm/min (same reason).
+const MAX_FEED_MM_PER_MIN: f64 = 1.0e6;
+/// Millimetres per inch (`$13=1` reports).
+const MM_PER_INCH: f64 = 25.4;
 
 impl GrblConfig {
     /// Checks the numbers.
@@ -154,6 +163,12 @@ impl GrblConfig {
                     "{name} = {v}: must be a positive number"
                 )));
             }
+        }
+        if self.feed_mm_per_min > MAX_FEED_MM_PER_MIN {
+            return Err(RailError::InvalidConfig(format!(
+                "feed_mm_per_min = {}: above {MAX_FEED_MM_PER_MIN}",
+                self.feed_mm_per_min
+            )));
         }
         TravelLimits::new(self.limits.min_mm, self.limits.max_mm)?;
         if self.limits.min_mm.abs() > MAX_ABS_POSITION_MM
@@ -186,6 +201,8 @@ enum LineKind {
     Unlock,
     Home,
     Move,
+    /// `$$` at connect.
+    Settings,
     /// The empty line after an error (clears grblHAL's latched error); its answer is
     /// swallowed, and a missing one is not an error.
     Flush,
@@ -233,6 +250,10 @@ pub struct GrblRail {
     /// The alarm latched (code, or 0 when only a status report said Alarm).
     alarm: Option<u16>,
     critical_alarm: bool,
+    /// Ready, but the `$$` read at connect is still running (reported as Connecting).
+    identifying: bool,
+    /// Settings lines seen (`$n=v`), by key.
+    settings: BTreeMap<String, String>,
     /// Stop-now asked for a soft reset once GRBL reports `Hold:0`.
     reset_after_hold: bool,
     last_rx_s: Option<f64>,
@@ -265,6 +286,8 @@ impl GrblRail {
             position: AxisPosition::default(),
             alarm: None,
             critical_alarm: false,
+            identifying: false,
+            settings: BTreeMap::new(),
             reset_after_hold: false,
             last_rx_s: None,
             next_status_s: None,
@@ -295,9 +318,27 @@ impl GrblRail {
     /// The cached work coordinate offset of the rail axis, mm.
     #[must_use]
     pub fn wco_mm(&self) -> Option<f64> {
+        let scale = if self.reports_inches() {
+            MM_PER_INCH
+        } else {
+            1.0
+        };
         self.tracker
             .wco_mm()
             .and_then(|w| w.get(self.cfg.axis.index()).copied())
+            .map(|w| w * scale)
+    }
+
+    /// The settings GRBL printed (`$$`), by key (`"13"`, `"130"`, FluidNC's paths …).
+    #[must_use]
+    pub fn settings(&self) -> &BTreeMap<String, String> {
+        &self.settings
+    }
+
+    /// Whether GRBL reports in inches (`$13=1`); positions are converted to mm.
+    #[must_use]
+    pub fn reports_inches(&self) -> bool {
+        self.settings.get("13").is_some_and(|v| v.trim() == "1")
     }
 
     /// Lines sent and not yet answered.
@@ -311,6 +352,7 @@ impl GrblRail {
     /// [`GrblConfig::reset_on_connect`] it soft-resets at once.
     pub fn connect(&mut self) {
         self.clear_link();
+        self.settings.clear();
         let reset = self.cfg.reset_on_connect;
         self.outbox.push(if reset {
             grbl::SOFT_RESET
@@ -409,6 +451,7 @@ impl GrblRail {
         self.machine = None;
         self.alarm = None;
         self.critical_alarm = false;
+        self.identifying = false;
         self.reset_after_hold = false;
         self.last_rx_s = None;
         self.next_status_s = None;
@@ -512,6 +555,12 @@ impl GrblRail {
                 self.pending.pop_front();
                 match front.kind {
                     LineKind::Flush => {} // grblHAL variants may not answer it
+                    LineKind::Settings => {
+                        self.identifying = false;
+                        self.events.push_back(RailEvent::Message(
+                            "no answer to $$: settings unknown (reports assumed in mm)".to_owned(),
+                        ));
+                    }
                     LineKind::Home => {
                         self.op = Op::None;
                         self.events
@@ -596,7 +645,10 @@ impl GrblRail {
                 }
                 self.events.push_back(RailEvent::Message(msg));
             }
-            GrblLine::Feedback { .. } | GrblLine::Setting { .. } | GrblLine::StartupLine(_) => {}
+            GrblLine::Setting { key, value } => {
+                self.settings.insert(key, value);
+            }
+            GrblLine::Feedback { .. } | GrblLine::StartupLine(_) => {}
             GrblLine::Unrecognized(_) => self.unrecognized_lines += 1,
         }
     }
@@ -639,6 +691,11 @@ impl GrblRail {
             self.stray_responses += 1;
             return;
         };
+        if p.kind == LineKind::Settings {
+            // Rejected (FluidNC) or answered: either way connecting is done.
+            self.identifying = false;
+            return;
+        }
         if let Some(code) = error {
             if p.kind == LineKind::Flush {
                 return;
@@ -717,8 +774,16 @@ impl GrblRail {
             }
             self.link = Link::Ready;
             self.next_status_s = Some(now_s + self.cfg.status_interval_s);
+            if self.cfg.read_settings {
+                self.send_line(GrblCommand::Settings, LineKind::Settings);
+                self.identifying = true;
+            }
         }
         self.position = self.tracker.update(report, self.cfg.axis);
+        if self.reports_inches() {
+            self.position.machine_mm = self.position.machine_mm.map(|v| v * MM_PER_INCH);
+            self.position.work_mm = self.position.work_mm.map(|v| v * MM_PER_INCH);
+        }
         let position = self.position.get(self.cfg.coordinates);
         if let Some(p) = position {
             self.events
@@ -770,6 +835,7 @@ impl GrblRail {
         match self.link {
             Link::Closed => RailState::Disconnected,
             Link::Connecting { .. } => RailState::Connecting,
+            Link::Ready if self.identifying => RailState::Connecting,
             Link::Ready => {
                 if matches!(self.op, Op::Home { .. })
                     || matches!(self.machine, Some(MachineState::Home))
@@ -801,7 +867,7 @@ impl GrblRail {
     }
 
     fn check_ready_for_command(&self) -> Result<(), RailError> {
-        if self.link != Link::Ready {
+        if self.link != Link::Ready || self.identifying {
             return Err(RailError::NotConnected);
         }
         let doing = match self.op {

@@ -758,16 +758,23 @@ pub fn error_message(code: u16) -> String {
     text.to_owned()
 }
 
-/// Formats a status report for `axes` axes as GRBL does (used by the emulator and tests).
+/// Formats positions as GRBL does: comma-separated, [`POSITION_DECIMALS`] decimals (used by
+/// the emulator and tests).
 #[must_use]
 pub fn format_positions(values: &[f64]) -> String {
+    format_positions_with(values, POSITION_DECIMALS)
+}
+
+/// Formats positions with `decimals` places (GRBL uses 4 for inch reports, `$13=1`).
+#[must_use]
+pub fn format_positions_with(values: &[f64], decimals: usize) -> String {
     let mut s = String::new();
     for (i, v) in values.iter().enumerate() {
         if i > 0 {
             s.push(',');
         }
         // Infallible: writing to a String.
-        write!(s, "{v:.POSITION_DECIMALS$}").ok();
+        write!(s, "{v:.decimals$}").ok();
     }
     s
 }

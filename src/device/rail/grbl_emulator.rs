@@ -45,6 +45,8 @@ const LINE_BUFFER: usize = 80;
 /// Reports between `WCO:` fields when idle / busy (`config.h`).
 const WCO_EVERY_IDLE: u32 = 10;
 const WCO_EVERY_BUSY: u32 = 30;
+/// Decimals of inch reports (`N_DECIMAL_COORDVALUE_INCH`).
+const INCH_DECIMALS: usize = 4;
 /// Millimetres per inch (G20).
 const MM_PER_INCH: f64 = 25.4;
 /// Positions closer than this count as reached, mm.
@@ -63,6 +65,8 @@ pub struct EmulatorConfig {
     pub max_travel_mm: Vec<f64>,
     /// Report MPos (`$10=1`, default) or WPos (`$10=0`).
     pub report_mpos: bool,
+    /// Report positions in inches (`$13=1`). Default: false.
+    pub report_inches: bool,
     /// Work coordinate offset per axis (G54), mm. Default: zeros.
     pub wco_mm: Vec<f64>,
     /// Start position per axis (machine), mm. Default: zeros.
@@ -91,6 +95,7 @@ impl Default for EmulatorConfig {
             soft_limits: false,
             max_travel_mm: vec![500.0; 6],
             report_mpos: true,
+            report_inches: false,
             wco_mm: vec![0.0; 6],
             initial_mpos_mm: vec![0.0; 6],
             accel_mm_per_s2: None,
@@ -488,18 +493,25 @@ impl GrblEmulator {
             EmuState::Home => "Home",
         };
         let mut s = format!("<{state}|");
+        let (unit, decimals) = if self.cfg.report_inches {
+            (MM_PER_INCH, INCH_DECIMALS)
+        } else {
+            (1.0, grbl::POSITION_DECIMALS)
+        };
+        let wco: Vec<f64> = self.wco.iter().map(|w| w / unit).collect();
         if self.cfg.report_mpos {
+            let mpos: Vec<f64> = self.mpos.iter().map(|m| m / unit).collect();
             s.push_str("MPos:");
-            s.push_str(&grbl::format_positions(&self.mpos));
+            s.push_str(&grbl::format_positions_with(&mpos, decimals));
         } else {
             let wpos: Vec<f64> = self
                 .mpos
                 .iter()
                 .zip(&self.wco)
-                .map(|(m, w)| m - w)
+                .map(|(m, w)| (m - w) / unit)
                 .collect();
             s.push_str("WPos:");
-            s.push_str(&grbl::format_positions(&wpos));
+            s.push_str(&grbl::format_positions_with(&wpos, decimals));
         }
         let feed = self.speed_mm_per_s * 60.0;
         // Infallible: writing to a String.
@@ -511,7 +523,7 @@ impl GrblEmulator {
         }
         if self.reports_until_wco == 0 {
             s.push_str("|WCO:");
-            s.push_str(&grbl::format_positions(&self.wco));
+            s.push_str(&grbl::format_positions_with(&wco, decimals));
             self.reports_until_wco = if self.state == EmuState::Idle {
                 WCO_EVERY_IDLE
             } else {
@@ -562,7 +574,7 @@ impl GrblEmulator {
             "$" => {
                 let lines = [
                     format!("$10={}", u8::from(self.cfg.report_mpos)),
-                    "$13=0".to_owned(),
+                    format!("$13={}", u8::from(self.cfg.report_inches)),
                     format!("$20={}", u8::from(self.cfg.soft_limits)),
                     "$21=0".to_owned(),
                     format!("$22={}", u8::from(self.cfg.homing_enabled)),
@@ -603,8 +615,10 @@ impl GrblEmulator {
                 if self.state != EmuState::Idle && self.state != EmuState::Alarm {
                     return Err(8);
                 }
-                if number == 10 {
-                    self.cfg.report_mpos = (v as i64) & 1 == 1;
+                match number {
+                    10 => self.cfg.report_mpos = (v as i64) & 1 == 1,
+                    13 => self.cfg.report_inches = v != 0.0,
+                    _ => {}
                 }
                 Ok(true)
             }
