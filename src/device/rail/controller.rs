@@ -1040,3 +1040,280 @@ impl RailLogic for GrblRail {
         GrblRail::next_event(self)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    //! One test per transition, fed literal GRBL 1.1h lines (not the emulator).
+    use super::*;
+
+    const BANNER: &[u8] = b"\r\nGrbl 1.1h ['$' for help]\r\n";
+
+    fn rail() -> GrblRail {
+        GrblRail::new(GrblConfig {
+            read_settings: false,
+            ..GrblConfig::default()
+        })
+        .unwrap()
+    }
+
+    fn drain(r: &mut GrblRail) -> Vec<RailEvent> {
+        std::iter::from_fn(|| r.next_event()).collect()
+    }
+
+    /// Connected and Idle at Z = 0 (work = machine, WCO 0).
+    fn ready() -> GrblRail {
+        let mut r = rail();
+        r.connect();
+        assert_eq!(r.poll(0.0), b"?");
+        r.on_bytes(BANNER, 0.1);
+        assert_eq!(r.poll(0.1), b"?");
+        r.on_bytes(
+            b"<Idle|MPos:0.000,0.000,0.000|FS:0,0|WCO:0.000,0.000,0.000>\r\n",
+            0.12,
+        );
+        assert_eq!(r.state(), RailState::Idle);
+        drain(&mut r);
+        r
+    }
+
+    #[test]
+    fn closed_to_connecting_to_idle() {
+        let mut r = rail();
+        assert_eq!(r.state(), RailState::Disconnected);
+        r.connect();
+        assert_eq!(r.state(), RailState::Connecting);
+        r.poll(0.0);
+        // Pre-banner junk (corrupt EEPROM dump) is tolerated.
+        r.on_bytes(b"error:7\r\n$0=10\r\n", 0.05);
+        r.on_bytes(BANNER, 0.1);
+        assert_eq!(r.state(), RailState::Connecting);
+        r.on_bytes(
+            b"<Idle|MPos:0.000,0.000,5.000|FS:0,0|WCO:0.000,0.000,0.000>\r\n",
+            0.15,
+        );
+        assert_eq!(r.state(), RailState::Idle);
+        assert_eq!(r.position_mm(), Some(5.0));
+        let ev = drain(&mut r);
+        assert!(ev.contains(&RailEvent::Connected {
+            firmware: "Grbl 1.1h ['$' for help]".into()
+        }));
+        assert_eq!(r.stray_responses, 1, "the pre-banner error:7");
+    }
+
+    #[test]
+    fn connecting_to_alarm_on_locked_power_up() {
+        let mut r = rail();
+        r.connect();
+        r.poll(0.0);
+        r.on_bytes(
+            b"Grbl 1.1h ['$' for help]\r\n[MSG:'$H'|'$X' to unlock]\r\n",
+            0.1,
+        );
+        r.on_bytes(b"<Alarm|MPos:0.000,0.000,0.000|FS:0,0>\r\n", 0.2);
+        assert_eq!(r.state(), RailState::Alarm);
+        assert_eq!(r.move_to(1.0), Err(RailError::Locked));
+        r.unlock().unwrap();
+        // The `?` asked for by the banner goes out first.
+        assert_eq!(r.poll(0.3), b"?$X\n");
+        r.on_bytes(b"[MSG:Caution: Unlocked]\r\nok\r\n", 0.31);
+        // The state follows GRBL's next report, asked for at once.
+        assert_eq!(r.poll(0.32), b"?");
+        r.on_bytes(b"<Idle|MPos:0.000,0.000,0.000|FS:0,0>\r\n", 0.33);
+        assert_eq!(r.state(), RailState::Idle);
+    }
+
+    #[test]
+    fn connecting_times_out_to_a_reset_then_to_closed() {
+        let mut r = rail();
+        r.connect();
+        assert_eq!(r.poll(0.0), b"?");
+        assert!(r.poll(2.4).is_empty());
+        assert_eq!(r.poll(2.6), [grbl::SOFT_RESET]);
+        assert_eq!(r.state(), RailState::Connecting);
+        r.poll(5.2);
+        assert_eq!(r.state(), RailState::Disconnected);
+        assert!(matches!(
+            drain(&mut r).as_slice(),
+            [.., RailEvent::Error(RailError::NoBanner { after_s }), RailEvent::State(RailState::Disconnected)] if *after_s > 5.0
+        ));
+    }
+
+    #[test]
+    fn g1_race_idle_before_run_is_not_done() {
+        let mut r = GrblRail::new(GrblConfig {
+            move_command: MoveCommand::Feed,
+            read_settings: false,
+            ..GrblConfig::default()
+        })
+        .unwrap();
+        r.connect();
+        r.poll(0.0);
+        r.on_bytes(BANNER, 0.1);
+        r.on_bytes(
+            b"<Idle|MPos:0.000,0.000,0.000|WCO:0.000,0.000,0.000>\r\n",
+            0.12,
+        );
+        drain(&mut r);
+        r.move_to(10.0).unwrap();
+        assert_eq!(r.poll(1.0), b"?G90 G21 G1 Z10.000 F600.000\n?");
+        r.on_bytes(b"ok\r\n", 1.01);
+        // The status request raced the cycle start: Idle at the old position.
+        r.on_bytes(b"<Idle|MPos:0.000,0.000,0.000|FS:0,0>\r\n", 1.02);
+        assert_eq!(r.state(), RailState::Moving);
+        r.on_bytes(b"<Run|MPos:0.000,0.000,4.000|FS:600,0>\r\n", 1.4);
+        assert!(
+            !drain(&mut r)
+                .iter()
+                .any(|e| matches!(e, RailEvent::MoveDone { .. }))
+        );
+        r.on_bytes(b"<Idle|MPos:0.000,0.000,10.000|FS:0,0>\r\n", 2.1);
+        assert!(drain(&mut r).contains(&RailEvent::MoveDone {
+            target_mm: 10.0,
+            position_mm: 10.0
+        }));
+        assert_eq!(r.state(), RailState::Idle);
+    }
+
+    #[test]
+    fn idle_at_target_before_ok_is_not_done() {
+        let mut r = ready();
+        r.on_bytes(b"<Idle|MPos:0.000,0.000,0.000>\r\n", 0.2);
+        r.move_to(0.0).unwrap();
+        r.poll(0.3);
+        // A report answered before the line was taken: not accepted yet.
+        r.on_bytes(b"<Idle|MPos:0.000,0.000,0.000>\r\n", 0.31);
+        assert_eq!(r.state(), RailState::Moving);
+        r.on_bytes(b"ok\r\n<Idle|MPos:0.000,0.000,0.000>\r\n", 0.32);
+        assert!(drain(&mut r).contains(&RailEvent::MoveDone {
+            target_mm: 0.0,
+            position_mm: 0.0
+        }));
+    }
+
+    #[test]
+    fn moving_to_hold_and_back() {
+        let mut r = GrblRail::new(GrblConfig {
+            move_command: MoveCommand::Feed,
+            read_settings: false,
+            ..GrblConfig::default()
+        })
+        .unwrap();
+        r.connect();
+        r.poll(0.0);
+        r.on_bytes(BANNER, 0.1);
+        r.on_bytes(
+            b"<Idle|MPos:0.000,0.000,0.000|WCO:0.000,0.000,0.000>\r\n",
+            0.12,
+        );
+        r.move_to(10.0).unwrap();
+        r.poll(0.2);
+        r.on_bytes(b"ok\r\n<Run|MPos:0.000,0.000,1.000>\r\n", 0.3);
+        r.stop_now();
+        assert_eq!(r.poll(0.31), b"!?");
+        r.on_bytes(b"<Hold:1|MPos:0.000,0.000,2.000>\r\n", 0.35);
+        assert_eq!(r.state(), RailState::Hold);
+        r.on_bytes(b"<Hold:0|MPos:0.000,0.000,2.500>\r\n", 0.5);
+        assert_eq!(r.state(), RailState::Hold);
+        r.resume().unwrap();
+        assert_eq!(r.poll(0.51), b"~?");
+        r.on_bytes(b"<Run|MPos:0.000,0.000,3.000>\r\n", 0.6);
+        assert_eq!(r.state(), RailState::Moving);
+    }
+
+    #[test]
+    fn critical_alarm_suspends_the_silence_timeout_and_reset_recovers() {
+        let mut r = ready();
+        r.move_to(100.0).unwrap();
+        r.poll(0.2);
+        r.on_bytes(b"ok\r\n<Jog|MPos:0.000,0.000,3.000>\r\n", 0.3);
+        r.on_bytes(b"ALARM:1\r\n", 0.4);
+        assert_eq!(r.state(), RailState::Alarm);
+        r.on_bytes(b"[MSG:Reset to continue]\r\n", 0.9);
+        // No `?` while GRBL ignores them, and no disconnect for the silence.
+        assert!(r.poll(10.0).is_empty());
+        assert_eq!(r.state(), RailState::Alarm);
+        r.reset().unwrap();
+        assert_eq!(r.poll(10.1), [grbl::SOFT_RESET]);
+        assert_eq!(r.state(), RailState::Connecting);
+        r.on_bytes(b"ok\r\n", 10.12); // stray
+        r.on_bytes(
+            b"Grbl 1.1h ['$' for help]\r\n[MSG:'$H'|'$X' to unlock]\r\n",
+            10.15,
+        );
+        r.poll(10.16);
+        r.on_bytes(
+            b"<Alarm|MPos:0.000,0.000,3.000|WCO:0.000,0.000,0.000>\r\n",
+            10.2,
+        );
+        assert_eq!(r.state(), RailState::Alarm);
+        let ev = drain(&mut r);
+        assert!(ev.iter().any(|e| matches!(
+            e,
+            RailEvent::MoveFailed {
+                error: RailError::Alarm { code: 1, .. },
+                ..
+            }
+        )));
+        assert_eq!(r.stray_responses, 1);
+    }
+
+    #[test]
+    fn ready_to_closed_on_silence() {
+        let mut r = ready();
+        assert_eq!(r.poll(0.5), b"?");
+        r.poll(2.0);
+        assert_eq!(r.state(), RailState::Idle);
+        r.poll(2.2);
+        assert_eq!(r.state(), RailState::Disconnected);
+    }
+
+    #[test]
+    fn homing_to_idle_without_status_answers() {
+        let mut r = ready();
+        r.home().unwrap();
+        assert_eq!(r.state(), RailState::Homing);
+        assert_eq!(r.poll(0.2), b"$H\n");
+        // Silent for 10 s while homing: fine.
+        r.poll(10.0);
+        assert_eq!(r.state(), RailState::Homing);
+        r.on_bytes(b"<Home|MPos:0.000,0.000,-1.000>\r\nok\r\n", 11.0);
+        assert!(drain(&mut r).contains(&RailEvent::Homed));
+        r.on_bytes(b"<Idle|MPos:0.000,0.000,-1.000>\r\n", 11.1);
+        assert_eq!(r.state(), RailState::Idle);
+        assert_eq!(r.position_mm(), Some(-1.0));
+    }
+
+    #[test]
+    fn no_ok_for_a_move_times_out() {
+        let mut r = ready();
+        r.move_to(1.0).unwrap();
+        r.poll(0.2);
+        for i in 0..20 {
+            let t = 0.3 + f64::from(i) * 0.2;
+            r.on_bytes(b"<Idle|MPos:0.000,0.000,0.000>\r\n", t);
+            r.poll(t);
+        }
+        let ev = drain(&mut r);
+        assert!(ev.iter().any(|e| matches!(e, RailEvent::MoveFailed { error: RailError::NoResponse { command, .. }, .. } if command.starts_with("$J="))), "{ev:?}");
+        assert_eq!(r.state(), RailState::Idle);
+    }
+
+    #[test]
+    fn stop_before_the_ok_repeats_the_jog_cancel() {
+        let mut r = ready();
+        r.move_to(50.0).unwrap();
+        r.poll(0.2);
+        r.stop_now();
+        assert_eq!(r.poll(0.21), [grbl::JOG_CANCEL, grbl::STATUS_QUERY]);
+        r.on_bytes(b"ok\r\n", 0.22);
+        assert_eq!(r.poll(0.23), [grbl::JOG_CANCEL, grbl::STATUS_QUERY]);
+        r.on_bytes(b"<Idle|MPos:0.000,0.000,0.400>\r\n", 0.25);
+        assert!(drain(&mut r).iter().any(|e| matches!(
+            e,
+            RailEvent::MoveFailed {
+                error: RailError::Cancelled,
+                ..
+            }
+        )));
+    }
+}
