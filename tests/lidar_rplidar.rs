@@ -1106,6 +1106,62 @@ fn one_percent_corruption_keeps_at_least_99_percent_of_untouched_nodes() {
     assert!(garbage <= truth.len() - n_untouched, "{garbage}");
 }
 
+#[test]
+fn one_percent_corruption_in_express_keeps_untouched_capsules() {
+    let mut rng = ChaCha20Rng::seed_from_u64(2026);
+    let stream = emulated_scan(
+        Request::ExpressScan {
+            working_mode: 0,
+            flags: 0,
+            param: 0,
+        },
+        60,
+        720,
+        None,
+    );
+    let clean = measurements(&decode_all(&stream).0);
+    let body = &stream[7..];
+    let (bad, hit) = corrupt(body, 0.01, &mut rng);
+    // Capsule i's samples are clean[32 i .. 32 i + 32] (decoded when i + 1 arrives).
+    let untouched: Vec<bool> = hit
+        .chunks_exact(84)
+        .map(|c| !c.iter().any(|&h| h))
+        .collect();
+    let mut bytes = stream[..7].to_vec();
+    bytes.extend_from_slice(&bad);
+    let (out, d) = decode_all(&bytes);
+    let got = measurements(&out);
+    let mut found = vec![false; clean.len()];
+    let mut at = 0;
+    for m in &got {
+        // The revolution flag may move to the first sample after a lost capsule.
+        let same = |c: &Measurement| (c.angle_q6, c.distance_q2) == (m.angle_q6, m.distance_q2);
+        if let Some(i) = (at..clean.len()).find(|&i| same(&clean[i])) {
+            found[i] = true;
+            at = i + 1;
+        }
+    }
+    let capsules = clean.len() / 32;
+    let n_untouched = (0..capsules).filter(|&c| untouched[c]).count();
+    let ok = (0..capsules)
+        .filter(|&c| untouched[c] && found[32 * c..32 * c + 32].iter().all(|&f| f))
+        .count();
+    let ratio = ok as f64 / n_untouched as f64;
+    println!(
+        "express, 1% byte corruption: {ok}/{n_untouched} untouched capsules fully decoded ({:.2}%), stats {:?}",
+        100.0 * ratio,
+        d.stats()
+    );
+    assert!(n_untouched > 400);
+    assert!(ratio >= 0.99, "{ratio}");
+    // Revolution boundaries survive lost capsules (the flag follows the angle wrap).
+    assert!(
+        (d.stats().revolutions as i64 - 60).abs() <= 1,
+        "{:?}",
+        d.stats()
+    );
+}
+
 fn split_strategy() -> impl Strategy<Value = Vec<usize>> {
     prop::collection::vec(0usize..6000, 0..40).prop_map(|mut v| {
         v.sort_unstable();

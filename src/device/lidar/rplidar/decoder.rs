@@ -82,7 +82,8 @@
 //! `start_i + k · (start_{i+1} − start_i) / 40`.
 //!
 //! For both capsule kinds a sample starts a new revolution when its interpolated angle
-//! (before the offset) crosses 0°. (The SDK flags the sample one step earlier.) A capsule
+//! (before the offset) crosses 0°, i.e. falls below the previous emitted sample's, so
+//! a lost capsule does not lose the boundary. (The SDK flags the sample one step earlier.) A capsule
 //! lost to corruption would make the next span cover two capsules; the capsule before the
 //! gap is then decoded with the last good span instead. Spans above
 //! [`MAX_CAPSULE_SPAN_Q6`] drop that capsule's samples (counted).
@@ -683,6 +684,9 @@ enum State {
         prev: Option<Capsule>,
         last_span_q6: Option<u32>,
         gap: bool,
+        /// Interpolated angle (q16, before offsets, in `0..360°`) of the last emitted
+        /// sample: a revolution starts where the angle falls below it.
+        last_base_q16: Option<i64>,
     },
     /// A stream type not decoded: swallow.
     Unsupported,
@@ -898,6 +902,7 @@ impl RplidarDecoder {
                 prev: None,
                 last_span_q6: None,
                 gap: false,
+                last_base_q16: None,
             },
             AnswerType::Hq | AnswerType::UltraCapsuled | AnswerType::UltraDenseCapsuled => {
                 State::Unsupported
@@ -1111,6 +1116,7 @@ impl RplidarDecoder {
             prev,
             last_span_q6,
             gap,
+            mut last_base_q16,
         } = self.state
         else {
             return Step::NeedMore;
@@ -1126,6 +1132,7 @@ impl RplidarDecoder {
                 prev,
                 last_span_q6,
                 gap: true,
+                last_base_q16,
             };
             return Step::Continue;
         }
@@ -1143,6 +1150,7 @@ impl RplidarDecoder {
                 prev,
                 last_span_q6,
                 gap: true,
+                last_base_q16,
             };
             return Step::Emit(Err(DecodeError::CapsuleChecksum { received, computed }));
         }
@@ -1169,7 +1177,7 @@ impl RplidarDecoder {
                 None
             };
             match span {
-                Some(s) => self.expand(kind, &p, s),
+                Some(s) => self.expand(kind, &p, s, &mut last_base_q16),
                 None => {
                     let samples = match kind {
                         CapsuleKind::Express => EXPRESS_SAMPLES,
@@ -1185,6 +1193,7 @@ impl RplidarDecoder {
             prev: Some(current),
             last_span_q6: new_span,
             gap: false,
+            last_base_q16,
         };
         match error {
             Some(e) => Step::Emit(Err(e)),
@@ -1193,7 +1202,13 @@ impl RplidarDecoder {
     }
 
     /// Interpolates capsule `c`'s samples over `span_q6` into `pending`.
-    fn expand(&mut self, kind: CapsuleKind, c: &Capsule, span_q6: u32) {
+    fn expand(
+        &mut self,
+        kind: CapsuleKind,
+        c: &Capsule,
+        span_q6: u32,
+        last_base_q16: &mut Option<i64>,
+    ) {
         let full_q16 = i64::from(FULL_TURN_Q6) << 10;
         let span_q16 = i64::from(span_q6) << 10;
         let mut base_q16 = i64::from(c.start_q6) << 10;
@@ -1212,7 +1227,7 @@ impl RplidarDecoder {
                         // offset q3 → q16: << 13; the angle is q16 >> 10 = q6.
                         let angle_q6 =
                             ((base_q16 - (o << 13)) >> 10).rem_euclid(i64::from(FULL_TURN_Q6));
-                        let wrapped = base_q16.rem_euclid(full_q16) < inc_q16.max(1);
+                        let wrapped = wraps(base_q16, inc_q16, full_q16, last_base_q16);
                         self.push_sample(Measurement {
                             new_revolution: wrapped,
                             angle_q6: angle_q6 as u16,
@@ -1229,7 +1244,7 @@ impl RplidarDecoder {
                     let [lo, hi] = pair else { continue };
                     let mm = u16::from_le_bytes([*lo, *hi]);
                     let angle_q6 = (base_q16 >> 10).rem_euclid(i64::from(FULL_TURN_Q6));
-                    let wrapped = base_q16.rem_euclid(full_q16) < inc_q16.max(1);
+                    let wrapped = wraps(base_q16, inc_q16, full_q16, last_base_q16);
                     self.push_sample(Measurement {
                         new_revolution: wrapped,
                         angle_q6: angle_q6 as u16,
@@ -1300,6 +1315,20 @@ fn track_start(
         stats.revolutions += 1;
     }
     (m, starts)
+}
+
+/// Whether an interpolated capsule sample at `base_q16` starts a revolution: its angle
+/// (mod 360°) is below the last emitted one's, or, for the very first sample, it lies
+/// within one step after 0°. Works across lost capsules.
+#[inline]
+fn wraps(base_q16: i64, inc_q16: i64, full_q16: i64, last: &mut Option<i64>) -> bool {
+    let now = base_q16.rem_euclid(full_q16);
+    let wrapped = match *last {
+        Some(before) => now < before,
+        None => now < inc_q16.max(1),
+    };
+    *last = Some(now);
+    wrapped
 }
 
 /// Whether `next_q6` may follow `prev_q6` in a standard stream.

@@ -180,7 +180,10 @@ enum Phase {
     SendStop,
     Drain,
     Flush,
-    Ask { what: Await, attempt: u32 },
+    Ask {
+        what: Await,
+        attempt: u32,
+    },
     Wait {
         what: Await,
         attempt: u32,
