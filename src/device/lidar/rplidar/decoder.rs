@@ -1226,7 +1226,7 @@ impl RplidarDecoder {
                     for (d, o) in [(d1, o1), (d2, o2)] {
                         // offset q3 → q16: << 13; the angle is q16 >> 10 = q6.
                         let angle_q6 =
-                            ((base_q16 - (o << 13)) >> 10).rem_euclid(i64::from(FULL_TURN_Q6));
+                            wrap_turn((base_q16 - (o << 13)) >> 10, i64::from(FULL_TURN_Q6));
                         let wrapped = wraps(base_q16, inc_q16, full_q16, last_base_q16);
                         self.push_sample(Measurement {
                             new_revolution: wrapped,
@@ -1243,7 +1243,7 @@ impl RplidarDecoder {
                 for pair in c.body.chunks_exact(2) {
                     let [lo, hi] = pair else { continue };
                     let mm = u16::from_le_bytes([*lo, *hi]);
-                    let angle_q6 = (base_q16 >> 10).rem_euclid(i64::from(FULL_TURN_Q6));
+                    let angle_q6 = wrap_turn(base_q16 >> 10, i64::from(FULL_TURN_Q6));
                     let wrapped = wraps(base_q16, inc_q16, full_q16, last_base_q16);
                     self.push_sample(Measurement {
                         new_revolution: wrapped,
@@ -1322,13 +1322,30 @@ fn track_start(
 /// within one step after 0°. Works across lost capsules.
 #[inline]
 fn wraps(base_q16: i64, inc_q16: i64, full_q16: i64, last: &mut Option<i64>) -> bool {
-    let now = base_q16.rem_euclid(full_q16);
+    let now = wrap_turn(base_q16, full_q16);
     let wrapped = match *last {
         Some(before) => now < before,
         None => now < inc_q16.max(1),
     };
     *last = Some(now);
     wrapped
+}
+
+/// `x` mod `full` into `0..full`; cheap for the usual `-full..2·full`.
+#[inline]
+fn wrap_turn(x: i64, full: i64) -> i64 {
+    let mut v = x;
+    if v < 0 {
+        v += full;
+    }
+    if v >= full {
+        v -= full;
+    }
+    if (0..full).contains(&v) {
+        v
+    } else {
+        v.rem_euclid(full)
+    }
 }
 
 /// Whether `next_q6` may follow `prev_q6` in a standard stream.
