@@ -235,6 +235,39 @@ enum Op {
 }
 
 /// The GRBL rail logic (see the module docs).
+///
+/// # Example
+/// The emulator stands in for the serial port:
+/// ```
+/// use railcal::device::rail::{
+///     EmulatorConfig, GrblConfig, GrblEmulator, GrblRail, RailError, RailEvent, RailLogic,
+///     RailState,
+/// };
+///
+/// let mut rail = GrblRail::new(GrblConfig::default())?;
+/// let mut port = GrblEmulator::new(EmulatorConfig::default());
+/// rail.connect();
+/// let (mut now_s, mut asked, mut done) = (0.0, false, None);
+/// for _ in 0..500 {
+///     now_s += 0.01;
+///     port.advance(0.01);
+///     rail.on_bytes(&port.take_output(), now_s);
+///     port.receive(&rail.poll(now_s));
+///     if rail.state() == RailState::Idle && !asked {
+///         // Out of travel is refused before anything is sent.
+///         assert!(matches!(rail.move_to(-1.0), Err(RailError::OutOfTravel { .. })));
+///         rail.move_to(5.0)?;
+///         asked = true;
+///     }
+///     while let Some(event) = rail.next_event() {
+///         if let RailEvent::MoveDone { position_mm, .. } = event {
+///             done = Some(position_mm);
+///         }
+///     }
+/// }
+/// assert_eq!(done, Some(5.0));
+/// # Ok::<(), RailError>(())
+/// ```
 #[derive(Debug, Clone)]
 pub struct GrblRail {
     cfg: GrblConfig,

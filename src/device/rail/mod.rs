@@ -12,17 +12,21 @@
 //!   feed hold / resume, timeouts).
 //! - [`grbl_emulator`]: [`GrblEmulator`], a sans-IO GRBL 1.1 firmware emulator for tests.
 //! - [`manual`]: [`ManualRail`], the operator moves the rail by hand and confirms.
+//! - [`emulated`]: [`EmulatedGrblRail`], a `GrblRail` wired in-process to the emulator: a
+//!   simulated rail through the real protocol path.
 //!
 //! All rails speak the same vocabulary ([`RailState`], [`RailEvent`], [`RailError`]) and
 //! implement [`RailLogic`], so the capture sequencer can drive any of them. Positions are
 //! in mm along the rail, in the controller's configured coordinate space.
 
 pub mod controller;
+pub mod emulated;
 pub mod grbl;
 pub mod grbl_emulator;
 pub mod manual;
 
 pub use controller::{GrblConfig, GrblRail, MoveCommand, StopMode};
+pub use emulated::EmulatedGrblRail;
 pub use grbl::{Axis, Coordinates, HomingCycle};
 pub use grbl_emulator::{EmulatorConfig, GrblEmulator};
 pub use manual::ManualRail;
