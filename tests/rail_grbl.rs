@@ -908,3 +908,23 @@ fn a_rejected_settings_dump_is_not_an_error() {
         rig.emu.lines_received
     );
 }
+
+#[test]
+fn stop_now_during_homing_soft_resets() {
+    let emu = EmulatorConfig {
+        homing_enabled: true,
+        homing_time_s: 5.0,
+        ..emu_cfg()
+    };
+    let mut rig = Rig::new(rail_cfg(), emu);
+    rig.connect();
+    rig.rail.home().unwrap();
+    rig.run(1.0);
+    rig.rail.stop_now();
+    rig.run(1.5);
+    assert!(rig.sent.contains(&0x18));
+    assert!(rig.has(|e| matches!(e, RailEvent::Alarm { code: 6, .. })));
+    assert!(!rig.has(|e| *e == RailEvent::Homed));
+    assert_eq!(rig.rail.state(), RailState::Alarm);
+    assert_eq!(rig.emu.state(), EmuState::Alarm);
+}

@@ -289,7 +289,8 @@ pub struct GrblRail {
     settings: BTreeMap<String, String>,
     /// Stop-now asked for a soft reset once GRBL reports `Hold:0`.
     reset_after_hold: bool,
-    last_rx_s: Option<f64>,
+    /// When the last valid status report arrived (garbage does not keep the link alive).
+    last_status_s: Option<f64>,
     next_status_s: Option<f64>,
     reported_state: RailState,
     /// Lines received that we could not parse (garbage on the line).
@@ -322,7 +323,7 @@ impl GrblRail {
             identifying: false,
             settings: BTreeMap::new(),
             reset_after_hold: false,
-            last_rx_s: None,
+            last_status_s: None,
             next_status_s: None,
             reported_state: RailState::Disconnected,
             unrecognized_lines: 0,
@@ -444,7 +445,6 @@ impl GrblRail {
         if self.link == Link::Closed || bytes.is_empty() {
             return;
         }
-        self.last_rx_s = Some(now_s);
         let mut lines = Vec::new();
         self.splitter.push(bytes, &mut lines);
         for line in lines {
@@ -486,7 +486,7 @@ impl GrblRail {
         self.critical_alarm = false;
         self.identifying = false;
         self.reset_after_hold = false;
-        self.last_rx_s = None;
+        self.last_status_s = None;
         self.next_status_s = None;
     }
 
@@ -612,11 +612,11 @@ impl GrblRail {
                 return;
             }
         }
-        // Silence: status requests unanswered.
-        if !homing
-            && !self.critical_alarm
-            && let Some(last) = self.last_rx_s
-        {
+        // Silence: status requests unanswered. While GRBL legitimately ignores `?`
+        // (homing, critical alarm) the clock restarts, so silence counts from the end.
+        if homing || self.critical_alarm {
+            self.last_status_s = Some(now_s);
+        } else if let Some(last) = self.last_status_s {
             let silent = now_s - last;
             if silent > self.cfg.silence_timeout_s {
                 self.fail_op(RailError::Disconnected);
@@ -797,6 +797,7 @@ impl GrblRail {
         let Some(state) = report.state.clone() else {
             return;
         };
+        self.last_status_s = Some(now_s);
         if let Link::Connecting { banner_seen, .. } = self.link {
             // A status answer while connecting: either after the banner, or a running
             // controller answering the probe.
@@ -1029,9 +1030,15 @@ impl RailLogic for GrblRail {
     }
 
     /// Feed hold `!` (for a jog: jog cancel 0x85, which ends the jog); with
-    /// [`StopMode::HoldThenReset`] a soft reset follows once GRBL reports `Hold:0`.
+    /// [`StopMode::HoldThenReset`] a soft reset follows once GRBL reports `Hold:0`. During
+    /// homing (which ignores feed hold) a soft reset at once (GRBL then raises ALARM:6).
     fn stop_now(&mut self) {
         if self.link == Link::Closed {
+            return;
+        }
+        if matches!(self.op, Op::Home { .. }) || matches!(self.machine, Some(MachineState::Home)) {
+            self.op = Op::None;
+            self.send_reset();
             return;
         }
         if !self.push_stop_byte() && self.cfg.stop_mode == StopMode::HoldThenReset {
@@ -1298,6 +1305,18 @@ mod tests {
         assert_eq!(r.state(), RailState::Idle);
         r.poll(2.2);
         assert_eq!(r.state(), RailState::Disconnected);
+    }
+
+    #[test]
+    fn garbage_alone_does_not_keep_the_link_alive() {
+        let mut r = ready();
+        for i in 1..=30 {
+            let t = 0.12 + f64::from(i) * 0.1;
+            r.on_bytes(b"\xfe\x01noise\r\n", t);
+            r.poll(t);
+        }
+        assert_eq!(r.state(), RailState::Disconnected);
+        assert!(r.unrecognized_lines >= 20);
     }
 
     #[test]
