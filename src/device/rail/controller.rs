@@ -19,8 +19,8 @@
 //! | Link | Entered by | Leaves to |
 //! |---|---|---|
 //! | `Closed` (Disconnected) | start, [`disconnect`](GrblRail::disconnect), timeouts | `Connecting` on [`connect`](GrblRail::connect) |
-//! | `Connecting` | `connect`, [`reset`](GrblRail::reset), a banner while ready | `Ready` on the first status report after a banner (or at once when probing finds a running controller); `Closed` after [`GrblConfig::banner_timeout_s`] twice (second wait after a soft reset) |
-//! | `Ready` | first status report | `Connecting` on an unasked banner; `Closed` on silence |
+//! | `Connecting` | `connect` (sends `?`, or 0x18 with [`GrblConfig::reset_on_connect`]), [`reset`](GrblRail::reset), any banner | `Ready` on the first status report (after a banner, or at once when the `?` probe finds a running controller); after [`GrblConfig::banner_timeout_s`] with nothing, one soft reset and a second wait, then `Closed` with [`RailError::NoBanner`] |
+//! | `Ready` | first status report; with [`GrblConfig::read_settings`] `$$` is read first (still reported as Connecting) | `Connecting` on a banner (an unasked one is [`RailError::UnexpectedReset`] unless an alarm explains it); `Closed` when no status report arrives for [`GrblConfig::silence_timeout_s`] ([`RailError::NoStatus`]) |
 //!
 //! Within `Ready` the public [`RailState`] follows the last status report and the
 //! operation in progress: Alarm (latched by `ALARM:N` or an `Alarm` report, cleared by
