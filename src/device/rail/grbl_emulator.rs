@@ -28,6 +28,9 @@
 //!   (critical `ALARM:1`); critical alarms ignore everything until 0x18;
 //! - fault injection: an error for the next line, a homing failure, raw garbage, unplugging.
 //!
+//! Assumption: a soft reset in `Hold:0` also raises ALARM:3 (GRBL's `mc_reset` checks the
+//! hold flag as well as the running states; not checked against hardware).
+//!
 //! Not modelled: planner buffer limits and withheld `ok`s, G4 dwell, arcs, probing,
 //! overrides, the EEPROM, step quantisation (positions are exact, printed to 3 decimals).
 

@@ -66,7 +66,6 @@ impl ManualRail {
     /// Confirms that the carriage is exactly at the pending target.
     ///
     /// # Errors
-    /// [`RailError::NotHeld`]-free: [`RailError::Busy`] is never returned;
     /// [`RailError::Unsupported`] when no move is pending.
     pub fn confirm_at_target(&mut self) -> Result<(), RailError> {
         match self.target_mm {
