@@ -19,8 +19,8 @@
 //! | Link | Entered by | Leaves to |
 //! |---|---|---|
 //! | `Closed` (Disconnected) | start, [`disconnect`](GrblRail::disconnect), timeouts | `Connecting` on [`connect`](GrblRail::connect) |
-//! | `Connecting` | `connect`, [`reset`](GrblRail::reset), a banner while ready | `Ready` on the first status report after a banner (or at once when probing finds a running controller); `Closed` after [`GrblConfig::banner_timeout_s`] twice (second wait after a soft reset) |
-//! | `Ready` | first status report | `Connecting` on an unasked banner; `Closed` on silence |
+//! | `Connecting` | `connect` (sends `?`, or 0x18 with [`GrblConfig::reset_on_connect`]), [`reset`](GrblRail::reset), any banner | `Ready` on the first status report (after a banner, or at once when the `?` probe finds a running controller); after [`GrblConfig::banner_timeout_s`] with nothing, one soft reset and a second wait, then `Closed` with [`RailError::NoBanner`] |
+//! | `Ready` | first status report; with [`GrblConfig::read_settings`] `$$` is read first (still reported as Connecting) | `Connecting` on a banner (an unasked one is [`RailError::UnexpectedReset`] unless an alarm explains it); `Closed` when no status report arrives for [`GrblConfig::silence_timeout_s`] ([`RailError::NoStatus`]) |
 //!
 //! Within `Ready` the public [`RailState`] follows the last status report and the
 //! operation in progress: Alarm (latched by `ALARM:N` or an `Alarm` report, cleared by
@@ -235,6 +235,39 @@ enum Op {
 }
 
 /// The GRBL rail logic (see the module docs).
+///
+/// # Example
+/// The emulator stands in for the serial port:
+/// ```
+/// use railcal::device::rail::{
+///     EmulatorConfig, GrblConfig, GrblEmulator, GrblRail, RailError, RailEvent, RailLogic,
+///     RailState,
+/// };
+///
+/// let mut rail = GrblRail::new(GrblConfig::default())?;
+/// let mut port = GrblEmulator::new(EmulatorConfig::default());
+/// rail.connect();
+/// let (mut now_s, mut asked, mut done) = (0.0, false, None);
+/// for _ in 0..500 {
+///     now_s += 0.01;
+///     port.advance(0.01);
+///     rail.on_bytes(&port.take_output(), now_s);
+///     port.receive(&rail.poll(now_s));
+///     if rail.state() == RailState::Idle && !asked {
+///         // Out of travel is refused before anything is sent.
+///         assert!(matches!(rail.move_to(-1.0), Err(RailError::OutOfTravel { .. })));
+///         rail.move_to(5.0)?;
+///         asked = true;
+///     }
+///     while let Some(event) = rail.next_event() {
+///         if let RailEvent::MoveDone { position_mm, .. } = event {
+///             done = Some(position_mm);
+///         }
+///     }
+/// }
+/// assert_eq!(done, Some(5.0));
+/// # Ok::<(), RailError>(())
+/// ```
 #[derive(Debug, Clone)]
 pub struct GrblRail {
     cfg: GrblConfig,
@@ -256,7 +289,8 @@ pub struct GrblRail {
     settings: BTreeMap<String, String>,
     /// Stop-now asked for a soft reset once GRBL reports `Hold:0`.
     reset_after_hold: bool,
-    last_rx_s: Option<f64>,
+    /// When the last valid status report arrived (garbage does not keep the link alive).
+    last_status_s: Option<f64>,
     next_status_s: Option<f64>,
     reported_state: RailState,
     /// Lines received that we could not parse (garbage on the line).
@@ -289,7 +323,7 @@ impl GrblRail {
             identifying: false,
             settings: BTreeMap::new(),
             reset_after_hold: false,
-            last_rx_s: None,
+            last_status_s: None,
             next_status_s: None,
             reported_state: RailState::Disconnected,
             unrecognized_lines: 0,
@@ -411,7 +445,6 @@ impl GrblRail {
         if self.link == Link::Closed || bytes.is_empty() {
             return;
         }
-        self.last_rx_s = Some(now_s);
         let mut lines = Vec::new();
         self.splitter.push(bytes, &mut lines);
         for line in lines {
@@ -453,7 +486,7 @@ impl GrblRail {
         self.critical_alarm = false;
         self.identifying = false;
         self.reset_after_hold = false;
-        self.last_rx_s = None;
+        self.last_status_s = None;
         self.next_status_s = None;
     }
 
@@ -579,11 +612,11 @@ impl GrblRail {
                 return;
             }
         }
-        // Silence: status requests unanswered.
-        if !homing
-            && !self.critical_alarm
-            && let Some(last) = self.last_rx_s
-        {
+        // Silence: status requests unanswered. While GRBL legitimately ignores `?`
+        // (homing, critical alarm) the clock restarts, so silence counts from the end.
+        if homing || self.critical_alarm {
+            self.last_status_s = Some(now_s);
+        } else if let Some(last) = self.last_status_s {
             let silent = now_s - last;
             if silent > self.cfg.silence_timeout_s {
                 self.fail_op(RailError::Disconnected);
@@ -764,6 +797,7 @@ impl GrblRail {
         let Some(state) = report.state.clone() else {
             return;
         };
+        self.last_status_s = Some(now_s);
         if let Link::Connecting { banner_seen, .. } = self.link {
             // A status answer while connecting: either after the banner, or a running
             // controller answering the probe.
@@ -996,9 +1030,15 @@ impl RailLogic for GrblRail {
     }
 
     /// Feed hold `!` (for a jog: jog cancel 0x85, which ends the jog); with
-    /// [`StopMode::HoldThenReset`] a soft reset follows once GRBL reports `Hold:0`.
+    /// [`StopMode::HoldThenReset`] a soft reset follows once GRBL reports `Hold:0`. During
+    /// homing (which ignores feed hold) a soft reset at once (GRBL then raises ALARM:6).
     fn stop_now(&mut self) {
         if self.link == Link::Closed {
+            return;
+        }
+        if matches!(self.op, Op::Home { .. }) || matches!(self.machine, Some(MachineState::Home)) {
+            self.op = Op::None;
+            self.send_reset();
             return;
         }
         if !self.push_stop_byte() && self.cfg.stop_mode == StopMode::HoldThenReset {
@@ -1265,6 +1305,18 @@ mod tests {
         assert_eq!(r.state(), RailState::Idle);
         r.poll(2.2);
         assert_eq!(r.state(), RailState::Disconnected);
+    }
+
+    #[test]
+    fn garbage_alone_does_not_keep_the_link_alive() {
+        let mut r = ready();
+        for i in 1..=30 {
+            let t = 0.12 + f64::from(i) * 0.1;
+            r.on_bytes(b"\xfe\x01noise\r\n", t);
+            r.poll(t);
+        }
+        assert_eq!(r.state(), RailState::Disconnected);
+        assert!(r.unrecognized_lines >= 20);
     }
 
     #[test]
