@@ -17,11 +17,16 @@
 //! ∂e/∂c = −n, ∂e/∂a = d n·e₁, ∂e/∂b = d n·e₂, ∂e/∂r = −1 (the derivative of
 //! normalize(v + a e₁) at a = 0 is e₁ because e₁ ⊥ v and ‖v‖ = 1).
 //!
-//! # Noise weights
+//! # Noise model, weights and the along-beam residual
 //! The lidar sits at the origin of its own frame, so the beam direction of p is u = p/‖p‖
 //! (a translation leaves it unchanged in frame 0). The incidence cosine is cos ι = |u·n| with
-//! n the normal where that beam meets the model sphere ([`beam_cos_incidence`]), and the
-//! residual's σ is [`RangeNoise::geometric_sigma_mm`]; the weight is 1/σ².
+//! n the normal where that beam meets the model sphere ([`beam_hit`]; not the normal at the
+//! noisy point, whose tilt correlates with the noise). [`ResidualModel`] turns the range
+//! noise into per-point statistics ([`PointNoise`], frozen for an iteration): first order
+//! (σ_g = [`RangeNoise::geometric_sigma_mm`], the Cramér-Rao bound's model), second order
+//! (bias and variance of e from the quadratic term in the range error), or the along-beam
+//! residual ẽ = −κ (ρ − ρ_model(θ)) (the range likelihood, to first order equal to e, with
+//! its gradient from [`point_term`] at the beam's hit point: [`term_with`]).
 //!
 //! Units: mm for lengths, radians for the tangent parameters.
 
@@ -246,7 +251,7 @@ pub enum ResidualModel {
     /// the Cramér-Rao bound (to first order every model below has this Fisher information).
     FirstOrder,
     /// Geometric residual to second order in the range error s along the beam:
-    /// e ≈ −s cos ι + s² sin²ι/(2r), so E[e] = σ_ρ² sin²ι/(2r) (subtracted) and
+    /// e ≈ −s cos ι + s² sin²ι/(2r), so E(e) = σ_ρ² sin²ι/(2r) (subtracted) and
     /// Var e = σ_g² + σ_ρ⁴ sin⁴ι/(2r²). At grazing incidence the range noise is largest
     /// (σ₀/f) and the quadratic term rivals the linear one.
     SecondOrder,
@@ -268,6 +273,10 @@ pub struct PointNoise {
     pub offset_mm: f64,
     /// κ > 0: use the along-beam residual scaled by κ; 0: the geometric residual.
     pub beam_cos: f64,
+    /// t = σ_ref/σ_i (σ_ref: the range σ at normal incidence): the robust loss sees t·e, so
+    /// its scale (in mm at normal incidence) is applied in units of each point's own σ.
+    /// 1 without a noise model.
+    pub loss_scale: f64,
 }
 
 impl PointNoise {
@@ -276,6 +285,7 @@ impl PointNoise {
         weight: 1.0,
         offset_mm: 0.0,
         beam_cos: 0.0,
+        loss_scale: 1.0,
     };
 
     /// The statistics of a point whose beam meets the model sphere at `cos_incidence`
@@ -288,10 +298,12 @@ impl PointNoise {
     ) -> Self {
         let c = cos_incidence.abs().min(1.0);
         let sg = noise.geometric_sigma_mm(c);
+        let sigma_ref = noise.range_sigma_mm(1.0);
         let first = PointNoise {
             weight: 1.0 / (sg * sg),
             offset_mm: 0.0,
             beam_cos: 0.0,
+            loss_scale: sigma_ref / sg,
         };
         let second = || {
             let sr2 = noise.range_sigma_mm(c).powi(2);
@@ -302,6 +314,7 @@ impl PointNoise {
                 weight: 1.0 / var,
                 offset_mm: sr2 * sin2 / (2.0 * r),
                 beam_cos: 0.0,
+                loss_scale: sigma_ref * var.sqrt().recip(),
             }
         };
         match model {
@@ -317,7 +330,7 @@ impl PointNoise {
 }
 
 /// The residual of point `p` under frozen statistics `pn`: the along-beam ẽ = −κ (‖p‖ −
-/// ρ_model) when `pn.beam_cos` = κ > 0, else the geometric e − E[e].
+/// ρ_model) when `pn.beam_cos` = κ > 0, else the geometric e − E(e).
 #[inline]
 pub fn residual_with(model: &RailSphere, p: &Point2<f64>, travel_mm: f64, pn: &PointNoise) -> f64 {
     if pn.beam_cos > 0.0 {
@@ -354,7 +367,12 @@ pub fn term_with(
     (t.residual_mm - pn.offset_mm, t.gradient)
 }
 
-/// A robust loss ρ applied to each residual (in mm) of the least-squares cost Σ w ρ(e).
+/// A robust loss ρ applied to each residual of the least-squares cost. Without a noise model
+/// the cost is Σ ρ(e) with e in mm; with one it is Σ ρ(t e)/σ_ref², t = σ_ref/σ_i, i.e. the
+/// residual in units of its own σ, expressed in mm at normal incidence (σ_ref = the range σ
+/// there): the scale is "mm for a point seen head-on", and a silhouette point with a
+/// quarter of that σ is cut at a quarter of the scale. For plain least squares both are
+/// Σ w e²/2.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub enum Loss {
     /// Plain least squares, ρ(e) = e²/2.
@@ -400,6 +418,25 @@ impl Loss {
                 if a <= s { 1.0 } else { s / a }
             }
             Loss::Cauchy { scale_mm: s } => 1.0 / (1.0 + e * e / (s * s)),
+        }
+    }
+
+    /// ψ'(e) = ρ''(e).
+    #[inline]
+    pub fn psi_prime(&self, e: f64) -> f64 {
+        match *self {
+            Loss::None => 1.0,
+            Loss::Huber { scale_mm: s } => {
+                if e.abs() <= s {
+                    1.0
+                } else {
+                    0.0
+                }
+            }
+            Loss::Cauchy { scale_mm: s } => {
+                let u = e * e / (s * s);
+                (1.0 - u) / ((1.0 + u) * (1.0 + u))
+            }
         }
     }
 
@@ -453,6 +490,37 @@ pub fn noise_terms_into(
     }
 }
 
+/// Keeps frozen along-beam statistics honest: every point using the along-beam residual whose
+/// beam, under `model`, now meets the sphere at cos ι below [`ALONG_BEAM_MIN_COS`] or below
+/// half its frozen κ gets fresh statistics (usually the second-order geometric residual).
+/// Near tangency ∂ρ_model/∂θ grows like 1/cos ι, and a fit could otherwise chase one
+/// grazing beam's residual by turning that beam tangent. Returns how many points changed.
+pub fn revalidate_noise_terms(
+    stops: &[&StopPoints],
+    model: &RailSphere,
+    noise: &RangeNoise,
+    residual: ResidualModel,
+    terms: &mut [PointNoise],
+) -> usize {
+    let mut changed = 0;
+    let mut i = 0usize;
+    for s in stops {
+        for p in &s.points_mm {
+            if let Some(pn) = terms.get_mut(i)
+                && pn.beam_cos > 0.0
+            {
+                let cos = beam_cos_incidence(model, p, s.travel_mm);
+                if cos < ALONG_BEAM_MIN_COS || cos < 0.5 * pn.beam_cos {
+                    *pn = PointNoise::at(noise, residual, cos, model.radius_mm);
+                    changed += 1;
+                }
+            }
+            i += 1;
+        }
+    }
+    changed
+}
+
 /// Accumulates the normal equations at `model`. `noise` holds per-point statistics as from
 /// [`noise_terms_into`] (`None`: unit weights, geometric residual); the residual of each
 /// point is [`term_with`]'s; `loss` adds IRLS weights.
@@ -478,7 +546,8 @@ pub fn normal_equations(
             i += 1;
             let (e, g) = term_with(model, basis, p, s.travel_mm, &pn);
             let w_noise = pn.weight;
-            let w = w_noise * loss.irls_weight(e);
+            let t = pn.loss_scale;
+            let w = w_noise * loss.irls_weight(t * e);
             // Symmetric rank-1 update, lower triangle only; mirrored below.
             for c in 0..6 {
                 let wg = w * g[c];
@@ -487,7 +556,7 @@ pub fn normal_equations(
                 }
             }
             gradient += g * (w * e);
-            cost += w_noise * loss.rho(e);
+            cost += w_noise * loss.rho(t * e) / (t * t);
             weighted_sq += w * e * e;
         }
     }
@@ -513,14 +582,16 @@ pub fn normal_equations(
     }
 }
 
-/// The cost Σ w ρ(residual) at `model` with frozen per-point noise statistics (no allocation).
+/// The cost Σ w ρ(residual) at `model` with frozen per-point noise statistics, and the
+/// paper's E (mean |geometric residual|) in the same pass (no allocation).
 pub fn cost(
     stops: &[&StopPoints],
     model: &RailSphere,
     noise: Option<&[PointNoise]>,
     loss: Loss,
-) -> f64 {
+) -> (f64, f64) {
     let mut total = 0.0;
+    let mut sum_abs = 0.0;
     let mut i = 0usize;
     for s in stops {
         for p in &s.points_mm {
@@ -529,10 +600,18 @@ pub fn cost(
                 .copied()
                 .unwrap_or(PointNoise::UNIT);
             i += 1;
-            total += pn.weight * loss.rho(residual_with(model, p, s.travel_mm, &pn));
+            let geometric = model.residual_mm(p, s.travel_mm);
+            sum_abs += geometric.abs();
+            let e = if pn.beam_cos > 0.0 {
+                residual_with(model, p, s.travel_mm, &pn)
+            } else {
+                geometric - pn.offset_mm
+            };
+            let t = pn.loss_scale;
+            total += pn.weight * loss.rho(t * e) / (t * t);
         }
     }
-    total
+    (total, if i == 0 { 0.0 } else { sum_abs / i as f64 })
 }
 
 /// The paper's E (eq. 11) over the given stops: mean |e| (0 when there are no points).
@@ -716,6 +795,13 @@ mod tests {
             for e in [-5.0, -1.0, -0.2, 0.3, 1.2, 4.0] {
                 let h = 1e-6;
                 let d = (loss.rho(e + h) - loss.rho(e - h)) / (2.0 * h);
+                let d2 = (loss.rho(e + h) - 2.0 * loss.rho(e) + loss.rho(e - h)) / (h * h);
+                if (e.abs() - 1.5).abs() > 1e-3 {
+                    assert!(
+                        (d2 - loss.psi_prime(e)).abs() < 1e-3,
+                        "{loss:?} ψ' at {e}: {d2}"
+                    );
+                }
                 assert!(
                     (d - loss.irls_weight(e) * e).abs() < 1e-7,
                     "{loss:?} at {e}"

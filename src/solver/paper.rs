@@ -115,8 +115,11 @@ impl PaperOptions {
 /// when v_z < 0. The stop with the largest circle (the first one, in rail order, on ties)
 /// is nearest the centre: stops at smaller travel get sign +s, stops at larger travel −s
 /// (s = `rail_toward.sign()`). The largest circle itself, and any stop at its position:
-/// - at the end of travel (no stop on one side), every stop is on one side: −s if it is
-///   first, +s if it is last;
+/// - at the end of travel (no stop on one side), every other stop is on one side of the
+///   centre, with |h| linear in travel; the peak is on their side (−s if it is first, +s if
+///   last: all on one side) unless their |h| trend, extrapolated to the peak's travel, has
+///   crossed zero (the centre lies between the peak and its neighbour): then the opposite
+///   sign. With fewer than two other rail positions: all on one side;
 /// - otherwise its neighbours' circles decide: the centre lies toward the neighbour with
 ///   the larger circle (mean over stops at the nearest travel on each side), so with the
 ///   smaller-travel neighbour's circle larger the stop is past the centre (−s), with the
@@ -164,9 +167,33 @@ pub fn signed_heights(
         .filter(|&k| travel_mm[k] > d_peak + tol)
         .map(|k| travel_mm[k])
         .reduce(f64::min);
+    // At an end of travel all other stops lie on one side of the centre, so their |h| is
+    // linear in travel; extrapolated to the peak it stays ≥ 0 if the peak is on their side
+    // too, and goes negative if the line crossed zero (the centre) before the peak.
+    let end_sign = |same_side: f64, crossed: f64| -> f64 {
+        let others: Vec<usize> = (0..n)
+            .filter(|&k| (travel_mm[k] - d_peak).abs() > tol)
+            .collect();
+        let m = others.len() as f64;
+        let mean_d = others.iter().map(|&k| travel_mm[k]).sum::<f64>() / m.max(1.0);
+        let mean_h = others.iter().map(|&k| magnitude[k]).sum::<f64>() / m.max(1.0);
+        let sdd: f64 = others
+            .iter()
+            .map(|&k| (travel_mm[k] - mean_d).powi(2))
+            .sum();
+        let sdh: f64 = others
+            .iter()
+            .map(|&k| (travel_mm[k] - mean_d) * (magnitude[k] - mean_h))
+            .sum();
+        if others.len() < 2 || sdd <= tol * tol {
+            return same_side;
+        }
+        let predicted = mean_h + sdh / sdd * (d_peak - mean_d);
+        if predicted >= 0.0 { same_side } else { crossed }
+    };
     let peak_sign = match (left, right) {
-        (None, _) => -s,
-        (Some(_), None) => s,
+        (None, _) => end_sign(-s, s),
+        (Some(_), None) => end_sign(s, -s),
         (Some(l), Some(r)) => {
             let (rl, rr) = (mean_radius_at(l), mean_radius_at(r));
             if rl > rr {
@@ -192,11 +219,19 @@ pub fn signed_heights(
         .collect()
 }
 
-/// How many stops eq. 7 excludes, of `stops`, by `exclude` and the `heights` |h_k|.
-fn excluded_set(exclude: Exclude, heights: &[f64]) -> Vec<bool> {
+/// Which stops eq. 7 excludes, by `exclude` and the `heights` |h_k|. Ties in |h| (several
+/// circles clamped to h = 0) rank the larger circle nearer, then the smaller travel, so the
+/// choice never depends on input order.
+fn excluded_set(exclude: Exclude, heights: &[f64], radii: &[f64], travel: &[f64]) -> Vec<bool> {
     let n = heights.len();
     let mut by_abs: Vec<usize> = (0..n).collect();
-    by_abs.sort_by(|&a, &b| heights[a].abs().total_cmp(&heights[b].abs()));
+    by_abs.sort_by(|&a, &b| {
+        heights[a]
+            .abs()
+            .total_cmp(&heights[b].abs())
+            .then(radii[b].total_cmp(&radii[a]))
+            .then(travel[a].total_cmp(&travel[b]))
+    });
     let count = match exclude {
         Exclude::PaperFraction => {
             (PAPER_EXCLUDED.0 as f64 * n as f64 / PAPER_EXCLUDED.1 as f64).round() as usize
@@ -293,7 +328,7 @@ pub fn solve_with_observer(
     let centre_in_frame = |c: &CircleStop<'_>| Vector3::new(c.center.0, c.center.1, c.h_mm);
 
     // Eq. 6/7 with the near-centre exclusion, keeping at least two stops.
-    let excluded = excluded_set(opts.exclude, &heights);
+    let excluded = excluded_set(opts.exclude, &heights, &radii, &travel);
     let candidate = |k: usize| k != reference && !tol_d(circles[k].stop.travel_mm);
     let mut chosen: Vec<usize> = (0..circles.len())
         .filter(|&k| candidate(k) && !excluded[k])
@@ -561,6 +596,22 @@ mod tests {
             &signed_heights(&travel, &radii(&h), R, RailToward::PlusZ),
             &h,
         );
+        // The centre between the last two stops, nearer the last: the others' |h| trend
+        // (26, 16, 6) crosses zero before travel 30, so the last stop is on the other side.
+        let h = [26.0, 16.0, 6.0, -4.0];
+        assert_heights(
+            &signed_heights(&travel, &radii(&h), R, RailToward::PlusZ),
+            &h,
+        );
+        // The same at the first stop, with −z (h rises with travel).
+        let h = [-4.0, 6.0, 16.0, 26.0];
+        assert_heights(
+            &signed_heights(&travel, &radii(&h), R, RailToward::MinusZ),
+            &h,
+        );
+        // Only one other rail position: all on one side (the centre before the first stop).
+        let got = signed_heights(&[0.0, 10.0], &radii(&[3.0, 13.0]), R, RailToward::PlusZ);
+        assert_heights(&got, &[-3.0, -13.0]);
     }
 
     #[test]
@@ -592,13 +643,14 @@ mod tests {
     #[test]
     fn exclusion_counts() {
         let h: Vec<f64> = (0..35).map(|k| 85.0 - 5.0 * k as f64).collect();
-        let ex = excluded_set(Exclude::PaperFraction, &h);
+        let zeros = vec![0.0; h.len()];
+        let ex = excluded_set(Exclude::PaperFraction, &h, &zeros, &zeros);
         assert_eq!(ex.iter().filter(|x| **x).count(), 18);
         // The 18 with the smallest |h|.
         assert!(ex[17] && !ex[0] && !ex[34]);
-        let ex = excluded_set(Exclude::AbsHBelowMm(12.0), &h);
+        let ex = excluded_set(Exclude::AbsHBelowMm(12.0), &h, &zeros, &zeros);
         assert_eq!(ex.iter().filter(|x| **x).count(), 5);
-        let ex = excluded_set(Exclude::NearestCount(40), &h);
+        let ex = excluded_set(Exclude::NearestCount(40), &h, &zeros, &zeros);
         assert!(ex.iter().all(|x| *x));
     }
 

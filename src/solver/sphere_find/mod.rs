@@ -1,31 +1,60 @@
 //! Automatic finding of the calibration sphere's returns in raw full-revolution scans.
 //!
-//! Pipeline (all steps robust; nothing is tuned to a particular scene):
-//! 1. **Segment** each scan ([`segment`]): valid returns ordered by angle, cut at range
-//!    jumps by Borges & Aldon's adaptive breakpoint detector (threshold growing with range
-//!    and angular step, plus 3 σ_ρ) and at gaps longer than `max_dropouts` missing
-//!    returns; the first and last segment are joined across the 0/360° seam. Several
-//!    revolutions at one stop are segmented separately and pooled.
-//! 2. **Candidates** ([`candidates`]): segments of at least `min_segment_points` returns
-//!    whose circle (Taubin, refined geometrically) has radius ≤ r_B (1 + tolerance) + 3 σ,
-//!    RMS ≤ 3 σ, a chord ≤ 2 r_B and faces the lidar (convex; lidar outside the circle).
-//!    Walls, floor, box faces and corners fail here; poles and other round things may pass.
-//! 3. **Consistency across stops**: slices of one sphere have centres
-//!    m_k = (c − d_k v)_xy on a straight track linear in d_k and radii
-//!    ρ_k² = r_B² − (c_z − d_k v_z)². MSAC over hypotheses from pairs of candidates at
-//!    different rail positions, scored by the stops with a consistent candidate, locally
-//!    re-estimated on the inliers. At least `min_stops` stops must agree.
-//! 4. **Preliminary fit and re-selection** ([`select`]): the sphere (known radius) is fitted
-//!    to the consistent candidates' points, then every return of every stop close to the
-//!    predicted slice and on the visible side is re-selected (an occluder that splits an
-//!    arc no longer matters), gated by residual with σ from the noise model scaled by a MAD
-//!    estimate, and with mixed pixels at the silhouette rejected. Fit and re-selection are
-//!    iterated `refinements` times.
-//! 5. **Report** per stop: the points, the returns they came from, a circle fit with its
-//!    arc coverage, and the rejected returns counted by reason.
+//! Nothing here is tuned to a scene: every threshold is a multiple of the range noise σ
+//! (the noise model's σ_ρ, or the one measured in the scans when larger), of the ball
+//! radius r_B, or of the lidar's angular step.
 //!
-//! With a region of interest only the returns inside it are considered; the consistency
-//! and residual steps still run.
+//! 0. **Noise**: σ_ρ is estimated from the scans (median |second difference| of range along
+//!    smooth surfaces, over 0.6745·√6) and floored by `FindOptions::noise`, so a lidar
+//!    noisier than configured widens every gate instead of losing the ball.
+//! 1. **Segment** each scan: valid returns ordered by angle, cut at range jumps by Borges
+//!    & Aldon's adaptive breakpoint detector, |Δρ| > ρ sin Δφ / sin(λ − Δφ) + 3 σ_ρ with
+//!    λ = 10° (surfaces seen at up to 80° incidence stay whole, so a ball's arc survives
+//!    to its grazing ends), and at gaps of more than `max_dropouts` (2) missing returns;
+//!    the last and first segments are joined across the 0/360° seam when continuous there.
+//!    Several revolutions at one stop are segmented separately and pooled.
+//! 2. **Candidates**: segments of ≥ `min_segment_points` (5) returns whose Taubin circle
+//!    has radius ≤ r_B (1 + 5 %) + 3 σ (a label is rarely exact), RMS ≤ 3 σ (one trimming
+//!    pass at 7.5 σ forgives a mixed pixel at an end), a chord ≤ twice that radius, the
+//!    lidar outside the circle and the arc facing it (mean cos between outward normals and
+//!    the view > 0.2). Walls, floor, box faces and corners fail; poles and legs may pass.
+//! 3. **Consistency across stops**: a sphere's slices have centres m_k = (c − d_k v)_xy on a
+//!    straight track linear in d_k and radii with ρ_k² + (c_z − d_k v_z)² = r_B².
+//!    Hypotheses (c, v) come from pairs of candidates at rail positions ≥ max(0.02 r_B,
+//!    4 σ) apart: all pairs when there are at most `max_hypotheses`, else seeded random
+//!    pairs (the second from a random other stop, among candidates within
+//!    |Δd| sin(tilt) plus 2T of the first: same track) with Fischler & Bolles' adaptive count. Each is
+//!    scored MSAC-style (Σ over stops of 1 − e²/T², T = max(6 σ, 0.04 r_B), e the circle's
+//!    sphere residual |√(ρ² + h²) − r_B| + (ρ/r_B)|m − m̂|), locally re-estimated on its
+//!    inliers, and charged one stop per free-space violation (a stop whose beams into the
+//!    ball's core return from behind it). A hypothesis whose circles keep a constant
+//!    radius as well as they follow the sphere's profile (RSS_const ≤ 4 RSS_sphere +
+//!    n (σ/2)²) is a pole and never taken. The best must reach `min_stops` (3) stops at
+//!    ≥ 2 rail positions and beat by 2 stops what chance alignments of unrelated clutter
+//!    reach (95th percentile of the support of minimal hypotheses drawn from candidates
+//!    unrelated to it or to a second sphere-like object, which is reported as a warning).
+//! 4. **Preliminary fit and re-selection**: the joint solver (known radius, Huber at 2 σ;
+//!    then with the radius free, used if within 5 % of the label) fits the consistent
+//!    candidates' points; every return of every stop is then re-examined near the
+//!    predicted slice: selected when on the visible side and its sphere residual is within
+//!    κ = 4 σ_g of the median, σ_g being the noise model's residual σ at the beam's
+//!    incidence (with a floor of 0.3 σ for the fit's own error), scaled by the robust (MAD)
+//!    scale of the data when that exceeds 1. An occluder that splits an arc no longer
+//!    matters. Returns at the silhouette (cos ι < 0.3, or just beyond the edge) that fail
+//!    the gate, including mixed pixels between the ball and the background, are counted
+//!    as `silhouette`; other failures within 0.1 r_B + 10 σ as `residual_gate`. Fit and
+//!    re-selection are iterated `refinements` (2) times.
+//! 5. **Report** per stop: the points and the returns they came from, a circle fit
+//!    ([`fit_circle`]) with its arc coverage, the rejected returns by reason (every return
+//!    of the stop is counted once: selected, invalid, outside the ROI, background,
+//!    residual gate or silhouette), and a note when a stop has no sphere.
+//!
+//! With a region of interest only the returns inside it are considered; the consistency,
+//! pole and residual checks still run.
+//!
+//! Cost: O(n) per scan plus O(n log n) only for scans that are not one rotated revolution;
+//! the re-selection looks only at beams in each stop's predicted angular window (binary
+//! search). The 300-stop × 2000-ray case takes a few tens of ms on one core.
 
 mod candidates;
 mod roi;
@@ -54,6 +83,9 @@ use select::{SelectParams, Selection, chosen_points, reselect};
 
 /// Seed of the consistency search's sampling: the result is deterministic for an input.
 const CONSENSUS_SEED: u64 = 0x5EED_5F1E;
+/// Largest change of the rail direction a preliminary fit may make from the consistency
+/// step's estimate (10°).
+const MAX_PRELIMINARY_SWING_RAD: f64 = 10.0 * std::f64::consts::PI / 180.0;
 /// About how many points the preliminary sphere fit uses (dense sessions are thinned).
 const PRELIMINARY_POINTS: usize = 4000;
 
@@ -77,7 +109,7 @@ pub struct FindOptions {
     /// exact). Default: 0.05.
     pub radius_tolerance: f64,
     /// Largest angle between the rail direction and the scan-plane normal, degrees.
-    /// Default: 60.
+    /// Default: 45.
     pub max_tilt_deg: f64,
     /// κ: returns are selected within κ σ of the preliminary sphere. Default: 4.
     pub gate_sigmas: f64,
@@ -101,7 +133,7 @@ impl Default for FindOptions {
             breakpoint_lambda_deg: 10.0,
             max_dropouts: 2,
             radius_tolerance: 0.05,
-            max_tilt_deg: 60.0,
+            max_tilt_deg: 45.0,
             gate_sigmas: 4.0,
             silhouette_cos: 0.3,
             refinements: 2,
@@ -139,7 +171,7 @@ impl Rejections {
 pub struct StopDetection {
     /// Index of the stop in the session.
     pub stop_index: usize,
-    /// d_k = rail_mm[k] − rail_mm[0].
+    /// d_k = `rail_mm[k] − rail_mm[0]`.
     pub travel_mm: f64,
     /// The selected returns in the lidar plane: (ρ cos θ, ρ sin θ).
     pub points_mm: Vec<Point2<f64>>,
@@ -167,6 +199,9 @@ pub struct SphereDetection {
     /// Robust residual scale found in the data, in units of the noise model's σ (≥ 1;
     /// well above 1 means the lidar is noisier than `FindOptions::noise` says).
     pub residual_scale: f64,
+    /// Range noise σ_ρ (normal incidence) the finder worked with: the noise model's, or
+    /// the one estimated from the scans when that is larger.
+    pub range_sigma_mm: f64,
 }
 
 impl SphereDetection {
@@ -227,7 +262,7 @@ pub enum FindError {
 
 /// Finds the sphere's returns at every stop (see the module docs).
 ///
-/// `stops` are the session's stops in order; d_k = rail_mm[k] − rail_mm[0].
+/// `stops` are the session's stops in order; d_k = `rail_mm[k] − rail_mm[0]`.
 ///
 /// # Errors
 /// Invalid radius, ROI or rail positions; no sphere-like object consistent across
@@ -256,11 +291,39 @@ pub fn find_sphere(
         }
     }
     let travel: Vec<f64> = stops.iter().map(|s| s.rail_mm - first.rail_mm).collect();
-    let noise = opts.noise;
-    let sigma = noise.range_sigma_mm(1.0).max(1e-6);
+    let model_sigma = opts.noise.range_sigma_mm(1.0).max(1e-6);
     let min_stops = opts.min_stops.max(3);
 
-    // 1. Prepare and segment every scan.
+    // 1. Prepare every scan; estimate the range noise from the data (floored by the
+    // model) so a lidar noisier than configured is not mistaken for clutter.
+    let mut prepared: Vec<Vec<PreparedScan>> = Vec::with_capacity(stops.len());
+    let mut rejections: Vec<Rejections> = vec![Rejections::default(); stops.len()];
+    for (k, stop) in stops.iter().enumerate() {
+        let mut list = Vec::with_capacity(stop.scans.len());
+        for (s, scan) in stop.scans.iter().enumerate() {
+            let (prep, counts) = prepare_scan(scan, s, opts.roi.as_ref());
+            rejections[k].invalid += counts.invalid;
+            rejections[k].outside_roi += counts.outside_roi;
+            list.push(prep);
+        }
+        prepared.push(list);
+    }
+    let all_scans: Vec<&PreparedScan> = prepared.iter().flatten().collect();
+    let data_sigma =
+        segment::estimate_range_sigma_mm(&all_scans, 0.1 * radius_mm).filter(|s| s.is_finite());
+    let sigma = data_sigma.map_or(model_sigma, |s| s.max(model_sigma));
+    let noise = if sigma > model_sigma {
+        RangeNoise {
+            sigma_mm: (sigma * sigma - opts.noise.quantisation_mm.powi(2) / 12.0)
+                .max(0.0)
+                .sqrt(),
+            ..opts.noise
+        }
+    } else {
+        opts.noise
+    };
+
+    // Segment every scan and keep the sphere-like circles.
     let seg_params = SegmentParams {
         lambda_rad: opts.breakpoint_lambda_deg.clamp(1.0, 45.0).to_radians(),
         sigma_range_mm: sigma,
@@ -271,26 +334,18 @@ pub fn find_sphere(
         max_radius_mm: radius_mm * (1.0 + opts.radius_tolerance.max(0.0)) + 3.0 * sigma,
         max_rms_mm: 3.0 * sigma,
     };
-    let mut prepared: Vec<Vec<PreparedScan>> = Vec::with_capacity(stops.len());
-    let mut rejections: Vec<Rejections> = vec![Rejections::default(); stops.len()];
     let mut cands: Vec<Candidate> = Vec::new();
     let mut stats = CandidateStats::default();
-    for (k, stop) in stops.iter().enumerate() {
-        let mut list = Vec::with_capacity(stop.scans.len());
-        for (s, scan) in stop.scans.iter().enumerate() {
-            let (prep, counts) = prepare_scan(scan, s, opts.roi.as_ref());
-            rejections[k].invalid += counts.invalid;
-            rejections[k].outside_roi += counts.outside_roi;
-            for seg in segment::segment(&prep, &seg_params) {
+    for (k, list) in prepared.iter().enumerate() {
+        for prep in list {
+            for seg in segment::segment(prep, &seg_params) {
                 if let Some(c) =
-                    candidate_from_segment(&prep, &seg, k, travel[k], &limits, &mut stats)
+                    candidate_from_segment(prep, &seg, k, travel[k], &limits, &mut stats)
                 {
                     cands.push(c);
                 }
             }
-            list.push(prep);
         }
-        prepared.push(list);
     }
     let mut warnings = Vec::new();
     let empty: Vec<usize> = (0..stops.len())
@@ -320,6 +375,7 @@ pub fn find_sphere(
         max_vxy: opts.max_tilt_deg.clamp(0.0, 89.0).to_radians().sin(),
         tolerance_mm: (6.0 * sigma).max(0.04 * radius_mm),
         min_pair_travel_mm: (0.02 * radius_mm).max(4.0 * sigma).max(1e-3),
+        sigma_radius_mm: 0.5 * sigma,
         max_hypotheses: opts.max_hypotheses.max(50),
         seed: CONSENSUS_SEED,
     };
@@ -332,22 +388,136 @@ pub fn find_sphere(
         })
         .collect();
     let cand_stop: Vec<usize> = cands.iter().map(|c| c.stop).collect();
-    let Some(cons) = consensus(&obs, &cand_stop, stops.len(), &consensus_params) else {
+    let free_space_margin_mm = 2.0 * consensus_params.tolerance_mm;
+    let contradicted = |h: &Hypothesis| {
+        select::contradicted_stops(&prepared, &travel, h, radius_mm, free_space_margin_mm)
+    };
+    let Some(cons) = consensus(
+        &obs,
+        &cand_stop,
+        stops.len(),
+        &consensus_params,
+        &contradicted,
+    ) else {
         return Err(FindError::NoSphere(format!(
             "{described}; no two of them at different rail positions fit one sphere of radius \
              {radius_mm} mm"
         )));
     };
-    if cons.stops < min_stops || cons.distinct_travel < 2 {
+    // A second object consistent with a sphere of the same radius (another ball?): the
+    // one with more support is taken, with a warning. Found before the acceptance test,
+    // so that it is not mistaken for chance alignments of clutter.
+    let related_to = |h: &Hypothesis, o: &CircleObs| {
+        candidates::circle_error_mm(h, o, radius_mm) <= 2.0 * consensus_params.tolerance_mm
+    };
+    let taken: Vec<bool> = obs
+        .iter()
+        .map(|o| related_to(&cons.hypothesis, o))
+        .collect();
+    let rest: Vec<usize> = (0..cands.len()).filter(|&i| !taken[i]).collect();
+    let rest_obs: Vec<CircleObs> = rest.iter().map(|&i| obs[i]).collect();
+    let rest_stop: Vec<usize> = rest.iter().map(|&i| cand_stop[i]).collect();
+    let rival = consensus(
+        &rest_obs,
+        &rest_stop,
+        stops.len(),
+        &consensus_params,
+        &contradicted,
+    )
+    .filter(|r| {
+        !r.flat
+            && r.stops >= min_stops
+            && r.distinct_travel >= 2
+            && r.contradicted < r.stops
+            && (r.hypothesis.center - cons.hypothesis.center).norm() > radius_mm
+    });
+    let related: Vec<bool> = obs
+        .iter()
+        .zip(&taken)
+        .map(|(o, &t)| t || rival.as_ref().is_some_and(|r| related_to(&r.hypothesis, o)))
+        .collect();
+    // In dense clutter, minimal hypotheses from unrelated candidates line up at a few stops
+    // by chance; the sphere must clearly beat that (by 2 stops) as well as `min_stops`.
+    let chance = candidates::chance_support(&cons.draws, &related).unwrap_or(0);
+    let rival_warning = rival
+        .filter(|r| r.stops >= chance + 2 && 2 * r.stops >= cons.stops)
+        .map(|r| {
+            let c = r.hypothesis.center;
+            format!(
+                "a second sphere-like object of radius about {radius_mm} mm is consistent across \
+             {} stop(s) near ({:.0}, {:.0}, {:.0}) mm; the one seen at {} stop(s) was taken \
+             (set a region of interest to choose)",
+                r.stops, c.x, c.y, c.z, cons.stops
+            )
+        });
+    if cons.stops < min_stops
+        || cons.stops < chance + 2
+        || cons.distinct_travel < 2
+        || cons.contradicted >= cons.stops
+    {
+        let mut radii: Vec<f64> = cons
+            .inlier_of_stop
+            .iter()
+            .flatten()
+            .map(|&i| cands[i].circle.radius_mm)
+            .collect();
+        radii.sort_by(f64::total_cmp);
+        let median = radii.get(radii.len() / 2).copied().unwrap_or(f64::NAN);
+        let mut best = format!(
+            "circles of median radius {median:.1} mm at {} stop(s) ({} rail position(s))",
+            cons.stops, cons.distinct_travel
+        );
+        if cons.stops < chance + 2 {
+            write!(
+                best,
+                ", no better than chance alignments of the clutter ({chance} stop(s))"
+            )
+            .ok(); // Writing to a String cannot fail.
+        }
+        if cons.contradicted > 0 {
+            write!(
+                best,
+                ", but at {} stop(s) the scans see through where that sphere would be",
+                cons.contradicted
+            )
+            .ok(); // Writing to a String cannot fail.
+        }
         return Err(FindError::NoSphere(format!(
-            "no circle of radius <= {:.0} mm consistent with one sphere across >= {min_stops} \
-             stops; best: {} stop(s) at {} rail position(s); {described}",
-            limits.max_radius_mm, cons.stops, cons.distinct_travel
+            "nothing consistent with one sphere of radius {radius_mm} mm across >= {min_stops} \
+             stops; best: {best}; {described}"
+        )));
+    }
+
+    // A pole of another radius can match the known-radius profile at a few stops; the
+    // sphere's slices must show the profile's variation, not a constant radius.
+    let inlier_obs: Vec<CircleObs> = cons
+        .inlier_of_stop
+        .iter()
+        .flatten()
+        .map(|&i| obs[i])
+        .collect();
+    let (_, rss_sphere, rss_const) = candidates::profile_is_flat(
+        &cons.hypothesis,
+        &inlier_obs,
+        radius_mm,
+        consensus_params.sigma_radius_mm,
+    );
+    if cons.flat {
+        let n = inlier_obs.len().max(1) as f64;
+        let mean = inlier_obs.iter().map(|o| o.radius_mm).sum::<f64>() / n;
+        return Err(FindError::NoSphere(format!(
+            "the best candidate, circles at {} stop(s) of mean radius {mean:.1} mm, keeps a \
+             nearly constant radius (rms spread {:.2} mm against {:.2} mm about a sphere's \
+             profile of radius {radius_mm} mm): a pole or cylinder, not the sphere (more rail \
+             travel or a region of interest would tell); {described}",
+            inlier_obs.len(),
+            (rss_const / n).sqrt(),
+            (rss_sphere / n).sqrt(),
         )));
     }
 
     // 4. Preliminary fit on the consistent candidates, then re-select and refit.
-    let select_params = SelectParams {
+    let mut select_params = SelectParams {
         radius_mm,
         noise,
         gate_sigmas: opts.gate_sigmas.max(1.0),
@@ -367,18 +537,38 @@ pub fn find_sphere(
             })
         })
         .collect();
-    if let Some(h) = preliminary_fit(&seed_points, hyp, &consensus_params, &noise, rail_toward) {
+    let surface_tolerance = opts.radius_tolerance.max(0.0);
+    if let Some((h, r)) = preliminary_fit(
+        &seed_points,
+        hyp,
+        &consensus_params,
+        &noise,
+        rail_toward,
+        surface_tolerance,
+    ) {
         hyp = h;
+        select_params.radius_mm = r;
     }
     let mut selection: Selection = reselect(&prepared, &travel, &hyp, &select_params);
     for _ in 0..opts.refinements {
         let pts = selection_points(&prepared, &travel, &selection);
-        match preliminary_fit(&pts, hyp, &consensus_params, &noise, rail_toward) {
-            Some(h) => hyp = h,
+        match preliminary_fit(
+            &pts,
+            hyp,
+            &consensus_params,
+            &noise,
+            rail_toward,
+            surface_tolerance,
+        ) {
+            Some((h, r)) => {
+                hyp = h;
+                select_params.radius_mm = r;
+            }
             None => break,
         }
         selection = reselect(&prepared, &travel, &hyp, &select_params);
     }
+    let surface_radius_mm = select_params.radius_mm;
 
     // 5. Report.
     let mut out = Vec::with_capacity(stops.len());
@@ -401,16 +591,19 @@ pub fn find_sphere(
         let h_k = hyp.center_at(travel[k]).z;
         let note = if prepared[k].iter().all(|p| p.len() == 0) {
             Some("no valid returns".to_string())
-        } else if h_k.abs() >= radius_mm {
+        } else if h_k.abs() >= surface_radius_mm {
             Some(format!(
-                "the scan plane misses the sphere here (|h| = {:.1} mm >= r = {radius_mm} mm)",
-                h_k.abs()
+                "the scan plane misses the sphere here (|h| = {:.1} mm >= r = {:.1} mm)",
+                h_k.abs(),
+                surface_radius_mm
             ))
         } else if points_mm.len() < 3 {
             Some(format!(
                 "only {} sphere return(s) (predicted slice radius {:.1} mm)",
                 points_mm.len(),
-                (radius_mm * radius_mm - h_k * h_k).max(0.0).sqrt()
+                (surface_radius_mm * surface_radius_mm - h_k * h_k)
+                    .max(0.0)
+                    .sqrt()
             ))
         } else if circle.is_none() {
             Some("the selected points are degenerate for a circle fit".to_string())
@@ -432,6 +625,7 @@ pub fn find_sphere(
         warnings,
         preliminary: Some((hyp.direction, hyp.center)),
         residual_scale: selection.scale,
+        range_sigma_mm: sigma,
     };
     let found = detection.stops_found();
     if found < min_stops {
@@ -445,6 +639,26 @@ pub fn find_sphere(
         });
     }
     let mut detection = detection;
+    detection.warnings.extend(rival_warning);
+    let contradicting = select::contradicted_stops(
+        &prepared,
+        &travel,
+        &hyp,
+        surface_radius_mm,
+        free_space_margin_mm,
+    );
+    if contradicting > 0 {
+        detection.warnings.push(format!(
+            "at {contradicting} stop(s) the scans see through where the fitted sphere would be: \
+             check the detection"
+        ));
+    }
+    if sigma > 1.5 * model_sigma {
+        detection.warnings.push(format!(
+            "the scans' range noise (about {sigma:.2} mm) is above the noise model's \
+             ({model_sigma:.2} mm); the finder used the larger"
+        ));
+    }
     if selection.scale > 2.0 {
         detection.warnings.push(format!(
             "the sphere's residuals are {:.1}x the noise model's sigma: is the noise \
@@ -486,17 +700,22 @@ fn selection_points(
         .collect()
 }
 
-/// Preliminary sphere (known radius) from stops' points: the joint solver (closed-form
-/// start, Levenberg-Marquardt, Huber loss at 2 σ so a stray return cannot drag it); if
-/// that fails, the per-stop circles' least-squares track and radius profile of the
-/// consistency step.
+/// Preliminary sphere from stops' points, and the radius of the surface to select on:
+/// the joint solver (closed-form start, Levenberg-Marquardt, Huber loss at 2 σ so a stray
+/// return cannot drag it) with the known radius, then with the radius free; the free
+/// surface is used when its radius is within `radius_tolerance` of the known one (a
+/// ball's label is rarely exact, and a wrong radius pushes its silhouette returns out of
+/// the gate). If the solver fails, the per-stop circles' least-squares track and radius
+/// profile of the consistency step. Fits that swing the direction by more than 10° from
+/// `current` are refused.
 fn preliminary_fit(
     stops: &[StopPoints],
     current: Hypothesis,
     params: &ConsensusParams,
     noise: &RangeNoise,
     rail_toward: RailToward,
-) -> Option<Hypothesis> {
+    radius_tolerance: f64,
+) -> Option<(Hypothesis, f64)> {
     let sigma = noise.range_sigma_mm(1.0).max(1e-6);
     // The preliminary sphere only has to be good to a fraction of the gate: thin dense
     // sessions to about PRELIMINARY_POINTS points (every n-th return of each stop).
@@ -514,15 +733,8 @@ fn preliminary_fit(
             }
         })
         .collect();
-    let joint_opts = JointOptions {
-        loss: Loss::Huber {
-            scale_mm: 2.0 * sigma,
-        },
-        rail_toward,
-        max_iterations: 30,
-        ..JointOptions::with_radius(params.radius_mm)
-    };
-    if let Ok(sol) = joint::solve(&usable, &joint_opts) {
+    let known = params.radius_mm;
+    let accept = |sol: &crate::solver::Solution| -> Option<(Hypothesis, f64)> {
         let h = Hypothesis {
             center: sol.sphere_center_mm,
             direction: sol.direction,
@@ -532,10 +744,40 @@ fn preliminary_fit(
             .coords
             .iter()
             .chain(h.direction.iter())
+            .chain(std::iter::once(&sol.sphere_radius_mm))
             .all(|x| x.is_finite());
-        if finite && h.direction.xy().norm() <= params.max_vxy {
-            return Some(h);
+        // A fit that swings the rail direction far from the consistency step's has locked
+        // onto something else (a few grazing slices admit odd spheres).
+        let swing = h.direction.angle(&current.direction);
+        (finite && h.direction.xy().norm() <= params.max_vxy && swing <= MAX_PRELIMINARY_SWING_RAD)
+            .then_some((h, sol.sphere_radius_mm))
+    };
+    let joint_opts = JointOptions {
+        loss: Loss::Huber {
+            scale_mm: 2.0 * sigma,
+        },
+        rail_toward,
+        max_iterations: 30,
+        ..JointOptions::with_radius(known)
+    };
+    let fixed = joint::solve(&usable, &joint_opts)
+        .ok()
+        .and_then(|s| accept(&s));
+    if let Some((h_fixed, _)) = fixed {
+        let free_opts = JointOptions {
+            free_radius: true,
+            ..joint_opts
+        };
+        let free = joint::solve(&usable, &free_opts)
+            .ok()
+            .and_then(|s| accept(&s));
+        if let Some((h, r)) = free
+            && (r - known).abs() <= radius_tolerance * known
+            && h.direction.angle(&h_fixed.direction) <= MAX_PRELIMINARY_SWING_RAD
+        {
+            return Some((h, r));
         }
+        return fixed;
     }
     let obs: Vec<CircleObs> = usable
         .iter()
@@ -552,7 +794,7 @@ fn preliminary_fit(
     if obs.len() < 3 {
         return None;
     }
-    fit_hypothesis(&obs, params, Some(current.center.z))
+    fit_hypothesis(&obs, params, Some(current.center.z)).map(|h| (h, known))
 }
 
 fn list_indices(v: &[usize]) -> String {

@@ -154,7 +154,8 @@ pub(crate) fn reselect(
                 let px = rho * cos_t - c.x;
                 let py = rho * sin_t - c.y;
                 let e = (px * px + py * py + c.z * c.z).sqrt() - r;
-                let sigma = p.noise.geometric_sigma_mm(cos_i).hypot(floor_sigma);
+                let g = p.noise.geometric_sigma_mm(cos_i);
+                let sigma = (g * g + floor_sigma * floor_sigma).sqrt();
                 let beyond_mm = b2.sqrt() - r;
                 let edge = t > 0.0
                     && (cos_i < p.silhouette_cos)
@@ -232,4 +233,242 @@ pub(crate) fn reselect(
 /// The selected points of one stop in its lidar plane.
 pub(crate) fn chosen_points(scans: &[PreparedScan], chosen: &[(usize, usize)]) -> Vec<Point2<f64>> {
     chosen.iter().map(|&(s, pos)| scans[s].point(pos)).collect()
+}
+
+/// Per-stop verdicts of the free-space check (see [`free_space`]).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub(crate) struct FreeSpace {
+    /// Stops whose scans see through where the ball would be (or the lidar inside it).
+    pub through: usize,
+    /// Stops where most beams into the ball's core return at its predicted surface.
+    pub surface: usize,
+    /// Stops where most of those beams return in front of it (an occluder).
+    pub occluded: usize,
+}
+
+/// Free-space check of a hypothesis: beams that would meet the hypothetical ball well
+/// inside its silhouette (cos ι ≥ ½) must return at its surface (within `margin_mm`) or
+/// in front of it (an occluder); a return from behind it means there is no ball there. A
+/// stop where most such beams see through (at least 3) contradicts the hypothesis; so does
+/// a lidar inside the ball. This is what tells a pole of another radius, which matches the
+/// known-radius slice profile at a few stops, from the sphere, which matches at all of
+/// them; and the count of stops whose scans show the predicted surface is evidence that
+/// does not depend on the segmentation.
+pub(crate) fn free_space(
+    scans: &[Vec<PreparedScan>],
+    travel_mm: &[f64],
+    h: &Hypothesis,
+    radius_mm: f64,
+    margin_mm: f64,
+) -> FreeSpace {
+    let r = radius_mm;
+    let core2 = 0.75 * r * r; // b ≤ r·sin 60°, i.e. cos ι ≥ ½
+    let mut out = FreeSpace::default();
+    for (k, stop_scans) in scans.iter().enumerate() {
+        let Some(&d) = travel_mm.get(k) else { continue };
+        let c = h.center_at(d);
+        let c_norm2 = c.coords.norm_squared();
+        if c_norm2 <= r * r {
+            out.through += 1;
+            continue;
+        }
+        let in_plane2 = core2 - c.z * c.z;
+        if in_plane2 <= 0.0 {
+            continue;
+        }
+        let dist_xy = c.x.hypot(c.y);
+        let phi_c = c.y.atan2(c.x);
+        let half = (in_plane2.sqrt() / dist_xy).min(1.0).asin();
+        let (mut through, mut surface, mut front, mut total) = (0usize, 0usize, 0usize, 0usize);
+        for scan in stop_scans {
+            for pos in angle_window(&scan.angle_rad, phi_c, half)
+                .into_iter()
+                .flat_map(|(a, b)| a..b)
+            {
+                let (sin_t, cos_t) = scan.angle_rad[pos].sin_cos();
+                let t = c.x * cos_t + c.y * sin_t;
+                let b2 = c_norm2 - t * t;
+                if t <= 0.0 || b2 > core2 {
+                    continue;
+                }
+                let predicted = t - (r * r - b2).sqrt();
+                let rho = scan.range_mm[pos];
+                total += 1;
+                if rho > predicted + margin_mm {
+                    through += 1;
+                } else if rho >= predicted - margin_mm {
+                    surface += 1;
+                } else {
+                    front += 1;
+                }
+            }
+        }
+        if through >= 3 && 2 * through > total {
+            out.through += 1;
+        } else if surface >= 3 && 2 * surface > total {
+            out.surface += 1;
+        } else if front >= 3 && 2 * front > total {
+            out.occluded += 1;
+        }
+    }
+    out
+}
+
+/// Stops that contradict a hypothesis by the free-space check ([`free_space`]).
+pub(crate) fn contradicted_stops(
+    scans: &[Vec<PreparedScan>],
+    travel_mm: &[f64],
+    h: &Hypothesis,
+    radius_mm: f64,
+    margin_mm: f64,
+) -> usize {
+    free_space(scans, travel_mm, h, radius_mm, margin_mm).through
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::{Point3, Vector3};
+
+    const R: f64 = 100.0;
+    const STEP_DEG: f64 = 0.5;
+
+    fn params() -> SelectParams {
+        SelectParams {
+            radius_mm: R,
+            noise: RangeNoise::default(),
+            gate_sigmas: 4.0,
+            silhouette_cos: 0.3,
+            lambda_rad: 10f64.to_radians(),
+        }
+    }
+
+    /// A ball of radius R centred at (0, 600, h) in front of a wall at y = 1500, one exact
+    /// revolution; the true ball returns' positions are returned too.
+    fn scene(h: f64) -> (PreparedScan, Vec<usize>) {
+        let n = (360.0 / STEP_DEG) as usize;
+        let c = Vector3::new(0.0, 600.0, h);
+        let (mut angle_rad, mut range_mm, mut ball) = (Vec::new(), Vec::new(), Vec::new());
+        for i in 0..n {
+            let a = (i as f64 * STEP_DEG).to_radians();
+            let (s, co) = a.sin_cos();
+            let t = c.x * co + c.y * s;
+            let b2 = c.norm_squared() - t * t;
+            let wall = if s > 0.05 { 1500.0 / s } else { 0.0 };
+            let r = if t > 0.0 && b2 < R * R {
+                ball.push(angle_rad.len());
+                t - (R * R - b2).sqrt()
+            } else {
+                wall
+            };
+            if r > 0.0 {
+                angle_rad.push(a);
+                range_mm.push(r);
+            }
+        }
+        let len = range_mm.len();
+        let scan = PreparedScan {
+            scan_index: 0,
+            index: (0..len).collect(),
+            angle_rad,
+            range_mm,
+            step_rad: STEP_DEG.to_radians(),
+        };
+        (scan, ball)
+    }
+
+    fn truth(h: f64) -> Hypothesis {
+        Hypothesis {
+            center: Point3::new(0.0, 600.0, h),
+            direction: Vector3::z(),
+        }
+    }
+
+    #[test]
+    fn exact_ball_is_selected_and_the_rest_is_background() {
+        let (scan, ball) = scene(30.0);
+        let total = scan.len();
+        let sel = reselect(&[vec![scan]], &[0.0], &truth(30.0), &params());
+        let s = &sel.stops[0];
+        let chosen: Vec<usize> = s.chosen.iter().map(|c| c.1).collect();
+        assert_eq!(chosen, ball);
+        assert_eq!((s.residual_gate, s.silhouette), (0, 0));
+        assert_eq!(s.background + chosen.len(), total);
+        assert!(
+            (sel.scale - 1.0).abs() < 1e-12,
+            "noise-free data: the model floor holds"
+        );
+    }
+
+    #[test]
+    fn mixed_pixel_at_the_edge_and_an_outlier_are_rejected_by_reason() {
+        let (mut scan, ball) = scene(0.0);
+        // Mixed pixel: the last ball return blended half-way with the wall behind it.
+        let edge = *ball.last().expect("ball");
+        let wall_next = scan.range_mm[edge + 1];
+        scan.range_mm[edge] = 0.5 * (scan.range_mm[edge] + wall_next);
+        // Outlier: a return in the middle of the ball 12 mm behind the surface.
+        let mid = ball[ball.len() / 2];
+        scan.range_mm[mid] += 12.0;
+        let total = scan.len();
+        let sel = reselect(&[vec![scan]], &[0.0], &truth(0.0), &params());
+        let s = &sel.stops[0];
+        let chosen: Vec<usize> = s.chosen.iter().map(|c| c.1).collect();
+        assert!(!chosen.contains(&edge) && !chosen.contains(&mid));
+        assert_eq!(chosen.len(), ball.len() - 2);
+        assert_eq!(s.silhouette, 1, "{s:?}");
+        assert_eq!(s.residual_gate, 1, "{s:?}");
+        assert_eq!(
+            s.background + s.silhouette + s.residual_gate + chosen.len(),
+            total
+        );
+    }
+
+    #[test]
+    fn free_space_contradicts_a_ball_where_the_scan_sees_through() {
+        let (scan, _) = scene(0.0);
+        let scans = vec![vec![scan]];
+        let margin = 10.0;
+        assert_eq!(
+            contradicted_stops(&scans, &[0.0], &truth(0.0), R, margin),
+            0
+        );
+        // A ball 200 mm to the side: the wall is seen right through it.
+        let beside = Hypothesis {
+            center: Point3::new(250.0, 600.0, 0.0),
+            direction: Vector3::z(),
+        };
+        assert_eq!(contradicted_stops(&scans, &[0.0], &beside, R, margin), 1);
+        // A ball in front of the real one: its returns are behind it, also a contradiction.
+        let front = Hypothesis {
+            center: Point3::new(0.0, 450.0, 0.0),
+            direction: Vector3::z(),
+        };
+        assert_eq!(contradicted_stops(&scans, &[0.0], &front, R, margin), 1);
+        // A ball behind the real one is merely occluded.
+        let behind = Hypothesis {
+            center: Point3::new(0.0, 900.0, 0.0),
+            direction: Vector3::z(),
+        };
+        assert_eq!(contradicted_stops(&scans, &[0.0], &behind, R, margin), 0);
+        // The lidar inside the ball.
+        let around = Hypothesis {
+            center: Point3::new(10.0, 0.0, 0.0),
+            direction: Vector3::z(),
+        };
+        assert_eq!(contradicted_stops(&scans, &[0.0], &around, R, margin), 1);
+    }
+
+    #[test]
+    fn angle_windows_wrap_through_the_seam() {
+        let angles: Vec<f64> = (0..360).map(|i| (i as f64).to_radians()).collect();
+        let w = angle_window(&angles, 0.0, 5.5f64.to_radians());
+        let mut got: Vec<usize> = w.into_iter().flat_map(|(a, b)| a..b).collect();
+        got.sort_unstable();
+        let mut want: Vec<usize> = (0..=5).chain(355..360).collect();
+        want.sort_unstable();
+        assert_eq!(got, want);
+        let w = angle_window(&angles, 90f64.to_radians(), 2.5f64.to_radians());
+        assert_eq!(w, [(88, 93), (0, 0)]);
+    }
 }
