@@ -1,10 +1,14 @@
 //! The headless subcommands of the `railcal` binary.
 //!
-//! Exit codes: 0 success, 1 a solve failed (no sphere found, degenerate data), 2 bad input
-//! or usage. Errors go to stderr, one line where possible.
+//! Exit codes: 0 success, 1 a solve failed (no sphere found, degenerate data) or a device
+//! failed (rail alarm, rejected command), 2 bad input or usage (including a port that is
+//! missing, denied, busy or silent). Errors go to stderr, one line where possible.
 
 mod assemble;
 mod inspect;
+mod ports;
+mod rail;
+mod scan;
 mod simulate;
 mod solve;
 
@@ -33,6 +37,12 @@ pub enum Command {
     Assemble(assemble::AssembleArgs),
     /// Say what a session file holds.
     Inspect(inspect::InspectArgs),
+    /// List serial ports with USB VID/PID and a guess of the device.
+    Ports(ports::PortsArgs),
+    /// Record N revolutions of a lidar at one position as a one-stop session.
+    Scan(scan::ScanArgs),
+    /// Drive a GRBL rail: status, home, move, jog.
+    Rail(rail::RailArgs),
 }
 
 /// How a subcommand failed; decides the exit code.
@@ -44,6 +54,9 @@ pub enum CliError {
     /// The solve failed on valid input: exit code 1.
     #[error("{0}")]
     Solve(String),
+    /// A device failed on valid input (rail alarm, rejected command): exit code 1.
+    #[error("{0}")]
+    Device(String),
 }
 
 impl CliError {
@@ -51,7 +64,7 @@ impl CliError {
     pub fn exit_code(&self) -> i32 {
         match self {
             CliError::Input(_) => 2,
-            CliError::Solve(_) => 1,
+            CliError::Solve(_) | CliError::Device(_) => 1,
         }
     }
 }
@@ -112,6 +125,9 @@ where
         Some(Command::Simulate(args)) => simulate::run(&args, io),
         Some(Command::Assemble(args)) => assemble::run(&args, io),
         Some(Command::Inspect(args)) => inspect::run(&args, io),
+        Some(Command::Ports(args)) => ports::run(&args, io),
+        Some(Command::Scan(args)) => scan::run(&args, io),
+        Some(Command::Rail(args)) => rail::run(&args, io),
         None => {
             let help = <Cli as clap::CommandFactory>::command()
                 .render_help()

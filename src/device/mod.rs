@@ -7,3 +7,7 @@
 
 pub mod lidar;
 pub mod rail;
+
+pub mod port;
+pub mod ports;
+pub mod serial_lidar;

@@ -1,0 +1,148 @@
+//! Serial port enumeration with USB VID/PID and a guess of the device behind the adapter.
+//!
+//! Listing uses `serialport::available_ports` (without libudev it reads /sys/class/tty,
+//! which still gives USB VID/PID, serial number and product). The guess comes from the
+//! USB bridge chip (protocols.md): a CP210x is what the Delta-2A kit and the RPLIDAR
+//! A1/A2 adapters carry; a CH340 is common on LD06/LD19 boards and Arduino clones running
+//! GRBL; an FTDI or a genuine Arduino is most often a GRBL controller.
+
+use serialport::SerialPortType;
+
+/// One serial port found.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct PortListing {
+    /// The path to open, e.g. `/dev/ttyUSB0`.
+    pub path: String,
+    /// `usb`, `pci`, `bluetooth` or `unknown`.
+    pub kind: &'static str,
+    /// USB vendor id.
+    pub vid: Option<u16>,
+    /// USB product id.
+    pub pid: Option<u16>,
+    /// USB manufacturer string.
+    pub manufacturer: Option<String>,
+    /// USB product string.
+    pub product: Option<String>,
+    /// USB serial number.
+    pub serial_number: Option<String>,
+    /// What is probably behind it.
+    pub guess: String,
+}
+
+/// The bridge chip and likely devices for a USB VID/PID.
+#[must_use]
+pub fn guess_device(vid: u16, pid: u16) -> String {
+    let s = match (vid, pid) {
+        (0x10C4, 0xEA60) => {
+            "CP210x bridge: likely a Delta-2A/2B (kit adapter, 230400 baud) or an RPLIDAR A1/A2 (115200)"
+        }
+        (0x10C4, _) => "Silicon Labs bridge: possibly a lidar adapter (Delta-2, RPLIDAR)",
+        (0x1A86, 0x7523) | (0x1A86, 0x7522) | (0x1A86, 0x5523) => {
+            "CH340 bridge: likely an LD06/LD19/STL-19P (230400), a Delta-2 (115200/230400) or a GRBL board (115200)"
+        }
+        (0x1A86, 0x55D4) | (0x1A86, 0x55D3) => {
+            "CH9102/CH343 bridge: likely an LDROBOT lidar (LD06/LD19/STL-27L) or a GRBL board"
+        }
+        (0x0403, _) => "FTDI bridge: often a GRBL controller (115200) or an RPLIDAR adapter",
+        (0x2341, _) | (0x2A03, _) => "Arduino: likely a GRBL controller (115200)",
+        (0x1EAF, _) | (0x0483, _) => "STM32 USB serial: possibly a grblHAL controller",
+        (0x303A, _) => "ESP32 USB: possibly a FluidNC controller (115200)",
+        (0x067B, _) => "Prolific PL2303 bridge: generic USB-UART",
+        _ => "unknown USB device",
+    };
+    s.to_owned()
+}
+
+/// Builds a listing from serialport's description.
+#[must_use]
+pub fn listing(path: &str, kind: &SerialPortType) -> PortListing {
+    let mut l = PortListing {
+        path: path.to_owned(),
+        kind: "unknown",
+        vid: None,
+        pid: None,
+        manufacturer: None,
+        product: None,
+        serial_number: None,
+        guess: "not a USB adapter (built-in UART or pseudo-terminal)".to_owned(),
+    };
+    match kind {
+        SerialPortType::UsbPort(u) => {
+            l.kind = "usb";
+            l.vid = Some(u.vid);
+            l.pid = Some(u.pid);
+            l.manufacturer = u.manufacturer.clone();
+            l.product = u.product.clone();
+            l.serial_number = u.serial_number.clone();
+            l.guess = guess_device(u.vid, u.pid);
+        }
+        SerialPortType::PciPort => l.kind = "pci",
+        SerialPortType::BluetoothPort => l.kind = "bluetooth",
+        SerialPortType::Unknown => {}
+    }
+    l
+}
+
+/// The serial ports of this machine, sorted by path.
+///
+/// # Errors
+/// The OS refused to list them (the text says why).
+pub fn list_ports() -> Result<Vec<PortListing>, String> {
+    let mut ports: Vec<PortListing> = serialport::available_ports()
+        .map_err(|e| format!("listing serial ports: {e}"))?
+        .iter()
+        .map(|p| listing(&p.port_name, &p.port_type))
+        .collect();
+    ports.sort_by(|a, b| a.path.cmp(&b.path));
+    Ok(ports)
+}
+
+/// One line per port: `PATH  usb 10c4:ea60  "product" serial S  GUESS`.
+#[must_use]
+pub fn format_listing(l: &PortListing) -> String {
+    let mut s = l.path.clone();
+    match (l.vid, l.pid) {
+        (Some(v), Some(p)) => s.push_str(&format!("  {} {v:04x}:{p:04x}", l.kind)),
+        _ => s.push_str(&format!("  {}", l.kind)),
+    }
+    if let Some(m) = &l.manufacturer {
+        s.push_str(&format!("  {m}"));
+    }
+    if let Some(p) = &l.product {
+        s.push_str(&format!("  \"{p}\""));
+    }
+    if let Some(n) = &l.serial_number {
+        s.push_str(&format!("  serial {n}"));
+    }
+    s.push_str(&format!("  -> {}", l.guess));
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use serialport::UsbPortInfo;
+
+    #[test]
+    fn usb_listing_and_guess() {
+        let info = UsbPortInfo {
+            vid: 0x10C4,
+            pid: 0xEA60,
+            serial_number: Some("0001".into()),
+            manufacturer: Some("Silicon Labs".into()),
+            product: Some("CP2102 USB to UART Bridge Controller".into()),
+        };
+        let l = listing("/dev/ttyUSB0", &SerialPortType::UsbPort(info));
+        assert_eq!((l.vid, l.pid, l.kind), (Some(0x10C4), Some(0xEA60), "usb"));
+        assert!(l.guess.contains("Delta-2A"), "{}", l.guess);
+        let line = format_listing(&l);
+        assert!(line.starts_with("/dev/ttyUSB0  usb 10c4:ea60"), "{line}");
+        assert!(line.contains("serial 0001"), "{line}");
+        assert!(guess_device(0x1A86, 0x7523).contains("LD06"));
+        assert!(guess_device(0x2341, 0x0043).contains("GRBL"));
+        assert_eq!(guess_device(0xFFFF, 1), "unknown USB device");
+        let p = listing("/dev/ttyS0", &SerialPortType::Unknown);
+        assert_eq!(p.vid, None);
+        assert!(format_listing(&p).contains("not a USB adapter"));
+    }
+}

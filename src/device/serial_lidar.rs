@@ -1,0 +1,542 @@
+//! Lidars on a serial port: the thin loop between a port and a sans-IO decoder.
+//!
+//! [`SerialLidar`] owns the port, the protocol's decoder (or the RPLIDAR start-sequence
+//! driver) and a [`RevolutionAssembler`] with the unit's [`Mounting`]. Each call of
+//! [`SerialLidar::read_revolution`] reads 512-byte chunks with a short timeout, stamps
+//! each chunk with `Instant::now()`, feeds the decoder and the assembler, and returns
+//! the first complete revolution (the partial first one is dropped by the assembler). A
+//! read timeout is "no data yet"; any other read error is a disconnect; no valid frame
+//! for [`SerialLidarConfig::silence`] is reported as [`PortError::Silent`].
+//!
+//! Opening ([`SerialLidar::open`]):
+//! - Delta-2 and LDROBOT stream unprompted. The baud is found by trying each candidate
+//!   (Delta: 230400 then 115200) for up to [`SerialLidarConfig::detect_window`] and
+//!   scoring the decoder: at least [`MIN_DETECT_FRAMES`] frames, and the bytes in
+//!   accepted frames outnumbering the bytes skipped. Nothing at any rate:
+//!   [`PortError::NoData`]; bytes but no frames: [`PortError::NoValidFrames`]
+//!   ("no valid Delta-2 frames at 230400/115200 baud on PORT").
+//! - RPLIDAR runs the `rplidar` branch's [`RplidarDriver`] start sequence (STOP, flush,
+//!   GET_HEALTH, GET_INFO, motor on, SCAN). DTR motor control (A1) is applied with
+//!   [`set_dtr_tolerant`]: a refusal (pseudo-terminals) becomes a warning in
+//!   [`SerialLidar::warnings`]. Dropping the lidar sends STOP and stops the motor.
+
+use std::collections::VecDeque;
+use std::time::{Duration, Instant};
+
+use super::lidar::delta2::Delta2Decoder;
+use super::lidar::ldrobot::LdDecoder;
+use super::lidar::revolution::{Mounting, RevolutionAssembler};
+use super::lidar::rplidar::{
+    Action, Measurement, MotorControl, RplidarDriver, ScanMode, StartError,
+};
+use super::lidar::{Decoder, DecoderStats};
+use super::port::{PortError, Protocol, SerialLink, bauds_text, set_dtr_tolerant};
+use crate::model::{LidarInfo, Scan};
+
+/// Bytes read per chunk.
+pub const CHUNK_BYTES: usize = 512;
+/// Frames needed at a baud rate before it is accepted.
+pub const MIN_DETECT_FRAMES: u64 = 3;
+/// Longest single read wait, so callers' deadlines are kept.
+const MAX_READ_WAIT: Duration = Duration::from_millis(50);
+
+/// How to open a serial lidar.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SerialLidarConfig {
+    /// Protocol: [`Protocol::Delta`], [`Protocol::Ld06`] or [`Protocol::Rplidar`].
+    pub protocol: Protocol,
+    /// Port path (a USB adapter, or any pseudo-terminal).
+    pub port: String,
+    /// Baud rates to try, in order (one entry: no auto-detection).
+    pub bauds: Vec<u32>,
+    /// Applied to every angle before it is stored. Default: none.
+    pub mounting: Mounting,
+    /// Time allowed per baud rate to find frames (and for the RPLIDAR start sequence).
+    /// Default: 1.5 s.
+    pub detect_window: Duration,
+    /// No valid frame for this long is an error. Default: 2 s.
+    pub silence: Duration,
+    /// RPLIDAR motor control. Default: DTR (A1 on the standard adapter).
+    pub rplidar_motor: MotorControl,
+}
+
+impl SerialLidarConfig {
+    /// Defaults for `protocol` on `port` (the protocol's baud candidates).
+    #[must_use]
+    pub fn new(protocol: Protocol, port: &str) -> Self {
+        Self {
+            protocol,
+            port: port.to_owned(),
+            bauds: protocol.default_bauds().to_vec(),
+            mounting: Mounting::default(),
+            detect_window: Duration::from_millis(1500),
+            silence: Duration::from_secs(2),
+            rplidar_motor: MotorControl::Dtr,
+        }
+    }
+}
+
+/// Counters of a serial lidar (cumulative since it was opened, detection included).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct SerialLidarStats {
+    /// The decoder's counters.
+    pub decoder: DecoderStats,
+    /// Bytes read from the port.
+    pub bytes_received: u64,
+    /// Complete revolutions produced.
+    pub revolutions: u64,
+    /// Samples of the partial first revolution, dropped.
+    pub partial_samples_dropped: u64,
+}
+
+/// The protocol engine behind the port.
+enum Engine {
+    Delta(Delta2Decoder),
+    Ld(LdDecoder),
+    Rplidar(Box<RplidarDriver>),
+}
+
+impl Engine {
+    fn fresh(protocol: Protocol, motor: MotorControl) -> Option<Self> {
+        match protocol {
+            Protocol::Delta => Some(Self::Delta(Delta2Decoder::new())),
+            Protocol::Ld06 => Some(Self::Ld(LdDecoder::new())),
+            Protocol::Rplidar => Some(Self::Rplidar(Box::new(RplidarDriver::new(
+                ScanMode::Standard,
+                motor,
+            )))),
+            Protocol::Sim | Protocol::Grbl => None,
+        }
+    }
+
+    fn stats(&self) -> DecoderStats {
+        match self {
+            Self::Delta(d) => d.stats(),
+            Self::Ld(d) => d.stats(),
+            Self::Rplidar(d) => d.stats().common,
+        }
+    }
+
+    fn buffered(&self) -> usize {
+        match self {
+            Self::Delta(d) => d.buffered_len(),
+            Self::Ld(d) => d.buffered_len(),
+            Self::Rplidar(_) => 0,
+        }
+    }
+
+    /// Feeds bytes; completed revolutions go to `out`.
+    fn feed(&mut self, bytes: &[u8], asm: &mut RevolutionAssembler, out: &mut Vec<Scan>) {
+        match self {
+            Self::Delta(d) => {
+                let mut frames = Vec::new();
+                d.feed(bytes, &mut frames);
+                for f in &frames {
+                    asm.push_frame(f, out);
+                }
+            }
+            Self::Ld(d) => {
+                let mut frames = Vec::new();
+                d.feed(bytes, &mut frames);
+                for f in &frames {
+                    asm.push_frame(f, out);
+                }
+            }
+            Self::Rplidar(d) => {
+                let mut ms: Vec<Measurement> = Vec::new();
+                d.on_bytes(bytes, &mut ms);
+                push_measurements(&ms, asm, out);
+            }
+        }
+    }
+}
+
+fn push_measurements(ms: &[Measurement], asm: &mut RevolutionAssembler, out: &mut Vec<Scan>) {
+    for m in ms {
+        if let Some(scan) = asm.push(m.to_sample(), m.new_revolution) {
+            out.push(scan);
+        }
+    }
+}
+
+/// A lidar on a serial port. See the module docs.
+pub struct SerialLidar {
+    link: SerialLink,
+    protocol: Protocol,
+    baud: u32,
+    engine: Engine,
+    assembler: RevolutionAssembler,
+    ready: VecDeque<(Scan, Instant)>,
+    buf: Vec<u8>,
+    bytes_received: u64,
+    last_frame: Instant,
+    last_frames_ok: u64,
+    silence: Duration,
+    info: LidarInfo,
+    warnings: Vec<String>,
+}
+
+impl std::fmt::Debug for SerialLidar {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("SerialLidar")
+            .field("port", &self.link.name())
+            .field("protocol", &self.protocol)
+            .field("baud", &self.baud)
+            .finish_non_exhaustive()
+    }
+}
+
+impl SerialLidar {
+    /// Opens the port, finds the baud rate (or starts the RPLIDAR) and returns a lidar
+    /// whose frames are flowing.
+    ///
+    /// # Errors
+    /// Port errors ([`PortError::NotFound`], [`PortError::PermissionDenied`],
+    /// [`PortError::Busy`]), [`PortError::NoData`], [`PortError::NoValidFrames`],
+    /// [`PortError::Start`], [`PortError::Disconnected`]; all name the port.
+    pub fn open(cfg: &SerialLidarConfig) -> Result<Self, PortError> {
+        let Some(&first_baud) = cfg.bauds.first() else {
+            return Err(PortError::Start {
+                port: cfg.port.clone(),
+                reason: "no baud rate to try".to_owned(),
+            });
+        };
+        let Some(engine) = Engine::fresh(cfg.protocol, cfg.rplidar_motor) else {
+            return Err(PortError::Start {
+                port: cfg.port.clone(),
+                reason: format!("{} is not a serial lidar protocol", cfg.protocol.as_str()),
+            });
+        };
+        let link = SerialLink::open(&cfg.port, first_baud)?;
+        let mut lidar = SerialLidar {
+            link,
+            protocol: cfg.protocol,
+            baud: first_baud,
+            engine,
+            assembler: RevolutionAssembler::new(cfg.mounting),
+            ready: VecDeque::new(),
+            buf: vec![0; CHUNK_BYTES],
+            bytes_received: 0,
+            last_frame: Instant::now(),
+            last_frames_ok: 0,
+            silence: cfg.silence,
+            info: LidarInfo::default(),
+            warnings: Vec::new(),
+        };
+        match cfg.protocol {
+            Protocol::Rplidar => lidar.start_rplidar(cfg)?,
+            _ => lidar.detect_baud(cfg)?,
+        }
+        lidar.last_frame = Instant::now();
+        lidar.last_frames_ok = lidar.engine.stats().frames_ok;
+        lidar.info = lidar.make_info(cfg);
+        Ok(lidar)
+    }
+
+    /// Tries each baud rate until frames decode.
+    fn detect_baud(&mut self, cfg: &SerialLidarConfig) -> Result<(), PortError> {
+        let mut total_bytes = 0u64;
+        let mut total_skipped = 0u64;
+        let started = Instant::now();
+        for (i, &baud) in cfg.bauds.iter().enumerate() {
+            if i > 0 {
+                self.link.set_baud(baud)?;
+                self.link.clear_input()?;
+            }
+            self.baud = baud;
+            self.engine =
+                Engine::fresh(cfg.protocol, cfg.rplidar_motor).ok_or_else(|| PortError::Start {
+                    port: cfg.port.clone(),
+                    reason: "not a lidar protocol".to_owned(),
+                })?;
+            self.assembler = RevolutionAssembler::new(cfg.mounting);
+            self.ready.clear();
+            let deadline = Instant::now() + cfg.detect_window;
+            let mut bytes_here = 0u64;
+            while Instant::now() < deadline {
+                let wait = deadline
+                    .saturating_duration_since(Instant::now())
+                    .min(MAX_READ_WAIT);
+                let n = self.read_chunk(wait)?;
+                bytes_here += n as u64;
+                if self.baud_is_right(bytes_here) {
+                    return Ok(());
+                }
+            }
+            total_bytes += bytes_here;
+            total_skipped += self.engine.stats().bytes_skipped;
+        }
+        let bauds = bauds_text(&cfg.bauds);
+        if total_bytes == 0 {
+            Err(PortError::NoData {
+                port: cfg.port.clone(),
+                bauds,
+                after_s: started.elapsed().as_secs_f64(),
+            })
+        } else {
+            Err(PortError::NoValidFrames {
+                port: cfg.port.clone(),
+                protocol: protocol_title(cfg.protocol),
+                bauds,
+                bytes: total_bytes,
+                skipped: total_skipped,
+            })
+        }
+    }
+
+    /// The detection score: enough frames, and more bytes in frames than skipped.
+    fn baud_is_right(&self, bytes_here: u64) -> bool {
+        let s = self.engine.stats();
+        let unframed = s.bytes_skipped + self.engine.buffered() as u64;
+        let framed = bytes_here.saturating_sub(unframed);
+        s.frames_ok >= MIN_DETECT_FRAMES && framed > s.bytes_skipped
+    }
+
+    /// Runs the RPLIDAR start sequence until measurements stream.
+    fn start_rplidar(&mut self, cfg: &SerialLidarConfig) -> Result<(), PortError> {
+        let port = cfg.port.clone();
+        let started = Instant::now();
+        let Engine::Rplidar(driver) = &mut self.engine else {
+            return Ok(());
+        };
+        let mut pending: Option<Action> = None;
+        let mut got_bytes = false;
+        let mut scans = Vec::new();
+        loop {
+            if started.elapsed() > cfg.detect_window * 4 {
+                return Err(PortError::Start {
+                    port,
+                    reason: "RPLIDAR start sequence took too long".to_owned(),
+                });
+            }
+            let action = pending.take().unwrap_or_else(|| driver.next_action());
+            match action {
+                Action::SetDtr { asserted } => {
+                    if let Some(w) = set_dtr_tolerant(self.link.port_mut(), asserted) {
+                        self.warnings.push(w);
+                    }
+                }
+                Action::Send(bytes) => self.link.write_bytes(&bytes)?,
+                Action::Sleep { micros } => {
+                    std::thread::sleep(Duration::from_micros(u64::from(micros)));
+                }
+                Action::FlushInput => self.link.clear_input()?,
+                Action::Receive { timeout_ms } => {
+                    let deadline = Instant::now() + Duration::from_millis(u64::from(timeout_ms));
+                    loop {
+                        let wait = deadline
+                            .saturating_duration_since(Instant::now())
+                            .min(MAX_READ_WAIT);
+                        let n = self.link.read_timeout(&mut self.buf, wait)?;
+                        if n > 0 {
+                            got_bytes = true;
+                            self.bytes_received += n as u64;
+                            let mut ms = Vec::new();
+                            driver.on_bytes(self.buf.get(..n).unwrap_or_default(), &mut ms);
+                            push_measurements(&ms, &mut self.assembler, &mut scans);
+                        }
+                        let next = driver.next_action();
+                        if !matches!(next, Action::Receive { .. }) {
+                            pending = Some(next);
+                            break;
+                        }
+                        if Instant::now() >= deadline {
+                            driver.on_timeout();
+                            break;
+                        }
+                    }
+                }
+                Action::Stream => break,
+                Action::Failed(e) => {
+                    return Err(match e {
+                        StartError::NoAnswer { .. } if !got_bytes => PortError::NoData {
+                            port,
+                            bauds: bauds_text(&[self.baud]),
+                            after_s: started.elapsed().as_secs_f64(),
+                        },
+                        StartError::NoAnswer { .. } => PortError::NoValidFrames {
+                            port,
+                            protocol: protocol_title(Protocol::Rplidar),
+                            bauds: bauds_text(&[self.baud]),
+                            bytes: self.bytes_received,
+                            skipped: driver.stats().common.bytes_skipped,
+                        },
+                        other => PortError::Start {
+                            port,
+                            reason: other.to_string(),
+                        },
+                    });
+                }
+                Action::Stopped => {
+                    return Err(PortError::Start {
+                        port,
+                        reason: "RPLIDAR stopped during start".to_owned(),
+                    });
+                }
+            }
+        }
+        let now = Instant::now();
+        self.ready.extend(scans.into_iter().map(|s| (s, now)));
+        Ok(())
+    }
+
+    /// Reads one chunk (waiting at most `wait`) and feeds it; returns the bytes read.
+    fn read_chunk(&mut self, wait: Duration) -> Result<usize, PortError> {
+        let n = self.link.read_timeout(&mut self.buf, wait)?;
+        if n > 0 {
+            let stamp = Instant::now();
+            self.bytes_received += n as u64;
+            let mut scans = Vec::new();
+            let bytes = self.buf.get(..n).unwrap_or_default();
+            self.engine.feed(bytes, &mut self.assembler, &mut scans);
+            self.ready.extend(scans.into_iter().map(|s| (s, stamp)));
+            let ok = self.engine.stats().frames_ok;
+            if ok > self.last_frames_ok {
+                self.last_frames_ok = ok;
+                self.last_frame = stamp;
+            }
+        }
+        Ok(n)
+    }
+
+    /// Waits at most about `max_wait` for the next complete revolution; returns it with
+    /// the receive time of its last chunk.
+    ///
+    /// # Errors
+    /// [`PortError::Disconnected`] (unplugged, closed), [`PortError::Silent`] (no valid
+    /// frame for the configured silence).
+    pub fn read_revolution(
+        &mut self,
+        max_wait: Duration,
+    ) -> Result<Option<(Scan, Instant)>, PortError> {
+        let deadline = Instant::now() + max_wait;
+        loop {
+            if let Some(r) = self.ready.pop_front() {
+                return Ok(Some(r));
+            }
+            if self.last_frame.elapsed() > self.silence {
+                return Err(PortError::Silent {
+                    port: self.link.name().to_owned(),
+                    after_s: self.last_frame.elapsed().as_secs_f64(),
+                });
+            }
+            let now = Instant::now();
+            if now >= deadline {
+                return Ok(None);
+            }
+            let wait = deadline.saturating_duration_since(now).min(MAX_READ_WAIT);
+            self.read_chunk(wait)?;
+        }
+    }
+
+    /// The counters so far.
+    #[must_use]
+    pub fn stats(&self) -> SerialLidarStats {
+        let a = self.assembler.stats();
+        SerialLidarStats {
+            decoder: self.engine.stats(),
+            bytes_received: self.bytes_received,
+            revolutions: a.revolutions,
+            partial_samples_dropped: a.partial_samples_dropped,
+        }
+    }
+
+    /// The baud rate in use.
+    #[must_use]
+    pub fn baud(&self) -> u32 {
+        self.baud
+    }
+
+    /// The port path.
+    #[must_use]
+    pub fn port(&self) -> &str {
+        self.link.name()
+    }
+
+    /// Warnings raised while opening (e.g. DTR refused by a pseudo-terminal).
+    #[must_use]
+    pub fn warnings(&self) -> &[String] {
+        &self.warnings
+    }
+
+    /// Metadata for the session's `lidar` field: model, range resolution, and in `extra`
+    /// the mounting, protocol, port and baud.
+    #[must_use]
+    pub fn info(&self) -> LidarInfo {
+        self.info.clone()
+    }
+
+    fn make_info(&self, cfg: &SerialLidarConfig) -> LidarInfo {
+        let (model, resolution) = match &self.engine {
+            Engine::Delta(_) => ("Delta-2".to_owned(), 0.25),
+            Engine::Ld(_) => ("LDROBOT LD06/LD19".to_owned(), 1.0),
+            Engine::Rplidar(d) => {
+                let model = d
+                    .info()
+                    .and_then(|i| i.series())
+                    .map_or_else(|| "RPLIDAR".to_owned(), |s| format!("RPLIDAR {s}"));
+                (model, 0.25)
+            }
+        };
+        let mut info = LidarInfo {
+            model: Some(model),
+            range_resolution_mm: Some(resolution),
+            angle_step_deg: None,
+            extra: serde_json::Map::new(),
+        };
+        cfg.mounting.record(&mut info);
+        info.extra.insert(
+            "protocol".to_owned(),
+            serde_json::Value::from(cfg.protocol.as_str()),
+        );
+        info.extra
+            .insert("port".to_owned(), serde_json::Value::from(cfg.port.clone()));
+        info.extra
+            .insert("baud".to_owned(), serde_json::Value::from(self.baud));
+        if let Engine::Rplidar(d) = &self.engine
+            && let Some(i) = d.info()
+        {
+            info.extra.insert(
+                "serial_number".to_owned(),
+                serde_json::Value::from(i.serial_hex()),
+            );
+        }
+        info
+    }
+}
+
+impl Drop for SerialLidar {
+    /// RPLIDAR: STOP and motor off, best effort (the port may already be gone).
+    fn drop(&mut self) {
+        let Engine::Rplidar(driver) = &mut self.engine else {
+            return;
+        };
+        driver.stop();
+        for _ in 0..4 {
+            match driver.next_action() {
+                Action::Send(bytes) => {
+                    if self.link.write_bytes(&bytes).is_err() {
+                        return;
+                    }
+                }
+                Action::SetDtr { asserted } => {
+                    // A refusal here (pseudo-terminal) was already warned about at start.
+                    set_dtr_tolerant(self.link.port_mut(), asserted);
+                }
+                _ => return,
+            }
+        }
+    }
+}
+
+/// The protocol's name in messages.
+#[must_use]
+pub fn protocol_title(p: Protocol) -> &'static str {
+    match p {
+        Protocol::Delta => "Delta-2",
+        Protocol::Ld06 => "LDROBOT",
+        Protocol::Rplidar => "RPLIDAR",
+        Protocol::Sim => "simulated",
+        Protocol::Grbl => "GRBL",
+    }
+}
