@@ -8,12 +8,12 @@ mod pty;
 use std::time::{Duration, Instant};
 
 use pty::BEAMS;
-use rand::{Rng, SeedableRng};
-use rand_chacha::ChaCha20Rng;
 use railcal::device::lidar::revolution::Mounting;
 use railcal::device::port::{PortError, Protocol};
 use railcal::device::serial_lidar::{SerialLidar, SerialLidarConfig};
 use railcal::model::Scan;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha20Rng;
 
 /// Generous for a loaded 2-core machine; a passing test takes a fraction of it.
 const PATIENCE: Duration = Duration::from_secs(10);
@@ -99,7 +99,10 @@ fn rplidar_start_sequence_over_pty_tolerates_dtr_and_decodes() {
     let emu = pty::rplidar("emu-rplidar", move |_| s.clone());
     let mut lidar = SerialLidar::open(&config(Protocol::Rplidar, &emu.path)).unwrap();
     // DTR (A1 motor control) is refused by a pseudo-terminal: a warning, not a failure.
-    let dtr_refused = lidar.warnings().iter().any(|w| w.contains("DTR") && w.contains(&emu.path));
+    let dtr_refused = lidar
+        .warnings()
+        .iter()
+        .any(|w| w.contains("DTR") && w.contains(&emu.path));
     assert!(dtr_refused, "{:?}", lidar.warnings());
     for scan in revolutions(&mut lidar, 2) {
         assert_matches_scene(&scan, &truth, 0.125, Mounting::default());
@@ -135,7 +138,11 @@ fn garbage_on_the_line_is_skipped_and_counted() {
 #[test]
 fn unplugging_mid_stream_is_a_disconnect_naming_the_port() {
     let truth = pty::scene_revolutions(1).remove(0);
-    let mut emu = pty::streaming("emu-unplug", move |_| pty::delta_revolution(&truth), Some(6));
+    let mut emu = pty::streaming(
+        "emu-unplug",
+        move |_| pty::delta_revolution(&truth),
+        Some(6),
+    );
     let path = emu.path.clone();
     let mut lidar = SerialLidar::open(&config(Protocol::Delta, &path)).unwrap();
     let t = Instant::now();
@@ -290,7 +297,13 @@ fn scan_binary_on_a_pty_rplidar() {
     let loaded = railcal::files::read_session(&out).unwrap();
     assert_eq!(loaded.session.stops[0].scans.len(), 2);
     assert!(
-        loaded.session.lidar.unwrap().model.unwrap().starts_with("RPLIDAR")
+        loaded
+            .session
+            .lidar
+            .unwrap()
+            .model
+            .unwrap()
+            .starts_with("RPLIDAR")
     );
 }
 
@@ -301,10 +314,19 @@ fn scan_command_errors_name_the_port_and_exit_2() {
     let out = out.to_str().unwrap();
     // Missing port.
     let (code, _, err) = railcal(&[
-        "scan", "--lidar", "ld06:/dev/railcal-missing", "--revolutions", "1", "--out", out,
+        "scan",
+        "--lidar",
+        "ld06:/dev/railcal-missing",
+        "--revolutions",
+        "1",
+        "--out",
+        out,
     ]);
     assert_eq!(code, 2);
-    assert!(err.contains("no such serial port: /dev/railcal-missing"), "{err}");
+    assert!(
+        err.contains("no such serial port: /dev/railcal-missing"),
+        "{err}"
+    );
     // Wrong baud / protocol: random bytes.
     let mut rng = ChaCha20Rng::seed_from_u64(5);
     let emu = pty::streaming(
@@ -315,7 +337,15 @@ fn scan_command_errors_name_the_port_and_exit_2() {
     let lidar = format!("delta:{}", emu.path);
     let t = Instant::now();
     let (code, _, err) = railcal(&[
-        "scan", "--lidar", &lidar, "--revolutions", "1", "--out", out, "--timeout-s", "1",
+        "scan",
+        "--lidar",
+        &lidar,
+        "--revolutions",
+        "1",
+        "--out",
+        out,
+        "--timeout-s",
+        "1",
     ]);
     assert_eq!(code, 2, "{err}");
     assert!(t.elapsed() < Duration::from_secs(5));

@@ -17,7 +17,7 @@ use clap::{Args, Subcommand};
 
 use super::{CliError, Output, write_report};
 use crate::device::port::{DeviceSpec, PortError, Protocol, SerialLink};
-use crate::device::rail::grbl::Axis;
+use crate::device::rail::grbl::{Axis, Coordinates};
 use crate::device::rail::{
     GrblConfig, GrblRail, RailError, RailEvent, RailLogic, RailState, TravelLimits,
 };
@@ -40,9 +40,22 @@ pub struct RailArgs {
     /// Highest position any command may reach, mm.
     #[arg(long, default_value_t = 1000.0, allow_hyphen_values = true)]
     pub max_mm: f64,
+    /// Coordinates of targets and positions: `machine` (MPos, what GRBL reports by
+    /// default) or `work` (WPos = MPos − WCO; the first WCO may take ~2 s to arrive).
+    #[arg(long, value_enum, default_value_t = CoordinatesArg::Machine)]
+    pub coordinates: CoordinatesArg,
     /// What to do.
     #[command(subcommand)]
     pub action: RailAction,
+}
+
+/// `--coordinates`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum CoordinatesArg {
+    /// Machine coordinates (MPos).
+    Machine,
+    /// Work coordinates (WPos).
+    Work,
 }
 
 /// What `railcal rail` does.
@@ -193,6 +206,10 @@ pub fn run(args: &RailArgs, io: &mut Output<'_>) -> Result<(), CliError> {
         axis,
         feed_mm_per_min: args.feed,
         limits,
+        coordinates: match args.coordinates {
+            CoordinatesArg::Machine => Coordinates::Machine,
+            CoordinatesArg::Work => Coordinates::Work,
+        },
         ..GrblConfig::default()
     };
     let rail = GrblRail::new(cfg).map_err(|e| CliError::Input(e.to_string()))?;
@@ -222,8 +239,10 @@ pub fn run(args: &RailArgs, io: &mut Output<'_>) -> Result<(), CliError> {
                 .map(Err)
         },
         |r| {
+            // Ready, and the position known (work coordinates need a WCO report first).
             let s = RailLogic::state(r);
-            (!matches!(s, RailState::Connecting | RailState::Disconnected)).then_some(s)
+            let ready = !matches!(s, RailState::Connecting | RailState::Disconnected);
+            (ready && (RailLogic::position_mm(r).is_some() || s == RailState::Alarm)).then_some(s)
         },
     )?;
     let text = match args.action {

@@ -9,12 +9,12 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
+use railcal::device::lidar::LidarSample;
 use railcal::device::lidar::delta2::{
     self, CheckKind, Delta2Measurement, Delta2Message, Delta2Point,
 };
 use railcal::device::lidar::ldrobot::{self, LdMeasurement, LdMessage, LdPoint};
 use railcal::device::lidar::rplidar::{EmulatorMode, RplidarEmulator};
-use railcal::device::lidar::LidarSample;
 use railcal::device::rail::GrblEmulator;
 use railcal::model::Scan;
 use serialport::{SerialPort, TTYPort};
@@ -124,10 +124,7 @@ pub struct Pty {
 
 impl Pty {
     /// Runs `body(master, stop)` on a thread; the master closes when `body` returns.
-    pub fn spawn(
-        name: &str,
-        body: impl FnOnce(TTYPort, &AtomicBool) + Send + 'static,
-    ) -> Pty {
+    pub fn spawn(name: &str, body: impl FnOnce(TTYPort, &AtomicBool) + Send + 'static) -> Pty {
         let (mut master, slave) = TTYPort::pair().unwrap();
         master.set_timeout(Duration::from_millis(20)).unwrap();
         let path = slave.name().unwrap();

@@ -1,0 +1,174 @@
+//! `railcal rail` over a pseudo-terminal against the GRBL emulator thread: status, moves,
+//! jogs, an alarm mid-move, unplugging mid-move, refusals.
+#![allow(clippy::unwrap_used)]
+
+#[path = "common/pty.rs"]
+mod pty;
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use railcal::device::rail::grbl_emulator::EmuState;
+use railcal::device::rail::{EmulatorConfig, GrblEmulator};
+
+/// Runs the CLI in-process; returns (exit code, stdout, stderr).
+fn railcal(args: &[&str]) -> (i32, String, String) {
+    let mut out = Vec::new();
+    let mut err = Vec::new();
+    let argv = std::iter::once("railcal").chain(args.iter().copied());
+    let code = railcal::cli::run(
+        argv,
+        &mut railcal::cli::Output {
+            out: &mut out,
+            err: &mut err,
+        },
+    );
+    (
+        code,
+        String::from_utf8_lossy(&out).into_owned(),
+        String::from_utf8_lossy(&err).into_owned(),
+    )
+}
+
+fn rail(path: &str, tail: &[&str]) -> (i32, String, String) {
+    let spec = format!("grbl:{path}");
+    let mut args = vec!["rail", "--rail", spec.as_str(), "--feed", "3000"];
+    args.extend_from_slice(tail);
+    railcal(&args)
+}
+
+#[test]
+fn status_move_and_jog_over_a_pty() {
+    let emu = pty::grbl(
+        "emu-grbl",
+        GrblEmulator::new(EmulatorConfig::default()),
+        |_| true,
+    );
+    let (code, out, err) = rail(&emu.path, &["status"]);
+    assert_eq!(code, 0, "{err}");
+    assert!(out.contains("idle"), "{out}");
+    assert!(out.contains("Z at 0.000 mm"), "{out}");
+    let t = Instant::now();
+    let (code, out, err) = rail(&emu.path, &["move", "5"]);
+    assert_eq!(code, 0, "{err}");
+    assert!(out.contains("moved, Z at 5.000 mm"), "{out}");
+    // 5 mm at 3000 mm/min takes 0.1 s: the command waited for the motion.
+    assert!(t.elapsed() >= Duration::from_millis(100));
+    let (code, out, err) = rail(&emu.path, &["jog", "-2"]);
+    assert_eq!(code, 0, "{err}");
+    assert!(out.contains("Z at 3.000 mm"), "{out}");
+    let (code, out, _) = rail(&emu.path, &["status"]);
+    assert_eq!(code, 0);
+    assert!(out.contains("Z at 3.000 mm"), "{out}");
+}
+
+#[test]
+fn an_alarm_mid_move_is_a_clear_error_exit_1() {
+    let tripped = Arc::new(AtomicBool::new(false));
+    let t2 = Arc::clone(&tripped);
+    let emu = pty::grbl(
+        "emu-grbl-alarm",
+        GrblEmulator::new(EmulatorConfig::default()),
+        move |e| {
+            // The limit switch trips 2 mm into the move.
+            if !t2.load(Ordering::SeqCst)
+                && matches!(e.state(), EmuState::Jog | EmuState::Run)
+                && e.mpos_mm()[2] > 2.0
+            {
+                e.trigger_hard_limit();
+                t2.store(true, Ordering::SeqCst);
+            }
+            true
+        },
+    );
+    let (code, out, err) = rail(&emu.path, &["move", "20"]);
+    assert!(tripped.load(Ordering::SeqCst));
+    assert_eq!(code, 1, "{out}{err}");
+    assert!(err.contains("ALARM:1"), "{err}");
+    assert!(err.contains("hard limit"), "{err}");
+    assert!(err.contains(&emu.path), "{err}");
+}
+
+#[test]
+fn unplugging_mid_move_is_a_disconnect_exit_2() {
+    let emu = pty::grbl(
+        "emu-grbl-unplug",
+        GrblEmulator::new(EmulatorConfig::default()),
+        // Pull the cable 3 mm into the move.
+        |e| !(matches!(e.state(), EmuState::Jog | EmuState::Run) && e.mpos_mm()[2] > 3.0),
+    );
+    let t = Instant::now();
+    let (code, _, err) = rail(&emu.path, &["move", "50"]);
+    assert_eq!(code, 2, "{err}");
+    assert!(t.elapsed() < Duration::from_secs(8));
+    assert!(err.contains("disconnected"), "{err}");
+    assert!(err.contains(&emu.path), "{err}");
+}
+
+#[test]
+fn refusals_happen_before_anything_is_sent() {
+    // Out of travel: refused before the port is opened (this one does not exist).
+    let (code, _, err) = railcal(&[
+        "rail",
+        "--rail",
+        "grbl:/dev/railcal-none",
+        "--max-mm",
+        "100",
+        "move",
+        "150",
+    ]);
+    assert_eq!(code, 2);
+    assert!(err.contains("outside the travel limits"), "{err}");
+    // A jog that would leave the travel: refused after reading the position, nothing moves.
+    let emu = pty::grbl(
+        "emu-grbl-jog",
+        GrblEmulator::new(EmulatorConfig::default()),
+        |_| true,
+    );
+    let (code, _, err) = rail(&emu.path, &["--min-mm", "0", "jog", "-5"]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("outside the travel limits"), "{err}");
+    let (_, out, _) = rail(&emu.path, &["status"]);
+    assert!(out.contains("Z at 0.000 mm"), "{out}");
+    // Missing port.
+    let (code, _, err) = railcal(&["rail", "--rail", "grbl:/dev/railcal-none", "status"]);
+    assert_eq!(code, 2);
+    assert!(
+        err.contains("no such serial port: /dev/railcal-none"),
+        "{err}"
+    );
+}
+
+#[test]
+fn a_locked_controller_reports_alarm_state_and_refuses_moves() {
+    let cfg = EmulatorConfig {
+        homing_enabled: true,
+        ..EmulatorConfig::default()
+    };
+    let emu = pty::grbl("emu-grbl-locked", GrblEmulator::new(cfg), |_| true);
+    let (code, out, err) = rail(&emu.path, &["status"]);
+    assert_eq!(code, 0, "{err}");
+    assert!(out.contains("alarm"), "{out}");
+    let (code, _, err) = rail(&emu.path, &["move", "5"]);
+    assert_eq!(code, 1, "{err}");
+    assert!(err.contains("alarm") || err.contains("unlock"), "{err}");
+}
+
+#[test]
+fn work_coordinates_wait_for_the_offset() {
+    let cfg = EmulatorConfig {
+        wco_mm: vec![0.0, 0.0, -10.0],
+        ..EmulatorConfig::default()
+    };
+    let emu = pty::grbl("emu-grbl-wco", GrblEmulator::new(cfg), |_| true);
+    // Machine 0 is work 10 with WCO −10 (WPos = MPos − WCO).
+    let (code, out, err) = rail(&emu.path, &["--coordinates", "work", "status"]);
+    assert_eq!(code, 0, "{err}");
+    assert!(out.contains("Z at 10.000 mm (machine 0.000 mm)"), "{out}");
+    let (code, out, err) = rail(&emu.path, &["--coordinates", "work", "move", "12"]);
+    assert_eq!(code, 0, "{err}");
+    assert!(out.contains("Z at 12.000 mm"), "{out}");
+    let (_, out, _) = rail(&emu.path, &["status"]);
+    assert!(out.contains("Z at 2.000 mm"), "{out}");
+}
