@@ -7,3 +7,7 @@
 
 pub mod lidar;
 pub mod rail;
+
+pub mod clock;
+pub mod rail_driver;
+pub mod source;
