@@ -10,4 +10,6 @@ pub mod rail;
 
 pub mod clock;
 pub mod rail_driver;
+pub mod sequencer;
+pub mod sim_rig;
 pub mod source;
