@@ -4,6 +4,7 @@
 //! or usage. Errors go to stderr, one line where possible.
 
 mod assemble;
+mod capture;
 mod inspect;
 mod simulate;
 mod solve;
@@ -33,6 +34,8 @@ pub enum Command {
     Assemble(assemble::AssembleArgs),
     /// Say what a session file holds.
     Inspect(inspect::InspectArgs),
+    /// Automated capture: move, settle, capture and save every stop of a plan.
+    Capture(capture::CaptureArgs),
 }
 
 /// How a subcommand failed; decides the exit code.
@@ -112,6 +115,7 @@ where
         Some(Command::Simulate(args)) => simulate::run(&args, io),
         Some(Command::Assemble(args)) => assemble::run(&args, io),
         Some(Command::Inspect(args)) => inspect::run(&args, io),
+        Some(Command::Capture(args)) => capture::run(&args, io),
         None => {
             let help = <Cli as clap::CommandFactory>::command()
                 .render_help()
