@@ -5,6 +5,7 @@
 //! missing, denied, busy or silent). Errors go to stderr, one line where possible.
 
 mod assemble;
+mod capture;
 mod inspect;
 mod ports;
 mod rail;
@@ -43,6 +44,8 @@ pub enum Command {
     Scan(scan::ScanArgs),
     /// Drive a GRBL rail: status, home, move, jog.
     Rail(rail::RailArgs),
+    /// Automated capture: move, settle, capture and save every stop of a plan.
+    Capture(capture::CaptureArgs),
 }
 
 /// How a subcommand failed; decides the exit code.
@@ -128,6 +131,7 @@ where
         Some(Command::Ports(args)) => ports::run(&args, io),
         Some(Command::Scan(args)) => scan::run(&args, io),
         Some(Command::Rail(args)) => rail::run(&args, io),
+        Some(Command::Capture(args)) => capture::run(&args, io),
         None => {
             let help = <Cli as clap::CommandFactory>::command()
                 .render_help()

@@ -8,6 +8,11 @@
 pub mod lidar;
 pub mod rail;
 
+pub mod clock;
 pub mod port;
 pub mod ports;
+pub mod rail_driver;
+pub mod sequencer;
 pub mod serial_lidar;
+pub mod sim_rig;
+pub mod source;

@@ -272,6 +272,17 @@ impl SerialLink {
     }
 }
 
+/// The runtime's byte transport (GRBL over a port: [`super::rail_driver::GrblLink`]).
+impl super::rail_driver::ByteLink for SerialLink {
+    fn read(&mut self, buf: &mut [u8], max_wait: Duration) -> Result<usize, String> {
+        self.read_timeout(buf, max_wait).map_err(|e| e.to_string())
+    }
+
+    fn write_all(&mut self, bytes: &[u8]) -> Result<(), String> {
+        self.write_bytes(bytes).map_err(|e| e.to_string())
+    }
+}
+
 /// The lidar or rail protocol named in a [`DeviceSpec`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Protocol {

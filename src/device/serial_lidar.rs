@@ -31,6 +31,7 @@ use super::lidar::rplidar::{
 };
 use super::lidar::{Decoder, DecoderStats};
 use super::port::{PortError, Protocol, SerialLink, bauds_text, set_dtr_tolerant};
+use super::source::{LidarSource, Revolution, SourceCounters, SourceError};
 use crate::model::{LidarInfo, Scan};
 
 /// Bytes read per chunk.
@@ -174,6 +175,8 @@ pub struct SerialLidar {
     silence: Duration,
     info: LidarInfo,
     warnings: Vec<String>,
+    /// Revolutions handed out through [`LidarSource`].
+    seq: u64,
 }
 
 impl std::fmt::Debug for SerialLidar {
@@ -222,6 +225,7 @@ impl SerialLidar {
             silence: cfg.silence,
             info: LidarInfo::default(),
             warnings: Vec::new(),
+            seq: 0,
         };
         match cfg.protocol {
             Protocol::Rplidar => lidar.start_rplidar(cfg)?,
@@ -502,6 +506,42 @@ impl SerialLidar {
             );
         }
         info
+    }
+}
+
+/// The runtime's pull-style source: run it on the `lidar-rx` thread with
+/// [`super::source::LidarHandle::spawn`]. A disconnect (or
+/// [`PortError::Silent`]) ends it with the port named in the message.
+impl LidarSource for SerialLidar {
+    fn info(&self) -> LidarInfo {
+        self.info.clone()
+    }
+
+    fn next_revolution(&mut self, max_wait: Duration) -> Result<Option<Revolution>, SourceError> {
+        match self.read_revolution(max_wait) {
+            Ok(Some((scan, received))) => {
+                let seq = self.seq;
+                self.seq += 1;
+                Ok(Some(Revolution {
+                    scan,
+                    received,
+                    seq,
+                }))
+            }
+            Ok(None) => Ok(None),
+            Err(e) => Err(SourceError::Disconnected(e.to_string())),
+        }
+    }
+
+    fn counters(&self) -> SourceCounters {
+        let s = self.stats();
+        SourceCounters {
+            frames_ok: s.decoder.frames_ok,
+            checksum_failures: s.decoder.checksum_failures,
+            malformed_frames: s.decoder.malformed_frames,
+            bytes_skipped: s.decoder.bytes_skipped,
+            revolutions: s.revolutions,
+        }
     }
 }
 
