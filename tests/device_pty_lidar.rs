@@ -358,3 +358,41 @@ fn scan_command_errors_name_the_port_and_exit_2() {
     );
     assert!(!std::path::Path::new(out).exists());
 }
+
+#[test]
+fn lidar_handle_over_a_pty_reports_revolutions_health_then_disconnected() {
+    use railcal::device::source::{LidarEvent, LidarHandle, no_waker};
+    let truth = pty::scene_revolutions(1).remove(0);
+    let t2 = truth.clone();
+    let mut emu = pty::streaming("emu-handle", move |_| pty::ld_revolution(&t2), Some(12));
+    let path = emu.path.clone();
+    let lidar = SerialLidar::open(&config(Protocol::Ld06, &path)).unwrap();
+    let handle = LidarHandle::spawn(lidar, no_waker()).unwrap();
+    let t = Instant::now();
+    let mut revs = Vec::new();
+    let reason = loop {
+        assert!(t.elapsed() < PATIENCE, "no disconnect event");
+        match handle.recv_timeout(Duration::from_millis(200)) {
+            Ok(LidarEvent::Revolution(r)) => revs.push(r),
+            Ok(LidarEvent::Health(_)) => {}
+            Ok(LidarEvent::Disconnected(why)) => break why,
+            Err(_) => {}
+        }
+    };
+    assert!(emu.wait_finished(PATIENCE));
+    assert!(
+        !revs.is_empty() && revs.len() <= 11,
+        "{} revolutions",
+        revs.len()
+    );
+    for (i, r) in revs.iter().enumerate() {
+        assert_eq!(r.seq, i as u64);
+        assert_matches_scene(&r.scan, &truth, 0.5, Mounting::default());
+    }
+    assert!(reason.contains(&path), "{reason}");
+    assert!(reason.contains("disconnected"), "{reason}");
+    let h = handle.health();
+    assert_eq!(h.counters.revolutions, revs.len() as u64);
+    assert!(h.counters.frames_ok > 0);
+    drop(handle);
+}

@@ -172,3 +172,44 @@ fn work_coordinates_wait_for_the_offset() {
     let (_, out, _) = rail(&emu.path, &["status"]);
     assert!(out.contains("Z at 2.000 mm"), "{out}");
 }
+
+#[test]
+fn rail_handle_over_a_pty_moves_through_grbl_link() {
+    use railcal::device::clock::Clock;
+    use railcal::device::port::SerialLink;
+    use railcal::device::rail::{GrblConfig, GrblRail, RailEvent, TravelLimits};
+    use railcal::device::rail_driver::{GrblLink, RailCommand, RailHandle, RailHandleEvent};
+    use railcal::device::source::no_waker;
+    let emu = pty::grbl(
+        "emu-grbl-handle",
+        GrblEmulator::new(EmulatorConfig::default()),
+        |_| true,
+    );
+    let link = SerialLink::open(&emu.path, 115_200).unwrap();
+    let cfg = GrblConfig {
+        feed_mm_per_min: 3000.0,
+        limits: TravelLimits::new(0.0, 100.0).unwrap(),
+        coordinates: railcal::device::rail::Coordinates::Machine,
+        ..GrblConfig::default()
+    };
+    let device = GrblLink::new(GrblRail::new(cfg).unwrap(), link, Clock::real());
+    let handle = RailHandle::spawn(device, no_waker()).unwrap();
+    let t = Instant::now();
+    let mut sent = false;
+    loop {
+        assert!(t.elapsed() < Duration::from_secs(10), "no MoveDone");
+        if !sent && handle.status().state == railcal::device::rail::RailState::Idle {
+            assert!(handle.send(RailCommand::MoveTo(4.0)));
+            sent = true;
+        }
+        match handle.recv_timeout(Duration::from_millis(50)) {
+            Ok(RailHandleEvent::Rail(RailEvent::MoveDone { position_mm, .. })) => {
+                assert!((position_mm - 4.0).abs() < 0.01, "{position_mm}");
+                break;
+            }
+            Ok(RailHandleEvent::Disconnected(why)) => panic!("{why}"),
+            Ok(RailHandleEvent::Refused { error, .. }) => panic!("{error}"),
+            _ => {}
+        }
+    }
+}
