@@ -197,7 +197,31 @@ fn random_bytes_are_no_valid_frames() {
         matches!(err, PortError::NoValidFrames { bytes, .. } if bytes > 0),
         "{err:?}"
     );
-    assert!(err.to_string().contains("at 230400 baud on"), "{err}");
+    // LDROBOT tries 230400 (LD06/LD19) and 921600 (STL-27L).
+    assert!(
+        err.to_string().contains(&format!(
+            "no valid LDROBOT frames at 230400/921600 baud on {}",
+            emu.path
+        )),
+        "{err}"
+    );
+}
+
+#[test]
+fn a_port_held_by_another_program_is_busy() {
+    let truth = pty::scene_revolutions(1).remove(0);
+    let emu = pty::streaming("emu-busy", move |_| pty::delta_revolution(&truth), None);
+    let first = SerialLidar::open(&config(Protocol::Delta, &emu.path)).unwrap();
+    let err = SerialLidar::open(&config(Protocol::Delta, &emu.path)).unwrap_err();
+    assert_eq!(
+        err,
+        PortError::Busy {
+            port: emu.path.clone()
+        }
+    );
+    drop(first);
+    // Free again once the first user closed it.
+    SerialLidar::open(&config(Protocol::Delta, &emu.path)).unwrap();
 }
 
 #[test]

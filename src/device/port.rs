@@ -316,7 +316,7 @@ impl Protocol {
     pub fn from_name(name: &str) -> Option<Self> {
         Some(match name.to_ascii_lowercase().as_str() {
             "delta" | "delta2" => Self::Delta,
-            "ld06" | "ld19" | "ldrobot" => Self::Ld06,
+            "ld06" | "ld19" | "ldrobot" | "stl27l" => Self::Ld06,
             "rplidar" => Self::Rplidar,
             "sim" => Self::Sim,
             "grbl" => Self::Grbl,
@@ -329,7 +329,8 @@ impl Protocol {
     pub fn default_bauds(self) -> &'static [u32] {
         match self {
             Self::Delta => &[230_400, 115_200],
-            Self::Ld06 => &[230_400],
+            // LD06/LD19/STL-19P run at 230400; the STL-27L at 921600.
+            Self::Ld06 => &[230_400, 921_600],
             Self::Rplidar | Self::Grbl => &[115_200],
             Self::Sim => &[],
         }
@@ -425,6 +426,33 @@ mod tests {
         assert!(DeviceSpec::parse("ld06:/dev/x@fast").is_err());
         assert!(DeviceSpec::parse("ld06:/dev/x@0").is_err());
         assert_eq!(bauds_text(&[230_400, 115_200]), "230400/115200");
+    }
+
+    #[test]
+    fn open_errors_map_to_clear_variants() {
+        use serialport::{Error, ErrorKind};
+        let denied = Error::new(
+            ErrorKind::Io(std::io::ErrorKind::PermissionDenied),
+            "Permission denied",
+        );
+        let e = open_error("/dev/ttyUSB0", 230_400, &denied);
+        assert!(matches!(e, PortError::PermissionDenied { .. }), "{e:?}");
+        assert!(
+            e.to_string()
+                .contains("permission denied opening /dev/ttyUSB0")
+        );
+        let busy = Error::new(ErrorKind::NoDevice, "Unable to acquire exclusive lock");
+        let e = open_error("/dev/ttyUSB0", 230_400, &busy);
+        assert_eq!(
+            e.to_string(),
+            "serial port /dev/ttyUSB0 is busy (opened by another program?)"
+        );
+        let other = Error::new(ErrorKind::InvalidInput, "bad baud");
+        let e = open_error("/dev/ttyUSB0", 7, &other);
+        assert!(
+            e.to_string().contains("/dev/ttyUSB0 at 7 baud: bad baud"),
+            "{e}"
+        );
     }
 
     #[test]
