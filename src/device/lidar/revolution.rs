@@ -36,6 +36,11 @@ use crate::model::{LidarInfo, Scan};
 pub const DIRECTION_SWEEP_DEG: f64 = 30.0;
 /// Least sweep of the current revolution for a protocol start mark to cut it.
 pub const FLAG_MIN_SWEEP_DEG: f64 = 180.0;
+/// Most samples one revolution may hold (STL-27L: 21600 samples/s, so this allows a turn
+/// slower than 0.1 Hz). A stream that stops turning (a stalled motor whose angles only
+/// jitter) would otherwise grow without bound: past this, the revolution in progress is
+/// dropped (counted) and the assembler waits for the next cut as at the start.
+pub const MAX_SAMPLES_PER_REVOLUTION: usize = 1 << 18;
 /// The key under which [`Mounting::record`] stores itself in [`LidarInfo::extra`].
 pub const MOUNTING_KEY: &str = "mounting";
 
@@ -101,6 +106,9 @@ pub struct RevolutionStats {
     pub partial_samples_dropped: u64,
     /// Samples with a non-finite angle, dropped.
     pub invalid_samples_dropped: u64,
+    /// Samples of revolutions that grew past [`MAX_SAMPLES_PER_REVOLUTION`] (or of a
+    /// stream whose direction could not be told within that many samples), dropped.
+    pub overlong_samples_dropped: u64,
 }
 
 /// The sweep direction, once known.
@@ -208,6 +216,12 @@ impl RevolutionAssembler {
         match self.sweep {
             Sweep::Decided { .. } => self.place(sample, u, starts_revolution),
             Sweep::Undecided => {
+                if self.undecided.len() >= MAX_SAMPLES_PER_REVOLUTION {
+                    // Not turning: start over from this sample.
+                    self.stats.overlong_samples_dropped += self.undecided.len() as u64;
+                    self.undecided.clear();
+                    self.first_u = u;
+                }
                 self.undecided.push((sample, u, starts_revolution));
                 if (u - self.first_u).abs() < DIRECTION_SWEEP_DEG {
                     return None;
@@ -263,6 +277,12 @@ impl RevolutionAssembler {
                 revolution_start: p,
             };
         }
+        if self.current.angle_deg.len() >= MAX_SAMPLES_PER_REVOLUTION {
+            // Not turning any more: drop what there is and wait for a cut, as at the start.
+            self.stats.overlong_samples_dropped += self.current.angle_deg.len() as u64;
+            self.current = empty_scan();
+            self.in_first_partial = true;
+        }
         self.current
             .angle_deg
             .push(self.mounting.apply_deg(sample.angle_deg));
@@ -285,7 +305,14 @@ fn empty_scan() -> Scan {
 
 /// A difference of angles taken into (−180°, 180°].
 fn wrap_step(diff_deg: f64) -> f64 {
-    let d = diff_deg.rem_euclid(360.0);
+    // Differences of two angles in [0, 360) lie in (−360, 360): no division needed there.
+    let d = if (0.0..360.0).contains(&diff_deg) {
+        diff_deg
+    } else if (-360.0..0.0).contains(&diff_deg) {
+        diff_deg + 360.0
+    } else {
+        diff_deg.rem_euclid(360.0)
+    };
     if d > 180.0 { d - 360.0 } else { d }
 }
 
@@ -300,6 +327,9 @@ mod tests {
         assert_eq!(wrap_step(180.0), 180.0);
         assert_eq!(wrap_step(-180.0), 180.0);
         assert_eq!(wrap_step(10.0), 10.0);
+        assert_eq!(wrap_step(-10.0), -10.0);
+        assert_eq!(wrap_step(730.0), 10.0);
+        assert_eq!(wrap_step(-0.5), -0.5);
     }
 
     #[test]
