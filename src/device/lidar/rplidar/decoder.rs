@@ -15,7 +15,7 @@
 //!
 //! | type | length | layout |
 //! |---|---|---|
-//! | 0x04 info | 20 | model u8, firmware minor u8, firmware major u8, hardware u8, serial[16] |
+//! | 0x04 info | 20 | model u8, firmware minor u8, firmware major u8, hardware u8, serial\[16\] |
 //! | 0x06 health | 3 | status u8 (0 good, 1 warning, 2 error), error code u16 |
 //! | 0x15 sample rate | 4 | t_standard u16 µs, t_express u16 µs |
 //!
@@ -82,7 +82,8 @@
 //! `start_i + k · (start_{i+1} − start_i) / 40`.
 //!
 //! For both capsule kinds a sample starts a new revolution when its interpolated angle
-//! (before the offset) crosses 0°. (The SDK flags the sample one step earlier.) A capsule
+//! (before the offset) crosses 0°, i.e. falls below the previous emitted sample's, so
+//! a lost capsule does not lose the boundary. (The SDK flags the sample one step earlier.) A capsule
 //! lost to corruption would make the next span cover two capsules; the capsule before the
 //! gap is then decoded with the last good span instead. Spans above
 //! [`MAX_CAPSULE_SPAN_Q6`] drop that capsule's samples (counted).
@@ -683,6 +684,9 @@ enum State {
         prev: Option<Capsule>,
         last_span_q6: Option<u32>,
         gap: bool,
+        /// Interpolated angle (q16, before offsets, in `0..360°`) of the last emitted
+        /// sample: a revolution starts where the angle falls below it.
+        last_base_q16: Option<i64>,
     },
     /// A stream type not decoded: swallow.
     Unsupported,
@@ -826,9 +830,13 @@ impl RplidarDecoder {
     /// [`stats`](Self::stats); other events are dropped). The fast path for streaming.
     pub fn decode_measurements(&mut self, bytes: &[u8], out: &mut Vec<Measurement>) {
         self.push_bytes(bytes);
-        while let Some(e) = self.next_event() {
-            if let Ok(Event::Measurement(m)) = e {
-                out.push(m);
+        loop {
+            self.fast_standard(out);
+            out.extend(self.pending.drain(..));
+            match self.next_event() {
+                Some(Ok(Event::Measurement(m))) => out.push(m),
+                Some(_) => {}
+                None => break,
             }
         }
     }
@@ -894,6 +902,7 @@ impl RplidarDecoder {
                 prev: None,
                 last_span_q6: None,
                 gap: false,
+                last_base_q16: None,
             },
             AnswerType::Hq | AnswerType::UltraCapsuled | AnswerType::UltraDenseCapsuled => {
                 State::Unsupported
@@ -941,8 +950,47 @@ impl RplidarDecoder {
 
     #[inline]
     fn plausible(&self, prev_q6: u16, next_q6: u16) -> bool {
-        let d = (u32::from(next_q6) + FULL_TURN_Q6 - u32::from(prev_q6)) % FULL_TURN_Q6;
-        d <= self.max_step_q6 || d >= FULL_TURN_Q6 - MAX_BACKWARD_STEP_Q6
+        plausible(self.max_step_q6, prev_q6, next_q6)
+    }
+
+    /// The standard stream's common case without event wrapping: locked, every node
+    /// valid and plausible. Stops (leaving the rest to [`next_event`](Self::next_event))
+    /// at the first node that needs anything else, so results are identical.
+    fn fast_standard(&mut self, out: &mut Vec<Measurement>) {
+        let State::Standard {
+            lock: Lock::Locked,
+            mut last_angle_q6,
+            mut starts,
+        } = self.state
+        else {
+            return;
+        };
+        let max_step = self.max_step_q6;
+        let mut pos = self.pos;
+        let rest = self.buf.get(pos..).unwrap_or(&[]);
+        for chunk in rest.chunks_exact(NODE_LEN) {
+            let Ok(bytes) = <[u8; NODE_LEN]>::try_from(chunk) else {
+                break;
+            };
+            let Ok(node) = ScanNode::parse(bytes) else {
+                break;
+            };
+            if last_angle_q6.is_some_and(|p| !plausible(max_step, p, node.angle_q6)) {
+                break;
+            }
+            pos += NODE_LEN;
+            let (m, s) = track_start(&mut self.stats, node, last_angle_q6, starts);
+            starts = s;
+            last_angle_q6 = Some(node.angle_q6);
+            out.push(m);
+        }
+        self.stats.common.frames_ok += ((pos - self.pos) / NODE_LEN) as u64;
+        self.pos = pos;
+        self.state = State::Standard {
+            lock: Lock::Locked,
+            last_angle_q6,
+            starts,
+        };
     }
 
     #[inline]
@@ -1000,7 +1048,7 @@ impl RplidarDecoder {
                             }
                         }
                         self.pos += NODE_LEN;
-                        let (m, starts) = self.track_start(node, last_angle_q6, starts);
+                        let (m, starts) = track_start(&mut self.stats, node, last_angle_q6, starts);
                         self.state = State::Standard {
                             lock,
                             last_angle_q6: Some(node.angle_q6),
@@ -1059,57 +1107,6 @@ impl RplidarDecoder {
         }
     }
 
-    /// Applies the start-flag rules (module docs) to an accepted node.
-    fn track_start(
-        &mut self,
-        node: ScanNode,
-        last_angle_q6: Option<u16>,
-        mut starts: Starts,
-    ) -> (Measurement, Starts) {
-        let mut m = Measurement::from(node);
-        if let Some(p) = last_angle_q6 {
-            let full = i64::from(FULL_TURN_Q6);
-            let mut d = (i64::from(node.angle_q6) - i64::from(p)).rem_euclid(full);
-            if d > full / 2 {
-                d -= full;
-            }
-            starts.travelled_q6 = starts.travelled_q6.saturating_add(d);
-        }
-        let full = i64::from(FULL_TURN_Q6);
-        match (node.start, starts.last) {
-            (true, None) => {
-                starts.last = Some((node.angle_q6, false));
-                starts.travelled_q6 = 0;
-            }
-            (true, Some((at, confirmed))) => {
-                let mut off = (i64::from(node.angle_q6) - i64::from(at)).rem_euclid(full);
-                off = off.min(full - off);
-                if starts.travelled_q6 >= MIN_REVOLUTION_Q6 && off <= START_ANGLE_TOLERANCE_Q6 {
-                    starts.last = Some((node.angle_q6, true));
-                    starts.travelled_q6 = 0;
-                } else if confirmed {
-                    m.new_revolution = false;
-                    self.stats.spurious_starts += 1;
-                } else {
-                    // The earlier start was never confirmed: this one replaces it.
-                    starts.last = Some((node.angle_q6, false));
-                    starts.travelled_q6 = 0;
-                }
-            }
-            (false, Some((at, _))) if starts.travelled_q6 >= full + MISSED_START_SLACK_Q6 => {
-                m.new_revolution = true;
-                self.stats.synthesized_starts += 1;
-                starts.last = Some((at, true));
-                starts.travelled_q6 = 0;
-            }
-            (false, _) => {}
-        }
-        if m.new_revolution {
-            self.stats.revolutions += 1;
-        }
-        (m, starts)
-    }
-
     fn step_capsules(&mut self) -> Step {
         if let Some(m) = self.pending.pop_front() {
             return Step::Emit(Ok(Event::Measurement(m)));
@@ -1119,6 +1116,7 @@ impl RplidarDecoder {
             prev,
             last_span_q6,
             gap,
+            mut last_base_q16,
         } = self.state
         else {
             return Step::NeedMore;
@@ -1134,6 +1132,7 @@ impl RplidarDecoder {
                 prev,
                 last_span_q6,
                 gap: true,
+                last_base_q16,
             };
             return Step::Continue;
         }
@@ -1151,6 +1150,7 @@ impl RplidarDecoder {
                 prev,
                 last_span_q6,
                 gap: true,
+                last_base_q16,
             };
             return Step::Emit(Err(DecodeError::CapsuleChecksum { received, computed }));
         }
@@ -1177,7 +1177,7 @@ impl RplidarDecoder {
                 None
             };
             match span {
-                Some(s) => self.expand(kind, &p, s),
+                Some(s) => self.expand(kind, &p, s, &mut last_base_q16),
                 None => {
                     let samples = match kind {
                         CapsuleKind::Express => EXPRESS_SAMPLES,
@@ -1193,6 +1193,7 @@ impl RplidarDecoder {
             prev: Some(current),
             last_span_q6: new_span,
             gap: false,
+            last_base_q16,
         };
         match error {
             Some(e) => Step::Emit(Err(e)),
@@ -1201,7 +1202,13 @@ impl RplidarDecoder {
     }
 
     /// Interpolates capsule `c`'s samples over `span_q6` into `pending`.
-    fn expand(&mut self, kind: CapsuleKind, c: &Capsule, span_q6: u32) {
+    fn expand(
+        &mut self,
+        kind: CapsuleKind,
+        c: &Capsule,
+        span_q6: u32,
+        last_base_q16: &mut Option<i64>,
+    ) {
         let full_q16 = i64::from(FULL_TURN_Q6) << 10;
         let span_q16 = i64::from(span_q6) << 10;
         let mut base_q16 = i64::from(c.start_q6) << 10;
@@ -1219,8 +1226,8 @@ impl RplidarDecoder {
                     for (d, o) in [(d1, o1), (d2, o2)] {
                         // offset q3 → q16: << 13; the angle is q16 >> 10 = q6.
                         let angle_q6 =
-                            ((base_q16 - (o << 13)) >> 10).rem_euclid(i64::from(FULL_TURN_Q6));
-                        let wrapped = base_q16.rem_euclid(full_q16) < inc_q16.max(1);
+                            wrap_turn((base_q16 - (o << 13)) >> 10, i64::from(FULL_TURN_Q6));
+                        let wrapped = wraps(base_q16, inc_q16, full_q16, last_base_q16);
                         self.push_sample(Measurement {
                             new_revolution: wrapped,
                             angle_q6: angle_q6 as u16,
@@ -1236,8 +1243,8 @@ impl RplidarDecoder {
                 for pair in c.body.chunks_exact(2) {
                     let [lo, hi] = pair else { continue };
                     let mm = u16::from_le_bytes([*lo, *hi]);
-                    let angle_q6 = (base_q16 >> 10).rem_euclid(i64::from(FULL_TURN_Q6));
-                    let wrapped = base_q16.rem_euclid(full_q16) < inc_q16.max(1);
+                    let angle_q6 = wrap_turn(base_q16 >> 10, i64::from(FULL_TURN_Q6));
+                    let wrapped = wraps(base_q16, inc_q16, full_q16, last_base_q16);
                     self.push_sample(Measurement {
                         new_revolution: wrapped,
                         angle_q6: angle_q6 as u16,
@@ -1256,6 +1263,96 @@ impl RplidarDecoder {
         }
         self.pending.push_back(m);
     }
+}
+
+/// Applies the start-flag rules (module docs) to an accepted node.
+#[inline]
+fn track_start(
+    stats: &mut RplidarStats,
+    node: ScanNode,
+    last_angle_q6: Option<u16>,
+    mut starts: Starts,
+) -> (Measurement, Starts) {
+    let mut m = Measurement::from(node);
+    if let Some(p) = last_angle_q6 {
+        let full = i64::from(FULL_TURN_Q6);
+        let mut d = (i64::from(node.angle_q6) - i64::from(p)).rem_euclid(full);
+        if d > full / 2 {
+            d -= full;
+        }
+        starts.travelled_q6 = starts.travelled_q6.saturating_add(d);
+    }
+    let full = i64::from(FULL_TURN_Q6);
+    match (node.start, starts.last) {
+        (true, None) => {
+            starts.last = Some((node.angle_q6, false));
+            starts.travelled_q6 = 0;
+        }
+        (true, Some((at, confirmed))) => {
+            let mut off = (i64::from(node.angle_q6) - i64::from(at)).rem_euclid(full);
+            off = off.min(full - off);
+            if starts.travelled_q6 >= MIN_REVOLUTION_Q6 && off <= START_ANGLE_TOLERANCE_Q6 {
+                starts.last = Some((node.angle_q6, true));
+                starts.travelled_q6 = 0;
+            } else if confirmed {
+                m.new_revolution = false;
+                stats.spurious_starts += 1;
+            } else {
+                // The earlier start was never confirmed: this one replaces it.
+                starts.last = Some((node.angle_q6, false));
+                starts.travelled_q6 = 0;
+            }
+        }
+        (false, Some((at, _))) if starts.travelled_q6 >= full + MISSED_START_SLACK_Q6 => {
+            m.new_revolution = true;
+            stats.synthesized_starts += 1;
+            starts.last = Some((at, true));
+            starts.travelled_q6 = 0;
+        }
+        (false, _) => {}
+    }
+    if m.new_revolution {
+        stats.revolutions += 1;
+    }
+    (m, starts)
+}
+
+/// Whether an interpolated capsule sample at `base_q16` starts a revolution: its angle
+/// (mod 360°) is below the last emitted one's, or, for the very first sample, it lies
+/// within one step after 0°. Works across lost capsules.
+#[inline]
+fn wraps(base_q16: i64, inc_q16: i64, full_q16: i64, last: &mut Option<i64>) -> bool {
+    let now = wrap_turn(base_q16, full_q16);
+    let wrapped = match *last {
+        Some(before) => now < before,
+        None => now < inc_q16.max(1),
+    };
+    *last = Some(now);
+    wrapped
+}
+
+/// `x` mod `full` into `0..full`; cheap for the usual `-full..2·full`.
+#[inline]
+fn wrap_turn(x: i64, full: i64) -> i64 {
+    let mut v = x;
+    if v < 0 {
+        v += full;
+    }
+    if v >= full {
+        v -= full;
+    }
+    if (0..full).contains(&v) {
+        v
+    } else {
+        v.rem_euclid(full)
+    }
+}
+
+/// Whether `next_q6` may follow `prev_q6` in a standard stream.
+#[inline]
+fn plausible(max_step_q6: u32, prev_q6: u16, next_q6: u16) -> bool {
+    let d = (u32::from(next_q6) + FULL_TURN_Q6 - u32::from(prev_q6)) % FULL_TURN_Q6;
+    d <= max_step_q6 || d >= FULL_TURN_Q6 - MAX_BACKWARD_STEP_Q6
 }
 
 /// Groups measurements into revolutions (a revolution starts at a measurement flagged
