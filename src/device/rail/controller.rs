@@ -19,8 +19,8 @@
 //! | Link | Entered by | Leaves to |
 //! |---|---|---|
 //! | `Closed` (Disconnected) | start, [`disconnect`](GrblRail::disconnect), timeouts | `Connecting` on [`connect`](GrblRail::connect) |
-//! | `Connecting` | `connect`, [`reset`](GrblRail::reset), a banner while ready | `Ready` on the first status report after a banner (or at once when probing finds a running controller); `Closed` after [`GrblConfig::banner_timeout_s`] twice (second wait after a soft reset) |
-//! | `Ready` | first status report | `Connecting` on an unasked banner; `Closed` on silence |
+//! | `Connecting` | `connect` (sends `?`, or 0x18 with [`GrblConfig::reset_on_connect`]), [`reset`](GrblRail::reset), any banner | `Ready` on the first status report (after a banner, or at once when the `?` probe finds a running controller); after [`GrblConfig::banner_timeout_s`] with nothing, one soft reset and a second wait, then `Closed` with [`RailError::NoBanner`] |
+//! | `Ready` | first status report; with [`GrblConfig::read_settings`] `$$` is read first (still reported as Connecting) | `Connecting` on a banner (an unasked one is [`RailError::UnexpectedReset`] unless an alarm explains it); `Closed` when no status report arrives for [`GrblConfig::silence_timeout_s`] ([`RailError::NoStatus`]) |
 //!
 //! Within `Ready` the public [`RailState`] follows the last status report and the
 //! operation in progress: Alarm (latched by `ALARM:N` or an `Alarm` report, cleared by
@@ -235,6 +235,39 @@ enum Op {
 }
 
 /// The GRBL rail logic (see the module docs).
+///
+/// # Example
+/// The emulator stands in for the serial port:
+/// ```
+/// use railcal::device::rail::{
+///     EmulatorConfig, GrblConfig, GrblEmulator, GrblRail, RailError, RailEvent, RailLogic,
+///     RailState,
+/// };
+///
+/// let mut rail = GrblRail::new(GrblConfig::default())?;
+/// let mut port = GrblEmulator::new(EmulatorConfig::default());
+/// rail.connect();
+/// let (mut now_s, mut asked, mut done) = (0.0, false, None);
+/// for _ in 0..500 {
+///     now_s += 0.01;
+///     port.advance(0.01);
+///     rail.on_bytes(&port.take_output(), now_s);
+///     port.receive(&rail.poll(now_s));
+///     if rail.state() == RailState::Idle && !asked {
+///         // Out of travel is refused before anything is sent.
+///         assert!(matches!(rail.move_to(-1.0), Err(RailError::OutOfTravel { .. })));
+///         rail.move_to(5.0)?;
+///         asked = true;
+///     }
+///     while let Some(event) = rail.next_event() {
+///         if let RailEvent::MoveDone { position_mm, .. } = event {
+///             done = Some(position_mm);
+///         }
+///     }
+/// }
+/// assert_eq!(done, Some(5.0));
+/// # Ok::<(), RailError>(())
+/// ```
 #[derive(Debug, Clone)]
 pub struct GrblRail {
     cfg: GrblConfig,
@@ -256,7 +289,8 @@ pub struct GrblRail {
     settings: BTreeMap<String, String>,
     /// Stop-now asked for a soft reset once GRBL reports `Hold:0`.
     reset_after_hold: bool,
-    last_rx_s: Option<f64>,
+    /// When the last valid status report arrived (garbage does not keep the link alive).
+    last_status_s: Option<f64>,
     next_status_s: Option<f64>,
     reported_state: RailState,
     /// Lines received that we could not parse (garbage on the line).
@@ -289,7 +323,7 @@ impl GrblRail {
             identifying: false,
             settings: BTreeMap::new(),
             reset_after_hold: false,
-            last_rx_s: None,
+            last_status_s: None,
             next_status_s: None,
             reported_state: RailState::Disconnected,
             unrecognized_lines: 0,
@@ -411,7 +445,6 @@ impl GrblRail {
         if self.link == Link::Closed || bytes.is_empty() {
             return;
         }
-        self.last_rx_s = Some(now_s);
         let mut lines = Vec::new();
         self.splitter.push(bytes, &mut lines);
         for line in lines {
@@ -453,7 +486,7 @@ impl GrblRail {
         self.critical_alarm = false;
         self.identifying = false;
         self.reset_after_hold = false;
-        self.last_rx_s = None;
+        self.last_status_s = None;
         self.next_status_s = None;
     }
 
@@ -579,11 +612,11 @@ impl GrblRail {
                 return;
             }
         }
-        // Silence: status requests unanswered.
-        if !homing
-            && !self.critical_alarm
-            && let Some(last) = self.last_rx_s
-        {
+        // Silence: status requests unanswered. While GRBL legitimately ignores `?`
+        // (homing, critical alarm) the clock restarts, so silence counts from the end.
+        if homing || self.critical_alarm {
+            self.last_status_s = Some(now_s);
+        } else if let Some(last) = self.last_status_s {
             let silent = now_s - last;
             if silent > self.cfg.silence_timeout_s {
                 self.fail_op(RailError::Disconnected);
@@ -764,6 +797,7 @@ impl GrblRail {
         let Some(state) = report.state.clone() else {
             return;
         };
+        self.last_status_s = Some(now_s);
         if let Link::Connecting { banner_seen, .. } = self.link {
             // A status answer while connecting: either after the banner, or a running
             // controller answering the probe.
@@ -996,9 +1030,15 @@ impl RailLogic for GrblRail {
     }
 
     /// Feed hold `!` (for a jog: jog cancel 0x85, which ends the jog); with
-    /// [`StopMode::HoldThenReset`] a soft reset follows once GRBL reports `Hold:0`.
+    /// [`StopMode::HoldThenReset`] a soft reset follows once GRBL reports `Hold:0`. During
+    /// homing (which ignores feed hold) a soft reset at once (GRBL then raises ALARM:6).
     fn stop_now(&mut self) {
         if self.link == Link::Closed {
+            return;
+        }
+        if matches!(self.op, Op::Home { .. }) || matches!(self.machine, Some(MachineState::Home)) {
+            self.op = Op::None;
+            self.send_reset();
             return;
         }
         if !self.push_stop_byte() && self.cfg.stop_mode == StopMode::HoldThenReset {
@@ -1038,5 +1078,294 @@ impl RailLogic for GrblRail {
 
     fn next_event(&mut self) -> Option<RailEvent> {
         GrblRail::next_event(self)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    //! One test per transition, fed literal GRBL 1.1h lines (not the emulator).
+    use super::*;
+
+    const BANNER: &[u8] = b"\r\nGrbl 1.1h ['$' for help]\r\n";
+
+    fn rail() -> GrblRail {
+        GrblRail::new(GrblConfig {
+            read_settings: false,
+            ..GrblConfig::default()
+        })
+        .unwrap()
+    }
+
+    fn drain(r: &mut GrblRail) -> Vec<RailEvent> {
+        std::iter::from_fn(|| r.next_event()).collect()
+    }
+
+    /// Connected and Idle at Z = 0 (work = machine, WCO 0).
+    fn ready() -> GrblRail {
+        let mut r = rail();
+        r.connect();
+        assert_eq!(r.poll(0.0), b"?");
+        r.on_bytes(BANNER, 0.1);
+        assert_eq!(r.poll(0.1), b"?");
+        r.on_bytes(
+            b"<Idle|MPos:0.000,0.000,0.000|FS:0,0|WCO:0.000,0.000,0.000>\r\n",
+            0.12,
+        );
+        assert_eq!(r.state(), RailState::Idle);
+        drain(&mut r);
+        r
+    }
+
+    #[test]
+    fn closed_to_connecting_to_idle() {
+        let mut r = rail();
+        assert_eq!(r.state(), RailState::Disconnected);
+        r.connect();
+        assert_eq!(r.state(), RailState::Connecting);
+        r.poll(0.0);
+        // Pre-banner junk (corrupt EEPROM dump) is tolerated.
+        r.on_bytes(b"error:7\r\n$0=10\r\n", 0.05);
+        r.on_bytes(BANNER, 0.1);
+        assert_eq!(r.state(), RailState::Connecting);
+        r.on_bytes(
+            b"<Idle|MPos:0.000,0.000,5.000|FS:0,0|WCO:0.000,0.000,0.000>\r\n",
+            0.15,
+        );
+        assert_eq!(r.state(), RailState::Idle);
+        assert_eq!(r.position_mm(), Some(5.0));
+        let ev = drain(&mut r);
+        assert!(ev.contains(&RailEvent::Connected {
+            firmware: "Grbl 1.1h ['$' for help]".into()
+        }));
+        assert_eq!(r.stray_responses, 1, "the pre-banner error:7");
+    }
+
+    #[test]
+    fn connecting_to_alarm_on_locked_power_up() {
+        let mut r = rail();
+        r.connect();
+        r.poll(0.0);
+        r.on_bytes(
+            b"Grbl 1.1h ['$' for help]\r\n[MSG:'$H'|'$X' to unlock]\r\n",
+            0.1,
+        );
+        r.on_bytes(b"<Alarm|MPos:0.000,0.000,0.000|FS:0,0>\r\n", 0.2);
+        assert_eq!(r.state(), RailState::Alarm);
+        assert_eq!(r.move_to(1.0), Err(RailError::Locked));
+        r.unlock().unwrap();
+        // The `?` asked for by the banner goes out first.
+        assert_eq!(r.poll(0.3), b"?$X\n");
+        r.on_bytes(b"[MSG:Caution: Unlocked]\r\nok\r\n", 0.31);
+        // The state follows GRBL's next report, asked for at once.
+        assert_eq!(r.poll(0.32), b"?");
+        r.on_bytes(b"<Idle|MPos:0.000,0.000,0.000|FS:0,0>\r\n", 0.33);
+        assert_eq!(r.state(), RailState::Idle);
+    }
+
+    #[test]
+    fn connecting_times_out_to_a_reset_then_to_closed() {
+        let mut r = rail();
+        r.connect();
+        assert_eq!(r.poll(0.0), b"?");
+        assert!(r.poll(2.4).is_empty());
+        assert_eq!(r.poll(2.6), [grbl::SOFT_RESET]);
+        assert_eq!(r.state(), RailState::Connecting);
+        r.poll(5.2);
+        assert_eq!(r.state(), RailState::Disconnected);
+        assert!(matches!(
+            drain(&mut r).as_slice(),
+            [.., RailEvent::Error(RailError::NoBanner { after_s }), RailEvent::State(RailState::Disconnected)] if *after_s > 5.0
+        ));
+    }
+
+    #[test]
+    fn g1_race_idle_before_run_is_not_done() {
+        let mut r = GrblRail::new(GrblConfig {
+            move_command: MoveCommand::Feed,
+            read_settings: false,
+            ..GrblConfig::default()
+        })
+        .unwrap();
+        r.connect();
+        r.poll(0.0);
+        r.on_bytes(BANNER, 0.1);
+        r.on_bytes(
+            b"<Idle|MPos:0.000,0.000,0.000|WCO:0.000,0.000,0.000>\r\n",
+            0.12,
+        );
+        drain(&mut r);
+        r.move_to(10.0).unwrap();
+        assert_eq!(r.poll(1.0), b"?G90 G21 G1 Z10.000 F600.000\n?");
+        r.on_bytes(b"ok\r\n", 1.01);
+        // The status request raced the cycle start: Idle at the old position.
+        r.on_bytes(b"<Idle|MPos:0.000,0.000,0.000|FS:0,0>\r\n", 1.02);
+        assert_eq!(r.state(), RailState::Moving);
+        r.on_bytes(b"<Run|MPos:0.000,0.000,4.000|FS:600,0>\r\n", 1.4);
+        assert!(
+            !drain(&mut r)
+                .iter()
+                .any(|e| matches!(e, RailEvent::MoveDone { .. }))
+        );
+        r.on_bytes(b"<Idle|MPos:0.000,0.000,10.000|FS:0,0>\r\n", 2.1);
+        assert!(drain(&mut r).contains(&RailEvent::MoveDone {
+            target_mm: 10.0,
+            position_mm: 10.0
+        }));
+        assert_eq!(r.state(), RailState::Idle);
+    }
+
+    #[test]
+    fn idle_at_target_before_ok_is_not_done() {
+        let mut r = ready();
+        r.on_bytes(b"<Idle|MPos:0.000,0.000,0.000>\r\n", 0.2);
+        r.move_to(0.0).unwrap();
+        r.poll(0.3);
+        // A report answered before the line was taken: not accepted yet.
+        r.on_bytes(b"<Idle|MPos:0.000,0.000,0.000>\r\n", 0.31);
+        assert_eq!(r.state(), RailState::Moving);
+        r.on_bytes(b"ok\r\n<Idle|MPos:0.000,0.000,0.000>\r\n", 0.32);
+        assert!(drain(&mut r).contains(&RailEvent::MoveDone {
+            target_mm: 0.0,
+            position_mm: 0.0
+        }));
+    }
+
+    #[test]
+    fn moving_to_hold_and_back() {
+        let mut r = GrblRail::new(GrblConfig {
+            move_command: MoveCommand::Feed,
+            read_settings: false,
+            ..GrblConfig::default()
+        })
+        .unwrap();
+        r.connect();
+        r.poll(0.0);
+        r.on_bytes(BANNER, 0.1);
+        r.on_bytes(
+            b"<Idle|MPos:0.000,0.000,0.000|WCO:0.000,0.000,0.000>\r\n",
+            0.12,
+        );
+        r.move_to(10.0).unwrap();
+        r.poll(0.2);
+        r.on_bytes(b"ok\r\n<Run|MPos:0.000,0.000,1.000>\r\n", 0.3);
+        r.stop_now();
+        assert_eq!(r.poll(0.31), b"!?");
+        r.on_bytes(b"<Hold:1|MPos:0.000,0.000,2.000>\r\n", 0.35);
+        assert_eq!(r.state(), RailState::Hold);
+        r.on_bytes(b"<Hold:0|MPos:0.000,0.000,2.500>\r\n", 0.5);
+        assert_eq!(r.state(), RailState::Hold);
+        r.resume().unwrap();
+        assert_eq!(r.poll(0.51), b"~?");
+        r.on_bytes(b"<Run|MPos:0.000,0.000,3.000>\r\n", 0.6);
+        assert_eq!(r.state(), RailState::Moving);
+    }
+
+    #[test]
+    fn critical_alarm_suspends_the_silence_timeout_and_reset_recovers() {
+        let mut r = ready();
+        r.move_to(100.0).unwrap();
+        r.poll(0.2);
+        r.on_bytes(b"ok\r\n<Jog|MPos:0.000,0.000,3.000>\r\n", 0.3);
+        r.on_bytes(b"ALARM:1\r\n", 0.4);
+        assert_eq!(r.state(), RailState::Alarm);
+        r.on_bytes(b"[MSG:Reset to continue]\r\n", 0.9);
+        // No `?` while GRBL ignores them, and no disconnect for the silence.
+        assert!(r.poll(10.0).is_empty());
+        assert_eq!(r.state(), RailState::Alarm);
+        r.reset().unwrap();
+        assert_eq!(r.poll(10.1), [grbl::SOFT_RESET]);
+        assert_eq!(r.state(), RailState::Connecting);
+        r.on_bytes(b"ok\r\n", 10.12); // stray
+        r.on_bytes(
+            b"Grbl 1.1h ['$' for help]\r\n[MSG:'$H'|'$X' to unlock]\r\n",
+            10.15,
+        );
+        r.poll(10.16);
+        r.on_bytes(
+            b"<Alarm|MPos:0.000,0.000,3.000|WCO:0.000,0.000,0.000>\r\n",
+            10.2,
+        );
+        assert_eq!(r.state(), RailState::Alarm);
+        let ev = drain(&mut r);
+        assert!(ev.iter().any(|e| matches!(
+            e,
+            RailEvent::MoveFailed {
+                error: RailError::Alarm { code: 1, .. },
+                ..
+            }
+        )));
+        assert_eq!(r.stray_responses, 1);
+    }
+
+    #[test]
+    fn ready_to_closed_on_silence() {
+        let mut r = ready();
+        assert_eq!(r.poll(0.5), b"?");
+        r.poll(2.0);
+        assert_eq!(r.state(), RailState::Idle);
+        r.poll(2.2);
+        assert_eq!(r.state(), RailState::Disconnected);
+    }
+
+    #[test]
+    fn garbage_alone_does_not_keep_the_link_alive() {
+        let mut r = ready();
+        for i in 1..=30 {
+            let t = 0.12 + f64::from(i) * 0.1;
+            r.on_bytes(b"\xfe\x01noise\r\n", t);
+            r.poll(t);
+        }
+        assert_eq!(r.state(), RailState::Disconnected);
+        assert!(r.unrecognized_lines >= 20);
+    }
+
+    #[test]
+    fn homing_to_idle_without_status_answers() {
+        let mut r = ready();
+        r.home().unwrap();
+        assert_eq!(r.state(), RailState::Homing);
+        assert_eq!(r.poll(0.2), b"$H\n");
+        // Silent for 10 s while homing: fine.
+        r.poll(10.0);
+        assert_eq!(r.state(), RailState::Homing);
+        r.on_bytes(b"<Home|MPos:0.000,0.000,-1.000>\r\nok\r\n", 11.0);
+        assert!(drain(&mut r).contains(&RailEvent::Homed));
+        r.on_bytes(b"<Idle|MPos:0.000,0.000,-1.000>\r\n", 11.1);
+        assert_eq!(r.state(), RailState::Idle);
+        assert_eq!(r.position_mm(), Some(-1.0));
+    }
+
+    #[test]
+    fn no_ok_for_a_move_times_out() {
+        let mut r = ready();
+        r.move_to(1.0).unwrap();
+        r.poll(0.2);
+        for i in 0..20 {
+            let t = 0.3 + f64::from(i) * 0.2;
+            r.on_bytes(b"<Idle|MPos:0.000,0.000,0.000>\r\n", t);
+            r.poll(t);
+        }
+        let ev = drain(&mut r);
+        assert!(ev.iter().any(|e| matches!(e, RailEvent::MoveFailed { error: RailError::NoResponse { command, .. }, .. } if command.starts_with("$J="))), "{ev:?}");
+        assert_eq!(r.state(), RailState::Idle);
+    }
+
+    #[test]
+    fn stop_before_the_ok_repeats_the_jog_cancel() {
+        let mut r = ready();
+        r.move_to(50.0).unwrap();
+        r.poll(0.2);
+        r.stop_now();
+        assert_eq!(r.poll(0.21), [grbl::JOG_CANCEL, grbl::STATUS_QUERY]);
+        r.on_bytes(b"ok\r\n", 0.22);
+        assert_eq!(r.poll(0.23), [grbl::JOG_CANCEL, grbl::STATUS_QUERY]);
+        r.on_bytes(b"<Idle|MPos:0.000,0.000,0.400>\r\n", 0.25);
+        assert!(drain(&mut r).iter().any(|e| matches!(
+            e,
+            RailEvent::MoveFailed {
+                error: RailError::Cancelled,
+                ..
+            }
+        )));
     }
 }
