@@ -10,6 +10,7 @@ pub mod rail;
 
 pub mod clock;
 pub mod rail_driver;
+pub mod replay;
 pub mod sequencer;
 pub mod sim_rig;
 pub mod source;

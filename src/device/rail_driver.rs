@@ -482,3 +482,76 @@ impl<D: RailDevice> RailWorker<D> {
         }
     }
 }
+
+/// A [`ByteLink`] to an in-process [`GrblEmulator`](super::rail::GrblEmulator) running
+/// on a [`Clock`]: the whole GRBL path (protocol, controller logic, rail thread) without a
+/// port. [`EmulatorLink::unplug_flag`] makes the next read fail, as a pulled cable does.
+pub struct EmulatorLink {
+    emu: super::rail::GrblEmulator,
+    clock: Clock,
+    last_s: f64,
+    pending: std::collections::VecDeque<u8>,
+    unplugged: Arc<AtomicBool>,
+}
+
+impl EmulatorLink {
+    /// Powers up `emu` at the clock's current time.
+    #[must_use]
+    pub fn new(emu: super::rail::GrblEmulator, clock: Clock) -> Self {
+        Self {
+            emu,
+            last_s: clock.now_s(),
+            clock,
+            pending: std::collections::VecDeque::new(),
+            unplugged: Arc::new(AtomicBool::new(false)),
+        }
+    }
+
+    /// Set it to unplug the link.
+    #[must_use]
+    pub fn unplug_flag(&self) -> Arc<AtomicBool> {
+        Arc::clone(&self.unplugged)
+    }
+
+    fn advance(&mut self) {
+        let now = self.clock.now_s();
+        let dt = now - self.last_s;
+        if dt > 0.0 {
+            self.emu.advance(dt);
+            self.last_s = now;
+        }
+        self.pending.extend(self.emu.take_output());
+    }
+}
+
+impl ByteLink for EmulatorLink {
+    fn read(&mut self, buf: &mut [u8], max_wait: Duration) -> Result<usize, String> {
+        let deadline = std::time::Instant::now() + max_wait;
+        loop {
+            if self.unplugged.load(Ordering::SeqCst) {
+                return Err("emulated GRBL unplugged".to_owned());
+            }
+            self.advance();
+            if !self.pending.is_empty() {
+                let n = buf.len().min(self.pending.len());
+                for (dst, src) in buf.iter_mut().zip(self.pending.drain(..n)) {
+                    *dst = src;
+                }
+                return Ok(n);
+            }
+            if std::time::Instant::now() >= deadline {
+                return Ok(0);
+            }
+            std::thread::sleep(Duration::from_micros(500));
+        }
+    }
+
+    fn write_all(&mut self, bytes: &[u8]) -> Result<(), String> {
+        if self.unplugged.load(Ordering::SeqCst) {
+            return Err("emulated GRBL unplugged".to_owned());
+        }
+        self.advance();
+        self.emu.receive(bytes);
+        Ok(())
+    }
+}
