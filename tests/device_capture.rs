@@ -199,3 +199,163 @@ fn pause_resume_and_cancel() {
     assert_eq!(stops, 4);
     assert_eq!(files::read_session(&out).unwrap().session.stops.len(), 4);
 }
+
+/// Unplugs a device after `after` stops; returns the message, the stops in the file.
+fn run_and_unplug(
+    out: &Path,
+    plan: &CapturePlan,
+    after: usize,
+    lidar_side: bool,
+) -> (String, usize) {
+    let clock = Clock::scaled(SPEED);
+    let (lidar, rail, control, _) = rig(clock, 11);
+    let h = SequencerHandle::spawn(
+        lidar,
+        rail,
+        capture_cfg(plan.clone(), out, clock),
+        no_waker(),
+    )
+    .unwrap();
+    let mut n = 0;
+    let (outcome, stops, _) = run_to_end(&h, Duration::from_secs(20), |ev| {
+        if let SequencerEvent::StopCaptured { stops_in_file, .. } = ev {
+            n += 1;
+            assert_eq!(*stops_in_file, n);
+            if n == after {
+                if lidar_side {
+                    control.unplug_lidar();
+                } else {
+                    control.unplug_rail();
+                }
+            }
+        }
+    });
+    let Outcome::Failed(msg) = outcome else {
+        panic!("expected a failure, got {outcome:?}");
+    };
+    (msg, stops)
+}
+
+#[test]
+fn lidar_unplug_keeps_captured_stops_and_a_rerun_completes_the_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("u.json");
+    let plan = CapturePlan::from_range(0.0, 90.0, 10.0).unwrap();
+    let (msg, stops) = run_and_unplug(&out, &plan, 3, true);
+    assert!(msg.contains("lidar was disconnected"), "{msg}");
+    assert!(msg.contains("simulated lidar unplugged"), "{msg}");
+    // The unplug lands during stop 4 at the latest: stops 1-3 (maybe 4) are on disk.
+    assert!((3..=4).contains(&stops), "{stops}");
+    let on_disk = files::read_session(&out).unwrap().session;
+    assert_eq!(on_disk.stops.len(), stops);
+    let first_run: Vec<f64> = on_disk.stops.iter().map(|s| s.rail_mm).collect();
+
+    // Plug back in (a new rig) and run the same capture: it continues the file.
+    let clock = Clock::scaled(SPEED);
+    let (lidar, rail, _c, _) = rig(clock, 12);
+    let h = SequencerHandle::spawn(
+        lidar,
+        rail,
+        capture_cfg(plan.clone(), &out, clock),
+        no_waker(),
+    )
+    .unwrap();
+    let (outcome, total, events) = run_to_end(&h, Duration::from_secs(20), |_| {});
+    assert_eq!(outcome, Outcome::Completed);
+    assert_eq!(total, plan.stops_mm.len());
+    assert!(events.contains(&SequencerEvent::Started {
+        total: plan.stops_mm.len(),
+        already_captured: stops,
+    }));
+    let captured_now = events
+        .iter()
+        .filter(|e| matches!(e, SequencerEvent::StopCaptured { .. }))
+        .count();
+    assert_eq!(captured_now, plan.stops_mm.len() - stops);
+    let session = files::read_session(&out).unwrap().session;
+    let rails: Vec<f64> = session.stops.iter().map(|s| s.rail_mm).collect();
+    // The first run's stops are kept as they were, the rest appended, none twice.
+    assert_eq!(rails[..stops], first_run[..]);
+    assert_eq!(session.stops[..stops], on_disk.stops[..]);
+    let mut sorted = rails.clone();
+    sorted.sort_by(f64::total_cmp);
+    assert_eq!(sorted, plan.stops_mm);
+    // A third run finds nothing to do.
+    let (lidar, rail, _c, _) = rig(clock, 13);
+    let h = SequencerHandle::spawn(
+        lidar,
+        rail,
+        capture_cfg(plan.clone(), &out, clock),
+        no_waker(),
+    )
+    .unwrap();
+    let (outcome, total, events) = run_to_end(&h, Duration::from_secs(5), |_| {});
+    assert_eq!(outcome, Outcome::Completed);
+    assert_eq!(total, plan.stops_mm.len());
+    assert!(
+        !events
+            .iter()
+            .any(|e| matches!(e, SequencerEvent::StopCaptured { .. }))
+    );
+}
+
+#[test]
+fn rail_unplug_stops_the_run_with_a_clear_message() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("r.json");
+    let plan = CapturePlan::from_range(0.0, 90.0, 10.0).unwrap();
+    let (msg, stops) = run_and_unplug(&out, &plan, 2, false);
+    assert!(msg.contains("rail"), "{msg}");
+    assert!(
+        msg.contains("disconnected") || msg.contains("failed"),
+        "{msg}"
+    );
+    assert!((2..=3).contains(&stops), "{stops}");
+    assert_eq!(
+        files::read_session(&out).unwrap().session.stops.len(),
+        stops
+    );
+}
+
+#[test]
+fn a_session_of_another_sphere_is_not_continued() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("o.json");
+    let (mut s, _) = railcal::sim::simulate(&railcal::sim::scenario("paper-like").unwrap(), 1);
+    s.sphere_radius_mm = Some(50.0);
+    files::write_session(&out, &s).unwrap();
+    let before = std::fs::read(&out).unwrap();
+    let clock = Clock::scaled(SPEED);
+    let (lidar, rail, _c, _) = rig(clock, 1);
+    let plan = CapturePlan::from_range(0.0, 20.0, 10.0).unwrap();
+    let h =
+        SequencerHandle::spawn(lidar, rail, capture_cfg(plan, &out, clock), no_waker()).unwrap();
+    let (outcome, _, _) = run_to_end(&h, Duration::from_secs(5), |_| {});
+    let Outcome::Failed(msg) = outcome else {
+        panic!("{outcome:?}")
+    };
+    assert!(msg.contains("sphere radius 50"), "{msg}");
+    assert_eq!(std::fs::read(&out).unwrap(), before, "the file was touched");
+}
+
+#[test]
+fn settle_guard_compares_scans() {
+    use railcal::device::sequencer::scan_difference_mm;
+    let cfg = railcal::sim::scenario("paper-like").unwrap();
+    let mut lidar = railcal::sim::VirtualLidar::new(&cfg, 9).unwrap();
+    let a = lidar.revolution(50.0);
+    let b = lidar.revolution(50.0);
+    let d_same = scan_difference_mm(&a, &b).unwrap();
+    // Pure noise (σ 0.8 mm): the median |Δ| is about 1.35σ.
+    assert!(d_same < 1.6, "{d_same}");
+    // Shift the lidar 5 mm sideways: the walls move, the median |Δ| grows past the guard.
+    let mut moved = cfg.clone();
+    for p in &mut moved.scene.planes {
+        p.offset_mm += 5.0;
+    }
+    let mut lidar2 = railcal::sim::VirtualLidar::new(&moved, 10).unwrap();
+    let c = lidar2.revolution(50.0);
+    let d_moved = scan_difference_mm(&a, &c).unwrap();
+    assert!(d_moved > 3.0, "{d_moved}");
+    assert!(scan_difference_mm(&a, &railcal::model::Scan::default()).is_none());
+}

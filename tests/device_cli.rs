@@ -1,0 +1,108 @@
+//! `railcal capture` on the simulated rig, and its usage errors.
+
+fn run(args: &[&str]) -> (i32, String, String) {
+    let mut out = Vec::new();
+    let mut err = Vec::new();
+    let code = railcal::cli::run(
+        std::iter::once("railcal").chain(args.iter().copied()),
+        &mut railcal::cli::Output {
+            out: &mut out,
+            err: &mut err,
+        },
+    );
+    (
+        code,
+        String::from_utf8(out).unwrap(),
+        String::from_utf8(err).unwrap(),
+    )
+}
+
+#[test]
+fn capture_sim_then_solve() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("c.json");
+    let out_s = out.to_str().unwrap();
+    let (code, stdout, stderr) = run(&[
+        "capture",
+        "--plan",
+        "0:160:20",
+        "--revolutions",
+        "2",
+        "--out",
+        out_s,
+        "--sim-speed",
+        "50",
+        "--solve",
+    ]);
+    assert_eq!(code, 0, "{stderr}");
+    assert!(stderr.contains("stop 9 of 9"), "{stderr}");
+    assert!(stderr.contains("ETA"), "{stderr}");
+    assert!(stderr.contains("captured 9 stops"), "{stderr}");
+    assert!(stdout.contains("direction v"), "{stdout}");
+    assert!(stdout.contains("9 stops"), "{stdout}");
+    let s = railcal::files::read_session(&out).unwrap().session;
+    assert_eq!(s.stops.len(), 9);
+    assert!(s.stops.iter().all(|st| st.scans.len() == 2));
+    assert_eq!(s.sphere_radius_mm, Some(114.0));
+    assert_eq!(
+        s.rail.as_ref().and_then(|r| r.model.as_deref()),
+        Some("railcal-sim")
+    );
+    // Running it again continues (here: finds everything done) and leaves the file alone.
+    let before = std::fs::read(&out).unwrap();
+    let (code, _, stderr) = run(&[
+        "capture",
+        "--plan",
+        "0:160:20",
+        "--out",
+        out_s,
+        "--sim-speed",
+        "50",
+    ]);
+    assert_eq!(code, 0, "{stderr}");
+    assert!(stderr.contains("9 of 9 stops already captured"), "{stderr}");
+    assert_eq!(std::fs::read(&out).unwrap(), before);
+}
+
+#[test]
+fn capture_usage_errors_exit_2() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("e.json");
+    let out_s = out.to_str().unwrap();
+    for (args, want) in [
+        (
+            vec!["--lidar", "delta:/dev/ttyUSB0", "--plan", "0:10:5"],
+            "not available yet",
+        ),
+        (
+            vec!["--rail", "grbl:/dev/ttyACM0@115200", "--plan", "0:10:5"],
+            "not available yet",
+        ),
+        (
+            vec!["--rail", "manual", "--plan", "0:10:5"],
+            "not available yet",
+        ),
+        (
+            vec!["--lidar", "foo:/dev/x", "--plan", "0:10:5"],
+            "unknown lidar protocol",
+        ),
+        (
+            vec!["--rail", "grbl:/dev/x@fast", "--plan", "0:10:5"],
+            "baud",
+        ),
+        (vec!["--plan", "0:10:0"], "step must be > 0"),
+        (vec!["--plan", "0:10"], "START:END:STEP"),
+        (vec!["--plan", "0:1000:100"], "outside the rail's travel"),
+        (
+            vec!["--plan", "0:10:5", "--revolutions", "0"],
+            "--revolutions",
+        ),
+    ] {
+        let mut full = vec!["capture", "--out", out_s];
+        full.extend(args.iter().copied());
+        let (code, _, stderr) = run(&full);
+        assert_eq!(code, 2, "{args:?}: {stderr}");
+        assert!(stderr.contains(want), "{args:?}: {stderr}");
+    }
+    assert!(!out.exists());
+}
