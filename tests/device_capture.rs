@@ -1,5 +1,7 @@
 //! End-to-end capture on the simulated rig (fast clock): sequencer, handles, files, solve.
 
+#![allow(clippy::unwrap_used)] // test helpers outside #[test] fns
+
 use std::path::Path;
 use std::time::{Duration, Instant};
 

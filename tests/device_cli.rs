@@ -1,5 +1,7 @@
 //! `railcal capture` on the simulated rig, and its usage errors.
 
+#![allow(clippy::unwrap_used)] // test helpers outside #[test] fns
+
 fn run(args: &[&str]) -> (i32, String, String) {
     let mut out = Vec::new();
     let mut err = Vec::new();

@@ -1,6 +1,8 @@
 //! Device threads: the lidar and rail handles (sim rig, GRBL emulator, manual rail),
 //! replay, message types, shutdown.
 
+#![allow(clippy::unwrap_used)] // test helpers outside #[test] fns
+
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Arc, mpsc};
 use std::time::{Duration, Instant};

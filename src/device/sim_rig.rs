@@ -66,12 +66,9 @@ pub struct SimRigConfig {
 
 /// The default scene: the "cluttered" scenario (floor, walls, a box, a pole) with a stand
 /// under the ball.
-///
-/// # Panics
-/// Never: the scenario is built in.
 #[must_use]
 pub fn default_config() -> SimConfig {
-    let mut cfg = scenario("cluttered").unwrap_or_else(|| unreachable_scenario());
+    let mut cfg = scenario("cluttered").unwrap_or_else(fallback_config);
     if let Some(s) = cfg.scene.sphere.clone() {
         let up = Vector3::from(cfg.direction).normalize();
         let c = Vector3::from(s.center_mm);
@@ -93,7 +90,7 @@ pub fn default_config() -> SimConfig {
     cfg
 }
 
-fn unreachable_scenario() -> SimConfig {
+fn fallback_config() -> SimConfig {
     // "cluttered" is one of the built-in names; keep a valid fallback all the same.
     crate::sim::scenario("paper-like").unwrap_or_else(|| SimConfig {
         name: String::new(),
@@ -260,9 +257,8 @@ impl SimRig {
         if !(cfg.rail_speed_mm_per_s.is_finite() && cfg.rail_speed_mm_per_s > 0.0) {
             return Err(bad("rail_speed_mm_per_s must be positive"));
         }
-        if !(cfg.vibration_mm.is_finite() && cfg.vibration_mm >= 0.0)
-            || !(cfg.vibration_s.is_finite() && cfg.vibration_s >= 0.0)
-        {
+        let non_negative = |x: f64| x.is_finite() && x >= 0.0;
+        if !(non_negative(cfg.vibration_mm) && non_negative(cfg.vibration_s)) {
             return Err(bad("vibration_mm and vibration_s must be >= 0"));
         }
         if !(cfg.position_interval_s.is_finite() && cfg.position_interval_s > 0.0) {
@@ -289,7 +285,7 @@ impl SimRig {
         let v = Vector3::new(v[0], v[1], v[2]);
         // Sway: mostly across the rail (in the scan plane, diagonal), a little along it.
         let across = v.cross(&Vector3::new(0.3, -0.2, 1.0)).try_normalize(1e-9);
-        let across = across.unwrap_or_else(|| Vector3::x());
+        let across = across.unwrap_or_else(Vector3::x);
         let lidar = SimLidar {
             shared: Arc::clone(&shared),
             scene: cfg.sim.scene.prepare()?,
