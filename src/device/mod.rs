@@ -12,6 +12,7 @@ pub mod clock;
 pub mod port;
 pub mod ports;
 pub mod rail_driver;
+pub mod replay;
 pub mod sequencer;
 pub mod serial_lidar;
 pub mod sim_rig;
