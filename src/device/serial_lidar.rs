@@ -325,7 +325,10 @@ impl SerialLidar {
                     std::thread::sleep(Duration::from_micros(u64::from(micros)));
                 }
                 Action::FlushInput => self.link.clear_input()?,
-                Action::Receive { timeout_ms } => {
+                Action::Receive {
+                    timeout_ms,
+                    wait_id,
+                } => {
                     let deadline = Instant::now() + Duration::from_millis(u64::from(timeout_ms));
                     loop {
                         let wait = deadline
@@ -340,7 +343,8 @@ impl SerialLidar {
                             push_measurements(&ms, &mut self.assembler, &mut scans);
                         }
                         let next = driver.next_action();
-                        if !matches!(next, Action::Receive { .. }) {
+                        // Still the same wait: keep its deadline (stray bytes do not restart it).
+                        if !matches!(next, Action::Receive { wait_id: w, .. } if w == wait_id) {
                             pending = Some(next);
                             break;
                         }
