@@ -170,7 +170,10 @@ fn pause_resume_and_cancel() {
             && t.elapsed() > Duration::from_millis(300)
         {
             let on_disk = files::read_session(&out).unwrap().session.stops.len();
-            assert_eq!(on_disk, 1, "stops captured while paused");
+            assert_eq!(on_disk, captured, "stops captured while paused");
+            // Pause takes effect before the next move: after stop 1, or 2 when the
+            // command arrived just as stop 2 began.
+            assert!((1..=2).contains(&on_disk), "{on_disk}");
             paused_since = None;
             assert!(h.send(SequencerCommand::Resume));
         }
@@ -360,4 +363,43 @@ fn settle_guard_compares_scans() {
     let d_moved = scan_difference_mm(&a, &c).unwrap();
     assert!(d_moved > 3.0, "{d_moved}");
     assert!(scan_difference_mm(&a, &railcal::model::Scan::default()).is_none());
+}
+
+#[test]
+fn stop_now_mid_move_keeps_only_finished_stops() {
+    use railcal::device::sequencer::Phase;
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("n.json");
+    let clock = Clock::scaled(SPEED);
+    let (lidar, rail, control, _) = rig(clock, 4);
+    // Long moves (100 mm = 2 clock s = 40 ms wall) so stop-now lands mid-move.
+    let plan = CapturePlan::from_range(0.0, 300.0, 100.0).unwrap();
+    let h =
+        SequencerHandle::spawn(lidar, rail, capture_cfg(plan, &out, clock), no_waker()).unwrap();
+    let mut captured = 0;
+    let mut sent = false;
+    let (outcome, stops, _) = run_to_end(&h, Duration::from_secs(10), |ev| match ev {
+        SequencerEvent::StopCaptured { .. } => captured += 1,
+        SequencerEvent::Progress(p)
+            if captured == 2 && p.phase == Phase::Moving && p.current == Some(2) && !sent =>
+        {
+            // Let it get going (15 ms wall = 0.75 clock s = ~37 mm).
+            std::thread::sleep(Duration::from_millis(15));
+            sent = h.send(SequencerCommand::StopNow);
+        }
+        _ => {}
+    });
+    assert!(sent);
+    assert_eq!(outcome, Outcome::Cancelled);
+    assert_eq!(stops, 2);
+    let s = files::read_session(&out).unwrap().session;
+    let rails: Vec<f64> = s.stops.iter().map(|s| s.rail_mm).collect();
+    assert_eq!(rails, vec![0.0, 100.0]);
+    // The rail was feed-held short of 200 mm and stays there.
+    // Dropping the handle joins the capture thread, which drops (joins) the rail.
+    drop(h);
+    let held = control.carriage_mm(clock.now_s());
+    assert!(held > 100.0 && held < 200.0, "held at {held}");
+    std::thread::sleep(Duration::from_millis(60));
+    assert_eq!(control.carriage_mm(clock.now_s()), held);
 }

@@ -367,3 +367,100 @@ fn replay_plays_every_scan_in_order_then_ends() {
     }
     assert!(ReplaySource::new(empty, "e", opts).is_err());
 }
+
+/// Bytes served in chunks, then a closed port.
+struct MemoryLink {
+    bytes: Vec<u8>,
+    at: usize,
+    chunk: usize,
+}
+
+impl railcal::device::rail_driver::ByteLink for MemoryLink {
+    fn read(&mut self, buf: &mut [u8], _max_wait: Duration) -> Result<usize, String> {
+        if self.at >= self.bytes.len() {
+            return Err("port closed".into());
+        }
+        let n = self.chunk.min(buf.len()).min(self.bytes.len() - self.at);
+        buf[..n].copy_from_slice(&self.bytes[self.at..self.at + n]);
+        self.at += n;
+        Ok(n)
+    }
+    fn write_all(&mut self, _bytes: &[u8]) -> Result<(), String> {
+        Ok(())
+    }
+}
+
+#[test]
+fn decoder_source_turns_ldrobot_bytes_into_revolutions() {
+    use railcal::device::lidar::ldrobot::{
+        LdDecoder, LdMeasurement, LdMessage, LdPoint, encode_frame,
+    };
+    use railcal::device::lidar::revolution::Mounting;
+    use railcal::device::source::DecoderSource;
+    const STEP_CDEG: u32 = 75;
+    let mut bytes = Vec::new();
+    let mut corrupt_at = None;
+    for turn in 0..4u16 {
+        for k in 0..40u32 {
+            let start = (k * 12 * STEP_CDEG) % 36000;
+            let m = LdMeasurement {
+                speed_deg_per_s: 3600,
+                start_angle_cdeg: start as u16,
+                end_angle_cdeg: ((start + 11 * STEP_CDEG) % 36000) as u16,
+                points: [LdPoint {
+                    distance_mm: 1000 + turn,
+                    intensity: 200,
+                }; 12],
+                ..LdMeasurement::default()
+            };
+            if turn == 2 && k == 10 {
+                corrupt_at = Some(bytes.len() + 10);
+            }
+            encode_frame(&LdMessage::Measurement(m), &mut bytes);
+        }
+    }
+    bytes[corrupt_at.unwrap()] ^= 0x55;
+    let link = MemoryLink {
+        bytes,
+        at: 0,
+        chunk: 97,
+    };
+    let src = DecoderSource::new(
+        link,
+        LdDecoder::new(),
+        Mounting::default(),
+        railcal::model::LidarInfo {
+            model: Some("LD06".into()),
+            ..Default::default()
+        },
+    );
+    let h = LidarHandle::spawn(src, no_waker()).unwrap();
+    assert!(h.info().extra.contains_key("mounting"));
+    let mut revs = Vec::new();
+    let t0 = Instant::now();
+    let why = loop {
+        assert!(t0.elapsed() < Duration::from_secs(3));
+        match h.recv_timeout(Duration::from_millis(20)) {
+            Ok(LidarEvent::Revolution(r)) => revs.push(r),
+            Ok(LidarEvent::Disconnected(w)) => break w,
+            _ => {}
+        }
+    };
+    assert!(why.contains("port closed"), "{why}");
+    // Turns 1 and 2 complete (turn 0 may be partial and dropped, turn 3 never closes).
+    assert!(revs.len() >= 2, "{}", revs.len());
+    let by_range = |mm: f64| revs.iter().find(|r| r.scan.range_mm.first() == Some(&mm));
+    let t1 = by_range(1001.0).expect("turn 1");
+    assert_eq!(t1.scan.range_mm.len(), 480);
+    let t2 = by_range(1002.0).expect("turn 2");
+    assert_eq!(
+        t2.scan.range_mm.len(),
+        468,
+        "the corrupted packet is dropped"
+    );
+    // Clockwise device angles come out counter-clockwise in [0, 360).
+    assert!(t1.scan.angle_deg.iter().all(|a| (0.0..360.0).contains(a)));
+    let health = h.health();
+    assert_eq!(health.counters.checksum_failures, 1, "{health:?}");
+    assert_eq!(health.counters.revolutions, revs.len() as u64);
+}

@@ -11,6 +11,9 @@
 //! - Position reports are droppable (try_send, counted in [`RailStatus::dropped_events`]);
 //!   every other event is delivered (the thread waits for room, or for the handle to be
 //!   dropped).
+//! - Dropping the handle stops the thread; a [`RailCommand::StopNow`] still queued is
+//!   applied first (other queued commands are not started). A move already under way is
+//!   not stopped by the drop itself: send `StopNow` first for that.
 //! - When the link is lost ([`RailDevice::pump`] fails, or the logic falls to
 //!   [`RailState::Disconnected`] after having been connected) the thread sends one
 //!   [`RailHandleEvent::Disconnected`] and ends.
@@ -388,17 +391,40 @@ struct RailWorker<D> {
 
 impl<D: RailDevice> RailWorker<D> {
     fn run(mut self) {
+        if self.run_loop() {
+            self.shutdown();
+        }
+    }
+
+    /// At shutdown (handle dropped), commands still queued are not started, except a
+    /// stop-now: it is applied and pumped out, so "stop now, then drop" really stops.
+    fn shutdown(&mut self) {
+        let mut stop = false;
+        while let Ok(cmd) = self.cmd_rx.try_recv() {
+            stop |= cmd == RailCommand::StopNow;
+        }
+        if stop {
+            self.device.stop_now();
+            // Best effort: the link may be gone already.
+            self.device.pump(Duration::ZERO).ok();
+            self.update_status();
+        }
+    }
+
+    /// The main loop; `true` when it ended because the handle was dropped (rather than a
+    /// lost link or receiver).
+    fn run_loop(&mut self) -> bool {
         while !self.cancel.load(Ordering::SeqCst) {
             loop {
                 match self.cmd_rx.try_recv() {
                     Ok(cmd) => self.apply(cmd),
                     Err(TryRecvError::Empty) => break,
-                    Err(TryRecvError::Disconnected) => return,
+                    Err(TryRecvError::Disconnected) => return true,
                 }
             }
             let pumped = self.device.pump(self.opts.pump_wait);
             if !self.forward_events() {
-                return;
+                return true;
             }
             let state = self.device.state();
             if state != RailState::Disconnected && state != RailState::Connecting {
@@ -419,9 +445,10 @@ impl<D: RailDevice> RailWorker<D> {
                     &self.cancel,
                     &self.waker,
                 );
-                return;
+                return false;
             }
         }
+        true
     }
 
     fn apply(&mut self, cmd: RailCommand) {

@@ -765,6 +765,8 @@ impl Run {
         let rail_mm = loop {
             self.poll_commands()?;
             let evs = self.pump_devices(TICK)?;
+            // Scans taken while moving are never kept: do not hoard them.
+            self.recent.clear();
             let mut done = None;
             for ev in evs {
                 match ev {

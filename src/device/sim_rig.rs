@@ -229,6 +229,13 @@ impl SimRigControl {
     pub fn unplug_rail(&self) {
         self.shared.rail_unplugged.store(true, Ordering::SeqCst);
     }
+
+    /// Where the carriage is now (commanded motion, without the sway), mm, at clock time
+    /// `now_s` of the rig's clock. Keeps answering after the rail itself was dropped.
+    #[must_use]
+    pub fn carriage_mm(&self, now_s: f64) -> f64 {
+        self.shared.commanded(now_s).0
+    }
 }
 
 /// A simulated rig: its lidar, its rail and the control to unplug them.

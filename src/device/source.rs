@@ -65,6 +65,21 @@ pub struct SourceCounters {
     pub revolutions: u64,
 }
 
+impl SourceCounters {
+    /// The counters of a decoder-based source: the decoder's frame counters plus the
+    /// revolutions assembled.
+    #[must_use]
+    pub fn from_decoder(stats: crate::device::lidar::DecoderStats, revolutions: u64) -> Self {
+        Self {
+            frames_ok: stats.frames_ok,
+            checksum_failures: stats.checksum_failures,
+            malformed_frames: stats.malformed_frames,
+            bytes_skipped: stats.bytes_skipped,
+            revolutions,
+        }
+    }
+}
+
 /// A health snapshot of a running lidar, as the handle reports it.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct LidarHealth {
@@ -401,5 +416,117 @@ pub(crate) fn send_until_delivered<T>(
             }
             Err(TrySendError::Disconnected(_)) => return false,
         }
+    }
+}
+
+/// A [`LidarSource`] over any byte transport and sans-IO decoder: the thin port loop of
+/// every serial lidar. Reads a chunk (waiting at most the caller's `max_wait`), stamps it,
+/// feeds the decoder, cuts the frames into revolutions with a
+/// [`RevolutionAssembler`](crate::device::lidar::revolution::RevolutionAssembler) (which
+/// applies the mounting and drops the partial first revolution), and yields them one by
+/// one. A read error is a disconnect; no bytes for [`DecoderSource::silence_timeout`] is
+/// [`SourceError::Silent`].
+pub struct DecoderSource<L, D: crate::device::lidar::Decoder> {
+    link: L,
+    decoder: D,
+    assembler: crate::device::lidar::revolution::RevolutionAssembler,
+    info: LidarInfo,
+    buf: Vec<u8>,
+    frames: Vec<D::Frame>,
+    ready: std::collections::VecDeque<(Scan, Instant)>,
+    yielded: u64,
+    last_data: Instant,
+    silence_timeout: Duration,
+}
+
+impl<L, D> DecoderSource<L, D>
+where
+    L: crate::device::rail_driver::ByteLink,
+    D: crate::device::lidar::Decoder + Send + 'static,
+    D::Frame: crate::device::lidar::ScanFrame + Send,
+{
+    /// A source reading `link` with `decoder`, applying `mounting`; `info` is the session
+    /// metadata (the mounting is recorded in it here).
+    pub fn new(
+        link: L,
+        decoder: D,
+        mounting: crate::device::lidar::revolution::Mounting,
+        mut info: LidarInfo,
+    ) -> Self {
+        mounting.record(&mut info);
+        Self {
+            link,
+            decoder,
+            assembler: crate::device::lidar::revolution::RevolutionAssembler::new(mounting),
+            info,
+            buf: vec![0; 4096],
+            frames: Vec::new(),
+            ready: std::collections::VecDeque::new(),
+            yielded: 0,
+            last_data: Instant::now(),
+            silence_timeout: Duration::from_secs(2),
+        }
+    }
+
+    /// How long without a byte counts as a lost lidar. Default: 2 s.
+    #[must_use]
+    pub fn silence_timeout(mut self, timeout: Duration) -> Self {
+        self.silence_timeout = timeout;
+        self
+    }
+
+    fn pop(&mut self) -> Option<Revolution> {
+        let (scan, received) = self.ready.pop_front()?;
+        let seq = self.yielded;
+        self.yielded += 1;
+        Some(Revolution {
+            scan,
+            received,
+            seq,
+        })
+    }
+}
+
+impl<L, D> LidarSource for DecoderSource<L, D>
+where
+    L: crate::device::rail_driver::ByteLink,
+    D: crate::device::lidar::Decoder + Send + 'static,
+    D::Frame: crate::device::lidar::ScanFrame + Send,
+{
+    fn info(&self) -> LidarInfo {
+        self.info.clone()
+    }
+
+    fn next_revolution(&mut self, max_wait: Duration) -> Result<Option<Revolution>, SourceError> {
+        if let Some(r) = self.pop() {
+            return Ok(Some(r));
+        }
+        let n = self
+            .link
+            .read(&mut self.buf, max_wait)
+            .map_err(SourceError::Disconnected)?;
+        let now = Instant::now();
+        if n == 0 {
+            let silent = now.duration_since(self.last_data);
+            if silent > self.silence_timeout {
+                return Err(SourceError::Silent {
+                    after_s: silent.as_secs_f64(),
+                });
+            }
+            return Ok(None);
+        }
+        self.last_data = now;
+        let bytes = self.buf.get(..n).unwrap_or_default();
+        self.decoder.feed(bytes, &mut self.frames);
+        let mut scans = Vec::new();
+        for f in self.frames.drain(..) {
+            self.assembler.push_frame(&f, &mut scans);
+        }
+        self.ready.extend(scans.into_iter().map(|s| (s, now)));
+        Ok(self.pop())
+    }
+
+    fn counters(&self) -> SourceCounters {
+        SourceCounters::from_decoder(self.decoder.stats(), self.yielded)
     }
 }
