@@ -35,6 +35,23 @@
 //!
 //! Baud: units run at 230400 or 115200 and the protocol has no handshake; use
 //! [`super::plausibility`] on a second of bytes at each rate.
+//!
+//! ```
+//! use railcal::device::lidar::Decoder;
+//! use railcal::device::lidar::delta2::{CheckKind, Delta2Decoder, Delta2Message};
+//!
+//! // The Delta-2A protocol document's speed-fault frame, split across two reads.
+//! let frame = [0xAA, 0x00, 0x09, 0x00, 0x61, 0xAE, 0x00, 0x01, 0x69, 0x02, 0x2C];
+//! let mut decoder = Delta2Decoder::new();
+//! let mut frames = Vec::new();
+//! decoder.feed(&frame[..4], &mut frames);
+//! assert!(frames.is_empty());
+//! decoder.feed(&frame[4..], &mut frames);
+//! assert_eq!(frames[0].message, Delta2Message::SpeedFault { speed_x20_rps: 0x69 });
+//! assert_eq!(frames[0].check, CheckKind::Sum16);
+//! assert_eq!(frames[0].speed_rps(), Some(5.25));
+//! assert_eq!(decoder.stats().frames_ok, 1);
+//! ```
 
 use super::{Decoder, DecoderStats, LidarSample, ScanFrame, cw_centideg_to_ccw_deg};
 
@@ -390,8 +407,8 @@ impl Delta2Decoder {
             FrameSpan::Fixed(span) => span,
             FrameSpan::Auto => {
                 let start = m.start_angle_cdeg % TURN_CDEG;
-                let fits_16 = start % SPAN_16_CDEG == 0;
-                let fits_15 = start % SPAN_15_CDEG == 0;
+                let fits_16 = start.is_multiple_of(SPAN_16_CDEG);
+                let fits_15 = start.is_multiple_of(SPAN_15_CDEG);
                 if fits_15 && !fits_16 {
                     self.inferred_span_cdeg = SPAN_15_CDEG;
                 } else if fits_16 && !fits_15 {
@@ -477,22 +494,21 @@ fn parse_measurement(params: &[u8]) -> Result<Delta2Measurement, Reject> {
         ),
         _ => return Err(Reject::Malformed),
     };
-    let points = points
-        .chunks_exact(POINT_LEN)
-        .filter_map(|p| match p {
-            [signal, d_hi, d_lo] => Some(Delta2Point {
+    let mut parsed = Vec::with_capacity(points.len() / POINT_LEN);
+    for p in points.chunks_exact(POINT_LEN) {
+        if let [signal, d_hi, d_lo] = p {
+            parsed.push(Delta2Point {
                 signal: *signal,
                 distance_q2: u16::from_be_bytes([*d_hi, *d_lo]),
-            }),
-            _ => None,
-        })
-        .collect();
+            });
+        }
+    }
     Ok(Delta2Measurement {
         speed_x20_rps: speed,
         zero_offset_cdeg: i16::from_be_bytes(offset),
         start_angle_cdeg: u16::from_be_bytes(start),
         end_angle_cdeg: end,
-        points,
+        points: parsed,
     })
 }
 
