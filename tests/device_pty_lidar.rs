@@ -420,3 +420,33 @@ fn lidar_handle_over_a_pty_reports_revolutions_health_then_disconnected() {
     assert!(h.counters.frames_ok > 0);
     drop(handle);
 }
+
+#[test]
+fn scan_command_unplugged_mid_stream_names_the_port_and_exits_2() {
+    let truth = pty::scene_revolutions(1).remove(0);
+    let mut emu = pty::streaming(
+        "emu-scan-unplug",
+        move |_| pty::ld_revolution(&truth),
+        Some(4),
+    );
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("u.json");
+    let lidar = format!("ld06:{}", emu.path);
+    let (code, _, err) = railcal(&[
+        "scan",
+        "--lidar",
+        &lidar,
+        "--revolutions",
+        "50",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(emu.wait_finished(PATIENCE));
+    assert_eq!(code, 2, "{err}");
+    assert!(
+        err.contains(&format!("serial port {} disconnected", emu.path)),
+        "{err}"
+    );
+    assert!(err.contains("of 50 revolutions"), "{err}");
+    assert!(!out.exists(), "no partial session is written");
+}

@@ -213,3 +213,20 @@ fn rail_handle_over_a_pty_moves_through_grbl_link() {
         }
     }
 }
+
+#[test]
+fn homing_a_locked_controller_over_a_pty() {
+    let cfg = EmulatorConfig {
+        homing_enabled: true,
+        homing_time_s: 0.2,
+        ..EmulatorConfig::default()
+    };
+    let emu = pty::grbl("emu-grbl-home", GrblEmulator::new(cfg), |_| true);
+    let (code, out, err) = rail(&emu.path, &["--min-mm", "-100", "home"]);
+    assert_eq!(code, 0, "{err}");
+    // Homing toward + leaves the axis at −pull-off in machine coordinates.
+    assert!(out.contains("homed, Z at -1.000 mm"), "{out}");
+    let (code, out, err) = rail(&emu.path, &["--min-mm", "-100", "move", "-10"]);
+    assert_eq!(code, 0, "{err}");
+    assert!(out.contains("Z at -10.000 mm"), "{out}");
+}

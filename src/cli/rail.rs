@@ -270,12 +270,17 @@ pub fn run(args: &RailArgs, io: &mut Output<'_>) -> Result<(), CliError> {
                 },
                 |_| None,
             )?;
-            format!(
-                "{port}: homed, {} at {} mm\n",
-                axis.letter(),
-                RailLogic::position_mm(&rig.rail)
-                    .map_or_else(|| "?".to_owned(), |p| format!("{p:.3}"))
-            )
+            // The position from before homing is stale: wait for the next status report.
+            let position = rig.wait_for(
+                "reading the position after homing",
+                Duration::from_secs(3),
+                |ev, _| match ev {
+                    RailEvent::Position { position_mm } => Some(Ok(*position_mm)),
+                    other => failure_event(other, &port).map(Err),
+                },
+                |_| None,
+            )?;
+            format!("{port}: homed, {} at {position:.3} mm\n", axis.letter())
         }
         RailAction::Move { mm } => do_move(&mut rig, mm, &port, axis)?,
         RailAction::Jog { mm } => {
