@@ -7,3 +7,13 @@
 
 pub mod lidar;
 pub mod rail;
+
+pub mod clock;
+pub mod port;
+pub mod ports;
+pub mod rail_driver;
+pub mod replay;
+pub mod sequencer;
+pub mod serial_lidar;
+pub mod sim_rig;
+pub mod source;
