@@ -108,3 +108,43 @@ fn capture_usage_errors_exit_2() {
     }
     assert!(!out.exists());
 }
+
+#[test]
+fn capture_recovers_a_configured_true_direction() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("v.json");
+    let out_s = out.to_str().unwrap();
+    let v = [0.08_f64, -0.06, 1.0];
+    let (code, _, stderr) = run(&[
+        "capture",
+        "--plan",
+        "0:170:10",
+        "--out",
+        out_s,
+        "--sim-speed",
+        "50",
+        "--sim-direction",
+        "0.08,-0.06,1",
+        "--sim-seed",
+        "21",
+    ]);
+    assert_eq!(code, 0, "{stderr}");
+    let (code, json, stderr) = run(&["solve", out_s, "--json"]);
+    assert_eq!(code, 0, "{stderr}");
+    let cal = railcal::files::parse_calibration(json.as_bytes(), "solve").unwrap();
+    let n = v.iter().map(|x| x * x).sum::<f64>().sqrt();
+    let dot: f64 = cal.direction.iter().zip(v).map(|(a, b)| a * b / n).sum();
+    let err_deg = dot.clamp(-1.0, 1.0).acos().to_degrees();
+    let sigma = cal.direction_uncertainty_deg;
+    assert!(
+        err_deg < 3.0 * sigma,
+        "error {err_deg}° < 3σ = {}°?",
+        3.0 * sigma
+    );
+    // The default direction is measurably different: this is not the default rig.
+    let default = railcal::device::sim_rig::SimRigConfig::default()
+        .true_direction()
+        .unwrap();
+    let dot: f64 = cal.direction.iter().zip(default).map(|(a, b)| a * b).sum();
+    assert!(dot.clamp(-1.0, 1.0).acos().to_degrees() > 10.0 * sigma);
+}

@@ -130,7 +130,15 @@ fn lidar_handle_streams_at_rate_counts_drops_and_reports_unplug() {
         h.recv_timeout(Duration::from_secs(1)),
         Err(mpsc::RecvTimeoutError::Disconnected)
     ));
-    assert!(!h.is_running());
+    // The sender is dropped just before the thread returns: give it a moment to finish.
+    let t0 = Instant::now();
+    while h.is_running() {
+        assert!(
+            t0.elapsed() < Duration::from_millis(500),
+            "thread still running"
+        );
+        std::thread::sleep(Duration::from_millis(1));
+    }
 }
 
 #[test]

@@ -746,7 +746,7 @@ impl Run {
             if any || Instant::now() >= deadline {
                 return Ok(rail_events);
             }
-            std::thread::sleep(Duration::from_micros(500));
+            std::thread::sleep(Duration::from_millis(1));
         }
     }
 
