@@ -403,3 +403,51 @@ fn stop_now_mid_move_keeps_only_finished_stops() {
     std::thread::sleep(Duration::from_millis(60));
     assert_eq!(control.carriage_mm(clock.now_s()), held);
 }
+
+#[test]
+fn manual_rail_prompts_the_operator_and_records_the_confirmed_position() {
+    use railcal::device::rail::{ManualRail, TravelLimits};
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("m.json");
+    let clock = Clock::scaled(SPEED);
+    // The simulated lidar stands still (its own rail never moves): the flow is under test.
+    let rig = SimRig::new(&SimRigConfig::default().with_clock(clock)).unwrap();
+    let lidar = LidarHandle::spawn(rig.lidar, no_waker()).unwrap();
+    let rail = RailHandle::spawn(
+        ManualRail::new(TravelLimits::new(0.0, 100.0).unwrap()),
+        no_waker(),
+    )
+    .unwrap();
+    let mut plan = CapturePlan::from_range(10.0, 20.0, 10.0).unwrap();
+    plan.settle_s = 0.0;
+    let h =
+        SequencerHandle::spawn(lidar, rail, capture_cfg(plan, &out, clock), no_waker()).unwrap();
+    let mut prompts = Vec::new();
+    let mut warnings = 0;
+    let (outcome, stops, _) = run_to_end(&h, Duration::from_secs(10), |ev| match ev {
+        SequencerEvent::OperatorPrompt { target_mm } => {
+            prompts.push(*target_mm);
+            if prompts.len() == 1 {
+                // A typo outside the limits first: refused, the prompt stays open.
+                assert!(h.send(SequencerCommand::ConfirmRail(Some(999.0))));
+            }
+            assert!(h.send(SequencerCommand::ConfirmRail(Some(target_mm + 0.02))));
+        }
+        SequencerEvent::Warning(w) => {
+            assert!(w.contains("999"), "{w}");
+            warnings += 1;
+        }
+        _ => {}
+    });
+    assert_eq!(outcome, Outcome::Completed);
+    assert_eq!(stops, 2);
+    assert_eq!(prompts, vec![10.0, 20.0]);
+    assert_eq!(warnings, 1);
+    let s = files::read_session(&out).unwrap().session;
+    let rails: Vec<f64> = s.stops.iter().map(|s| s.rail_mm).collect();
+    assert_eq!(rails, vec![10.02, 20.02]);
+    assert_eq!(
+        s.rail.as_ref().and_then(|r| r.model.as_deref()),
+        Some("manual")
+    );
+}

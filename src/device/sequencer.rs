@@ -18,7 +18,9 @@
 //! Commands: [`SequencerCommand::Pause`] (takes effect before the next move),
 //! [`Resume`](SequencerCommand::Resume), [`Cancel`](SequencerCommand::Cancel) (abandons
 //! the stop in progress; the rail finishes its move) and
-//! [`StopNow`](SequencerCommand::StopNow) (feed hold, then as cancel). A lidar or rail
+//! [`StopNow`](SequencerCommand::StopNow) (feed hold, then as cancel), and for a manual
+//! rail [`ConfirmRail`](SequencerCommand::ConfirmRail) in answer to
+//! [`SequencerEvent::OperatorPrompt`]. A lidar or rail
 //! [`Disconnected`](LidarEvent::Disconnected) event ends the run at once with
 //! [`Outcome::Failed`]; the stops captured so far stay on disk. Running again with the same
 //! output file continues it: stops whose target is within
@@ -204,7 +206,7 @@ pub struct CaptureConfig {
 }
 
 /// Commands to a running capture.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub enum SequencerCommand {
     /// Pause before the next move.
     Pause,
@@ -214,6 +216,11 @@ pub enum SequencerCommand {
     Cancel,
     /// Feed hold the rail now, then as cancel.
     StopNow,
+    /// Manual rail: the operator confirms the position asked for by
+    /// [`SequencerEvent::OperatorPrompt`] (`None`: exactly at the target). A position the
+    /// rail refuses (outside its limits) gives a [`SequencerEvent::Warning`] and the prompt
+    /// stays open.
+    ConfirmRail(Option<f64>),
 }
 
 /// Progress of a run.
@@ -280,6 +287,12 @@ pub enum SequencerEvent {
         unsteady_revolutions: usize,
         /// Stops now in the file.
         stops_in_file: usize,
+    },
+    /// Manual rail: put the carriage at `target_mm` and confirm with
+    /// [`SequencerCommand::ConfirmRail`].
+    OperatorPrompt {
+        /// Where the operator should put the rail, mm.
+        target_mm: f64,
     },
     /// A live revolution, for display (droppable).
     Revolution(Arc<Revolution>),
@@ -650,6 +663,9 @@ impl Run {
                     self.rail.send(RailCommand::StopNow);
                     return Err(Abort::Cancelled);
                 }
+                Ok(SequencerCommand::ConfirmRail(p)) => {
+                    self.rail.send(RailCommand::Confirm(p));
+                }
                 Err(TryRecvError::Empty) => return Ok(()),
                 Err(TryRecvError::Disconnected) => return Err(Abort::Cancelled),
             }
@@ -720,6 +736,15 @@ impl Run {
                         any = true;
                         rail_events.push(ev);
                     }
+                    Ok(RailHandleEvent::Refused {
+                        command: RailCommand::Confirm(p),
+                        error,
+                    }) => {
+                        // The operator can retype: the prompt stays open.
+                        self.emit(SequencerEvent::Warning(format!(
+                            "position {p:?} not accepted: {error}"
+                        )));
+                    }
                     Ok(RailHandleEvent::Refused { command, error }) => {
                         return Err(Abort::Failed(format!(
                             "the rail refused {command:?}: {error}"
@@ -782,6 +807,9 @@ impl Run {
                     }
                     RailEvent::Error(e) => {
                         return Err(Abort::Failed(format!("rail: {e}")));
+                    }
+                    RailEvent::AwaitingOperator { target_mm: t } => {
+                        self.emit(SequencerEvent::OperatorPrompt { target_mm: t });
                     }
                     _ => {}
                 }
