@@ -99,6 +99,13 @@ fn capture_usage_errors_exit_2() {
             vec!["--plan", "0:10:5", "--revolutions", "0"],
             "--revolutions",
         ),
+        (vec!["--stops", "0,x"], "invalid"),
+        (vec!["--stops", "0,500"], "outside the rail's travel"),
+        (
+            vec!["--stops", "0,5", "--plan", "0:10:5"],
+            "cannot be used with",
+        ),
+        (vec![], "--plan"),
     ] {
         let mut full = vec!["capture", "--out", out_s];
         full.extend(args.iter().copied());
@@ -107,6 +114,26 @@ fn capture_usage_errors_exit_2() {
         assert!(stderr.contains(want), "{args:?}: {stderr}");
     }
     assert!(!out.exists());
+}
+
+#[test]
+fn capture_an_explicit_list_of_stops() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("l.json");
+    let out_s = out.to_str().unwrap();
+    let (code, _, stderr) = run(&[
+        "capture",
+        "--stops",
+        "30,-0,10.5",
+        "--out",
+        out_s,
+        "--sim-speed",
+        "50",
+    ]);
+    assert_eq!(code, 0, "{stderr}");
+    let s = railcal::files::read_session(&out).unwrap().session;
+    let rails: Vec<f64> = s.stops.iter().map(|s| s.rail_mm).collect();
+    assert_eq!(rails, vec![30.0, 0.0, 10.5]);
 }
 
 #[test]

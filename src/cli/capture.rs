@@ -1,5 +1,5 @@
-//! `railcal capture --lidar SPEC --rail SPEC --plan START:END:STEP --revolutions N
-//! --out S.json [--solve]`: the automated capture (move, settle, capture, save per stop)
+//! `railcal capture --lidar SPEC --rail SPEC --plan START:END:STEP (or --stops A,B,…)
+//! --revolutions N --out S.json [--solve]`: the automated capture (move, settle, capture, save per stop)
 //! with a one-line progress bar on stderr. `--lidar sim --rail sim` (the default) runs the
 //! simulated rig; a run that stopped (unplugged device) continues when started again with
 //! the same `--out`.
@@ -175,8 +175,16 @@ pub struct CaptureArgs {
     #[arg(long, default_value = "sim")]
     pub rail: RailSpec,
     /// Rail stops START:END:STEP, mm (END included when a whole number of steps away).
-    #[arg(long, allow_hyphen_values = true)]
-    pub plan: PlanRange,
+    #[arg(long, allow_hyphen_values = true, required_unless_present = "stops")]
+    pub plan: Option<PlanRange>,
+    /// Rail stops as an explicit list instead of --plan: A,B,C… mm, in capture order.
+    #[arg(
+        long,
+        allow_hyphen_values = true,
+        value_delimiter = ',',
+        conflicts_with = "plan"
+    )]
+    pub stops: Option<Vec<f64>>,
     /// Complete revolutions recorded per stop.
     #[arg(long, default_value_t = 1)]
     pub revolutions: usize,
@@ -269,8 +277,15 @@ pub fn run(args: &CaptureArgs, io: &mut Output<'_>) -> Result<(), CliError> {
         Some(r) => return Err(input(format!("--sphere-radius-mm {r}: must be > 0"))),
         None => rig_cfg.sim.written_sphere_radius_mm(),
     };
-    let mut plan = CapturePlan::from_range(args.plan.start_mm, args.plan.end_mm, args.plan.step_mm)
-        .map_err(|e| input(format!("--plan: {e}")))?;
+    let mut plan = match (&args.plan, &args.stops) {
+        (Some(r), _) => CapturePlan::from_range(r.start_mm, r.end_mm, r.step_mm)
+            .map_err(|e| input(format!("--plan: {e}")))?,
+        (None, Some(list)) => CapturePlan {
+            stops_mm: list.clone(),
+            ..CapturePlan::default()
+        },
+        (None, None) => return Err(input("--plan or --stops: required".into())),
+    };
     plan.revolutions_per_stop = args.revolutions;
     plan.settle_s = args.settle_s;
     plan.steady_tolerance_mm = args.steady_tolerance_mm;
@@ -278,7 +293,7 @@ pub fn run(args: &CaptureArgs, io: &mut Output<'_>) -> Result<(), CliError> {
     let limits = crate::device::rail::RailLogic::limits(&rig.rail);
     if let Some(t) = plan.stops_mm.iter().find(|t| !limits.contains(**t)) {
         return Err(input(format!(
-            "--plan: stop {t} mm is outside the rail's travel [{}, {}] mm",
+            "stop {t} mm is outside the rail's travel [{}, {}] mm",
             limits.min_mm, limits.max_mm
         )));
     }
