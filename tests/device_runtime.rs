@@ -472,3 +472,30 @@ fn decoder_source_turns_ldrobot_bytes_into_revolutions() {
     assert_eq!(health.counters.checksum_failures, 1, "{health:?}");
     assert_eq!(health.counters.revolutions, revs.len() as u64);
 }
+
+/// A link that accepts writes and never answers (wrong port, unpowered controller).
+struct SilentLink;
+
+impl railcal::device::rail_driver::ByteLink for SilentLink {
+    fn read(&mut self, _buf: &mut [u8], max_wait: Duration) -> Result<usize, String> {
+        std::thread::sleep(max_wait);
+        Ok(0)
+    }
+    fn write_all(&mut self, _bytes: &[u8]) -> Result<(), String> {
+        Ok(())
+    }
+}
+
+#[test]
+fn grbl_that_never_answers_ends_with_a_clear_disconnect() {
+    // Banner waits of 2.5 s twice at 50x: 0.1 s of wall time.
+    let clock = Clock::scaled(50.0);
+    let logic = GrblRail::new(GrblConfig::default()).unwrap();
+    let rail = RailHandle::spawn(GrblLink::new(logic, SilentLink, clock), no_waker()).unwrap();
+    let d = wait_rail(&rail, |e| matches!(e, RailHandleEvent::Disconnected(_)));
+    let RailHandleEvent::Disconnected(why) = d else {
+        unreachable!()
+    };
+    assert!(why.contains("no answer from the controller"), "{why}");
+    assert_eq!(rail.status().state, RailState::Disconnected);
+}

@@ -15,8 +15,10 @@
 //!   applied first (other queued commands are not started). A move already under way is
 //!   not stopped by the drop itself: send `StopNow` first for that.
 //! - When the link is lost ([`RailDevice::pump`] fails, or the logic falls to
-//!   [`RailState::Disconnected`] after having been connected) the thread sends one
-//!   [`RailHandleEvent::Disconnected`] and ends.
+//!   [`RailState::Disconnected`] after having been connecting or connected, e.g. no GRBL
+//!   banner or a silent controller) the thread sends one
+//!   [`RailHandleEvent::Disconnected`] (with the logic's last error as the reason) and
+//!   ends.
 //!
 //! [`GrblLink`] is the GRBL `RailDevice` over any [`ByteLink`] (a serial port, a pseudo
 //! terminal, an in-process emulator); [`ManualRail`] is a `RailDevice` as it is.
@@ -298,6 +300,7 @@ impl RailHandle {
             status: Arc::clone(&status),
             dropped: 0,
             was_connected: false,
+            last_error: None,
         };
         let join = std::thread::Builder::new()
             .name("rail".into())
@@ -386,7 +389,10 @@ struct RailWorker<D> {
     opts: RailHandleOptions,
     status: Arc<Mutex<RailStatus>>,
     dropped: u64,
+    /// Whether the logic was ever out of `Disconnected` (connecting counts).
     was_connected: bool,
+    /// The last [`RailEvent::Error`], for the disconnect message.
+    last_error: Option<RailError>,
 }
 
 impl<D: RailDevice> RailWorker<D> {
@@ -427,13 +433,16 @@ impl<D: RailDevice> RailWorker<D> {
                 return true;
             }
             let state = self.device.state();
-            if state != RailState::Disconnected && state != RailState::Connecting {
+            if state != RailState::Disconnected {
                 self.was_connected = true;
             }
             let reason = match pumped {
                 Err(e) => Some(e),
                 Ok(()) if self.was_connected && state == RailState::Disconnected => {
-                    Some("the controller stopped answering".to_owned())
+                    Some(self.last_error.take().map_or_else(
+                        || "the controller stopped answering".to_owned(),
+                        |e| e.to_string(),
+                    ))
                 }
                 Ok(()) => None,
             };
@@ -480,6 +489,9 @@ impl<D: RailDevice> RailWorker<D> {
     fn forward_events(&mut self) -> bool {
         self.update_status();
         while let Some(ev) = self.device.next_event() {
+            if let RailEvent::Error(e) = &ev {
+                self.last_error = Some(e.clone());
+            }
             if matches!(ev, RailEvent::Position { .. }) {
                 match self.event_tx.try_send(RailHandleEvent::Rail(ev)) {
                     Ok(()) => (self.waker)(),
