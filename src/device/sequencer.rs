@@ -28,6 +28,41 @@
 //!
 //! The sequencer owns the two device handles for the run and drops (stops and joins) them
 //! when it ends. Durations are in [`Clock`] seconds.
+//!
+//! ```
+//! use railcal::device::clock::Clock;
+//! use railcal::device::rail_driver::RailHandle;
+//! use railcal::device::sequencer::*;
+//! use railcal::device::sim_rig::{SimRig, SimRigConfig};
+//! use railcal::device::source::{LidarHandle, no_waker};
+//!
+//! let dir = tempfile::tempdir().unwrap();
+//! let clock = Clock::scaled(50.0); // the simulated rig, 50x faster than real time
+//! let rig = SimRig::new(&SimRigConfig::default().with_clock(clock)).unwrap();
+//! let lidar = LidarHandle::spawn(rig.lidar, no_waker()).unwrap();
+//! let rail = RailHandle::spawn(rig.rail, no_waker()).unwrap();
+//! let cfg = CaptureConfig {
+//!     plan: CapturePlan::from_range(0.0, 40.0, 20.0).unwrap(),
+//!     out: dir.path().join("s.json"),
+//!     sphere_radius_mm: Some(114.0),
+//!     rail_toward: railcal::model::RailToward::PlusZ,
+//!     notes: None,
+//!     clock,
+//! };
+//! let capture = SequencerHandle::spawn(lidar, rail, cfg, no_waker()).unwrap();
+//! let outcome = loop {
+//!     match capture.recv_timeout(std::time::Duration::from_secs(10)).unwrap() {
+//!         SequencerEvent::Finished { outcome, stops_in_file } => {
+//!             assert_eq!(stops_in_file, 3);
+//!             break outcome;
+//!         }
+//!         _ => {}
+//!     }
+//! };
+//! assert_eq!(outcome, Outcome::Completed);
+//! let session = railcal::files::read_session(&dir.path().join("s.json")).unwrap().session;
+//! assert_eq!(session.stops.len(), 3);
+//! ```
 
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
