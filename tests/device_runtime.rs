@@ -130,7 +130,15 @@ fn lidar_handle_streams_at_rate_counts_drops_and_reports_unplug() {
         h.recv_timeout(Duration::from_secs(1)),
         Err(mpsc::RecvTimeoutError::Disconnected)
     ));
-    assert!(!h.is_running());
+    // The sender is dropped just before the thread returns: give it a moment to finish.
+    let t0 = Instant::now();
+    while h.is_running() {
+        assert!(
+            t0.elapsed() < Duration::from_millis(500),
+            "thread still running"
+        );
+        std::thread::sleep(Duration::from_millis(1));
+    }
 }
 
 #[test]
@@ -463,4 +471,31 @@ fn decoder_source_turns_ldrobot_bytes_into_revolutions() {
     let health = h.health();
     assert_eq!(health.counters.checksum_failures, 1, "{health:?}");
     assert_eq!(health.counters.revolutions, revs.len() as u64);
+}
+
+/// A link that accepts writes and never answers (wrong port, unpowered controller).
+struct SilentLink;
+
+impl railcal::device::rail_driver::ByteLink for SilentLink {
+    fn read(&mut self, _buf: &mut [u8], max_wait: Duration) -> Result<usize, String> {
+        std::thread::sleep(max_wait);
+        Ok(0)
+    }
+    fn write_all(&mut self, _bytes: &[u8]) -> Result<(), String> {
+        Ok(())
+    }
+}
+
+#[test]
+fn grbl_that_never_answers_ends_with_a_clear_disconnect() {
+    // Banner waits of 2.5 s twice at 50x: 0.1 s of wall time.
+    let clock = Clock::scaled(50.0);
+    let logic = GrblRail::new(GrblConfig::default()).unwrap();
+    let rail = RailHandle::spawn(GrblLink::new(logic, SilentLink, clock), no_waker()).unwrap();
+    let d = wait_rail(&rail, |e| matches!(e, RailHandleEvent::Disconnected(_)));
+    let RailHandleEvent::Disconnected(why) = d else {
+        unreachable!()
+    };
+    assert!(why.contains("no answer from the controller"), "{why}");
+    assert_eq!(rail.status().state, RailState::Disconnected);
 }

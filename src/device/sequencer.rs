@@ -18,7 +18,9 @@
 //! Commands: [`SequencerCommand::Pause`] (takes effect before the next move),
 //! [`Resume`](SequencerCommand::Resume), [`Cancel`](SequencerCommand::Cancel) (abandons
 //! the stop in progress; the rail finishes its move) and
-//! [`StopNow`](SequencerCommand::StopNow) (feed hold, then as cancel). A lidar or rail
+//! [`StopNow`](SequencerCommand::StopNow) (feed hold, then as cancel), and for a manual
+//! rail [`ConfirmRail`](SequencerCommand::ConfirmRail) in answer to
+//! [`SequencerEvent::OperatorPrompt`]. A lidar or rail
 //! [`Disconnected`](LidarEvent::Disconnected) event ends the run at once with
 //! [`Outcome::Failed`]; the stops captured so far stay on disk. Running again with the same
 //! output file continues it: stops whose target is within
@@ -26,6 +28,41 @@
 //!
 //! The sequencer owns the two device handles for the run and drops (stops and joins) them
 //! when it ends. Durations are in [`Clock`] seconds.
+//!
+//! ```
+//! use railcal::device::clock::Clock;
+//! use railcal::device::rail_driver::RailHandle;
+//! use railcal::device::sequencer::*;
+//! use railcal::device::sim_rig::{SimRig, SimRigConfig};
+//! use railcal::device::source::{LidarHandle, no_waker};
+//!
+//! let dir = tempfile::tempdir().unwrap();
+//! let clock = Clock::scaled(50.0); // the simulated rig, 50x faster than real time
+//! let rig = SimRig::new(&SimRigConfig::default().with_clock(clock)).unwrap();
+//! let lidar = LidarHandle::spawn(rig.lidar, no_waker()).unwrap();
+//! let rail = RailHandle::spawn(rig.rail, no_waker()).unwrap();
+//! let cfg = CaptureConfig {
+//!     plan: CapturePlan::from_range(0.0, 40.0, 20.0).unwrap(),
+//!     out: dir.path().join("s.json"),
+//!     sphere_radius_mm: Some(114.0),
+//!     rail_toward: railcal::model::RailToward::PlusZ,
+//!     notes: None,
+//!     clock,
+//! };
+//! let capture = SequencerHandle::spawn(lidar, rail, cfg, no_waker()).unwrap();
+//! let outcome = loop {
+//!     match capture.recv_timeout(std::time::Duration::from_secs(10)).unwrap() {
+//!         SequencerEvent::Finished { outcome, stops_in_file } => {
+//!             assert_eq!(stops_in_file, 3);
+//!             break outcome;
+//!         }
+//!         _ => {}
+//!     }
+//! };
+//! assert_eq!(outcome, Outcome::Completed);
+//! let session = railcal::files::read_session(&dir.path().join("s.json")).unwrap().session;
+//! assert_eq!(session.stops.len(), 3);
+//! ```
 
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -204,7 +241,7 @@ pub struct CaptureConfig {
 }
 
 /// Commands to a running capture.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub enum SequencerCommand {
     /// Pause before the next move.
     Pause,
@@ -214,6 +251,11 @@ pub enum SequencerCommand {
     Cancel,
     /// Feed hold the rail now, then as cancel.
     StopNow,
+    /// Manual rail: the operator confirms the position asked for by
+    /// [`SequencerEvent::OperatorPrompt`] (`None`: exactly at the target). A position the
+    /// rail refuses (outside its limits) gives a [`SequencerEvent::Warning`] and the prompt
+    /// stays open.
+    ConfirmRail(Option<f64>),
 }
 
 /// Progress of a run.
@@ -280,6 +322,12 @@ pub enum SequencerEvent {
         unsteady_revolutions: usize,
         /// Stops now in the file.
         stops_in_file: usize,
+    },
+    /// Manual rail: put the carriage at `target_mm` and confirm with
+    /// [`SequencerCommand::ConfirmRail`].
+    OperatorPrompt {
+        /// Where the operator should put the rail, mm.
+        target_mm: f64,
     },
     /// A live revolution, for display (droppable).
     Revolution(Arc<Revolution>),
@@ -650,6 +698,9 @@ impl Run {
                     self.rail.send(RailCommand::StopNow);
                     return Err(Abort::Cancelled);
                 }
+                Ok(SequencerCommand::ConfirmRail(p)) => {
+                    self.rail.send(RailCommand::Confirm(p));
+                }
                 Err(TryRecvError::Empty) => return Ok(()),
                 Err(TryRecvError::Disconnected) => return Err(Abort::Cancelled),
             }
@@ -720,6 +771,15 @@ impl Run {
                         any = true;
                         rail_events.push(ev);
                     }
+                    Ok(RailHandleEvent::Refused {
+                        command: RailCommand::Confirm(p),
+                        error,
+                    }) => {
+                        // The operator can retype: the prompt stays open.
+                        self.emit(SequencerEvent::Warning(format!(
+                            "position {p:?} not accepted: {error}"
+                        )));
+                    }
                     Ok(RailHandleEvent::Refused { command, error }) => {
                         return Err(Abort::Failed(format!(
                             "the rail refused {command:?}: {error}"
@@ -746,7 +806,7 @@ impl Run {
             if any || Instant::now() >= deadline {
                 return Ok(rail_events);
             }
-            std::thread::sleep(Duration::from_micros(500));
+            std::thread::sleep(Duration::from_millis(1));
         }
     }
 
@@ -782,6 +842,9 @@ impl Run {
                     }
                     RailEvent::Error(e) => {
                         return Err(Abort::Failed(format!("rail: {e}")));
+                    }
+                    RailEvent::AwaitingOperator { target_mm: t } => {
+                        self.emit(SequencerEvent::OperatorPrompt { target_mm: t });
                     }
                     _ => {}
                 }
