@@ -428,17 +428,9 @@ impl Decoder for Delta2Decoder {
     type Frame = Delta2Frame;
 
     fn feed(&mut self, bytes: &[u8], out: &mut Vec<Delta2Frame>) {
-        if self.pending.is_empty() {
-            let used = self.process(bytes, out);
-            self.pending
-                .extend_from_slice(bytes.get(used..).unwrap_or_default());
-        } else {
-            let mut pending = std::mem::take(&mut self.pending);
-            pending.extend_from_slice(bytes);
-            let used = self.process(&pending, out);
-            pending.drain(..used.min(pending.len()));
-            self.pending = pending;
-        }
+        let mut pending = std::mem::take(&mut self.pending);
+        super::feed_buffered(&mut pending, bytes, |b| self.process(b, out));
+        self.pending = pending;
     }
 
     fn stats(&self) -> DecoderStats {

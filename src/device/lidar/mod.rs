@@ -60,6 +60,24 @@ pub trait Decoder {
     fn buffered_len(&self) -> usize;
 }
 
+/// The buffering every frame decoder shares: runs `process` over the tail kept from the
+/// last call followed by `bytes`, and keeps what `process` did not consume (it returns how
+/// many bytes it used) for the next call. Without a kept tail, `bytes` is processed in place.
+pub(crate) fn feed_buffered(
+    pending: &mut Vec<u8>,
+    bytes: &[u8],
+    process: impl FnOnce(&[u8]) -> usize,
+) {
+    if pending.is_empty() {
+        let used = process(bytes);
+        pending.extend_from_slice(bytes.get(used..).unwrap_or_default());
+    } else {
+        pending.extend_from_slice(bytes);
+        let used = process(pending);
+        pending.drain(..used.min(pending.len()));
+    }
+}
+
 /// What a lidar frame offers to revolution assembly, whatever its protocol.
 pub trait ScanFrame {
     /// The returns of this frame in our convention, in the order they were measured
