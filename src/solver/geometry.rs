@@ -241,8 +241,15 @@ pub fn beam_cos_incidence(model: &RailSphere, p: &Point2<f64>, travel_mm: f64) -
 
 /// Smallest model incidence cosine at which [`ResidualModel::AlongBeam`] uses the
 /// along-beam residual; below it (and for beams that miss) the second-order geometric one.
-/// The along-beam residual's curvature in the parameters grows like 1/(r cos² ι).
-pub const ALONG_BEAM_MIN_COS: f64 = 0.03;
+/// The along-beam residual's curvature in the parameters grows like 1/(r cos² ι), so this
+/// only keeps the beams within ~r·cos²/2 (≈ 6·10⁻⁵ mm for r = 114) of tangency away from
+/// it. It must be small: near-tangent beams carry a large share of the information (their
+/// range moves like 1/cos ι with the sphere; on the paper-like scenario the beams with
+/// cos ι < 0.05, ~2 per session, hold ~25 % of the Fisher information of v), and the
+/// second-order geometric residual uses little of it. With 0.03 here the paper-like joint
+/// RMS error was 1.030× the Cramér-Rao bound, with 0.001 1.014× (same 10 000 draws of the
+/// simulator; 1.033× → 1.018× with the test generator).
+pub const ALONG_BEAM_MIN_COS: f64 = 0.001;
 
 /// How the range-noise model turns a point into a weighted residual.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -748,7 +755,12 @@ mod tests {
         assert!((residual_with(&model, &p, 0.0, &pn) - (-2.5)).abs() < 1e-12);
         assert!((model.residual_mm(&p, 0.0) - (-2.5)).abs() < 1e-12);
         // Grazing beams fall back to the second-order geometric residual.
-        let pn = PointNoise::at(&noise, ResidualModel::AlongBeam, 0.01, 100.0);
+        let pn = PointNoise::at(
+            &noise,
+            ResidualModel::AlongBeam,
+            0.5 * ALONG_BEAM_MIN_COS,
+            100.0,
+        );
         assert_eq!(pn.beam_cos, 0.0);
         assert!(pn.offset_mm > 0.0);
     }

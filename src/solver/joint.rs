@@ -12,14 +12,15 @@
 //! first-order weights 1/σ_g² alone is not enough: at grazing incidence σ_g → 0 while the
 //! residual's quadratic term in the (then largest) range noise does not; on the paper-like
 //! scenario it lands 4.1× the Cramér-Rao bound (1.57× with σ_g taken at the noisy point's
-//! own normal), the second-order geometric residual 1.04×, the along-beam residual 1.01×
-//! (tests/solver_accuracy.rs). The robust loss sees each residual in units of its own σ
+//! own normal), the second-order geometric residual 1.055×, the along-beam residual 1.014×
+//! (10 000 draws of `sim::scenario("paper-like")`; see [`geometry::ALONG_BEAM_MIN_COS`] for
+//! why it must be used down to nearly tangent beams). The robust loss sees each residual in units of its own σ
 //! (see [`Loss`]).
 //!
 //! Each iteration builds JᵀWJ (with the loss's IRLS weights) and Jᵀ W ψ(e) point by point
 //! (no dense Jacobian, no allocation in the loop) and tries damped steps
 //! (JᵀWJ + λ diag JᵀWJ) δ = −g until the cost, with the same frozen noise statistics,
-//! falls. The noise statistics are recomputed at the current estimate for the first
+//! falls (λ then updated from the gain ratio, Nielsen 1999). The noise statistics are recomputed at the current estimate for the first
 //! [`NOISE_REFRESHES`] iterations, then kept (see there).
 //!
 //! Start: [`super::initial::closed_form`]. The cost is mirror-symmetric in (v_z, c_z); the
@@ -261,7 +262,19 @@ pub(crate) fn levenberg_marquardt(
             let trial = geometry::retract(&model, &basis, &step, opts.free_radius);
             let (trial_cost, trial_mean_abs) = geometry::cost(stops, &trial, w, opts.loss);
             if trial_cost.is_finite() && trial_cost < ne.cost && trial.radius_mm > 0.0 {
-                lambda = (lambda / 3.0).max(1e-12);
+                // Nielsen's damping update from the gain ratio (actual over predicted
+                // decrease): λ shrinks by up to 3 when the quadratic model is good and
+                // grows when it is poor. Near-tangent beams make the model poor (their
+                // residual bends like 1/cos² ι); always shrinking λ then zig-zags for
+                // tens of iterations.
+                let mut predicted = 0.0;
+                for j in 0..6 {
+                    predicted += step[j]
+                        * (lambda * ne.jtwj[(j, j)].max(1e-300) * step[j] - ne.gradient[j]);
+                }
+                let gain = (ne.cost - trial_cost) / (0.5 * predicted).max(f64::MIN_POSITIVE);
+                let factor = (1.0 - (2.0 * gain - 1.0).powi(3)).max(1.0 / 3.0);
+                lambda = (lambda * factor).max(1e-12);
                 accepted = Some((trial, trial_cost, trial_mean_abs, step));
                 break;
             }
