@@ -161,6 +161,23 @@ pub fn point_term(
     p: &Point2<f64>,
     travel_mm: f64,
 ) -> PointTerm {
+    let (residual_mm, gradient) = geometric_term(model, basis, p, travel_mm);
+    PointTerm {
+        residual_mm,
+        gradient,
+        cos_incidence: beam_cos_incidence(model, p, travel_mm),
+    }
+}
+
+/// The residual and gradient of [`point_term`] without the incidence (which costs a beam
+/// intersection the solver's inner loop does not need).
+#[inline]
+fn geometric_term(
+    model: &RailSphere,
+    basis: &TangentBasis,
+    p: &Point2<f64>,
+    travel_mm: f64,
+) -> (f64, Vector6<f64>) {
     let q = offset(model, p, travel_mm);
     let dist = q.norm();
     let n = if dist > 0.0 {
@@ -168,10 +185,9 @@ pub fn point_term(
     } else {
         Vector3::zeros()
     };
-    let cos_incidence = beam_cos_incidence(model, p, travel_mm);
-    PointTerm {
-        residual_mm: dist - model.radius_mm,
-        gradient: Vector6::new(
+    (
+        dist - model.radius_mm,
+        Vector6::new(
             -n.x,
             -n.y,
             -n.z,
@@ -179,8 +195,7 @@ pub fn point_term(
             travel_mm * n.dot(&basis.e2),
             -1.0,
         ),
-        cos_incidence,
-    }
+    )
 }
 
 /// Where the beam of point `p` (from the lidar at d v, direction u = p/‖p‖) meets the model
@@ -365,13 +380,13 @@ pub fn term_with(
         let range = p.coords.norm();
         if hit.hits && hit.cos_incidence > 0.0 && range > 0.0 {
             let at_hit = Point2::from(p.coords * (hit.range_mm / range));
-            let t = point_term(model, basis, &at_hit, travel_mm);
+            let (_, gradient) = geometric_term(model, basis, &at_hit, travel_mm);
             let e = -pn.beam_cos * (range - hit.range_mm);
-            return (e, t.gradient * (pn.beam_cos / hit.cos_incidence));
+            return (e, gradient * (pn.beam_cos / hit.cos_incidence));
         }
     }
-    let t = point_term(model, basis, p, travel_mm);
-    (t.residual_mm - pn.offset_mm, t.gradient)
+    let (e, gradient) = geometric_term(model, basis, p, travel_mm);
+    (e - pn.offset_mm, gradient)
 }
 
 /// A robust loss ρ applied to each residual of the least-squares cost. Without a noise model
