@@ -161,6 +161,23 @@ pub fn point_term(
     p: &Point2<f64>,
     travel_mm: f64,
 ) -> PointTerm {
+    let (residual_mm, gradient) = geometric_term(model, basis, p, travel_mm);
+    PointTerm {
+        residual_mm,
+        gradient,
+        cos_incidence: beam_cos_incidence(model, p, travel_mm),
+    }
+}
+
+/// The residual and gradient of [`point_term`] without the incidence (which costs a beam
+/// intersection the solver's inner loop does not need).
+#[inline]
+fn geometric_term(
+    model: &RailSphere,
+    basis: &TangentBasis,
+    p: &Point2<f64>,
+    travel_mm: f64,
+) -> (f64, Vector6<f64>) {
     let q = offset(model, p, travel_mm);
     let dist = q.norm();
     let n = if dist > 0.0 {
@@ -168,10 +185,9 @@ pub fn point_term(
     } else {
         Vector3::zeros()
     };
-    let cos_incidence = beam_cos_incidence(model, p, travel_mm);
-    PointTerm {
-        residual_mm: dist - model.radius_mm,
-        gradient: Vector6::new(
+    (
+        dist - model.radius_mm,
+        Vector6::new(
             -n.x,
             -n.y,
             -n.z,
@@ -179,8 +195,7 @@ pub fn point_term(
             travel_mm * n.dot(&basis.e2),
             -1.0,
         ),
-        cos_incidence,
-    }
+    )
 }
 
 /// Where the beam of point `p` (from the lidar at d v, direction u = p/‖p‖) meets the model
@@ -241,8 +256,15 @@ pub fn beam_cos_incidence(model: &RailSphere, p: &Point2<f64>, travel_mm: f64) -
 
 /// Smallest model incidence cosine at which [`ResidualModel::AlongBeam`] uses the
 /// along-beam residual; below it (and for beams that miss) the second-order geometric one.
-/// The along-beam residual's curvature in the parameters grows like 1/(r cos² ι).
-pub const ALONG_BEAM_MIN_COS: f64 = 0.03;
+/// The along-beam residual's curvature in the parameters grows like 1/(r cos² ι), so this
+/// only keeps the beams within ~r·cos²/2 (≈ 6·10⁻⁵ mm for r = 114) of tangency away from
+/// it. It must be small: near-tangent beams carry a large share of the information (their
+/// range moves like 1/cos ι with the sphere; on the paper-like scenario the beams with
+/// cos ι < 0.05, ~2 per session, hold ~25 % of the Fisher information of v), and the
+/// second-order geometric residual uses little of it. With 0.03 here the paper-like joint
+/// RMS error was 1.030× the Cramér-Rao bound, with 0.001 1.014× (same 10 000 draws of the
+/// simulator; 1.033× → 1.018× with the test generator).
+pub const ALONG_BEAM_MIN_COS: f64 = 0.001;
 
 /// How the range-noise model turns a point into a weighted residual.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -358,13 +380,13 @@ pub fn term_with(
         let range = p.coords.norm();
         if hit.hits && hit.cos_incidence > 0.0 && range > 0.0 {
             let at_hit = Point2::from(p.coords * (hit.range_mm / range));
-            let t = point_term(model, basis, &at_hit, travel_mm);
+            let (_, gradient) = geometric_term(model, basis, &at_hit, travel_mm);
             let e = -pn.beam_cos * (range - hit.range_mm);
-            return (e, t.gradient * (pn.beam_cos / hit.cos_incidence));
+            return (e, gradient * (pn.beam_cos / hit.cos_incidence));
         }
     }
-    let t = point_term(model, basis, p, travel_mm);
-    (t.residual_mm - pn.offset_mm, t.gradient)
+    let (e, gradient) = geometric_term(model, basis, p, travel_mm);
+    (e - pn.offset_mm, gradient)
 }
 
 /// A robust loss ρ applied to each residual of the least-squares cost. Without a noise model
@@ -748,7 +770,12 @@ mod tests {
         assert!((residual_with(&model, &p, 0.0, &pn) - (-2.5)).abs() < 1e-12);
         assert!((model.residual_mm(&p, 0.0) - (-2.5)).abs() < 1e-12);
         // Grazing beams fall back to the second-order geometric residual.
-        let pn = PointNoise::at(&noise, ResidualModel::AlongBeam, 0.01, 100.0);
+        let pn = PointNoise::at(
+            &noise,
+            ResidualModel::AlongBeam,
+            0.5 * ALONG_BEAM_MIN_COS,
+            100.0,
+        );
         assert_eq!(pn.beam_cos, 0.0);
         assert!(pn.offset_mm > 0.0);
     }
