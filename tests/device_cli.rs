@@ -74,15 +74,15 @@ fn capture_usage_errors_exit_2() {
     for (args, want) in [
         (
             vec!["--lidar", "delta:/dev/ttyUSB0", "--plan", "0:10:5"],
-            "not available yet",
+            "moves only the simulated lidar",
         ),
         (
             vec!["--rail", "grbl:/dev/ttyACM0@115200", "--plan", "0:10:5"],
-            "not available yet",
+            "needs --rail sim",
         ),
         (
             vec!["--rail", "manual", "--plan", "0:10:5"],
-            "not available yet",
+            "needs --rail sim",
         ),
         (
             vec!["--lidar", "foo:/dev/x", "--plan", "0:10:5"],

@@ -3,22 +3,45 @@
 //! with a one-line progress bar on stderr. `--lidar sim --rail sim` (the default) runs the
 //! simulated rig; a run that stopped (unplugged device) continues when started again with
 //! the same `--out`.
+//!
+//! Real devices run in real time: a serial lidar (`delta:`, `ld06:`, `rplidar:PORT[@BAUD]`,
+//! `--mirror`, `--angle-offset-deg`) with a GRBL rail (`grbl:PORT[@BAUD]`, `--axis`,
+//! `--feed`, `--coordinates`, `--min-mm/--max-mm` as `railcal rail`) or a manual one
+//! (`manual`: the operator is prompted on stderr for each stop and answers on stdin,
+//! Enter = at the target or the position typed in mm; end of input cancels). The plan is
+//! checked against `--min-mm/--max-mm` before any port is opened, and the capture starts
+//! once the controller is ready with a known position. The session records the lidar's
+//! metadata (model, protocol, port, baud, mounting) and the rail's (model, axis, port,
+//! baud, feed, limits, firmware).
+//!
+//! Exit codes: 2 bad input or an unusable port (missing, denied, busy, silent, no GRBL
+//! answer; the message names the port); 1 a run that failed or was cancelled after it
+//! started (the captured stops stay in `--out`).
 
 use std::path::PathBuf;
 use std::str::FromStr;
-use std::time::Duration;
+use std::sync::mpsc::{Receiver, TryRecvError};
+use std::time::{Duration, Instant};
 
 use clap::{Args, Parser};
 
+use super::rail::GrblArgs;
 use super::{CliError, Output};
 use crate::device::clock::Clock;
-use crate::device::rail_driver::RailHandle;
-use crate::device::sequencer::{
-    CaptureConfig, CapturePlan, Outcome, Phase, Progress, SequencerEvent, SequencerHandle,
+use crate::device::lidar::revolution::Mounting;
+use crate::device::port::{Protocol, SerialLink};
+use crate::device::rail::{
+    GrblRail, ManualRail, RailError, RailEvent, RailLogic, RailState, TravelLimits,
 };
+use crate::device::rail_driver::{GrblLink, RailDevice, RailHandle};
+use crate::device::sequencer::{
+    CaptureConfig, CapturePlan, Outcome, Phase, Progress, SequencerCommand, SequencerEvent,
+    SequencerHandle,
+};
+use crate::device::serial_lidar::{SerialLidar, SerialLidarConfig};
 use crate::device::sim_rig::{SimRig, SimRigConfig};
 use crate::device::source::{LidarHandle, no_waker};
-use crate::model::RailToward;
+use crate::model::{RailInfo, RailToward};
 
 /// A lidar on the command line: `sim`, or `PROTO:PORT[@BAUD]`.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -218,6 +241,15 @@ pub struct CaptureArgs {
     /// Simulated rig: noise seed.
     #[arg(long, default_value_t = 1)]
     pub sim_seed: u64,
+    /// Serial lidar: the unit is mounted upside down (angles mirrored).
+    #[arg(long)]
+    pub mirror: bool,
+    /// Serial lidar: added to every angle (after mirroring), degrees.
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+    pub angle_offset_deg: f64,
+    /// GRBL rail (axis, feed, coordinates) and GRBL or manual rail (travel limits).
+    #[command(flatten)]
+    pub grbl: GrblArgs,
 }
 
 fn parse_toward(s: &str) -> Result<RailToward, String> {
@@ -236,47 +268,29 @@ fn parse_vec3(s: &str) -> Result<[f64; 3], String> {
     }
 }
 
-const NOT_BUILT: &str =
-    "is not available yet in this build (the serial-port drivers are not merged); use sim";
+/// The longest wait for a GRBL controller to answer and report its position.
+const CONNECT_TIMEOUT: Duration = Duration::from_secs(10);
+
+/// The devices of a run, spawned, with what the run needs to know about them.
+struct Rig {
+    lidar: LidarHandle,
+    rail: RailHandle,
+    clock: Clock,
+    sphere_radius_mm: Option<f64>,
+    notes: String,
+}
 
 /// Runs `railcal capture`.
 pub fn run(args: &CaptureArgs, io: &mut Output<'_>) -> Result<(), CliError> {
     let input = |s: String| CliError::Input(s);
-    if let LidarSpec::Serial { port, .. } = &args.lidar {
-        return Err(input(format!("--lidar on {port} {NOT_BUILT}")));
-    }
-    match &args.rail {
-        RailSpec::Sim => {}
-        RailSpec::Manual => return Err(input(format!("--rail manual {NOT_BUILT}"))),
-        RailSpec::Grbl { port, .. } => {
-            return Err(input(format!("--rail grbl:{port} {NOT_BUILT}")));
-        }
-    }
     if args.revolutions == 0 {
         return Err(input("--revolutions: must be >= 1".into()));
     }
-    if !(args.sim_speed.is_finite() && args.sim_speed > 0.0 && args.sim_speed <= 1000.0) {
-        return Err(input(format!(
-            "--sim-speed {}: must be in (0, 1000]",
-            args.sim_speed
-        )));
+    if let Some(r) = args.sphere_radius_mm
+        && !(r.is_finite() && r > 0.0)
+    {
+        return Err(input(format!("--sphere-radius-mm {r}: must be > 0")));
     }
-    let clock = Clock::scaled(args.sim_speed);
-    let mut rig_cfg = SimRigConfig::default().with_clock(clock);
-    rig_cfg.seed = args.sim_seed;
-    rig_cfg.sim.rail_toward = args.rail_toward;
-    if let Some(v) = args.sim_direction {
-        rig_cfg = rig_cfg.with_direction(v);
-    } else if args.rail_toward == RailToward::MinusZ {
-        let v = rig_cfg.sim.direction;
-        rig_cfg = rig_cfg.with_direction([v[0], v[1], -v[2]]);
-    }
-    let rig = SimRig::new(&rig_cfg).map_err(|e| input(format!("simulated rig: {e}")))?;
-    let sphere_radius_mm = match args.sphere_radius_mm {
-        Some(r) if r.is_finite() && r > 0.0 => Some(r),
-        Some(r) => return Err(input(format!("--sphere-radius-mm {r}: must be > 0"))),
-        None => rig_cfg.sim.written_sphere_radius_mm(),
-    };
     let mut plan = match (&args.plan, &args.stops) {
         (Some(r), _) => CapturePlan::from_range(r.start_mm, r.end_mm, r.step_mm)
             .map_err(|e| input(format!("--plan: {e}")))?,
@@ -290,34 +304,49 @@ pub fn run(args: &CaptureArgs, io: &mut Output<'_>) -> Result<(), CliError> {
     plan.settle_s = args.settle_s;
     plan.steady_tolerance_mm = args.steady_tolerance_mm;
     plan.validate().map_err(|e| input(e.to_string()))?;
-    let limits = crate::device::rail::RailLogic::limits(&rig.rail);
-    if let Some(t) = plan.stops_mm.iter().find(|t| !limits.contains(**t)) {
-        return Err(input(format!(
-            "stop {t} mm is outside the rail's travel [{}, {}] mm",
-            limits.min_mm, limits.max_mm
-        )));
-    }
-    let lidar = LidarHandle::spawn(rig.lidar, no_waker())
-        .map_err(|e| input(format!("starting the lidar thread: {e}")))?;
-    let rail = RailHandle::spawn(rig.rail, no_waker())
-        .map_err(|e| input(format!("starting the rail thread: {e}")))?;
+    let rig = match (&args.lidar, &args.rail) {
+        (LidarSpec::Sim, RailSpec::Sim) => sim_rig(args, &plan)?,
+        (LidarSpec::Sim, _) => {
+            return Err(input(
+                "--lidar sim sees the simulated rig's scene: it needs --rail sim".into(),
+            ));
+        }
+        (LidarSpec::Serial { port, .. }, RailSpec::Sim) => {
+            return Err(input(format!(
+                "--rail sim moves only the simulated lidar, not the lidar on {port}: use --rail grbl:PORT or --rail manual"
+            )));
+        }
+        (
+            LidarSpec::Serial {
+                protocol,
+                port,
+                baud,
+            },
+            rail,
+        ) => serial_rig(args, &plan, (*protocol, port, *baud), rail, io)?,
+    };
+    let clock = rig.clock;
     let cfg = CaptureConfig {
         plan,
         out: args.out.clone(),
-        sphere_radius_mm,
+        sphere_radius_mm: rig.sphere_radius_mm,
         rail_toward: args.rail_toward,
-        notes: Some(format!(
-            "railcal capture --lidar sim --rail sim (seed {}, true v {:?})",
-            args.sim_seed,
-            rig_cfg.true_direction().unwrap_or(rig_cfg.sim.direction)
-        )),
+        notes: Some(rig.notes),
         clock,
     };
-    let handle =
-        SequencerHandle::spawn(lidar, rail, cfg, no_waker()).map_err(|e| input(e.to_string()))?;
+    let handle = SequencerHandle::spawn(rig.lidar, rig.rail, cfg, no_waker())
+        .map_err(|e| input(e.to_string()))?;
+    let mut operator = Operator::default();
     let (outcome, stops_in_file) = loop {
+        if let Some(answer) = operator.answer(io) {
+            handle.send(answer);
+        }
         match handle.recv_timeout(Duration::from_millis(100)) {
+            Ok(SequencerEvent::OperatorPrompt { target_mm }) => operator.prompt(target_mm, io),
             Ok(SequencerEvent::Progress(p)) => {
+                if p.phase != Phase::Moving {
+                    operator.answered_mm = None;
+                }
                 write!(io.err, "\r{}", progress_line(&p, clock.speed())).ok();
                 io.err.flush().ok();
             }
@@ -334,6 +363,7 @@ pub fn run(args: &CaptureArgs, io: &mut Output<'_>) -> Result<(), CliError> {
             }
             Ok(SequencerEvent::Warning(w)) => {
                 writeln!(io.err, "\nrailcal: warning: {w}").ok();
+                operator.warned(&w, io);
             }
             Ok(SequencerEvent::Finished {
                 outcome,
@@ -361,13 +391,13 @@ pub fn run(args: &CaptureArgs, io: &mut Output<'_>) -> Result<(), CliError> {
             .ok();
         }
         Outcome::Cancelled => {
-            return Err(input(format!(
+            return Err(CliError::Device(format!(
                 "capture cancelled; {stops_in_file} stops are in {}",
                 args.out.display()
             )));
         }
         Outcome::Failed(why) => {
-            return Err(input(format!(
+            return Err(CliError::Device(format!(
                 "capture stopped: {why} ({stops_in_file} stops are in {})",
                 args.out.display()
             )));
@@ -382,6 +412,333 @@ pub fn run(args: &CaptureArgs, io: &mut Output<'_>) -> Result<(), CliError> {
         }
     }
     Ok(())
+}
+
+/// Refuses a plan with a stop outside the rail's travel (before anything moves).
+fn check_plan(plan: &CapturePlan, limits: TravelLimits) -> Result<(), CliError> {
+    match plan.stops_mm.iter().find(|t| !limits.contains(**t)) {
+        Some(t) => Err(CliError::Input(format!(
+            "stop {t} mm is outside the rail's travel [{}, {}] mm (--min-mm/--max-mm)",
+            limits.min_mm, limits.max_mm
+        ))),
+        None => Ok(()),
+    }
+}
+
+/// The simulated rig (`--lidar sim --rail sim`), `--sim-speed` times real time.
+fn sim_rig(args: &CaptureArgs, plan: &CapturePlan) -> Result<Rig, CliError> {
+    let input = |s: String| CliError::Input(s);
+    if !(args.sim_speed.is_finite() && args.sim_speed > 0.0 && args.sim_speed <= 1000.0) {
+        return Err(input(format!(
+            "--sim-speed {}: must be in (0, 1000]",
+            args.sim_speed
+        )));
+    }
+    let clock = Clock::scaled(args.sim_speed);
+    let mut rig_cfg = SimRigConfig::default().with_clock(clock);
+    rig_cfg.seed = args.sim_seed;
+    rig_cfg.sim.rail_toward = args.rail_toward;
+    if let Some(v) = args.sim_direction {
+        rig_cfg = rig_cfg.with_direction(v);
+    } else if args.rail_toward == RailToward::MinusZ {
+        let v = rig_cfg.sim.direction;
+        rig_cfg = rig_cfg.with_direction([v[0], v[1], -v[2]]);
+    }
+    let rig = SimRig::new(&rig_cfg).map_err(|e| input(format!("simulated rig: {e}")))?;
+    let sphere_radius_mm = args
+        .sphere_radius_mm
+        .or_else(|| rig_cfg.sim.written_sphere_radius_mm());
+    check_plan(plan, RailLogic::limits(&rig.rail))?;
+    let lidar = LidarHandle::spawn(rig.lidar, no_waker())
+        .map_err(|e| input(format!("starting the lidar thread: {e}")))?;
+    let rail = RailHandle::spawn(rig.rail, no_waker())
+        .map_err(|e| input(format!("starting the rail thread: {e}")))?;
+    Ok(Rig {
+        lidar,
+        rail,
+        clock,
+        sphere_radius_mm,
+        notes: format!(
+            "railcal capture --lidar sim --rail sim (seed {}, true v {:?})",
+            args.sim_seed,
+            rig_cfg.true_direction().unwrap_or(rig_cfg.sim.direction)
+        ),
+    })
+}
+
+/// A serial lidar with a GRBL or manual rail, in real time.
+fn serial_rig(
+    args: &CaptureArgs,
+    plan: &CapturePlan,
+    (protocol, port, baud): (LidarProtocol, &str, Option<u32>),
+    rail_spec: &RailSpec,
+    io: &mut Output<'_>,
+) -> Result<Rig, CliError> {
+    let input = |s: String| CliError::Input(s);
+    let mounting = Mounting {
+        mirrored: args.mirror,
+        angle_offset_deg: args.angle_offset_deg,
+    };
+    if !mounting.is_valid() {
+        return Err(input("--angle-offset-deg: must be a finite number".into()));
+    }
+    // Everything checkable without the devices is checked before a port is opened.
+    let grbl_cfg = match rail_spec {
+        RailSpec::Grbl { .. } => Some(args.grbl.config()?),
+        _ => None,
+    };
+    let limits = match &grbl_cfg {
+        Some(c) => c.limits,
+        None => args.grbl.limits()?,
+    };
+    check_plan(plan, limits)?;
+    let protocol = match protocol {
+        LidarProtocol::Delta => Protocol::Delta,
+        LidarProtocol::Ld06 => Protocol::Ld06,
+        LidarProtocol::Rplidar => Protocol::Rplidar,
+    };
+    let mut lidar_cfg = SerialLidarConfig::new(protocol, port);
+    if let Some(b) = baud {
+        lidar_cfg.bauds = vec![b];
+    }
+    lidar_cfg.mounting = mounting;
+    let lidar = SerialLidar::open(&lidar_cfg).map_err(|e| input(e.to_string()))?;
+    for w in lidar.warnings() {
+        writeln!(io.err, "railcal: warning: {w}").ok();
+    }
+    // Read the lidar from now on (a GRBL controller may take seconds to answer).
+    let lidar = LidarHandle::spawn(lidar, no_waker())
+        .map_err(|e| input(format!("starting the lidar thread: {e}")))?;
+    let clock = Clock::real();
+    let (rail, rail_text) = match (rail_spec, grbl_cfg) {
+        (RailSpec::Grbl { port, baud }, Some(cfg)) => {
+            let baud = baud.unwrap_or(115_200);
+            let feed = cfg.feed_mm_per_min;
+            let grbl = GrblRail::new(cfg).map_err(|e| input(e.to_string()))?;
+            let link = SerialLink::open(port, baud).map_err(|e| input(e.to_string()))?;
+            let mut device = GrblLink::new(grbl, link, clock);
+            let firmware = connect_grbl(&mut device, port)?;
+            let mut extra = serde_json::Map::new();
+            extra.insert("port".into(), serde_json::Value::from(port.clone()));
+            extra.insert("baud".into(), serde_json::Value::from(baud));
+            extra.insert("feed_mm_per_min".into(), serde_json::Value::from(feed));
+            extra.insert("min_mm".into(), serde_json::Value::from(limits.min_mm));
+            extra.insert("max_mm".into(), serde_json::Value::from(limits.max_mm));
+            if let Some(f) = firmware {
+                extra.insert("firmware".into(), serde_json::Value::from(f));
+            }
+            let rail = RailHandle::spawn(Recorded { device, extra }, no_waker());
+            (rail, format!("grbl:{port}"))
+        }
+        _ => {
+            let mut extra = serde_json::Map::new();
+            extra.insert("min_mm".into(), serde_json::Value::from(limits.min_mm));
+            extra.insert("max_mm".into(), serde_json::Value::from(limits.max_mm));
+            let device = ManualRail::new(limits);
+            let rail = RailHandle::spawn(Recorded { device, extra }, no_waker());
+            (rail, "manual".to_owned())
+        }
+    };
+    let rail = rail.map_err(|e| input(format!("starting the rail thread: {e}")))?;
+    Ok(Rig {
+        lidar,
+        rail,
+        clock,
+        sphere_radius_mm: args.sphere_radius_mm,
+        notes: format!(
+            "railcal capture --lidar {}:{port} --rail {rail_text}",
+            protocol.as_str()
+        ),
+    })
+}
+
+/// Pumps a GRBL rail until it is ready with a known position (the sequencer's first move
+/// would be refused while it is still connecting); the firmware banner, if any.
+fn connect_grbl<D: RailDevice>(device: &mut D, port: &str) -> Result<Option<String>, CliError> {
+    let started = Instant::now();
+    let mut firmware = None;
+    loop {
+        device
+            .pump(Duration::from_millis(20))
+            .map_err(|e| CliError::Input(format!("{e} ({port})")))?;
+        while let Some(ev) = device.next_event() {
+            match ev {
+                RailEvent::Connected { firmware: f } => firmware = Some(f),
+                RailEvent::Error(
+                    e @ (RailError::NoBanner { .. }
+                    | RailError::NoStatus { .. }
+                    | RailError::Disconnected),
+                ) => return Err(CliError::Input(format!("{e} ({port})"))),
+                _ => {}
+            }
+        }
+        let state = device.state();
+        match state {
+            RailState::Alarm => {
+                return Err(CliError::Device(format!(
+                    "the controller on {port} is in alarm: unlock ($X) or home it (railcal rail --rail grbl:{port} home) before capturing"
+                )));
+            }
+            RailState::Disconnected => {
+                return Err(CliError::Input(format!(
+                    "no usable GRBL controller on {port} (disconnected while connecting)"
+                )));
+            }
+            RailState::Connecting => {}
+            _ if device.position_mm().is_some() => return Ok(firmware),
+            _ => {}
+        }
+        if started.elapsed() > CONNECT_TIMEOUT {
+            return Err(CliError::Input(format!(
+                "the GRBL controller on {port} did not report ready with a position within {} s (rail {state})",
+                CONNECT_TIMEOUT.as_secs()
+            )));
+        }
+    }
+}
+
+/// A rail device whose session metadata carries extra fields (port, baud, limits…).
+struct Recorded<D> {
+    device: D,
+    extra: serde_json::Map<String, serde_json::Value>,
+}
+
+impl<D: RailDevice> RailLogic for Recorded<D> {
+    fn limits(&self) -> TravelLimits {
+        self.device.limits()
+    }
+    fn state(&self) -> RailState {
+        self.device.state()
+    }
+    fn position_mm(&self) -> Option<f64> {
+        self.device.position_mm()
+    }
+    fn move_to(&mut self, target_mm: f64) -> Result<(), RailError> {
+        self.device.move_to(target_mm)
+    }
+    fn stop_now(&mut self) {
+        self.device.stop_now();
+    }
+    fn resume(&mut self) -> Result<(), RailError> {
+        self.device.resume()
+    }
+    fn home(&mut self) -> Result<(), RailError> {
+        self.device.home()
+    }
+    fn next_event(&mut self) -> Option<RailEvent> {
+        self.device.next_event()
+    }
+}
+
+impl<D: RailDevice> RailDevice for Recorded<D> {
+    fn info(&self) -> RailInfo {
+        let mut info = self.device.info();
+        for (k, v) in &self.extra {
+            info.extra.insert(k.clone(), v.clone());
+        }
+        info
+    }
+    fn pump(&mut self, max_wait: Duration) -> Result<(), String> {
+        self.device.pump(max_wait)
+    }
+    fn confirm(&mut self, position_mm: Option<f64>) -> Result<(), RailError> {
+        self.device.confirm(position_mm)
+    }
+}
+
+/// The operator of a manual rail: prompted on stderr, answering on stdin (Enter: at the
+/// target; a number: the position in mm). End of input cancels the capture.
+#[derive(Default)]
+struct Operator {
+    lines: Option<Receiver<Option<String>>>,
+    /// The open prompt's target.
+    target_mm: Option<f64>,
+    /// The last prompt answered with a position, until the rail moves on (a refused
+    /// position gives a warning and the prompt stays open).
+    answered_mm: Option<f64>,
+}
+
+impl Operator {
+    fn prompt(&mut self, target_mm: f64, io: &mut Output<'_>) {
+        self.target_mm = Some(target_mm);
+        if self.lines.is_none() {
+            let (tx, rx) = std::sync::mpsc::sync_channel(4);
+            // Blocks on stdin; ends with the process (or at end of input).
+            let spawned = std::thread::Builder::new()
+                .name("stdin".into())
+                .spawn(move || {
+                    let stdin = std::io::stdin();
+                    loop {
+                        let mut line = String::new();
+                        match stdin.read_line(&mut line) {
+                            Ok(0) | Err(_) => {
+                                tx.send(None).ok();
+                                return;
+                            }
+                            Ok(_) => {
+                                if tx.send(Some(line)).is_err() {
+                                    return;
+                                }
+                            }
+                        }
+                    }
+                });
+            if spawned.is_ok() {
+                self.lines = Some(rx);
+            }
+        }
+        write!(
+            io.err,
+            "\nrailcal: move the rail to {target_mm} mm, then press Enter (or type where it is, mm): "
+        )
+        .ok();
+        io.err.flush().ok();
+    }
+
+    /// A warning arrived: a refused position reopens the prompt.
+    fn warned(&mut self, warning: &str, io: &mut Output<'_>) {
+        if warning.contains("not accepted")
+            && let Some(t) = self.answered_mm.take()
+        {
+            self.prompt(t, io);
+        }
+    }
+
+    /// The operator's answer to the open prompt, if one arrived.
+    fn answer(&mut self, io: &mut Output<'_>) -> Option<SequencerCommand> {
+        let target = self.target_mm?;
+        let rx = self.lines.as_ref()?;
+        let line = match rx.try_recv() {
+            Ok(Some(line)) => line,
+            Ok(None) | Err(TryRecvError::Disconnected) => {
+                self.target_mm = None;
+                writeln!(io.err, "\nrailcal: end of input: cancelling").ok();
+                return Some(SequencerCommand::Cancel);
+            }
+            Err(TryRecvError::Empty) => return None,
+        };
+        let text = line.trim();
+        if text.is_empty() {
+            self.target_mm = None;
+            return Some(SequencerCommand::ConfirmRail(None));
+        }
+        match text.parse::<f64>() {
+            Ok(p) if p.is_finite() => {
+                self.target_mm = None;
+                self.answered_mm = Some(target);
+                Some(SequencerCommand::ConfirmRail(Some(p)))
+            }
+            _ => {
+                write!(
+                    io.err,
+                    "railcal: {text:?} is not a position in mm; move the rail to {target} mm, then press Enter (or type where it is, mm): "
+                )
+                .ok();
+                io.err.flush().ok();
+                None
+            }
+        }
+    }
 }
 
 /// `capture [########--------] stop 5 of 18  moving   ETA 12 s` (ETA in wall seconds:

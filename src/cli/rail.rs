@@ -28,6 +28,17 @@ pub struct RailArgs {
     /// The controller: `grbl:PORT` or `grbl:PORT@BAUD` (default 115200).
     #[arg(long)]
     pub rail: String,
+    /// Axis, feed, travel limits and coordinates.
+    #[command(flatten)]
+    pub grbl: GrblArgs,
+    /// What to do.
+    #[command(subcommand)]
+    pub action: RailAction,
+}
+
+/// The GRBL rail options shared by `railcal rail` and `railcal capture`.
+#[derive(Debug, Clone, Args)]
+pub struct GrblArgs {
     /// The rail's axis letter.
     #[arg(long, default_value = "Z")]
     pub axis: String,
@@ -44,9 +55,42 @@ pub struct RailArgs {
     /// default) or `work` (WPos = MPos − WCO; the first WCO may take ~2 s to arrive).
     #[arg(long, value_enum, default_value_t = CoordinatesArg::Machine)]
     pub coordinates: CoordinatesArg,
-    /// What to do.
-    #[command(subcommand)]
-    pub action: RailAction,
+}
+
+impl GrblArgs {
+    /// The travel limits `--min-mm/--max-mm`.
+    ///
+    /// # Errors
+    /// Invalid limits (input error).
+    pub fn limits(&self) -> Result<TravelLimits, CliError> {
+        TravelLimits::new(self.min_mm, self.max_mm)
+            .map_err(|e| CliError::Input(format!("--min-mm/--max-mm: {e}")))
+    }
+
+    /// The GRBL configuration these options describe.
+    ///
+    /// # Errors
+    /// A bad axis letter, limits or feed (input error).
+    pub fn config(&self) -> Result<GrblConfig, CliError> {
+        let axis = self
+            .axis
+            .chars()
+            .next()
+            .filter(|_| self.axis.chars().count() == 1)
+            .and_then(|c| Axis::from_letter(c.to_ascii_uppercase()))
+            .ok_or_else(|| CliError::Input(format!("--axis {}: one of X Y Z A B C", self.axis)))?;
+        let cfg = GrblConfig {
+            axis,
+            feed_mm_per_min: self.feed,
+            limits: self.limits()?,
+            coordinates: match self.coordinates {
+                CoordinatesArg::Machine => Coordinates::Machine,
+                CoordinatesArg::Work => Coordinates::Work,
+            },
+            ..GrblConfig::default()
+        };
+        Ok(cfg)
+    }
 }
 
 /// `--coordinates`.
@@ -193,25 +237,8 @@ pub fn run(args: &RailArgs, io: &mut Output<'_>) -> Result<(), CliError> {
             args.rail
         )));
     }
-    let axis = args
-        .axis
-        .chars()
-        .next()
-        .filter(|_| args.axis.chars().count() == 1)
-        .and_then(|c| Axis::from_letter(c.to_ascii_uppercase()))
-        .ok_or_else(|| CliError::Input(format!("--axis {}: one of X Y Z A B C", args.axis)))?;
-    let limits = TravelLimits::new(args.min_mm, args.max_mm)
-        .map_err(|e| CliError::Input(format!("--min-mm/--max-mm: {e}")))?;
-    let cfg = GrblConfig {
-        axis,
-        feed_mm_per_min: args.feed,
-        limits,
-        coordinates: match args.coordinates {
-            CoordinatesArg::Machine => Coordinates::Machine,
-            CoordinatesArg::Work => Coordinates::Work,
-        },
-        ..GrblConfig::default()
-    };
+    let cfg = args.grbl.config()?;
+    let (axis, limits) = (cfg.axis, cfg.limits);
     let rail = GrblRail::new(cfg).map_err(|e| CliError::Input(e.to_string()))?;
     // Out-of-travel absolute targets are refused before the port is even opened.
     if let RailAction::Move { mm } = args.action {
