@@ -269,8 +269,8 @@ pub(crate) fn levenberg_marquardt(
                 // tens of iterations.
                 let mut predicted = 0.0;
                 for j in 0..6 {
-                    predicted += step[j]
-                        * (lambda * ne.jtwj[(j, j)].max(1e-300) * step[j] - ne.gradient[j]);
+                    predicted +=
+                        step[j] * (lambda * ne.jtwj[(j, j)].max(1e-300) * step[j] - ne.gradient[j]);
                 }
                 let gain = (ne.cost - trial_cost) / (0.5 * predicted).max(f64::MIN_POSITIVE);
                 let factor = (1.0 - (2.0 * gain - 1.0).powi(3)).max(1.0 / 3.0);
