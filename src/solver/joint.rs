@@ -20,8 +20,9 @@
 //! Each iteration builds JᵀWJ (with the loss's IRLS weights) and Jᵀ W ψ(e) point by point
 //! (no dense Jacobian, no allocation in the loop) and tries damped steps
 //! (JᵀWJ + λ diag JᵀWJ) δ = −g until the cost, with the same frozen noise statistics,
-//! falls (λ then updated from the gain ratio, Nielsen 1999). The noise statistics are recomputed at the current estimate for the first
-//! [`NOISE_REFRESHES`] iterations, then kept (see there).
+//! falls (λ then updated from the gain ratio, Nielsen 1999). The noise statistics are
+//! recomputed at the current estimate for the first [`NOISE_REFRESHES`] iterations, then
+//! kept (see there).
 //!
 //! Start: [`super::initial::closed_form`]. The cost is mirror-symmetric in (v_z, c_z); the
 //! sign `rail_toward` asks for is applied at the end. Termination is data
@@ -191,9 +192,8 @@ pub fn solve_with_observer(
 /// fixed-point iteration that converges only linearly (the weights of grazing beams are
 /// very sensitive to the estimate: factor ~0.6 per iteration on the paper-like scenario);
 /// after two refreshes the weights come from an estimate within a few % of σ of the final
-/// one, and the estimate moves by a few % of σ against full re-weighting, with no change in
-/// the Monte-Carlo accuracy (1.013× the bound with 2 refreshes, 1.016× re-weighting every
-/// iteration, 2000 draws each). After that only along-beam points whose beam has turned
+/// one, and the estimate moves by a few % of σ against full re-weighting, with no gain in
+/// Monte-Carlo accuracy from re-weighting every iteration (`examples/accuracy.rs`). After that only along-beam points whose beam has turned
 /// (nearly) tangent are refreshed ([`geometry::revalidate_noise_terms`]).
 pub const NOISE_REFRESHES: usize = 2;
 
