@@ -101,7 +101,7 @@ pub fn main() -> i32 {
     )
 }
 
-/// Runs one command line (argv[0] first) and returns the exit code.
+/// Runs one command line (`argv[0]` first) and returns the exit code.
 pub fn run<I, T>(args: I, io: &mut Output<'_>) -> i32
 where
     I: IntoIterator<Item = T>,

@@ -1,5 +1,5 @@
 //! Stacking scans into one 3D cloud in the frame of stop 0 (paper eq. 8):
-//! P(0) = P(k) + d_k v, with P(k) = (ρ cos θ, ρ sin θ, 0) and d_k = rail_mm[k] − rail_mm[0].
+//! P(0) = P(k) + d_k v, with P(k) = (ρ cos θ, ρ sin θ, 0) and d_k = `rail_mm[k] − rail_mm[0]`.
 
 use nalgebra::{Point2, Point3, Vector3};
 

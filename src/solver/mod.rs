@@ -26,7 +26,7 @@ use nalgebra::Point2;
 pub struct StopPoints {
     /// Index of the stop in the session (stop 0 defines the reference frame).
     pub stop_index: usize,
-    /// d_k = rail_mm[k] − rail_mm[0] (paper eq. 2).
+    /// d_k = `rail_mm[k] − rail_mm[0]` (paper eq. 2).
     pub travel_mm: f64,
     /// The sphere's returns in the lidar plane of this stop: (ρ cos θ, ρ sin θ).
     pub points_mm: Vec<Point2<f64>>,
