@@ -991,6 +991,18 @@ impl RailLogic for GrblRail {
             }
             None => return Err(RailError::NotConnected),
         }
+        // "Really stopped at the target" compares positions in the configured coordinates;
+        // in work coordinates that needs the offset (WCO), which GRBL reports only every
+        // few status reports. Accepting the move before then would compare against nothing.
+        if self.position_mm().is_none() {
+            return Err(RailError::Busy {
+                state: self.public_state(),
+                doing: format!(
+                    "waiting for the controller to report the {:?} position (the work offset comes every few status reports); try again in a moment",
+                    self.cfg.coordinates
+                ),
+            });
+        }
         let (axis, feed, coordinates) = (
             self.cfg.axis,
             self.cfg.feed_mm_per_min,
@@ -1176,6 +1188,30 @@ mod tests {
             drain(&mut r).as_slice(),
             [.., RailEvent::Error(RailError::NoBanner { after_s }), RailEvent::State(RailState::Disconnected)] if *after_s > 5.0
         ));
+    }
+
+    #[test]
+    fn work_coordinate_moves_wait_for_the_offset() {
+        // Default: work coordinates. A status without WCO gives no work position yet.
+        let mut r = GrblRail::new(GrblConfig {
+            read_settings: false,
+            ..GrblConfig::default()
+        })
+        .unwrap();
+        r.connect();
+        r.poll(0.0);
+        r.on_bytes(BANNER, 0.1);
+        r.on_bytes(b"<Idle|MPos:0.000,0.000,5.000|FS:0,0>\r\n", 0.12);
+        drain(&mut r);
+        assert_eq!(r.position_mm(), None);
+        assert!(matches!(r.move_to(10.0), Err(RailError::Busy { .. })));
+        // Once the offset arrives the work position is known and the move is accepted.
+        r.on_bytes(
+            b"<Idle|MPos:0.000,0.000,5.000|FS:0,0|WCO:0.000,0.000,2.000>\r\n",
+            0.3,
+        );
+        assert_eq!(r.position_mm(), Some(3.0));
+        r.move_to(10.0).unwrap();
     }
 
     #[test]
