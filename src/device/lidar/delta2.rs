@@ -291,16 +291,12 @@ impl Delta2Decoder {
                 return data.len();
             };
             match self.state {
-                State::Hunting => match rest.iter().position(|&b| b == HEADER) {
+                State::Hunting => match super::skip_to_header(rest, HEADER, &mut self.stats) {
                     Some(skip) => {
-                        self.stats.bytes_skipped += skip as u64;
                         pos += skip;
                         self.state = State::Fixed;
                     }
-                    None => {
-                        self.stats.bytes_skipped += rest.len() as u64;
-                        return data.len();
-                    }
+                    None => return data.len(),
                 },
                 State::Fixed => {
                     let Some(fixed) = rest.get(..FIXED_LEN) else {

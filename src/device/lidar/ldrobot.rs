@@ -289,16 +289,12 @@ impl LdDecoder {
                 return data.len();
             };
             match self.state {
-                State::Hunting => match rest.iter().position(|&b| b == HEADER) {
+                State::Hunting => match super::skip_to_header(rest, HEADER, &mut self.stats) {
                     Some(skip) => {
-                        self.stats.bytes_skipped += skip as u64;
                         pos += skip;
                         self.state = State::Kind;
                     }
-                    None => {
-                        self.stats.bytes_skipped += rest.len() as u64;
-                        return data.len();
-                    }
+                    None => return data.len(),
                 },
                 State::Kind => {
                     let Some(&kind) = rest.get(1) else {

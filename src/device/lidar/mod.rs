@@ -60,6 +60,15 @@ pub trait Decoder {
     fn buffered_len(&self) -> usize;
 }
 
+/// The header hunt every frame decoder shares: the offset of the next `header` byte in
+/// `rest`, with the bytes before it counted as skipped; `None` (everything skipped) when
+/// there is none.
+pub(crate) fn skip_to_header(rest: &[u8], header: u8, stats: &mut DecoderStats) -> Option<usize> {
+    let found = rest.iter().position(|&b| b == header);
+    stats.bytes_skipped += found.unwrap_or(rest.len()) as u64;
+    found
+}
+
 /// The buffering every frame decoder shares: runs `process` over the tail kept from the
 /// last call followed by `bytes`, and keeps what `process` did not consume (it returns how
 /// many bytes it used) for the next call. Without a kept tail, `bytes` is processed in place.
