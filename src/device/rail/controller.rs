@@ -1193,11 +1193,7 @@ mod tests {
     #[test]
     fn work_coordinate_moves_wait_for_the_offset() {
         // Default: work coordinates. A status without WCO gives no work position yet.
-        let mut r = GrblRail::new(GrblConfig {
-            read_settings: false,
-            ..GrblConfig::default()
-        })
-        .unwrap();
+        let mut r = rail();
         r.connect();
         r.poll(0.0);
         r.on_bytes(BANNER, 0.1);
