@@ -13,6 +13,7 @@ pub mod cli;
 pub mod device;
 pub mod files;
 pub mod model;
+pub mod pipeline;
 pub mod sim;
 pub mod solver;
 pub mod ui;

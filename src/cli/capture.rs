@@ -21,27 +21,22 @@
 use std::path::PathBuf;
 use std::str::FromStr;
 use std::sync::mpsc::{Receiver, TryRecvError};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use clap::{Args, Parser};
 
 use super::rail::GrblArgs;
 use super::{CliError, Output};
-use crate::device::clock::Clock;
 use crate::device::lidar::revolution::Mounting;
-use crate::device::port::{Protocol, SerialLink};
-use crate::device::rail::{
-    GrblRail, ManualRail, RailError, RailEvent, RailLogic, RailState, TravelLimits,
-};
-use crate::device::rail_driver::{GrblLink, RailDevice, RailHandle};
+use crate::device::port::Protocol;
+use crate::device::rail::TravelLimits;
+use crate::device::rig::{self, LidarChoice, RailChoice, RigChoice, RigError, SimChoice};
 use crate::device::sequencer::{
     CaptureConfig, CapturePlan, Outcome, Phase, Progress, SequencerCommand, SequencerEvent,
     SequencerHandle,
 };
-use crate::device::serial_lidar::{SerialLidar, SerialLidarConfig};
-use crate::device::sim_rig::{SimRig, SimRigConfig};
-use crate::device::source::{LidarHandle, no_waker};
-use crate::model::{RailInfo, RailToward};
+use crate::device::source::no_waker;
+use crate::model::RailToward;
 
 /// A lidar on the command line: `sim`, or `PROTO:PORT[@BAUD]`.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -268,18 +263,6 @@ fn parse_vec3(s: &str) -> Result<[f64; 3], String> {
     }
 }
 
-/// The longest wait for a GRBL controller to answer and report its position.
-const CONNECT_TIMEOUT: Duration = Duration::from_secs(10);
-
-/// The devices of a run, spawned, with what the run needs to know about them.
-struct Rig {
-    lidar: LidarHandle,
-    rail: RailHandle,
-    clock: Clock,
-    sphere_radius_mm: Option<f64>,
-    notes: String,
-}
-
 /// Runs `railcal capture`.
 pub fn run(args: &CaptureArgs, io: &mut Output<'_>) -> Result<(), CliError> {
     let input = |s: String| CliError::Input(s);
@@ -304,9 +287,8 @@ pub fn run(args: &CaptureArgs, io: &mut Output<'_>) -> Result<(), CliError> {
     plan.settle_s = args.settle_s;
     plan.steady_tolerance_mm = args.steady_tolerance_mm;
     plan.validate().map_err(|e| input(e.to_string()))?;
-    let rig = match (&args.lidar, &args.rail) {
-        (LidarSpec::Sim, RailSpec::Sim) => sim_rig(args, &plan)?,
-        (LidarSpec::Sim, _) => {
+    match (&args.lidar, &args.rail) {
+        (LidarSpec::Sim, RailSpec::Manual | RailSpec::Grbl { .. }) => {
             return Err(input(
                 "--lidar sim sees the simulated rig's scene: it needs --rail sim".into(),
             ));
@@ -316,22 +298,33 @@ pub fn run(args: &CaptureArgs, io: &mut Output<'_>) -> Result<(), CliError> {
                 "--rail sim moves only the simulated lidar, not the lidar on {port}: use --rail grbl:PORT or --rail manual"
             )));
         }
-        (
-            LidarSpec::Serial {
-                protocol,
-                port,
-                baud,
-            },
-            rail,
-        ) => serial_rig(args, &plan, (*protocol, port, *baud), rail, io)?,
-    };
+        _ => {}
+    }
+    let choice = rig_choice(args)?;
+    choice.check().map_err(|e| input(e.to_string()))?;
+    // Everything checkable without the devices is checked before a port is opened.
+    if let Some(limits) = choice.configured_limits() {
+        check_plan(&plan, limits)?;
+    }
+    let rig = rig::connect(&choice, no_waker()).map_err(|e| match e {
+        RigError::Input(m) => CliError::Input(m),
+        RigError::Device(m) => CliError::Device(m),
+    })?;
+    if choice.configured_limits().is_none() {
+        check_plan(&plan, rig.rail.limits())?;
+    }
+    for w in &rig.warnings {
+        writeln!(io.err, "railcal: warning: {w}").ok();
+    }
+    let sphere_radius_mm = args.sphere_radius_mm.or(rig.sphere_radius_mm);
+    let notes = format!("railcal capture: {}", rig.notes);
     let clock = rig.clock;
     let cfg = CaptureConfig {
         plan,
         out: args.out.clone(),
-        sphere_radius_mm: rig.sphere_radius_mm,
+        sphere_radius_mm,
         rail_toward: args.rail_toward,
-        notes: Some(rig.notes),
+        notes: Some(notes),
         clock,
     };
     let handle = SequencerHandle::spawn(rig.lidar, rig.rail, cfg, no_waker())
@@ -425,225 +418,49 @@ fn check_plan(plan: &CapturePlan, limits: TravelLimits) -> Result<(), CliError> 
     }
 }
 
-/// The simulated rig (`--lidar sim --rail sim`), `--sim-speed` times real time.
-fn sim_rig(args: &CaptureArgs, plan: &CapturePlan) -> Result<Rig, CliError> {
-    let input = |s: String| CliError::Input(s);
-    if !(args.sim_speed.is_finite() && args.sim_speed > 0.0 && args.sim_speed <= 1000.0) {
-        return Err(input(format!(
-            "--sim-speed {}: must be in (0, 1000]",
-            args.sim_speed
-        )));
-    }
-    let clock = Clock::scaled(args.sim_speed);
-    let mut rig_cfg = SimRigConfig::default().with_clock(clock);
-    rig_cfg.seed = args.sim_seed;
-    rig_cfg.sim.rail_toward = args.rail_toward;
-    if let Some(v) = args.sim_direction {
-        rig_cfg = rig_cfg.with_direction(v);
-    } else if args.rail_toward == RailToward::MinusZ {
-        let v = rig_cfg.sim.direction;
-        rig_cfg = rig_cfg.with_direction([v[0], v[1], -v[2]]);
-    }
-    let rig = SimRig::new(&rig_cfg).map_err(|e| input(format!("simulated rig: {e}")))?;
-    let sphere_radius_mm = args
-        .sphere_radius_mm
-        .or_else(|| rig_cfg.sim.written_sphere_radius_mm());
-    check_plan(plan, RailLogic::limits(&rig.rail))?;
-    let lidar = LidarHandle::spawn(rig.lidar, no_waker())
-        .map_err(|e| input(format!("starting the lidar thread: {e}")))?;
-    let rail = RailHandle::spawn(rig.rail, no_waker())
-        .map_err(|e| input(format!("starting the rail thread: {e}")))?;
-    Ok(Rig {
+/// The rig these arguments describe.
+fn rig_choice(args: &CaptureArgs) -> Result<RigChoice, CliError> {
+    let lidar = match &args.lidar {
+        LidarSpec::Sim => LidarChoice::Sim,
+        LidarSpec::Serial {
+            protocol,
+            port,
+            baud,
+        } => LidarChoice::Serial {
+            protocol: match protocol {
+                LidarProtocol::Delta => Protocol::Delta,
+                LidarProtocol::Ld06 => Protocol::Ld06,
+                LidarProtocol::Rplidar => Protocol::Rplidar,
+            },
+            port: port.clone(),
+            baud: *baud,
+            mounting: Mounting {
+                mirrored: args.mirror,
+                angle_offset_deg: args.angle_offset_deg,
+            },
+        },
+    };
+    let rail = match &args.rail {
+        RailSpec::Sim => RailChoice::Sim,
+        RailSpec::Manual => RailChoice::Manual {
+            limits: args.grbl.limits()?,
+        },
+        RailSpec::Grbl { port, baud } => RailChoice::Grbl {
+            port: port.clone(),
+            baud: baud.unwrap_or(115_200),
+            config: args.grbl.config()?,
+        },
+    };
+    Ok(RigChoice {
         lidar,
         rail,
-        clock,
-        sphere_radius_mm,
-        notes: format!(
-            "railcal capture --lidar sim --rail sim (seed {}, true v {:?})",
-            args.sim_seed,
-            rig_cfg.true_direction().unwrap_or(rig_cfg.sim.direction)
-        ),
+        sim: SimChoice {
+            speed: args.sim_speed,
+            seed: args.sim_seed,
+            direction: args.sim_direction,
+        },
+        rail_toward: args.rail_toward,
     })
-}
-
-/// A serial lidar with a GRBL or manual rail, in real time.
-fn serial_rig(
-    args: &CaptureArgs,
-    plan: &CapturePlan,
-    (protocol, port, baud): (LidarProtocol, &str, Option<u32>),
-    rail_spec: &RailSpec,
-    io: &mut Output<'_>,
-) -> Result<Rig, CliError> {
-    let input = |s: String| CliError::Input(s);
-    let mounting = Mounting {
-        mirrored: args.mirror,
-        angle_offset_deg: args.angle_offset_deg,
-    };
-    if !mounting.is_valid() {
-        return Err(input("--angle-offset-deg: must be a finite number".into()));
-    }
-    // Everything checkable without the devices is checked before a port is opened.
-    let grbl_cfg = match rail_spec {
-        RailSpec::Grbl { .. } => Some(args.grbl.config()?),
-        _ => None,
-    };
-    let limits = match &grbl_cfg {
-        Some(c) => c.limits,
-        None => args.grbl.limits()?,
-    };
-    check_plan(plan, limits)?;
-    let protocol = match protocol {
-        LidarProtocol::Delta => Protocol::Delta,
-        LidarProtocol::Ld06 => Protocol::Ld06,
-        LidarProtocol::Rplidar => Protocol::Rplidar,
-    };
-    let mut lidar_cfg = SerialLidarConfig::new(protocol, port);
-    if let Some(b) = baud {
-        lidar_cfg.bauds = vec![b];
-    }
-    lidar_cfg.mounting = mounting;
-    let lidar = SerialLidar::open(&lidar_cfg).map_err(|e| input(e.to_string()))?;
-    for w in lidar.warnings() {
-        writeln!(io.err, "railcal: warning: {w}").ok();
-    }
-    // Read the lidar from now on (a GRBL controller may take seconds to answer).
-    let lidar = LidarHandle::spawn(lidar, no_waker())
-        .map_err(|e| input(format!("starting the lidar thread: {e}")))?;
-    let clock = Clock::real();
-    let (rail, rail_text) = match (rail_spec, grbl_cfg) {
-        (RailSpec::Grbl { port, baud }, Some(cfg)) => {
-            let baud = baud.unwrap_or(115_200);
-            let feed = cfg.feed_mm_per_min;
-            let grbl = GrblRail::new(cfg).map_err(|e| input(e.to_string()))?;
-            let link = SerialLink::open(port, baud).map_err(|e| input(e.to_string()))?;
-            let mut device = GrblLink::new(grbl, link, clock);
-            let firmware = connect_grbl(&mut device, port)?;
-            let mut extra = serde_json::Map::new();
-            extra.insert("port".into(), serde_json::Value::from(port.clone()));
-            extra.insert("baud".into(), serde_json::Value::from(baud));
-            extra.insert("feed_mm_per_min".into(), serde_json::Value::from(feed));
-            extra.insert("min_mm".into(), serde_json::Value::from(limits.min_mm));
-            extra.insert("max_mm".into(), serde_json::Value::from(limits.max_mm));
-            if let Some(f) = firmware {
-                extra.insert("firmware".into(), serde_json::Value::from(f));
-            }
-            let rail = RailHandle::spawn(Recorded { device, extra }, no_waker());
-            (rail, format!("grbl:{port}"))
-        }
-        _ => {
-            let mut extra = serde_json::Map::new();
-            extra.insert("min_mm".into(), serde_json::Value::from(limits.min_mm));
-            extra.insert("max_mm".into(), serde_json::Value::from(limits.max_mm));
-            let device = ManualRail::new(limits);
-            let rail = RailHandle::spawn(Recorded { device, extra }, no_waker());
-            (rail, "manual".to_owned())
-        }
-    };
-    let rail = rail.map_err(|e| input(format!("starting the rail thread: {e}")))?;
-    Ok(Rig {
-        lidar,
-        rail,
-        clock,
-        sphere_radius_mm: args.sphere_radius_mm,
-        notes: format!(
-            "railcal capture --lidar {}:{port} --rail {rail_text}",
-            protocol.as_str()
-        ),
-    })
-}
-
-/// Pumps a GRBL rail until it is ready with a known position (the sequencer's first move
-/// would be refused while it is still connecting); the firmware banner, if any.
-fn connect_grbl<D: RailDevice>(device: &mut D, port: &str) -> Result<Option<String>, CliError> {
-    let started = Instant::now();
-    let mut firmware = None;
-    loop {
-        device
-            .pump(Duration::from_millis(20))
-            .map_err(|e| CliError::Input(format!("{e} ({port})")))?;
-        while let Some(ev) = device.next_event() {
-            match ev {
-                RailEvent::Connected { firmware: f } => firmware = Some(f),
-                RailEvent::Error(
-                    e @ (RailError::NoBanner { .. }
-                    | RailError::NoStatus { .. }
-                    | RailError::Disconnected),
-                ) => return Err(CliError::Input(format!("{e} ({port})"))),
-                _ => {}
-            }
-        }
-        let state = device.state();
-        match state {
-            RailState::Alarm => {
-                return Err(CliError::Device(format!(
-                    "the controller on {port} is in alarm: unlock ($X) or home it (railcal rail --rail grbl:{port} home) before capturing"
-                )));
-            }
-            RailState::Disconnected => {
-                return Err(CliError::Input(format!(
-                    "no usable GRBL controller on {port} (disconnected while connecting)"
-                )));
-            }
-            RailState::Connecting => {}
-            _ if device.position_mm().is_some() => return Ok(firmware),
-            _ => {}
-        }
-        if started.elapsed() > CONNECT_TIMEOUT {
-            return Err(CliError::Input(format!(
-                "the GRBL controller on {port} did not report ready with a position within {} s (rail {state})",
-                CONNECT_TIMEOUT.as_secs()
-            )));
-        }
-    }
-}
-
-/// A rail device whose session metadata carries extra fields (port, baud, limits…).
-struct Recorded<D> {
-    device: D,
-    extra: serde_json::Map<String, serde_json::Value>,
-}
-
-impl<D: RailDevice> RailLogic for Recorded<D> {
-    fn limits(&self) -> TravelLimits {
-        self.device.limits()
-    }
-    fn state(&self) -> RailState {
-        self.device.state()
-    }
-    fn position_mm(&self) -> Option<f64> {
-        self.device.position_mm()
-    }
-    fn move_to(&mut self, target_mm: f64) -> Result<(), RailError> {
-        self.device.move_to(target_mm)
-    }
-    fn stop_now(&mut self) {
-        self.device.stop_now();
-    }
-    fn resume(&mut self) -> Result<(), RailError> {
-        self.device.resume()
-    }
-    fn home(&mut self) -> Result<(), RailError> {
-        self.device.home()
-    }
-    fn next_event(&mut self) -> Option<RailEvent> {
-        self.device.next_event()
-    }
-}
-
-impl<D: RailDevice> RailDevice for Recorded<D> {
-    fn info(&self) -> RailInfo {
-        let mut info = self.device.info();
-        for (k, v) in &self.extra {
-            info.extra.insert(k.clone(), v.clone());
-        }
-        info
-    }
-    fn pump(&mut self, max_wait: Duration) -> Result<(), String> {
-        self.device.pump(max_wait)
-    }
-    fn confirm(&mut self, position_mm: Option<f64>) -> Result<(), RailError> {
-        self.device.confirm(position_mm)
-    }
 }
 
 /// The operator of a manual rail: prompted on stderr, answering on stdin (Enter: at the

@@ -9,12 +9,13 @@ use clap::{Args, ValueEnum};
 use super::{CliError, Output, write_report};
 use crate::files;
 use crate::model::{Calibration, Session};
+use crate::pipeline::{self, CalibrateOptions, MethodChoice};
 use crate::solver::Solution;
-use crate::solver::joint::{self, JointOptions, Loss};
+use crate::solver::joint::Loss;
 use crate::solver::noise::RangeNoise;
-use crate::solver::paper::{self, Exclude, PaperOptions};
+use crate::solver::paper::Exclude;
 use crate::solver::solution::{Convergence, Termination};
-use crate::solver::sphere_find::{FindOptions, Roi, SphereDetection, find_sphere};
+use crate::solver::sphere_find::{Roi, SphereDetection};
 
 /// Solver choice on the command line.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -109,68 +110,50 @@ pub fn run(args: &SolveArgs, io: &mut Output<'_>) -> Result<(), CliError> {
         )));
     }
     let session = &loaded.session;
-    let noise = noise_model(session, args.noise_mm);
-    let find_opts = FindOptions {
-        roi: args.roi,
-        noise,
-        ..FindOptions::default()
+    let loss = match args.loss {
+        LossArg::None => Loss::None,
+        LossArg::Huber => Loss::Huber {
+            scale_mm: args.loss_scale_mm,
+        },
+        LossArg::Cauchy => Loss::Cauchy {
+            scale_mm: args.loss_scale_mm,
+        },
     };
-    let detection = find_sphere(&session.stops, radius_mm, session.rail_toward, &find_opts)
-        .map_err(|e| CliError::Solve(format!("{}: finding the sphere: {e}", loaded.source)))?;
-    let stops = detection.stop_points();
-    let solution = match args.method {
-        MethodArg::Joint => {
-            let loss = match args.loss {
-                LossArg::None => Loss::None,
-                LossArg::Huber => Loss::Huber {
-                    scale_mm: args.loss_scale_mm,
-                },
-                LossArg::Cauchy => Loss::Cauchy {
-                    scale_mm: args.loss_scale_mm,
-                },
-            };
-            let opts = JointOptions {
-                radius_mm,
-                free_radius: args.free_radius,
-                loss,
-                noise: Some(noise),
-                rail_toward: session.rail_toward,
-                max_iterations: args
-                    .max_iterations
-                    .unwrap_or(JointOptions::default().max_iterations),
-                ..JointOptions::default()
-            };
-            joint::solve(&stops, &opts)
+    let exclude = match (args.exclude_nearest, args.exclude_h_below_mm) {
+        (Some(n), _) => Exclude::NearestCount(n),
+        (None, Some(h)) if h.is_finite() && h >= 0.0 => Exclude::AbsHBelowMm(h),
+        (None, Some(h)) => {
+            return Err(CliError::Input(format!(
+                "--exclude-h-below-mm {h}: must be a number >= 0"
+            )));
         }
+        (None, None) => Exclude::PaperFraction,
+    };
+    let method = match args.method {
+        MethodArg::Joint => MethodChoice::Joint,
         MethodArg::Paper => {
             if args.free_radius || args.loss != LossArg::None {
                 return Err(CliError::Input(
                     "--method paper: the paper's method has a known radius and no robust loss; drop --free-radius and --loss".into(),
                 ));
             }
-            let exclude = match (args.exclude_nearest, args.exclude_h_below_mm) {
-                (Some(n), _) => Exclude::NearestCount(n),
-                (None, Some(h)) if h.is_finite() && h >= 0.0 => Exclude::AbsHBelowMm(h),
-                (None, Some(h)) => {
-                    return Err(CliError::Input(format!(
-                        "--exclude-h-below-mm {h}: must be a number >= 0"
-                    )));
-                }
-                (None, None) => Exclude::PaperFraction,
-            };
-            let defaults = PaperOptions::default();
-            let opts = PaperOptions {
-                exclude,
-                max_iterations: args.max_iterations.unwrap_or(defaults.max_iterations),
-                radius_mm,
-                rail_toward: session.rail_toward,
-                noise: Some(noise),
-                ..defaults
-            };
-            paper::solve(&stops, &opts)
+            MethodChoice::Paper
         }
-    }
-    .map_err(|e| CliError::Solve(format!("{}: solving: {e}", loaded.source)))?;
+    };
+    let opts = CalibrateOptions {
+        method,
+        free_radius: args.free_radius,
+        loss,
+        roi: args.roi,
+        noise_mm: args.noise_mm,
+        exclude,
+        max_iterations: args.max_iterations,
+    };
+    let detection = pipeline::find(session, radius_mm, &opts)
+        .map_err(|e| CliError::Solve(format!("{}: finding the sphere: {e}", loaded.source)))?;
+    let stops = detection.stop_points();
+    let solution = pipeline::solve(session, &stops, radius_mm, &opts, None, &mut |_| {})
+        .map_err(|e| CliError::Solve(format!("{}: solving: {e}", loaded.source)))?;
     if args.json {
         // The summary carries the warnings; with --json stdout is the document alone.
         for w in detection
@@ -202,25 +185,8 @@ pub fn run(args: &SolveArgs, io: &mut Output<'_>) -> Result<(), CliError> {
     }
 }
 
-/// The lidar's noise model: σ₀ from the command line, quantisation from the session's
-/// lidar metadata when it states one.
-fn noise_model(session: &Session, sigma_mm: f64) -> RangeNoise {
-    let default = RangeNoise::default();
-    let quantisation_mm = session
-        .lidar
-        .as_ref()
-        .and_then(|l| l.range_resolution_mm)
-        .filter(|q| q.is_finite() && *q >= 0.0)
-        .unwrap_or(default.quantisation_mm);
-    RangeNoise {
-        sigma_mm,
-        quantisation_mm,
-        ..default
-    }
-}
-
 /// Why the solver stopped, in words.
-fn termination_text(t: &Termination) -> &'static str {
+pub fn termination_text(t: &Termination) -> &'static str {
     match t {
         Termination::Converged { criterion } => match criterion {
             Convergence::StepSize => "converged: step below tolerance",

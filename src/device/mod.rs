@@ -13,6 +13,7 @@ pub mod port;
 pub mod ports;
 pub mod rail_driver;
 pub mod replay;
+pub mod rig;
 pub mod sequencer;
 pub mod serial_lidar;
 pub mod sim_rig;

@@ -26,8 +26,9 @@
 //! output file continues it: stops whose target is within
 //! [`CapturePlan::match_tolerance_mm`] of a stop already in the file are skipped.
 //!
-//! The sequencer owns the two device handles for the run and drops (stops and joins) them
-//! when it ends. Durations are in [`Clock`] seconds.
+//! The sequencer owns the two device handles for the run: dropping the
+//! [`SequencerHandle`] stops and joins them, [`SequencerHandle::into_devices`] gives them
+//! back (the workbench keeps showing live scans after a capture). Durations are in [`Clock`] seconds.
 //!
 //! ```
 //! use railcal::device::clock::Clock;
@@ -398,7 +399,7 @@ pub struct SequencerHandle {
     cmd_tx: Option<SyncSender<SequencerCommand>>,
     event_rx: Receiver<SequencerEvent>,
     cancel: Arc<AtomicBool>,
-    join: Option<JoinHandle<()>>,
+    join: Option<JoinHandle<(LidarHandle, RailHandle)>>,
     progress: Arc<Mutex<Option<Progress>>>,
 }
 
@@ -442,7 +443,10 @@ impl SequencerHandle {
         };
         let join = std::thread::Builder::new()
             .name("capture".into())
-            .spawn(move || run.run())
+            .spawn(move || {
+                run.run();
+                (run.lidar, run.rail)
+            })
             .map_err(SpawnError::Thread)?;
         Ok(Self {
             cmd_tx: Some(cmd_tx),
@@ -484,6 +488,16 @@ impl SequencerHandle {
     #[must_use]
     pub fn is_running(&self) -> bool {
         self.join.as_ref().is_some_and(|j| !j.is_finished())
+    }
+
+    /// Ends the run (cancelling it if it is still going) and gives the two device handles
+    /// back, still connected unless a device failed, e.g. for live display after a capture.
+    /// `None` if the capture thread panicked.
+    #[must_use]
+    pub fn into_devices(mut self) -> Option<(LidarHandle, RailHandle)> {
+        self.cancel.store(true, Ordering::SeqCst);
+        self.cmd_tx = None;
+        self.join.take().and_then(|j| j.join().ok())
     }
 }
 

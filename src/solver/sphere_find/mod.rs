@@ -57,6 +57,7 @@
 //! search). The 300-stop × 2000-ray case takes a few tens of ms on one core.
 
 mod candidates;
+mod live;
 mod roi;
 mod segment;
 mod select;
@@ -72,6 +73,7 @@ use crate::solver::geometry::Loss;
 use crate::solver::joint::{self, JointOptions};
 use crate::solver::noise::RangeNoise;
 
+pub use live::{LiveCircle, live_circles};
 pub use roi::{Roi, RoiParseError};
 
 use candidates::{

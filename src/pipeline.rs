@@ -1,0 +1,145 @@
+//! The calibration as `railcal solve` and the workbench both run it: find the sphere in
+//! the raw scans, then solve for v with the chosen method. No I/O.
+
+use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
+
+use crate::model::{IterationRecord, Session};
+use crate::solver::joint::{self, JointOptions, Loss};
+use crate::solver::noise::RangeNoise;
+use crate::solver::paper::{self, Exclude, PaperOptions};
+use crate::solver::sphere_find::{FindError, FindOptions, Roi, SphereDetection, find_sphere};
+use crate::solver::{Solution, SolveError, StopPoints};
+
+/// Which solver.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum MethodChoice {
+    /// Joint maximum-likelihood fit of centre and direction.
+    #[default]
+    Joint,
+    /// The paper's alternating method (Liu et al. 2025), the baseline.
+    Paper,
+}
+
+/// Everything that shapes a calibration apart from the data.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CalibrateOptions {
+    /// Which solver.
+    pub method: MethodChoice,
+    /// Estimate the sphere radius too (joint method only).
+    pub free_radius: bool,
+    /// Robust loss of the joint method.
+    pub loss: Loss,
+    /// Region of interest for the sphere; `None` chooses automatically.
+    pub roi: Option<Roi>,
+    /// Range noise σ₀ at normal incidence, mm.
+    pub noise_mm: f64,
+    /// Paper method: which stops the initial estimate (eq. 7) leaves out.
+    pub exclude: Exclude,
+    /// Iteration limit; `None` is the method's default.
+    pub max_iterations: Option<usize>,
+}
+
+impl Default for CalibrateOptions {
+    fn default() -> Self {
+        Self {
+            method: MethodChoice::Joint,
+            free_radius: false,
+            loss: Loss::None,
+            roi: None,
+            noise_mm: RangeNoise::default().sigma_mm,
+            exclude: Exclude::PaperFraction,
+            max_iterations: None,
+        }
+    }
+}
+
+/// The lidar's noise model: σ₀ as given, the quantisation from the session's lidar
+/// metadata when it states one.
+#[must_use]
+pub fn noise_model(session: &Session, sigma_mm: f64) -> RangeNoise {
+    let default = RangeNoise::default();
+    let quantisation_mm = session
+        .lidar
+        .as_ref()
+        .and_then(|l| l.range_resolution_mm)
+        .filter(|q| q.is_finite() && *q >= 0.0)
+        .unwrap_or(default.quantisation_mm);
+    RangeNoise {
+        sigma_mm,
+        quantisation_mm,
+        ..default
+    }
+}
+
+/// Finds the sphere of radius `radius_mm` in every stop.
+///
+/// # Errors
+/// As [`find_sphere`]: no sphere, an ROI holding none.
+pub fn find(
+    session: &Session,
+    radius_mm: f64,
+    opts: &CalibrateOptions,
+) -> Result<SphereDetection, FindError> {
+    let find_opts = FindOptions {
+        roi: opts.roi,
+        noise: noise_model(session, opts.noise_mm),
+        ..FindOptions::default()
+    };
+    find_sphere(&session.stops, radius_mm, session.rail_toward, &find_opts)
+}
+
+/// The sphere points of the stops `included` keeps (all when it is shorter than the
+/// detection or `None`).
+#[must_use]
+pub fn included_points(detection: &SphereDetection, included: Option<&[bool]>) -> Vec<StopPoints> {
+    detection
+        .stop_points()
+        .into_iter()
+        .filter(|s| included.is_none_or(|inc| inc.get(s.stop_index).copied().unwrap_or(true)))
+        .collect()
+}
+
+/// Solves for v from the sphere points with the chosen method; `observer` sees E_m and v_m
+/// of every iteration (the paper's Fig. 4), `cancel` stops the joint solver early.
+///
+/// # Errors
+/// As the solvers: too few stops or points, a method/option mismatch, degenerate data.
+pub fn solve(
+    session: &Session,
+    stops: &[StopPoints],
+    radius_mm: f64,
+    opts: &CalibrateOptions,
+    cancel: Option<Arc<AtomicBool>>,
+    observer: &mut dyn FnMut(&IterationRecord),
+) -> Result<Solution, SolveError> {
+    let noise = noise_model(session, opts.noise_mm);
+    match opts.method {
+        MethodChoice::Joint => {
+            let defaults = JointOptions::default();
+            let jo = JointOptions {
+                radius_mm,
+                free_radius: opts.free_radius,
+                loss: opts.loss,
+                noise: Some(noise),
+                rail_toward: session.rail_toward,
+                max_iterations: opts.max_iterations.unwrap_or(defaults.max_iterations),
+                cancel,
+                ..defaults
+            };
+            joint::solve_with_observer(stops, &jo, observer)
+        }
+        MethodChoice::Paper => {
+            let defaults = PaperOptions::default();
+            let po = PaperOptions {
+                exclude: opts.exclude,
+                max_iterations: opts.max_iterations.unwrap_or(defaults.max_iterations),
+                radius_mm,
+                rail_toward: session.rail_toward,
+                noise: Some(noise),
+                ..defaults
+            };
+            paper::solve_with_observer(stops, &po, observer)
+        }
+    }
+}
