@@ -13,6 +13,8 @@ mod scan;
 mod simulate;
 mod solve;
 
+pub use solve::termination_text;
+
 use std::ffi::OsString;
 use std::io::Write;
 
@@ -46,6 +48,15 @@ pub enum Command {
     Rail(rail::RailArgs),
     /// Automated capture: move, settle, capture and save every stop of a plan.
     Capture(capture::CaptureArgs),
+    /// Open the workbench window (the default with no subcommand), optionally on a session.
+    Workbench(WorkbenchArgs),
+}
+
+/// Arguments of `railcal workbench`.
+#[derive(Debug, clap::Args)]
+pub struct WorkbenchArgs {
+    /// A session file to open.
+    pub session: Option<std::path::PathBuf>,
 }
 
 /// How a subcommand failed; decides the exit code.
@@ -132,13 +143,8 @@ where
         Some(Command::Scan(args)) => scan::run(&args, io),
         Some(Command::Rail(args)) => rail::run(&args, io),
         Some(Command::Capture(args)) => capture::run(&args, io),
-        None => {
-            let help = <Cli as clap::CommandFactory>::command()
-                .render_help()
-                .to_string();
-            io.out.write_all(help.as_bytes()).ok();
-            Ok(())
-        }
+        Some(Command::Workbench(args)) => crate::ui::run(args.session).map_err(CliError::Input),
+        None => crate::ui::run(None).map_err(CliError::Input),
     };
     match result {
         Ok(()) => 0,

@@ -1,1 +1,66 @@
 //! The egui workbench: panels and app state, talking to worker threads over channels.
+//!
+//! [`app::Workbench`] holds the state and draws one frame ([`app::Workbench::show`]); each
+//! panel is an `impl Workbench` block in its own module. Devices run on their own threads
+//! ([`crate::device`]), the sphere search and the solver on job threads ([`jobs`]); the UI
+//! polls them every frame and never waits.
+
+pub mod app;
+mod capture;
+pub mod colormap;
+mod connect;
+pub mod document;
+mod files_panel;
+pub mod jobs;
+pub mod live;
+mod plots;
+pub mod rig_state;
+pub mod scene;
+pub mod settings;
+mod solve;
+pub mod stops;
+pub mod view3d;
+mod widgets;
+
+pub use app::{Tab, Workbench};
+pub use connect::PortList;
+pub use solve::result_rows;
+
+use std::path::PathBuf;
+
+/// Opens the workbench window (on the simulated rig until other devices are chosen);
+/// `open` is a session file to open at once.
+///
+/// # Errors
+/// The window could not be created (no display, no OpenGL).
+pub fn run(open: Option<PathBuf>) -> Result<(), String> {
+    let settings_path = settings::default_settings_path();
+    let (settings, warning) = settings::Settings::load(&settings_path);
+    let options = eframe::NativeOptions {
+        viewport: egui::ViewportBuilder::default()
+            .with_title("railcal workbench")
+            .with_inner_size([1400.0, 900.0])
+            .with_min_inner_size([800.0, 500.0])
+            .with_drag_and_drop(true),
+        ..eframe::NativeOptions::default()
+    };
+    eframe::run_native(
+        "railcal",
+        options,
+        Box::new(move |cc| {
+            let mut app = Workbench::for_context(&cc.egui_ctx, settings, Some(settings_path));
+            if let Some(w) = warning {
+                app.say(app::Level::Warning, w);
+            }
+            match open {
+                Some(p) => {
+                    app.open_path(&p);
+                    app.tab = Tab::Solve;
+                }
+                None => app.connect(),
+            }
+            Ok(Box::new(app))
+        }),
+    )
+    .map_err(|e| format!("cannot open the workbench window: {e}"))
+}

@@ -1,0 +1,766 @@
+//! The workbench's state and frame loop: panels as tabs, a menu bar, a status line, and
+//! the background work (devices, capture, sphere finding, solving) polled every frame.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::Instant;
+
+use egui::{Key, KeyboardShortcut, Modifiers, Ui};
+
+use super::document::{Analysis, Document, SolveRun};
+use super::jobs::{Job, Reporter};
+use super::live::LiveScan;
+use super::rig_state::RigState;
+use super::scene::SceneView;
+use super::settings::{LossSetting, MethodSetting, Settings};
+use crate::device::source::Waker;
+use crate::files;
+use crate::model::{IterationRecord, Session};
+use crate::pipeline::{self, CalibrateOptions, MethodChoice};
+use crate::solver::joint::Loss;
+use crate::solver::sphere_find::{Roi, SphereDetection};
+
+/// The panels, one tab each.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub enum Tab {
+    /// Lidar and rail connection, live health.
+    Connect,
+    /// The current revolution.
+    Live,
+    /// The capture plan and its run.
+    Capture,
+    /// Per-stop sphere fits.
+    Stops,
+    /// Solver options, the error chart and the results table.
+    Solve,
+    /// The assembled cloud.
+    View3d,
+    /// Open, save, export, recent files.
+    Files,
+}
+
+impl Tab {
+    /// All tabs, in order.
+    pub const ALL: [Tab; 7] = [
+        Tab::Connect,
+        Tab::Live,
+        Tab::Capture,
+        Tab::Stops,
+        Tab::Solve,
+        Tab::View3d,
+        Tab::Files,
+    ];
+
+    /// The tab's title.
+    #[must_use]
+    pub fn title(self) -> &'static str {
+        match self {
+            Tab::Connect => "Connect",
+            Tab::Live => "Live scan",
+            Tab::Capture => "Capture",
+            Tab::Stops => "Stops",
+            Tab::Solve => "Solve",
+            Tab::View3d => "3D view",
+            Tab::Files => "Files",
+        }
+    }
+}
+
+/// How serious a status message is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Level {
+    /// Something worked.
+    Info,
+    /// Worth a look.
+    Warning,
+    /// Something failed.
+    Error,
+}
+
+/// One line of the status log.
+#[derive(Debug, Clone)]
+pub struct StatusEntry {
+    /// How serious.
+    pub level: Level,
+    /// What happened.
+    pub text: String,
+    /// When.
+    pub at: Instant,
+}
+
+/// The result of a sphere search.
+pub(super) struct FindDone {
+    generation: u64,
+    radius_mm: f64,
+    result: Result<SphereDetection, String>,
+}
+
+/// The result of a solve.
+pub(super) struct SolveDone {
+    generation: u64,
+    joint: Option<Result<SolveRun, String>>,
+    paper: Option<Result<SolveRun, String>>,
+}
+
+/// The workbench.
+pub struct Workbench {
+    /// What is remembered between runs.
+    pub settings: Settings,
+    /// Where the settings are saved (`None`: not saved, e.g. in tests).
+    pub settings_path: Option<PathBuf>,
+    /// The panel shown.
+    pub tab: Tab,
+    /// The devices.
+    pub rig: RigState,
+    /// The live scan view.
+    pub live: LiveScan,
+    /// The open session.
+    pub doc: Option<Document>,
+    /// What has been worked out from it.
+    pub analysis: Analysis,
+    /// The stop selected in the Stops panel.
+    pub selected_stop: Option<usize>,
+    /// The 3D view's camera and cached cloud.
+    pub view3d: SceneView,
+    /// The serial ports listed in Connect.
+    pub ports: super::PortList,
+    /// The Capture panel's go-to target, mm.
+    pub goto_mm: f64,
+    /// Status log, newest last.
+    pub status: Vec<StatusEntry>,
+    /// Error curves of the solve in progress, per method.
+    pub live_curve: Vec<(MethodChoice, IterationRecord)>,
+    /// Text of the path field in the Files panel (for machines without file dialogs).
+    pub path_input: String,
+    /// Text of the ROI field.
+    pub roi_input: String,
+    pub(super) find_job: Option<Job<(), FindDone>>,
+    pub(super) solve_job: Option<Job<(MethodChoice, IterationRecord), SolveDone>>,
+    pub(super) dialog_job: Option<Job<(), DialogResult>>,
+    /// Bumped whenever the data or the options change; stale results are dropped.
+    pub(super) generation: u64,
+    pub(super) waker: Waker,
+    /// The offer to resume an unfinished capture is showing.
+    pub resume_offer: Option<PathBuf>,
+}
+
+/// A file dialog's answer.
+pub(super) enum DialogResult {
+    Open(Option<PathBuf>),
+    SaveSession(Option<PathBuf>),
+    ExportCalibration(Option<PathBuf>),
+    ExportPly(Option<PathBuf>),
+}
+
+/// Keyboard shortcuts.
+pub const OPEN: KeyboardShortcut = KeyboardShortcut::new(Modifiers::COMMAND, Key::O);
+/// Save the session.
+pub const SAVE: KeyboardShortcut = KeyboardShortcut::new(Modifiers::COMMAND, Key::S);
+/// Solve.
+pub const SOLVE: KeyboardShortcut = KeyboardShortcut::new(Modifiers::COMMAND, Key::R);
+/// Start or stop the capture.
+pub const CAPTURE: KeyboardShortcut = KeyboardShortcut::new(Modifiers::COMMAND, Key::Enter);
+
+impl Workbench {
+    /// A workbench with these settings; `waker` repaints the UI when a worker reports
+    /// (e.g. `ctx.request_repaint()`).
+    #[must_use]
+    pub fn new(settings: Settings, settings_path: Option<PathBuf>, waker: Waker) -> Self {
+        let resume_offer = settings
+            .unfinished_capture
+            .as_ref()
+            .filter(|u| u.path.exists())
+            .map(|u| u.path.clone());
+        Self {
+            settings,
+            settings_path,
+            tab: Tab::Connect,
+            rig: RigState::Disconnected,
+            live: LiveScan::default(),
+            doc: None,
+            analysis: Analysis::default(),
+            selected_stop: None,
+            view3d: SceneView::new(),
+            ports: super::PortList::default(),
+            goto_mm: 0.0,
+            status: Vec::new(),
+            live_curve: Vec::new(),
+            path_input: String::new(),
+            roi_input: String::new(),
+            find_job: None,
+            solve_job: None,
+            dialog_job: None,
+            generation: 0,
+            waker,
+            resume_offer,
+        }
+    }
+
+    /// A workbench for `egui`: repaints `ctx` when workers report.
+    #[must_use]
+    pub fn for_context(ctx: &egui::Context, settings: Settings, path: Option<PathBuf>) -> Self {
+        let ctx = ctx.clone();
+        Self::new(settings, path, Arc::new(move || ctx.request_repaint()))
+    }
+
+    /// Adds a line to the status log.
+    pub fn say(&mut self, level: Level, text: impl Into<String>) {
+        self.status.push(StatusEntry {
+            level,
+            text: text.into(),
+            at: Instant::now(),
+        });
+        if self.status.len() > 200 {
+            self.status.remove(0);
+        }
+    }
+
+    /// The newest status line.
+    #[must_use]
+    pub fn last_status(&self) -> Option<&StatusEntry> {
+        self.status.last()
+    }
+
+    /// Saves the settings (if they have a path); failures go to the status line.
+    pub fn save_settings(&mut self) {
+        if let Some(p) = self.settings_path.clone()
+            && let Err(e) = self.settings.save(&p)
+        {
+            self.say(Level::Warning, format!("settings not saved: {e}"));
+        }
+    }
+
+    // ---- files -------------------------------------------------------------------
+
+    /// Opens a session file: replaces the document and starts finding the sphere.
+    pub fn open_path(&mut self, path: &Path) {
+        match Document::open(path) {
+            Ok(doc) => {
+                let n = doc.session.stops.len();
+                for w in &doc.warnings {
+                    self.say(Level::Warning, w.clone());
+                }
+                self.say(
+                    Level::Info,
+                    format!("opened {} ({n} stops)", path.display()),
+                );
+                self.settings.remember(path);
+                self.resume_offer = self
+                    .settings
+                    .unfinished_capture
+                    .as_ref()
+                    .filter(|u| u.path == path)
+                    .map(|u| u.path.clone());
+                self.set_document(doc);
+            }
+            Err(e) => self.say(Level::Error, format!("cannot open: {e}")),
+        }
+    }
+
+    /// Makes `doc` the document and analyses it.
+    pub fn set_document(&mut self, doc: Document) {
+        self.selected_stop = None;
+        self.doc = Some(doc);
+        self.analysis = Analysis::default();
+        self.view3d.invalidate();
+        self.start_find();
+    }
+
+    /// Saves the session to `path`.
+    pub fn save_session_to(&mut self, path: &Path) {
+        let Some(doc) = self.doc.as_mut() else {
+            self.say(Level::Warning, "no session to save");
+            return;
+        };
+        match doc.save_to(path) {
+            Ok(()) => {
+                self.settings.remember(path);
+                self.say(Level::Info, format!("saved {}", path.display()));
+            }
+            Err(e) => self.say(Level::Error, format!("not saved: {e}")),
+        }
+    }
+
+    /// Writes the best solution's calibration JSON to `path`.
+    pub fn export_calibration_to(&mut self, path: &Path) {
+        let Some(run) = self.analysis.best() else {
+            self.say(Level::Warning, "nothing to export: solve first");
+            return;
+        };
+        let cal = run.calibration();
+        match files::write_calibration(path, &cal) {
+            Ok(()) => self.say(
+                Level::Info,
+                format!(
+                    "calibration ({} method) written to {}",
+                    cal.method.as_str(),
+                    path.display()
+                ),
+            ),
+            Err(e) => self.say(Level::Error, format!("calibration not written: {e}")),
+        }
+    }
+
+    /// Writes the session assembled with the best solution's v as a binary PLY cloud.
+    pub fn export_ply_to(&mut self, path: &Path) {
+        let (Some(doc), Some(run)) = (self.doc.as_ref(), self.analysis.best()) else {
+            self.say(
+                Level::Warning,
+                "nothing to export: open a session and solve first",
+            );
+            return;
+        };
+        let v = run.solution.direction;
+        match super::document::export_ply(path, &doc.session, &v, true) {
+            Ok(n) => self.say(
+                Level::Info,
+                format!("{n} points written to {}", path.display()),
+            ),
+            Err(e) => self.say(Level::Error, format!("cloud not written: {e}")),
+        }
+    }
+
+    /// Opens a native file dialog on a worker thread (never blocks a frame); without a
+    /// desktop portal it answers "no dialog" and the path field in Files is the way.
+    pub(super) fn ask_path(&mut self, kind: fn(Option<PathBuf>) -> DialogResult, save: bool) {
+        if self.dialog_job.is_some() {
+            return;
+        }
+        let start_dir = self
+            .doc
+            .as_ref()
+            .and_then(|d| d.path.as_ref())
+            .and_then(|p| p.parent().map(Path::to_path_buf));
+        let job = Job::spawn(
+            "file-dialog",
+            self.waker.clone(),
+            move |_: &Reporter<()>, _| {
+                let mut dialog = rfd::FileDialog::new();
+                if let Some(d) = start_dir {
+                    dialog = dialog.set_directory(d);
+                }
+                let path = if save {
+                    dialog.save_file()
+                } else {
+                    dialog
+                        .add_filter("railcal session", &["json"])
+                        .add_filter("any file", &["*"])
+                        .pick_file()
+                };
+                kind(path)
+            },
+        );
+        match job {
+            Ok(j) => self.dialog_job = Some(j),
+            Err(e) => self.say(Level::Error, format!("no file dialog: {e}")),
+        }
+    }
+
+    fn poll_dialog(&mut self) {
+        let Some(result) = self.dialog_job.as_mut().and_then(Job::result) else {
+            if self.dialog_job.as_ref().is_some_and(Job::is_finished) {
+                self.dialog_job = None;
+            }
+            return;
+        };
+        self.dialog_job = None;
+        let no_dialog = "no file chosen (without a desktop file dialog, type the path in Files)";
+        match result {
+            DialogResult::Open(Some(p)) => self.open_path(&p),
+            DialogResult::SaveSession(Some(p)) => self.save_session_to(&p),
+            DialogResult::ExportCalibration(Some(p)) => self.export_calibration_to(&p),
+            DialogResult::ExportPly(Some(p)) => self.export_ply_to(&p),
+            _ => self.say(Level::Info, no_dialog),
+        }
+    }
+
+    // ---- analysis ----------------------------------------------------------------
+
+    /// The options of the Solve panel, for one method.
+    #[must_use]
+    pub fn calibrate_options(&self, method: MethodChoice) -> CalibrateOptions {
+        let s = &self.settings;
+        let scale_mm = s.loss_scale_mm.max(1e-3);
+        CalibrateOptions {
+            method,
+            free_radius: s.free_radius && method == MethodChoice::Joint,
+            loss: match (method, s.loss) {
+                (MethodChoice::Paper, _) | (_, LossSetting::None) => Loss::None,
+                (_, LossSetting::Huber) => Loss::Huber { scale_mm },
+                (_, LossSetting::Cauchy) => Loss::Cauchy { scale_mm },
+            },
+            roi: self.live.roi,
+            noise_mm: s.noise_mm.max(1e-3),
+            ..CalibrateOptions::default()
+        }
+    }
+
+    /// The sphere radius to use: the session's, else the settings'.
+    #[must_use]
+    pub fn radius_mm(&self) -> f64 {
+        self.doc
+            .as_ref()
+            .and_then(|d| d.session.sphere_radius_mm)
+            .unwrap_or(self.settings.sphere_radius_mm)
+    }
+
+    /// Finds the sphere in the document on a worker thread (then solves).
+    pub fn start_find(&mut self) {
+        self.generation += 1;
+        self.solve_job = None;
+        let Some(doc) = self.doc.as_ref() else {
+            return;
+        };
+        let session: Arc<Session> = Arc::clone(&doc.session);
+        let radius_mm = self.radius_mm();
+        let opts = self.calibrate_options(MethodChoice::Joint);
+        let generation = self.generation;
+        let job = Job::spawn(
+            "find-sphere",
+            self.waker.clone(),
+            move |_: &Reporter<()>, _| {
+                let result = pipeline::find(&session, radius_mm, &opts).map_err(|e| e.to_string());
+                FindDone {
+                    generation,
+                    radius_mm,
+                    result,
+                }
+            },
+        );
+        match job {
+            Ok(j) => self.find_job = Some(j),
+            Err(e) => self.say(Level::Error, format!("cannot start the sphere search: {e}")),
+        }
+    }
+
+    /// Solves with the Solve panel's options on the solver thread.
+    pub fn start_solve(&mut self) {
+        self.generation += 1;
+        let (Some(doc), Some(det)) = (self.doc.as_ref(), self.analysis.detection.as_ref()) else {
+            if self.find_job.is_none() {
+                self.say(
+                    Level::Warning,
+                    "nothing to solve: open or capture a session first",
+                );
+            }
+            return;
+        };
+        let stops = super::document::included_stop_points(det, &doc.included);
+        let session: Arc<Session> = Arc::clone(&doc.session);
+        let radius_mm = self.analysis.radius_mm.unwrap_or_else(|| self.radius_mm());
+        let methods: Vec<MethodChoice> = match self.settings.method {
+            MethodSetting::Joint => vec![MethodChoice::Joint],
+            MethodSetting::Paper => vec![MethodChoice::Paper],
+            MethodSetting::Both => vec![MethodChoice::Joint, MethodChoice::Paper],
+        };
+        let options: Vec<CalibrateOptions> =
+            methods.iter().map(|m| self.calibrate_options(*m)).collect();
+        let generation = self.generation;
+        self.live_curve.clear();
+        let job = Job::spawn(
+            "solver",
+            self.waker.clone(),
+            move |rep: &Reporter<(MethodChoice, IterationRecord)>, cancel| {
+                let mut done = SolveDone {
+                    generation,
+                    joint: None,
+                    paper: None,
+                };
+                for opts in options {
+                    let t0 = Instant::now();
+                    let mut curve = Vec::new();
+                    let method = opts.method;
+                    let result = pipeline::solve(
+                        &session,
+                        &stops,
+                        radius_mm,
+                        &opts,
+                        Some(Arc::clone(cancel)),
+                        &mut |rec| {
+                            curve.push(rec.clone());
+                            rep.report((method, rec.clone()));
+                        },
+                    )
+                    .map(|solution| SolveRun {
+                        solution,
+                        curve,
+                        elapsed_s: t0.elapsed().as_secs_f64(),
+                        stops_used: stops.iter().map(|s| s.stop_index).collect(),
+                    })
+                    .map_err(|e| e.to_string());
+                    match method {
+                        MethodChoice::Joint => done.joint = Some(result),
+                        MethodChoice::Paper => done.paper = Some(result),
+                    }
+                }
+                done
+            },
+        );
+        match job {
+            Ok(j) => self.solve_job = Some(j),
+            Err(e) => self.say(Level::Error, format!("cannot start the solver: {e}")),
+        }
+    }
+
+    /// Whether a solve is running.
+    #[must_use]
+    pub fn is_solving(&self) -> bool {
+        self.solve_job.is_some()
+    }
+
+    /// Whether anything is still being worked out (sphere search or solve).
+    #[must_use]
+    pub fn is_busy(&self) -> bool {
+        self.find_job.is_some() || self.solve_job.is_some()
+    }
+
+    /// Cancels the running solve.
+    pub fn cancel_solve(&mut self) {
+        if let Some(j) = &self.solve_job {
+            j.cancel();
+            self.say(Level::Info, "solve cancelled");
+        }
+        self.solve_job = None;
+    }
+
+    /// Includes or excludes a stop and re-solves.
+    pub fn set_included(&mut self, stop: usize, included: bool) {
+        let Some(doc) = self.doc.as_mut() else {
+            return;
+        };
+        if let Some(flag) = doc.included.get_mut(stop)
+            && *flag != included
+        {
+            *flag = included;
+            self.start_solve();
+        }
+    }
+
+    /// Sets (or clears) the region of interest and searches again.
+    pub fn set_roi(&mut self, roi: Option<Roi>) {
+        self.live.roi = roi;
+        self.roi_input = roi.map_or_else(String::new, |r| r.to_string());
+        if self.doc.is_some() {
+            self.start_find();
+        }
+    }
+
+    fn poll_analysis(&mut self) {
+        if let Some(done) = self.find_job.as_mut().and_then(Job::result) {
+            self.find_job = None;
+            if done.generation == self.generation {
+                match done.result {
+                    Ok(det) => {
+                        self.analysis.detection = Some(det);
+                        self.analysis.radius_mm = Some(done.radius_mm);
+                        self.analysis.find_error = None;
+                        self.start_solve();
+                    }
+                    Err(e) => {
+                        self.say(Level::Error, format!("sphere not found: {e}"));
+                        self.analysis.detection = None;
+                        self.analysis.find_error = Some(e);
+                    }
+                }
+            }
+        } else if self.find_job.as_ref().is_some_and(Job::is_finished) {
+            self.find_job = None;
+            self.say(Level::Error, "the sphere search stopped unexpectedly");
+        }
+        if let Some(job) = &self.solve_job {
+            self.live_curve.extend(job.progress());
+        }
+        if let Some(done) = self.solve_job.as_mut().and_then(Job::result) {
+            self.solve_job = None;
+            if done.generation != self.generation {
+                return;
+            }
+            self.analysis.clear_solutions();
+            self.view3d.invalidate();
+            let mut errors = Vec::new();
+            for (name, result) in [("joint", done.joint), ("paper", done.paper)] {
+                match result {
+                    Some(Ok(run)) => {
+                        let s = &run.solution;
+                        let text = format!(
+                            "{name} solve: v = [{:.6}, {:.6}, {:.6}] ± {:.4}°, E = {:.4} mm ({} stops, {:.1} ms)",
+                            s.direction.x,
+                            s.direction.y,
+                            s.direction.z,
+                            s.direction_sigma_deg,
+                            s.mean_abs_residual_mm,
+                            s.stops_used,
+                            run.elapsed_s * 1e3
+                        );
+                        self.say(Level::Info, text);
+                        if name == "joint" {
+                            self.analysis.joint = Some(run);
+                        } else {
+                            self.analysis.paper = Some(run);
+                        }
+                    }
+                    Some(Err(e)) => errors.push(format!("{name} solve failed: {e}")),
+                    None => {}
+                }
+            }
+            if !errors.is_empty() {
+                let text = errors.join("; ");
+                self.say(Level::Error, text.clone());
+                self.analysis.solve_error = Some(text);
+            }
+        } else if self.solve_job.as_ref().is_some_and(Job::is_finished) {
+            self.solve_job = None;
+            self.say(Level::Error, "the solver stopped unexpectedly");
+        }
+    }
+
+    /// Takes in everything the workers have reported. Called at the start of every frame;
+    /// tests call it to step the app without a window.
+    pub fn poll(&mut self) {
+        self.poll_rig();
+        self.poll_analysis();
+        self.poll_dialog();
+    }
+
+    // ---- frame -------------------------------------------------------------------
+
+    /// Draws the whole workbench into `ui` (the root of the window).
+    pub fn show(&mut self, ui: &mut Ui) {
+        self.poll();
+        self.shortcuts(ui);
+        self.dropped_files(ui);
+        egui::Panel::top("menu").show(ui, |ui| self.menu_bar(ui));
+        egui::Panel::bottom("status").show(ui, |ui| self.status_line(ui));
+        egui::CentralPanel::default().show(ui, |ui| match self.tab {
+            Tab::Connect => self.connect_panel(ui),
+            Tab::Live => self.live_panel(ui),
+            Tab::Capture => self.capture_panel(ui),
+            Tab::Stops => self.stops_panel(ui),
+            Tab::Solve => self.solve_panel(ui),
+            Tab::View3d => self.view3d_panel(ui),
+            Tab::Files => self.files_panel(ui),
+        });
+        if self.rig.is_active() || self.is_busy() || self.dialog_job.is_some() {
+            // Device threads wake us on events; this keeps ETA and rates ticking.
+            ui.ctx()
+                .request_repaint_after(std::time::Duration::from_millis(250));
+        }
+    }
+
+    fn shortcuts(&mut self, ui: &mut Ui) {
+        let (open, save, solve, capture) = ui.input_mut(|i| {
+            (
+                i.consume_shortcut(&OPEN),
+                i.consume_shortcut(&SAVE),
+                i.consume_shortcut(&SOLVE),
+                i.consume_shortcut(&CAPTURE),
+            )
+        });
+        if open {
+            self.ask_path(DialogResult::Open, false);
+        }
+        if save {
+            match self.doc.as_ref().and_then(|d| d.path.clone()) {
+                Some(p) => self.save_session_to(&p),
+                None => self.ask_path(DialogResult::SaveSession, true),
+            }
+        }
+        if solve {
+            self.start_solve();
+        }
+        if capture {
+            self.toggle_capture();
+        }
+    }
+
+    fn dropped_files(&mut self, ui: &mut Ui) {
+        let dropped: Vec<PathBuf> = ui.input(|i| {
+            i.raw
+                .dropped_files
+                .iter()
+                .map(|f| f.path().to_path_buf())
+                .filter(|p| !p.as_os_str().is_empty())
+                .collect()
+        });
+        if let Some(p) = dropped.first() {
+            self.open_path(p);
+        }
+    }
+
+    fn menu_bar(&mut self, ui: &mut Ui) {
+        egui::MenuBar::new().ui(ui, |ui| {
+            ui.menu_button("File", |ui| {
+                if ui.button("Open session…  (Ctrl+O)").clicked() {
+                    self.ask_path(DialogResult::Open, false);
+                }
+                if ui.button("Save session as…  (Ctrl+S)").clicked() {
+                    self.ask_path(DialogResult::SaveSession, true);
+                }
+                if ui.button("Export calibration…").clicked() {
+                    self.ask_path(DialogResult::ExportCalibration, true);
+                }
+                if ui.button("Export PLY cloud…").clicked() {
+                    self.ask_path(DialogResult::ExportPly, true);
+                }
+                ui.separator();
+                let recent = self.settings.recent_files.clone();
+                ui.menu_button("Recent", |ui| {
+                    if recent.is_empty() {
+                        ui.label("no recent files");
+                    }
+                    for p in recent {
+                        if ui.button(p.display().to_string()).clicked() {
+                            self.open_path(&p);
+                        }
+                    }
+                });
+            });
+            ui.separator();
+            for tab in Tab::ALL {
+                ui.selectable_value(&mut self.tab, tab, tab.title());
+            }
+            ui.separator();
+            ui.label(self.rig.summary());
+        });
+    }
+
+    fn status_line(&mut self, ui: &mut Ui) {
+        ui.horizontal(|ui| {
+            if let Some(doc) = &self.doc {
+                let dirty = if doc.dirty { " (unsaved)" } else { "" };
+                ui.label(format!("{}{dirty}", doc.title()));
+                ui.separator();
+            }
+            if self.find_job.is_some() {
+                ui.spinner();
+                ui.label("finding the sphere…");
+            } else if self.solve_job.is_some() {
+                ui.spinner();
+                ui.label("solving…");
+            }
+            match self.status.last() {
+                Some(e) => {
+                    let color = match e.level {
+                        Level::Info => ui.visuals().text_color(),
+                        Level::Warning => ui.visuals().warn_fg_color,
+                        Level::Error => ui.visuals().error_fg_color,
+                    };
+                    ui.colored_label(color, &e.text);
+                }
+                None => {
+                    ui.label("ready");
+                }
+            }
+        });
+    }
+}
+
+impl eframe::App for Workbench {
+    fn ui(&mut self, ui: &mut Ui, _frame: &mut eframe::Frame) {
+        self.show(ui);
+    }
+
+    fn save(&mut self, _storage: &mut dyn eframe::Storage) {
+        self.save_settings();
+    }
+}

@@ -1,0 +1,317 @@
+//! The Connect panel: lidar and rail choice, ports (refreshable, with a guess of what is
+//! behind each), connect/disconnect, and the live health of both devices.
+
+use egui::Ui;
+
+use super::app::Workbench;
+use super::rig_state::RigState;
+use super::settings::{LidarKind, RailKind};
+use super::widgets;
+use crate::device::ports::{PortListing, list_ports};
+
+/// The serial ports seen at the last refresh.
+#[derive(Debug, Clone, Default)]
+pub struct PortList {
+    /// The ports.
+    pub ports: Vec<PortListing>,
+    /// Why listing failed, if it did.
+    pub error: Option<String>,
+    /// Whether the list has been read at least once.
+    pub read: bool,
+}
+
+impl PortList {
+    /// Reads the ports again (fast: /sys or the OS's list, no port is opened).
+    pub fn refresh(&mut self) {
+        match list_ports() {
+            Ok(p) => {
+                self.ports = p;
+                self.error = None;
+            }
+            Err(e) => self.error = Some(e),
+        }
+        self.read = true;
+    }
+}
+
+impl Workbench {
+    pub(super) fn connect_panel(&mut self, ui: &mut Ui) {
+        if !self.ports.read {
+            self.ports.refresh();
+        }
+        let editable = !self.rig.is_active();
+        ui.heading("Lidar");
+        ui.add_enabled_ui(editable, |ui| self.lidar_settings(ui));
+        ui.add_space(8.0);
+        ui.heading("Rail");
+        ui.add_enabled_ui(editable, |ui| self.rail_settings(ui));
+        ui.add_space(8.0);
+        ui.horizontal(|ui| {
+            match &self.rig {
+                RigState::Disconnected => {
+                    if ui
+                        .button("Connect")
+                        .on_hover_text("Open the ports and start reading the lidar and the rail.")
+                        .clicked()
+                    {
+                        self.connect();
+                    }
+                }
+                RigState::Connecting(_) => {
+                    ui.spinner();
+                    ui.label("connecting…");
+                }
+                _ => {
+                    if ui
+                        .button("Disconnect")
+                        .on_hover_text("Stop reading the devices (a running capture is cancelled; its stops are on disk).")
+                        .clicked()
+                    {
+                        self.disconnect();
+                    }
+                }
+            }
+            if ui
+                .button("Refresh ports")
+                .on_hover_text("List the serial ports again (after plugging a device in).")
+                .clicked()
+            {
+                self.ports.refresh();
+            }
+        });
+        ui.add_space(8.0);
+        ui.heading("Health");
+        self.health(ui);
+        ui.add_space(8.0);
+        ui.collapsing("Serial ports", |ui| {
+            if let Some(e) = &self.ports.error {
+                ui.colored_label(ui.visuals().error_fg_color, e);
+            }
+            if self.ports.ports.is_empty() {
+                ui.label("no serial ports found");
+            }
+            for p in &self.ports.ports {
+                ui.label(crate::device::ports::format_listing(p));
+            }
+        });
+    }
+
+    fn port_picker(ui: &mut Ui, id: &str, port: &mut String, ports: &[PortListing]) {
+        widgets::text(
+            ui,
+            "port",
+            port,
+            160.0,
+            "The serial port, e.g. /dev/ttyUSB0.",
+        );
+        egui::ComboBox::from_id_salt(id)
+            .selected_text("pick…")
+            .show_ui(ui, |ui| {
+                for p in ports {
+                    let text = format!("{}  ({})", p.path, p.guess);
+                    ui.selectable_value(port, p.path.clone(), text);
+                }
+            });
+    }
+
+    fn lidar_settings(&mut self, ui: &mut Ui) {
+        let s = &mut self.settings;
+        ui.horizontal(|ui| {
+            let l = ui.label("protocol");
+            egui::ComboBox::from_id_salt("lidar-kind")
+                .selected_text(s.lidar.label())
+                .show_ui(ui, |ui| {
+                    for k in LidarKind::ALL {
+                        ui.selectable_value(&mut s.lidar, k, k.label());
+                    }
+                })
+                .response
+                .labelled_by(l.id)
+                .on_hover_text("The lidar's serial protocol, or the built-in simulated rig.");
+        });
+        if s.lidar == LidarKind::Simulated {
+            ui.horizontal(|ui| {
+                widgets::number(
+                    ui,
+                    "speed-up",
+                    &mut s.sim_speed,
+                    "×",
+                    0.5,
+                    "The simulated rig runs this many times faster than real time.",
+                );
+                let mut seed = s.sim_seed as f64;
+                if widgets::number(
+                    ui,
+                    "seed",
+                    &mut seed,
+                    "",
+                    1.0,
+                    "Noise seed of the simulated lidar.",
+                )
+                .changed()
+                {
+                    s.sim_seed = seed.max(0.0) as u64;
+                }
+            });
+            return;
+        }
+        ui.horizontal(|ui| {
+            Self::port_picker(ui, "lidar-port", &mut s.lidar_port, &self.ports.ports);
+            let mut baud = f64::from(s.lidar_baud);
+            if widgets::number(
+                ui,
+                "baud",
+                &mut baud,
+                "",
+                100.0,
+                "0 tries the protocol's usual rates.",
+            )
+            .changed()
+            {
+                s.lidar_baud = baud.clamp(0.0, 4e6) as u32;
+            }
+        });
+        ui.horizontal(|ui| {
+            ui.checkbox(&mut s.lidar_mirrored, "mounted upside down")
+                .on_hover_text("Mirror the angles of a lidar mounted upside down.");
+            widgets::number(
+                ui,
+                "angle offset",
+                &mut s.lidar_angle_offset_deg,
+                "°",
+                0.1,
+                "Added to every angle, after mirroring.",
+            );
+        });
+    }
+
+    fn rail_settings(&mut self, ui: &mut Ui) {
+        let s = &mut self.settings;
+        ui.horizontal(|ui| {
+            let l = ui.label("rail");
+            egui::ComboBox::from_id_salt("rail-kind")
+                .selected_text(s.rail.label())
+                .show_ui(ui, |ui| {
+                    for k in RailKind::ALL {
+                        ui.selectable_value(&mut s.rail, k, k.label());
+                    }
+                })
+                .response
+                .labelled_by(l.id)
+                .on_hover_text("How the lidar is moved along the rail.");
+        });
+        if s.rail == RailKind::Grbl {
+            ui.horizontal(|ui| {
+                Self::port_picker(ui, "rail-port", &mut s.rail_port, &self.ports.ports);
+                let mut baud = f64::from(s.rail_baud);
+                if widgets::number(
+                    ui,
+                    "baud",
+                    &mut baud,
+                    "",
+                    100.0,
+                    "GRBL's default is 115200.",
+                )
+                .changed()
+                {
+                    s.rail_baud = baud.clamp(300.0, 4e6) as u32;
+                }
+            });
+            ui.horizontal(|ui| {
+                let mut axis = s.rail_axis.to_string();
+                if widgets::text(
+                    ui,
+                    "axis",
+                    &mut axis,
+                    24.0,
+                    "The GRBL axis letter that drives the rail.",
+                )
+                .changed()
+                    && let Some(c) = axis.chars().last()
+                {
+                    s.rail_axis = c.to_ascii_uppercase();
+                }
+                widgets::number(
+                    ui,
+                    "feed",
+                    &mut s.rail_feed_mm_per_min,
+                    " mm/min",
+                    10.0,
+                    "Speed of the rail's moves.",
+                );
+            });
+        }
+        if s.rail != RailKind::Simulated {
+            ui.horizontal(|ui| {
+                widgets::number(
+                    ui,
+                    "travel from",
+                    &mut s.rail_min_mm,
+                    " mm",
+                    1.0,
+                    "Lowest position the rail may go to.",
+                );
+                widgets::number(
+                    ui,
+                    "to",
+                    &mut s.rail_max_mm,
+                    " mm",
+                    1.0,
+                    "Highest position the rail may go to.",
+                );
+            });
+        }
+        ui.checkbox(&mut s.rail_toward_minus_z, "increasing rail position moves the lidar toward −z")
+            .on_hover_text("The session's sign convention: leave unticked when moving up the rail moves the lidar toward its +z side.");
+    }
+
+    fn health(&mut self, ui: &mut Ui) {
+        let weak = ui.visuals().weak_text_color();
+        egui::Grid::new("health").num_columns(2).striped(true).show(ui, |ui| {
+            ui.label("lidar");
+            match (&self.rig, &self.live.health) {
+                (RigState::Disconnected, _) => {
+                    ui.colored_label(weak, "not connected");
+                }
+                (_, Some(h)) => {
+                    ui.label(format!(
+                        "{:.1} rev/s · {} points/rev ({} valid) · {} checksum failures · {} malformed · {} dropped",
+                        h.revolutions_per_s,
+                        h.points_per_revolution,
+                        h.valid_points_per_revolution,
+                        h.counters.checksum_failures,
+                        h.counters.malformed_frames,
+                        h.dropped_revolutions
+                    ))
+                    .on_hover_text("Revolutions per second, returns per revolution, and frames lost to bad checksums or impossible fields since connecting.");
+                }
+                (_, None) => {
+                    ui.label("waiting for data…");
+                }
+            }
+            ui.end_row();
+            ui.label("rail");
+            match self.rail_line() {
+                Some((state, pos)) => {
+                    let text = format!(
+                        "{} at {}",
+                        state.as_str(),
+                        pos.map_or_else(|| "unknown position".into(), |p| format!("{p:.3} mm"))
+                    );
+                    if state == crate::device::rail::RailState::Alarm {
+                        ui.colored_label(ui.visuals().error_fg_color, format!("ALARM: {text} — unlock or home the controller"));
+                    } else {
+                        ui.label(text);
+                    }
+                }
+                None if matches!(self.rig, RigState::Capturing(_)) => {
+                    ui.label("driven by the capture");
+                }
+                None => {
+                    ui.colored_label(weak, "not connected");
+                }
+            }
+            ui.end_row();
+        });
+    }
+}

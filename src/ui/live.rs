@@ -1,0 +1,332 @@
+//! The Live scan panel: the latest revolution in the lidar's x-y plane (equal aspect),
+//! coloured by intensity, older revolutions fading; the ball's slice found in it and its
+//! circle; drag to set the region of interest the sphere search uses.
+
+use std::collections::VecDeque;
+use std::sync::Arc;
+
+use egui::{Color32, Ui};
+use egui_plot::{Legend, Line, Plot, PlotPoints, Points};
+
+use super::app::Workbench;
+use super::plots::{binned_points, circle_line, lidar_frame, polar_label, viridis_bins};
+use super::settings::Settings;
+use crate::device::source::{LidarHealth, Revolution};
+use crate::solver::assemble::polar_to_plane;
+use crate::solver::sphere_find::{FindOptions, LiveCircle, Roi, live_circles};
+
+/// The live view's state.
+#[derive(Debug, Default)]
+pub struct LiveScan {
+    /// The latest revolutions, oldest first.
+    pub history: VecDeque<Arc<Revolution>>,
+    /// Latest health figures of the lidar.
+    pub health: Option<LidarHealth>,
+    /// The ball's slice in the latest revolution, if one is seen.
+    pub circle: Option<LiveCircle>,
+    /// The region of interest (also used by the sphere search).
+    pub roi: Option<Roi>,
+    /// Drawing a region: the drag's start, in plot coordinates.
+    pub roi_drag_start: Option<[f64; 2]>,
+    /// The pointer while drawing a region.
+    pub roi_drag_now: Option<[f64; 2]>,
+    /// Dragging draws a region instead of panning.
+    pub roi_mode: bool,
+    /// Revolutions received since connecting.
+    pub revolutions_seen: u64,
+}
+
+impl LiveScan {
+    /// Takes a new revolution.
+    pub fn push(&mut self, r: Arc<Revolution>, settings: &Settings) {
+        let keep = if settings.live_decay {
+            settings.live_history.clamp(1, 50)
+        } else {
+            1
+        };
+        let opts = FindOptions {
+            roi: self.roi,
+            ..FindOptions::default()
+        };
+        self.circle = live_circles(&r.scan, settings.sphere_radius_mm, &opts)
+            .into_iter()
+            .next();
+        self.history.push_back(r);
+        while self.history.len() > keep {
+            self.history.pop_front();
+        }
+        self.revolutions_seen += 1;
+    }
+
+    /// Forgets everything received.
+    pub fn clear(&mut self) {
+        self.history.clear();
+        self.health = None;
+        self.circle = None;
+        self.revolutions_seen = 0;
+    }
+}
+
+/// The region spanned by dragging from `a` to `b`: angles between theirs (the shorter
+/// way round), ranges between theirs.
+#[must_use]
+pub fn roi_from_drag(a: [f64; 2], b: [f64; 2]) -> Option<Roi> {
+    let ang = |p: [f64; 2]| p[1].atan2(p[0]).to_degrees().rem_euclid(360.0);
+    let (ra, rb) = (a[0].hypot(a[1]), b[0].hypot(b[1]));
+    let (aa, ab) = (ang(a), ang(b));
+    let ccw = (ab - aa).rem_euclid(360.0);
+    let (lo, hi) = if ccw <= 180.0 {
+        (aa, aa + ccw)
+    } else {
+        (ab, ab + (360.0 - ccw))
+    };
+    let roi = Roi {
+        angle_min_deg: lo,
+        angle_max_deg: hi,
+        range_min_mm: ra.min(rb),
+        range_max_mm: ra.max(rb),
+    };
+    (roi.validate().is_ok() && roi.range_max_mm - roi.range_min_mm > 1.0 && hi - lo > 0.1)
+        .then_some(roi)
+}
+
+/// The outline of a region, for drawing.
+#[must_use]
+pub fn roi_outline(roi: &Roi) -> Vec<[f64; 2]> {
+    let span = roi.angle_span_deg();
+    let arc = |r: f64, rev: bool| -> Vec<[f64; 2]> {
+        let mut v: Vec<[f64; 2]> = (0..=48)
+            .map(|i| {
+                let t = (roi.angle_min_deg + span * f64::from(i) / 48.0).to_radians();
+                [r * t.cos(), r * t.sin()]
+            })
+            .collect();
+        if rev {
+            v.reverse();
+        }
+        v
+    };
+    let mut pts = arc(roi.range_min_mm, false);
+    pts.extend(arc(roi.range_max_mm, true));
+    if let Some(first) = pts.first().copied() {
+        pts.push(first);
+    }
+    pts
+}
+
+impl Workbench {
+    pub(super) fn live_panel(&mut self, ui: &mut Ui) {
+        ui.horizontal(|ui| {
+            ui.checkbox(&mut self.settings.live_decay, "Fade older revolutions")
+                .on_hover_text("Keep the last few revolutions on screen, fading with age.");
+            if self.settings.live_decay {
+                super::widgets::count(
+                    ui,
+                    "kept",
+                    &mut self.settings.live_history,
+                    1..=50,
+                    "How many revolutions stay on screen.",
+                );
+            }
+            ui.separator();
+            ui.toggle_value(&mut self.live.roi_mode, "Draw region")
+                .on_hover_text("Drag in the plot from one corner of the region to the other: the sphere search then looks only there.");
+            if ui
+                .add_enabled(self.live.roi.is_some(), egui::Button::new("Clear region"))
+                .on_hover_text("Search the whole scan again.")
+                .clicked()
+            {
+                self.set_roi(None);
+            }
+            if let Some(roi) = self.live.roi {
+                ui.label(format!("region {roi} (deg:deg:mm:mm)"));
+            }
+        });
+        self.live_summary(ui);
+        let newest = self.live.history.back().cloned();
+        let roi_mode = self.live.roi_mode;
+        let (mut drag_start, mut drag_now) = (self.live.roi_drag_start, self.live.roi_drag_now);
+        let circle = self.live.circle.clone();
+        let roi = self.live.roi;
+        let history: Vec<Arc<Revolution>> = self.live.history.iter().cloned().collect();
+        let response = Plot::new("live-scan")
+            .data_aspect(1.0)
+            .legend(Legend::default())
+            .allow_drag(!roi_mode)
+            .allow_boxed_zoom(!roi_mode)
+            .label_formatter(polar_label)
+            .x_axis_label("x (mm)")
+            .y_axis_label("y (mm)")
+            .show(ui, |plot| {
+                lidar_frame(plot, 300.0);
+                let n = history.len();
+                for (age, rev) in history.iter().enumerate().take(n.saturating_sub(1)) {
+                    let alpha = (40 + 120 * (age + 1) / n.max(1)) as u8;
+                    let pts = scan_points(rev);
+                    plot.points(
+                        Points::new("older revolutions", pts)
+                            .color(Color32::from_rgba_unmultiplied(150, 150, 150, alpha))
+                            .radius(1.2),
+                    );
+                }
+                if let Some(rev) = &newest {
+                    let (pts, values) = scan_points_with_intensity(rev);
+                    let hi = values.iter().copied().fold(0.0_f64, f64::max).max(1.0);
+                    binned_points(
+                        plot,
+                        "returns",
+                        &pts,
+                        &values,
+                        (0.0, hi),
+                        &viridis_bins(6),
+                        1.8,
+                    );
+                }
+                if let Some(c) = &circle {
+                    let pts: Vec<[f64; 2]> = c.points_mm.iter().map(|p| [p.x, p.y]).collect();
+                    plot.points(
+                        Points::new("sphere returns", pts)
+                            .color(Color32::from_rgb(255, 140, 0))
+                            .radius(3.0),
+                    );
+                    plot.line(circle_line(
+                        &c.circle,
+                        "fitted circle",
+                        Color32::from_rgb(255, 80, 0),
+                    ));
+                }
+                if let Some(r) = &roi {
+                    plot.line(
+                        Line::new("region of interest", PlotPoints::from(roi_outline(r)))
+                            .color(Color32::from_rgb(80, 160, 255))
+                            .width(1.5),
+                    );
+                }
+                if roi_mode {
+                    let resp = plot.response().clone();
+                    let p = plot.pointer_coordinate().map(|p| [p.x, p.y]);
+                    if resp.drag_started() {
+                        drag_start = p;
+                    }
+                    if resp.dragged() {
+                        drag_now = p;
+                    }
+                    if let (Some(a), Some(b)) = (drag_start, drag_now)
+                        && let Some(r) = roi_from_drag(a, b)
+                    {
+                        plot.line(
+                            Line::new("new region", PlotPoints::from(roi_outline(&r)))
+                                .color(Color32::from_rgb(80, 200, 255))
+                                .width(1.0),
+                        );
+                    }
+                }
+            });
+        let resp = response.response;
+        self.live.roi_drag_start = drag_start;
+        self.live.roi_drag_now = drag_now;
+        if roi_mode && resp.drag_stopped() {
+            if let (Some(a), Some(b)) = (drag_start, drag_now) {
+                match roi_from_drag(a, b) {
+                    Some(r) => {
+                        self.set_roi(Some(r));
+                        self.live.roi_mode = false;
+                    }
+                    None => self.say(
+                        super::app::Level::Warning,
+                        "region too small: drag across the ball",
+                    ),
+                }
+            }
+            self.live.roi_drag_start = None;
+            self.live.roi_drag_now = None;
+        }
+    }
+
+    fn live_summary(&self, ui: &mut Ui) {
+        ui.horizontal(|ui| match (&self.live.health, self.live.history.back()) {
+            (_, None) if !self.rig.is_active() => {
+                ui.label("Not connected: connect a lidar in Connect (the simulated rig works without hardware).");
+            }
+            (_, None) => {
+                ui.spinner();
+                ui.label("waiting for the first revolution…");
+            }
+            (h, Some(rev)) => {
+                let valid = rev.scan.valid_count();
+                ui.label(format!("revolution #{} · {valid} valid returns", rev.seq))
+                    .on_hover_text("The newest complete revolution and how many of its returns have a range.");
+                if let Some(h) = h {
+                    ui.separator();
+                    ui.label(format!("{:.1} rev/s", h.revolutions_per_s))
+                        .on_hover_text("Revolutions per second over the last second.");
+                }
+                ui.separator();
+                match &self.live.circle {
+                    Some(c) => ui.label(format!(
+                        "ball slice: {} returns, circle r = {:.1} mm at ({:.0}, {:.0}) mm",
+                        c.points_mm.len(),
+                        c.circle.radius_mm,
+                        c.circle.center_mm.x,
+                        c.circle.center_mm.y
+                    )),
+                    None => ui.label("no ball slice in this revolution"),
+                }
+                .on_hover_text("The best sphere-like arc in this one revolution (radius at most the ball's, convex, smooth).");
+            }
+        });
+    }
+}
+
+fn scan_points(rev: &Revolution) -> Vec<[f64; 2]> {
+    scan_points_with_intensity(rev).0
+}
+
+fn scan_points_with_intensity(rev: &Revolution) -> (Vec<[f64; 2]>, Vec<f64>) {
+    let s = &rev.scan;
+    let n = s.angle_deg.len().min(s.range_mm.len());
+    let mut pts = Vec::with_capacity(n);
+    let mut vals = Vec::with_capacity(n);
+    for i in 0..n {
+        if !s.is_valid(i) || !s.angle_deg[i].is_finite() {
+            continue;
+        }
+        let p = polar_to_plane(s.angle_deg[i], s.range_mm[i]);
+        pts.push([p.x, p.y]);
+        vals.push(
+            s.intensity
+                .as_ref()
+                .and_then(|v| v.get(i).copied())
+                .unwrap_or(0.0),
+        );
+    }
+    (pts, vals)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_drag_spans_the_shorter_arc_and_both_ranges() {
+        let roi = roi_from_drag([100.0, 10.0], [10.0, 500.0]).expect("roi");
+        assert!(roi.contains(45.0, 300.0));
+        assert!(!roi.contains(200.0, 300.0));
+        assert!(!roi.contains(45.0, 600.0));
+        // Across 0°: from 350° to 10°.
+        let a = [
+            100.0 * 350f64.to_radians().cos(),
+            100.0 * 350f64.to_radians().sin(),
+        ];
+        let b = [
+            400.0 * 10f64.to_radians().cos(),
+            400.0 * 10f64.to_radians().sin(),
+        ];
+        let roi = roi_from_drag(a, b).expect("roi");
+        assert!(
+            roi.contains(0.0, 200.0) && roi.contains(355.0, 200.0) && !roi.contains(180.0, 200.0)
+        );
+        assert!(roi_from_drag([100.0, 0.0], [100.0, 0.0]).is_none());
+        assert!(roi_outline(&roi).len() > 50);
+    }
+}

@@ -1,0 +1,586 @@
+//! The devices as the workbench holds them: not connected, connecting (on a worker
+//! thread), connected (live scans and rail status), or capturing (the sequencer owns the
+//! devices and gives them back when it ends).
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use super::app::{Level, Workbench};
+use super::document::Document;
+use super::jobs::{Job, Reporter};
+use super::settings::{LidarKind, RailKind, Settings, UnfinishedCapture};
+use crate::device::clock::Clock;
+use crate::device::lidar::revolution::Mounting;
+use crate::device::port::Protocol;
+use crate::device::rail::{Axis, GrblConfig, RailEvent, RailState, TravelLimits};
+use crate::device::rail_driver::{RailCommand, RailHandleEvent, RailStatus};
+use crate::device::rig::{self, LidarChoice, RailChoice, Rig, RigChoice, RigError, SimChoice};
+use crate::device::sequencer::{
+    CaptureConfig, Outcome, Progress, SequencerCommand, SequencerEvent, SequencerHandle,
+};
+use crate::device::source::{LidarEvent, LidarHealth};
+use crate::model::RailToward;
+
+/// What a connected rig carries besides its two handles.
+#[derive(Debug, Clone)]
+pub struct RigMeta {
+    /// The devices' time base.
+    pub clock: Clock,
+    /// The ball the rig knows (simulated rig), mm.
+    pub sphere_radius_mm: Option<f64>,
+    /// What recorded a session (written to its notes).
+    pub notes: String,
+    /// The rail's travel.
+    pub limits: TravelLimits,
+    /// Whether this is the simulated rig.
+    pub simulated: bool,
+    /// The rail is moved by hand.
+    pub manual: bool,
+}
+
+/// A capture in progress.
+pub struct CaptureRun {
+    /// The sequencer (owns the devices meanwhile).
+    pub handle: SequencerHandle,
+    /// The rig's details, to rebuild it when the capture ends.
+    pub meta: RigMeta,
+    /// The session file being written.
+    pub out: PathBuf,
+    /// Latest progress.
+    pub progress: Option<Progress>,
+    /// Manual rail: the position the operator is asked for.
+    pub prompt_mm: Option<f64>,
+    /// The operator's typed position (empty: at the target).
+    pub prompt_input: String,
+    /// Whether the run is paused.
+    pub paused: bool,
+    /// When it started.
+    pub started: Instant,
+}
+
+/// The devices.
+#[derive(Default)]
+pub enum RigState {
+    /// Nothing connected.
+    #[default]
+    Disconnected,
+    /// Opening ports on a worker thread.
+    Connecting(Job<(), Result<Rig, RigError>>),
+    /// Both devices running.
+    Connected(Box<Rig>, RigMeta),
+    /// A capture owns the devices.
+    Capturing(Box<CaptureRun>),
+}
+
+impl RigState {
+    /// Whether devices are connecting, connected or capturing.
+    #[must_use]
+    pub fn is_active(&self) -> bool {
+        !matches!(self, RigState::Disconnected)
+    }
+
+    /// One line for the menu bar.
+    #[must_use]
+    pub fn summary(&self) -> String {
+        match self {
+            RigState::Disconnected => "not connected".into(),
+            RigState::Connecting(_) => "connecting…".into(),
+            RigState::Connected(rig, _) => {
+                let st = rig.rail.status();
+                format!(
+                    "connected · rail {} at {}",
+                    st.state.as_str(),
+                    st.position_mm
+                        .map_or_else(|| "?".into(), |p| format!("{p:.2} mm"))
+                )
+            }
+            RigState::Capturing(run) => match run.progress {
+                Some(p) => format!(
+                    "capturing stop {} of {}",
+                    (p.done + 1).min(p.total),
+                    p.total
+                ),
+                None => "capturing…".into(),
+            },
+        }
+    }
+
+    /// The rail's status when a rail is connected.
+    #[must_use]
+    pub fn rail_status(&self) -> Option<RailStatus> {
+        match self {
+            RigState::Connected(rig, _) => Some(rig.rail.status()),
+            _ => None,
+        }
+    }
+}
+
+/// The rig the settings describe.
+///
+/// # Errors
+/// A setting that cannot describe a rig (message names it).
+pub fn rig_choice(s: &Settings) -> Result<RigChoice, String> {
+    let limits = TravelLimits::new(s.rail_min_mm, s.rail_max_mm)
+        .map_err(|e| format!("rail travel limits: {e}"))?;
+    let lidar = match s.lidar {
+        LidarKind::Simulated => LidarChoice::Sim,
+        kind => LidarChoice::Serial {
+            protocol: match kind {
+                LidarKind::Delta2 => Protocol::Delta,
+                LidarKind::Ldrobot => Protocol::Ld06,
+                _ => Protocol::Rplidar,
+            },
+            port: s.lidar_port.trim().to_owned(),
+            baud: (s.lidar_baud > 0).then_some(s.lidar_baud),
+            mounting: Mounting {
+                mirrored: s.lidar_mirrored,
+                angle_offset_deg: s.lidar_angle_offset_deg,
+            },
+        },
+    };
+    let rail = match s.rail {
+        RailKind::Simulated => RailChoice::Sim,
+        RailKind::Manual => RailChoice::Manual { limits },
+        RailKind::Grbl => RailChoice::Grbl {
+            port: s.rail_port.trim().to_owned(),
+            baud: s.rail_baud,
+            config: GrblConfig {
+                axis: Axis::from_letter(s.rail_axis)
+                    .ok_or_else(|| format!("rail axis {:?}: one of X Y Z A B C", s.rail_axis))?,
+                feed_mm_per_min: s.rail_feed_mm_per_min,
+                limits,
+                ..GrblConfig::default()
+            },
+        },
+    };
+    Ok(RigChoice {
+        lidar,
+        rail,
+        sim: SimChoice {
+            speed: s.sim_speed,
+            seed: s.sim_seed,
+            direction: None,
+        },
+        rail_toward: if s.rail_toward_minus_z {
+            RailToward::MinusZ
+        } else {
+            RailToward::PlusZ
+        },
+    })
+}
+
+impl Workbench {
+    /// Connects the rig the settings describe, on a worker thread.
+    pub fn connect(&mut self) {
+        if self.rig.is_active() {
+            return;
+        }
+        let choice = match rig_choice(&self.settings).and_then(|c| {
+            c.check().map_err(|e| e.to_string())?;
+            Ok(c)
+        }) {
+            Ok(c) => c,
+            Err(e) => {
+                self.say(Level::Error, format!("cannot connect: {e}"));
+                return;
+            }
+        };
+        let waker = self.waker.clone();
+        let job = Job::spawn("connect", self.waker.clone(), move |_: &Reporter<()>, _| {
+            rig::connect(&choice, waker)
+        });
+        match job {
+            Ok(j) => {
+                self.rig = RigState::Connecting(j);
+                self.say(Level::Info, "connecting…");
+            }
+            Err(e) => self.say(Level::Error, format!("cannot connect: {e}")),
+        }
+        self.save_settings();
+    }
+
+    /// Disconnects (cancels a capture first; its stops are already on disk).
+    pub fn disconnect(&mut self) {
+        if let RigState::Capturing(run) = &self.rig {
+            run.handle.send(SequencerCommand::Cancel);
+        }
+        self.rig = RigState::Disconnected;
+        self.live.clear();
+        self.say(Level::Info, "disconnected");
+    }
+
+    /// Sends a rail command (jog, go to, home, stop) when connected and not capturing.
+    pub fn rail_command(&mut self, cmd: RailCommand) {
+        match &self.rig {
+            RigState::Connected(rig, meta) => {
+                if let RailCommand::MoveTo(t) = cmd
+                    && !meta.limits.contains(t)
+                {
+                    let text = format!(
+                        "{t:.2} mm is outside the rail's travel [{}, {}] mm",
+                        meta.limits.min_mm, meta.limits.max_mm
+                    );
+                    self.say(Level::Warning, text);
+                    return;
+                }
+                if !rig.rail.send(cmd) {
+                    self.say(Level::Error, "the rail is not answering");
+                }
+            }
+            RigState::Capturing(_) => self.say(Level::Warning, "the capture is moving the rail"),
+            _ => self.say(Level::Warning, "connect a rail first"),
+        }
+    }
+
+    /// Starts the capture when connected, stops it when capturing.
+    pub fn toggle_capture(&mut self) {
+        match &self.rig {
+            RigState::Capturing(_) => self.capture_command(SequencerCommand::Cancel),
+            _ => self.start_capture(),
+        }
+    }
+
+    /// Starts a capture of the settings' plan into a new autosaved file.
+    pub fn start_capture(&mut self) {
+        let path = self.new_capture_path();
+        self.start_capture_into(path);
+    }
+
+    /// A fresh file name in the capture folder.
+    #[must_use]
+    pub fn new_capture_path(&self) -> PathBuf {
+        let secs = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.as_secs());
+        let mut n = 0;
+        loop {
+            let name = if n == 0 {
+                format!("capture-{secs}.session.json")
+            } else {
+                format!("capture-{secs}-{n}.session.json")
+            };
+            let p = self.settings.capture_dir.join(name);
+            if !p.exists() {
+                return p;
+            }
+            n += 1;
+        }
+    }
+
+    /// Starts (or continues) a capture of the settings' plan into `out`.
+    pub fn start_capture_into(&mut self, out: PathBuf) {
+        let plan = match self.settings.plan() {
+            Ok(p) => p,
+            Err(e) => {
+                self.say(Level::Error, format!("cannot capture: {e}"));
+                return;
+            }
+        };
+        let state = std::mem::take(&mut self.rig);
+        let (rig, meta) = match state {
+            RigState::Connected(rig, meta) => (rig, meta),
+            other => {
+                self.rig = other;
+                self.say(Level::Warning, "connect the lidar and the rail first");
+                return;
+            }
+        };
+        if let Some(t) = plan.stops_mm.iter().find(|t| !meta.limits.contains(**t)) {
+            let text = format!(
+                "the plan's stop {t} mm is outside the rail's travel [{}, {}] mm",
+                meta.limits.min_mm, meta.limits.max_mm
+            );
+            self.rig = RigState::Connected(rig, meta);
+            self.say(Level::Error, text);
+            return;
+        }
+        if let Some(dir) = out.parent()
+            && let Err(e) = std::fs::create_dir_all(dir)
+        {
+            self.rig = RigState::Connected(rig, meta);
+            self.say(
+                Level::Error,
+                format!("cannot create {}: {e}", dir.display()),
+            );
+            return;
+        }
+        let Rig {
+            lidar, rail, clock, ..
+        } = *rig;
+        let rail_toward = if self.settings.rail_toward_minus_z {
+            RailToward::MinusZ
+        } else {
+            RailToward::PlusZ
+        };
+        let cfg = CaptureConfig {
+            plan: plan.clone(),
+            out: out.clone(),
+            sphere_radius_mm: meta
+                .sphere_radius_mm
+                .or(Some(self.settings.sphere_radius_mm)),
+            rail_toward,
+            notes: Some(format!("railcal workbench: {}", meta.notes)),
+            clock,
+        };
+        match SequencerHandle::spawn(lidar, rail, cfg, self.waker.clone()) {
+            Ok(handle) => {
+                self.settings.unfinished_capture = Some(UnfinishedCapture {
+                    path: out.clone(),
+                    stops_mm: plan.stops_mm.clone(),
+                    revolutions: plan.revolutions_per_stop,
+                });
+                self.resume_offer = None;
+                self.save_settings();
+                self.say(
+                    Level::Info,
+                    format!(
+                        "capturing {} stops; every stop is saved to {}",
+                        plan.stops_mm.len(),
+                        out.display()
+                    ),
+                );
+                self.rig = RigState::Capturing(Box::new(CaptureRun {
+                    handle,
+                    meta,
+                    out,
+                    progress: None,
+                    prompt_mm: None,
+                    prompt_input: String::new(),
+                    paused: false,
+                    started: Instant::now(),
+                }));
+            }
+            Err(e) => {
+                // The devices went with the failed spawn only if the thread started.
+                self.say(Level::Error, format!("capture not started: {e}"));
+                self.rig = RigState::Disconnected;
+            }
+        }
+    }
+
+    /// Sends a command to the running capture.
+    pub fn capture_command(&mut self, cmd: SequencerCommand) {
+        if let RigState::Capturing(run) = &mut self.rig {
+            match cmd {
+                SequencerCommand::Pause => run.paused = true,
+                SequencerCommand::Resume => run.paused = false,
+                SequencerCommand::ConfirmRail(_) => run.prompt_mm = None,
+                _ => {}
+            }
+            run.handle.send(cmd);
+        }
+    }
+
+    pub(super) fn poll_rig(&mut self) {
+        match &mut self.rig {
+            RigState::Disconnected => {}
+            RigState::Connecting(job) => {
+                let Some(result) = job.result() else {
+                    if job.is_finished() {
+                        self.rig = RigState::Disconnected;
+                        self.say(Level::Error, "connecting stopped unexpectedly");
+                    }
+                    return;
+                };
+                match result {
+                    Ok(rig) => {
+                        let meta = RigMeta {
+                            clock: rig.clock,
+                            sphere_radius_mm: rig.sphere_radius_mm,
+                            notes: rig.notes.clone(),
+                            limits: rig.rail.limits(),
+                            simulated: self.settings.lidar == LidarKind::Simulated,
+                            manual: self.settings.rail == RailKind::Manual,
+                        };
+                        let warnings = rig.warnings.clone();
+                        let text = format!("connected: {}", rig.notes);
+                        self.rig = RigState::Connected(Box::new(rig), meta);
+                        self.say(Level::Info, text);
+                        for w in warnings {
+                            self.say(Level::Warning, w);
+                        }
+                    }
+                    Err(e) => {
+                        self.rig = RigState::Disconnected;
+                        self.say(Level::Error, format!("cannot connect: {e}"));
+                    }
+                }
+            }
+            RigState::Connected(..) => self.poll_connected(),
+            RigState::Capturing(_) => self.poll_capture(),
+        }
+    }
+
+    fn poll_connected(&mut self) {
+        let RigState::Connected(rig, _) = &mut self.rig else {
+            return;
+        };
+        let mut lost: Option<String> = None;
+        let mut messages: Vec<(Level, String)> = Vec::new();
+        while let Ok(ev) = rig.lidar.try_recv() {
+            match ev {
+                LidarEvent::Revolution(r) => self.live.push(r, &self.settings),
+                LidarEvent::Health(h) => self.live.health = Some(h),
+                LidarEvent::Disconnected(why) => lost = Some(format!("lidar lost: {why}")),
+            }
+        }
+        self.live.health = Some(rig.lidar.health());
+        while let Ok(ev) = rig.rail.try_recv() {
+            match ev {
+                RailHandleEvent::Rail(RailEvent::Alarm { code, message }) => {
+                    messages.push((Level::Error, format!("rail ALARM {code}: {message}")));
+                }
+                RailHandleEvent::Rail(RailEvent::MoveFailed { target_mm, error }) => {
+                    messages.push((
+                        Level::Error,
+                        format!("move to {target_mm} mm failed: {error}"),
+                    ));
+                }
+                RailHandleEvent::Rail(RailEvent::MoveDone { position_mm, .. }) => {
+                    messages.push((Level::Info, format!("rail at {position_mm:.3} mm")));
+                }
+                RailHandleEvent::Rail(RailEvent::Error(e)) => {
+                    messages.push((Level::Error, format!("rail: {e}")));
+                }
+                RailHandleEvent::Rail(RailEvent::Message(m)) => {
+                    messages.push((Level::Info, format!("rail: {m}")));
+                }
+                RailHandleEvent::Refused { error, .. } => {
+                    messages.push((Level::Warning, format!("rail refused: {error}")));
+                }
+                RailHandleEvent::Disconnected(why) => lost = Some(format!("rail lost: {why}")),
+                RailHandleEvent::Rail(_) => {}
+            }
+        }
+        for (l, m) in messages {
+            self.say(l, m);
+        }
+        if let Some(why) = lost {
+            self.rig = RigState::Disconnected;
+            self.say(Level::Error, format!("{why}; disconnected"));
+        }
+    }
+
+    fn poll_capture(&mut self) {
+        let RigState::Capturing(run) = &mut self.rig else {
+            return;
+        };
+        let mut finished: Option<(Outcome, usize)> = None;
+        let mut captured = false;
+        let mut messages: Vec<(Level, String)> = Vec::new();
+        while let Ok(ev) = run.handle.try_recv() {
+            match ev {
+                SequencerEvent::Progress(p) => run.progress = Some(p),
+                SequencerEvent::Revolution(r) => self.live.push(r, &self.settings),
+                SequencerEvent::StopCaptured { .. } => captured = true,
+                SequencerEvent::OperatorPrompt { target_mm } => run.prompt_mm = Some(target_mm),
+                SequencerEvent::Warning(w) => messages.push((Level::Warning, w)),
+                SequencerEvent::Started {
+                    total,
+                    already_captured,
+                } if already_captured > 0 => messages.push((
+                    Level::Info,
+                    format!("continuing: {already_captured} of {total} stops already captured"),
+                )),
+                SequencerEvent::Started { .. } => {}
+                SequencerEvent::Finished {
+                    outcome,
+                    stops_in_file,
+                } => finished = Some((outcome, stops_in_file)),
+            }
+        }
+        let out = run.out.clone();
+        for (l, m) in messages {
+            self.say(l, m);
+        }
+        if captured || finished.is_some() {
+            self.reload_capture(&out, finished.is_some());
+        }
+        let Some((outcome, stops)) = finished else {
+            return;
+        };
+        let RigState::Capturing(run) = std::mem::take(&mut self.rig) else {
+            return;
+        };
+        let run = *run;
+        match &outcome {
+            Outcome::Completed => {
+                self.settings.unfinished_capture = None;
+                self.say(
+                    Level::Info,
+                    format!("capture complete: {stops} stops in {}", out.display()),
+                );
+            }
+            Outcome::Cancelled => self.say(
+                Level::Warning,
+                format!("capture stopped: {stops} stops are in {}", out.display()),
+            ),
+            Outcome::Failed(why) => self.say(
+                Level::Error,
+                format!(
+                    "capture failed: {why} ({stops} stops are in {})",
+                    out.display()
+                ),
+            ),
+        }
+        self.save_settings();
+        let meta = run.meta;
+        self.rig = match run.handle.into_devices() {
+            Some((lidar, rail)) if lidar.is_running() && rail.is_running() => RigState::Connected(
+                Box::new(Rig {
+                    lidar,
+                    rail,
+                    clock: meta.clock,
+                    sphere_radius_mm: meta.sphere_radius_mm,
+                    notes: meta.notes.clone(),
+                    warnings: Vec::new(),
+                }),
+                meta,
+            ),
+            _ => {
+                self.say(
+                    Level::Warning,
+                    "the devices are disconnected after the capture",
+                );
+                RigState::Disconnected
+            }
+        };
+    }
+
+    /// Re-reads the session the capture is writing; `finished` also solves it.
+    fn reload_capture(&mut self, out: &std::path::Path, finished: bool) {
+        match Document::open(out) {
+            Ok(mut doc) => {
+                // Keep the user's exclusions for stops already seen.
+                if let Some(old) = self.doc.as_ref().filter(|d| d.path.as_deref() == Some(out)) {
+                    for (i, inc) in old.included.iter().enumerate() {
+                        if let Some(f) = doc.included.get_mut(i) {
+                            *f = *inc;
+                        }
+                    }
+                }
+                doc.sync_included();
+                let n = doc.session.stops.len();
+                self.settings.remember(out);
+                self.doc = Some(doc);
+                self.view3d.invalidate();
+                if finished || n >= 3 {
+                    self.start_find();
+                }
+            }
+            Err(e) => self.say(Level::Error, format!("cannot read the capture back: {e}")),
+        }
+    }
+
+    /// The health figures of the lidar, when connected.
+    #[must_use]
+    pub fn lidar_health(&self) -> Option<LidarHealth> {
+        self.live.health
+    }
+
+    /// The rail's state and position, when connected.
+    #[must_use]
+    pub fn rail_line(&self) -> Option<(RailState, Option<f64>)> {
+        self.rig.rail_status().map(|s| (s.state, s.position_mm))
+    }
+}

@@ -1,0 +1,180 @@
+//! The 3D view panel: the session assembled into one cloud with the calibrated v (or the
+//! naive v = (0,0,1), to see the difference), the sphere points coloured by residual, and
+//! the fitted sphere. Orbit, pan, zoom and reset are the [`View3d`] widget's.
+
+use egui::{Color32, Ui};
+use nalgebra::Vector3;
+
+use super::app::Workbench;
+use super::colormap;
+use super::document::point_residuals;
+use super::view3d::{CloudLayer, Scene3d, SphereOverlay, View3d};
+use crate::solver::assemble::{assemble, to_frame0};
+
+/// At most this many scene points are drawn (evenly thinned beyond it).
+pub const MAX_SCENE_POINTS: usize = 200_000;
+
+/// The 3D panel's state: the camera and the cloud built for the current data.
+pub struct SceneView {
+    /// The camera.
+    pub view: View3d,
+    /// The layers drawn.
+    pub layers: Vec<CloudLayer>,
+    /// The fitted sphere.
+    pub spheres: Vec<SphereOverlay>,
+    /// Whether `layers` is up to date.
+    pub built: bool,
+    /// Assemble with v = (0,0,1) instead of the solution's v.
+    pub naive: bool,
+    /// The camera has been framed on the data once.
+    pub framed: bool,
+}
+
+impl Default for SceneView {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl SceneView {
+    /// An empty view.
+    #[must_use]
+    pub fn new() -> Self {
+        Self {
+            view: View3d::new(),
+            layers: Vec::new(),
+            spheres: Vec::new(),
+            built: false,
+            naive: false,
+            framed: false,
+        }
+    }
+
+    /// The data changed: rebuild the cloud when next shown.
+    pub fn invalidate(&mut self) {
+        self.built = false;
+    }
+
+    /// Points drawn in all layers.
+    #[must_use]
+    pub fn point_count(&self) -> usize {
+        self.layers.iter().map(|l| l.points_mm.len()).sum()
+    }
+}
+
+impl Workbench {
+    /// Builds the 3D layers from the document and the best solution.
+    pub fn build_scene(&mut self) {
+        let scene = &mut self.view3d;
+        scene.layers.clear();
+        scene.spheres.clear();
+        scene.built = true;
+        let Some(doc) = &self.doc else {
+            return;
+        };
+        let run = self.analysis.best();
+        let v = match (scene.naive, run) {
+            (false, Some(r)) => r.solution.direction,
+            _ => Vector3::new(0.0, 0.0, 1.0),
+        };
+        let all = assemble(&doc.session.stops, &v);
+        let stride = all.len().div_ceil(MAX_SCENE_POINTS).max(1);
+        let (zmin, zmax) = all
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| {
+                (a.min(p.position_mm.y), b.max(p.position_mm.y))
+            });
+        let span = (zmax - zmin).max(1.0);
+        let mut pts = Vec::with_capacity(all.len() / stride + 1);
+        let mut colors = Vec::with_capacity(all.len() / stride + 1);
+        for p in all.iter().step_by(stride) {
+            let q = p.position_mm;
+            pts.push([q.x as f32, q.y as f32, q.z as f32]);
+            let t = ((q.y - zmin) / span) as f32;
+            colors.push(colormap::viridis(0.15 + 0.7 * t).gamma_multiply(0.8));
+        }
+        scene.layers.push(CloudLayer {
+            name: format!("scene ({} of {} returns)", pts.len(), all.len()),
+            points_mm: pts,
+            colors,
+            point_size: 1.5,
+            visible: true,
+        });
+        if let (Some(det), Some(r)) = (self.analysis.detection.as_ref(), run) {
+            let lim = (3.0 * self.settings.noise_mm).max(1e-3);
+            let mut sp = Vec::new();
+            let mut sc = Vec::new();
+            for d in &det.stops {
+                let res = point_residuals(&r.solution, &d.points_mm, d.travel_mm);
+                for (p, e) in d.points_mm.iter().zip(res) {
+                    let q = to_frame0(p, d.travel_mm, &v);
+                    sp.push([q.x as f32, q.y as f32, q.z as f32]);
+                    sc.push(colormap::diverging((e / lim) as f32));
+                }
+            }
+            scene.layers.push(CloudLayer {
+                name: format!("sphere points by residual (±{lim:.1} mm)"),
+                points_mm: sp,
+                colors: sc,
+                point_size: 3.0,
+                visible: true,
+            });
+            if !scene.naive {
+                let c = r.solution.sphere_center_mm;
+                scene.spheres.push(SphereOverlay {
+                    center_mm: [c.x as f32, c.y as f32, c.z as f32],
+                    radius_mm: r.solution.sphere_radius_mm as f32,
+                    color: Color32::from_rgb(255, 160, 40),
+                });
+            }
+        }
+    }
+
+    pub(super) fn view3d_panel(&mut self, ui: &mut Ui) {
+        if self.doc.is_none() {
+            ui.label("No session: open or capture one first.");
+            return;
+        }
+        if !self.view3d.built {
+            self.build_scene();
+        }
+        let mut rebuild = false;
+        let mut reset = !self.view3d.framed;
+        ui.horizontal(|ui| {
+            let has_solution = self.analysis.best().is_some();
+            let mut naive = self.view3d.naive;
+            ui.add_enabled_ui(has_solution, |ui| {
+                ui.radio_value(&mut naive, false, "calibrated v")
+                    .on_hover_text("Stack the scans along the solved rail direction.");
+                ui.radio_value(&mut naive, true, "naive v = (0, 0, 1)")
+                    .on_hover_text("Stack them as if the rail were perpendicular to the scan plane: the distortion the calibration removes.");
+            });
+            if naive != self.view3d.naive {
+                self.view3d.naive = naive;
+                rebuild = true;
+            }
+            for l in &mut self.view3d.layers {
+                ui.checkbox(&mut l.visible, l.name.clone());
+            }
+            if ui.button("Reset view").on_hover_text("Frame the whole cloud (or double-click the view).").clicked() {
+                reset = true;
+            }
+        });
+        ui.label("Drag to orbit, right-drag or shift-drag to pan, scroll to zoom.")
+            .on_hover_text("Colours: the scene by height; the sphere points blue (inside) to red (outside) by residual.");
+        if rebuild {
+            self.build_scene();
+        }
+        let scene = &mut self.view3d;
+        let s3 = Scene3d {
+            layers: &scene.layers,
+            spheres: &scene.spheres,
+            polygons: &[],
+        };
+        if reset {
+            scene.view.reset(&s3);
+            scene.framed = true;
+        }
+        scene.view.show(ui, &s3);
+    }
+}

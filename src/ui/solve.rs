@@ -1,0 +1,308 @@
+//! The Solve panel: method, radius and loss; the iteration-error chart (the paper's
+//! Fig. 4: E_m against iteration m, both methods overlaid); the results table (the paper's
+//! Table 1 plus the angle from the scan normal, centre, radius and 1σ cone); warnings when
+//! the data cannot support the result.
+
+use egui::{Color32, Ui};
+use egui_plot::{Legend, Line, MarkerShape, Plot, PlotPoints, Points};
+
+use super::app::Workbench;
+use super::document::{SolveRun, support_warnings};
+use super::settings::{LossSetting, MethodSetting};
+use super::widgets::{self, vec3};
+use crate::pipeline::MethodChoice;
+
+const JOINT_COLOR: Color32 = Color32::from_rgb(40, 120, 220);
+const PAPER_COLOR: Color32 = Color32::from_rgb(220, 110, 30);
+
+/// One row of the results table: a label, its tooltip, and the joint and paper cells.
+pub type ResultRow = (&'static str, &'static str, Option<String>, Option<String>);
+
+/// The results table's rows (also what the UI tests read).
+#[must_use]
+pub fn result_rows(joint: Option<&SolveRun>, paper: Option<&SolveRun>) -> Vec<ResultRow> {
+    type Cell = fn(&SolveRun) -> String;
+    let rows: [(&'static str, &'static str, Cell); 9] = [
+        (
+            "initial v",
+            "v_0, the closed-form first estimate the iterations start from.",
+            |r| {
+                r.curve
+                    .first()
+                    .map_or_else(|| "–".into(), |c| vec3(&c.direction, 6))
+            },
+        ),
+        (
+            "final v",
+            "The solved direction of rail travel in the lidar frame (unit vector).",
+            |r| {
+                let v = r.solution.direction;
+                vec3(&[v.x, v.y, v.z], 6)
+            },
+        ),
+        (
+            "1σ cone of v",
+            "The angle within which v lies with 68% confidence (joint method: from the Fisher information; paper method: local fit only).",
+            |r| format!("{:.4}°", r.solution.direction_sigma_deg),
+        ),
+        (
+            "E (eq. 11)",
+            "Mean absolute distance of the sphere points from the fitted sphere.",
+            |r| format!("{:.4} mm", r.solution.mean_abs_residual_mm),
+        ),
+        (
+            "RMS residual",
+            "Root-mean-square of the same distances.",
+            |r| format!("{:.4} mm", r.solution.rms_residual_mm),
+        ),
+        (
+            "angle from scan normal",
+            "How far the rail is from perpendicular to the scan plane.",
+            |r| format!("{:.4}°", r.solution.angle_from_scan_normal_deg()),
+        ),
+        (
+            "sphere centre",
+            "The ball's centre in the frame of stop 0, mm.",
+            |r| {
+                let c = r.solution.sphere_center_mm;
+                vec3(&[c.x, c.y, c.z], 3)
+            },
+        ),
+        (
+            "sphere radius",
+            "Known, or estimated with its 1σ when the radius is free.",
+            |r| match r.solution.radius_sigma_mm {
+                Some(s) if r.solution.radius_estimated => {
+                    format!("{:.3} ± {s:.3} mm (estimated)", r.solution.sphere_radius_mm)
+                }
+                _ => format!("{:.3} mm (known)", r.solution.sphere_radius_mm),
+            },
+        ),
+        (
+            "iterations / stops / points",
+            "Iterations to convergence, stops and points used.",
+            |r| {
+                format!(
+                    "{} / {} / {}",
+                    r.solution.iterations.len().saturating_sub(1),
+                    r.solution.stops_used,
+                    r.solution.points_used
+                )
+            },
+        ),
+    ];
+    rows.iter()
+        .map(|(label, tip, f)| (*label, *tip, joint.map(f), paper.map(f)))
+        .collect()
+}
+
+impl Workbench {
+    pub(super) fn solve_panel(&mut self, ui: &mut Ui) {
+        self.solve_options(ui);
+        ui.separator();
+        if self.doc.is_none() {
+            ui.label("No session: open or capture one first.");
+            return;
+        }
+        if let Some(e) = &self.analysis.find_error {
+            ui.colored_label(
+                ui.visuals().error_fg_color,
+                format!("sphere not found: {e}"),
+            );
+        }
+        if let Some(e) = &self.analysis.solve_error {
+            ui.colored_label(ui.visuals().error_fg_color, e);
+        }
+        let warnings = self
+            .analysis
+            .best()
+            .map(|r| support_warnings(r, self.analysis.detection.as_ref(), self.settings.noise_mm))
+            .unwrap_or_default();
+        for w in &warnings {
+            ui.colored_label(ui.visuals().warn_fg_color, format!("⚠ {w}"));
+        }
+        ui.columns(2, |cols| {
+            self.error_chart(&mut cols[0]);
+            self.results_table(&mut cols[1]);
+        });
+    }
+
+    fn solve_options(&mut self, ui: &mut Ui) {
+        let mut changed = false;
+        ui.horizontal(|ui| {
+            let s = &mut self.settings;
+            let l = ui.label("method");
+            egui::ComboBox::from_id_salt("method")
+                .selected_text(match s.method {
+                    MethodSetting::Joint => "joint (maximum likelihood)",
+                    MethodSetting::Paper => "paper (Liu et al. 2025)",
+                    MethodSetting::Both => "both, overlaid",
+                })
+                .show_ui(ui, |ui| {
+                    changed |= ui.selectable_value(&mut s.method, MethodSetting::Joint, "joint (maximum likelihood)").changed();
+                    changed |= ui.selectable_value(&mut s.method, MethodSetting::Paper, "paper (Liu et al. 2025)").changed();
+                    changed |= ui.selectable_value(&mut s.method, MethodSetting::Both, "both, overlaid").changed();
+                })
+                .response
+                .labelled_by(l.id)
+                .on_hover_text("The joint method fits centre and direction together; the paper's alternates between them.");
+            changed |= ui
+                .checkbox(&mut s.free_radius, "free radius")
+                .on_hover_text("Estimate the ball's radius too (joint method), e.g. to check its label.")
+                .changed();
+            let l = ui.label("loss");
+            egui::ComboBox::from_id_salt("loss")
+                .selected_text(match s.loss {
+                    LossSetting::None => "least squares",
+                    LossSetting::Huber => "Huber",
+                    LossSetting::Cauchy => "Cauchy",
+                })
+                .show_ui(ui, |ui| {
+                    changed |= ui.selectable_value(&mut s.loss, LossSetting::None, "least squares").changed();
+                    changed |= ui.selectable_value(&mut s.loss, LossSetting::Huber, "Huber").changed();
+                    changed |= ui.selectable_value(&mut s.loss, LossSetting::Cauchy, "Cauchy").changed();
+                })
+                .response
+                .labelled_by(l.id)
+                .on_hover_text("A robust loss down-weights points far from the sphere (joint method).");
+            if s.loss != LossSetting::None {
+                changed |= widgets::number(ui, "scale", &mut s.loss_scale_mm, " mm", 0.1, "Residual beyond which the robust loss down-weights.").drag_stopped();
+            }
+            changed |= widgets::number(ui, "noise σ", &mut s.noise_mm, " mm", 0.01, "The lidar's range noise at normal incidence (weights the fit and sets the uncertainty).").drag_stopped();
+        });
+        ui.horizontal(|ui| {
+            if self.is_solving() {
+                ui.spinner();
+                ui.label("solving…");
+                if ui.button("Cancel solve").clicked() {
+                    self.cancel_solve();
+                }
+            } else if ui
+                .add_enabled(
+                    self.analysis.detection.is_some(),
+                    egui::Button::new("Solve"),
+                )
+                .on_hover_text("Solve for v with these options on the solver thread. (Ctrl+R)")
+                .clicked()
+            {
+                self.start_solve();
+            }
+            if self.find_job.is_some() {
+                ui.spinner();
+                ui.label("finding the sphere…");
+            }
+        });
+        if changed && self.analysis.detection.is_some() {
+            self.start_solve();
+        }
+    }
+
+    fn error_chart(&self, ui: &mut Ui) {
+        ui.label("Iteration error (Fig. 4)")
+            .on_hover_text("E_m, the mean distance of the sphere points from the sphere, after each iteration m (0 = the initial estimate).");
+        let curves: Vec<(MethodChoice, Vec<[f64; 2]>)> = if self.is_solving() {
+            [MethodChoice::Joint, MethodChoice::Paper]
+                .into_iter()
+                .map(|m| {
+                    let pts = self
+                        .live_curve
+                        .iter()
+                        .filter(|(mm, _)| *mm == m)
+                        .map(|(_, r)| [r.m as f64, r.mean_abs_residual_mm])
+                        .collect();
+                    (m, pts)
+                })
+                .collect()
+        } else {
+            [
+                (MethodChoice::Joint, self.analysis.joint.as_ref()),
+                (MethodChoice::Paper, self.analysis.paper.as_ref()),
+            ]
+            .into_iter()
+            .filter_map(|(m, r)| {
+                r.map(|r| {
+                    (
+                        m,
+                        r.curve
+                            .iter()
+                            .map(|c| [c.m as f64, c.mean_abs_residual_mm])
+                            .collect(),
+                    )
+                })
+            })
+            .collect()
+        };
+        Plot::new("error-curve")
+            .legend(Legend::default())
+            .x_axis_label("iteration m")
+            .y_axis_label("E_m (mm)")
+            .height(ui.available_height().max(200.0))
+            .show(ui, |plot| {
+                for (m, pts) in curves {
+                    if pts.is_empty() {
+                        continue;
+                    }
+                    let (name, color) = match m {
+                        MethodChoice::Joint => ("joint", JOINT_COLOR),
+                        MethodChoice::Paper => ("paper", PAPER_COLOR),
+                    };
+                    plot.line(
+                        Line::new(name, PlotPoints::from(pts.clone()))
+                            .color(color)
+                            .width(2.0),
+                    );
+                    plot.points(
+                        Points::new(name, pts)
+                            .color(color)
+                            .shape(MarkerShape::Circle)
+                            .radius(3.0),
+                    );
+                }
+            });
+    }
+
+    fn results_table(&self, ui: &mut Ui) {
+        ui.label("Results (Table 1)")
+            .on_hover_text("The paper's Table 1 with what railcal adds: angle from the scan normal, centre, radius and the 1σ cone of v.");
+        let joint = self.analysis.joint.as_ref();
+        let paper = self.analysis.paper.as_ref();
+        if joint.is_none() && paper.is_none() {
+            ui.label(if self.is_busy() {
+                "working…"
+            } else {
+                "no solution yet"
+            });
+            return;
+        }
+        egui::Grid::new("results")
+            .striped(true)
+            .num_columns(3)
+            .show(ui, |ui| {
+                ui.strong("");
+                if joint.is_some() {
+                    ui.strong("joint");
+                }
+                if paper.is_some() {
+                    ui.strong("paper");
+                }
+                ui.end_row();
+                for (label, tip, j, p) in result_rows(joint, paper) {
+                    ui.label(label).on_hover_text(tip);
+                    if let Some(j) = j {
+                        ui.monospace(j);
+                    }
+                    if let Some(p) = p {
+                        ui.monospace(p);
+                    }
+                    ui.end_row();
+                }
+            });
+        if let Some(r) = joint.or(paper) {
+            ui.add_space(6.0);
+            ui.label(format!(
+                "stopped: {}",
+                crate::cli::termination_text(&r.solution.termination)
+            ));
+        }
+    }
+}

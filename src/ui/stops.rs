@@ -1,0 +1,289 @@
+//! The Stops panel: a table of stops (rail position, sphere points, circle radius, h_k,
+//! arc coverage, residual, included), the selected stop's raw scan with its sphere points
+//! coloured by residual, the fitted circle and the rejected returns near the ball, and a
+//! per-stop residual bar chart (click a bar to select its stop).
+
+use egui::{Color32, Ui};
+use egui_plot::{Bar, BarChart, Legend, MarkerShape, Plot, Points};
+
+use super::app::Workbench;
+use super::document::{point_residuals, stop_returns};
+use super::plots::{binned_points, circle_line, diverging_bins, lidar_frame, polar_label};
+
+/// One row of the stops table.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StopRow {
+    /// Index in the session.
+    pub stop: usize,
+    /// Rail position, mm.
+    pub rail_mm: f64,
+    /// Sphere returns found.
+    pub points: usize,
+    /// Fitted circle radius, mm.
+    pub circle_radius_mm: Option<f64>,
+    /// Height of the scan plane above the sphere centre, mm (from the solution).
+    pub h_mm: Option<f64>,
+    /// Arc of the circle covered by returns, degrees.
+    pub arc_deg: Option<f64>,
+    /// RMS residual under the solution, mm.
+    pub rms_mm: Option<f64>,
+    /// Used in the solve.
+    pub included: bool,
+}
+
+impl Workbench {
+    /// The rows of the stops table.
+    #[must_use]
+    pub fn stop_rows(&self) -> Vec<StopRow> {
+        let Some(doc) = &self.doc else {
+            return Vec::new();
+        };
+        let det = self.analysis.detection.as_ref();
+        let sol = self.analysis.best().map(|r| &r.solution);
+        doc.session
+            .stops
+            .iter()
+            .enumerate()
+            .map(|(k, s)| {
+                let d = det.and_then(|d| d.stops.iter().find(|x| x.stop_index == k));
+                let r = sol.and_then(|s| s.stops.iter().find(|x| x.stop_index == k));
+                StopRow {
+                    stop: k,
+                    rail_mm: s.rail_mm,
+                    points: d.map_or(0, |d| d.points_mm.len()),
+                    circle_radius_mm: d.and_then(|d| d.circle.map(|c| c.circle.radius_mm)),
+                    h_mm: r.map(|r| r.h_mm),
+                    arc_deg: d.and_then(|d| d.circle.map(|c| c.arc_deg)),
+                    rms_mm: r.map(|r| r.rms_mm),
+                    included: doc.included.get(k).copied().unwrap_or(true),
+                }
+            })
+            .collect()
+    }
+
+    pub(super) fn stops_panel(&mut self, ui: &mut Ui) {
+        if self.doc.is_none() {
+            ui.label("No session: open one (Files, Ctrl+O, or drop a file here) or capture one.");
+            return;
+        }
+        if let Some(e) = &self.analysis.find_error {
+            ui.colored_label(
+                ui.visuals().error_fg_color,
+                format!("sphere not found: {e}"),
+            );
+        }
+        let rows = self.stop_rows();
+        let mut toggled: Option<(usize, bool)> = None;
+        let mut selected = self.selected_stop;
+        let avail = ui.available_height();
+        ui.columns(2, |cols| {
+            let left = &mut cols[0];
+            left.label(format!(
+                "{} stops, {} included · click a row's number to inspect it",
+                rows.len(),
+                rows.iter().filter(|r| r.included).count()
+            ));
+            egui::ScrollArea::vertical()
+                .id_salt("stops-table")
+                .max_height(avail * 0.6)
+                .show(left, |ui| {
+                    egui::Grid::new("stops-grid").striped(true).num_columns(8).show(ui, |ui| {
+                        for (h, tip) in [
+                            ("stop", "Index of the stop in the session (0 defines the frame)."),
+                            ("rail mm", "The rail's reported position."),
+                            ("points", "Returns on the sphere found at this stop."),
+                            ("circle r mm", "Radius of the circle fitted to the stop's sphere returns."),
+                            ("h mm", "Height of the scan plane above the sphere's centre, from the solution."),
+                            ("arc °", "How much of the circle the returns cover."),
+                            ("RMS mm", "RMS residual of the stop's points under the solution."),
+                            ("use", "Include the stop in the solve (unticking re-solves)."),
+                        ] {
+                            ui.strong(h).on_hover_text(tip);
+                        }
+                        ui.end_row();
+                        let opt = |v: Option<f64>, d: usize| v.map_or_else(|| "–".to_string(), |x| format!("{x:.d$}"));
+                        for r in &rows {
+                            if ui
+                                .selectable_label(selected == Some(r.stop), format!("{}", r.stop))
+                                .clicked()
+                            {
+                                selected = Some(r.stop);
+                            }
+                            ui.label(format!("{:.2}", r.rail_mm));
+                            ui.label(format!("{}", r.points));
+                            ui.label(opt(r.circle_radius_mm, 2));
+                            ui.label(opt(r.h_mm, 2));
+                            ui.label(opt(r.arc_deg, 0));
+                            ui.label(opt(r.rms_mm, 3));
+                            let mut inc = r.included;
+                            if ui
+                                .checkbox(&mut inc, "")
+                                .on_hover_text(format!("Use stop {} in the solve", r.stop))
+                                .changed()
+                            {
+                                toggled = Some((r.stop, inc));
+                            }
+                            ui.end_row();
+                        }
+                    });
+                });
+            left.separator();
+            left.label("RMS residual per stop (click a bar)")
+                .on_hover_text("Each bar is a stop's RMS residual under the solution; a tall bar is a stop to look at.");
+            let bars: Vec<Bar> = rows
+                .iter()
+                .filter_map(|r| {
+                    r.rms_mm.map(|v| {
+                        let fill = if selected == Some(r.stop) {
+                            Color32::from_rgb(255, 140, 0)
+                        } else if r.included {
+                            Color32::from_rgb(90, 140, 220)
+                        } else {
+                            Color32::GRAY
+                        };
+                        Bar::new(r.stop as f64, v).width(0.8).fill(fill).name(format!("stop {}", r.stop))
+                    })
+                })
+                .collect();
+            let resp = Plot::new("residual-bars")
+                .height(left.available_height().max(120.0))
+                .allow_drag(false)
+                .allow_zoom(false)
+                .allow_scroll(false)
+                .x_axis_label("stop")
+                .y_axis_label("RMS (mm)")
+                .show(left, |plot| {
+                    plot.bar_chart(BarChart::new("RMS residual", bars));
+                    plot.pointer_coordinate()
+                });
+            if resp.response.clicked()
+                && let Some(p) = resp.inner
+            {
+                let k = p.x.round();
+                if k >= 0.0 && (k as usize) < rows.len() {
+                    selected = Some(k as usize);
+                }
+            }
+            self.selected_stop = selected;
+            self.stop_detail(&mut cols[1]);
+        });
+        if let Some((k, inc)) = toggled {
+            self.set_included(k, inc);
+        }
+    }
+
+    fn stop_detail(&self, ui: &mut Ui) {
+        let Some(k) = self.selected_stop else {
+            ui.label("Select a stop to see its scan, sphere points and fitted circle.");
+            return;
+        };
+        let Some(doc) = &self.doc else {
+            return;
+        };
+        let det = self
+            .analysis
+            .detection
+            .as_ref()
+            .and_then(|d| d.stops.iter().find(|s| s.stop_index == k));
+        let run = self.analysis.best();
+        // The returns near the ball (within 4 ball radii of its circle), so the plot opens
+        // on the ball rather than on the whole room.
+        let near = self.radius_mm() * 4.0;
+        let raw: Vec<_> = stop_returns(&doc.session, k)
+            .into_iter()
+            .filter(|p| {
+                det.and_then(|d| d.circle)
+                    .is_none_or(|c| (*p - c.circle.center_mm).norm() < near)
+            })
+            .collect();
+        let sphere: Vec<[f64; 2]> = det.map_or_else(Vec::new, |d| {
+            d.points_mm.iter().map(|p| [p.x, p.y]).collect()
+        });
+        let residuals: Vec<f64> = match (det, run) {
+            (Some(d), Some(r)) => point_residuals(&r.solution, &d.points_mm, d.travel_mm),
+            _ => vec![0.0; sphere.len()],
+        };
+        let circle = det.and_then(|d| d.circle);
+        // Returns near the ball that the search did not take: outliers, clutter.
+        let rejected: Vec<[f64; 2]> = match circle {
+            Some(c) => raw
+                .iter()
+                .filter(|p| {
+                    let d = (*p - c.circle.center_mm).norm();
+                    (d - c.circle.radius_mm).abs() < 0.3 * c.circle.radius_mm.max(20.0)
+                })
+                .filter(|p| {
+                    !det.is_some_and(|d| d.points_mm.iter().any(|q| (*q - **p).norm() < 1e-9))
+                })
+                .map(|p| [p.x, p.y])
+                .collect(),
+            None => Vec::new(),
+        };
+        let outlier_limit = 3.0 * self.settings.noise_mm;
+        let outliers: Vec<[f64; 2]> = sphere
+            .iter()
+            .zip(&residuals)
+            .filter(|(_, r)| r.abs() > outlier_limit)
+            .map(|(p, _)| *p)
+            .collect();
+        ui.label(format!(
+            "stop {k}: {} returns near the ball, {} on the sphere, {} rejected near it, {} beyond 3σ",
+            raw.len(),
+            sphere.len(),
+            rejected.len(),
+            outliers.len()
+        ));
+        if let Some(note) = det.and_then(|d| d.note.as_ref()) {
+            ui.colored_label(ui.visuals().warn_fg_color, note);
+        }
+        let lim = outlier_limit.max(1e-3);
+        Plot::new("stop-scan")
+            .data_aspect(1.0)
+            .legend(Legend::default())
+            .label_formatter(polar_label)
+            .x_axis_label("x (mm)")
+            .y_axis_label("y (mm)")
+            .show(ui, |plot| {
+                lidar_frame(plot, 200.0);
+                let raw_pts: Vec<[f64; 2]> = raw.iter().map(|p| [p.x, p.y]).collect();
+                plot.points(
+                    Points::new("returns", raw_pts)
+                        .color(Color32::GRAY)
+                        .radius(1.2),
+                );
+                binned_points(
+                    plot,
+                    "sphere returns (by residual)",
+                    &sphere,
+                    &residuals,
+                    (-lim, lim),
+                    &diverging_bins(7),
+                    2.5,
+                );
+                if let Some(c) = circle {
+                    plot.line(circle_line(
+                        &c.circle,
+                        "fitted circle",
+                        Color32::from_rgb(255, 140, 0),
+                    ));
+                }
+                if !rejected.is_empty() {
+                    plot.points(
+                        Points::new("rejected near the ball", rejected)
+                            .shape(MarkerShape::Cross)
+                            .color(Color32::from_rgb(220, 40, 40))
+                            .radius(3.0),
+                    );
+                }
+                if !outliers.is_empty() {
+                    plot.points(
+                        Points::new("beyond 3σ", outliers)
+                            .shape(MarkerShape::Circle)
+                            .filled(false)
+                            .color(Color32::from_rgb(220, 40, 40))
+                            .radius(5.0),
+                    );
+                }
+            });
+    }
+}
