@@ -50,7 +50,7 @@ impl Workbench {
             match &self.rig {
                 RigState::Disconnected => {
                     if ui
-                        .button("Connect")
+                        .button("Connect devices")
                         .on_hover_text("Open the ports and start reading the lidar and the rail.")
                         .clicked()
                     {

@@ -1,0 +1,211 @@
+//! The workbench driven as a user would, headless (egui_kittest): connect the simulated
+//! rig, capture, solve, check the figures shown against the library, exclude a stop, open
+//! a bad file, and render every panel.
+#![allow(clippy::unwrap_used)]
+
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+use egui::accesskit::Role;
+use egui_kittest::Harness;
+use egui_kittest::kittest::Queryable;
+
+use railcal::device::source::no_waker;
+use railcal::pipeline::{self, CalibrateOptions};
+use railcal::ui::rig_state::RigState;
+use railcal::ui::settings::Settings;
+use railcal::ui::{Tab, Workbench};
+
+fn harness(settings: Settings) -> Harness<'static, Workbench> {
+    let app = Workbench::new(settings, None, no_waker());
+    Harness::builder()
+        .with_size([1400.0, 900.0])
+        .build_ui_state(|ui, app: &mut Workbench| app.show(ui), app)
+}
+
+/// Steps frames until `done` holds (workers run on their own threads meanwhile).
+fn step_until(h: &mut Harness<'_, Workbench>, what: &str, done: impl Fn(&Workbench) -> bool) {
+    let start = Instant::now();
+    while !done(h.state()) {
+        assert!(
+            start.elapsed() < Duration::from_secs(60),
+            "timed out waiting for {what}; status: {:?}",
+            h.state().status.iter().map(|s| &s.text).collect::<Vec<_>>()
+        );
+        h.step();
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    h.step();
+}
+
+fn fast_sim_settings(dir: &Path) -> Settings {
+    Settings {
+        sim_speed: 50.0,
+        plan_start_mm: 0.0,
+        plan_end_mm: 170.0,
+        plan_step_mm: 10.0,
+        capture_dir: dir.to_path_buf(),
+        ..Settings::default()
+    }
+}
+
+fn click_tab(h: &mut Harness<'_, Workbench>, tab: Tab) {
+    h.get_by_label(tab.title()).click();
+    h.step();
+    assert_eq!(h.state().tab, tab);
+}
+
+#[test]
+fn capture_solve_and_exclude_on_the_simulated_rig() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut h = harness(fast_sim_settings(dir.path()));
+    h.get_by_label("Connect devices").click();
+    step_until(&mut h, "the rig to connect", |a| {
+        matches!(a.rig, RigState::Connected(..))
+    });
+    step_until(&mut h, "live revolutions", |a| a.live.revolutions_seen > 2);
+    click_tab(&mut h, Tab::Live);
+    assert!(h.query_by_label_contains("valid returns").is_some());
+
+    click_tab(&mut h, Tab::Capture);
+    h.get_by_label("Start capture").click();
+    step_until(&mut h, "the capture to start", |a| {
+        matches!(a.rig, RigState::Capturing(_))
+    });
+    step_until(&mut h, "the capture to end and the solve", |a| {
+        matches!(a.rig, RigState::Connected(..)) && !a.is_busy() && a.analysis.joint.is_some()
+    });
+    let path = h.state().doc.as_ref().unwrap().path.clone().unwrap();
+    assert!(path.starts_with(dir.path()), "autosaved into the capture folder");
+
+    // The library on the same file gives the same v as the app.
+    let session = railcal::files::read_session(&path).unwrap().session;
+    let log: Vec<String> = h.state().status.iter().map(|s| s.text.clone()).collect();
+    assert_eq!(session.stops.len(), 18, "{log:#?}");
+    let opts = CalibrateOptions::default();
+    let det = pipeline::find(&session, 114.0, &opts).unwrap();
+    let lib = pipeline::solve(&session, &det.stop_points(), 114.0, &opts, None, &mut |_| {})
+        .unwrap();
+    let app_v = h.state().analysis.joint.as_ref().unwrap().solution.direction;
+    assert!((app_v - lib.direction).norm() < 1e-12, "{app_v} vs {}", lib.direction);
+
+    click_tab(&mut h, Tab::Solve);
+    let shown = format!(
+        "[{:.6}, {:.6}, {:.6}]",
+        lib.direction.x, lib.direction.y, lib.direction.z
+    );
+    assert!(h.query_by_label(&shown).is_some(), "final v {shown} is shown");
+    let sigma = format!("{:.4}°", lib.direction_sigma_deg);
+    assert!(h.query_by_label(&sigma).is_some(), "1σ cone {sigma} is shown");
+    assert!(h.query_by_label_contains("Iteration error").is_some());
+
+    // Exclude stop 3 in the Stops panel: the app re-solves without it.
+    click_tab(&mut h, Tab::Stops);
+    let boxes: Vec<_> = h.get_all_by_role(Role::CheckBox).collect();
+    assert_eq!(boxes.len(), 18, "one include box per stop");
+    boxes[3].click();
+    step_until(&mut h, "the re-solve", |a| {
+        !a.is_busy()
+            && a.analysis
+                .joint
+                .as_ref()
+                .is_some_and(|r| !r.stops_used.contains(&3))
+    });
+    let resolved = h.state().analysis.joint.as_ref().unwrap();
+    assert_eq!(resolved.solution.stops_used, 17);
+    let mut included = vec![true; 18];
+    included[3] = false;
+    let pts = pipeline::included_points(&det, Some(&included));
+    let lib17 = pipeline::solve(&session, &pts, 114.0, &opts, None, &mut |_| {}).unwrap();
+    assert!((resolved.solution.direction - lib17.direction).norm() < 1e-12);
+
+    // Select a stop: its scan and circle are shown.
+    h.get_by_label("5").click();
+    h.step();
+    assert_eq!(h.state().selected_stop, Some(5));
+    assert!(h.query_by_label_contains("stop 5:").is_some());
+
+    // The 3D view and the files panel render with data.
+    click_tab(&mut h, Tab::View3d);
+    h.step();
+    assert!(h.state().view3d.point_count() > 1000);
+    h.get_by_label("naive v = (0, 0, 1)").click();
+    h.step();
+    assert!(h.state().view3d.naive);
+
+    // Export the calibration and the cloud through the app's own file actions.
+    let cal = dir.path().join("out.calib.json");
+    h.state_mut().export_calibration_to(&cal);
+    let back = railcal::files::read_calibration(&cal).unwrap();
+    assert!((back.direction[0] - lib17.direction.x).abs() < 1e-12);
+    let ply = dir.path().join("out.ply");
+    h.state_mut().export_ply_to(&ply);
+    let bytes = std::fs::read(&ply).unwrap();
+    assert!(railcal::files::ply::read_ply(&bytes, "out.ply").unwrap().len() > 1000);
+    click_tab(&mut h, Tab::Files);
+    // Both exports are in the log (the newest also in the status line).
+    assert!(h.query_all_by_label_contains("written to").count() >= 2);
+}
+
+#[test]
+fn a_bad_file_shows_its_error_and_keeps_the_open_session() {
+    let dir = tempfile::tempdir().unwrap();
+    let good = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/paper_like.session.json");
+    let bad = dir.path().join("bad.session.json");
+    std::fs::write(&bad, "{\"format\": \"railcal-session\", \"version\": 1, \"stops\": [").unwrap();
+    let mut h = harness(fast_sim_settings(dir.path()));
+    h.state_mut().open_path(&good);
+    step_until(&mut h, "the solve of the good file", |a| {
+        !a.is_busy() && a.analysis.joint.is_some()
+    });
+    click_tab(&mut h, Tab::Files);
+    h.state_mut().path_input = bad.display().to_string();
+    h.step();
+    h.get_by_label("Open").click();
+    h.step();
+    let status = h.state().last_status().unwrap().text.clone();
+    assert!(status.contains("bad.session.json"), "{status}");
+    assert!(h.query_by_label_contains("cannot open").is_some(), "shown in the log");
+    // Nothing already loaded is lost.
+    assert_eq!(h.state().doc.as_ref().unwrap().path.as_deref(), Some(good.as_path()));
+    assert!(h.state().analysis.joint.is_some());
+}
+
+#[test]
+fn every_panel_renders_with_and_without_a_session() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut h = harness(fast_sim_settings(dir.path()));
+    for tab in Tab::ALL {
+        click_tab(&mut h, tab);
+        h.run_steps(2);
+    }
+    let good = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/cluttered.session.json");
+    h.state_mut().open_path(&good);
+    step_until(&mut h, "the solve", |a| !a.is_busy() && a.analysis.joint.is_some());
+    h.state_mut().settings.method = railcal::ui::settings::MethodSetting::Both;
+    h.state_mut().start_solve();
+    step_until(&mut h, "both solves", |a| {
+        !a.is_busy() && a.analysis.joint.is_some() && a.analysis.paper.is_some()
+    });
+    for tab in Tab::ALL {
+        click_tab(&mut h, tab);
+        h.run_steps(2);
+    }
+    click_tab(&mut h, Tab::Solve);
+    assert!(h.query_all_by_label("paper").count() >= 1);
+    assert!(h.query_all_by_label("joint").count() >= 1);
+}
+
+#[test]
+fn settings_survive_a_restart() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("settings.json");
+    let mut app = Workbench::new(Settings::default(), Some(path.clone()), no_waker());
+    app.settings.plan_step_mm = 2.5;
+    app.settings.rail_port = "/dev/ttyACM7".into();
+    app.save_settings();
+    let (back, msg) = Settings::load(&path);
+    assert_eq!(msg, None);
+    assert_eq!(back.plan_step_mm, 2.5);
+    assert_eq!(back.rail_port, "/dev/ttyACM7");
+}
