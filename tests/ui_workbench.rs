@@ -76,7 +76,10 @@ fn capture_solve_and_exclude_on_the_simulated_rig() {
         matches!(a.rig, RigState::Connected(..)) && !a.is_busy() && a.analysis.joint.is_some()
     });
     let path = h.state().doc.as_ref().unwrap().path.clone().unwrap();
-    assert!(path.starts_with(dir.path()), "autosaved into the capture folder");
+    assert!(
+        path.starts_with(dir.path()),
+        "autosaved into the capture folder"
+    );
 
     // The library on the same file gives the same v as the app.
     let session = railcal::files::read_session(&path).unwrap().session;
@@ -84,19 +87,43 @@ fn capture_solve_and_exclude_on_the_simulated_rig() {
     assert_eq!(session.stops.len(), 18, "{log:#?}");
     let opts = CalibrateOptions::default();
     let det = pipeline::find(&session, 114.0, &opts).unwrap();
-    let lib = pipeline::solve(&session, &det.stop_points(), 114.0, &opts, None, &mut |_| {})
-        .unwrap();
-    let app_v = h.state().analysis.joint.as_ref().unwrap().solution.direction;
-    assert!((app_v - lib.direction).norm() < 1e-12, "{app_v} vs {}", lib.direction);
+    let lib = pipeline::solve(
+        &session,
+        &det.stop_points(),
+        114.0,
+        &opts,
+        None,
+        &mut |_| {},
+    )
+    .unwrap();
+    let app_v = h
+        .state()
+        .analysis
+        .joint
+        .as_ref()
+        .unwrap()
+        .solution
+        .direction;
+    assert!(
+        (app_v - lib.direction).norm() < 1e-12,
+        "{app_v} vs {}",
+        lib.direction
+    );
 
     click_tab(&mut h, Tab::Solve);
     let shown = format!(
         "[{:.6}, {:.6}, {:.6}]",
         lib.direction.x, lib.direction.y, lib.direction.z
     );
-    assert!(h.query_by_label(&shown).is_some(), "final v {shown} is shown");
+    assert!(
+        h.query_by_label(&shown).is_some(),
+        "final v {shown} is shown"
+    );
     let sigma = format!("{:.4}°", lib.direction_sigma_deg);
-    assert!(h.query_by_label(&sigma).is_some(), "1σ cone {sigma} is shown");
+    assert!(
+        h.query_by_label(&sigma).is_some(),
+        "1σ cone {sigma} is shown"
+    );
     assert!(h.query_by_label_contains("Iteration error").is_some());
 
     // Exclude stop 3 in the Stops panel: the app re-solves without it.
@@ -141,7 +168,12 @@ fn capture_solve_and_exclude_on_the_simulated_rig() {
     let ply = dir.path().join("out.ply");
     h.state_mut().export_ply_to(&ply);
     let bytes = std::fs::read(&ply).unwrap();
-    assert!(railcal::files::ply::read_ply(&bytes, "out.ply").unwrap().len() > 1000);
+    assert!(
+        railcal::files::ply::read_ply(&bytes, "out.ply")
+            .unwrap()
+            .len()
+            > 1000
+    );
     click_tab(&mut h, Tab::Files);
     // Both exports are in the log (the newest also in the status line).
     assert!(h.query_all_by_label_contains("written to").count() >= 2);
@@ -152,7 +184,11 @@ fn a_bad_file_shows_its_error_and_keeps_the_open_session() {
     let dir = tempfile::tempdir().unwrap();
     let good = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/paper_like.session.json");
     let bad = dir.path().join("bad.session.json");
-    std::fs::write(&bad, "{\"format\": \"railcal-session\", \"version\": 1, \"stops\": [").unwrap();
+    std::fs::write(
+        &bad,
+        "{\"format\": \"railcal-session\", \"version\": 1, \"stops\": [",
+    )
+    .unwrap();
     let mut h = harness(fast_sim_settings(dir.path()));
     h.state_mut().open_path(&good);
     step_until(&mut h, "the solve of the good file", |a| {
@@ -165,9 +201,15 @@ fn a_bad_file_shows_its_error_and_keeps_the_open_session() {
     h.step();
     let status = h.state().last_status().unwrap().text.clone();
     assert!(status.contains("bad.session.json"), "{status}");
-    assert!(h.query_by_label_contains("cannot open").is_some(), "shown in the log");
+    assert!(
+        h.query_by_label_contains("cannot open").is_some(),
+        "shown in the log"
+    );
     // Nothing already loaded is lost.
-    assert_eq!(h.state().doc.as_ref().unwrap().path.as_deref(), Some(good.as_path()));
+    assert_eq!(
+        h.state().doc.as_ref().unwrap().path.as_deref(),
+        Some(good.as_path())
+    );
     assert!(h.state().analysis.joint.is_some());
 }
 
@@ -181,7 +223,9 @@ fn every_panel_renders_with_and_without_a_session() {
     }
     let good = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/cluttered.session.json");
     h.state_mut().open_path(&good);
-    step_until(&mut h, "the solve", |a| !a.is_busy() && a.analysis.joint.is_some());
+    step_until(&mut h, "the solve", |a| {
+        !a.is_busy() && a.analysis.joint.is_some()
+    });
     h.state_mut().settings.method = railcal::ui::settings::MethodSetting::Both;
     h.state_mut().start_solve();
     step_until(&mut h, "both solves", |a| {
