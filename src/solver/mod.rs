@@ -1,4 +1,5 @@
-//! Pure maths, no I/O: circle fits, sphere finding, the paper's solver and the joint solver.
+//! Pure maths, no I/O: circle fits, sphere finding, the paper's solver and the joint solver,
+//! assembly, and plane fitting and measurement in assembled clouds.
 
 pub mod assemble;
 pub mod circle;
@@ -6,8 +7,10 @@ pub mod crlb;
 pub mod geometry;
 pub mod initial;
 pub mod joint;
+pub mod measure;
 pub mod noise;
 pub mod paper;
+pub mod planes;
 pub mod solution;
 pub mod sphere_find;
 
