@@ -1,12 +1,14 @@
 //! The headless subcommands of the `railcal` binary.
 //!
-//! Exit codes: 0 success, 1 a solve failed (no sphere found, degenerate data) or a device
-//! failed (rail alarm, rejected command), 2 bad input or usage (including a port that is
-//! missing, denied, busy or silent). Errors go to stderr, one line where possible.
+//! Exit codes: 0 success, 1 a solve failed (no sphere found, no plane found, degenerate
+//! data) or a device failed (rail alarm, rejected command), 2 bad input or usage (including
+//! a port that is missing, denied, busy or silent). Errors go to stderr, one line where
+//! possible.
 
 mod assemble;
 mod capture;
 mod inspect;
+mod measure;
 mod ports;
 mod rail;
 mod scan;
@@ -36,6 +38,8 @@ pub enum Command {
     Simulate(simulate::SimulateArgs),
     /// Map every return to the frame of stop 0 with a calibration and write a PLY cloud.
     Assemble(assemble::AssembleArgs),
+    /// Find the planes of a scanned object and measure their angles and distances.
+    Measure(measure::MeasureArgs),
     /// Say what a session file holds.
     Inspect(inspect::InspectArgs),
     /// List serial ports with USB VID/PID and a guess of the device.
@@ -127,6 +131,7 @@ where
         Some(Command::Solve(args)) => solve::run(&args, io),
         Some(Command::Simulate(args)) => simulate::run(&args, io),
         Some(Command::Assemble(args)) => assemble::run(&args, io),
+        Some(Command::Measure(args)) => measure::run(&args, io),
         Some(Command::Inspect(args)) => inspect::run(&args, io),
         Some(Command::Ports(args)) => ports::run(&args, io),
         Some(Command::Scan(args)) => scan::run(&args, io),
