@@ -60,9 +60,9 @@ fn live_revolution(seq: u64) -> Arc<Revolution> {
 }
 
 fn main() {
-    // 35 stops × 6 revolutions × ~480 valid returns ≈ 100k points in the 3D cloud.
+    // 35 stops × 8 revolutions × ~380 valid returns ≈ 100k points in the 3D cloud.
     let mut cfg = sim::scenario("paper-like").expect("scenario");
-    cfg.revolutions_per_stop = 6;
+    cfg.revolutions_per_stop = 8;
     let (session, _) = sim::simulate(&cfg, 1);
     let settings = Settings::default();
     let mut app = Workbench::new(settings.clone(), None, no_waker());

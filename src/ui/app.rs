@@ -35,19 +35,22 @@ pub enum Tab {
     Solve,
     /// The assembled cloud.
     View3d,
+    /// Measuring a known object with a calibration.
+    Validate,
     /// Open, save, export, recent files.
     Files,
 }
 
 impl Tab {
     /// All tabs, in order.
-    pub const ALL: [Tab; 7] = [
+    pub const ALL: [Tab; 8] = [
         Tab::Connect,
         Tab::Live,
         Tab::Capture,
         Tab::Stops,
         Tab::Solve,
         Tab::View3d,
+        Tab::Validate,
         Tab::Files,
     ];
 
@@ -61,6 +64,7 @@ impl Tab {
             Tab::Stops => "Stops",
             Tab::Solve => "Solve",
             Tab::View3d => "3D view",
+            Tab::Validate => "Validate",
             Tab::Files => "Files",
         }
     }
@@ -126,6 +130,8 @@ pub struct Workbench {
     pub ports: super::PortList,
     /// The Capture panel's go-to target, mm.
     pub goto_mm: f64,
+    /// The Validate panel.
+    pub validate: super::validate::ValidateState,
     /// Status log, newest last.
     pub status: Vec<StatusEntry>,
     /// Error curves of the solve in progress, per method.
@@ -183,6 +189,7 @@ impl Workbench {
             view3d: SceneView::new(),
             ports: super::PortList::default(),
             goto_mm: 0.0,
+            validate: super::validate::ValidateState::default(),
             status: Vec::new(),
             live_curve: Vec::new(),
             path_input: String::new(),
@@ -619,6 +626,7 @@ impl Workbench {
     pub fn poll(&mut self) {
         self.poll_rig();
         self.poll_analysis();
+        self.poll_validate();
         self.poll_dialog();
     }
 
@@ -638,9 +646,14 @@ impl Workbench {
             Tab::Stops => self.stops_panel(ui),
             Tab::Solve => self.solve_panel(ui),
             Tab::View3d => self.view3d_panel(ui),
+            Tab::Validate => self.validate_panel(ui),
             Tab::Files => self.files_panel(ui),
         });
-        if self.rig.is_active() || self.is_busy() || self.dialog_job.is_some() {
+        if self.rig.is_active()
+            || self.is_busy()
+            || self.dialog_job.is_some()
+            || self.validate.job.is_some()
+        {
             // Device threads wake us on events; this keeps ETA and rates ticking.
             ui.ctx()
                 .request_repaint_after(std::time::Duration::from_millis(250));

@@ -19,6 +19,7 @@ pub mod scene;
 pub mod settings;
 mod solve;
 pub mod stops;
+pub mod validate;
 pub mod view3d;
 mod widgets;
 

@@ -13,7 +13,7 @@
 //! With yaw ψ = `yaw_rad`, pitch φ = `pitch_rad`, target t = `target_mm`, distance d =
 //! `distance_mm`, the eye sits at e = t + d·(cos φ cos ψ, cos φ sin ψ, sin φ). The camera
 //! basis is forward f = (t − e)/d, right r = f × ẑ / ‖f × ẑ‖, up u = r × f, and a world
-//! point p has camera coordinates c = (r·(p − e), u·(p − e), f·(p − e)) (`Camera::to_camera`).
+//! point p has camera coordinates c = (r·(p − e), u·(p − e), f·(p − e)) (`Camera::camera_from_world`).
 //! With h = half the shorter side of the widget in points and θ = `fov_rad`, the focal
 //! length is F = h / tan(θ/2). Perspective maps c to the rect centre plus
 //! F·(c_x, −c_y)/c_z and drops points with c_z below a near plane at d/1000;
@@ -565,7 +565,7 @@ impl View3d {
             let last_color = layer.colors.last().copied().unwrap_or(DEFAULT_POINT_COLOR);
             let projected = &mut self.projected;
             for (index, &p) in layer.points_mm.iter().enumerate().take(u32::MAX as usize) {
-                let c = camera.to_camera(p);
+                let c = camera.camera_from_world(p);
                 let Some(pos) = camera.project_camera(c) else {
                     continue;
                 };
@@ -776,7 +776,7 @@ impl Camera {
 
     /// World (mm) to camera coordinates (right, up, depth; mm).
     #[inline]
-    fn to_camera(&self, p: [f32; 3]) -> [f32; 3] {
+    fn camera_from_world(&self, p: [f32; 3]) -> [f32; 3] {
         [
             dot(self.right, p) + self.offset[0],
             dot(self.up, p) + self.offset[1],
@@ -798,7 +798,7 @@ impl Camera {
     }
 
     fn project(&self, p: [f32; 3]) -> Option<Pos2> {
-        self.project_camera(self.to_camera(p))
+        self.project_camera(self.camera_from_world(p))
     }
 
     /// Clips the camera-space segment a–b to the near plane.
@@ -829,7 +829,10 @@ fn paint_polyline(painter: &egui::Painter, camera: &Camera, world_mm: &[[f32; 3]
         run.clear();
     };
     for pair in world_mm.windows(2) {
-        let (a, b) = (camera.to_camera(pair[0]), camera.to_camera(pair[1]));
+        let (a, b) = (
+            camera.camera_from_world(pair[0]),
+            camera.camera_from_world(pair[1]),
+        );
         let segment = camera.clip_segment(a, b).and_then(|[a2, b2]| {
             Some((
                 camera.project_camera(a2)?,
@@ -888,7 +891,7 @@ fn paint_polygon(painter: &egui::Painter, camera: &Camera, polygon: &PolygonOver
     let corners: Vec<[f32; 3]> = polygon
         .corners_mm
         .iter()
-        .map(|&p| camera.to_camera(p))
+        .map(|&p| camera.camera_from_world(p))
         .collect();
     // Sutherland–Hodgman against the near plane (a no-op for orthographic).
     let mut clipped: Vec<[f32; 3]> = Vec::with_capacity(corners.len() + 1);
@@ -1068,7 +1071,11 @@ fn finite_or(x: f32, fallback: f32) -> f32 {
 /// Wraps an angle into −π..π.
 fn wrap_angle(a: f32) -> f32 {
     use std::f32::consts::{PI, TAU};
-    (a + PI).rem_euclid(TAU) - PI
+    if (-PI..=PI).contains(&a) {
+        a
+    } else {
+        (a + PI).rem_euclid(TAU) - PI
+    }
 }
 
 #[inline]

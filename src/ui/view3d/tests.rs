@@ -381,6 +381,7 @@ impl Fixture {
 fn harness(fixture: Fixture) -> Harness<'static, Fixture> {
     let mut harness = Harness::builder()
         .with_size(vec2(900.0, 700.0))
+        .with_step_dt(1.0 / 60.0)
         .build_ui_state(|ui, fixture: &mut Fixture| fixture.ui(ui), fixture);
     harness.run();
     harness
@@ -441,11 +442,11 @@ fn drag_orbits_the_camera_with_100k_points() {
     // Dragging right turns the scene with the pointer (yaw down), dragging down raises
     // the eye. At most the whole drag; at least what is left after egui's drag threshold.
     assert!(
-        dyaw < -0.5 * 120.0 * ORBIT_RAD_PER_PX && dyaw >= -120.0 * ORBIT_RAD_PER_PX - 1e-4,
+        (-120.0 * ORBIT_RAD_PER_PX - 1e-4..-0.5 * 120.0 * ORBIT_RAD_PER_PX).contains(&dyaw),
         "{dyaw}"
     );
     assert!(
-        dpitch > 0.0 && dpitch <= 30.0 * ORBIT_RAD_PER_PX + 1e-4,
+        dpitch > 0.0 && dpitch < 30.0 * ORBIT_RAD_PER_PX + 1e-4,
         "{dpitch}"
     );
     assert_eq!(after.target_mm, before.target_mm);
@@ -472,6 +473,7 @@ fn ctrl_drag_picks_the_points_inside_the_box() {
     assert_eq!(state.view.pitch_rad, before.pitch_rad);
     let picked = state.picked.clone().expect("a pick on release");
     let selection = Rect::from_two_pos(from, to);
+    let before = &before;
     let expected: Vec<(usize, usize)> = state
         .layers
         .iter()
@@ -552,8 +554,10 @@ fn zoom_and_scroll_change_the_distance() {
         delta: vec2(0.0, -100.0),
         phase: egui::TouchPhase::Move,
         modifiers: Modifiers::NONE,
+        source: egui::MouseWheelSource::Wheel,
     });
-    h.run();
+    // Smooth scrolling spreads the wheel over frames.
+    h.run_steps(30);
     let d2 = h.state().view.distance_mm;
     assert!(d2 > d1, "scrolling down zooms out: {d2} > {d1}?");
 }
