@@ -56,6 +56,7 @@ fn config(
             beam_half_angle_deg: 0.3 * step_deg,
             ..LidarModel::default().noise_free()
         },
+        rail_error: railcal::sim::RailError::default(),
     }
 }
 

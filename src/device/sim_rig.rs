@@ -102,6 +102,7 @@ fn fallback_config() -> SimConfig {
         rail_mm: vec![0.0],
         revolutions_per_stop: 1,
         lidar: LidarModel::default(),
+        rail_error: crate::sim::RailError::default(),
     })
 }
 

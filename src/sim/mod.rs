@@ -21,6 +21,7 @@
 //! beam order.
 
 pub mod lidar;
+pub mod rail;
 pub mod scenario;
 pub mod scene;
 pub mod truth;
@@ -36,6 +37,7 @@ pub use lidar::{
     LidarError, LidarModel, ReturnKind, ReturnLabel, beam_dir, scan_revolution,
     scan_revolution_labelled,
 };
+pub use rail::{RailError, RailPath};
 pub use scenario::{SCENARIOS, scenario};
 pub use scene::{
     BoxShape, CylinderShape, Hit, ObjectId, PlaneBounds, PlaneShape, PreparedScene, Ray, Scene,
@@ -69,6 +71,10 @@ pub struct SimConfig {
     pub revolutions_per_stop: usize,
     /// The lidar and its errors.
     pub lidar: LidarModel,
+    /// The rail's errors: scale of the reported positions, bow. Default: none (omitted
+    /// from JSON when none, so older configurations and truth files are unchanged).
+    #[serde(default, skip_serializing_if = "RailError::is_none")]
+    pub rail_error: RailError,
 }
 
 /// A configuration that cannot be simulated.
@@ -138,6 +144,7 @@ impl SimConfig {
                 "rail_mm holds {r}: not finite or |rail_mm| > 1e7"
             )));
         }
+        self.rail_error.check()?;
         if self.revolutions_per_stop == 0 {
             return Err(SimError::Config("revolutions_per_stop is 0".to_owned()));
         }
@@ -161,6 +168,7 @@ pub struct VirtualLidar {
     scene: PreparedScene,
     lidar: LidarModel,
     direction: [f64; 3],
+    path: RailPath,
     rng: ChaCha20Rng,
 }
 
@@ -172,10 +180,12 @@ impl VirtualLidar {
     /// The configuration is invalid ([`SimConfig::validate`]).
     pub fn new(cfg: &SimConfig, seed: u64) -> Result<VirtualLidar, SimError> {
         cfg.validate()?;
+        let direction = cfg.unit_direction()?;
         Ok(VirtualLidar {
             scene: cfg.scene.prepare()?,
             lidar: cfg.lidar.clone(),
-            direction: cfg.unit_direction()?,
+            direction,
+            path: RailPath::new(cfg, direction),
             rng: ChaCha20Rng::seed_from_u64(seed),
         })
     }
@@ -191,14 +201,15 @@ impl VirtualLidar {
     }
 
     /// One revolution with the lidar `travel_mm` along the rail from the reference stop
-    /// (origin d·v in frame 0), with its per-beam truth.
+    /// (origin d·v in frame 0 on an ideal rail, [`RailPath::origin_mm`] with rail errors),
+    /// with its per-beam truth. `travel_mm` is the reported travel (rail_mm − rail_mm[0]).
     pub fn revolution_labelled(&mut self, travel_mm: f64) -> (Scan, Vec<ReturnLabel>) {
         let start = if self.lidar.random_start {
             self.rng.random_range(0.0..360.0)
         } else {
             0.0
         };
-        let origin = lidar_origin_mm(self.direction, travel_mm);
+        let origin = self.path.origin_mm(travel_mm);
         scan_revolution_labelled(&self.scene, &self.lidar, origin, start, &mut self.rng)
     }
 

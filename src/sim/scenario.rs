@@ -11,6 +11,7 @@ use nalgebra::Vector3;
 
 use crate::model::RailToward;
 use crate::sim::SimConfig;
+use crate::sim::rail::RailError;
 use crate::sim::lidar::LidarModel;
 use crate::sim::scene::{BoxShape, CylinderShape, PlaneShape, Scene, SphereShape};
 use crate::solver::noise::RangeNoise;
@@ -59,6 +60,18 @@ pub const SCENARIOS: &[(&str, &str)] = &[
         "paper-like with 3 % outliers within +-25 mm of the true range (they reach the sphere's residual band: for robust losses)",
     ),
     (
+        "rail-scale",
+        "paper-like on a rail whose steps/mm are 1 % off: the lidar really travels 1.01 mm per reported mm",
+    ),
+    (
+        "bowed-rail",
+        "paper-like on a rail bowed 1 mm sideways at mid travel (parabolic, along the lidar's x axis)",
+    ),
+    (
+        "range-bias",
+        "paper-like with a lidar that reads every range 2 mm long",
+    ),
+    (
         "box-validation",
         "the paper's section 2.2: a 300x200x220 mm box on a table, vertical scan plane, 500 stops x 1 mm, no sphere",
     ),
@@ -79,6 +92,9 @@ pub fn scenario(name: &str) -> Option<SimConfig> {
         "big" => big(),
         "noise-free" => noise_free(),
         "near-outliers" => near_outliers(),
+        "rail-scale" => rail_scale(),
+        "bowed-rail" => bowed_rail(),
+        "range-bias" => range_bias(),
         "box-validation" => box_validation(),
         _ => return None,
     };
@@ -198,6 +214,7 @@ fn paper_like() -> SimConfig {
         rail_mm: rail(35, 5.0),
         revolutions_per_stop: 1,
         lidar: delta2(0.005),
+        rail_error: RailError::default(),
     }
 }
 
@@ -229,6 +246,7 @@ fn cluttered() -> SimConfig {
         rail_mm: rail(35, 5.0),
         revolutions_per_stop: 1,
         lidar: delta2(0.01),
+        rail_error: RailError::default(),
     }
 }
 
@@ -255,6 +273,7 @@ fn distractor() -> SimConfig {
         rail_mm: rail(35, 5.0),
         revolutions_per_stop: 1,
         lidar: delta2(0.005),
+        rail_error: RailError::default(),
     }
 }
 
@@ -400,6 +419,43 @@ fn near_outliers() -> SimConfig {
     }
 }
 
+fn rail_scale() -> SimConfig {
+    SimConfig {
+        name: "rail-scale".to_owned(),
+        notes: "paper-like, true travel 1.01 x the reported rail_mm (steps/mm 1 % off)".to_owned(),
+        rail_error: RailError {
+            travel_scale: 1.01,
+            ..RailError::default()
+        },
+        ..paper_like()
+    }
+}
+
+fn bowed_rail() -> SimConfig {
+    SimConfig {
+        name: "bowed-rail".to_owned(),
+        notes: "paper-like, the lidar origin bowed 1 mm along x (perpendicular to v) at mid travel"
+            .to_owned(),
+        rail_error: RailError {
+            bow_mm: 1.0,
+            ..RailError::default()
+        },
+        ..paper_like()
+    }
+}
+
+fn range_bias() -> SimConfig {
+    SimConfig {
+        name: "range-bias".to_owned(),
+        notes: "paper-like, every range reads 2 mm long".to_owned(),
+        lidar: LidarModel {
+            range_bias_mm: 2.0,
+            ..delta2(0.005)
+        },
+        ..paper_like()
+    }
+}
+
 /// The paper's validation (section 2.2): a 300 × 200 × 220 mm instrument box, yawed 45°,
 /// on a table 420 mm below the lidar, which scans a vertical plane while the rail moves it
 /// horizontally (parallel to the table) in 500 steps of 1 mm. No sphere. World axes in
@@ -448,6 +504,7 @@ fn box_validation() -> SimConfig {
         rail_mm: rail(500, 1.0),
         revolutions_per_stop: 1,
         lidar: delta2(0.005),
+        rail_error: RailError::default(),
     }
 }
 

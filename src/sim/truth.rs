@@ -5,6 +5,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::model::RailToward;
 use crate::sim::SimConfig;
+use crate::sim::rail::RailPath;
 use crate::sim::lidar::{ReturnKind, ReturnLabel};
 
 /// Value of [`Truth::format`].
@@ -34,12 +35,13 @@ pub struct TruthStats {
     /// Mixed-pixel returns.
     pub mixed_pixels: usize,
     /// h_k: signed distance from the scan plane of stop k to the sphere centre,
-    /// c_z − d_k v_z (empty without a sphere).
+    /// c_z − o_k,z with o_k the true lidar origin (d_k v on an ideal rail; see
+    /// [`crate::sim::RailError`]). Empty without a sphere.
     pub h_mm_per_stop: Vec<f64>,
     /// d_k = `rail_mm[k] − rail_mm[0]`.
     pub d_mm_per_stop: Vec<f64>,
     /// The true circle the scan plane of stop k cuts from the sphere, in stop k's own
-    /// frame: centre (c_x − d_k v_x, c_y − d_k v_y) and radius √(r² − h_k²); `None` when
+    /// frame: centre (c_x − o_k,x, c_y − o_k,y) (= c − d_k v on an ideal rail) and radius √(r² − h_k²); `None` when
     /// the plane misses the sphere (|h_k| ≥ r). Empty without a sphere.
     pub circle_per_stop: Vec<Option<TrueCircle>>,
 }
@@ -102,24 +104,21 @@ impl Truth {
             .map(|r| r - cfg.rail_mm.first().copied().unwrap_or(0.0))
             .collect();
         let sphere = cfg.scene.sphere.as_ref();
+        // The true lidar origins (d·v on an ideal rail).
+        let path = RailPath::new(cfg, direction);
+        let origins: Vec<_> = d_mm_per_stop.iter().map(|&d| path.origin_mm(d)).collect();
         let h_mm_per_stop = match sphere {
-            Some(s) => d_mm_per_stop
-                .iter()
-                .map(|d| s.center_mm[2] - d * direction[2])
-                .collect(),
+            Some(s) => origins.iter().map(|o| s.center_mm[2] - o.z).collect(),
             None => Vec::new(),
         };
         let circle_per_stop = match sphere {
-            Some(s) => d_mm_per_stop
+            Some(s) => origins
                 .iter()
                 .zip(&h_mm_per_stop)
-                .map(|(d, h)| {
+                .map(|(o, h)| {
                     let r2 = s.radius_mm * s.radius_mm - h * h;
                     (r2 > 0.0).then(|| TrueCircle {
-                        center_mm: [
-                            s.center_mm[0] - d * direction[0],
-                            s.center_mm[1] - d * direction[1],
-                        ],
+                        center_mm: [s.center_mm[0] - o.x, s.center_mm[1] - o.y],
                         radius_mm: r2.sqrt(),
                     })
                 })

@@ -142,6 +142,52 @@ pub fn solve_with_observer(
     opts: &JointOptions,
     observer: &mut dyn FnMut(&IterationRecord),
 ) -> Result<Solution, SolveError> {
+    check_options(opts)?;
+    let usable = usable_stops(stops)?;
+    let radius = (!opts.free_radius).then_some(opts.radius_mm);
+    let init = closed_form_on(&usable.stops, usable.points, radius, opts.rail_toward)?;
+    let start = RailSphere {
+        center_mm: init.center_mm,
+        direction: init.direction,
+        radius_mm: init.radius_mm,
+    };
+    finish(usable, start, opts, observer)
+}
+
+/// Joint solve started from `start` instead of the closed form: a warm start from the
+/// solution of a related problem (the same session less a stop, half of it, the radius
+/// freed). With a known radius the start's radius is replaced by `opts.radius_mm`.
+///
+/// # Errors
+/// As [`solve_with_observer`], and a non-finite or degenerate start.
+pub fn solve_from(
+    stops: &[StopPoints],
+    start: &RailSphere,
+    opts: &JointOptions,
+) -> Result<Solution, SolveError> {
+    check_options(opts)?;
+    let radius_mm = if opts.free_radius {
+        start.radius_mm
+    } else {
+        opts.radius_mm
+    };
+    let start = RailSphere {
+        center_mm: start.center_mm,
+        direction: start.direction.try_normalize(1e-12).unwrap_or_default(),
+        radius_mm,
+    };
+    if !start.is_finite() || start.direction == nalgebra::Vector3::zeros() || radius_mm <= 0.0 {
+        return Err(SolveError::InvalidOption(format!(
+            "warm start: centre {:?}, direction {:?}, radius {radius_mm} mm",
+            start.center_mm, start.direction
+        )));
+    }
+    let usable = usable_stops(stops)?;
+    finish(usable, start, opts, &mut |_| {})
+}
+
+/// The option checks shared by both entry points.
+fn check_options(opts: &JointOptions) -> Result<(), SolveError> {
     let radius_ok = opts.radius_mm.is_finite() && opts.radius_mm > 0.0;
     if !opts.free_radius && !radius_ok {
         return Err(SolveError::MissingRadius {
@@ -162,14 +208,16 @@ pub fn solve_with_observer(
             n.sigma_mm
         )));
     }
-    let usable = usable_stops(stops)?;
-    let radius = (!opts.free_radius).then_some(opts.radius_mm);
-    let init = closed_form_on(&usable.stops, usable.points, radius, opts.rail_toward)?;
-    let start = RailSphere {
-        center_mm: init.center_mm,
-        direction: init.direction,
-        radius_mm: init.radius_mm,
-    };
+    Ok(())
+}
+
+/// LM from `start` on the usable stops, then the [`Solution`].
+fn finish(
+    usable: super::solution::Usable<'_>,
+    start: RailSphere,
+    opts: &JointOptions,
+    observer: &mut dyn FnMut(&IterationRecord),
+) -> Result<Solution, SolveError> {
     let (model, iterations, termination) =
         levenberg_marquardt(&usable.stops, start, opts, observer);
     assemble(Assembly {
