@@ -45,7 +45,16 @@ fn print(name: &str, d: &Diagnostics) {
 #[test]
 #[ignore]
 fn explore() {
-    for name in ["paper-like", "rail-scale", "bowed-rail", "range-bias", "wrong-label", "faults", "cluttered", "one-sided"] {
+    for name in [
+        "paper-like",
+        "rail-scale",
+        "bowed-rail",
+        "range-bias",
+        "wrong-label",
+        "faults",
+        "cluttered",
+        "one-sided",
+    ] {
         let cfg = scenario(name).unwrap();
         let t = std::time::Instant::now();
         let (_, _, d) = diagnose(&cfg, 1);
@@ -58,12 +67,19 @@ fn explore() {
 #[ignore]
 fn explore_loo() {
     let cfg = scenario("paper-like").unwrap();
-    let seed: u64 = std::env::var("SEED").map(|s| s.parse().unwrap()).unwrap_or(1);
+    let seed: u64 = std::env::var("SEED")
+        .map(|s| s.parse().unwrap())
+        .unwrap_or(1);
     let (stops, sol, d) = diagnose(&cfg, seed);
-    for s in &stops { println!("stop {} n {}", s.stop_index, s.points_mm.len()); }
+    for s in &stops {
+        println!("stop {} n {}", s.stop_index, s.points_mm.len());
+    }
     println!("sigma {}", sol.direction_sigma_deg);
     for s in &d.leave_one_out.as_ref().unwrap().stops {
-        println!("{:3} {:8.4} {:8.4} {:10.2} {:6.2}", s.stop_index, s.angle_deg, s.expected_deg, s.chi2, s.sigmas);
+        println!(
+            "{:3} {:8.4} {:8.4} {:10.2} {:6.2}",
+            s.stop_index, s.angle_deg, s.expected_deg, s.chi2, s.sigmas
+        );
     }
 }
 
@@ -78,21 +94,41 @@ fn explore_seeds() {
     for seed in 0..n {
         let (_, _, d) = diagnose(&cfg, 100 + seed);
         let s = d.summaries();
-        let zs: Vec<String> = s.iter().map(|c| format!("{:5.2}", c.sigmas.unwrap_or(f64::NAN))).collect();
+        let zs: Vec<String> = s
+            .iter()
+            .map(|c| format!("{:5.2}", c.sigmas.unwrap_or(f64::NAN)))
+            .collect();
         for (i, c) in s.iter().enumerate() {
-            if let Some(v) = c.verdict { counts[i][v as usize] += 1; }
+            if let Some(v) = c.verdict {
+                counts[i][v as usize] += 1;
+            }
         }
         let l = d.leave_one_out.as_ref().unwrap();
         if l.sigmas > 3.0 {
-            let w = l.stops.iter().find(|s| s.stop_index == l.worst_stop_index).unwrap();
+            let w = l
+                .stops
+                .iter()
+                .find(|s| s.stop_index == l.worst_stop_index)
+                .unwrap();
             println!("LOO seed {seed}: {w:?}");
         }
         let b = d.range_bias.as_ref().unwrap();
         bias.push(b.bias_mm);
         let sc = d.rail_scale.as_ref().unwrap();
         let st = d.straightness.as_ref().unwrap();
-        println!("{seed:3} {} bias {:+.3}±{:.3} both {:?} scale {:.5} bow {:.3} scat {:.2}", zs.join(" "), b.bias_mm, b.sigma_mm,
-            b.with_free_radius.map(|x| (format!("{:.2}±{:.2}", x.bias_mm, x.bias_sigma_mm), format!("{:.2}±{:.2}", x.radius_mm, x.radius_sigma_mm))), sc.scale, st.bow_magnitude_mm, st.scatter_sigmas);
+        println!(
+            "{seed:3} {} bias {:+.3}±{:.3} both {:?} scale {:.5} bow {:.3} scat {:.2}",
+            zs.join(" "),
+            b.bias_mm,
+            b.sigma_mm,
+            b.with_free_radius.map(|x| (
+                format!("{:.2}±{:.2}", x.bias_mm, x.bias_sigma_mm),
+                format!("{:.2}±{:.2}", x.radius_mm, x.radius_sigma_mm)
+            )),
+            sc.scale,
+            st.bow_magnitude_mm,
+            st.scatter_sigmas
+        );
     }
     let m = bias.iter().sum::<f64>() / bias.len() as f64;
     let sd = (bias.iter().map(|b| (b - m).powi(2)).sum::<f64>() / (bias.len() - 1) as f64).sqrt();

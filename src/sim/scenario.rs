@@ -11,8 +11,8 @@ use nalgebra::Vector3;
 
 use crate::model::RailToward;
 use crate::sim::SimConfig;
-use crate::sim::rail::RailError;
 use crate::sim::lidar::LidarModel;
+use crate::sim::rail::RailError;
 use crate::sim::scene::{BoxShape, CylinderShape, PlaneShape, Scene, SphereShape};
 use crate::solver::noise::RangeNoise;
 

@@ -5,8 +5,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::model::RailToward;
 use crate::sim::SimConfig;
-use crate::sim::rail::RailPath;
 use crate::sim::lidar::{ReturnKind, ReturnLabel};
+use crate::sim::rail::RailPath;
 
 /// Value of [`Truth::format`].
 pub const TRUTH_FORMAT: &str = "railcal-truth";

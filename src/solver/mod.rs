@@ -9,6 +9,7 @@ pub mod initial;
 pub mod joint;
 pub mod noise;
 pub mod paper;
+pub mod planner;
 pub mod solution;
 pub mod sphere_find;
 

@@ -148,7 +148,8 @@ fn row(
         out[i] = if along {
             pn.beam_cos
         } else if range > 0.0 {
-            let q = Vector3::new(p.x, p.y, 0.0) + model.direction * d_scaled - model.center_mm.coords;
+            let q =
+                Vector3::new(p.x, p.y, 0.0) + model.direction * d_scaled - model.center_mm.coords;
             let n = q.try_normalize(0.0).unwrap_or_else(Vector3::zeros);
             -(n.x * p.x + n.y * p.y) / range
         } else {
@@ -244,12 +245,7 @@ fn retract(state: &State, layout: &Layout, step: &DVector<f64>) -> State {
     }
 }
 
-fn refresh(
-    stops: &[&StopPoints],
-    state: &State,
-    opts: &JointOptions,
-    terms: &mut Vec<PointNoise>,
-) {
+fn refresh(stops: &[&StopPoints], state: &State, opts: &JointOptions, terms: &mut Vec<PointNoise>) {
     let moved = transformed(stops, state.scale, state.bias_mm);
     let refs: Vec<&StopPoints> = moved.iter().collect();
     geometry::noise_terms_into(

@@ -705,7 +705,12 @@ pub fn leave_one_out(
     let full_inv = crate::solver::crlb::inverse_spd(&info(None))?;
     let dv = geometry::DIRECTION;
     let block = |m: &nalgebra::DMatrix<f64>| {
-        Matrix2::new(m[(dv, dv)], m[(dv, dv + 1)], m[(dv + 1, dv)], m[(dv + 1, dv + 1)])
+        Matrix2::new(
+            m[(dv, dv)],
+            m[(dv, dv + 1)],
+            m[(dv + 1, dv)],
+            m[(dv + 1, dv + 1)],
+        )
     };
     let full = block(&full_inv) * sigma2;
     let floor = 1e-9 * full.trace().max(f64::MIN_POSITIVE);
@@ -734,7 +739,11 @@ pub fn leave_one_out(
         let chi2 = if diff.iter().all(|x| x.is_finite()) {
             // The linear theory is least accurate in the direction a stop barely informs
             // (a stop at the equator, grazing beams): cap the anisotropy at 10:1.
-            mahalanobis2(&delta, &diff, floor.max(LOO_MIN_EIGEN_FRACTION * diff.trace()))
+            mahalanobis2(
+                &delta,
+                &diff,
+                floor.max(LOO_MIN_EIGEN_FRACTION * diff.trace()),
+            )
         } else {
             0.0
         };
@@ -766,8 +775,7 @@ pub fn leave_one_out(
         .iter()
         .max_by(|a, b| a.chi2.total_cmp(&b.chi2))
         .ok_or_else(|| DiagnosticError::NotEnoughData("no stops".into()))?;
-    let sigmas =
-        stats::sigmas_from_ln_p((stats::ln_chi2_2_upper(worst.chi2) + k.ln()).min(0.0));
+    let sigmas = stats::sigmas_from_ln_p((stats::ln_chi2_2_upper(worst.chi2) + k.ln()).min(0.0));
     let large = worst.angle_deg
         >= opts.tolerances.direction_fraction_of_sigma * solution.direction_sigma_deg;
     let verdict = opts.verdict(sigmas, large);
@@ -851,8 +859,7 @@ pub fn split_half(
     let sigmas = stats::sigmas_from_ln_p(stats::ln_chi2_2_upper(chi2));
     let angle = angle_deg(&a.direction, &b.direction);
     let combined_sigma_deg = combined.trace().max(0.0).sqrt().to_degrees();
-    let large =
-        angle >= opts.tolerances.direction_fraction_of_sigma * solution.direction_sigma_deg;
+    let large = angle >= opts.tolerances.direction_fraction_of_sigma * solution.direction_sigma_deg;
     let verdict = opts.verdict(sigmas, large);
     let reason = match (verdict, split) {
         (Verdict::Ok, _) => format!(
@@ -1067,8 +1074,18 @@ pub fn rail_straightness(
     type V6 = SVector<f64, 6>;
     let design = |u: f64| {
         SMatrix::<f64, 2, 6>::from_row_slice(&[
-            1.0, 0.0, u, 0.0, u * u, 0.0, //
-            0.0, 1.0, 0.0, u, 0.0, u * u,
+            1.0,
+            0.0,
+            u,
+            0.0,
+            u * u,
+            0.0, //
+            0.0,
+            1.0,
+            0.0,
+            u,
+            0.0,
+            u * u,
         ])
     };
     let weights: Vec<Matrix2<f64>> = circles
@@ -1098,7 +1115,8 @@ pub fn rail_straightness(
         let inv = n.try_inverse()?;
         Some((inv * rhs, inv))
     };
-    let degenerate = || DiagnosticError::NotEnoughData("the circle-centre track is degenerate".into());
+    let degenerate =
+        || DiagnosticError::NotEnoughData("the circle-centre track is degenerate".into());
     let (line, _) = solve(4).ok_or_else(degenerate)?;
     let (quad, quad_inv) = solve(6).ok_or_else(degenerate)?;
     let mut per_stop = Vec::with_capacity(circles.len());
@@ -1244,7 +1262,11 @@ pub fn range_bias(
             fit.bias_mm.abs(),
             if fit.bias_mm > 0.0 { "long" } else { "short" },
             fit.bias_mm.abs(),
-            if fit.bias_mm > 0.0 { "smaller" } else { "larger" },
+            if fit.bias_mm > 0.0 {
+                "smaller"
+            } else {
+                "larger"
+            },
         ),
     };
     let model = solution.model();
