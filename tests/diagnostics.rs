@@ -1,15 +1,29 @@
-//! Diagnostics on simulated sessions: clean ones pass, each simulated fault is flagged.
+//! Diagnostics on simulated sessions: clean ones pass, each simulated fault is flagged, and
+//! noise-free faults are recovered exactly.
 #![allow(clippy::unwrap_used)] // test helpers may panic on bad fixtures
 
-use railcal::sim::{scenario, simulate};
+use nalgebra::Vector2;
+use railcal::sim::{RailPath, SimConfig, scenario, simulate};
 use railcal::solver::diagnostics::{self, DiagnosticOptions, Diagnostics, Verdict};
 use railcal::solver::joint::{self, JointOptions};
 use railcal::solver::noise::RangeNoise;
 use railcal::solver::sphere_find::{FindOptions, find_sphere};
 use railcal::solver::{Solution, StopPoints};
 
-/// Simulate, find, solve (the CLI's defaults), diagnose.
-fn diagnose(cfg: &railcal::sim::SimConfig, seed: u64) -> (Vec<StopPoints>, Solution, Diagnostics) {
+/// Noise-free data recover an injected fault to this, relative.
+const EXACT_REL: f64 = 1e-6;
+
+/// Simulate, find the sphere, solve with the CLI's defaults.
+fn solve(cfg: &SimConfig, seed: u64) -> (Vec<StopPoints>, Solution, DiagnosticOptions) {
+    solve_weighted(cfg, seed, Some(RangeNoise::default()))
+}
+
+/// The same with the solver's noise model `weights` (`None`: unit weights).
+fn solve_weighted(
+    cfg: &SimConfig,
+    seed: u64,
+    weights: Option<RangeNoise>,
+) -> (Vec<StopPoints>, Solution, DiagnosticOptions) {
     let (session, _) = simulate(cfg, seed);
     let radius = session.sphere_radius_mm.unwrap();
     let noise = RangeNoise::default();
@@ -20,118 +34,231 @@ fn diagnose(cfg: &railcal::sim::SimConfig, seed: u64) -> (Vec<StopPoints>, Solut
     let det = find_sphere(&session.stops, radius, session.rail_toward, &find).unwrap();
     let stops = det.stop_points();
     let opts = JointOptions {
-        noise: Some(noise),
+        noise: weights,
         rail_toward: session.rail_toward,
         ..JointOptions::with_radius(radius)
     };
     let sol = joint::solve(&stops, &opts).unwrap();
-    let d = diagnostics::run_all(&stops, &sol, &DiagnosticOptions::new(opts));
-    (stops, sol, d)
+    (stops, sol, DiagnosticOptions::new(opts))
 }
 
-fn print(name: &str, d: &Diagnostics) {
-    for s in d.summaries() {
-        println!(
-            "{name:>12} {:<26} {:<28} {:>6.2} {:<5} {}",
-            s.name,
-            s.value,
-            s.sigmas.unwrap_or(f64::NAN),
-            s.verdict.map_or("-", |v| v.as_str()),
-            s.reason
+fn diagnose(cfg: &SimConfig, seed: u64) -> Diagnostics {
+    let (stops, sol, opts) = solve(cfg, seed);
+    diagnostics::run_all(&stops, &sol, &opts)
+}
+
+#[test]
+fn clean_sessions_pass_every_check() {
+    // False-alarm check: 20 clean paper-like sessions, 7 checks each.
+    let cfg = scenario("paper-like").unwrap();
+    let seeds = 100..120u64;
+    let mut warns = [0usize; 7];
+    for seed in seeds.clone() {
+        let d = diagnose(&cfg, seed);
+        for (i, s) in d.summaries().iter().enumerate() {
+            let v = s
+                .verdict
+                .unwrap_or_else(|| panic!("seed {seed} {}: {}", s.name, s.reason));
+            assert_ne!(v, Verdict::Fail, "seed {seed} {}: {}", s.name, s.reason);
+            if v == Verdict::Warn {
+                warns[i] += 1;
+            }
+        }
+    }
+    for (i, w) in warns.iter().enumerate() {
+        assert!(*w <= 1, "check {i} warned in {w} of 20 clean sessions");
+    }
+    assert!(warns.iter().sum::<usize>() <= 3, "{warns:?}");
+}
+
+#[test]
+fn a_one_percent_rail_scale_error_fails_the_scale_check() {
+    let cfg = scenario("rail-scale").unwrap();
+    for seed in [1, 2, 3] {
+        let d = diagnose(&cfg, seed);
+        let s = d.rail_scale.as_ref().unwrap();
+        assert_eq!(s.verdict, Verdict::Fail, "seed {seed}: {}", s.reason);
+        assert!(s.sigmas >= 5.0, "seed {seed}: {}", s.reason);
+        assert!(
+            (s.scale - 1.01).abs() < 3.0 * s.sigma,
+            "seed {seed}: {} ± {}",
+            s.scale,
+            s.sigma
         );
+        assert!(s.reason.contains("steps/mm"), "{}", s.reason);
+        assert_eq!(s.per_stop.len(), 35);
     }
 }
 
 #[test]
+fn a_bowed_rail_is_flagged_by_the_straightness_check() {
+    let cfg = scenario("bowed-rail").unwrap();
+    // The injected bow's in-plane part (the bow direction is x made ⟂ v).
+    let v = cfg.unit_direction().unwrap();
+    let w = Vector2::new(1.0 - v[0] * v[0], -v[0] * v[1]) / (1.0 - v[0] * v[0]).sqrt();
+    let truth = w * cfg.rail_error.bow_mm;
+    for seed in [1, 2, 3] {
+        let d = diagnose(&cfg, seed);
+        let s = d.straightness.as_ref().unwrap();
+        assert_ne!(s.verdict, Verdict::Ok, "seed {seed}: {}", s.reason);
+        assert!(s.bow_sigmas >= 3.0, "seed {seed}: {}", s.reason);
+        let err = (s.bow_mm - truth).norm();
+        assert!(
+            err < 3.0 * s.bow_sigma_mm.max(0.1),
+            "seed {seed}: bow {:?} vs {truth:?}",
+            s.bow_mm
+        );
+        assert_eq!(s.per_stop.len(), 35);
+    }
+}
+
+#[test]
+fn a_two_mm_range_bias_fails_the_bias_check() {
+    let cfg = scenario("range-bias").unwrap();
+    for seed in [1, 2, 3] {
+        let d = diagnose(&cfg, seed);
+        let b = d.range_bias.as_ref().unwrap();
+        assert_eq!(b.verdict, Verdict::Fail, "seed {seed}: {}", b.reason);
+        assert!(
+            (b.bias_mm - 2.0).abs() < 3.0 * b.sigma_mm,
+            "seed {seed}: {} ± {}",
+            b.bias_mm,
+            b.sigma_mm
+        );
+        assert!(!b.per_stop.is_empty());
+        for s in &b.per_stop {
+            assert!(s.fitted_radius_mm > 0.0 && s.sigma_mm > 0.0);
+        }
+    }
+}
+
+#[test]
+fn a_wrongly_labelled_ball_fails_the_radius_check() {
+    let cfg = scenario("wrong-label").unwrap();
+    for seed in [1, 2] {
+        let d = diagnose(&cfg, seed);
+        let r = d.radius.as_ref().unwrap();
+        assert_eq!(r.verdict, Verdict::Fail, "seed {seed}: {}", r.reason);
+        assert_eq!(r.stated_mm, 114.0);
+        assert!(
+            (r.estimated_mm - 116.5).abs() < 3.0 * r.sigma_mm,
+            "seed {seed}: {} ± {}",
+            r.estimated_mm,
+            r.sigma_mm
+        );
+        assert_eq!(d.worst(), Verdict::Fail);
+    }
+}
+
+#[test]
+fn a_displaced_stop_is_found_by_leaving_it_out() {
+    // A stop whose scans were taken 3 mm off (a slipped carriage): its points shifted.
+    let cfg = scenario("paper-like").unwrap();
+    let (mut stops, _, opts) = solve(&cfg, 5);
+    let bad = 6;
+    for p in &mut stops[bad].points_mm {
+        p.x += 3.0;
+    }
+    let sol = joint::solve(&stops, &opts.joint).unwrap();
+    let l = diagnostics::leave_one_out(&stops, &sol, &opts).unwrap();
+    assert_ne!(l.verdict, Verdict::Ok, "{}", l.reason);
+    assert_eq!(l.worst_stop_index, bad, "{}", l.reason);
+    let flagged: Vec<usize> = l
+        .stops
+        .iter()
+        .filter(|s| s.influential)
+        .map(|s| s.stop_index)
+        .collect();
+    assert_eq!(flagged, vec![bad]);
+}
+
+#[test]
+fn noise_free_faults_are_recovered_exactly() {
+    // Unit weights: with the noise model, grazing beams' second-order residuals carry an
+    // expected offset that noise-free data do not have (the bias lands at 1.86 mm).
+    let solve = |cfg: &SimConfig, seed| solve_weighted(cfg, seed, None);
+    let cfg = scenario("rail-scale").unwrap().noise_free();
+    let (stops, sol, opts) = solve(&cfg, 1);
+    let s = diagnostics::rail_scale(&stops, &sol, &opts).unwrap();
+    assert!((s.scale / 1.01 - 1.0).abs() < EXACT_REL, "{}", s.scale);
+
+    let mut cfg = scenario("noise-free").unwrap();
+    cfg.lidar.range_bias_mm = 2.0;
+    let (stops, sol, opts) = solve(&cfg, 1);
+    let b = diagnostics::range_bias(&stops, &sol, &opts).unwrap();
+    assert!((b.bias_mm / 2.0 - 1.0).abs() < EXACT_REL, "{}", b.bias_mm);
+
+    let cfg = scenario("wrong-label").unwrap().noise_free();
+    let (stops, sol, opts) = solve(&cfg, 1);
+    let r = diagnostics::radius_check(&stops, &sol, &opts).unwrap();
+    assert!(
+        (r.estimated_mm / 116.5 - 1.0).abs() < EXACT_REL,
+        "{}",
+        r.estimated_mm
+    );
+
+    let cfg = scenario("bowed-rail").unwrap().noise_free();
+    let v = cfg.unit_direction().unwrap();
+    let path = RailPath::new(&cfg, v);
+    assert!((path.lateral_mm(85.0) - 1.0).abs() < 1e-12);
+    let (stops, sol, opts) = solve(&cfg, 1);
+    let st = diagnostics::rail_straightness(&stops, &sol, &opts).unwrap();
+    let w = Vector2::new(1.0 - v[0] * v[0], -v[0] * v[1]) / (1.0 - v[0] * v[0]).sqrt();
+    let err = (st.bow_mm - w).norm();
+    assert!(err < EXACT_REL, "bow {:?} vs {w:?}", st.bow_mm);
+}
+
+#[test]
+fn cancelled_and_tiny_sessions_are_errors_not_panics() {
+    use std::sync::Arc;
+    use std::sync::atomic::AtomicBool;
+    let cfg = scenario("paper-like").unwrap();
+    let (stops, sol, mut opts) = solve(&cfg, 2);
+    let few: Vec<StopPoints> = stops[..3].to_vec();
+    let d = diagnostics::run_all(&few, &sol, &opts);
+    assert!(d.leave_one_out.is_err() && d.split_odd_even.is_err());
+    assert!(d.summaries().iter().any(|s| s.verdict.is_none()));
+    opts.joint.cancel = Some(Arc::new(AtomicBool::new(true)));
+    let mut seen = Vec::new();
+    let d = diagnostics::run_all_with_progress(&stops, &sol, &opts, &mut |name, done, total| {
+        seen.push((name.to_owned(), done, total));
+    });
+    assert!(matches!(
+        d.leave_one_out,
+        Err(diagnostics::DiagnosticError::Cancelled)
+    ));
+    assert_eq!(seen.len(), 8);
+    assert_eq!(seen.last().unwrap().1, 7);
+}
+
+/// The false-alarm rates quoted in the README:
+/// `cargo test --release --test diagnostics -- --ignored --nocapture`.
+#[test]
 #[ignore]
-fn explore() {
+fn false_alarm_rates() {
     for name in [
         "paper-like",
         "rail-scale",
         "bowed-rail",
         "range-bias",
         "wrong-label",
-        "faults",
-        "cluttered",
-        "one-sided",
     ] {
         let cfg = scenario(name).unwrap();
-        let t = std::time::Instant::now();
-        let (_, _, d) = diagnose(&cfg, 1);
-        println!("{name}: {:?}", t.elapsed());
-        print(name, &d);
-    }
-}
-
-#[test]
-#[ignore]
-fn explore_loo() {
-    let cfg = scenario("paper-like").unwrap();
-    let seed: u64 = std::env::var("SEED")
-        .map(|s| s.parse().unwrap())
-        .unwrap_or(1);
-    let (stops, sol, d) = diagnose(&cfg, seed);
-    for s in &stops {
-        println!("stop {} n {}", s.stop_index, s.points_mm.len());
-    }
-    println!("sigma {}", sol.direction_sigma_deg);
-    for s in &d.leave_one_out.as_ref().unwrap().stops {
-        println!(
-            "{:3} {:8.4} {:8.4} {:10.2} {:6.2}",
-            s.stop_index, s.angle_deg, s.expected_deg, s.chi2, s.sigmas
-        );
-    }
-}
-
-#[test]
-#[ignore]
-fn explore_seeds() {
-    let name = std::env::var("SCEN").unwrap_or("paper-like".into());
-    let cfg = scenario(&name).unwrap();
-    let n: u64 = std::env::var("N").map(|s| s.parse().unwrap()).unwrap_or(20);
-    let mut bias = Vec::new();
-    let mut counts = [[0usize; 3]; 7];
-    for seed in 0..n {
-        let (_, _, d) = diagnose(&cfg, 100 + seed);
-        let s = d.summaries();
-        let zs: Vec<String> = s
-            .iter()
-            .map(|c| format!("{:5.2}", c.sigmas.unwrap_or(f64::NAN)))
-            .collect();
-        for (i, c) in s.iter().enumerate() {
-            if let Some(v) = c.verdict {
-                counts[i][v as usize] += 1;
+        let n = if name == "paper-like" { 200 } else { 20 };
+        let mut counts = vec![[0usize; 3]; 7];
+        let mut names = Vec::new();
+        for seed in 0..n {
+            let d = diagnose(&cfg, 5000 + seed);
+            names = d.summaries().iter().map(|s| s.name).collect();
+            for (i, s) in d.summaries().iter().enumerate() {
+                if let Some(v) = s.verdict {
+                    counts[i][v as usize] += 1;
+                }
             }
         }
-        let l = d.leave_one_out.as_ref().unwrap();
-        if l.sigmas > 3.0 {
-            let w = l
-                .stops
-                .iter()
-                .find(|s| s.stop_index == l.worst_stop_index)
-                .unwrap();
-            println!("LOO seed {seed}: {w:?}");
+        println!("{name} ({n} seeds): [ok, warn, fail]");
+        for (c, s) in counts.iter().zip(&names) {
+            println!("  {s:<26} {c:?}");
         }
-        let b = d.range_bias.as_ref().unwrap();
-        bias.push(b.bias_mm);
-        let sc = d.rail_scale.as_ref().unwrap();
-        let st = d.straightness.as_ref().unwrap();
-        println!(
-            "{seed:3} {} bias {:+.3}±{:.3} both {:?} scale {:.5} bow {:.3} scat {:.2}",
-            zs.join(" "),
-            b.bias_mm,
-            b.sigma_mm,
-            b.with_free_radius.map(|x| (
-                format!("{:.2}±{:.2}", x.bias_mm, x.bias_sigma_mm),
-                format!("{:.2}±{:.2}", x.radius_mm, x.radius_sigma_mm)
-            )),
-            sc.scale,
-            st.bow_magnitude_mm,
-            st.scatter_sigmas
-        );
     }
-    let m = bias.iter().sum::<f64>() / bias.len() as f64;
-    let sd = (bias.iter().map(|b| (b - m).powi(2)).sum::<f64>() / (bias.len() - 1) as f64).sqrt();
-    println!("bias mean {m:.3} sd {sd:.3}");
-    println!("verdict counts [ok, warn, fail] per check: {counts:?}");
 }
