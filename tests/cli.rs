@@ -268,3 +268,161 @@ fn the_binary_exits_with_the_documented_codes() {
     let usage = Command::new(exe).args(["frobnicate"]).output().unwrap();
     assert_eq!(usage.status.code(), Some(2));
 }
+
+#[test]
+fn solve_diagnostics_prints_every_check() {
+    let path = data("paper_like.session.json");
+    let (code, stdout, stderr) = railcal(&["solve", path.to_str().unwrap(), "--diagnostics"]);
+    assert_eq!(code, 0, "{stderr}");
+    let table = &stdout[stdout.find("\ndiagnostics (").unwrap()..];
+    for check in [
+        "leave-one-stop-out",
+        "split half (odd/even)",
+        "split half (lower/upper)",
+        "rail scale",
+        "rail straightness",
+        "range bias",
+        "sphere radius",
+    ] {
+        let line = table
+            .lines()
+            .find(|l| l.trim_start().starts_with(check))
+            .unwrap_or_else(|| panic!("no {check} line in {stdout}"));
+        assert!(line.ends_with("ok"), "{line}");
+    }
+    assert!(stdout.contains("overall                    ok"), "{stdout}");
+    // With --json stdout is the document alone: the two do not combine.
+    let (code, _, stderr) = railcal(&["solve", path.to_str().unwrap(), "--diagnostics", "--json"]);
+    assert_eq!(code, 2, "{stderr}");
+    let (code, _, stderr) = railcal(&[
+        "solve",
+        path.to_str().unwrap(),
+        "--diagnostics",
+        "--method",
+        "paper",
+    ]);
+    assert_eq!(code, 2, "{stderr}");
+}
+
+#[test]
+fn solve_diagnostics_flags_a_wrong_label() {
+    let dir = tempfile::tempdir().unwrap();
+    let session = dir.path().join("wrong.session.json");
+    let (code, _, stderr) = railcal(&[
+        "simulate",
+        "--scenario",
+        "wrong-label",
+        "--seed",
+        "3",
+        "--out",
+        session.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{stderr}");
+    let (code, stdout, stderr) = railcal(&["solve", session.to_str().unwrap(), "--diagnostics"]);
+    assert_eq!(
+        code, 0,
+        "a failing check is a finding, not an error: {stderr}"
+    );
+    let table = &stdout[stdout.find("\ndiagnostics (").unwrap()..];
+    let radius = table
+        .lines()
+        .find(|l| l.trim_start().starts_with("sphere radius "))
+        .unwrap();
+    assert!(radius.ends_with("fail"), "{radius}");
+    assert!(
+        stdout.contains("overall                    fail"),
+        "{stdout}"
+    );
+}
+
+#[test]
+fn plan_predicts_a_proposed_plan_and_suggests_one() {
+    let (code, stdout, stderr) = railcal(&[
+        "plan",
+        "--radius",
+        "114",
+        "--distance",
+        "600",
+        "--travel",
+        "0:200",
+        "--target",
+        "0.1",
+        "--stops",
+        "35",
+        "--revolutions",
+        "1",
+    ]);
+    assert_eq!(code, 0, "{stderr}");
+    assert!(
+        stdout.contains("proposed plan          35 stops"),
+        "{stdout}"
+    );
+    assert!(stdout.contains("suggested plan"), "{stdout}");
+    assert!(stdout.contains("reaches the target"), "{stdout}");
+    assert!(stdout.contains("railcal capture --plan "), "{stdout}");
+    // The capture line parses as a capture plan.
+    let cmd = stdout
+        .lines()
+        .rfind(|l| l.contains("railcal capture --plan "))
+        .unwrap();
+    let plan = cmd
+        .split("--plan ")
+        .nth(1)
+        .unwrap()
+        .split(' ')
+        .next()
+        .unwrap();
+    assert_eq!(plan.split(':').count(), 3, "{plan}");
+    let (code, stdout, _) = railcal(&[
+        "plan",
+        "--radius",
+        "114",
+        "--distance",
+        "600",
+        "--travel",
+        "0:50",
+        "--target",
+        "0.001",
+        "--max-revolutions",
+        "2",
+    ]);
+    assert_eq!(code, 0);
+    assert!(stdout.contains("target out of reach"), "{stdout}");
+    // Bad input: exit code 2.
+    for bad in [
+        &[
+            "plan",
+            "--radius",
+            "114",
+            "--distance",
+            "600",
+            "--travel",
+            "0:200",
+        ][..],
+        &[
+            "plan",
+            "--radius",
+            "114",
+            "--distance",
+            "50",
+            "--travel",
+            "0:200",
+            "--target",
+            "0.1",
+        ],
+        &[
+            "plan",
+            "--radius",
+            "114",
+            "--distance",
+            "600",
+            "--travel",
+            "200:0",
+            "--target",
+            "0.1",
+        ],
+    ] {
+        let (code, _, stderr) = railcal(bad);
+        assert_eq!(code, 2, "{bad:?}: {stderr}");
+    }
+}

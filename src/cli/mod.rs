@@ -7,6 +7,7 @@
 mod assemble;
 mod capture;
 mod inspect;
+mod plan;
 mod ports;
 mod rail;
 mod scan;
@@ -38,6 +39,8 @@ pub enum Command {
     Assemble(assemble::AssembleArgs),
     /// Say what a session file holds.
     Inspect(inspect::InspectArgs),
+    /// Predict the 1-σ cone of v for a capture plan and suggest one that reaches a target.
+    Plan(plan::PlanArgs),
     /// List serial ports with USB VID/PID and a guess of the device.
     Ports(ports::PortsArgs),
     /// Record N revolutions of a lidar at one position as a one-stop session.
@@ -128,6 +131,7 @@ where
         Some(Command::Simulate(args)) => simulate::run(&args, io),
         Some(Command::Assemble(args)) => assemble::run(&args, io),
         Some(Command::Inspect(args)) => inspect::run(&args, io),
+        Some(Command::Plan(args)) => plan::run(&args, io),
         Some(Command::Ports(args)) => ports::run(&args, io),
         Some(Command::Scan(args)) => scan::run(&args, io),
         Some(Command::Rail(args)) => rail::run(&args, io),

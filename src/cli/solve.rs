@@ -10,6 +10,7 @@ use super::{CliError, Output, write_report};
 use crate::files;
 use crate::model::{Calibration, Session};
 use crate::solver::Solution;
+use crate::solver::diagnostics::{self, DiagnosticOptions, Diagnostics};
 use crate::solver::joint::{self, JointOptions, Loss};
 use crate::solver::noise::RangeNoise;
 use crate::solver::paper::{self, Exclude, PaperOptions};
@@ -79,6 +80,10 @@ pub struct SolveArgs {
     /// Print the calibration document on stdout instead of the summary.
     #[arg(long)]
     pub json: bool,
+    /// Check the session against the model (leave-one-stop-out, split halves, rail scale
+    /// and straightness, range bias, radius) and print the checks (joint method).
+    #[arg(long, conflicts_with = "json")]
+    pub diagnostics: bool,
 }
 
 /// Runs `railcal solve`.
@@ -118,29 +123,34 @@ pub fn run(args: &SolveArgs, io: &mut Output<'_>) -> Result<(), CliError> {
     let detection = find_sphere(&session.stops, radius_mm, session.rail_toward, &find_opts)
         .map_err(|e| CliError::Solve(format!("{}: finding the sphere: {e}", loaded.source)))?;
     let stops = detection.stop_points();
+    let loss = match args.loss {
+        LossArg::None => Loss::None,
+        LossArg::Huber => Loss::Huber {
+            scale_mm: args.loss_scale_mm,
+        },
+        LossArg::Cauchy => Loss::Cauchy {
+            scale_mm: args.loss_scale_mm,
+        },
+    };
+    let joint_opts = JointOptions {
+        radius_mm,
+        free_radius: args.free_radius,
+        loss,
+        noise: Some(noise),
+        rail_toward: session.rail_toward,
+        max_iterations: args
+            .max_iterations
+            .unwrap_or(JointOptions::default().max_iterations),
+        ..JointOptions::default()
+    };
+    if args.diagnostics && args.method != MethodArg::Joint {
+        return Err(CliError::Input(
+            "--diagnostics: the checks re-solve with the joint method; drop --method paper".into(),
+        ));
+    }
     let solution = match args.method {
         MethodArg::Joint => {
-            let loss = match args.loss {
-                LossArg::None => Loss::None,
-                LossArg::Huber => Loss::Huber {
-                    scale_mm: args.loss_scale_mm,
-                },
-                LossArg::Cauchy => Loss::Cauchy {
-                    scale_mm: args.loss_scale_mm,
-                },
-            };
-            let opts = JointOptions {
-                radius_mm,
-                free_radius: args.free_radius,
-                loss,
-                noise: Some(noise),
-                rail_toward: session.rail_toward,
-                max_iterations: args
-                    .max_iterations
-                    .unwrap_or(JointOptions::default().max_iterations),
-                ..JointOptions::default()
-            };
-            joint::solve(&stops, &opts)
+            joint::solve(&stops, &joint_opts)
         }
         MethodArg::Paper => {
             if args.free_radius || args.loss != LossArg::None {
@@ -189,7 +199,7 @@ pub fn run(args: &SolveArgs, io: &mut Output<'_>) -> Result<(), CliError> {
     if args.json {
         write_report(io, &files::calibration_to_json(&calibration))
     } else {
-        let text = summary(
+        let mut text = summary(
             &loaded.source,
             session,
             radius_mm,
@@ -198,8 +208,39 @@ pub fn run(args: &SolveArgs, io: &mut Output<'_>) -> Result<(), CliError> {
             &calibration,
             args,
         );
+        if args.diagnostics {
+            let d = diagnostics::run_all(&stops, &solution, &DiagnosticOptions::new(joint_opts));
+            diagnostics_table(&mut text, &d);
+        }
         write_report(io, &text)
     }
+}
+
+/// The diagnostics as a table: one line per check, its reason indented below.
+fn diagnostics_table(t: &mut String, d: &Diagnostics) {
+    writeln!(t).ok();
+    writeln!(
+        t,
+        "diagnostics (ok below 3σ; fail from 5σ with an effect large enough to matter; warn between)"
+    )
+    .ok();
+    writeln!(
+        t,
+        " check                      value                              evidence  verdict"
+    )
+    .ok();
+    for s in d.summaries() {
+        let evidence = s.sigmas.map_or("-".to_string(), |z| format!("{z:.1}σ"));
+        let verdict = s.verdict.map_or("n/a", |v| v.as_str());
+        writeln!(
+            t,
+            " {:<26} {:<34} {evidence:>8}  {verdict}",
+            s.name, s.value
+        )
+        .ok();
+        writeln!(t, "     {}", s.reason).ok();
+    }
+    writeln!(t, "overall                    {}", d.worst().as_str()).ok();
 }
 
 /// The lidar's noise model: σ₀ from the command line, quantisation from the session's

@@ -33,7 +33,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha20Rng;
 
 use super::StopPoints;
-use super::crlb::{self, direction_bound_deg, inverse_spd};
+use super::crlb::{self, inverse_spd};
 use super::geometry::{self, RailSphere, ResidualModel};
 use super::noise::RangeNoise;
 
@@ -41,11 +41,14 @@ use super::noise::RangeNoise;
 pub const OFFSETS_PER_REVOLUTION: usize = 8;
 /// Seed of the random start angles [`predict`] averages over (the result is deterministic).
 const DRAW_SEED: u64 = 0x91A7_5EED;
-/// Draws of the start angles for one revolution per stop (fewer for more revolutions, whose
-/// bound varies less: 64/K, at least 8).
-const DRAWS: usize = 64;
+/// Draws of the start angles for one revolution per stop; K revolutions per stop use
+/// max(DRAWS/K, [`MIN_DRAWS`]), since their bound varies less from draw to draw (about
+/// 1/√(K × draws) relative: ~2 % in σ on a 10-stop plan).
+const DRAWS: usize = 256;
+/// Fewest draws of the start angles.
+const MIN_DRAWS: usize = 16;
 /// Draws used while searching (the answer is then checked with [`DRAWS`]).
-const SEARCH_DRAWS: usize = 16;
+const SEARCH_DRAWS: usize = 8;
 
 /// What the planner knows about the rig before capture.
 #[derive(Debug, Clone, PartialEq)]
@@ -294,26 +297,28 @@ fn even_offsets(spec: &PlanSpec) -> Vec<f64> {
 
 /// Bounds of one set of stops: (known-radius σ_v², free-radius σ_v², σ_r²), degrees², mm².
 fn bounds_sq(spec: &PlanSpec, plan: &Plan, stops: &[StopPoints], noise: &RangeNoise) -> [f64; 3] {
-    let c = spec.center_mm(plan.first_rail_mm);
-    let v = spec.direction();
-    let known = direction_bound_deg(&c, &v, spec.radius_mm, stops, noise, false);
     let model = RailSphere {
-        center_mm: c,
-        direction: v,
+        center_mm: spec.center_mm(plan.first_rail_mm),
+        direction: spec.direction(),
         radius_mm: spec.radius_mm,
     };
+    // One information matrix: the known-radius one is its top-left 5×5 block.
     let (f, _) = crlb::fisher_information(stops, &model, noise, ResidualModel::FirstOrder, true);
+    let d = geometry::DIRECTION;
+    let cone = |inv: &nalgebra::DMatrix<f64>| {
+        (inv[(d, d)] + inv[(d + 1, d + 1)])
+            .max(0.0)
+            .sqrt()
+            .to_degrees()
+    };
+    let known = inverse_spd(&f.view((0, 0), (5, 5)).into_owned())
+        .map(|inv| cone(&inv))
+        .unwrap_or(f64::INFINITY);
     let (free, radius) = match inverse_spd(&f) {
-        Ok(inv) => {
-            let d = geometry::DIRECTION;
-            (
-                (inv[(d, d)] + inv[(d + 1, d + 1)])
-                    .max(0.0)
-                    .sqrt()
-                    .to_degrees(),
-                inv[(geometry::RADIUS, geometry::RADIUS)].max(0.0).sqrt(),
-            )
-        }
+        Ok(inv) => (
+            cone(&inv),
+            inv[(geometry::RADIUS, geometry::RADIUS)].max(0.0).sqrt(),
+        ),
         Err(_) => (f64::INFINITY, f64::INFINITY),
     };
     [known * known, free * free, radius * radius]
@@ -375,8 +380,13 @@ pub fn predict(spec: &PlanSpec, plan: &Plan) -> Result<PlanPrediction, PlanError
             "all stops at one rail position: v is undetermined".into(),
         ));
     }
-    let draws = (DRAWS / plan.revolutions_per_stop).max(8);
+    let draws = draws_for(plan.revolutions_per_stop);
     Ok(predict_with(spec, plan, draws))
+}
+
+/// Draws of the start angles for `revolutions` per stop.
+fn draws_for(revolutions: usize) -> usize {
+    (DRAWS / revolutions.max(1)).max(MIN_DRAWS)
 }
 
 /// [`predict`] after the checks, with `draws` draws of the start angles.
@@ -473,11 +483,10 @@ pub struct Suggestion {
 
 /// Stop counts the search tries.
 const STOP_COUNTS: &[usize] = &[
-    3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 14, 16, 18, 20, 22, 25, 28, 31, 35, 40, 45, 50, 55, 60, 70,
-    80, 100,
+    3, 4, 5, 6, 8, 10, 12, 15, 18, 22, 26, 30, 35, 40, 50, 60, 80, 100,
 ];
 /// Spans the search tries: the stops reach |h| ≤ this fraction of the radius.
-const SPAN_FRACTIONS: &[f64] = &[0.5, 0.6, 0.7, 0.75, 0.8, 0.85, 0.9, 0.95];
+const SPAN_FRACTIONS: &[f64] = &[0.6, 0.7, 0.8, 0.9, 0.95];
 
 /// The cheapest plan (capture time) whose bound reaches `target_sigma_deg`, searching stop
 /// counts, spans (symmetric about the equator, clipped to the travel) and revolutions (the
@@ -576,12 +585,25 @@ pub fn suggest_plan(
     if let Some((_, estimate)) = best_reaching {
         // Check the search's model with the full prediction; add revolutions if needed.
         let mut plan = estimate.plan;
-        let mut prediction = predict_with(spec, &plan, (DRAWS / plan.revolutions_per_stop).max(8));
+        let mut prediction = predict_with(spec, &plan, draws_for(plan.revolutions_per_stop));
         while prediction.direction_sigma_deg > target_sigma_deg
             && plan.revolutions_per_stop < limits.max_revolutions
         {
             plan.revolutions_per_stop += 1;
-            prediction = predict_with(spec, &plan, (DRAWS / plan.revolutions_per_stop).max(8));
+            prediction = predict_with(spec, &plan, draws_for(plan.revolutions_per_stop));
+        }
+        // And take revolutions away while the target is still met (the model is rough).
+        while plan.revolutions_per_stop > 1 {
+            let fewer = Plan {
+                revolutions_per_stop: plan.revolutions_per_stop - 1,
+                ..plan
+            };
+            let p = predict_with(spec, &fewer, draws_for(fewer.revolutions_per_stop));
+            if p.direction_sigma_deg > target_sigma_deg {
+                break;
+            }
+            plan = fewer;
+            prediction = p;
         }
         let reached = prediction.direction_sigma_deg <= target_sigma_deg;
         let seconds = limits.seconds(&plan);
@@ -610,11 +632,7 @@ pub fn suggest_plan(
             spec.travel_min_mm, spec.travel_max_mm, limits.min_stops, limits.min_step_mm
         ))
     })?;
-    let prediction = predict_with(
-        spec,
-        &best.plan,
-        (DRAWS / best.plan.revolutions_per_stop).max(8),
-    );
+    let prediction = predict_with(spec, &best.plan, draws_for(best.plan.revolutions_per_stop));
     let seconds = limits.seconds(&prediction.plan);
     let message = format!(
         "The target {target_sigma_deg}° is out of reach within {} stops x {} revolutions: the best is {:.3}°; move the ball closer, use a bigger ball or a less noisy lidar, or allow more revolutions.",

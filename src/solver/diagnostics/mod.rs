@@ -500,8 +500,11 @@ impl Diagnostics {
             }),
             line("rail straightness", &self.straightness, |s| {
                 (
-                    format!("bow {:.3} ± {:.3} mm", s.bow_magnitude_mm, s.bow_sigma_mm),
-                    s.bow_sigmas.max(s.scatter_sigmas),
+                    format!(
+                        "bow {:.3} ± {:.3} mm, RMS {:.3} mm",
+                        s.bow_magnitude_mm, s.bow_sigma_mm, s.rms_deviation_mm
+                    ),
+                    s.bow_sigmas,
                     s.verdict,
                     s.reason.clone(),
                 )
@@ -1180,6 +1183,11 @@ pub fn rail_straightness(
     } else if scatter_verdict != Verdict::Ok {
         format!(
             "The circle centres scatter about a smooth track more than their noise allows (χ² {scatter_chi2:.0} for {scatter_dof}, {scatter_sigmas:.1}σ; RMS {rms:.3} mm): a wobbling rail or a noisier lidar."
+        )
+    } else if scatter_sigmas >= opts.warn_sigmas {
+        format!(
+            "No bow ({bow_magnitude_mm:.3} ± {bow_sigma_mm:.3} mm); the centres scatter somewhat more than modelled (RMS {rms:.3} mm against {:.3} mm, {scatter_sigmas:.1}σ), not enough to warn.",
+            (expected_sq / k).sqrt()
         )
     } else {
         format!(
