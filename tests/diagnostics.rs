@@ -245,7 +245,7 @@ fn false_alarm_rates() {
     ] {
         let cfg = scenario(name).unwrap();
         let n = if name == "paper-like" { 200 } else { 20 };
-        let mut counts = vec![[0usize; 3]; 7];
+        let mut counts = [[0usize; 3]; 7];
         let mut names = Vec::new();
         for seed in 0..n {
             let d = diagnose(&cfg, 5000 + seed);

@@ -835,7 +835,7 @@ pub fn split_half(
     });
     let n = used.len();
     let in_first = |i: usize| match split {
-        Split::OddEven => i % 2 == 0,
+        Split::OddEven => i.is_multiple_of(2),
         Split::LowerUpper => i < n / 2,
     };
     let start = solution.model();
@@ -1066,7 +1066,7 @@ pub fn rail_straightness(
             (lo.min(c.stop.travel_mm), hi.max(c.stop.travel_mm))
         });
     let half = 0.5 * (hi - lo);
-    if !(half > 0.0) {
+    if half.is_nan() || half <= 0.0 {
         return Err(DiagnosticError::NotEnoughData(
             "every stop is at one rail position".into(),
         ));
