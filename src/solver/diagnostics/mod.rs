@@ -40,8 +40,11 @@
 //!   only from `fail_sigmas` on, because its scale is the noise model's.
 //! - **Range bias** ([`range_bias`]): the joint model with ranges ρ − β, β fitted (known
 //!   radius); per stop, the fitted circle radius against the solved sphere's slice
-//!   √(r² − h_k²) for charts. A bias β and a radius error −β look alike for head-on beams
-//!   (they differ only through the incidence), so the fit with both free is reported too.
+//!   √(r² − h_k²) for charts. Seen from afar a bias is nearly a translation of the ball
+//!   along the view, so β is weakly determined (σ ≈ 0.3 mm on the paper-like scene), and it
+//!   trades off against the radius: ranges reading long fit like a larger ball (on the
+//!   paper-like scene a 2 mm bias moves a free radius by +0.5 mm; a ball 2.5 mm larger than
+//!   stated fits as β ≈ +10 mm). The fit with both free is reported too.
 //! - **Radius** ([`radius_check`]): the free-radius estimate against the stated radius.
 //!
 //! h_k = ±√(r² − r_k²) from a circle radius has a sign ambiguity; the solved sphere centre
@@ -994,7 +997,7 @@ pub fn rail_scale(
             fit.scale, sigma
         ),
         _ => format!(
-            "The lidar travelled {:.5} ± {:.5} mm per reported rail mm ({sigmas:.1}σ, {:+.2} %): check the rail's steps/mm.",
+            "The lidar travelled {:.5} ± {:.5} mm per reported rail mm ({sigmas:.1}σ, {:+.2} %): check the rail's steps/mm (a wrong ball radius pulls on this too).",
             fit.scale,
             sigma,
             100.0 * (fit.scale - 1.0)
@@ -1265,15 +1268,16 @@ pub fn range_bias(
             "No range bias: {:+.3} ± {sigma_mm:.3} mm with the stated radius.",
             fit.bias_mm
         ),
+        // With the radius fixed, a ball larger than stated also fits as ranges reading
+        // long (by several times the radius error: the bias is nearly a translation).
         _ => format!(
-            "Ranges read {:.3} ± {sigma_mm:.3} mm too {} ({sigmas:.1}σ), or the ball is {:.3} mm {} than stated: the two look alike (see the radius check).",
+            "Ranges read {:.3} ± {sigma_mm:.3} mm too {} ({sigmas:.1}σ), or the ball is {} than stated: the two look alike (see the radius check).",
             fit.bias_mm.abs(),
             if fit.bias_mm > 0.0 { "long" } else { "short" },
-            fit.bias_mm.abs(),
             if fit.bias_mm > 0.0 {
-                "smaller"
-            } else {
                 "larger"
+            } else {
+                "smaller"
             },
         ),
     };
@@ -1352,8 +1356,9 @@ pub fn radius_check(
             free.sphere_radius_mm
         ),
         _ => format!(
-            "The ball's radius is {:.3} ± {sigma_mm:.3} mm, not the stated {stated:.3} mm ({sigmas:.1}σ): measure the ball (a range bias of {:+.3} mm would look the same).",
-            free.sphere_radius_mm, -deviation
+            "The ball's radius is {:.3} ± {sigma_mm:.3} mm, not the stated {stated:.3} mm ({sigmas:.1}σ): measure the ball (ranges reading {} look similar).",
+            free.sphere_radius_mm,
+            if deviation > 0.0 { "long" } else { "short" }
         ),
     };
     Ok(RadiusCheck {
