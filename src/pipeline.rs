@@ -100,6 +100,27 @@ pub fn included_points(detection: &SphereDetection, included: Option<&[bool]>) -
         .collect()
 }
 
+/// The joint solver's options for these calibration options.
+#[must_use]
+pub fn joint_options(
+    session: &Session,
+    radius_mm: f64,
+    opts: &CalibrateOptions,
+    cancel: Option<Arc<AtomicBool>>,
+) -> JointOptions {
+    let defaults = JointOptions::default();
+    JointOptions {
+        radius_mm,
+        free_radius: opts.free_radius,
+        loss: opts.loss,
+        noise: Some(noise_model(session, opts.noise_mm)),
+        rail_toward: session.rail_toward,
+        max_iterations: opts.max_iterations.unwrap_or(defaults.max_iterations),
+        cancel,
+        ..defaults
+    }
+}
+
 /// Solves for v from the sphere points with the chosen method; `observer` sees E_m and v_m
 /// of every iteration (the paper's Fig. 4), `cancel` stops the joint solver early.
 ///
@@ -113,20 +134,9 @@ pub fn solve(
     cancel: Option<Arc<AtomicBool>>,
     observer: &mut dyn FnMut(&IterationRecord),
 ) -> Result<Solution, SolveError> {
-    let noise = noise_model(session, opts.noise_mm);
     match opts.method {
         MethodChoice::Joint => {
-            let defaults = JointOptions::default();
-            let jo = JointOptions {
-                radius_mm,
-                free_radius: opts.free_radius,
-                loss: opts.loss,
-                noise: Some(noise),
-                rail_toward: session.rail_toward,
-                max_iterations: opts.max_iterations.unwrap_or(defaults.max_iterations),
-                cancel,
-                ..defaults
-            };
+            let jo = joint_options(session, radius_mm, opts, cancel);
             joint::solve_with_observer(stops, &jo, observer)
         }
         MethodChoice::Paper => {
@@ -136,7 +146,7 @@ pub fn solve(
                 max_iterations: opts.max_iterations.unwrap_or(defaults.max_iterations),
                 radius_mm,
                 rail_toward: session.rail_toward,
-                noise: Some(noise),
+                noise: Some(noise_model(session, opts.noise_mm)),
                 ..defaults
             };
             paper::solve_with_observer(stops, &po, observer)

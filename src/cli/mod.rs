@@ -9,6 +9,7 @@ mod assemble;
 mod capture;
 mod inspect;
 mod measure;
+mod plan;
 mod ports;
 mod rail;
 mod scan;
@@ -44,6 +45,8 @@ pub enum Command {
     Measure(measure::MeasureArgs),
     /// Say what a session file holds.
     Inspect(inspect::InspectArgs),
+    /// Predict the 1-σ cone of v for a capture plan and suggest one that reaches a target.
+    Plan(plan::PlanArgs),
     /// List serial ports with USB VID/PID and a guess of the device.
     Ports(ports::PortsArgs),
     /// Record N revolutions of a lidar at one position as a one-stop session.
@@ -144,6 +147,7 @@ where
         Some(Command::Assemble(args)) => assemble::run(&args, io),
         Some(Command::Measure(args)) => measure::run(&args, io),
         Some(Command::Inspect(args)) => inspect::run(&args, io),
+        Some(Command::Plan(args)) => plan::run(&args, io),
         Some(Command::Ports(args)) => ports::run(&args, io),
         Some(Command::Scan(args)) => scan::run(&args, io),
         Some(Command::Rail(args)) => rail::run(&args, io),

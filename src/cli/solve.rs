@@ -11,6 +11,7 @@ use crate::files;
 use crate::model::{Calibration, Session};
 use crate::pipeline::{self, CalibrateOptions, MethodChoice};
 use crate::solver::Solution;
+use crate::solver::diagnostics::{self, DiagnosticOptions, Diagnostics};
 use crate::solver::joint::Loss;
 use crate::solver::noise::RangeNoise;
 use crate::solver::paper::Exclude;
@@ -80,6 +81,10 @@ pub struct SolveArgs {
     /// Print the calibration document on stdout instead of the summary.
     #[arg(long)]
     pub json: bool,
+    /// Check the session against the model (leave-one-stop-out, split halves, rail scale
+    /// and straightness, range bias, radius) and print the checks (joint method).
+    #[arg(long, conflicts_with = "json")]
+    pub diagnostics: bool,
 }
 
 /// Runs `railcal solve`.
@@ -149,6 +154,11 @@ pub fn run(args: &SolveArgs, io: &mut Output<'_>) -> Result<(), CliError> {
         exclude,
         max_iterations: args.max_iterations,
     };
+    if args.diagnostics && args.method != MethodArg::Joint {
+        return Err(CliError::Input(
+            "--diagnostics: the checks re-solve with the joint method; drop --method paper".into(),
+        ));
+    }
     let detection = pipeline::find(session, radius_mm, &opts)
         .map_err(|e| CliError::Solve(format!("{}: finding the sphere: {e}", loaded.source)))?;
     let stops = detection.stop_points();
@@ -172,7 +182,7 @@ pub fn run(args: &SolveArgs, io: &mut Output<'_>) -> Result<(), CliError> {
     if args.json {
         write_report(io, &files::calibration_to_json(&calibration))
     } else {
-        let text = summary(
+        let mut text = summary(
             &loaded.source,
             session,
             radius_mm,
@@ -181,8 +191,40 @@ pub fn run(args: &SolveArgs, io: &mut Output<'_>) -> Result<(), CliError> {
             &calibration,
             args,
         );
+        if args.diagnostics {
+            let joint_opts = pipeline::joint_options(session, radius_mm, &opts, None);
+            let d = diagnostics::run_all(&stops, &solution, &DiagnosticOptions::new(joint_opts));
+            diagnostics_table(&mut text, &d);
+        }
         write_report(io, &text)
     }
+}
+
+/// The diagnostics as a table: one line per check, its reason indented below.
+fn diagnostics_table(t: &mut String, d: &Diagnostics) {
+    writeln!(t).ok();
+    writeln!(
+        t,
+        "diagnostics (ok below 3σ; fail from 5σ with an effect large enough to matter; warn between)"
+    )
+    .ok();
+    writeln!(
+        t,
+        " check                      value                              evidence  verdict"
+    )
+    .ok();
+    for s in d.summaries() {
+        let evidence = s.sigmas.map_or("-".to_string(), |z| format!("{z:.1}σ"));
+        let verdict = s.verdict.map_or("n/a", |v| v.as_str());
+        writeln!(
+            t,
+            " {:<26} {:<34} {evidence:>8}  {verdict}",
+            s.name, s.value
+        )
+        .ok();
+        writeln!(t, "     {}", s.reason).ok();
+    }
+    writeln!(t, "overall                    {}", d.worst().as_str()).ok();
 }
 
 /// Why the solver stopped, in words.

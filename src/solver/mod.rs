@@ -4,6 +4,7 @@
 pub mod assemble;
 pub mod circle;
 pub mod crlb;
+pub mod diagnostics;
 pub mod geometry;
 pub mod initial;
 pub mod joint;
@@ -11,6 +12,7 @@ pub mod measure;
 pub mod noise;
 pub mod paper;
 pub mod planes;
+pub mod planner;
 pub mod solution;
 pub mod sphere_find;
 
