@@ -416,22 +416,24 @@ impl View3d {
 
         let mut picked = None;
         if let Some(selection) = selection {
-            let rows = self
-                .projected
-                .iter()
-                .filter(|p| selection.box_rect.contains(p.pos))
-                .map(|p| (p.layer as usize, p.index as usize))
-                .collect();
+            let inside = |p: &&Projected| selection.box_rect.contains(p.pos);
             if selection.finished {
-                picked = Some(rows);
+                let rows = self.projected.iter().filter(inside);
+                picked = Some(rows.map(|p| (p.layer as usize, p.index as usize)).collect());
             } else {
-                let stroke = Stroke::new(1.0, ui.visuals().strong_text_color());
-                painter.rect_filled(
-                    selection.box_rect,
-                    0.0,
-                    ui.visuals().selection.bg_fill.gamma_multiply(0.3),
-                );
+                let visuals = ui.visuals();
+                let count = self.projected.iter().filter(inside).count();
+                let stroke = Stroke::new(1.0, visuals.strong_text_color());
+                let fill = visuals.selection.bg_fill.gamma_multiply(0.3);
+                painter.rect_filled(selection.box_rect, 0.0, fill);
                 painter.rect_stroke(selection.box_rect, 0.0, stroke, StrokeKind::Inside);
+                painter.text(
+                    selection.box_rect.left_top() + vec2(3.0, 2.0),
+                    Align2::LEFT_TOP,
+                    format!("{count} points"),
+                    FontId::proportional(12.0),
+                    visuals.strong_text_color(),
+                );
             }
         }
 
