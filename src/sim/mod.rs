@@ -20,6 +20,7 @@
 //! randomness is one `ChaCha20Rng::seed_from_u64(seed)`, consumed in stop, revolution and
 //! beam order.
 
+pub mod box_scene;
 pub mod lidar;
 pub mod scenario;
 pub mod scene;
@@ -32,6 +33,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::model::{LidarInfo, RailInfo, RailToward, Scan, Session, Stop};
 
+pub use box_scene::{BoxOnTable, TruePlane};
 pub use lidar::{
     LidarError, LidarModel, ReturnKind, ReturnLabel, beam_dir, scan_revolution,
     scan_revolution_labelled,

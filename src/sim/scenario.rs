@@ -11,6 +11,7 @@ use nalgebra::Vector3;
 
 use crate::model::RailToward;
 use crate::sim::SimConfig;
+use crate::sim::box_scene::BoxOnTable;
 use crate::sim::lidar::LidarModel;
 use crate::sim::scene::{BoxShape, CylinderShape, PlaneShape, Scene, SphereShape};
 use crate::solver::noise::RangeNoise;
@@ -402,52 +403,14 @@ fn near_outliers() -> SimConfig {
 
 /// The paper's validation (section 2.2): a 300 × 200 × 220 mm instrument box, yawed 45°,
 /// on a table 420 mm below the lidar, which scans a vertical plane while the rail moves it
-/// horizontally (parallel to the table) in 500 steps of 1 mm. No sphere. World axes in
-/// frame 0: along = v, up = ŷ made ⟂ v, lateral = up × v; the box stands at (along 250,
-/// lateral 300) on the table top.
+/// horizontally (parallel to the table) in 500 steps of 1 mm; a floor 1200 mm below. No
+/// sphere. World axes in frame 0: along = v, up = ŷ made ⟂ v, lateral = up × v; the box
+/// stands at (along 250, lateral 300) on the table top. Built by [`BoxOnTable::paper`],
+/// which also gives its true planes.
 fn box_validation() -> SimConfig {
-    let v = normalized(PAPER_DIRECTION);
-    let along = vec3(v);
-    let up = (Vector3::y() - along * along.y).normalize();
-    let lateral = up.cross(&along);
-    let table_top_mm = -420.0;
-    let table_thickness_mm = 30.0;
-    let box_half_mm = [150.0, 100.0, 110.0];
-    let yaw = 45f64.to_radians();
-    let box_axis = along * yaw.cos() + lateral * yaw.sin();
-    let at = |a: f64, l: f64, u: f64| arr(along * a + lateral * l + up * u);
     SimConfig {
-        name: "box-validation".to_owned(),
         notes: "300x200x220 mm box (yaw 45 degrees) on a table 420 mm below, scan plane ~vertical, rail horizontal, 500 stops x 1 mm; no sphere".to_owned(),
-        scene: Scene {
-            sphere: None,
-            planes: vec![floor(1200.0, arr(up))],
-            boxes: vec![
-                BoxShape {
-                    name: "table".to_owned(),
-                    center_mm: at(250.0, 150.0, table_top_mm - 0.5 * table_thickness_mm),
-                    up: arr(up),
-                    axis: arr(along),
-                    half_mm: [700.0, 500.0, 0.5 * table_thickness_mm],
-                    reflectivity: 0.5,
-                },
-                BoxShape {
-                    name: "instrument box".to_owned(),
-                    center_mm: at(250.0, 300.0, table_top_mm + box_half_mm[2]),
-                    up: arr(up),
-                    axis: arr(box_axis),
-                    half_mm: box_half_mm,
-                    reflectivity: 0.7,
-                },
-            ],
-            cylinders: Vec::new(),
-        },
-        file_sphere_radius_mm: None,
-        direction: v,
-        rail_toward: RailToward::PlusZ,
-        rail_mm: rail(500, 1.0),
-        revolutions_per_stop: 1,
-        lidar: delta2(0.005),
+        ..BoxOnTable::paper().config()
     }
 }
 
