@@ -199,6 +199,26 @@ pub fn measure_pairs(planes: &[PlaneFit]) -> Vec<PairMeasurement> {
     out
 }
 
+/// Where the true plane n·X = d appears in a cloud assembled with the direction `used_v`
+/// when the rail really moves along `true_v` (both unit, `true_v.z` ≠ 0): a return at X
+/// (X_z = d_k v_z) is placed at X' = A X with A = I + (v_used − v_true) e_zᵀ / v_true,z, a
+/// shear, so the plane becomes (A⁻ᵀ n)·X' = d, normalised. `None` when A is singular.
+/// This predicts the distortion of an uncalibrated (v = (0, 0, 1)) measurement exactly.
+pub fn plane_seen_with_direction(
+    normal: &Vector3<f64>,
+    offset_mm: f64,
+    true_v: &Vector3<f64>,
+    used_v: &Vector3<f64>,
+) -> Option<(Vector3<f64>, f64)> {
+    if true_v.z == 0.0 {
+        return None;
+    }
+    let a = nalgebra::Matrix3::identity() + (used_v - true_v) * Vector3::z().transpose() / true_v.z;
+    let m = a.try_inverse()?.transpose() * normal;
+    let len = m.norm();
+    (len.is_finite() && len > 0.0).then(|| (m / len, offset_mm / len))
+}
+
 /// The four sigma points of an isotropic cone σ (radians) around unit `v`:
 /// cos s·v ± sin s·e_k, s = σ/√2, for the two unit e_k ⟂ v.
 pub fn direction_sigma_points(v: &Vector3<f64>, sigma_rad: f64) -> [Vector3<f64>; 4] {
@@ -276,6 +296,14 @@ impl RailCloud {
             .collect()
     }
 
+    /// The lidar position d_k·v of every return's stop, in frame 0 (eq. 2).
+    pub fn sensors_mm(&self, v: &Vector3<f64>) -> Vec<Point3<f64>> {
+        self.travel_mm
+            .iter()
+            .map(|&d| Point3::from(v * d))
+            .collect()
+    }
+
     /// Mean lidar position (d̄·v) over the returns `indices`: the side they were seen from.
     pub fn mean_sensor_mm(&self, indices: &[usize], v: &Vector3<f64>) -> Point3<f64> {
         let sum: f64 = indices.iter().filter_map(|&i| self.travel_mm.get(i)).sum();
@@ -340,7 +368,8 @@ pub fn measure_stops(
     measure_cloud(&RailCloud::from_stops(stops), direction, opts)
 }
 
-/// Assembles `cloud` with `direction`, extracts its planes ([`planes::extract_planes`]),
+/// Assembles `cloud` with `direction`, extracts its planes with the beam of every return
+/// ([`planes::extract_planes_seen_from`]),
 /// points every normal toward the mean lidar position of the returns that saw the plane
 /// (out of the visible side), and measures every pair with both uncertainty contributions
 /// (module docs).
@@ -369,7 +398,8 @@ pub fn measure_cloud(
     }
     let v = direction / n;
     let points = cloud.assemble(&v);
-    let mut found = planes::extract_planes(&points, &opts.planes)?;
+    let sensors = cloud.sensors_mm(&v);
+    let mut found = planes::extract_planes_seen_from(&points, &sensors, &opts.planes)?;
     if found.is_empty() {
         return Err(MeasureError::NoPlanes(points.len()));
     }

@@ -55,10 +55,18 @@
 //!    it its own band ([`band_for_noise_mm`]).
 //! 5. The points within 4σ̂ of the plane are removed from the remaining ones.
 //!
-//! After extraction, points lying within the band of two planes that meet at an angle of
-//! more than [`EDGE_ANGLE_DEG`] (the strips along the box's edges, which belong to one face
-//! or the other, or are a footprint over both) are dropped from both, and every plane is
-//! refitted on its remaining points; then the planes are sorted by inlier count.
+//! After extraction the memberships are decided again over the whole cloud (the order of
+//! extraction would otherwise leave each plane without the strip its predecessors took):
+//! every plane takes the points within its band and within the in-plane rectangle of its
+//! extraction inliers grown by 10 mm (not what else its infinite plane cuts), except the points of its edges with the
+//! planes it meets at more than [`EDGE_ANGLE_DEG`] (the strips along the box's edges, which
+//! belong to one face or the other) and the points nearer a near-parallel plane; every
+//! plane is refitted on its points and the planes are sorted by inlier count. Which points
+//! are "of an edge" must not depend on their noise, or the selection biases the fit: with
+//! the lidar position of every point ([`extract_planes_seen_from`]) it is decided by the
+//! beam alone (the beam meets the two planes close together, within the bands divided by
+//! the incidence cosines); without ([`extract_planes`]), by the point's distance from the
+//! other plane. The checks of step 4 are applied again to the refitted planes.
 //!
 //! Coplanar patches that are not connected (the table to the left and the right of the box)
 //! are one plane, on purpose: they are one physical surface to measure against.
@@ -92,7 +100,7 @@ const REMOVE_SIGMAS: f64 = 4.0;
 const MAD_TO_SIGMA: f64 = 1.4826;
 
 /// Refinement passes (select, refit, narrow) at most.
-const REFINE_PASSES: usize = 8;
+const REFINE_PASSES: usize = 24;
 
 /// Layer guard: smallest share of either part, and the separation in pooled σ.
 const LAYER_MIN_SHARE: f64 = 0.10;
@@ -201,6 +209,14 @@ pub enum PlaneError {
         index: usize,
         /// The cloud's size.
         len: usize,
+    },
+    /// The sensor positions do not match the points one to one.
+    #[error("{sensors} sensor positions for {points} points")]
+    SensorCount {
+        /// Sensor positions given.
+        sensors: usize,
+        /// Points given.
+        points: usize,
     },
     /// The points are collinear or coincident: no unique plane.
     #[error("the points are collinear or coincident (in-plane spread {spread_mm:.3e} mm)")]
@@ -363,7 +379,14 @@ fn lsq_plane(points: &[Point3<f64>], idx: Vec<usize>) -> Result<PlaneFit, PlaneE
     // A right-handed (e₁, e₂, n).
     let e1 = e1.normalize();
     let e2 = normal.cross(&e1).normalize();
-    let sigma2 = lam[2] / (n - 3) as f64;
+    // The residual sum from the residuals themselves: λ₃ from the eigen-decomposition
+    // carries an error of ~1e-16 λ₁, which would read as micrometres of noise.
+    let ss: f64 = idx
+        .iter()
+        .map(|&i| normal.dot(&(points[i] - c)).powi(2))
+        .sum();
+    let lam = [lam[0], lam[1], ss];
+    let sigma2 = ss / (n - 3) as f64;
     let var_a = sigma2 * lam[0] / (lam[0] - lam[2]).powi(2);
     let var_b = sigma2 * lam[1] / (lam[1] - lam[2]).powi(2);
     let offset_mm = normal.dot(&c.coords);
@@ -372,7 +395,7 @@ fn lsq_plane(points: &[Point3<f64>], idx: Vec<usize>) -> Result<PlaneFit, PlaneE
         offset_mm,
         centroid_mm: c,
         inliers: idx,
-        rms_mm: (lam[2] / n as f64).sqrt(),
+        rms_mm: (ss / n as f64).sqrt(),
         band_mm: 0.0,
         spread_mm: spread,
         covariance: PlaneCovariance {
@@ -525,7 +548,20 @@ fn refine(
         f.band_mm = band;
         fit = Some(f);
     }
-    fit
+    // The last pass may have narrowed the band: select once more with it, so that every
+    // inlier lies within `band_mm`.
+    let f = fit?;
+    let sel: Vec<usize> = candidates
+        .iter()
+        .copied()
+        .filter(|&i| h.distance(&points[i]).abs() <= band)
+        .collect();
+    if sel == f.inliers {
+        return Some(f);
+    }
+    let mut last = lsq_plane(points, sel).ok()?;
+    last.band_mm = band;
+    Some(last)
 }
 
 /// Largest |n_z| a plane may have ([`PlaneOptions::min_angle_from_scan_planes_deg`]).
@@ -659,6 +695,41 @@ pub fn extract_planes(
     points: &[Point3<f64>],
     opts: &PlaneOptions,
 ) -> Result<Vec<PlaneFit>, PlaneError> {
+    extract(points, None, opts)
+}
+
+/// [`extract_planes`] for a cloud whose every point `points[i]` was measured along a beam
+/// from `sensors[i]` (the lidar position of its stop): the points of shared edges are
+/// then told by their beams, which keeps the planes unbiased at grazing incidence (see
+/// the module docs). Normals point toward the origin of frame 0 (d ≤ 0).
+///
+/// # Errors
+/// A non-finite coordinate, or `sensors` not as long as `points`.
+pub fn extract_planes_seen_from(
+    points: &[Point3<f64>],
+    sensors: &[Point3<f64>],
+    opts: &PlaneOptions,
+) -> Result<Vec<PlaneFit>, PlaneError> {
+    if sensors.len() != points.len() {
+        return Err(PlaneError::SensorCount {
+            sensors: sensors.len(),
+            points: points.len(),
+        });
+    }
+    if let Some(i) = sensors
+        .iter()
+        .position(|p| !(p.x.is_finite() && p.y.is_finite() && p.z.is_finite()))
+    {
+        return Err(PlaneError::NonFinite(i));
+    }
+    extract(points, Some(sensors), opts)
+}
+
+fn extract(
+    points: &[Point3<f64>],
+    sensors: Option<&[Point3<f64>]>,
+    opts: &PlaneOptions,
+) -> Result<Vec<PlaneFit>, PlaneError> {
     if let Some(i) = points
         .iter()
         .position(|p| !(p.x.is_finite() && p.y.is_finite() && p.z.is_finite()))
@@ -700,10 +771,7 @@ pub fn extract_planes(
         // The inliers lie within the band, so they go too; after a layer split the other
         // layer stays for a later search.
         remaining.retain(|&i| hyp.distance(&points[i]).abs() > remove);
-        let accepted = fit.spread_mm[1] >= MIN_ASPECT * fit.rms_mm
-            && fit.rms_mm <= MAX_RMS_TO_BAND * fit.band_mm
-            && fit.normal.z.abs() <= max_abs_normal_z(opts)
-            && curvature_r2(points, &fit) <= opts.max_curvature_r2;
+        let accepted = accepted(points, &fit, opts);
         if remaining.len() == before {
             break;
         }
@@ -711,35 +779,253 @@ pub fn extract_planes(
             found.push(fit);
         }
     }
-    Ok(finalize(points, found))
+    Ok(finalize(points, sensors, found, opts))
 }
 
-/// Drops the points of shared edges from both planes, refits and sorts (module docs).
-fn finalize(points: &[Point3<f64>], planes: Vec<PlaneFit>) -> Vec<PlaneFit> {
+/// Grazing floor f of the range-noise model (σ_ρ = σ₀/max(cos ι, f)) assumed by
+/// [`beam_corrected`].
+pub const GRAZING_FLOOR: f64 = 0.2;
+
+/// ML iterations of [`beam_corrected`].
+const ML_PASSES: usize = 4;
+
+/// Largest weight of a return below the grazing floor in [`beam_corrected`]. The model
+/// gives f²/cᵢ² (σ⊥ → 0 at grazing incidence), but trusting it lets a few grazing returns
+/// carry a face and makes its fit unstable; 1 keeps unit weights (the correction step
+/// still uses cᵢ clamped at f).
+const MAX_ML_WEIGHT: f64 = 1.0;
+
+/// The maximum-likelihood plane for range noise along the beams, from a least-squares
+/// fit on the same inliers. A return is pᵢ = oᵢ + ρᵢuᵢ with an exact beam (oᵢ, uᵢ) and a
+/// range error of σ_ρ = σ₀/max(|cᵢ|, f), cᵢ = n·uᵢ, f = [`GRAZING_FLOOR`]; its residual
+/// n·pᵢ − d = cᵢ·(range error) then has σ⊥ = σ₀ |cᵢ|/max(|cᵢ|, f), and
+/// −log L = Σ wᵢ (n·pᵢ − d)²/(2σ₀²) − Σ log max(|cᵢ|, f) + const, wᵢ = max(1, f²/cᵢ²)
+/// (capped at [`MAX_ML_WEIGHT`], so unit weights in practice).
+/// Total least squares keeps only the first sum with w = 1 and is biased at oblique
+/// incidence: the part of the noise along the beam that lies in the plane correlates with
+/// the residual (a few hundredths of a degree on a box face, a few tenths on a face seen
+/// at grazing incidence). Each pass fits the weighted plane for the current weights, then
+/// takes one Newton step on the tilt for the remaining gradient, whose expectation over
+/// the noise is −Σ (e_k·uᵢ)/cᵢ (from the log term above the floor, from the weights'
+/// dependence on n below it): δ_k = σ̂₀² Σ (e_k·uᵢ)/cᵢ / λ_k (cᵢ clamped at f in
+/// magnitude), with λ_k the weighted
+/// in-plane scatter and σ̂₀² = Σ wᵢrᵢ²/(N − 3). The covariance is the weighted fit's.
+/// `sensors[i]` is the beam origin of `points[i]`; returns `fit` itself when the beams
+/// are degenerate.
+pub fn beam_corrected(points: &[Point3<f64>], sensors: &[Point3<f64>], fit: &PlaneFit) -> PlaneFit {
+    let idx = &fit.inliers;
+    let mut beams: Vec<Vector3<f64>> = Vec::with_capacity(idx.len());
+    for &i in idx {
+        let (Some(p), Some(o)) = (points.get(i), sensors.get(i)) else {
+            return fit.clone();
+        };
+        let ray = p - o;
+        let len = ray.norm();
+        if !(len > 0.0 && len.is_finite()) {
+            return fit.clone();
+        }
+        beams.push(ray / len);
+    }
+    let f2 = GRAZING_FLOOR * GRAZING_FLOOR;
+    let mut normal = fit.normal;
+    let mut out = fit.clone();
+    for _ in 0..ML_PASSES {
+        let w: Vec<f64> = beams
+            .iter()
+            .map(|u| {
+                let c = normal.dot(u).abs().max(1e-3);
+                (f2 / (c * c)).clamp(1.0, MAX_ML_WEIGHT)
+            })
+            .collect();
+        let sw: f64 = w.iter().sum();
+        let mut sum = Vector3::zeros();
+        for (&i, wi) in idx.iter().zip(&w) {
+            sum += points[i].coords * *wi;
+        }
+        let centroid = Point3::from(sum / sw);
+        let mut scatter = Matrix3::zeros();
+        for (&i, wi) in idx.iter().zip(&w) {
+            let q = points[i] - centroid;
+            scatter += q * q.transpose() * *wi;
+        }
+        let eig = scatter.symmetric_eigen();
+        let mut order = [0usize, 1, 2];
+        order.sort_by(|&a, &b| eig.eigenvalues[b].total_cmp(&eig.eigenvalues[a]));
+        let lam = order.map(|k| eig.eigenvalues[k].max(0.0));
+        let mut nw: Vector3<f64> = eig.eigenvectors.column(order[2]).into();
+        nw.normalize_mut();
+        if nw.dot(&normal) < 0.0 {
+            nw = -nw;
+        }
+        let e1: Vector3<f64> = {
+            let e: Vector3<f64> = eig.eigenvectors.column(order[0]).into();
+            (e - nw * nw.dot(&e)).normalize()
+        };
+        let e2 = nw.cross(&e1);
+        if !(lam[0] > 0.0 && lam[1] > 0.0) || idx.len() < 4 {
+            return fit.clone();
+        }
+        let ss_w: f64 = idx
+            .iter()
+            .zip(&w)
+            .map(|(&i, wi)| wi * nw.dot(&(points[i] - centroid)).powi(2))
+            .sum();
+        let sigma2 = ss_w / (idx.len() - 3) as f64;
+        let (mut g1, mut g2) = (0.0, 0.0);
+        for u in &beams {
+            let c = nw.dot(u);
+            let c = c.signum() * c.abs().max(GRAZING_FLOOR);
+            g1 += e1.dot(u) / c;
+            g2 += e2.dot(u) / c;
+        }
+        normal = (nw + e1 * (sigma2 * g1 / lam[0]) + e2 * (sigma2 * g2 / lam[1])).normalize();
+        let e1n = (e1 - normal * normal.dot(&e1)).normalize();
+        out.normal = normal;
+        out.centroid_mm = centroid;
+        out.offset_mm = normal.dot(&centroid.coords);
+        out.covariance = PlaneCovariance {
+            tangent_basis: [e1n, normal.cross(&e1n)],
+            normal_tangent: Matrix2::new(sigma2 / lam[0], 0.0, 0.0, sigma2 / lam[1]),
+            centroid_shift_var_mm2: sigma2 / sw,
+            residual_variance_mm2: sigma2,
+        };
+    }
+    let ss: f64 = idx
+        .iter()
+        .map(|&i| out.normal.dot(&(points[i] - out.centroid_mm)).powi(2))
+        .sum();
+    out.rms_mm = (ss / idx.len() as f64).sqrt();
+    out
+}
+
+/// Whether a candidate is a surface (module docs, step 4).
+fn accepted(points: &[Point3<f64>], fit: &PlaneFit, opts: &PlaneOptions) -> bool {
+    fit.spread_mm[1] >= MIN_ASPECT * fit.rms_mm
+        && fit.rms_mm <= MAX_RMS_TO_BAND * fit.band_mm
+        && fit.normal.z.abs() <= max_abs_normal_z(opts)
+        && curvature_r2(points, fit) <= opts.max_curvature_r2
+}
+
+/// Margin around a plane's extraction inliers within which its final members may lie, mm.
+const EXTENT_MARGIN_MM: f64 = 10.0;
+
+/// The in-plane bounding rectangle (along e₁, e₂) of a plane's inliers, grown by
+/// [`EXTENT_MARGIN_MM`]: the final members of a plane are its own surface and the strips
+/// along its edges, not whatever else its infinite plane cuts (a ball, a wall).
+struct InPlaneBox {
+    axes: [Vector3<f64>; 2],
+    lo: [f64; 2],
+    hi: [f64; 2],
+}
+
+impl InPlaneBox {
+    fn of(points: &[Point3<f64>], plane: &PlaneFit) -> InPlaneBox {
+        let axes = plane.covariance.tangent_basis;
+        let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
+        for &i in &plane.inliers {
+            for k in 0..2 {
+                let x = axes[k].dot(&points[i].coords);
+                lo[k] = lo[k].min(x);
+                hi[k] = hi[k].max(x);
+            }
+        }
+        for k in 0..2 {
+            lo[k] -= EXTENT_MARGIN_MM;
+            hi[k] += EXTENT_MARGIN_MM;
+        }
+        InPlaneBox { axes, lo, hi }
+    }
+
+    fn contains(&self, p: &Point3<f64>) -> bool {
+        (0..2).all(|k| {
+            let x = self.axes[k].dot(&p.coords);
+            x >= self.lo[k] && x <= self.hi[k]
+        })
+    }
+}
+
+/// Smallest |cos| of a beam's incidence used to size an edge zone (see [`finalize`]).
+const MIN_EDGE_COS: f64 = 0.05;
+
+/// Whether point `k` (seen from `sensor`) lies in the edge zone of planes `p` and `q`
+/// (bands `bp`, `bq`): its beam meets the two planes within w = bp/|u·n_p| + bq/|u·n_q|
+/// of each other, measured along the beam. Depends only on the beam, not on the range.
+fn in_edge_zone(
+    point: &Point3<f64>,
+    sensor: &Point3<f64>,
+    p: &Hyp,
+    bp: f64,
+    q: &Hyp,
+    bq: f64,
+) -> bool {
+    let ray = point - sensor;
+    let len = ray.norm();
+    if len.is_nan() || len <= 0.0 {
+        return false;
+    }
+    let u = ray / len;
+    let (cp, cq) = (p.normal.dot(&u), q.normal.dot(&u));
+    if cp.abs() < 1e-12 || cq.abs() < 1e-12 {
+        return false;
+    }
+    let tp = (p.offset_mm - p.normal.dot(&sensor.coords)) / cp;
+    let tq = (q.offset_mm - q.normal.dot(&sensor.coords)) / cq;
+    let w = bp / cp.abs().max(MIN_EDGE_COS) + bq / cq.abs().max(MIN_EDGE_COS);
+    (tp - tq).abs() < w
+}
+
+/// The final memberships (module docs): every plane takes the points of the whole cloud
+/// within its band, minus the points of its edges with the other planes (meeting at more
+/// than [`EDGE_ANGLE_DEG`]) and minus the points nearer a near-parallel plane; then it is
+/// refitted. The planes are sorted by inlier count.
+///
+/// With `sensors` an edge point is one whose beam lies in the edge zone
+/// ([`in_edge_zone`]), a test that does not depend on the measured range; without, one
+/// within the other plane's band, which correlates with the range noise (a return that
+/// noise moves along its beam toward the other plane is dropped, one moved away kept) and
+/// so biases planes seen at grazing incidence by a few hundredths of a degree.
+fn finalize(
+    points: &[Point3<f64>],
+    sensors: Option<&[Point3<f64>]>,
+    planes: Vec<PlaneFit>,
+    opts: &PlaneOptions,
+) -> Vec<PlaneFit> {
     let cos_edge = EDGE_ANGLE_DEG.to_radians().cos();
     let hyps: Vec<(Hyp, f64)> = planes.iter().map(|p| (Hyp::of(p), p.band_mm)).collect();
     let mut out: Vec<PlaneFit> = Vec::with_capacity(planes.len());
-    for (i, plane) in planes.iter().enumerate() {
-        let others: Vec<&(Hyp, f64)> = hyps
-            .iter()
-            .enumerate()
-            .filter(|&(j, (h, _))| j != i && h.normal.dot(&plane.normal).abs() < cos_edge)
-            .map(|(_, x)| x)
-            .collect();
-        let keep: Vec<usize> = plane
-            .inliers
-            .iter()
-            .copied()
+    for (i, (hp, bp)) in hyps.iter().enumerate() {
+        let extent = InPlaneBox::of(points, &planes[i]);
+        let keep: Vec<usize> = (0..points.len())
             .filter(|&k| {
-                others
-                    .iter()
-                    .all(|(h, band)| h.distance(&points[k]).abs() > *band)
+                let rp = hp.distance(&points[k]).abs();
+                if rp > *bp || !extent.contains(&points[k]) {
+                    return false;
+                }
+                hyps.iter().enumerate().all(|(j, (hq, bq))| {
+                    if j == i {
+                        return true;
+                    }
+                    if hq.normal.dot(&hp.normal).abs() >= cos_edge {
+                        // Near-parallel: the nearer plane takes the point.
+                        return hq.distance(&points[k]).abs() > rp;
+                    }
+                    match sensors {
+                        Some(s) => !in_edge_zone(&points[k], &s[k], hp, *bp, hq, *bq),
+                        None => hq.distance(&points[k]).abs() > *bq,
+                    }
+                })
             })
             .collect();
         let Ok(mut fit) = lsq_plane(points, keep) else {
             continue;
         };
-        fit.band_mm = plane.band_mm;
+        if let Some(s) = sensors {
+            fit = beam_corrected(points, s, &fit);
+        }
+        fit.band_mm = *bp;
+        if !accepted(points, &fit, opts) {
+            continue;
+        }
         fit.orient_toward(&Point3::origin());
         out.push(fit);
     }
