@@ -132,6 +132,8 @@ pub struct Workbench {
     pub goto_mm: f64,
     /// The Validate panel.
     pub validate: super::validate::ValidateState,
+    /// The capture planner and the diagnostics.
+    pub planning: super::planning::PlanningState,
     /// Status log, newest last.
     pub status: Vec<StatusEntry>,
     /// Error curves of the solve in progress, per method.
@@ -190,6 +192,7 @@ impl Workbench {
             ports: super::PortList::default(),
             goto_mm: 0.0,
             validate: super::validate::ValidateState::default(),
+            planning: super::planning::PlanningState::default(),
             status: Vec::new(),
             live_curve: Vec::new(),
             path_input: String::new(),
@@ -627,6 +630,7 @@ impl Workbench {
         self.poll_rig();
         self.poll_analysis();
         self.poll_validate();
+        self.poll_planning();
         self.poll_dialog();
     }
 
@@ -653,6 +657,7 @@ impl Workbench {
             || self.is_busy()
             || self.dialog_job.is_some()
             || self.validate.job.is_some()
+            || self.is_planning()
         {
             // Device threads wake us on events; this keeps ETA and rates ticking.
             ui.ctx()

@@ -17,6 +17,9 @@ impl Workbench {
         ui.heading("Plan");
         ui.add_enabled_ui(!capturing, |ui| self.plan_editor(ui));
         ui.add_space(8.0);
+        ui.heading("Predicted uncertainty");
+        self.planner_section(ui);
+        ui.add_space(8.0);
         ui.heading("Rail");
         self.jog(ui);
         ui.add_space(8.0);

@@ -82,7 +82,8 @@ pub fn roi_from_drag(a: [f64; 2], b: [f64; 2]) -> Option<Roi> {
     };
     let roi = Roi {
         angle_min_deg: lo,
-        angle_max_deg: hi,
+        // The region wraps through 0° when it ends past 360°.
+        angle_max_deg: if hi >= 360.0 { hi - 360.0 } else { hi },
         range_min_mm: ra.min(rb),
         range_max_mm: ra.max(rb),
     };

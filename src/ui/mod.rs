@@ -13,6 +13,7 @@ pub mod document;
 mod files_panel;
 pub mod jobs;
 pub mod live;
+mod planning;
 mod plots;
 pub mod rig_state;
 pub mod scene;

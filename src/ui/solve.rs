@@ -304,5 +304,7 @@ impl Workbench {
                 crate::cli::termination_text(&r.solution.termination)
             ));
         }
+        ui.add_space(10.0);
+        self.diagnostics_section(ui);
     }
 }

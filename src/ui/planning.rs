@@ -1,0 +1,329 @@
+//! Before a capture: the predicted 1σ cone of v for the plan (the Cramér-Rao bound of the
+//! planned stops, [`crate::solver::planner`]) and a suggested plan that reaches a target.
+//! After a solve: the diagnostics of the calibration data ([`crate::solver::diagnostics`]).
+//! Both run on worker threads.
+
+use egui::Ui;
+
+use super::app::{Level, Workbench};
+use super::jobs::{Job, Reporter};
+use super::widgets;
+use crate::pipeline::{self, MethodChoice};
+use crate::solver::diagnostics::{self, DiagnosticOptions, Diagnostics, Verdict};
+use crate::solver::planner::{self, Plan, PlanPrediction, PlanSpec, SuggestLimits, Suggestion};
+
+/// The planner's inputs and results.
+#[derive(Default)]
+pub struct PlanningState {
+    /// Approximate in-plane range to the ball's centre, mm (0: not set).
+    pub distance_mm: f64,
+    /// Rail position where the scan plane cuts the ball's equator, mm.
+    pub equator_mm: f64,
+    /// The target cone, degrees.
+    pub target_deg: f64,
+    /// The prediction for the current plan.
+    pub prediction: Option<Result<PlanPrediction, String>>,
+    /// The suggestion.
+    pub suggestion: Option<Result<Suggestion, String>>,
+    pub(super) predict_job: Option<Job<(), Result<PlanPrediction, String>>>,
+    pub(super) suggest_job: Option<Job<(), Result<Suggestion, String>>>,
+    /// The diagnostics of the current joint solution.
+    pub diagnostics: Option<Diagnostics>,
+    pub(super) diagnostics_job: Option<Job<(), (u64, Diagnostics)>>,
+    /// Which solution the diagnostics belong to.
+    pub(super) diagnostics_generation: u64,
+}
+
+impl Workbench {
+    fn plan_spec(&self) -> PlanSpec {
+        let s = &self.settings;
+        let p = &self.planning;
+        let (lo, hi) = match self.rig_limits() {
+            Some(l) => (l.min_mm, l.max_mm),
+            None => (
+                s.plan_start_mm.min(s.plan_end_mm),
+                s.plan_start_mm.max(s.plan_end_mm),
+            ),
+        };
+        let mut spec = PlanSpec::new(s.sphere_radius_mm, p.distance_mm, lo, hi);
+        spec.equator_rail_mm = Some(p.equator_mm);
+        spec.noise.sigma_mm = s.noise_mm.max(1e-3);
+        spec.free_radius = s.free_radius;
+        spec
+    }
+
+    /// Fills the planner's distance and equator from the current solution (or defaults).
+    fn planner_defaults(&mut self) {
+        if self.planning.target_deg > 0.0 {
+            return;
+        }
+        self.planning.target_deg = 0.1;
+        self.planning.distance_mm = 600.0;
+        self.planning.equator_mm = 0.5 * (self.settings.plan_start_mm + self.settings.plan_end_mm);
+        if let (Some(run), Some(doc)) = (self.analysis.best(), self.doc.as_ref()) {
+            let c = run.solution.sphere_center_mm;
+            let v = run.solution.direction;
+            self.planning.distance_mm = c.x.hypot(c.y);
+            if v.z.abs() > 1e-6
+                && let Some(s0) = doc.session.stops.first()
+            {
+                self.planning.equator_mm = s0.rail_mm + c.z / v.z;
+            }
+        }
+    }
+
+    /// Predicts the cone of v for the settings' plan on a worker thread.
+    pub fn start_predict(&mut self) {
+        let spec = self.plan_spec();
+        let plan = match self.settings.plan() {
+            Ok(p) => Plan {
+                first_rail_mm: p.stops_mm.first().copied().unwrap_or(0.0),
+                last_rail_mm: p.stops_mm.last().copied().unwrap_or(0.0),
+                stops: p.stops_mm.len(),
+                revolutions_per_stop: p.revolutions_per_stop,
+            },
+            Err(e) => {
+                self.planning.prediction = Some(Err(e));
+                return;
+            }
+        };
+        let job = Job::spawn("planner", self.waker.clone(), move |_: &Reporter<()>, _| {
+            planner::predict(&spec, &plan).map_err(|e| e.to_string())
+        });
+        match job {
+            Ok(j) => self.planning.predict_job = Some(j),
+            Err(e) => self.say(Level::Error, format!("cannot start the planner: {e}")),
+        }
+    }
+
+    /// Searches for the cheapest plan reaching the target cone on a worker thread.
+    pub fn start_suggest(&mut self) {
+        let spec = self.plan_spec();
+        let target = self.planning.target_deg;
+        let job = Job::spawn("planner", self.waker.clone(), move |_: &Reporter<()>, _| {
+            planner::suggest_plan(&spec, target, &SuggestLimits::default())
+                .map_err(|e| e.to_string())
+        });
+        match job {
+            Ok(j) => self.planning.suggest_job = Some(j),
+            Err(e) => self.say(Level::Error, format!("cannot start the planner: {e}")),
+        }
+    }
+
+    /// Runs the diagnostics of the current joint solution on a worker thread.
+    pub fn start_diagnostics(&mut self) {
+        let (Some(doc), Some(det), Some(run)) = (
+            self.doc.as_ref(),
+            self.analysis.detection.as_ref(),
+            self.analysis.joint.as_ref(),
+        ) else {
+            return;
+        };
+        let stops = super::document::included_stop_points(det, &doc.included);
+        let solution = run.solution.clone();
+        let radius = self.analysis.radius_mm.unwrap_or_else(|| self.radius_mm());
+        let opts = self.calibrate_options(MethodChoice::Joint);
+        let session = std::sync::Arc::clone(&doc.session);
+        let generation = self.generation;
+        let job = Job::spawn(
+            "diagnostics",
+            self.waker.clone(),
+            move |_: &Reporter<()>, cancel| {
+                let joint = pipeline::joint_options(
+                    &session,
+                    radius,
+                    &opts,
+                    Some(std::sync::Arc::clone(cancel)),
+                );
+                (
+                    generation,
+                    diagnostics::run_all(&stops, &solution, &DiagnosticOptions::new(joint)),
+                )
+            },
+        );
+        match job {
+            Ok(j) => self.planning.diagnostics_job = Some(j),
+            Err(e) => self.say(Level::Error, format!("cannot start the diagnostics: {e}")),
+        }
+    }
+
+    pub(super) fn poll_planning(&mut self) {
+        if let Some(r) = self.planning.predict_job.as_mut().and_then(Job::result) {
+            self.planning.predict_job = None;
+            self.planning.prediction = Some(r);
+        }
+        if let Some(r) = self.planning.suggest_job.as_mut().and_then(Job::result) {
+            self.planning.suggest_job = None;
+            self.planning.suggestion = Some(r);
+        }
+        if let Some((generation, d)) = self.planning.diagnostics_job.as_mut().and_then(Job::result)
+        {
+            self.planning.diagnostics_job = None;
+            if generation == self.generation {
+                self.planning.diagnostics = Some(d);
+                self.planning.diagnostics_generation = generation;
+            }
+        }
+        // A new joint solution gets its diagnostics.
+        if self.analysis.joint.is_some()
+            && self.planning.diagnostics_job.is_none()
+            && self.planning.diagnostics_generation != self.generation
+            && !self.is_busy()
+        {
+            self.planning.diagnostics = None;
+            self.planning.diagnostics_generation = self.generation;
+            self.start_diagnostics();
+        }
+    }
+
+    /// Whether a planner or diagnostics job is running.
+    #[must_use]
+    pub fn is_planning(&self) -> bool {
+        self.planning.predict_job.is_some()
+            || self.planning.suggest_job.is_some()
+            || self.planning.diagnostics_job.is_some()
+    }
+
+    pub(super) fn planner_section(&mut self, ui: &mut Ui) {
+        self.planner_defaults();
+        ui.horizontal(|ui| {
+            widgets::number(
+                ui,
+                "ball distance",
+                &mut self.planning.distance_mm,
+                " mm",
+                5.0,
+                "Approximate range from the lidar to the ball's centre, in the scan plane.",
+            );
+            widgets::number(
+                ui,
+                "equator at rail",
+                &mut self.planning.equator_mm,
+                " mm",
+                1.0,
+                "The rail position where the scan plane passes through the ball's centre.",
+            );
+            widgets::number(
+                ui,
+                "target cone",
+                &mut self.planning.target_deg,
+                "°",
+                0.005,
+                "The 1σ cone of v the calibration should reach.",
+            );
+        });
+        ui.horizontal(|ui| {
+            if ui
+                .add_enabled(self.planning.predict_job.is_none(), egui::Button::new("Predict this plan"))
+                .on_hover_text("The Cramér-Rao bound of the planned stops: the smallest 1σ cone of v any unbiased solver can reach with them.")
+                .clicked()
+            {
+                self.start_predict();
+            }
+            if ui
+                .add_enabled(self.planning.suggest_job.is_none(), egui::Button::new("Suggest a plan"))
+                .on_hover_text("The quickest plan (stops, span, revolutions) whose predicted cone reaches the target.")
+                .clicked()
+            {
+                self.start_suggest();
+            }
+            if self.planning.predict_job.is_some() || self.planning.suggest_job.is_some() {
+                ui.spinner();
+            }
+        });
+        match &self.planning.prediction {
+            Some(Ok(p)) => {
+                ui.label(format!(
+                    "predicted 1σ cone of v for this plan: {:.4}° (known radius {:.4}°, free radius {:.4}°)",
+                    p.direction_sigma_deg, p.known_radius_sigma_deg, p.free_radius_sigma_deg
+                ));
+            }
+            Some(Err(e)) => {
+                ui.colored_label(ui.visuals().error_fg_color, e);
+            }
+            None => {}
+        }
+        let mut apply: Option<Plan> = None;
+        match &self.planning.suggestion {
+            Some(Ok(s)) => {
+                let p = &s.prediction.plan;
+                ui.label(format!(
+                    "suggested: {} stops from {:.1} to {:.1} mm, {} revolution(s) each, ≈ {} → {:.4}°. {}",
+                    p.stops,
+                    p.first_rail_mm,
+                    p.last_rail_mm,
+                    p.revolutions_per_stop,
+                    widgets::duration(s.seconds),
+                    s.prediction.direction_sigma_deg,
+                    s.message
+                ));
+                if ui.button("Use the suggested plan").clicked() {
+                    apply = Some(*p);
+                }
+            }
+            Some(Err(e)) => {
+                ui.colored_label(ui.visuals().error_fg_color, e);
+            }
+            None => {}
+        }
+        if let Some(p) = apply {
+            let s = &mut self.settings;
+            s.plan_by_count = true;
+            s.plan_count = p.stops;
+            s.plan_start_mm = p.first_rail_mm;
+            s.plan_end_mm = p.last_rail_mm;
+            s.plan_revolutions = p.revolutions_per_stop;
+            self.planning.prediction = None;
+            self.say(Level::Info, "the suggested plan is now the capture plan");
+        }
+    }
+
+    pub(super) fn diagnostics_section(&self, ui: &mut Ui) {
+        ui.label("Diagnostics").on_hover_text("Checks of the calibration data itself: do subsets agree, is the rail's scale right, is it straight, do the ranges read true, is the ball the stated size?");
+        let Some(d) = &self.planning.diagnostics else {
+            if self.planning.diagnostics_job.is_some() {
+                ui.horizontal(|ui| {
+                    ui.spinner();
+                    ui.label("running the diagnostics…");
+                });
+            } else {
+                ui.label("solve with the joint method to run them");
+            }
+            return;
+        };
+        egui::Grid::new("diagnostics")
+            .striped(true)
+            .num_columns(4)
+            .show(ui, |ui| {
+                for h in ["check", "value", "evidence", "verdict"] {
+                    ui.strong(h);
+                }
+                ui.end_row();
+                for s in d.summaries() {
+                    ui.label(s.name).on_hover_text(&s.reason);
+                    ui.monospace(&s.value).on_hover_text(&s.reason);
+                    ui.label(s.sigmas.map_or_else(|| "–".into(), |z| format!("{z:.1}σ")));
+                    let (text, color) = match s.verdict {
+                        Some(Verdict::Ok) => ("ok", egui::Color32::from_rgb(80, 200, 80)),
+                        Some(Verdict::Warn) => ("warn", ui.visuals().warn_fg_color),
+                        Some(Verdict::Fail) => ("FAIL", ui.visuals().error_fg_color),
+                        None => ("n/a", ui.visuals().weak_text_color()),
+                    };
+                    ui.colored_label(color, text).on_hover_text(&s.reason);
+                    ui.end_row();
+                }
+            });
+        ui.label(format!(
+            "overall: {} (hover a row for its reason)",
+            d.worst().as_str()
+        ));
+    }
+
+    fn rig_limits(&self) -> Option<crate::device::rail::TravelLimits> {
+        match &self.rig {
+            super::rig_state::RigState::Connected(_, meta) => Some(meta.limits),
+            super::rig_state::RigState::Capturing(run) => Some(run.meta.limits),
+            _ => None,
+        }
+    }
+}
