@@ -253,3 +253,52 @@ fn settings_survive_a_restart() {
     assert_eq!(back.plan_step_mm, 2.5);
     assert_eq!(back.rail_port, "/dev/ttyACM7");
 }
+
+#[test]
+fn validate_measures_the_box_and_checks_nominal_values() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let mut h = harness(fast_sim_settings(dir.path()));
+    click_tab(&mut h, Tab::Validate);
+    h.state_mut()
+        .validate_calibration_file(&root.join("assets/box_validation.calib.json"));
+    h.state_mut()
+        .validate_session_file(&root.join("assets/box_validation.session.json"));
+    h.get_by_label("Measure").click();
+    step_until(&mut h, "the measurement", |a| a.validate.result.is_some());
+    let pairs = h.state().validate.pairs();
+    let height = pairs
+        .iter()
+        .find_map(|p| p.distance_mm)
+        .expect("a parallel pair (table and top)");
+    assert!((height - 220.0).abs() < 0.1, "{height}");
+    assert!(
+        h.query_by_label_contains("220.0").is_some(),
+        "the height is shown"
+    );
+    let (a, b) = pairs
+        .iter()
+        .find(|p| p.distance_mm.is_some())
+        .map(|p| (p.a, p.b))
+        .unwrap();
+    use railcal::ui::validate::Nominal;
+    h.state_mut().validate.nominal.insert(
+        (a, b),
+        Nominal {
+            distance_mm: 220.0,
+            angle_deg: Some(0.0),
+        },
+    );
+    h.run_steps(2);
+    assert!(h.query_by_label("PASS").is_some());
+    h.state_mut().validate.nominal.insert(
+        (a, b),
+        Nominal {
+            distance_mm: 221.0,
+            angle_deg: None,
+        },
+    );
+    h.run_steps(2);
+    assert!(h.query_by_label("FAIL").is_some());
+    assert!(h.query_by_label("PASS").is_none());
+}
