@@ -8,7 +8,7 @@ use clap::Args;
 use nalgebra::Vector3;
 
 use super::{CliError, Output, write_report};
-use crate::files::{self, ply::PlyPoint};
+use crate::files;
 use crate::solver::assemble::assemble;
 
 /// Arguments of `railcal assemble`.
@@ -46,14 +46,7 @@ pub fn run(args: &AssembleArgs, io: &mut Output<'_>) -> Result<(), CliError> {
     let [x, y, z] = calib.direction;
     let v = Vector3::new(x, y, z);
     let cloud = assemble(&loaded.session.stops, &v);
-    let points: Vec<PlyPoint> = cloud
-        .iter()
-        .map(|p| PlyPoint {
-            xyz_mm: [p.position_mm.x, p.position_mm.y, p.position_mm.z],
-            intensity: p.intensity as f32,
-            stop: u32::try_from(p.stop_index).unwrap_or(u32::MAX),
-        })
-        .collect();
+    let points = files::ply::ply_points(&cloud);
     files::ply::write_ply(&args.out, &points, args.binary)?;
     let mut t = String::new();
     writeln!(

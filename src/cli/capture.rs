@@ -567,13 +567,7 @@ fn progress_line(p: &Progress, speed: f64) -> String {
         .unwrap_or(0)
         .min(WIDTH);
     let bar: String = "#".repeat(filled) + &"-".repeat(WIDTH - filled);
-    let phase = match p.phase {
-        Phase::Moving => "moving",
-        Phase::Settling => "settling",
-        Phase::Capturing => "capturing",
-        Phase::Paused => "paused",
-        Phase::Done => "done",
-    };
+    let phase = p.phase.as_str();
     let stop = p.current.map_or(p.done, |c| c + 1).min(p.total);
     let eta = p.eta_s.map_or_else(
         || "ETA --".to_owned(),

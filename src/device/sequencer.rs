@@ -289,6 +289,20 @@ pub enum Phase {
     Done,
 }
 
+impl Phase {
+    /// The phase in one lowercase word.
+    #[must_use]
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Phase::Moving => "moving",
+            Phase::Settling => "settling",
+            Phase::Capturing => "capturing",
+            Phase::Paused => "paused",
+            Phase::Done => "done",
+        }
+    }
+}
+
 /// How a run ended.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Outcome {

@@ -19,6 +19,19 @@ pub struct PlyPoint {
     pub stop: u32,
 }
 
+/// The PLY vertices of an assembled cloud.
+#[must_use]
+pub fn ply_points(cloud: &[crate::solver::assemble::AssembledPoint]) -> Vec<PlyPoint> {
+    cloud
+        .iter()
+        .map(|p| PlyPoint {
+            xyz_mm: [p.position_mm.x, p.position_mm.y, p.position_mm.z],
+            intensity: p.intensity as f32,
+            stop: u32::try_from(p.stop_index).unwrap_or(u32::MAX),
+        })
+        .collect()
+}
+
 /// Bytes per vertex in the binary encoding: 4 floats and one uint.
 const BINARY_VERTEX_BYTES: usize = 5 * 4;
 

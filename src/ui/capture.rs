@@ -8,7 +8,7 @@ use super::app::{Level, Workbench};
 use super::rig_state::RigState;
 use super::widgets;
 use crate::device::rail_driver::RailCommand;
-use crate::device::sequencer::{Phase, SequencerCommand};
+use crate::device::sequencer::SequencerCommand;
 
 impl Workbench {
     pub(super) fn capture_panel(&mut self, ui: &mut Ui) {
@@ -263,13 +263,7 @@ impl Workbench {
                     } else {
                         0.0
                     };
-                    let phase = match p.phase {
-                        Phase::Moving => "moving",
-                        Phase::Settling => "settling",
-                        Phase::Capturing => "capturing",
-                        Phase::Paused => "paused",
-                        Phase::Done => "done",
-                    };
+                    let phase = p.phase.as_str();
                     let eta = p.eta_s.map_or_else(
                         || "ETA after the first stop".into(),
                         |s| format!("ETA {}", widgets::duration(s / run.meta.clock.speed())),

@@ -116,18 +116,16 @@ impl Workbench {
 
     fn lidar_settings(&mut self, ui: &mut Ui) {
         let s = &mut self.settings;
+        let kinds: Vec<(LidarKind, &str)> =
+            LidarKind::ALL.iter().map(|k| (*k, k.label())).collect();
         ui.horizontal(|ui| {
-            let l = ui.label("protocol");
-            egui::ComboBox::from_id_salt("lidar-kind")
-                .selected_text(s.lidar.label())
-                .show_ui(ui, |ui| {
-                    for k in LidarKind::ALL {
-                        ui.selectable_value(&mut s.lidar, k, k.label());
-                    }
-                })
-                .response
-                .labelled_by(l.id)
-                .on_hover_text("The lidar's serial protocol, or the built-in simulated rig.");
+            widgets::choice(
+                ui,
+                "protocol",
+                &mut s.lidar,
+                &kinds,
+                "The lidar's serial protocol, or the built-in simulated rig.",
+            );
         });
         if s.lidar == LidarKind::Simulated {
             ui.horizontal(|ui| {
@@ -187,18 +185,15 @@ impl Workbench {
 
     fn rail_settings(&mut self, ui: &mut Ui) {
         let s = &mut self.settings;
+        let kinds: Vec<(RailKind, &str)> = RailKind::ALL.iter().map(|k| (*k, k.label())).collect();
         ui.horizontal(|ui| {
-            let l = ui.label("rail");
-            egui::ComboBox::from_id_salt("rail-kind")
-                .selected_text(s.rail.label())
-                .show_ui(ui, |ui| {
-                    for k in RailKind::ALL {
-                        ui.selectable_value(&mut s.rail, k, k.label());
-                    }
-                })
-                .response
-                .labelled_by(l.id)
-                .on_hover_text("How the lidar is moved along the rail.");
+            widgets::choice(
+                ui,
+                "rail",
+                &mut s.rail,
+                &kinds,
+                "How the lidar is moved along the rail.",
+            );
         });
         if s.rail == RailKind::Grbl {
             ui.horizontal(|ui| {

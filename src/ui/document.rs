@@ -7,7 +7,7 @@ use std::sync::Arc;
 
 use nalgebra::{Point2, Vector3};
 
-use crate::files::ply::{PlyPoint, write_ply};
+use crate::files::ply::{ply_points, write_ply};
 use crate::files::{self, FileError};
 use crate::model::{Calibration, IterationRecord, Session};
 use crate::solver::assemble::{assemble, polar_to_plane};
@@ -183,14 +183,7 @@ pub fn export_ply(
     direction: &Vector3<f64>,
     binary: bool,
 ) -> Result<usize, FileError> {
-    let points: Vec<PlyPoint> = assemble(&session.stops, direction)
-        .into_iter()
-        .map(|p| PlyPoint {
-            xyz_mm: [p.position_mm.x, p.position_mm.y, p.position_mm.z],
-            intensity: p.intensity as f32,
-            stop: u32::try_from(p.stop_index).unwrap_or(u32::MAX),
-        })
-        .collect();
+    let points = ply_points(&assemble(&session.stops, direction));
     write_ply(path, &points, binary)?;
     Ok(points.len())
 }

@@ -131,40 +131,32 @@ impl Workbench {
         let mut changed = false;
         ui.horizontal(|ui| {
             let s = &mut self.settings;
-            let l = ui.label("method");
-            egui::ComboBox::from_id_salt("method")
-                .selected_text(match s.method {
-                    MethodSetting::Joint => "joint (maximum likelihood)",
-                    MethodSetting::Paper => "paper (Liu et al. 2025)",
-                    MethodSetting::Both => "both, overlaid",
-                })
-                .show_ui(ui, |ui| {
-                    changed |= ui.selectable_value(&mut s.method, MethodSetting::Joint, "joint (maximum likelihood)").changed();
-                    changed |= ui.selectable_value(&mut s.method, MethodSetting::Paper, "paper (Liu et al. 2025)").changed();
-                    changed |= ui.selectable_value(&mut s.method, MethodSetting::Both, "both, overlaid").changed();
-                })
-                .response
-                .labelled_by(l.id)
-                .on_hover_text("The joint method fits centre and direction together; the paper's alternates between them.");
+            changed |= widgets::choice(
+                ui,
+                "method",
+                &mut s.method,
+                &[
+                    (MethodSetting::Joint, "joint (maximum likelihood)"),
+                    (MethodSetting::Paper, "paper (Liu et al. 2025)"),
+                    (MethodSetting::Both, "both, overlaid"),
+                ],
+                "The joint method fits centre and direction together; the paper's alternates between them.",
+            );
             changed |= ui
                 .checkbox(&mut s.free_radius, "free radius")
                 .on_hover_text("Estimate the ball's radius too (joint method), e.g. to check its label.")
                 .changed();
-            let l = ui.label("loss");
-            egui::ComboBox::from_id_salt("loss")
-                .selected_text(match s.loss {
-                    LossSetting::None => "least squares",
-                    LossSetting::Huber => "Huber",
-                    LossSetting::Cauchy => "Cauchy",
-                })
-                .show_ui(ui, |ui| {
-                    changed |= ui.selectable_value(&mut s.loss, LossSetting::None, "least squares").changed();
-                    changed |= ui.selectable_value(&mut s.loss, LossSetting::Huber, "Huber").changed();
-                    changed |= ui.selectable_value(&mut s.loss, LossSetting::Cauchy, "Cauchy").changed();
-                })
-                .response
-                .labelled_by(l.id)
-                .on_hover_text("A robust loss down-weights points far from the sphere (joint method).");
+            changed |= widgets::choice(
+                ui,
+                "loss",
+                &mut s.loss,
+                &[
+                    (LossSetting::None, "least squares"),
+                    (LossSetting::Huber, "Huber"),
+                    (LossSetting::Cauchy, "Cauchy"),
+                ],
+                "A robust loss down-weights points far from the sphere (joint method).",
+            );
             if s.loss != LossSetting::None {
                 changed |= widgets::number(ui, "scale", &mut s.loss_scale_mm, " mm", 0.1, "Residual beyond which the robust loss down-weights.").drag_stopped();
             }

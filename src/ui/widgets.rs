@@ -40,6 +40,33 @@ pub fn text(ui: &mut Ui, label: &str, value: &mut String, width: f32, tip: &str)
         .on_hover_text(tip)
 }
 
+/// A labelled drop-down of `options` (value, name); true when the choice changed.
+pub fn choice<T: PartialEq + Copy>(
+    ui: &mut Ui,
+    label: &str,
+    value: &mut T,
+    options: &[(T, &str)],
+    tip: &str,
+) -> bool {
+    let before = *value;
+    let selected = options
+        .iter()
+        .find(|(v, _)| *v == *value)
+        .map_or("", |(_, n)| *n);
+    let l = ui.label(label);
+    egui::ComboBox::from_id_salt(label)
+        .selected_text(selected)
+        .show_ui(ui, |ui| {
+            for (v, name) in options {
+                ui.selectable_value(value, *v, *name);
+            }
+        })
+        .response
+        .labelled_by(l.id)
+        .on_hover_text(tip);
+    *value != before
+}
+
 /// `[x, y, z]` with `digits` decimals.
 #[must_use]
 pub fn vec3(v: &[f64; 3], digits: usize) -> String {

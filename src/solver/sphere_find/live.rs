@@ -3,9 +3,9 @@
 
 use nalgebra::Point2;
 
-use super::FindOptions;
-use super::candidates::{CandidateLimits, CandidateStats, candidate_from_segment};
-use super::segment::{self, SegmentParams, prepare_scan};
+use super::candidates::{CandidateStats, candidate_from_segment};
+use super::segment::{self, prepare_scan};
+use super::{FindOptions, search_params};
 use crate::model::Scan;
 use crate::solver::circle::Circle;
 
@@ -30,16 +30,7 @@ pub fn live_circles(scan: &Scan, radius_mm: f64, opts: &FindOptions) -> Vec<Live
     let sigma = segment::estimate_range_sigma_mm(&[&prep], 0.1 * radius_mm)
         .filter(|s| s.is_finite())
         .map_or(model_sigma, |s| s.max(model_sigma));
-    let seg_params = SegmentParams {
-        lambda_rad: opts.breakpoint_lambda_deg.clamp(1.0, 45.0).to_radians(),
-        sigma_range_mm: sigma,
-        max_dropouts: opts.max_dropouts,
-    };
-    let limits = CandidateLimits {
-        min_points: opts.min_segment_points.max(3),
-        max_radius_mm: radius_mm * (1.0 + opts.radius_tolerance.max(0.0)) + 3.0 * sigma,
-        max_rms_mm: 3.0 * sigma,
-    };
+    let (seg_params, limits) = search_params(radius_mm, sigma, opts);
     let mut stats = CandidateStats::default();
     let mut out: Vec<LiveCircle> = segment::segment(&prep, &seg_params)
         .iter()

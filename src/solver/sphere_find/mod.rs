@@ -262,6 +262,26 @@ pub enum FindError {
     },
 }
 
+/// How scans are split into segments and which segments' circles may be the ball, for a
+/// range noise `sigma` (mm).
+pub(crate) fn search_params(
+    radius_mm: f64,
+    sigma: f64,
+    opts: &FindOptions,
+) -> (SegmentParams, CandidateLimits) {
+    let seg_params = SegmentParams {
+        lambda_rad: opts.breakpoint_lambda_deg.clamp(1.0, 45.0).to_radians(),
+        sigma_range_mm: sigma,
+        max_dropouts: opts.max_dropouts,
+    };
+    let limits = CandidateLimits {
+        min_points: opts.min_segment_points.max(3),
+        max_radius_mm: radius_mm * (1.0 + opts.radius_tolerance.max(0.0)) + 3.0 * sigma,
+        max_rms_mm: 3.0 * sigma,
+    };
+    (seg_params, limits)
+}
+
 /// Finds the sphere's returns at every stop (see the module docs).
 ///
 /// `stops` are the session's stops in order; d_k = `rail_mm[k] − rail_mm[0]`.
@@ -326,16 +346,7 @@ pub fn find_sphere(
     };
 
     // Segment every scan and keep the sphere-like circles.
-    let seg_params = SegmentParams {
-        lambda_rad: opts.breakpoint_lambda_deg.clamp(1.0, 45.0).to_radians(),
-        sigma_range_mm: sigma,
-        max_dropouts: opts.max_dropouts,
-    };
-    let limits = CandidateLimits {
-        min_points: opts.min_segment_points.max(3),
-        max_radius_mm: radius_mm * (1.0 + opts.radius_tolerance.max(0.0)) + 3.0 * sigma,
-        max_rms_mm: 3.0 * sigma,
-    };
+    let (seg_params, limits) = search_params(radius_mm, sigma, opts);
     let mut cands: Vec<Candidate> = Vec::new();
     let mut stats = CandidateStats::default();
     for (k, list) in prepared.iter().enumerate() {
