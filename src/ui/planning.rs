@@ -247,16 +247,12 @@ impl Workbench {
         match &self.planning.suggestion {
             Some(Ok(s)) => {
                 let p = &s.prediction.plan;
-                ui.label(format!(
-                    "suggested: {} stops from {:.1} to {:.1} mm, {} revolution(s) each, ≈ {} → {:.4}°. {}",
-                    p.stops,
-                    p.first_rail_mm,
-                    p.last_rail_mm,
-                    p.revolutions_per_stop,
-                    widgets::duration(s.seconds),
-                    s.prediction.direction_sigma_deg,
-                    s.message
-                ));
+                let text = if s.reached {
+                    format!("suggested: {}", s.message)
+                } else {
+                    format!("the target cannot be reached: {}", s.message)
+                };
+                ui.label(text);
                 if ui.button("Use the suggested plan").clicked() {
                     apply = Some(*p);
                 }
