@@ -302,3 +302,41 @@ fn validate_measures_the_box_and_checks_nominal_values() {
     assert!(h.query_by_label("FAIL").is_some());
     assert!(h.query_by_label("PASS").is_none());
 }
+
+#[test]
+fn the_planner_and_the_diagnostics_are_shown() {
+    let dir = tempfile::tempdir().unwrap();
+    let good = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/paper_like.session.json");
+    let mut h = harness(fast_sim_settings(dir.path()));
+    h.state_mut().open_path(&good);
+    step_until(&mut h, "the solve", |a| {
+        !a.is_busy() && a.analysis.joint.is_some()
+    });
+    step_until(&mut h, "the diagnostics", |a| {
+        a.planning.diagnostics.is_some()
+    });
+    click_tab(&mut h, Tab::Solve);
+    for check in [
+        "rail scale",
+        "range bias",
+        "rail straightness",
+        "leave-one-stop-out",
+    ] {
+        assert!(h.query_by_label(check).is_some(), "{check} shown");
+    }
+    assert!(h.query_by_label_contains("overall: ok").is_some());
+    click_tab(&mut h, Tab::Capture);
+    h.get_by_label("Predict this plan").click();
+    step_until(&mut h, "the prediction", |a| {
+        a.planning.prediction.is_some()
+    });
+    let p = h.state().planning.prediction.clone().unwrap().unwrap();
+    assert!(
+        p.direction_sigma_deg > 0.01 && p.direction_sigma_deg < 1.0,
+        "{p:?}"
+    );
+    assert!(
+        h.query_by_label_contains("predicted 1σ cone of v")
+            .is_some()
+    );
+}
