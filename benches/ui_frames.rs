@@ -1,5 +1,5 @@
 //! Frame CPU time of the workbench itself, stepped headless in an egui_kittest harness
-//! (layout and tessellation, no GPU): every panel with a 2000-point live scan, 35 stops and
+//! (the UI pass and the tessellation of its shapes, no GPU): every panel with a 2000-point live scan, 35 stops and
 //! a ~100k-point 3D cloud; then frames drawn while the big case (300 stops × 2000 rays) is
 //! found and solved on the worker threads. Prints median, 95th percentile and worst.
 //!
@@ -29,14 +29,19 @@ fn stats(mut ms: Vec<f64>) -> (f64, f64, f64) {
     (q(0.5), q(0.95), ms[ms.len() - 1])
 }
 
+/// One frame as the app pays for it: the UI pass plus tessellating its shapes into
+/// triangles (what eframe hands to the GPU); ms.
+fn frame_ms(h: &mut Harness<'_, Workbench>) -> f64 {
+    let t = Instant::now();
+    h.step();
+    let out = h.output().clone();
+    let primitives = h.ctx.tessellate(out.shapes, out.pixels_per_point);
+    std::hint::black_box(primitives);
+    t.elapsed().as_secs_f64() * 1e3
+}
+
 fn time_frames(h: &mut Harness<'_, Workbench>, n: usize) -> Vec<f64> {
-    (0..n)
-        .map(|_| {
-            let t = Instant::now();
-            h.step();
-            t.elapsed().as_secs_f64() * 1e3
-        })
-        .collect()
+    (0..n).map(|_| frame_ms(h)).collect()
 }
 
 fn wait_idle(h: &mut Harness<'_, Workbench>) {
@@ -113,9 +118,7 @@ fn main() {
         .set_document(Document::new(session, None, Vec::new()));
     let mut frames = Vec::new();
     while h.state().is_busy() && t0.elapsed() < Duration::from_secs(120) {
-        let t = Instant::now();
-        h.step();
-        frames.push(t.elapsed().as_secs_f64() * 1e3);
+        frames.push(frame_ms(&mut h));
     }
     let busy_s = t0.elapsed().as_secs_f64();
     let (med, p95, max) = stats(frames.clone());

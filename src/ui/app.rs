@@ -206,11 +206,16 @@ impl Workbench {
         }
     }
 
-    /// A workbench for `egui`: repaints `ctx` when workers report.
+    /// A workbench for `egui`: repaints `ctx` when workers report, at most about 30 times
+    /// a second (a fast lidar or the sped-up simulated rig reports far more often).
     #[must_use]
     pub fn for_context(ctx: &egui::Context, settings: Settings, path: Option<PathBuf>) -> Self {
         let ctx = ctx.clone();
-        Self::new(settings, path, Arc::new(move || ctx.request_repaint()))
+        Self::new(
+            settings,
+            path,
+            Arc::new(move || ctx.request_repaint_after(std::time::Duration::from_millis(33))),
+        )
     }
 
     /// Adds a line to the status log.
@@ -628,6 +633,7 @@ impl Workbench {
     /// tests call it to step the app without a window.
     pub fn poll(&mut self) {
         self.poll_rig();
+        self.live.update_circle(self.settings.sphere_radius_mm);
         self.poll_analysis();
         self.poll_validate();
         self.poll_planning();

@@ -34,28 +34,41 @@ pub struct LiveScan {
     pub roi_mode: bool,
     /// Revolutions received since connecting.
     pub revolutions_seen: u64,
+    /// The newest revolution has not been searched for the ball yet.
+    pub circle_stale: bool,
 }
 
 impl LiveScan {
-    /// Takes a new revolution.
+    /// Takes a new revolution (its ball slice is looked for once per frame, in
+    /// [`LiveScan::update_circle`], however many revolutions arrive meanwhile).
     pub fn push(&mut self, r: Arc<Revolution>, settings: &Settings) {
         let keep = if settings.live_decay {
             settings.live_history.clamp(1, 50)
         } else {
             1
         };
-        let opts = FindOptions {
-            roi: self.roi,
-            ..FindOptions::default()
-        };
-        self.circle = live_circles(&r.scan, settings.sphere_radius_mm, &opts)
-            .into_iter()
-            .next();
         self.history.push_back(r);
         while self.history.len() > keep {
             self.history.pop_front();
         }
         self.revolutions_seen += 1;
+        self.circle_stale = true;
+    }
+
+    /// Looks for the ball's slice in the newest revolution if it has not been yet.
+    pub fn update_circle(&mut self, radius_mm: f64) {
+        if !self.circle_stale {
+            return;
+        }
+        self.circle_stale = false;
+        let opts = FindOptions {
+            roi: self.roi,
+            ..FindOptions::default()
+        };
+        self.circle = self
+            .history
+            .back()
+            .and_then(|r| live_circles(&r.scan, radius_mm, &opts).into_iter().next());
     }
 
     /// Forgets everything received.
@@ -64,6 +77,7 @@ impl LiveScan {
         self.health = None;
         self.circle = None;
         self.revolutions_seen = 0;
+        self.circle_stale = false;
     }
 }
 
