@@ -7,6 +7,7 @@
 //! - [`solver`]: pure maths: circle fits, sphere finding, the paper's and the joint solver.
 //! - [`sim`]: a seeded scene simulator that writes sessions with known truth.
 //! - [`device`]: lidar and rail drivers and the capture sequencer.
+//! - [`report`]: the self-contained HTML calibration report.
 //! - [`cli`]: the headless subcommands of the `railcal` binary.
 
 pub mod cli;
@@ -14,6 +15,7 @@ pub mod device;
 pub mod files;
 pub mod model;
 pub mod pipeline;
+pub mod report;
 pub mod sim;
 pub mod solver;
 pub mod ui;

@@ -12,6 +12,7 @@ mod measure;
 mod plan;
 mod ports;
 mod rail;
+mod report;
 mod scan;
 mod simulate;
 mod solve;
@@ -43,6 +44,9 @@ pub enum Command {
     Assemble(assemble::AssembleArgs),
     /// Find the planes of a scanned object and measure their angles and distances.
     Measure(measure::MeasureArgs),
+    /// Write the calibration report: one self-contained HTML file with the setup, the
+    /// error curve, the per-stop residuals, the results, diagnostics and validation.
+    Report(report::ReportArgs),
     /// Say what a session file holds.
     Inspect(inspect::InspectArgs),
     /// Predict the 1-σ cone of v for a capture plan and suggest one that reaches a target.
@@ -146,6 +150,7 @@ where
         Some(Command::Simulate(args)) => simulate::run(&args, io),
         Some(Command::Assemble(args)) => assemble::run(&args, io),
         Some(Command::Measure(args)) => measure::run(&args, io),
+        Some(Command::Report(args)) => report::run(&args, io),
         Some(Command::Inspect(args)) => inspect::run(&args, io),
         Some(Command::Plan(args)) => plan::run(&args, io),
         Some(Command::Ports(args)) => ports::run(&args, io),

@@ -64,6 +64,16 @@ impl RailSphere {
         }
     }
 
+    /// The model a calibration file holds: its sphere centre (frame of stop 0), direction
+    /// and radius, as solved.
+    pub fn from_calibration(c: &crate::model::Calibration) -> RailSphere {
+        RailSphere {
+            center_mm: Point3::from(c.sphere_center_mm),
+            direction: Vector3::from(c.direction),
+            radius_mm: c.sphere_radius_mm,
+        }
+    }
+
     /// A scan point of a stop at travel `travel_mm`, mapped to frame 0 (paper eq. 8).
     pub fn to_frame0(&self, p: &Point2<f64>, travel_mm: f64) -> Point3<f64> {
         Point3::new(p.x, p.y, 0.0) + self.direction * travel_mm

@@ -375,6 +375,16 @@ pub(crate) fn check_stop_set(used: &[&StopPoints], total: usize) -> Result<(), S
     Ok(())
 }
 
+/// Per-stop residual statistics of `stops` at `model`, built as [`Solution::stops`] are
+/// (the same function): points, h_k = (c − d_k v)_z, the predicted slice radius
+/// √(r² − h_k²), RMS, mean and largest |residual|. `fitted_circle_radius_mm` is left `None`.
+/// For a report or a view of a calibration read from a file, with
+/// [`RailSphere::from_calibration`] as `model`.
+pub fn stop_residuals(stops: &[StopPoints], model: &RailSphere) -> Vec<StopResidual> {
+    let refs: Vec<&StopPoints> = stops.iter().collect();
+    residual_statistics(&refs, model).0
+}
+
 /// Per-stop statistics and the global E and RMS at `model`.
 pub(crate) fn residual_statistics(
     stops: &[&StopPoints],
