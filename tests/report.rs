@@ -404,3 +404,56 @@ fn cli_bad_input_exits_2_naming_the_file() {
     }
     assert!(!out.exists());
 }
+
+#[test]
+fn cli_report_of_free_radius_and_paper_calibrations() {
+    let dir = tempfile::tempdir().unwrap();
+    let session = data("paper_like.session.json");
+    for (extra, expect) in [
+        (
+            vec!["--free-radius"],
+            vec!["mm (estimated)", "paper (re-solved)"],
+        ),
+        (
+            vec!["--method", "paper"],
+            vec![
+                "paper (Liu et al. 2025, eq. 3-11)",
+                "local fit only",
+                "paper (calibration)",
+                "joint (re-solved)",
+            ],
+        ),
+    ] {
+        let calib = dir.path().join("calib.json");
+        let mut argv = vec![
+            "solve",
+            session.to_str().unwrap(),
+            "--out",
+            calib.to_str().unwrap(),
+        ];
+        argv.extend(extra.iter().copied());
+        let (code, _, err) = railcal(&argv);
+        assert_eq!(code, 0, "{err}");
+        let out = dir.path().join("r.html");
+        let (code, _, err) = railcal(&[
+            "report",
+            session.to_str().unwrap(),
+            "--calib",
+            calib.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            "--compare",
+        ]);
+        assert_eq!(code, 0, "{extra:?}: {err}");
+        let html = std::fs::read_to_string(&out).unwrap();
+        for e in expect {
+            assert!(html.contains(e), "{extra:?}: {e} missing");
+        }
+        let c = files::read_calibration(&calib).unwrap();
+        if c.radius_estimated {
+            // The radius with its 1-σ, from the covariance at the stored estimate.
+            let row = format!("{:.3} ± 0.", c.sphere_radius_mm);
+            assert!(html.contains(&row), "{row}");
+        }
+    }
+}

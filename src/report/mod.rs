@@ -27,9 +27,22 @@ pub use time::{civil_from_days, days_from_civil, format_utc, utc_now};
 use svg::{Axis, COLOURS, Chart, EXCLUDED, Swatch};
 
 /// Everything the report shows. The CLI fills it from files (a calibration and the sphere
-/// found again in its session); the workbench from its [`Solution`](crate::solver::Solution)
-/// (`calibration = solution.to_calibration()`, `stop_residuals = &solution.stops`,
-/// `radius_sigma_mm = solution.radius_sigma_mm`).
+/// found again in its session, `src/cli/report.rs`). The workbench fills it from its state:
+///
+/// - `calibration`: `solution.to_calibration()` (kept in a local: the input borrows it);
+///   `radius_sigma_mm`: `solution.radius_sigma_mm`; `calibration_source`: the exported
+///   file's name or "solved in the workbench".
+/// - `detection`: `Some(&detection)` (circle radii, arcs and the finder's notes per stop).
+/// - `stop_residuals`: `&solution.stops` (the stops used), or, to show the unticked stops'
+///   bars too (greyed), `solver::solution::stop_residuals(&detection.stop_points(),
+///   &solution.model())`.
+/// - `included`: the include box of every session stop (false where no sphere was found).
+/// - `iterations`: `[("joint", &joint.iterations), ("paper", &paper.iterations)]`, the
+///   solutions it has, the reported one first.
+/// - `diagnostics`: `Some(&diagnostics)` when run; `validation`: `Some(ValidationInput {
+///   source, measurement: &measurement, nominal })` after a measurement.
+/// - `notes`: `solution.warnings` as text; `software_version`:
+///   `env!("CARGO_PKG_VERSION")`; `generated_at`: [`utc_now()`].
 #[derive(Debug, Clone)]
 pub struct ReportInput<'a> {
     /// Where the session came from (a file name), shown as given.
@@ -199,6 +212,10 @@ impl FromStr for NominalCheck {
 }
 
 /// Escapes text for HTML element content and quoted attribute values: `& < > " '`.
+///
+/// ```
+/// assert_eq!(railcal::report::escape_html("<b>\"a\" & b</b>"), "&lt;b&gt;&quot;a&quot; &amp; b&lt;/b&gt;");
+/// ```
 pub fn escape_html(text: &str) -> String {
     let mut out = String::with_capacity(text.len());
     for c in text.chars() {
@@ -409,10 +426,10 @@ pub fn render_html(input: &ReportInput<'_>) -> String {
         out.push_str("</ul>\n");
     }
     out.push_str(&format!(
-        "<footer>railcal {} · generated {} · method of Liu C., Luo Y., Wang Y., Sun L., \
+        "<footer>railcal {} · generated {} · the paper method: Liu C., Luo Y., Wang Y., Sun L., \
          \"2D LiDAR Calibration of Linear Movement Based on Standard Sphere\", Journal of \
-         Shenyang Ligong University, 2025(6), DOI 10.3969/j.issn.1003-1251.2025.06.006, with \
-         railcal's joint maximum-likelihood solver.</footer>\n</body>\n</html>\n",
+         Shenyang Ligong University, 2025(6), DOI 10.3969/j.issn.1003-1251.2025.06.006; the \
+         joint maximum-likelihood solver is railcal's.</footer>\n</body>\n</html>\n",
         escape_html(input.software_version),
         escape_html(&input.generated_at)
     ));

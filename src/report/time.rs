@@ -39,6 +39,10 @@ pub fn days_from_civil(year: i64, month: u32, day: u32) -> i64 {
 }
 
 /// `unix_secs` (seconds since 1970-01-01 00:00:00 UTC) as "YYYY-MM-DD HH:MM:SS UTC".
+///
+/// ```
+/// assert_eq!(railcal::report::format_utc(951_825_600), "2000-02-29 12:00:00 UTC");
+/// ```
 pub fn format_utc(unix_secs: i64) -> String {
     let days = unix_secs.div_euclid(SECS_PER_DAY);
     let secs = unix_secs.rem_euclid(SECS_PER_DAY);
