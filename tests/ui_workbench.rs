@@ -340,3 +340,39 @@ fn the_planner_and_the_diagnostics_are_shown() {
             .is_some()
     );
 }
+
+#[test]
+fn the_report_button_writes_a_self_contained_report() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let mut h = harness(fast_sim_settings(dir.path()));
+    h.state_mut().settings.method = railcal::ui::settings::MethodSetting::Both;
+    h.state_mut()
+        .open_path(&root.join("tests/data/paper_like.session.json"));
+    step_until(&mut h, "both solves and the diagnostics", |a| {
+        !a.is_busy() && a.analysis.paper.is_some() && a.planning.diagnostics.is_some()
+    });
+    let out = dir.path().join("report.html");
+    click_tab(&mut h, Tab::Files);
+    h.state_mut().path_input = out.display().to_string();
+    h.step();
+    h.get_by_label("Write report").click();
+    h.step();
+    let html = std::fs::read_to_string(&out).unwrap();
+    let v = h
+        .state()
+        .analysis
+        .joint
+        .as_ref()
+        .unwrap()
+        .solution
+        .direction;
+    assert!(html.contains(&format!("{:.6}", v.x)), "v is in the report");
+    assert!(html.matches("<svg").count() >= 2);
+    assert!(
+        html.contains("rail scale"),
+        "the diagnostics are in the report"
+    );
+    assert!(!html.contains("<script") && !html.contains("https://"));
+    assert!(h.query_by_label_contains("report written to").is_some());
+}

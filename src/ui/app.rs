@@ -158,6 +158,7 @@ pub(super) enum DialogResult {
     SaveSession(Option<PathBuf>),
     ExportCalibration(Option<PathBuf>),
     ExportPly(Option<PathBuf>),
+    Report(Option<PathBuf>),
 }
 
 /// Keyboard shortcuts.
@@ -385,6 +386,7 @@ impl Workbench {
             DialogResult::SaveSession(Some(p)) => self.save_session_to(&p),
             DialogResult::ExportCalibration(Some(p)) => self.export_calibration_to(&p),
             DialogResult::ExportPly(Some(p)) => self.export_ply_to(&p),
+            DialogResult::Report(Some(p)) => self.write_report_to(&p),
             _ => self.say(Level::Info, no_dialog),
         }
     }
@@ -725,6 +727,9 @@ impl Workbench {
                 }
                 if ui.button("Export PLY cloud…").clicked() {
                     self.ask_path(DialogResult::ExportPly, true);
+                }
+                if ui.button("Write report…").clicked() {
+                    self.ask_path(DialogResult::Report, true);
                 }
                 ui.separator();
                 let recent = self.settings.recent_files.clone();

@@ -60,6 +60,13 @@ impl Workbench {
             {
                 self.ask_path(DialogResult::ExportPly, true);
             }
+            if ui
+                .button("Write report…")
+                .on_hover_text("One self-contained HTML file: setup, charts, results with uncertainty, stops, diagnostics and validation.")
+                .clicked()
+            {
+                self.ask_path(DialogResult::Report, true);
+            }
         });
         ui.add_space(6.0);
         ui.label("Or type a path (for machines without a desktop file dialog):");
@@ -68,9 +75,11 @@ impl Workbench {
                 ui,
                 "path",
                 &mut self.path_input,
-                420.0,
-                "A file path for the buttons beside it.",
+                520.0,
+                "A file path for the buttons below it.",
             );
+        });
+        ui.horizontal(|ui| {
             let path = PathBuf::from(self.path_input.trim());
             let has = !self.path_input.trim().is_empty();
             if ui.add_enabled(has, egui::Button::new("Open")).clicked() {
@@ -93,6 +102,12 @@ impl Workbench {
                 .clicked()
             {
                 self.export_ply_to(&path);
+            }
+            if ui
+                .add_enabled(has, egui::Button::new("Write report"))
+                .clicked()
+            {
+                self.write_report_to(&path);
             }
         });
         ui.add_space(6.0);
@@ -126,5 +141,91 @@ impl Workbench {
                     ui.colored_label(color, &e.text);
                 }
             });
+    }
+}
+
+impl Workbench {
+    /// Writes the calibration report (one self-contained HTML file) of the open session
+    /// and its best solution, with the diagnostics and the validation when they exist.
+    pub fn write_report_to(&mut self, path: &std::path::Path) {
+        use crate::report::{self, NominalCheck, NominalKind, ReportInput, ValidationInput};
+        let (Some(doc), Some(run)) = (self.doc.as_ref(), self.analysis.best()) else {
+            self.say(
+                Level::Warning,
+                "nothing to report: open a session and solve first",
+            );
+            return;
+        };
+        let calibration = run.calibration();
+        let detection = self.analysis.detection.as_ref();
+        let residuals = detection.map_or_else(
+            || run.solution.stops.clone(),
+            |d| crate::solver::solution::stop_residuals(&d.stop_points(), &run.solution.model()),
+        );
+        let method = calibration.method.as_str();
+        let mut curves: Vec<(&str, &[crate::model::IterationRecord])> = vec![(method, &run.curve)];
+        // The best run is the joint one when both ran: the paper's curve goes beside it.
+        let other = match (&self.analysis.joint, &self.analysis.paper) {
+            (Some(_), Some(p)) => Some(("paper", p)),
+            _ => None,
+        };
+        if let Some((name, r)) = other {
+            curves.push((name, &r.curve));
+        }
+        let mut nominal = Vec::new();
+        for (&(a, b), n) in &self.validate.nominal {
+            if let Some(deg) = n.angle_deg {
+                nominal.push(NominalCheck {
+                    a,
+                    b,
+                    kind: NominalKind::AngleDeg,
+                    nominal: deg,
+                    tolerance: self.validate.tolerance_deg,
+                });
+            }
+            if n.distance_mm > 0.0 {
+                nominal.push(NominalCheck {
+                    a,
+                    b,
+                    kind: NominalKind::DistanceMm,
+                    nominal: n.distance_mm,
+                    tolerance: self.validate.tolerance_mm,
+                });
+            }
+        }
+        let validation_source = self
+            .validate
+            .session
+            .as_ref()
+            .map_or_else(String::new, |(p, _)| p.display().to_string());
+        let validation = self.validate.result.as_ref().map(|(m, _)| ValidationInput {
+            source: &validation_source,
+            measurement: m,
+            nominal,
+        });
+        let title = doc.title();
+        let notes: Vec<String> =
+            super::document::support_warnings(run, detection, self.settings.noise_mm);
+        let input = ReportInput {
+            session_source: &title,
+            session: &doc.session,
+            calibration_source: "solved in the workbench",
+            calibration: &calibration,
+            radius_sigma_mm: run.solution.radius_sigma_mm,
+            detection,
+            stop_residuals: &residuals,
+            included: &doc.included,
+            iterations: &curves,
+            diagnostics: self.planning.diagnostics.as_ref(),
+            validation,
+            notes,
+            software_version: env!("CARGO_PKG_VERSION"),
+            generated_at: report::utc_now(),
+        };
+        let html = report::render_html(&input);
+        match report::write_report(path, &html) {
+            Ok(()) => self.say(Level::Info, format!("report written to {}", path.display())),
+            Err(e) => self.say(Level::Error, format!("report not written: {e}")),
+        }
     }
 }
