@@ -1,36 +1,13 @@
 //! The headless subcommands, end to end: exit codes, what they print and write.
 #![allow(clippy::unwrap_used)] // test helpers may panic on bad fixtures
 
-use std::path::{Path, PathBuf};
+#[path = "common/cli.rs"]
+mod common_cli;
+use common_cli::*;
+
 use std::process::Command;
 
-use railcal::cli::{Output, run};
 use railcal::files;
-
-fn data(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("tests/data")
-        .join(name)
-}
-
-/// Runs a command line in-process; returns (exit code, stdout, stderr).
-fn railcal(args: &[&str]) -> (i32, String, String) {
-    let mut out = Vec::new();
-    let mut err = Vec::new();
-    let argv = std::iter::once("railcal").chain(args.iter().copied());
-    let code = run(
-        argv,
-        &mut Output {
-            out: &mut out,
-            err: &mut err,
-        },
-    );
-    (
-        code,
-        String::from_utf8_lossy(&out).into_owned(),
-        String::from_utf8_lossy(&err).into_owned(),
-    )
-}
 
 fn truth_direction(name: &str) -> [f64; 3] {
     let text = std::fs::read_to_string(data(name)).unwrap();

@@ -2,35 +2,12 @@
 //! sample, with its truth), the JSON contract, the naive direction, and bad input.
 #![allow(clippy::unwrap_used)] // test helpers may panic on bad fixtures
 
-use std::path::{Path, PathBuf};
+#[path = "common/cli.rs"]
+mod common_cli;
+use common_cli::*;
 
-use railcal::cli::{Output, run};
 use railcal::files;
 use railcal::sim;
-
-fn asset(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("assets")
-        .join(name)
-}
-
-fn railcal(args: &[&str]) -> (i32, String, String) {
-    let mut out = Vec::new();
-    let mut err = Vec::new();
-    let argv = std::iter::once("railcal").chain(args.iter().copied());
-    let code = run(
-        argv,
-        &mut Output {
-            out: &mut out,
-            err: &mut err,
-        },
-    );
-    (
-        code,
-        String::from_utf8_lossy(&out).into_owned(),
-        String::from_utf8_lossy(&err).into_owned(),
-    )
-}
 
 fn vec3(v: &serde_json::Value) -> [f64; 3] {
     let a = v.as_array().unwrap();

@@ -3,9 +3,10 @@
 //! to end (diagnostics, the other method's curve, the box validation, bad input).
 #![allow(clippy::unwrap_used)] // test helpers may panic on bad fixtures
 
-use std::path::{Path, PathBuf};
+#[path = "common/cli.rs"]
+mod common_cli;
+use common_cli::*;
 
-use railcal::cli::{Output, run};
 use railcal::files;
 use railcal::model::{Calibration, IterationRecord, Session};
 use railcal::pipeline::{self, CalibrateOptions, MethodChoice};
@@ -14,36 +15,6 @@ use railcal::solver::Solution;
 use railcal::solver::sphere_find::SphereDetection;
 
 const DATE: &str = "2026-12-13 01:01:01 UTC";
-
-fn data(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("tests/data")
-        .join(name)
-}
-
-fn asset(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("assets")
-        .join(name)
-}
-
-fn railcal(args: &[&str]) -> (i32, String, String) {
-    let mut out = Vec::new();
-    let mut err = Vec::new();
-    let argv = std::iter::once("railcal").chain(args.iter().copied());
-    let code = run(
-        argv,
-        &mut Output {
-            out: &mut out,
-            err: &mut err,
-        },
-    );
-    (
-        code,
-        String::from_utf8_lossy(&out).into_owned(),
-        String::from_utf8_lossy(&err).into_owned(),
-    )
-}
 
 /// The paper-like sample, the sphere found in it and a solve of `method` on the stops
 /// `included` keeps.
