@@ -376,3 +376,49 @@ fn the_report_button_writes_a_self_contained_report() {
     assert!(!html.contains("<script") && !html.contains("https://"));
     assert!(h.query_by_label_contains("report written to").is_some());
 }
+
+#[test]
+fn an_unfinished_capture_is_offered_for_resuming_and_completes_in_the_same_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut settings = fast_sim_settings(dir.path());
+    settings.plan_end_mm = 90.0; // 10 stops
+    settings.sim_speed = 5.0; // slow enough to cancel part-way
+    let mut h = harness(settings);
+    h.get_by_label("Connect devices").click();
+    step_until(&mut h, "the rig", |a| {
+        matches!(a.rig, RigState::Connected(..))
+    });
+    click_tab(&mut h, Tab::Capture);
+    h.get_by_label("Start capture").click();
+    step_until(&mut h, "three stops", |a| {
+        a.doc.as_ref().is_some_and(|d| d.session.stops.len() >= 3)
+    });
+    h.get_by_label("Cancel").click();
+    step_until(&mut h, "the cancelled capture", |a| {
+        matches!(a.rig, RigState::Connected(..))
+    });
+    let path = h.state().doc.as_ref().unwrap().path.clone().unwrap();
+    let partial = railcal::files::read_session(&path)
+        .unwrap()
+        .session
+        .stops
+        .len();
+    assert!(partial < 10, "{partial} stops");
+    assert!(h.state().settings.unfinished_capture.is_some());
+
+    // Reopening the file offers the resume; it captures the missing stops into it.
+    h.state_mut().open_path(&path);
+    h.step();
+    assert_eq!(h.state().resume_offer.as_deref(), Some(path.as_path()));
+    assert!(h.query_by_label_contains("An unfinished capture").is_some());
+    h.get_by_label("Resume capture").click();
+    step_until(&mut h, "the resumed capture", |a| {
+        matches!(a.rig, RigState::Capturing(_))
+    });
+    step_until(&mut h, "its end", |a| {
+        matches!(a.rig, RigState::Connected(..))
+    });
+    let done = railcal::files::read_session(&path).unwrap().session;
+    assert_eq!(done.stops.len(), 10);
+    assert!(h.state().settings.unfinished_capture.is_none());
+}
