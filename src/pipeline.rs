@@ -8,6 +8,7 @@ use crate::model::{IterationRecord, Session};
 use crate::solver::joint::{self, JointOptions, Loss};
 use crate::solver::noise::RangeNoise;
 use crate::solver::paper::{self, Exclude, PaperOptions};
+use crate::solver::planes::{PlaneOptions, band_for_noise_mm};
 use crate::solver::sphere_find::{FindError, FindOptions, Roi, SphereDetection, find_sphere};
 use crate::solver::{Solution, SolveError, StopPoints};
 
@@ -69,6 +70,18 @@ pub fn noise_model(session: &Session, sigma_mm: f64) -> RangeNoise {
         sigma_mm,
         quantisation_mm,
         ..default
+    }
+}
+
+/// Plane extraction for a scan of `session`'s lidar: at most `max_planes` planes, the
+/// inlier band from the range noise σ₀ and the session's quantisation.
+#[must_use]
+pub fn plane_options(session: &Session, noise_mm: f64, max_planes: usize) -> PlaneOptions {
+    let noise = noise_model(session, noise_mm);
+    PlaneOptions {
+        max_planes,
+        distance_threshold_mm: band_for_noise_mm(noise.sigma_mm, noise.quantisation_mm),
+        ..PlaneOptions::default()
     }
 }
 

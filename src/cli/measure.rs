@@ -17,7 +17,7 @@ use crate::solver::measure::{
     MeasureError, MeasureOptions, Measurement, PARALLEL_TOLERANCE_DEG, RailCloud, Sigma,
     measure_cloud,
 };
-use crate::solver::planes::{PlaneOptions, band_for_noise_mm};
+use crate::solver::planes::PlaneOptions;
 
 /// A direction typed on the command line: `X,Y,Z` (normalised when used).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -189,20 +189,13 @@ pub fn run(args: &MeasureArgs, io: &mut Output<'_>) -> Result<(), CliError> {
         )
         .ok();
     }
-    let q_mm = session
-        .lidar
-        .as_ref()
-        .and_then(|l| l.range_resolution_mm)
-        .filter(|q| q.is_finite() && *q >= 0.0)
-        .unwrap_or(0.25);
-    let defaults = PlaneOptions::default();
     let opts = MeasureOptions {
         planes: PlaneOptions {
-            max_planes: args.planes,
-            distance_threshold_mm: band_for_noise_mm(args.noise_mm, q_mm),
-            min_inliers: args.min_inliers.unwrap_or(defaults.min_inliers),
+            min_inliers: args
+                .min_inliers
+                .unwrap_or(PlaneOptions::default().min_inliers),
             seed: args.seed,
-            ..defaults
+            ..crate::pipeline::plane_options(session, args.noise_mm, args.planes)
         },
         direction_sigma_deg: sigma_deg,
     };

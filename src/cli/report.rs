@@ -29,7 +29,6 @@ use crate::solver::geometry::{self, RailSphere, ResidualModel};
 use crate::solver::joint::{self, Loss};
 use crate::solver::measure::{MeasureError, MeasureOptions, measure_stops};
 use crate::solver::noise::RangeNoise;
-use crate::solver::planes::{PlaneOptions, band_for_noise_mm};
 use crate::solver::solution::stop_residuals;
 use crate::solver::sphere_find::Roi;
 
@@ -228,20 +227,8 @@ pub fn run(args: &ReportArgs, io: &mut Output<'_>) -> Result<(), CliError> {
             for w in &box_session.warnings {
                 writeln!(io.err, "railcal: warning: {w}").ok();
             }
-            let q_mm = box_session
-                .session
-                .lidar
-                .as_ref()
-                .and_then(|l| l.range_resolution_mm)
-                .filter(|q| q.is_finite() && *q >= 0.0)
-                .unwrap_or(0.25);
-            let defaults = PlaneOptions::default();
             let mopts = MeasureOptions {
-                planes: PlaneOptions {
-                    max_planes: args.planes,
-                    distance_threshold_mm: band_for_noise_mm(args.noise_mm, q_mm),
-                    ..defaults
-                },
+                planes: pipeline::plane_options(&box_session.session, args.noise_mm, args.planes),
                 direction_sigma_deg: calibration.direction_uncertainty_deg,
             };
             let v = Vector3::from(calibration.direction);

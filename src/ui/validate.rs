@@ -255,10 +255,11 @@ impl Workbench {
         let v = Vector3::from(cal.calibration.direction);
         let opts = MeasureOptions {
             direction_sigma_deg: cal.calibration.direction_uncertainty_deg.max(0.0),
-            planes: crate::solver::planes::PlaneOptions {
-                max_planes: self.validate.max_planes.clamp(1, 20),
-                ..Default::default()
-            },
+            planes: crate::pipeline::plane_options(
+                session,
+                self.settings.noise_mm,
+                self.validate.max_planes.clamp(1, 20),
+            ),
         };
         let session = Arc::clone(session);
         let job = Job::spawn("measure", self.waker.clone(), move |_: &Reporter<()>, _| {
