@@ -382,7 +382,7 @@ fn an_unfinished_capture_is_offered_for_resuming_and_completes_in_the_same_file(
     let dir = tempfile::tempdir().unwrap();
     let mut settings = fast_sim_settings(dir.path());
     settings.plan_end_mm = 90.0; // 10 stops
-    settings.sim_speed = 5.0; // slow enough to cancel part-way
+    settings.sim_speed = 2.0; // slow enough to cancel part-way
     let mut h = harness(settings);
     h.get_by_label("Connect devices").click();
     step_until(&mut h, "the rig", |a| {
@@ -419,6 +419,7 @@ fn an_unfinished_capture_is_offered_for_resuming_and_completes_in_the_same_file(
         matches!(a.rig, RigState::Connected(..))
     });
     let done = railcal::files::read_session(&path).unwrap().session;
-    assert_eq!(done.stops.len(), 10);
+    let log: Vec<String> = h.state().status.iter().map(|s| s.text.clone()).collect();
+    assert_eq!(done.stops.len(), 10, "{log:#?}");
     assert!(h.state().settings.unfinished_capture.is_none());
 }

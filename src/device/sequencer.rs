@@ -649,6 +649,7 @@ impl Run {
 
     fn run_plan(&mut self) -> Result<(), Abort> {
         self.load_existing()?;
+        self.wait_rail_settled()?;
         let plan = self.cfg.plan.clone();
         let total = plan.stops_mm.len();
         let todo: Vec<usize> = (0..total)
@@ -710,6 +711,27 @@ impl Run {
             return Err(Abort::Failed(format!("saving the session: {e}")));
         }
         Ok(session.stops.len())
+    }
+
+    /// Waits while the rail is still moving or homing (e.g. finishing the move of a run
+    /// cancelled just before), so the first move is not refused as busy.
+    fn wait_rail_settled(&mut self) -> Result<(), Abort> {
+        let clock = self.cfg.clock;
+        let t0 = clock.now_s();
+        while matches!(
+            self.rail.status().state,
+            RailState::Moving | RailState::Homing
+        ) {
+            self.poll_commands()?;
+            if clock.now_s() - t0 > self.cfg.plan.move_timeout_s {
+                return Err(Abort::Failed(format!(
+                    "the rail was still moving after {} s before the first stop",
+                    self.cfg.plan.move_timeout_s
+                )));
+            }
+            self.pump_devices(Duration::from_millis(5))?;
+        }
+        Ok(())
     }
 
     /// Handles commands; `Err` on cancel / stop-now.
