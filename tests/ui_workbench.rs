@@ -423,3 +423,37 @@ fn an_unfinished_capture_is_offered_for_resuming_and_completes_in_the_same_file(
     assert_eq!(done.stops.len(), 10, "{log:#?}");
     assert!(h.state().settings.unfinished_capture.is_none());
 }
+
+#[test]
+fn dragging_in_the_live_scan_sets_the_region_of_interest() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut h = harness(fast_sim_settings(dir.path()));
+    h.get_by_label("Connect devices").click();
+    step_until(&mut h, "live revolutions", |a| a.live.revolutions_seen > 2);
+    click_tab(&mut h, Tab::Live);
+    h.get_by_label("Draw region").click();
+    h.step();
+    assert!(h.state().live.roi_mode);
+    // Drag across the middle of the plot, in small steps as a hand would.
+    let (a, b) = (egui::pos2(500.0, 300.0), egui::pos2(800.0, 550.0));
+    h.hover_at(a);
+    h.step();
+    h.drag_at(a);
+    h.step();
+    for i in 1..=10 {
+        h.hover_at(a + (b - a) * (i as f32 / 10.0));
+        h.step();
+    }
+    h.drop_at(b);
+    h.run_steps(3);
+    let roi = h.state().live.roi.expect("a region was set");
+    assert!(
+        roi.range_max_mm > roi.range_min_mm && roi.angle_span_deg() > 0.1,
+        "{roi:?}"
+    );
+    assert!(!h.state().live.roi_mode, "drawing ends with the drag");
+    assert!(h.query_by_label_contains("(deg:deg:mm:mm)").is_some());
+    h.get_by_label("Clear region").click();
+    h.step();
+    assert!(h.state().live.roi.is_none());
+}
