@@ -102,8 +102,12 @@ fn sim_capture_end_to_end_recovers_true_direction() {
     let (lidar, rail, _control, rig_cfg) = rig(clock, 7);
     let mut plan = CapturePlan::from_range(0.0, 170.0, 10.0).unwrap();
     plan.revolutions_per_stop = 2;
-    // No fixed settle wait: the settle guard alone must keep the sway out of the data.
+    // No fixed settle wait: the settle guard alone must keep the sway out of the data. Its
+    // tolerance is tightened to 1.5 mm (about twice the median |Δ| of two steady
+    // revolutions, 0.76 mm at σ = 0.8): at the default 2.4 mm a decaying sway that happens
+    // to agree between two revolutions was let through on a slow CI run (error 4σ).
     plan.settle_s = 0.0;
+    plan.steady_tolerance_mm = 1.5;
     let n = plan.stops_mm.len();
     let h =
         SequencerHandle::spawn(lidar, rail, capture_cfg(plan, &out, clock), no_waker()).unwrap();
