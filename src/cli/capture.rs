@@ -409,7 +409,7 @@ pub fn run(args: &CaptureArgs, io: &mut Output<'_>) -> Result<(), CliError> {
 
 /// Refuses a plan with a stop outside the rail's travel (before anything moves).
 fn check_plan(plan: &CapturePlan, limits: TravelLimits) -> Result<(), CliError> {
-    match plan.stops_mm.iter().find(|t| !limits.contains(**t)) {
+    match plan.first_outside(limits) {
         Some(t) => Err(CliError::Input(format!(
             "stop {t} mm is outside the rail's travel [{}, {}] mm (--min-mm/--max-mm)",
             limits.min_mm, limits.max_mm

@@ -75,7 +75,7 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use super::clock::Clock;
-use super::rail::{RailEvent, RailState};
+use super::rail::{RailEvent, RailState, TravelLimits};
 use super::rail_driver::{RailCommand, RailHandle, RailHandleEvent};
 use super::source::{LidarEvent, LidarHandle, Revolution, Waker, send_until_delivered};
 use crate::files;
@@ -177,6 +177,12 @@ impl CapturePlan {
             stops_mm,
             ..Self::default()
         })
+    }
+
+    /// The first stop outside the rail's travel, if any (checked before anything moves).
+    #[must_use]
+    pub fn first_outside(&self, limits: TravelLimits) -> Option<f64> {
+        self.stops_mm.iter().copied().find(|t| !limits.contains(*t))
     }
 
     /// Checks the plan.

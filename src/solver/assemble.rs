@@ -3,7 +3,7 @@
 
 use nalgebra::{Point2, Point3, Vector3};
 
-use crate::model::Stop;
+use crate::model::{Scan, Stop};
 
 /// One return mapped to the frame of stop 0.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -27,6 +27,24 @@ pub fn to_frame0(point_mm: &Point2<f64>, travel_mm: f64, direction: &Vector3<f64
     Point3::new(point_mm.x, point_mm.y, 0.0) + direction * travel_mm
 }
 
+/// The valid returns of one scan (finite angle, positive range) in its own lidar plane, in
+/// scan order: (index of the return, point, intensity or 0).
+pub fn plane_returns(scan: &Scan) -> impl Iterator<Item = (usize, Point2<f64>, f64)> + '_ {
+    scan.angle_deg
+        .iter()
+        .zip(&scan.range_mm)
+        .enumerate()
+        .filter(|&(i, (angle_deg, _))| scan.is_valid(i) && angle_deg.is_finite())
+        .map(|(i, (&angle_deg, &range_mm))| {
+            let intensity = scan
+                .intensity
+                .as_ref()
+                .and_then(|v| v.get(i).copied())
+                .unwrap_or(0.0);
+            (i, polar_to_plane(angle_deg, range_mm), intensity)
+        })
+}
+
 /// Every valid return of every stop, mapped to the frame of stop 0 with direction `v`.
 pub fn assemble(stops: &[Stop], direction: &Vector3<f64>) -> Vec<AssembledPoint> {
     let base_mm = stops.first().map_or(0.0, |s| s.rail_mm);
@@ -34,18 +52,7 @@ pub fn assemble(stops: &[Stop], direction: &Vector3<f64>) -> Vec<AssembledPoint>
     for (stop_index, stop) in stops.iter().enumerate() {
         let travel_mm = stop.rail_mm - base_mm;
         for scan in &stop.scans {
-            for (i, (&angle_deg, &range_mm)) in
-                scan.angle_deg.iter().zip(&scan.range_mm).enumerate()
-            {
-                if !scan.is_valid(i) || !angle_deg.is_finite() {
-                    continue;
-                }
-                let p = polar_to_plane(angle_deg, range_mm);
-                let intensity = scan
-                    .intensity
-                    .as_ref()
-                    .and_then(|v| v.get(i).copied())
-                    .unwrap_or(0.0);
+            for (_, p, intensity) in plane_returns(scan) {
                 out.push(AssembledPoint {
                     position_mm: to_frame0(&p, travel_mm, direction),
                     intensity,

@@ -32,7 +32,7 @@
 
 use nalgebra::{Point2, Point3, Vector3};
 
-use super::assemble::polar_to_plane;
+use super::assemble::plane_returns;
 use super::planes::{self, PlaneError, PlaneFit, PlaneOptions};
 use crate::model::Stop;
 
@@ -262,13 +262,8 @@ impl RailCloud {
         for (k, stop) in stops.iter().enumerate() {
             let d = stop.rail_mm - base_mm;
             for scan in &stop.scans {
-                for (i, (&angle_deg, &range_mm)) in
-                    scan.angle_deg.iter().zip(&scan.range_mm).enumerate()
-                {
-                    if !scan.is_valid(i) || !angle_deg.is_finite() {
-                        continue;
-                    }
-                    c.plane_mm.push(polar_to_plane(angle_deg, range_mm));
+                for (_, p, _) in plane_returns(scan) {
+                    c.plane_mm.push(p);
                     c.travel_mm.push(d);
                     c.stop_index.push(k);
                 }

@@ -462,7 +462,7 @@ impl Workbench {
             }
             return;
         };
-        let stops = super::document::included_stop_points(det, &doc.included);
+        let stops = crate::pipeline::included_points(det, Some(&doc.included));
         let session: Arc<Session> = Arc::clone(&doc.session);
         let radius_mm = self.analysis.radius_mm.unwrap_or_else(|| self.radius_mm());
         let methods: Vec<MethodChoice> = match self.settings.method {

@@ -10,9 +10,9 @@ use nalgebra::{Point2, Vector3};
 use crate::files::ply::{ply_points, write_ply};
 use crate::files::{self, FileError};
 use crate::model::{Calibration, IterationRecord, Session};
-use crate::solver::assemble::{assemble, polar_to_plane};
+use crate::solver::Solution;
+use crate::solver::assemble::{assemble, plane_returns};
 use crate::solver::sphere_find::SphereDetection;
-use crate::solver::{Solution, StopPoints};
 
 /// The session being worked on.
 #[derive(Debug, Clone)]
@@ -140,25 +140,17 @@ impl Analysis {
     }
 }
 
-/// The sphere points of the included stops.
+/// A stop's raw returns in its lidar plane, mm (every valid return of every revolution),
+/// each with its (scan index, return index), the key of [`SphereDetection`]'s `returns`.
 #[must_use]
-pub fn included_stop_points(detection: &SphereDetection, included: &[bool]) -> Vec<StopPoints> {
-    crate::pipeline::included_points(detection, Some(included))
-}
-
-/// A stop's raw returns in its lidar plane, mm (every valid return of every revolution).
-#[must_use]
-pub fn stop_returns(session: &Session, stop: usize) -> Vec<Point2<f64>> {
+pub fn stop_returns(session: &Session, stop: usize) -> Vec<((usize, usize), Point2<f64>)> {
     let Some(s) = session.stops.get(stop) else {
         return Vec::new();
     };
     s.scans
         .iter()
-        .flat_map(|scan| {
-            (0..scan.range_mm.len().min(scan.angle_deg.len()))
-                .filter(|&i| scan.is_valid(i) && scan.angle_deg[i].is_finite())
-                .map(|i| polar_to_plane(scan.angle_deg[i], scan.range_mm[i]))
-        })
+        .enumerate()
+        .flat_map(|(j, scan)| plane_returns(scan).map(move |(i, p, _)| ((j, i), p)))
         .collect()
 }
 

@@ -12,7 +12,7 @@ use super::app::Workbench;
 use super::plots::{binned_points, circle_line, lidar_frame, polar_label, viridis_bins};
 use super::settings::Settings;
 use crate::device::source::{LidarHealth, Revolution};
-use crate::solver::assemble::polar_to_plane;
+use crate::solver::assemble::plane_returns;
 use crate::solver::sphere_find::{FindOptions, LiveCircle, Roi, live_circles};
 
 /// The live view's state.
@@ -298,24 +298,9 @@ fn scan_points(rev: &Revolution) -> Vec<[f64; 2]> {
 }
 
 fn scan_points_with_intensity(rev: &Revolution) -> (Vec<[f64; 2]>, Vec<f64>) {
-    let s = &rev.scan;
-    let n = s.angle_deg.len().min(s.range_mm.len());
-    let mut pts = Vec::with_capacity(n);
-    let mut vals = Vec::with_capacity(n);
-    for i in 0..n {
-        if !s.is_valid(i) || !s.angle_deg[i].is_finite() {
-            continue;
-        }
-        let p = polar_to_plane(s.angle_deg[i], s.range_mm[i]);
-        pts.push([p.x, p.y]);
-        vals.push(
-            s.intensity
-                .as_ref()
-                .and_then(|v| v.get(i).copied())
-                .unwrap_or(0.0),
-        );
-    }
-    (pts, vals)
+    plane_returns(&rev.scan)
+        .map(|(_, p, intensity)| ([p.x, p.y], intensity))
+        .unzip()
 }
 
 #[cfg(test)]

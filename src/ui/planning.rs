@@ -119,7 +119,7 @@ impl Workbench {
         ) else {
             return;
         };
-        let stops = super::document::included_stop_points(det, &doc.included);
+        let stops = crate::pipeline::included_points(det, Some(&doc.included));
         let solution = run.solution.clone();
         let radius = self.analysis.radius_mm.unwrap_or_else(|| self.radius_mm());
         let opts = self.calibrate_options(MethodChoice::Joint);

@@ -285,7 +285,7 @@ impl Workbench {
                 return;
             }
         };
-        if let Some(t) = plan.stops_mm.iter().find(|t| !meta.limits.contains(**t)) {
+        if let Some(t) = plan.first_outside(meta.limits) {
             let text = format!(
                 "the plan's stop {t} mm is outside the rail's travel [{}, {}] mm",
                 meta.limits.min_mm, meta.limits.max_mm

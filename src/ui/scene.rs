@@ -79,18 +79,18 @@ impl Workbench {
         };
         let all = assemble(&doc.session.stops, &v);
         let stride = all.len().div_ceil(MAX_SCENE_POINTS).max(1);
-        let (zmin, zmax) = all
+        let (ymin, ymax) = all
             .iter()
             .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| {
                 (a.min(p.position_mm.y), b.max(p.position_mm.y))
             });
-        let span = (zmax - zmin).max(1.0);
+        let span = (ymax - ymin).max(1.0);
         let mut pts = Vec::with_capacity(all.len() / stride + 1);
         let mut colors = Vec::with_capacity(all.len() / stride + 1);
         for p in all.iter().step_by(stride) {
             let q = p.position_mm;
             pts.push([q.x as f32, q.y as f32, q.z as f32]);
-            let t = ((q.y - zmin) / span) as f32;
+            let t = ((q.y - ymin) / span) as f32;
             colors.push(colormap::viridis(0.15 + 0.7 * t).gamma_multiply(0.8));
         }
         scene.layers.push(CloudLayer {

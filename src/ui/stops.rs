@@ -191,11 +191,14 @@ impl Workbench {
         let near = self.radius_mm() * 4.0;
         let raw: Vec<_> = stop_returns(&doc.session, k)
             .into_iter()
-            .filter(|p| {
+            .filter(|(_, p)| {
                 det.and_then(|d| d.circle)
                     .is_none_or(|c| (*p - c.circle.center_mm).norm() < near)
             })
             .collect();
+        let taken: std::collections::HashSet<(usize, usize)> = det
+            .map(|d| d.returns.iter().copied().collect())
+            .unwrap_or_default();
         let sphere: Vec<[f64; 2]> = det.map_or_else(Vec::new, |d| {
             d.points_mm.iter().map(|p| [p.x, p.y]).collect()
         });
@@ -208,14 +211,12 @@ impl Workbench {
         let rejected: Vec<[f64; 2]> = match circle {
             Some(c) => raw
                 .iter()
-                .filter(|p| {
+                .filter(|(key, p)| {
                     let d = (*p - c.circle.center_mm).norm();
                     (d - c.circle.radius_mm).abs() < 0.3 * c.circle.radius_mm.max(20.0)
+                        && !taken.contains(key)
                 })
-                .filter(|p| {
-                    !det.is_some_and(|d| d.points_mm.iter().any(|q| (*q - **p).norm() < 1e-9))
-                })
-                .map(|p| [p.x, p.y])
+                .map(|(_, p)| [p.x, p.y])
                 .collect(),
             None => Vec::new(),
         };
@@ -245,7 +246,7 @@ impl Workbench {
             .y_axis_label("y (mm)")
             .show(ui, |plot| {
                 lidar_frame(plot, 200.0);
-                let raw_pts: Vec<[f64; 2]> = raw.iter().map(|p| [p.x, p.y]).collect();
+                let raw_pts: Vec<[f64; 2]> = raw.iter().map(|(_, p)| [p.x, p.y]).collect();
                 plot.points(
                     Points::new("returns", raw_pts)
                         .color(Color32::GRAY)
