@@ -21,7 +21,7 @@ pub use solution::{Solution, SolveError};
 #[cfg(test)]
 use noise::RangeNoise;
 #[cfg(test)]
-#[path = "../../tests/common/synth.rs"]
+#[path = "../../tests/suite/common/synth.rs"]
 pub(crate) mod synth;
 
 use nalgebra::Point2;

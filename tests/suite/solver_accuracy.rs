@@ -3,7 +3,7 @@
 //! grazing floor 0.2, 0.25 mm quantisation, 0.72° step): RMS angle error of v for the joint
 //! method (known and free radius), the paper's method and v = (0, 0, 1), against the
 //! Cramér-Rao bound. Ignored by default; run with
-//! `cargo test --release --test solver_accuracy -- --ignored --nocapture`
+//! `cargo test --release --test suite solver_accuracy:: -- --ignored --nocapture`
 //! (`DRAWS=n` sets the number of noise draws, default 1000; `RESIDUAL=first|second|along`
 //! picks the joint method's residual model).
 
@@ -15,8 +15,7 @@ use railcal::solver::{crlb, joint};
 use rand::SeedableRng;
 use rand_chacha::ChaCha20Rng;
 
-#[path = "common/synth.rs"]
-mod synth;
+use crate::common::synth;
 use railcal::solver::StopPoints;
 use synth::{Scene, angle_between};
 

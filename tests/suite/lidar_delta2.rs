@@ -3,7 +3,7 @@
 //! no-panic fuzz loop.
 //!
 //! The fuzz run (10^6 random and mutated inputs, about 1.5 s) runs with the other tests;
-//! alone: `cargo test --test lidar_delta2 fuzz_million`.
+//! alone: `cargo test --test suite lidar_delta2::fuzz_million`.
 
 // Helpers outside #[test] functions unwrap too, as tests do (clippy.toml allows it there).
 #![allow(clippy::unwrap_used)]
@@ -718,7 +718,7 @@ fn fuzz(n: usize, seed: u64) {
 }
 
 /// The 10^6-input no-panic target (about 1.5 s). Alone:
-/// `cargo test --test lidar_delta2 fuzz_million`.
+/// `cargo test --test suite lidar_delta2::fuzz_million`.
 #[test]
 fn fuzz_million() {
     fuzz(1_000_000, 22);

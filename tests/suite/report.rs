@@ -3,8 +3,7 @@
 //! to end (diagnostics, the other method's curve, the box validation, bad input).
 #![allow(clippy::unwrap_used)] // test helpers may panic on bad fixtures
 
-#[path = "common/cli.rs"]
-mod common_cli;
+use crate::common::cli as common_cli;
 use common_cli::*;
 
 use railcal::files;

@@ -255,7 +255,7 @@ fn files_session_rejects_missing_or_wrong_format() {
 
 #[test]
 fn files_session_rejects_calibration_file() {
-    let calib = include_str!("data/files/calibration_example.json");
+    let calib = include_str!("../data/files/calibration_example.json");
     let e = parse_session(calib.as_bytes(), "c.json").unwrap_err();
     assert_eq!(
         e.to_string(),

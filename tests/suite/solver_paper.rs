@@ -11,8 +11,7 @@ use railcal::solver::solution::{Convergence, Termination};
 use rand::SeedableRng;
 use rand_chacha::ChaCha20Rng;
 
-#[path = "common/synth.rs"]
-mod synth;
+use crate::common::synth;
 use synth::{Scene, angle_between};
 
 /// Noise-free data with correct h signs: every step of the method is exact.

@@ -3,7 +3,7 @@
 //! issue's robustness targets.
 //!
 //! The 10^6-input no-panic run is `#[ignore]`d; run it with
-//! `cargo test --release --test lidar_rplidar -- --ignored fuzz_one_million_inputs --nocapture`.
+//! `cargo test --release --test suite lidar_rplidar:: -- --ignored fuzz_one_million_inputs --nocapture`.
 #![allow(clippy::unwrap_used)]
 
 use proptest::prelude::*;
@@ -1236,7 +1236,7 @@ proptest! {
 
 /// 10^6 random and mutated inputs through the decoder (every start state), the emulator's
 /// request parser and the driver; none may panic. Run:
-/// `cargo test --release --test lidar_rplidar -- --ignored fuzz_one_million_inputs --nocapture`
+/// `cargo test --release --test suite lidar_rplidar:: -- --ignored fuzz_one_million_inputs --nocapture`
 #[test]
 #[ignore = "10^6 inputs; run explicitly (see doc comment)"]
 fn fuzz_one_million_inputs() {

@@ -1,5 +1,5 @@
 //! Test-support generator of synthetic sphere scans (shared by the solver's unit tests and
-//! the `tests/solver_*.rs` integration tests; included by `#[path]`, so it names the crate's
+//! the `tests/suite` integration tests; included by `#[path]`, so it names the crate's
 //! types through its parent module, which must have `StopPoints` and `RangeNoise` in scope).
 //!
 //! The lidar at stop k sits at o_k = d_k v in frame 0 with its axes parallel to frame 0's; a

@@ -3,7 +3,7 @@
 //! corruption figure and a no-panic fuzz loop.
 //!
 //! The fuzz run (10^6 random and mutated inputs, a few seconds) runs with the other tests;
-//! alone: `cargo test --test lidar_ldrobot fuzz_million`.
+//! alone: `cargo test --test suite lidar_ldrobot::fuzz_million`.
 
 // Helpers outside #[test] functions unwrap too, as tests do (clippy.toml allows it there).
 #![allow(clippy::unwrap_used)]
@@ -512,7 +512,7 @@ fn fuzz(n: usize, seed: u64) {
 }
 
 /// The 10^6-input no-panic target (a few seconds). Alone:
-/// `cargo test --test lidar_ldrobot fuzz_million`.
+/// `cargo test --test suite lidar_ldrobot::fuzz_million`.
 #[test]
 fn fuzz_million() {
     fuzz(1_000_000, 22);

@@ -9,7 +9,7 @@ use railcal::files::{
     parse_calibration, parse_session, session_to_json, validate_calibration, validate_session,
 };
 
-const CALIBRATION: &str = include_str!("data/files/calibration_example.json");
+const CALIBRATION: &str = include_str!("../data/files/calibration_example.json");
 
 /// A small valid session in the written layout.
 fn session_text() -> String {

@@ -2,8 +2,7 @@
 //! sample, with its truth), the JSON contract, the naive direction, and bad input.
 #![allow(clippy::unwrap_used)] // test helpers may panic on bad fixtures
 
-#[path = "common/cli.rs"]
-mod common_cli;
+use crate::common::cli as common_cli;
 use common_cli::*;
 
 use railcal::files;

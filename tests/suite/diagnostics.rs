@@ -232,7 +232,7 @@ fn cancelled_and_tiny_sessions_are_errors_not_panics() {
 }
 
 /// The false-alarm rates quoted in the README:
-/// `cargo test --release --test diagnostics -- --ignored --nocapture`.
+/// `cargo test --release --test suite diagnostics:: -- --ignored --nocapture`.
 #[test]
 #[ignore]
 fn false_alarm_rates() {

@@ -1,8 +1,7 @@
 //! The headless subcommands, end to end: exit codes, what they print and write.
 #![allow(clippy::unwrap_used)] // test helpers may panic on bad fixtures
 
-#[path = "common/cli.rs"]
-mod common_cli;
+use crate::common::cli as common_cli;
 use common_cli::*;
 
 use std::process::Command;

@@ -2,8 +2,7 @@
 //! and the GRBL emulator on another, through the CLI in-process.
 #![allow(clippy::unwrap_used)]
 
-#[path = "common/pty.rs"]
-mod pty;
+use crate::common::pty;
 
 use std::path::Path;
 use std::sync::Arc;

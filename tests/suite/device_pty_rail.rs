@@ -2,8 +2,7 @@
 //! jogs, an alarm mid-move, unplugging mid-move, refusals.
 #![allow(clippy::unwrap_used)]
 
-#[path = "common/pty.rs"]
-mod pty;
+use crate::common::pty;
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};

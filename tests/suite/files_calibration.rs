@@ -10,7 +10,7 @@ use railcal::files::{
 use railcal::model::{Calibration, IterationRecord, Method, RailToward};
 use serde_json::{Value, json};
 
-const EXAMPLE: &str = include_str!("data/files/calibration_example.json");
+const EXAMPLE: &str = include_str!("../data/files/calibration_example.json");
 
 fn base() -> Value {
     serde_json::from_str(EXAMPLE).unwrap()

@@ -9,8 +9,7 @@ use railcal::solver::{SolveError, StopPoints, initial};
 use rand::SeedableRng;
 use rand_chacha::ChaCha20Rng;
 
-#[path = "common/synth.rs"]
-mod synth;
+use crate::common::synth;
 use synth::Scene;
 
 /// Runs all three solvers; returns their errors (panics if any returns a non-finite result).

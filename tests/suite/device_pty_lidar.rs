@@ -2,8 +2,7 @@
 //! serial lidar loop and by `railcal scan`.
 #![allow(clippy::unwrap_used)]
 
-#[path = "common/pty.rs"]
-mod pty;
+use crate::common::pty;
 
 use std::time::{Duration, Instant};
 
