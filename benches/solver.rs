@@ -92,6 +92,7 @@ fn benches(c: &mut Criterion) {
                     &mut Output {
                         out: &mut out,
                         err: &mut err,
+                        err_is_terminal: false,
                     },
                 );
                 assert_eq!(code, 0, "{}", String::from_utf8_lossy(&err));

@@ -1,3 +1,3 @@
-fn main() {
-    std::process::exit(railcal::cli::main());
+fn main() -> std::process::ExitCode {
+    railcal::cli::main()
 }

@@ -1,5 +1,5 @@
-//! `railcal assemble SESSION --calib CALIB.json --out cloud.ply`: every valid return mapped
-//! to the frame of stop 0 (eq. 8) as a PLY point cloud.
+//! `railcal assemble SESSION --calib CALIB.json --out cloud.ply|cloud.pcd`: every valid
+//! return mapped to the frame of stop 0 (eq. 8) as a PLY or PCD point cloud.
 
 use std::fmt::Write as _;
 use std::path::PathBuf;
@@ -9,6 +9,7 @@ use nalgebra::Vector3;
 
 use super::{CliError, Output, write_report};
 use crate::files;
+use crate::files::pcd::{LengthUnit, PcdEncoding};
 use crate::solver::assemble::assemble;
 
 /// Arguments of `railcal assemble`.
@@ -19,12 +20,53 @@ pub struct AssembleArgs {
     /// The calibration file whose direction v maps the stops.
     #[arg(long)]
     pub calib: PathBuf,
-    /// Where to write the PLY cloud.
+    /// Where to write the cloud.
     #[arg(long)]
     pub out: PathBuf,
-    /// Write binary little-endian PLY instead of ASCII.
+    /// The cloud's format. Default: from the extension of `--out` (`.pcd` is PCD, anything
+    /// else PLY).
+    #[arg(long, value_enum)]
+    pub format: Option<CloudFormat>,
+    /// Write binary (little-endian) instead of ASCII.
     #[arg(long)]
     pub binary: bool,
+    /// Unit of the coordinates: PLY is always in mm; PCD in mm or m (ROS and PCL expect m).
+    #[arg(long, value_enum, default_value_t = UnitArg::Mm)]
+    pub units: UnitArg,
+}
+
+/// A point cloud format.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum CloudFormat {
+    /// Stanford PLY: x y z intensity stop.
+    Ply,
+    /// PCL's PCD v0.7: x y z intensity stop.
+    Pcd,
+}
+
+/// `--units`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum UnitArg {
+    /// Millimetres.
+    Mm,
+    /// Metres.
+    M,
+}
+
+impl AssembleArgs {
+    fn cloud_format(&self) -> CloudFormat {
+        self.format.unwrap_or_else(|| {
+            let pcd = self
+                .out
+                .extension()
+                .is_some_and(|e| e.eq_ignore_ascii_case("pcd"));
+            if pcd {
+                CloudFormat::Pcd
+            } else {
+                CloudFormat::Ply
+            }
+        })
+    }
 }
 
 /// Runs `railcal assemble`.
@@ -47,22 +89,38 @@ pub fn run(args: &AssembleArgs, io: &mut Output<'_>) -> Result<(), CliError> {
     let v = Vector3::new(x, y, z);
     let cloud = assemble(&loaded.session.stops, &v);
     let points = files::ply::ply_points(&cloud);
-    files::ply::write_ply(&args.out, &points, args.binary)?;
+    let encoding = if args.binary { "binary" } else { "ASCII" };
+    let kind = match args.cloud_format() {
+        CloudFormat::Ply => {
+            if args.units != UnitArg::Mm {
+                return Err(CliError::Input(
+                    "--units m: PLY clouds are written in mm; use --format pcd for metres".into(),
+                ));
+            }
+            files::ply::write_ply(&args.out, &points, args.binary)?;
+            format!("{encoding} PLY, mm")
+        }
+        CloudFormat::Pcd => {
+            let unit = match args.units {
+                UnitArg::Mm => LengthUnit::Millimetres,
+                UnitArg::M => LengthUnit::Metres,
+            };
+            let data = if args.binary {
+                PcdEncoding::Binary
+            } else {
+                PcdEncoding::Ascii
+            };
+            files::pcd::write_pcd(&args.out, &points, data, unit)?;
+            format!("{encoding} PCD, {}", unit.symbol())
+        }
+    };
     let mut t = String::new();
     writeln!(
         t,
-        "wrote {} points from {} stops to {} ({}), v = [{:.6}, {:.6}, {:.6}]",
+        "wrote {} points from {} stops to {} ({kind}), v = [{x:.6}, {y:.6}, {z:.6}]",
         points.len(),
         loaded.session.stops.len(),
         args.out.display(),
-        if args.binary {
-            "binary PLY"
-        } else {
-            "ASCII PLY"
-        },
-        x,
-        y,
-        z
     )
     .ok();
     write_report(io, &t)

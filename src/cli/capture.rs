@@ -26,7 +26,7 @@ use std::time::Duration;
 use clap::{Args, Parser};
 
 use super::rail::GrblArgs;
-use super::{CliError, Output};
+use super::{CliError, Output, interrupt};
 use crate::device::lidar::revolution::Mounting;
 use crate::device::port::Protocol;
 use crate::device::rail::TravelLimits;
@@ -330,9 +330,23 @@ pub fn run(args: &CaptureArgs, io: &mut Output<'_>) -> Result<(), CliError> {
     let handle = SequencerHandle::spawn(rig.lidar, rig.rail, cfg, no_waker())
         .map_err(|e| input(e.to_string()))?;
     let mut operator = Operator::default();
+    let ctrl_c = interrupt::Watch::start();
+    let mut interrupted = false;
+    let mut progress = ProgressWriter::default();
     let (outcome, stops_in_file) = loop {
         if let Some(answer) = operator.answer(io) {
             handle.send(answer);
+        }
+        if ctrl_c.interrupted() && !interrupted {
+            // The stop being written is written whole (atomic replace); the one being
+            // captured is abandoned and captured again on resuming.
+            interrupted = true;
+            writeln!(
+                io.err,
+                "\nrailcal: interrupted: keeping the stops already saved, stopping the rail"
+            )
+            .ok();
+            handle.send(SequencerCommand::StopNow);
         }
         match handle.recv_timeout(Duration::from_millis(100)) {
             Ok(SequencerEvent::OperatorPrompt { target_mm }) => operator.prompt(target_mm, io),
@@ -340,8 +354,7 @@ pub fn run(args: &CaptureArgs, io: &mut Output<'_>) -> Result<(), CliError> {
                 if p.phase != Phase::Moving {
                     operator.answered_mm = None;
                 }
-                write!(io.err, "\r{}", progress_line(&p, clock.speed())).ok();
-                io.err.flush().ok();
+                progress.write(&p, clock.speed(), io);
             }
             Ok(SequencerEvent::Started {
                 total,
@@ -372,7 +385,9 @@ pub fn run(args: &CaptureArgs, io: &mut Output<'_>) -> Result<(), CliError> {
             }
         }
     };
-    writeln!(io.err).ok();
+    if io.err_is_terminal {
+        writeln!(io.err).ok(); // end the redrawn progress line
+    }
     drop(handle);
     match outcome {
         Outcome::Completed => {
@@ -382,6 +397,12 @@ pub fn run(args: &CaptureArgs, io: &mut Output<'_>) -> Result<(), CliError> {
                 args.out.display()
             )
             .ok();
+        }
+        Outcome::Cancelled if interrupted => {
+            return Err(CliError::Interrupted(format!(
+                "interrupted; {stops_in_file} stops are in {}: run the same command again to resume",
+                args.out.display()
+            )));
         }
         Outcome::Cancelled => {
             return Err(CliError::Device(format!(
@@ -555,6 +576,26 @@ impl Operator {
                 None
             }
         }
+    }
+}
+
+/// Progress on stderr: one line redrawn in place on a terminal; elsewhere (a log, a pipe)
+/// a plain line each time a stop is done, so a log holds no carriage-return redraws.
+#[derive(Debug, Default)]
+struct ProgressWriter {
+    /// Stops done at the last plain line.
+    logged_done: Option<usize>,
+}
+
+impl ProgressWriter {
+    fn write(&mut self, p: &Progress, speed: f64, io: &mut Output<'_>) {
+        if io.err_is_terminal {
+            write!(io.err, "\r{}", progress_line(p, speed)).ok();
+        } else if self.logged_done != Some(p.done) {
+            self.logged_done = Some(p.done);
+            writeln!(io.err, "railcal: {}", progress_line(p, speed).trim_end()).ok();
+        }
+        io.err.flush().ok();
     }
 }
 

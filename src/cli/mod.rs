@@ -8,12 +8,15 @@
 mod assemble;
 mod capture;
 mod inspect;
+mod interrupt;
 mod measure;
 mod plan;
 mod ports;
 mod rail;
 mod report;
+mod ros;
 mod scan;
+mod shell;
 mod simulate;
 mod solve;
 
@@ -40,8 +43,10 @@ pub enum Command {
     Solve(solve::SolveArgs),
     /// Write a simulated session with known truth.
     Simulate(simulate::SimulateArgs),
-    /// Map every return to the frame of stop 0 with a calibration and write a PLY cloud.
+    /// Map every return to the frame of stop 0 with a calibration and write a PLY or PCD cloud.
     Assemble(assemble::AssembleArgs),
+    /// Write the calibration as a URDF prismatic joint and print its ROS 2 static transform.
+    ExportRos(ros::ExportRosArgs),
     /// Find the planes of a scanned object and measure their angles and distances.
     Measure(measure::MeasureArgs),
     /// Write the calibration report: one self-contained HTML file with the setup, the
@@ -61,6 +66,10 @@ pub enum Command {
     Capture(capture::CaptureArgs),
     /// Open the workbench window (the default with no subcommand), optionally on a session.
     Workbench(WorkbenchArgs),
+    /// Print a shell completion script (bash, zsh, fish, elvish, powershell).
+    Completions(shell::CompletionsArgs),
+    /// Print the manual page (roff), every subcommand included.
+    Man(shell::ManArgs),
 }
 
 /// Arguments of `railcal workbench`.
@@ -82,6 +91,9 @@ pub enum CliError {
     /// A device failed on valid input (rail alarm, rejected command): exit code 1.
     #[error("{0}")]
     Device(String),
+    /// Interrupted by the user (Ctrl-C): exit code 130, as shells report SIGINT.
+    #[error("{0}")]
+    Interrupted(String),
 }
 
 impl CliError {
@@ -90,6 +102,7 @@ impl CliError {
         match self {
             CliError::Input(_) => 2,
             CliError::Solve(_) | CliError::Device(_) => 1,
+            CliError::Interrupted(_) => 130,
         }
     }
 }
@@ -106,21 +119,47 @@ pub struct Output<'a> {
     pub out: &'a mut dyn Write,
     /// Warnings and errors.
     pub err: &'a mut dyn Write,
+    /// `err` is a terminal: progress may redraw one line with carriage returns. Otherwise
+    /// (a log file, a pipe) progress is written as plain lines.
+    pub err_is_terminal: bool,
 }
 
-/// Runs the command line of the process and returns its exit code.
-pub fn main() -> i32 {
+/// Runs the command line of the process and returns its exit code: the logger
+/// ([`init_logging`]), Ctrl-C ([`interrupt::install`]), then [`run`].
+pub fn main() -> std::process::ExitCode {
+    use std::io::IsTerminal as _;
+    init_logging();
+    interrupt::install();
     let stdout = std::io::stdout();
     let stderr = std::io::stderr();
+    let err_is_terminal = stderr.is_terminal();
     let mut out = stdout.lock();
     let mut err = stderr.lock();
-    run(
+    let code = run(
         std::env::args_os(),
         &mut Output {
             out: &mut out,
             err: &mut err,
+            err_is_terminal,
         },
-    )
+    );
+    std::process::ExitCode::from(u8::try_from(code).unwrap_or(1))
+}
+
+/// The environment variable that sets what is logged to stderr, in `env_logger`'s syntax
+/// (`RAILCAL_LOG=debug`, `RAILCAL_LOG=railcal::device=debug`). Default: warnings and errors.
+/// Device traffic (commands sent, ports opened) is logged at debug level.
+pub const LOG_ENV: &str = "RAILCAL_LOG";
+
+/// Starts the logger of the process (`log` records from railcal, eframe and the devices
+/// go to stderr, filtered by [`LOG_ENV`]).
+fn init_logging() {
+    let env = env_logger::Env::new().filter_or(LOG_ENV, "warn");
+    // A second logger (a host program that set its own) is not an error.
+    env_logger::Builder::from_env(env)
+        .format_timestamp_millis()
+        .try_init()
+        .ok();
 }
 
 /// Runs one command line (`argv[0]` first) and returns the exit code.
@@ -149,6 +188,7 @@ where
         Some(Command::Solve(args)) => solve::run(&args, io),
         Some(Command::Simulate(args)) => simulate::run(&args, io),
         Some(Command::Assemble(args)) => assemble::run(&args, io),
+        Some(Command::ExportRos(args)) => ros::run(&args, io),
         Some(Command::Measure(args)) => measure::run(&args, io),
         Some(Command::Report(args)) => report::run(&args, io),
         Some(Command::Inspect(args)) => inspect::run(&args, io),
@@ -157,6 +197,8 @@ where
         Some(Command::Scan(args)) => scan::run(&args, io),
         Some(Command::Rail(args)) => rail::run(&args, io),
         Some(Command::Capture(args)) => capture::run(&args, io),
+        Some(Command::Completions(args)) => shell::completions(&args, io),
+        Some(Command::Man(args)) => shell::man(&args, io),
         Some(Command::Workbench(args)) => crate::ui::run(args.session).map_err(CliError::Input),
         None => crate::ui::run(None).map_err(CliError::Input),
     };

@@ -115,6 +115,7 @@ pub fn open_port(path: &str, baud: u32) -> Result<Box<dyn SerialPort>, PortError
     if !Path::new(path).exists() {
         return Err(PortError::NotFound { port });
     }
+    log::debug!(target: "railcal::device", "opening {path} at {baud} baud");
     serialport::new(path, baud)
         .timeout(Duration::from_millis(50))
         .data_bits(serialport::DataBits::Eight)
@@ -236,7 +237,11 @@ impl SerialLink {
                 .map_err(|e| self.disconnected(&e.to_string()))?;
             self.timeout = wait;
         }
-        match self.port.read(buf) {
+        let read = self.port.read(buf);
+        if let Ok(n) = read {
+            log::trace!(target: "railcal::device", "{} -> {n} bytes", self.name);
+        }
+        match read {
             // A tty read of 0 bytes after poll said readable: the other end hung up.
             Ok(0) if !buf.is_empty() => Err(self.disconnected("end of file")),
             Ok(n) => Ok(n),
@@ -251,6 +256,7 @@ impl SerialLink {
     /// # Errors
     /// [`PortError::Disconnected`].
     pub fn write_bytes(&mut self, bytes: &[u8]) -> Result<(), PortError> {
+        log::debug!(target: "railcal::device", "{} <- {}", self.name, printable(bytes));
         if self.timeout < Duration::from_millis(200) {
             // Writes get a generous timeout: a slow adapter is not a disconnect.
             self.port
@@ -269,6 +275,20 @@ impl SerialLink {
             port: self.name.clone(),
             reason: reason.to_owned(),
         }
+    }
+}
+
+/// Bytes for a log line: text as it is (control characters escaped) when it is ASCII,
+/// else hex (`a5 20`).
+fn printable(bytes: &[u8]) -> String {
+    if bytes
+        .iter()
+        .all(|b| b.is_ascii_graphic() || b.is_ascii_whitespace())
+    {
+        bytes.escape_ascii().to_string()
+    } else {
+        let hex: Vec<String> = bytes.iter().map(|b| format!("{b:02x}")).collect();
+        hex.join(" ")
     }
 }
 
@@ -409,6 +429,13 @@ pub fn bauds_text(bauds: &[u32]) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn logged_bytes_are_text_when_ascii_else_hex() {
+        assert_eq!(printable(b"$J=G91 Z1 F600\n"), "$J=G91 Z1 F600\\n");
+        assert_eq!(printable(&[0xa5, 0x20]), "a5 20");
+        assert_eq!(printable(b"?"), "?");
+    }
 
     #[test]
     fn spec_parsing() {

@@ -79,9 +79,9 @@ pub enum FileError {
         /// Line and column where the value was read, when known.
         position: Option<(usize, usize)>,
     },
-    /// A PLY file that this reader cannot read.
+    /// A point cloud (PLY, PCD) that cannot be read, or points that cannot be written.
     #[error("{file}: {message}")]
-    Ply {
+    Cloud {
         /// The file, as given.
         file: String,
         /// What is wrong.
@@ -112,7 +112,7 @@ impl FileError {
             | FileError::Empty { file }
             | FileError::Syntax { file, .. }
             | FileError::Invalid { file, .. }
-            | FileError::Ply { file, .. } => file,
+            | FileError::Cloud { file, .. } => file,
         }
     }
 
@@ -143,7 +143,7 @@ impl FileError {
             FileError::Empty { .. } => "the file is empty".to_owned(),
             FileError::Syntax { message, .. }
             | FileError::Invalid { message, .. }
-            | FileError::Ply { message, .. } => message.clone(),
+            | FileError::Cloud { message, .. } => message.clone(),
         }
     }
 

@@ -43,7 +43,9 @@ mod atomic;
 mod calibration;
 pub(crate) mod de;
 mod error;
+pub mod pcd;
 pub mod ply;
+pub mod ros;
 mod session;
 
 pub use atomic::write_atomic;

@@ -83,11 +83,20 @@ pub fn ply_bytes(points: &[PlyPoint], binary: bool) -> Vec<u8> {
 /// A point whose coordinates or intensity are not finite as 32-bit floats (standard
 /// readers cannot take them), or the OS error.
 pub fn write_ply(path: &Path, points: &[PlyPoint], binary: bool) -> Result<(), FileError> {
-    let name = path.display().to_string();
+    check_finite(points, &path.display().to_string())?;
+    write_atomic(path, &ply_bytes(points, binary))
+}
+
+/// Refuses a point whose coordinates or intensity are not finite as 32-bit floats: the
+/// standard readers of PLY and PCD cannot take them.
+///
+/// # Errors
+/// A [`FileError::Cloud`] naming `file`, the point and its stop.
+pub(crate) fn check_finite(points: &[PlyPoint], file: &str) -> Result<(), FileError> {
     for (i, p) in points.iter().enumerate() {
         if !(p.xyz_mm.iter().all(|c| (*c as f32).is_finite()) && p.intensity.is_finite()) {
-            return Err(FileError::Ply {
-                file: name,
+            return Err(FileError::Cloud {
+                file: file.to_owned(),
                 message: format!(
                     "point {i} (stop {}) is not finite as a 32-bit float: xyz_mm = {:?}, intensity = {}",
                     p.stop, p.xyz_mm, p.intensity
@@ -95,7 +104,7 @@ pub fn write_ply(path: &Path, points: &[PlyPoint], binary: bool) -> Result<(), F
             });
         }
     }
-    write_atomic(path, &ply_bytes(points, binary))
+    Ok(())
 }
 
 /// Reads a PLY file holding one `vertex` element with at least `x`, `y`, `z` (any scalar
@@ -104,9 +113,9 @@ pub fn write_ply(path: &Path, points: &[PlyPoint], binary: bool) -> Result<(), F
 /// [`write_ply`] wrote and for simple clouds from other tools.
 ///
 /// # Errors
-/// A [`FileError::Ply`] naming what is malformed.
+/// A [`FileError::Cloud`] naming what is malformed.
 pub fn read_ply(bytes: &[u8], source: &str) -> Result<Vec<PlyPoint>, FileError> {
-    let err = |message: String| FileError::Ply {
+    let err = |message: String| FileError::Cloud {
         file: source.to_owned(),
         message,
     };

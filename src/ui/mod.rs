@@ -30,6 +30,19 @@ pub use solve::result_rows;
 
 use std::path::PathBuf;
 
+/// The application id: the window's Wayland app id / X11 class, and the name of
+/// `assets/railcal.desktop` and its icon.
+pub const APP_ID: &str = "railcal";
+
+/// The window icon, `assets/railcal.png` (the same picture as `assets/railcal.svg`).
+#[must_use]
+pub fn window_icon() -> egui::IconData {
+    // The PNG is part of the binary and checked by a test; an unreadable one would only
+    // cost the icon.
+    eframe::icon_data::from_png_bytes(include_bytes!("../../assets/railcal.png"))
+        .unwrap_or_default()
+}
+
 /// Opens the workbench window (on the simulated rig until other devices are chosen);
 /// `open` is a session file to open at once.
 ///
@@ -41,6 +54,8 @@ pub fn run(open: Option<PathBuf>) -> Result<(), String> {
     let options = eframe::NativeOptions {
         viewport: egui::ViewportBuilder::default()
             .with_title("railcal workbench")
+            .with_app_id(APP_ID)
+            .with_icon(std::sync::Arc::new(window_icon()))
             .with_inner_size([1400.0, 900.0])
             .with_min_inner_size([800.0, 500.0])
             .with_drag_and_drop(true),

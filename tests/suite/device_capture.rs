@@ -76,22 +76,10 @@ fn angle_deg(a: [f64; 3], b: [f64; 3]) -> f64 {
 }
 
 fn solve(path: &Path) -> railcal::model::Calibration {
-    let mut out = Vec::new();
-    let mut err = Vec::new();
-    let code = railcal::cli::run(
-        [
-            "railcal",
-            "solve",
-            path.to_str().expect("utf-8 path"),
-            "--json",
-        ],
-        &mut railcal::cli::Output {
-            out: &mut out,
-            err: &mut err,
-        },
-    );
-    assert_eq!(code, 0, "solve failed: {}", String::from_utf8_lossy(&err));
-    files::parse_calibration(&out, "solve output").expect("calibration JSON")
+    let (code, out, err) =
+        crate::common::cli::railcal(&["solve", path.to_str().expect("utf-8 path"), "--json"]);
+    assert_eq!(code, 0, "solve failed: {err}");
+    files::parse_calibration(out.as_bytes(), "solve output").expect("calibration JSON")
 }
 
 #[test]

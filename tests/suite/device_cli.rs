@@ -2,22 +2,7 @@
 
 #![allow(clippy::unwrap_used)] // test helpers outside #[test] fns
 
-fn run(args: &[&str]) -> (i32, String, String) {
-    let mut out = Vec::new();
-    let mut err = Vec::new();
-    let code = railcal::cli::run(
-        std::iter::once("railcal").chain(args.iter().copied()),
-        &mut railcal::cli::Output {
-            out: &mut out,
-            err: &mut err,
-        },
-    );
-    (
-        code,
-        String::from_utf8(out).unwrap(),
-        String::from_utf8(err).unwrap(),
-    )
-}
+use crate::common::cli::railcal as run;
 
 #[test]
 fn capture_sim_then_solve() {

@@ -11,24 +11,7 @@ use std::time::Duration;
 
 use railcal::device::rail::{EmulatorConfig, GrblEmulator};
 
-/// Runs the CLI in-process; returns (exit code, stdout, stderr).
-fn railcal(args: &[&str]) -> (i32, String, String) {
-    let mut out = Vec::new();
-    let mut err = Vec::new();
-    let argv = std::iter::once("railcal").chain(args.iter().copied());
-    let code = railcal::cli::run(
-        argv,
-        &mut railcal::cli::Output {
-            out: &mut out,
-            err: &mut err,
-        },
-    );
-    (
-        code,
-        String::from_utf8_lossy(&out).into_owned(),
-        String::from_utf8_lossy(&err).into_owned(),
-    )
-}
+use crate::common::cli::railcal;
 
 fn grbl() -> pty::Pty {
     pty::grbl(

@@ -239,24 +239,7 @@ fn a_silent_port_is_no_data_naming_the_port() {
     assert!(err.to_string().contains(&emu.path), "{err}");
 }
 
-/// Runs the CLI in-process; returns (exit code, stdout, stderr).
-fn railcal(args: &[&str]) -> (i32, String, String) {
-    let mut out = Vec::new();
-    let mut err = Vec::new();
-    let argv = std::iter::once("railcal").chain(args.iter().copied());
-    let code = railcal::cli::run(
-        argv,
-        &mut railcal::cli::Output {
-            out: &mut out,
-            err: &mut err,
-        },
-    );
-    (
-        code,
-        String::from_utf8_lossy(&out).into_owned(),
-        String::from_utf8_lossy(&err).into_owned(),
-    )
-}
+use crate::common::cli::railcal;
 
 #[test]
 fn scan_command_on_a_pty_writes_a_one_stop_session() {

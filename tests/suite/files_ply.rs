@@ -125,7 +125,7 @@ fn files_ply_reader_rejects_malformed() {
         (b"ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nproperty float z\nend_header\n1 2 abc\n".to_vec(), "vertex 0: z: not a PLY float value: \"abc\""),
     ] {
         let e = read_ply(&bytes, "bad.ply").unwrap_err();
-        assert!(matches!(e, FileError::Ply { .. }), "{e}");
+        assert!(matches!(e, FileError::Cloud { .. }), "{e}");
         assert!(e.to_string().starts_with("bad.ply: "), "{e}");
         assert!(e.to_string().contains(needle), "{e} should contain {needle}");
     }

@@ -2,6 +2,7 @@
 //! Each module is one area; `common` holds the shared helpers.
 
 mod cli;
+mod cli_edge;
 mod common;
 mod device_capture;
 mod device_cli;
@@ -11,8 +12,10 @@ mod device_pty_rail;
 mod device_runtime;
 mod diagnostics;
 mod files_calibration;
+mod files_export;
 mod files_fuzz;
 mod files_ply;
+mod files_schema;
 mod files_session;
 mod lidar_delta2;
 mod lidar_ldrobot;

@@ -508,6 +508,7 @@ impl GrblRail {
 
     fn send_line(&mut self, cmd: GrblCommand, kind: LineKind) {
         let text = grbl::line_text(&cmd).unwrap_or_default();
+        log::debug!(target: "railcal::device::grbl", "> {text}");
         grbl::encode(&cmd, &mut self.outbox);
         self.pending.push_back(Pending {
             kind,
@@ -666,6 +667,12 @@ impl GrblRail {
     }
 
     fn on_line(&mut self, line: &str, now_s: f64) {
+        // Status reports come at the poll rate: trace, not debug.
+        if line.starts_with('<') {
+            log::trace!(target: "railcal::device::grbl", "< {line}");
+        } else {
+            log::debug!(target: "railcal::device::grbl", "< {line}");
+        }
         match grbl::parse_line(line) {
             GrblLine::Banner(banner) => self.on_banner(banner.text),
             GrblLine::Status(report) => self.on_status(&report, now_s),

@@ -30,6 +30,7 @@ pub fn railcal(args: &[&str]) -> (i32, String, String) {
         &mut Output {
             out: &mut out,
             err: &mut err,
+            err_is_terminal: false,
         },
     );
     (
