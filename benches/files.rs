@@ -6,7 +6,7 @@ use std::time::Duration;
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use railcal::files::{parse_session, session_to_json};
-use railcal::model::{LidarInfo, RailToward, Scan, Session, Stop};
+use railcal::model::{LidarInfo, Motion, RailToward, Scan, Session, Stop};
 use rand::{Rng, SeedableRng};
 
 const BOX_SAMPLE: &str = concat!(
@@ -44,6 +44,7 @@ fn big_session() -> Session {
                     angle_deg,
                     range_mm,
                     intensity: Some(intensity),
+                    t_s: None,
                 }],
             }
         })
@@ -57,6 +58,8 @@ fn big_session() -> Session {
         }),
         rail: None,
         notes: None,
+        motion: Motion::StopAndGo,
+        rail_track: None,
         stops,
     }
 }

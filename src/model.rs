@@ -75,6 +75,10 @@ pub struct Scan {
     /// Return intensities, parallel to `angle_deg` when present.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub intensity: Option<Vec<f64>>,
+    /// Time of each return, seconds on the session's one clock, parallel to `angle_deg`
+    /// and non-decreasing; required in a continuous session ([`Motion::Continuous`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub t_s: Option<Vec<f64>>,
 }
 
 impl Scan {
@@ -90,6 +94,78 @@ impl Scan {
         (0..self.range_mm.len())
             .filter(|&i| self.is_valid(i))
             .count()
+    }
+}
+
+/// How the rail moved during a capture.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub enum Motion {
+    /// The paper's way: the rail stands still at each stop while the lidar scans (the
+    /// default; such files carry no `motion` field).
+    #[default]
+    #[serde(rename = "stop-and-go")]
+    StopAndGo,
+    /// The rail sweeps while the lidar spins: each revolution is its own stop, every
+    /// return has its time `t_s` and its rail position comes from the [`RailTrack`].
+    #[serde(rename = "continuous")]
+    Continuous,
+}
+
+impl Motion {
+    /// The text used in files: "stop-and-go" or "continuous".
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Motion::StopAndGo => "stop-and-go",
+            Motion::Continuous => "continuous",
+        }
+    }
+}
+
+/// The rail controller's reported positions and the times they were received, on the
+/// session's one clock (`t_s` strictly increasing, at least two samples).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct RailTrack {
+    /// Receipt time of each report, seconds.
+    pub t_s: Vec<f64>,
+    /// Reported rail position of each report, mm.
+    pub rail_mm: Vec<f64>,
+}
+
+/// A rail position interpolated from a [`RailTrack`] and the track's speed there.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TrackSample {
+    /// x(t), mm.
+    pub rail_mm: f64,
+    /// ẋ(t): the slope of the report interval holding t, mm/s.
+    pub speed_mm_s: f64,
+}
+
+impl RailTrack {
+    /// x(t) by linear interpolation between the reports around `t_s`, and the slope of that
+    /// interval. Before the first report (after the last) the first (last) interval is
+    /// extended, so x is continuous and defined everywhere (a solver may try an offset
+    /// that reaches a little beyond the track). `None` when the track has fewer than two
+    /// reports or the interval's times do not increase.
+    ///
+    /// Linear interpolation is exact at constant speed; in a ramp of acceleration a
+    /// between reports δt apart it is off by at most a·δt²/8.
+    pub fn sample(&self, t_s: f64) -> Option<TrackSample> {
+        let (t, x) = (&self.t_s, &self.rail_mm);
+        let n = t.len().min(x.len());
+        if n < 2 {
+            return None;
+        }
+        // The interval [t[j], t[j+1]] holding t_s, clamped to the first and last.
+        let j = t[..n].partition_point(|&tk| tk <= t_s).clamp(1, n - 1) - 1;
+        let dt = t[j + 1] - t[j];
+        if !(dt > 0.0) {
+            return None;
+        }
+        let speed = (x[j + 1] - x[j]) / dt;
+        Some(TrackSample {
+            rail_mm: x[j] + speed * (t_s - t[j]),
+            speed_mm_s: speed,
+        })
     }
 }
 
@@ -125,6 +201,10 @@ pub struct Session {
     pub rail: Option<RailInfo>,
     /// Free text.
     pub notes: Option<String>,
+    /// How the rail moved. Default: stop-and-go.
+    pub motion: Motion,
+    /// The rail's reported track, required in a continuous session.
+    pub rail_track: Option<RailTrack>,
     /// The stops, in capture order; stop 0 defines the reference frame.
     pub stops: Vec<Stop>,
 }
@@ -201,6 +281,21 @@ pub struct Calibration {
     pub points_used: usize,
     /// The error curve, m = 0 first.
     pub iterations: Vec<IterationRecord>,
+    /// The lidar-rail time offset of a continuous session; `None` for stop-and-go.
+    pub time_offset: Option<TimeOffset>,
     /// Fields this version does not know, kept so a round trip loses nothing.
     pub extra: serde_json::Map<String, serde_json::Value>,
+}
+
+/// The lidar-rail time offset τ of a continuous calibration: the rail position of a return
+/// stamped t is the track at t + τ (τ > 0: the rail's reports arrive late).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TimeOffset {
+    /// τ, seconds (0 when it was not estimated).
+    pub offset_s: f64,
+    /// Its 1-σ uncertainty, seconds, when it was estimated.
+    pub uncertainty_s: Option<f64>,
+    /// Whether τ was estimated (false: held at `offset_s`, because the data could not
+    /// determine it).
+    pub estimated: bool,
 }

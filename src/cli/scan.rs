@@ -96,6 +96,8 @@ pub fn run(args: &ScanArgs, io: &mut Output<'_>) -> Result<(), CliError> {
         lidar: Some(info),
         rail: None,
         notes: Some(format!("railcal scan --lidar {}", args.lidar)),
+        motion: crate::model::Motion::StopAndGo,
+        rail_track: None,
         stops: vec![Stop {
             rail_mm: 0.0,
             scans,

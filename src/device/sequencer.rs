@@ -708,6 +708,8 @@ impl Run {
             lidar: Some(self.lidar.info().clone()),
             rail: Some(self.rail.info().clone()),
             notes: self.cfg.notes.clone(),
+            motion: crate::model::Motion::StopAndGo,
+            rail_track: None,
             stops: Vec::new(),
         });
         session.stops.push(Stop { rail_mm, scans });

@@ -14,7 +14,7 @@ use super::de::{
     UInt, VERSION, Vec3, deserialize_object, keep, mismatch, reject, set, set_seeded, skip,
 };
 use super::error::{FileError, Invalid, IoOp};
-use crate::model::{Calibration, IterationRecord, Method};
+use crate::model::{Calibration, IterationRecord, Method, TimeOffset};
 
 /// How far from 1 the norm of a stored direction may be: |‖v‖ − 1| ≤ this. Loose enough for
 /// a hand-written file with 4 decimals, tight enough to catch a vector that is not a
@@ -22,7 +22,7 @@ use crate::model::{Calibration, IterationRecord, Method};
 pub const UNIT_NORM_TOLERANCE: f64 = 1e-3;
 
 /// Fields of the file that the model stores outside `extra`; never copied from or to it.
-const KNOWN_FIELDS: [&str; 15] = [
+const KNOWN_FIELDS: [&str; 18] = [
     "format",
     "version",
     "direction",
@@ -38,6 +38,9 @@ const KNOWN_FIELDS: [&str; 15] = [
     "stops_used",
     "points_used",
     "iterations",
+    "time_offset_s",
+    "time_offset_uncertainty_s",
+    "time_offset_estimated",
 ];
 
 /// Reads and checks a calibration file. The direction is normalised to unit length.
@@ -106,6 +109,11 @@ pub fn calibration_to_json(c: &Calibration) -> String {
         ("stops_used", c.stops_used.to_string()),
         ("points_used", c.points_used.to_string()),
     ];
+    if let Some(t) = &c.time_offset {
+        for (k, v) in time_offset_fields(t) {
+            fields.push((k, compact(&v)));
+        }
+    }
     let mut iterations = String::from("[");
     for (i, it) in c.iterations.iter().enumerate() {
         iterations.push_str(if i == 0 { "\n    " } else { ",\n    " });
@@ -133,6 +141,24 @@ pub fn calibration_to_json(c: &Calibration) -> String {
         out.push_str(if i + 1 < n { ",\n" } else { "\n" });
     }
     out.push_str("}\n");
+    out
+}
+
+/// The time-offset fields of a continuous calibration, in file order: `time_offset_s` and
+/// `time_offset_uncertainty_s` when the offset was estimated (`time_offset_s` also when a
+/// non-zero offset was held), then `time_offset_estimated`.
+fn time_offset_fields(t: &TimeOffset) -> Vec<(&'static str, serde_json::Value)> {
+    let mut out = Vec::with_capacity(3);
+    if t.estimated || t.offset_s != 0.0 {
+        out.push(("time_offset_s", serde_json::Value::from(t.offset_s)));
+    }
+    if let Some(u) = t.uncertainty_s {
+        out.push(("time_offset_uncertainty_s", serde_json::Value::from(u)));
+    }
+    out.push((
+        "time_offset_estimated",
+        serde_json::Value::from(t.estimated),
+    ));
     out
 }
 
@@ -227,6 +253,24 @@ pub(crate) fn check_calibration(c: &Calibration) -> Result<(), Invalid> {
     check_non_negative("mean_abs_residual_mm", c.mean_abs_residual_mm)?;
     check_non_negative("rms_residual_mm", c.rms_residual_mm)?;
     check_non_negative("direction_uncertainty_deg", c.direction_uncertainty_deg)?;
+    if let Some(t) = &c.time_offset {
+        if !t.offset_s.is_finite() {
+            return Err(Invalid::new(
+                "time_offset_s",
+                format!("not finite ({})", t.offset_s),
+            ));
+        }
+        match t.uncertainty_s {
+            Some(u) => check_non_negative("time_offset_uncertainty_s", u)?,
+            None if t.estimated => {
+                return Err(Invalid::new(
+                    "time_offset_uncertainty_s",
+                    "missing: an estimated time offset needs its 1-sigma uncertainty",
+                ));
+            }
+            None => {}
+        }
+    }
     for (i, it) in c.iterations.iter().enumerate() {
         check_non_negative(
             &format!("iterations[{i}].mean_abs_residual_mm"),
@@ -257,6 +301,9 @@ struct RawCalibration {
     stops_used: Option<UInt>,
     points_used: Option<UInt>,
     iterations: Option<SeqOf<RawIteration>>,
+    time_offset_s: Option<Num>,
+    time_offset_uncertainty_s: Option<Num>,
+    time_offset_estimated: Option<Bool>,
     extra: serde_json::Map<String, serde_json::Value>,
 }
 
@@ -278,6 +325,9 @@ impl Object for RawCalibration {
             "stops_used" => set(&mut self.stops_used, key, map),
             "points_used" => set(&mut self.points_used, key, map),
             "iterations" => set(&mut self.iterations, key, map),
+            "time_offset_s" => set(&mut self.time_offset_s, key, map),
+            "time_offset_uncertainty_s" => set(&mut self.time_offset_uncertainty_s, key, map),
+            "time_offset_estimated" => set(&mut self.time_offset_estimated, key, map),
             _ => keep(&mut self.extra, key, map),
         }
     }
@@ -356,6 +406,7 @@ impl RawCalibration {
         if self.version.is_none() {
             return Err(missing("version"));
         }
+        let time_offset = self.time_offset()?;
         let mut iterations = Vec::new();
         for (i, it) in self
             .iterations
@@ -414,8 +465,34 @@ impl RawCalibration {
             stops_used: self.stops_used.ok_or_else(|| missing("stops_used"))?.0,
             points_used: self.points_used.ok_or_else(|| missing("points_used"))?.0,
             iterations,
+            time_offset,
             extra: self.extra,
         })
+    }
+
+    /// The time offset of a continuous calibration: present when `time_offset_estimated`
+    /// is; `time_offset_s` and its uncertainty are required when it is true, and the
+    /// offset is 0 when it is false and `time_offset_s` is absent.
+    fn time_offset(&self) -> Result<Option<TimeOffset>, Invalid> {
+        let Some(Bool(estimated)) = self.time_offset_estimated else {
+            if self.time_offset_s.is_some() || self.time_offset_uncertainty_s.is_some() {
+                return Err(Invalid::new(
+                    "time_offset_estimated",
+                    "missing: a calibration with a time offset must say whether it was estimated",
+                ));
+            }
+            return Ok(None);
+        };
+        let offset_s = match self.time_offset_s {
+            Some(Num(t)) => t,
+            None if estimated => return Err(missing("time_offset_s")),
+            None => 0.0,
+        };
+        Ok(Some(TimeOffset {
+            offset_s,
+            uncertainty_s: self.time_offset_uncertainty_s.map(|n| n.0),
+            estimated,
+        }))
     }
 }
 
@@ -458,6 +535,11 @@ impl Serialize for Calibration {
         m.serialize_entry("points_used", &self.points_used)?;
         let its: Vec<IterationOut<'_>> = self.iterations.iter().map(IterationOut).collect();
         m.serialize_entry("iterations", &its)?;
+        if let Some(t) = &self.time_offset {
+            for (k, v) in time_offset_fields(t) {
+                m.serialize_entry(k, &v)?;
+            }
+        }
         for (k, v) in &self.extra {
             if !KNOWN_FIELDS.contains(&k.as_str()) {
                 m.serialize_entry(k, v)?;

@@ -479,6 +479,33 @@ impl<'de> Visitor<'de> for TowardVisitor {
     reject!(bool num null seq map);
 }
 
+/// `motion`: "stop-and-go" or "continuous".
+pub(crate) struct MotionTag(pub crate::model::Motion);
+
+impl<'de> Deserialize<'de> for MotionTag {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        d.deserialize_any(MotionVisitor)
+    }
+}
+
+struct MotionVisitor;
+
+impl<'de> Visitor<'de> for MotionVisitor {
+    type Value = MotionTag;
+    fn expecting(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str("\"stop-and-go\" or \"continuous\"")
+    }
+    fn visit_str<E: de::Error>(self, v: &str) -> Result<MotionTag, E> {
+        use crate::model::Motion;
+        match v {
+            "stop-and-go" => Ok(MotionTag(Motion::StopAndGo)),
+            "continuous" => Ok(MotionTag(Motion::Continuous)),
+            _ => Err(mismatch(&self, found_string(v))),
+        }
+    }
+    reject!(bool num null seq map);
+}
+
 /// Turns a serde_json error (with the path where it happened) into a [`FileError`].
 pub(crate) fn json_error(
     file: &str,

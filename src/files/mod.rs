@@ -53,6 +53,6 @@ pub use calibration::{
 };
 pub use error::{FileError, IoOp};
 pub use session::{
-    LoadedSession, MAX_ABS_RAIL_MM, parse_session, read_session, session_to_json, validate_session,
-    write_session,
+    LoadedSession, MAX_ABS_RAIL_MM, MAX_TRACK_SHORTFALL_S, parse_session, read_session,
+    session_to_json, validate_session, write_session,
 };

@@ -9,11 +9,11 @@ use serde::{Deserialize, Serialize};
 
 use super::atomic::write_atomic;
 use super::de::{
-    self as fde, ExpectFormat, ExpectVersion, NumVec, Object, SESSION_FORMAT, SeqOf, Text, Toward,
-    VERSION, deserialize_object, keep, set, set_seeded, skip,
+    self as fde, ExpectFormat, ExpectVersion, MotionTag, NumVec, Object, SESSION_FORMAT, SeqOf,
+    Text, Toward, VERSION, deserialize_object, keep, set, set_seeded, skip,
 };
 use super::error::{FileError, Invalid, IoOp};
-use crate::model::{LidarInfo, RailInfo, Scan, Session, Stop};
+use crate::model::{LidarInfo, Motion, RailInfo, RailTrack, Scan, Session, Stop};
 
 /// Largest |rail_mm| accepted (10 km): anything beyond is a unit or driver error.
 pub const MAX_ABS_RAIL_MM: f64 = 1e7;
@@ -113,6 +113,12 @@ pub fn session_to_json(s: &Session) -> String {
     if let Some(notes) = &s.notes {
         field_line(&mut out, "notes", &compact(notes));
     }
+    if s.motion != Motion::StopAndGo {
+        field_line(&mut out, "motion", &compact(s.motion.as_str()));
+    }
+    if let Some(track) = &s.rail_track {
+        field_line(&mut out, "rail_track", &compact(track));
+    }
     out.push_str("  \"stops\": [");
     for (k, stop) in s.stops.iter().enumerate() {
         out.push_str(if k == 0 { "\n    " } else { ",\n    " });
@@ -159,6 +165,8 @@ struct RawSession {
     lidar: Option<LidarInfo>,
     rail: Option<RailInfo>,
     notes: Option<Text>,
+    motion: Option<MotionTag>,
+    rail_track: Option<RawTrack>,
     stops: Option<SeqOf<RawStop>>,
 }
 
@@ -172,6 +180,8 @@ impl Object for RawSession {
             "lidar" => set(&mut self.lidar, key, map),
             "rail" => set(&mut self.rail, key, map),
             "notes" => set(&mut self.notes, key, map),
+            "motion" => set(&mut self.motion, key, map),
+            "rail_track" => set(&mut self.rail_track, key, map),
             "stops" => set(&mut self.stops, key, map),
             _ => skip(map),
         }
@@ -211,6 +221,7 @@ struct RawScan {
     angle_deg: Option<NumVec>,
     range_mm: Option<NumVec>,
     intensity: Option<NumVec>,
+    t_s: Option<NumVec>,
 }
 
 impl Object for RawScan {
@@ -219,12 +230,35 @@ impl Object for RawScan {
             "angle_deg" => set(&mut self.angle_deg, key, map),
             "range_mm" => set(&mut self.range_mm, key, map),
             "intensity" => set(&mut self.intensity, key, map),
+            "t_s" => set(&mut self.t_s, key, map),
             _ => skip(map),
         }
     }
 }
 
 impl<'de> Deserialize<'de> for RawScan {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        deserialize_object(d)
+    }
+}
+
+#[derive(Default)]
+struct RawTrack {
+    t_s: Option<NumVec>,
+    rail_mm: Option<NumVec>,
+}
+
+impl Object for RawTrack {
+    fn field<'de, A: MapAccess<'de>>(&mut self, key: &str, map: &mut A) -> Result<(), A::Error> {
+        match key {
+            "t_s" => set(&mut self.t_s, key, map),
+            "rail_mm" => set(&mut self.rail_mm, key, map),
+            _ => skip(map),
+        }
+    }
+}
+
+impl<'de> Deserialize<'de> for RawTrack {
     fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
         deserialize_object(d)
     }
@@ -330,16 +364,31 @@ impl RawSession {
                     angle_deg,
                     range_mm,
                     intensity: scan.intensity.map(|v| v.0),
+                    t_s: scan.t_s.map(|v| v.0),
                 });
             }
             stops.push(Stop { rail_mm, scans });
         }
+        let rail_track = match self.rail_track {
+            None => None,
+            Some(raw) => {
+                let Some(NumVec(t_s)) = raw.t_s else {
+                    return Err(Invalid::new("rail_track.t_s", "missing"));
+                };
+                let Some(NumVec(rail_mm)) = raw.rail_mm else {
+                    return Err(Invalid::new("rail_track.rail_mm", "missing"));
+                };
+                Some(RailTrack { t_s, rail_mm })
+            }
+        };
         Ok(Session {
             sphere_radius_mm: self.sphere_radius_mm.map(|n| n.0),
             rail_toward: self.rail_toward.map(|t| t.0).unwrap_or_default(),
             lidar: self.lidar,
             rail: self.rail,
             notes: self.notes.map(|t| t.0),
+            motion: self.motion.map(|m| m.0).unwrap_or_default(),
+            rail_track,
             stops,
         })
     }
@@ -423,6 +472,14 @@ pub(crate) fn check_session(s: &Session) -> Result<Vec<String>, Invalid> {
                     ),
                 ));
             }
+            if let Some(t_s) = &scan.t_s {
+                check_scan_times(&format!("stops[{k}].scans[{j}].t_s"), t_s, na)?;
+            } else if s.motion == Motion::Continuous {
+                return Err(Invalid::new(
+                    format!("stops[{k}].scans[{j}].t_s"),
+                    "missing: every scan of a continuous session needs the time of each return",
+                ));
+            }
             if let Some(i) = scan.angle_deg.iter().position(|a| !a.is_finite()) {
                 return Err(Invalid::new(
                     format!("stops[{k}].scans[{j}].angle_deg[{i}]"),
@@ -468,7 +525,124 @@ pub(crate) fn check_session(s: &Session) -> Result<Vec<String>, Invalid> {
             "no valid return in the whole session (every range is 0, negative or not finite)",
         ));
     }
+    match &s.rail_track {
+        Some(track) => check_track(track, s)?,
+        None if s.motion == Motion::Continuous => {
+            return Err(Invalid::new(
+                "rail_track",
+                "missing: a continuous session needs the rail's reported positions and their times",
+            ));
+        }
+        None => {}
+    }
     Ok(warnings)
+}
+
+/// How far the rail track may fall short of the scans' times at either end, seconds: the
+/// largest lidar-rail time offset the contract allows for ("covering every scan's returns
+/// to within the latency"). The solver extends the track's end intervals beyond it.
+pub const MAX_TRACK_SHORTFALL_S: f64 = 0.5;
+
+/// A scan's `t_s`: as many values as returns, finite, non-decreasing.
+fn check_scan_times(path: &str, t_s: &[f64], returns: usize) -> Result<(), Invalid> {
+    if t_s.len() != returns {
+        return Err(Invalid::new(
+            path,
+            format!(
+                "has {} values but angle_deg has {returns}: they must be parallel",
+                t_s.len()
+            ),
+        ));
+    }
+    if let Some(i) = t_s.iter().position(|t| !t.is_finite()) {
+        return Err(Invalid::new(
+            format!("{path}[{i}]"),
+            format!("not finite ({})", t_s[i]),
+        ));
+    }
+    if let Some(i) = t_s.windows(2).position(|w| w[1] < w[0]) {
+        return Err(Invalid::new(
+            format!("{path}[{}]", i + 1),
+            format!(
+                "{} s comes after {} s: the times within a scan must not decrease",
+                t_s[i + 1],
+                t_s[i]
+            ),
+        ));
+    }
+    Ok(())
+}
+
+/// The rail track: parallel arrays, at least two reports, finite, times strictly
+/// increasing, and covering every scan's returns to within [`MAX_TRACK_SHORTFALL_S`].
+fn check_track(track: &RailTrack, s: &Session) -> Result<(), Invalid> {
+    let (nt, nx) = (track.t_s.len(), track.rail_mm.len());
+    if nt != nx {
+        return Err(Invalid::new(
+            "rail_track",
+            format!("t_s has {nt} values but rail_mm has {nx}: they must be parallel"),
+        ));
+    }
+    if nt < 2 {
+        return Err(Invalid::new(
+            "rail_track.t_s",
+            format!("{nt} report(s): a track needs at least two to interpolate"),
+        ));
+    }
+    if let Some(i) = track.t_s.iter().position(|t| !t.is_finite()) {
+        return Err(Invalid::new(
+            format!("rail_track.t_s[{i}]"),
+            format!("not finite ({})", track.t_s[i]),
+        ));
+    }
+    if let Some(i) = track
+        .rail_mm
+        .iter()
+        .position(|x| !x.is_finite() || x.abs() > MAX_ABS_RAIL_MM)
+    {
+        return Err(Invalid::new(
+            format!("rail_track.rail_mm[{i}]"),
+            format!(
+                "{} is not finite or out of range (|rail_mm| must be at most {MAX_ABS_RAIL_MM:e} mm)",
+                track.rail_mm[i]
+            ),
+        ));
+    }
+    if let Some(i) = track.t_s.windows(2).position(|w| w[1] <= w[0]) {
+        return Err(Invalid::new(
+            format!("rail_track.t_s[{}]", i + 1),
+            format!(
+                "{} s does not come after {} s: the track's times must be strictly increasing",
+                track.t_s[i + 1],
+                track.t_s[i]
+            ),
+        ));
+    }
+    let (first, last) = (track.t_s[0], track.t_s[nt - 1]);
+    for (k, stop) in s.stops.iter().enumerate() {
+        for (j, scan) in stop.scans.iter().enumerate() {
+            let Some(t_s) = &scan.t_s else { continue };
+            let (Some(&t0), Some(&t1)) = (t_s.first(), t_s.last()) else {
+                continue;
+            };
+            let outside = if t0 < first - MAX_TRACK_SHORTFALL_S {
+                Some((0, t0))
+            } else if t1 > last + MAX_TRACK_SHORTFALL_S {
+                Some((t_s.len() - 1, t1))
+            } else {
+                None
+            };
+            if let Some((i, t)) = outside {
+                return Err(Invalid::new(
+                    "rail_track.t_s",
+                    format!(
+                        "the track covers {first} s to {last} s but stops[{k}].scans[{j}].t_s[{i}] is at {t} s (more than {MAX_TRACK_SHORTFALL_S} s outside it)"
+                    ),
+                ));
+            }
+        }
+    }
+    Ok(())
 }
 
 // ---------------------------------------------------------------------------------------
@@ -537,12 +711,15 @@ struct ScanOut<'a>(&'a Scan);
 impl Serialize for ScanOut<'_> {
     fn serialize<S: Serializer>(&self, ser: S) -> Result<S::Ok, S::Error> {
         let s = self.0;
-        let n = if s.intensity.is_some() { 3 } else { 2 };
+        let n = 2 + usize::from(s.intensity.is_some()) + usize::from(s.t_s.is_some());
         let mut st = ser.serialize_struct("Scan", n)?;
         st.serialize_field("angle_deg", &s.angle_deg)?;
         st.serialize_field("range_mm", &RangesOut(&s.range_mm))?;
         if let Some(i) = &s.intensity {
             st.serialize_field("intensity", i)?;
+        }
+        if let Some(t) = &s.t_s {
+            st.serialize_field("t_s", t)?;
         }
         st.end()
     }
@@ -579,6 +756,12 @@ impl Serialize for Session {
         }
         if let Some(n) = &self.notes {
             m.serialize_entry("notes", n)?;
+        }
+        if self.motion != Motion::StopAndGo {
+            m.serialize_entry("motion", self.motion.as_str())?;
+        }
+        if let Some(t) = &self.rail_track {
+            m.serialize_entry("rail_track", t)?;
         }
         let stops: Vec<StopOut<'_>> = self.stops.iter().map(StopOut).collect();
         m.serialize_entry("stops", &stops)?;

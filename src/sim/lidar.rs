@@ -314,18 +314,32 @@ pub fn scan_revolution_labelled(
     start_angle_deg: f64,
     rng: &mut impl Rng,
 ) -> (Scan, Vec<ReturnLabel>) {
+    scan_revolution_moving(scene, lidar, |_| origin_mm, start_angle_deg, rng)
+}
+
+/// [`scan_revolution_labelled`] with the lidar origin of beam i at `origin_of_beam(i)`
+/// (frame 0): a lidar that moves during the revolution (a continuous sweep). The RNG is
+/// consumed exactly as for a fixed origin.
+pub fn scan_revolution_moving(
+    scene: &PreparedScene,
+    lidar: &LidarModel,
+    origin_of_beam: impl Fn(usize) -> Point3<f64>,
+    start_angle_deg: f64,
+    rng: &mut impl Rng,
+) -> (Scan, Vec<ReturnLabel>) {
     let n = lidar.rays_per_revolution();
     let mut angles = Vec::with_capacity(n);
     let mut ranges = Vec::with_capacity(n);
     let mut intensities = Vec::with_capacity(n);
     let mut labels = Vec::with_capacity(n);
-    let cast = |angle_deg: f64| {
-        scene.cast(&Ray {
-            origin: origin_mm,
-            dir: beam_dir(angle_deg),
-        })
-    };
     for i in 0..n {
+        let origin = origin_of_beam(i);
+        let cast = |angle_deg: f64| {
+            scene.cast(&Ray {
+                origin,
+                dir: beam_dir(angle_deg),
+            })
+        };
         let angle = wrap_deg(
             start_angle_deg + i as f64 * lidar.angle_step_deg,
             lidar.angle_resolution_deg,
@@ -372,6 +386,7 @@ pub fn scan_revolution_labelled(
         angle_deg: angles,
         range_mm: ranges,
         intensity: Some(intensities),
+        t_s: None,
     };
     (scan, labels)
 }

@@ -272,6 +272,8 @@ pub fn try_simulate(cfg: &SimConfig, seed: u64) -> Result<(Session, Truth), SimE
         } else {
             format!("{}: {} (seed {seed})", cfg.name, cfg.notes)
         }),
+        motion: crate::model::Motion::StopAndGo,
+        rail_track: None,
         stops,
     };
     let truth = Truth::new(cfg, seed, v, labels);

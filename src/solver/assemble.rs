@@ -88,6 +88,7 @@ mod tests {
                         angle_deg: vec![angle, 10.0],
                         range_mm: vec![range, 0.0],
                         intensity: None,
+                        t_s: None,
                     }],
                 }
             })

@@ -289,6 +289,7 @@ impl Solution {
             stops_used: self.stops_used,
             points_used: self.points_used,
             iterations: self.iterations.clone(),
+            time_offset: None,
             extra: serde_json::Map::new(),
         }
     }

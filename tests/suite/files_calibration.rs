@@ -66,6 +66,7 @@ fn solved() -> Calibration {
                 direction,
             })
             .collect(),
+        time_offset: None,
         extra,
     }
 }

@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 use railcal::files::{
     FileError, parse_session, read_session, session_to_json, validate_session, write_session,
 };
-use railcal::model::{RailToward, Scan, Session, Stop};
+use railcal::model::{Motion, RailToward, Scan, Session, Stop};
 use serde_json::{Value, json};
 
 const SAMPLES: [&str; 3] = [
@@ -854,12 +854,15 @@ fn files_session_float_values_round_trip_exactly() {
         lidar: None,
         rail: None,
         notes: None,
+        motion: Motion::StopAndGo,
+        rail_track: None,
         stops: vec![Stop {
             rail_mm: rng.random_range(-1e3..1e3),
             scans: vec![Scan {
                 angle_deg,
                 range_mm,
                 intensity: None,
+                t_s: None,
             }],
         }],
     };

@@ -13,7 +13,7 @@ use railcal::device::lidar::revolution::{
     MAX_SAMPLES_PER_REVOLUTION, Mounting, RevolutionAssembler, RevolutionStats,
 };
 use railcal::device::lidar::{Decoder, LidarSample, normalize_deg};
-use railcal::model::{LidarInfo, RailToward, Scan, Session, Stop};
+use railcal::model::{LidarInfo, Motion, RailToward, Scan, Session, Stop};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -273,12 +273,15 @@ fn mounting_round_trips_through_session_metadata() {
         lidar: Some(info),
         rail: None,
         notes: None,
+        motion: Motion::StopAndGo,
+        rail_track: None,
         stops: vec![Stop {
             rail_mm: 0.0,
             scans: vec![Scan {
                 angle_deg: vec![0.0],
                 range_mm: vec![500.0],
                 intensity: None,
+                t_s: None,
             }],
         }],
     };

@@ -35,6 +35,7 @@ fn scan() -> impl Strategy<Value = Scan> {
                     angle_deg,
                     range_mm,
                     intensity: None,
+                    t_s: None,
                 }
             })
     })
@@ -79,6 +80,7 @@ fn with_ball(mut stops: Vec<Stop>, noise: Vec<f64>) -> Vec<Stop> {
             angle_deg,
             range_mm,
             intensity: None,
+            t_s: None,
         });
     }
     stops

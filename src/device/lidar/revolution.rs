@@ -300,6 +300,7 @@ fn empty_scan() -> Scan {
         angle_deg: Vec::new(),
         range_mm: Vec::new(),
         intensity: Some(Vec::new()),
+        t_s: None,
     }
 }
 

@@ -80,6 +80,7 @@ mod tests {
             angle_deg: vec![],
             range_mm: vec![],
             intensity: None,
+            t_s: None,
         };
         assert!(live_circles(&scan, 114.0, &FindOptions::default()).is_empty());
     }

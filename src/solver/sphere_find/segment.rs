@@ -279,6 +279,7 @@ mod tests {
             angle_deg,
             range_mm,
             intensity: None,
+            t_s: None,
         }
     }
 
@@ -403,6 +404,7 @@ mod tests {
             angle_deg: vec![5.0],
             range_mm: vec![10.0],
             intensity: None,
+            t_s: None,
         };
         let (prep, _) = prepare_scan(&one, 0, None);
         assert_eq!(
@@ -413,6 +415,7 @@ mod tests {
             angle_deg: vec![1.0, 2.0, 3.0],
             range_mm: vec![10.0],
             intensity: None,
+            t_s: None,
         };
         let (prep, counts) = prepare_scan(&mismatched, 0, None);
         assert_eq!((prep.len(), counts.invalid), (1, 2));
