@@ -4,7 +4,10 @@
 use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
 
-use crate::model::{IterationRecord, Session};
+use crate::model::{IterationRecord, Motion, Session};
+use crate::solver::continuous::{
+    self, ContinuousData, ContinuousOptions, ContinuousSolution, OffsetChoice, TimedStopPoints,
+};
 use crate::solver::joint::{self, JointOptions, Loss};
 use crate::solver::noise::RangeNoise;
 use crate::solver::paper::{self, Exclude, PaperOptions};
@@ -165,4 +168,69 @@ pub fn solve(
             paper::solve_with_observer(stops, &po, observer)
         }
     }
+}
+
+/// The sphere returns of a continuous session with their times, for
+/// [`solve_continuous`]: each found return's `t_s` is looked up by its (scan, return) key.
+/// `None` for a stop-and-go session (or one without a track or times, which reading
+/// rejects for continuous sessions).
+#[must_use]
+pub fn continuous_data(
+    session: &Session,
+    detection: &SphereDetection,
+    included: Option<&[bool]>,
+) -> Option<ContinuousData> {
+    if session.motion != Motion::Continuous {
+        return None;
+    }
+    let track = session.rail_track.clone()?;
+    let mut stops = Vec::with_capacity(detection.stops.len());
+    for d in &detection.stops {
+        if included.is_some_and(|inc| !inc.get(d.stop_index).copied().unwrap_or(true)) {
+            continue;
+        }
+        let scans = &session.stops.get(d.stop_index)?.scans;
+        let t_s = d
+            .returns
+            .iter()
+            .map(|&(scan, ret)| scans.get(scan)?.t_s.as_ref()?.get(ret).copied())
+            .collect::<Option<Vec<f64>>>()?;
+        stops.push(TimedStopPoints {
+            stop_index: d.stop_index,
+            points_mm: d.points_mm.clone(),
+            t_s,
+        });
+    }
+    Some(ContinuousData {
+        stops,
+        track,
+        rail0_mm: session.stops.first()?.rail_mm,
+    })
+}
+
+/// Solves a continuous sweep: the joint method with each return at its own rail position
+/// and the time offset estimated when the sweep determines it (`offset`). The paper's
+/// method is refused ([`continuous::paper_method_refusal`]).
+///
+/// # Errors
+/// The paper's method, and as [`continuous::solve_continuous`].
+pub fn solve_continuous(
+    session: &Session,
+    data: &ContinuousData,
+    radius_mm: f64,
+    opts: &CalibrateOptions,
+    offset: OffsetChoice,
+    cancel: Option<Arc<AtomicBool>>,
+    observer: &mut dyn FnMut(&IterationRecord),
+) -> Result<ContinuousSolution, SolveError> {
+    if opts.method == MethodChoice::Paper {
+        return Err(SolveError::InvalidOption(continuous::paper_method_refusal(
+            session,
+        )));
+    }
+    let co = ContinuousOptions {
+        joint: joint_options(session, radius_mm, opts, cancel),
+        offset,
+    };
+    continuous::solve_continuous(data, &co, observer)
 }

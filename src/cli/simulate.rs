@@ -9,6 +9,7 @@ use clap::Args;
 use super::{CliError, Output, write_report};
 use crate::files;
 use crate::sim;
+use crate::sim::continuous::{CONTINUOUS_SCENARIOS, continuous_scenario, try_simulate_continuous};
 
 /// Arguments of `railcal simulate`.
 #[derive(Debug, Args)]
@@ -34,13 +35,22 @@ pub struct SimulateArgs {
 pub fn run(args: &SimulateArgs, io: &mut Output<'_>) -> Result<(), CliError> {
     if args.list {
         let mut t = String::new();
-        for (name, about) in sim::SCENARIOS {
+        for (name, about) in sim::SCENARIOS.iter().chain(CONTINUOUS_SCENARIOS) {
             writeln!(t, "{name:<12} {about}").ok();
         }
         return write_report(io, &t);
     }
-    let Some(config) = sim::scenario(&args.scenario) else {
-        let names: Vec<&str> = sim::SCENARIOS.iter().map(|(n, _)| *n).collect();
+    let simulated = if let Some(config) = continuous_scenario(&args.scenario) {
+        try_simulate_continuous(&config, args.seed)
+            .map_err(|e| CliError::Input(format!("--scenario {}: {e}", args.scenario)))?
+    } else if let Some(config) = sim::scenario(&args.scenario) {
+        sim::simulate(&config, args.seed)
+    } else {
+        let names: Vec<&str> = sim::SCENARIOS
+            .iter()
+            .chain(CONTINUOUS_SCENARIOS)
+            .map(|(n, _)| *n)
+            .collect();
         return Err(CliError::Input(format!(
             "--scenario {}: unknown scenario; choose one of {}",
             args.scenario,
@@ -50,7 +60,7 @@ pub fn run(args: &SimulateArgs, io: &mut Output<'_>) -> Result<(), CliError> {
     let Some(out) = &args.out else {
         return Err(CliError::Input("--out: required".into()));
     };
-    let (session, truth) = sim::simulate(&config, args.seed);
+    let (session, truth) = simulated;
     files::write_session(out, &session)?;
     let truth_json = serde_json::to_string_pretty(&truth)
         .map_err(|e| CliError::Input(format!("encoding the truth: {e}")))?;

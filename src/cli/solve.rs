@@ -8,9 +8,10 @@ use clap::{Args, ValueEnum};
 
 use super::{CliError, Output, write_report};
 use crate::files;
-use crate::model::{Calibration, Session};
+use crate::model::{Calibration, Motion, Session, TimeOffset};
 use crate::pipeline::{self, CalibrateOptions, MethodChoice};
 use crate::solver::Solution;
+use crate::solver::continuous::{OffsetChoice, paper_method_refusal};
 use crate::solver::diagnostics::{self, DiagnosticOptions, Diagnostics};
 use crate::solver::joint::Loss;
 use crate::solver::noise::RangeNoise;
@@ -159,11 +160,47 @@ pub fn run(args: &SolveArgs, io: &mut Output<'_>) -> Result<(), CliError> {
             "--diagnostics: the checks re-solve with the joint method; drop --method paper".into(),
         ));
     }
+    let continuous = session.motion == Motion::Continuous;
+    if continuous && args.method == MethodArg::Paper {
+        return Err(CliError::Input(format!(
+            "--method paper: {}",
+            paper_method_refusal(session)
+        )));
+    }
+    if continuous && args.diagnostics {
+        return Err(CliError::Input(
+            "--diagnostics: the checks model stop-and-go sessions and do not run on a continuous sweep yet".into(),
+        ));
+    }
     let detection = pipeline::find(session, radius_mm, &opts)
         .map_err(|e| CliError::Solve(format!("{}: finding the sphere: {e}", loaded.source)))?;
     let stops = detection.stop_points();
-    let solution = pipeline::solve(session, &stops, radius_mm, &opts, None, &mut |_| {})
-        .map_err(|e| CliError::Solve(format!("{}: solving: {e}", loaded.source)))?;
+    let solve_error = |e| CliError::Solve(format!("{}: solving: {e}", loaded.source));
+    let (solution, calibration, time_offset) = if continuous {
+        let data = pipeline::continuous_data(session, &detection, None).ok_or_else(|| {
+            CliError::Solve(format!(
+                "{}: a found sphere return has no time in the continuous session",
+                loaded.source
+            ))
+        })?;
+        let sweep = pipeline::solve_continuous(
+            session,
+            &data,
+            radius_mm,
+            &opts,
+            OffsetChoice::Estimate,
+            None,
+            &mut |_| {},
+        )
+        .map_err(solve_error)?;
+        let calibration = sweep.to_calibration();
+        (sweep.solution, calibration, Some(sweep.time_offset))
+    } else {
+        let solution = pipeline::solve(session, &stops, radius_mm, &opts, None, &mut |_| {})
+            .map_err(solve_error)?;
+        let calibration = solution.to_calibration();
+        (solution, calibration, None)
+    };
     if args.json {
         // The summary carries the warnings; with --json stdout is the document alone.
         for w in detection
@@ -175,7 +212,6 @@ pub fn run(args: &SolveArgs, io: &mut Output<'_>) -> Result<(), CliError> {
             writeln!(io.err, "railcal: warning: {w}").ok();
         }
     }
-    let calibration = solution.to_calibration();
     if let Some(out) = &args.out {
         files::write_calibration(out, &calibration)?;
     }
@@ -189,6 +225,7 @@ pub fn run(args: &SolveArgs, io: &mut Output<'_>) -> Result<(), CliError> {
             &detection,
             &solution,
             &calibration,
+            time_offset.as_ref(),
             args,
         );
         if args.diagnostics {
@@ -227,6 +264,19 @@ fn diagnostics_table(t: &mut String, d: &Diagnostics) {
     writeln!(t, "overall                    {}", d.worst().as_str()).ok();
 }
 
+/// The time offset in words: "+19.84 ± 0.41 ms (estimated; > 0: the rail's reports
+/// arrive late)" or that it was held.
+pub fn time_offset_text(offset: &TimeOffset) -> String {
+    let ms = 1e3 * offset.offset_s;
+    match (offset.estimated, offset.uncertainty_s) {
+        (true, Some(sigma)) => format!(
+            "{ms:+.3} ± {:.3} ms (estimated; > 0: the rail's reports arrive late)",
+            1e3 * sigma
+        ),
+        _ => format!("{ms:+.3} ms (held, not estimated)"),
+    }
+}
+
 /// Why the solver stopped, in words.
 pub fn termination_text(t: &Termination) -> &'static str {
     match t {
@@ -249,6 +299,7 @@ fn summary(
     detection: &SphereDetection,
     solution: &Solution,
     calibration: &Calibration,
+    time_offset: Option<&TimeOffset>,
     args: &SolveArgs,
 ) -> String {
     let mut t = String::new();
@@ -262,6 +313,16 @@ fn summary(
         session.rail_toward.as_str()
     )
     .ok();
+    if let Some(track) = &session.rail_track
+        && session.motion == Motion::Continuous
+    {
+        writeln!(
+            t,
+            "motion                 continuous: one stop per revolution, rail track of {} reports",
+            track.t_s.len()
+        )
+        .ok();
+    }
     let loss = match args.loss {
         LossArg::None => "least squares".to_string(),
         LossArg::Huber => format!("Huber loss, scale {} mm", args.loss_scale_mm),
@@ -296,6 +357,9 @@ fn summary(
         solution.direction_sigma_deg
     )
     .ok();
+    if let Some(offset) = time_offset {
+        writeln!(t, "time offset τ          {}", time_offset_text(offset)).ok();
+    }
     writeln!(
         t,
         "angle from scan normal {:.4}°",

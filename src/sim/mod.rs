@@ -21,6 +21,7 @@
 //! beam order.
 
 pub mod box_scene;
+pub mod continuous;
 pub mod lidar;
 pub mod rail;
 pub mod scenario;
@@ -37,7 +38,7 @@ use crate::model::{LidarInfo, RailInfo, RailToward, Scan, Session, Stop};
 pub use box_scene::{BoxOnTable, TruePlane};
 pub use lidar::{
     LidarError, LidarModel, ReturnKind, ReturnLabel, beam_dir, scan_revolution,
-    scan_revolution_labelled,
+    scan_revolution_labelled, scan_revolution_moving,
 };
 pub use rail::{RailError, RailPath};
 pub use scenario::{SCENARIOS, scenario};
@@ -252,8 +253,16 @@ pub fn try_simulate(cfg: &SimConfig, seed: u64) -> Result<(Session, Truth), SimE
         labels.push(stop_labels);
     }
     let v = lidar.direction();
+    let session = session_of(cfg, seed, stops);
+    let truth = Truth::new(cfg, seed, v, labels);
+    Ok((session, truth))
+}
+
+/// The session file of simulated `stops`: the radius label, `rail_toward`, the lidar and
+/// rail metadata and the notes of `cfg` (stop-and-go).
+pub(crate) fn session_of(cfg: &SimConfig, seed: u64, stops: Vec<Stop>) -> Session {
     let q = cfg.lidar.noise.quantisation_mm;
-    let session = Session {
+    Session {
         sphere_radius_mm: cfg.written_sphere_radius_mm(),
         rail_toward: cfg.rail_toward,
         lidar: Some(LidarInfo {
@@ -275,9 +284,7 @@ pub fn try_simulate(cfg: &SimConfig, seed: u64) -> Result<(Session, Truth), SimE
         motion: crate::model::Motion::StopAndGo,
         rail_track: None,
         stops,
-    };
-    let truth = Truth::new(cfg, seed, v, labels);
-    Ok((session, truth))
+    }
 }
 
 /// Simulates a session: seeded and deterministic (the same configuration and seed give

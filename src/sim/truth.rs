@@ -82,6 +82,10 @@ pub struct Truth {
     pub config: SimConfig,
     /// Counts.
     pub stats: TruthStats,
+    /// The sweep of a continuous session and its true lidar-rail time offset; `None` (and
+    /// not written) for stop-and-go sessions.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub continuous: Option<crate::sim::continuous::SweepTruth>,
     /// Per stop, per scan, per beam: what happened (not written to JSON: it is large).
     #[serde(skip)]
     pub labels: Vec<Vec<Vec<ReturnLabel>>>,
@@ -178,6 +182,7 @@ impl Truth {
             file_sphere_radius_mm: cfg.written_sphere_radius_mm(),
             config: cfg.clone(),
             stats,
+            continuous: None,
             labels,
             sphere_hits,
         }

@@ -62,7 +62,7 @@ pub fn inverse_spd(m: &DMatrix<f64>) -> Result<DMatrix<f64>, SolveError> {
 }
 
 /// Huber's robust residual variance (see [`covariance_at`]).
-fn robust_residual_variance(
+pub(crate) fn robust_residual_variance(
     stops: &[&StopPoints],
     model: &RailSphere,
     basis: &TangentBasis,

@@ -28,9 +28,23 @@
 //! residual ẽ = −κ (ρ − ρ_model(θ)) (the range likelihood, to first order equal to e, with
 //! its gradient from [`point_term`] at the beam's hit point: [`term_with`]).
 //!
-//! Units: mm for lengths, radians for the tangent parameters.
+//! # Continuous sweeps: the time offset τ
+//! When the rail moves during a revolution, return i stamped t_i has its own travel
+//! d_i = x(t_i + τ) − x_ref, x the interpolated rail track and τ the lidar-rail time offset
+//! (docs/formats.md "Continuous motion"). The residual is the same function of (c, v, r)
+//! at d_i, and θ gains a seventh entry τ ([`TIME_OFFSET`]). Every residual model above
+//! depends on c and d only through c_k = c − d v (the centre seen from the lidar), so
+//! ∂e/∂d = −v·∂e/∂c and, by the chain rule through d_i(τ),
+//!
+//! ∂e/∂τ = −(v·∂e/∂c) ẋ(t_i + τ) (= (n·v) ẋ for the geometric residual),
+//!
+//! ẋ the track's speed at the return ([`offset_derivative`]). At one constant speed this
+//! column is a fixed combination of the centre's columns (−ẋ v·∂e/∂c): τ and c_along-v
+//! cannot be told apart, and τ is observable only where the speed changes.
+//!
+//! Units: mm for lengths, radians for the tangent parameters, seconds for τ.
 
-use nalgebra::{Matrix6, Point2, Point3, Vector3, Vector6};
+use nalgebra::{Matrix6, Point2, Point3, SMatrix, SVector, Vector3, Vector6};
 
 use super::StopPoints;
 use super::noise::RangeNoise;
@@ -41,6 +55,85 @@ pub const CENTER: usize = 0;
 pub const DIRECTION: usize = 3;
 /// Index of the radius in θ.
 pub const RADIUS: usize = 5;
+/// Index of the time offset τ in the continuous model's θ (after the radius).
+pub const TIME_OFFSET: usize = 6;
+
+/// ∂e/∂τ of a return whose travel is d(τ) = x(t + τ) − x_ref, from the residual's gradient
+/// `gradient` (any residual model of this module) and the track's speed ẋ there:
+/// −(v·∂e/∂c) ẋ (module docs, "Continuous sweeps").
+#[inline]
+pub fn offset_derivative(model: &RailSphere, gradient: &Vector6<f64>, speed_mm_s: f64) -> f64 {
+    let g_c = Vector3::new(gradient[CENTER], gradient[CENTER + 1], gradient[CENTER + 2]);
+    -model.direction.dot(&g_c) * speed_mm_s
+}
+
+/// Gauss-Newton normal equations of the continuous model, θ = (c, a, b, r, τ), over
+/// returns given one per entry of `returns` (a [`StopPoints`] of one point at its own
+/// travel d_i) with the track speed ẋ_i in `speeds_mm_s`. Nothing is held fixed here: the
+/// caller removes the rows of fixed parameters.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TimedNormalEquations {
+    /// Jᵀ W J, 7×7.
+    pub jtwj: SMatrix<f64, 7, 7>,
+    /// Jᵀ W ψ(e).
+    pub gradient: SVector<f64, 7>,
+    /// Σ w ρ(e).
+    pub cost: f64,
+    /// Σ w_noise w_irls e².
+    pub weighted_sq: f64,
+    /// Number of points accumulated.
+    pub points: usize,
+}
+
+/// Accumulates [`TimedNormalEquations`] at `model` (residuals as [`normal_equations`]).
+pub fn timed_normal_equations(
+    returns: &[&StopPoints],
+    speeds_mm_s: &[f64],
+    model: &RailSphere,
+    basis: &TangentBasis,
+    noise: Option<&[PointNoise]>,
+    loss: Loss,
+) -> TimedNormalEquations {
+    let mut jtwj = SMatrix::<f64, 7, 7>::zeros();
+    let mut gradient = SVector::<f64, 7>::zeros();
+    let (mut cost, mut weighted_sq, mut i) = (0.0, 0.0, 0usize);
+    for (s, &speed) in returns.iter().zip(speeds_mm_s) {
+        for p in &s.points_mm {
+            let pn = noise
+                .and_then(|w| w.get(i))
+                .copied()
+                .unwrap_or(PointNoise::UNIT);
+            i += 1;
+            let (e, g6) = term_with(model, basis, p, s.travel_mm, &pn);
+            let mut g = SVector::<f64, 7>::zeros();
+            g.fixed_rows_mut::<6>(0).copy_from(&g6);
+            g[TIME_OFFSET] = offset_derivative(model, &g6, speed);
+            let t = pn.loss_scale;
+            let w = pn.weight * loss.irls_weight(t * e);
+            for c in 0..7 {
+                let wg = w * g[c];
+                for r in c..7 {
+                    jtwj[(r, c)] += wg * g[r];
+                }
+            }
+            gradient += g * (w * e);
+            cost += pn.weight * loss.rho(t * e) / (t * t);
+            weighted_sq += w * e * e;
+        }
+    }
+    for c in 0..7 {
+        for r in (c + 1)..7 {
+            jtwj[(c, r)] = jtwj[(r, c)];
+        }
+    }
+    TimedNormalEquations {
+        jtwj,
+        gradient,
+        cost,
+        weighted_sq,
+        points: i,
+    }
+}
 
 /// The parameters of the model: sphere centre (frame 0), rail direction, radius.
 #[derive(Debug, Clone, Copy, PartialEq)]

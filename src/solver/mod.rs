@@ -3,6 +3,7 @@
 
 pub mod assemble;
 pub mod circle;
+pub mod continuous;
 pub mod crlb;
 pub mod diagnostics;
 pub mod geometry;
