@@ -161,13 +161,19 @@ pub fn revolution_span_mm(session: &Session) -> f64 {
 
 /// Each return as a stop of one point at its own travel x(t + τ) − x_ref, and the track's
 /// speed there (interval slope, or smoothed over ±`smoothing_s` when it is > 0).
-struct Returns {
-    stops: Vec<StopPoints>,
-    speeds_mm_s: Vec<f64>,
+pub(crate) struct Returns {
+    /// One stop of one point per return.
+    pub stops: Vec<StopPoints>,
+    /// ẋ at each return, mm/s.
+    pub speeds_mm_s: Vec<f64>,
 }
 
 impl Returns {
-    fn at(data: &ContinuousData, tau_s: f64, smoothing_s: f64) -> Result<Returns, SolveError> {
+    pub(crate) fn at(
+        data: &ContinuousData,
+        tau_s: f64,
+        smoothing_s: f64,
+    ) -> Result<Returns, SolveError> {
         let n: usize = data.stops.iter().map(|s| s.points_mm.len()).sum();
         let mut stops = Vec::with_capacity(n);
         let mut speeds_mm_s = Vec::with_capacity(n);
@@ -201,7 +207,7 @@ impl Returns {
         Ok(Returns { stops, speeds_mm_s })
     }
 
-    fn refs(&self) -> Vec<&StopPoints> {
+    pub(crate) fn refs(&self) -> Vec<&StopPoints> {
         self.stops.iter().collect()
     }
 }
@@ -672,4 +678,146 @@ fn per_stop_statistics(
         });
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::solver::noise::RangeNoise;
+    use nalgebra::{Point3, Vector3};
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha20Rng;
+
+    /// Central differences with a 1e-5 step (mm, rad, s): truncation and rounding are far
+    /// below this for mm-scale geometry and track speeds of tens of mm/s.
+    const JAC_TOL: f64 = 1e-6;
+    const FD_STEP: f64 = 1e-5;
+
+    /// A track with reports 40 ms apart at uneven speeds (forward, back, different feeds).
+    fn track(rng: &mut ChaCha20Rng) -> RailTrack {
+        let mut t_s = vec![0.0];
+        let mut rail_mm = vec![0.0];
+        for k in 1..60 {
+            t_s.push(k as f64 * 0.04 + rng.random_range(-0.005..0.005));
+            let speed: f64 = if k < 30 { 20.0 } else { -35.0 };
+            let last = *rail_mm.last().unwrap_or(&0.0);
+            rail_mm.push(last + speed * 0.04 * rng.random_range(0.8..1.2));
+        }
+        RailTrack { t_s, rail_mm }
+    }
+
+    #[test]
+    fn timed_jacobian_matches_central_differences() {
+        let mut rng = ChaCha20Rng::seed_from_u64(7);
+        let noise = RangeNoise::default();
+        let mut checked = 0;
+        for round in 0..300 {
+            let track = track(&mut rng);
+            let tilt: f64 = rng.random_range(0.0..20f64.to_radians());
+            let az: f64 = rng.random_range(0.0..std::f64::consts::TAU);
+            let model = RailSphere {
+                center_mm: Point3::new(
+                    rng.random_range(-200.0..200.0),
+                    rng.random_range(300.0..800.0),
+                    rng.random_range(-100.0..100.0),
+                ),
+                direction: Vector3::new(tilt.sin() * az.cos(), tilt.sin() * az.sin(), tilt.cos()),
+                radius_mm: rng.random_range(50.0..150.0),
+            };
+            let basis = TangentBasis::at(&model.direction);
+            let tau = rng.random_range(-0.05..0.05);
+            // A return time well inside a report interval (no knot within ±FD_STEP).
+            let t = rng.random_range(0.1..2.2);
+            let knot_near = track.t_s.iter().any(|k| (k - t - tau).abs() < 1e-3);
+            if knot_near {
+                continue;
+            }
+            let travel = |tau: f64| track.sample(t + tau).map_or(f64::NAN, |s| s.rail_mm) - 3.0;
+            let speed = track.sample(t + tau).map_or(f64::NAN, |s| s.speed_mm_s);
+            let p = Point2::new(
+                rng.random_range(-300.0..300.0),
+                rng.random_range(100.0..900.0),
+            );
+            // Geometric (unit) and first-order-weighted terms; along-beam on a beam that hits.
+            let pn = if round % 2 == 0 {
+                geometry::PointNoise::UNIT
+            } else {
+                geometry::PointNoise::at(&noise, geometry::ResidualModel::FirstOrder, 0.7, 100.0)
+            };
+            let (e, g) = geometry::timed_term(&model, &basis, &p, travel(tau), speed, &pn);
+            let residual =
+                |m: &RailSphere, tau: f64| geometry::residual_with(m, &p, travel(tau), &pn);
+            assert!((e - residual(&model, tau)).abs() < 1e-12);
+            for k in 0..7 {
+                let fd = if k == geometry::TIME_OFFSET {
+                    (residual(&model, tau + FD_STEP) - residual(&model, tau - FD_STEP))
+                        / (2.0 * FD_STEP)
+                } else {
+                    let mut step = Vector6::zeros();
+                    step[k] = FD_STEP;
+                    let plus = geometry::retract(&model, &basis, &step, true);
+                    let minus = geometry::retract(&model, &basis, &(-step), true);
+                    (residual(&plus, tau) - residual(&minus, tau)) / (2.0 * FD_STEP)
+                };
+                let err = (fd - g[k]).abs();
+                assert!(
+                    err < JAC_TOL,
+                    "param {k}: fd {fd} vs {}: {err} < {JAC_TOL}?",
+                    g[k]
+                );
+                checked += 1;
+            }
+        }
+        assert!(checked >= 7 * 200, "only {checked} derivatives checked");
+    }
+
+    #[test]
+    fn along_beam_offset_derivative_matches_central_differences() {
+        // The along-beam residual depends on d through c − d v as well: check ∂ẽ/∂τ.
+        let mut rng = ChaCha20Rng::seed_from_u64(8);
+        let noise = RangeNoise::default();
+        let mut checked = 0;
+        for _ in 0..400 {
+            let track = track(&mut rng);
+            let model = RailSphere {
+                center_mm: Point3::new(
+                    rng.random_range(-100.0..100.0),
+                    rng.random_range(400.0..700.0),
+                    rng.random_range(-50.0..50.0),
+                ),
+                direction: Vector3::new(0.06, -0.08, 1.0).normalize(),
+                radius_mm: 114.0,
+            };
+            let basis = TangentBasis::at(&model.direction);
+            let (t, tau) = (rng.random_range(0.1..2.2), 0.02);
+            if track.t_s.iter().any(|k| (k - t - tau).abs() < 1e-3) {
+                continue;
+            }
+            let travel = |tau: f64| track.sample(t + tau).map_or(f64::NAN, |s| s.rail_mm);
+            let speed = track.sample(t + tau).map_or(f64::NAN, |s| s.speed_mm_s);
+            let d = travel(tau);
+            let ck = model.center_mm - model.direction * d;
+            let theta = ck.y.atan2(ck.x) + rng.random_range(-0.15..0.15);
+            let probe = Point2::new(theta.cos(), theta.sin());
+            let hit = geometry::beam_hit(&model, &probe, d);
+            if !hit.hits || hit.cos_incidence < 0.1 {
+                continue;
+            }
+            let rho = hit.range_mm + rng.random_range(-2.0..2.0);
+            let p = Point2::new(rho * theta.cos(), rho * theta.sin());
+            let pn = geometry::PointNoise::at(
+                &noise,
+                geometry::ResidualModel::AlongBeam,
+                hit.cos_incidence,
+                114.0,
+            );
+            let (_, g) = geometry::timed_term(&model, &basis, &p, d, speed, &pn);
+            let r = |tau: f64| geometry::residual_with(&model, &p, travel(tau), &pn);
+            let fd = (r(tau + FD_STEP) - r(tau - FD_STEP)) / (2.0 * FD_STEP);
+            let err = (fd - g[geometry::TIME_OFFSET]).abs();
+            assert!(err < 1e-5, "fd {fd} vs {}: {err}", g[geometry::TIME_OFFSET]);
+            checked += 1;
+        }
+        assert!(checked >= 100, "only {checked} checked");
+    }
 }

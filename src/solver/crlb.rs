@@ -211,6 +211,85 @@ pub fn covariance_at(
     })
 }
 
+/// The Cramér-Rao bound of a continuous sweep: the RMS errors no unbiased estimator of
+/// (c, v[, r], τ) can beat.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ContinuousBound {
+    /// √trace((F⁻¹)_vv), degrees (τ a free parameter).
+    pub direction_deg: f64,
+    /// √(F⁻¹)_ττ, seconds.
+    pub time_offset_s: f64,
+    /// The direction's bound with τ known, degrees.
+    pub direction_known_offset_deg: f64,
+}
+
+/// The Cramér-Rao bound of v and τ for a continuous sweep (each return at its own travel
+/// x(t + τ) − x_ref, [`super::continuous`]) at the true parameters `model` and `tau_s`,
+/// with F = Σ ∇e ∇eᵀ/σ_g² over θ = (c, a, b[, r], τ) and ∂e/∂τ from
+/// [`geometry::offset_derivative`]. `data` should hold noise-free returns (the Jacobian is
+/// evaluated at them). Infinite bounds when F is singular (e.g. τ at one constant speed).
+///
+/// # Errors
+/// A track of fewer than two reports, times not parallel to the points.
+pub fn continuous_bound(
+    data: &super::continuous::ContinuousData,
+    model: &RailSphere,
+    tau_s: f64,
+    noise: &RangeNoise,
+    free_radius: bool,
+) -> Result<ContinuousBound, SolveError> {
+    let returns = super::continuous::Returns::at(data, tau_s, 0.0)?;
+    let refs = returns.refs();
+    let mut terms = Vec::new();
+    geometry::noise_terms_into(
+        &refs,
+        model,
+        Some(noise),
+        ResidualModel::FirstOrder,
+        &mut terms,
+    );
+    let basis = TangentBasis::at(&model.direction);
+    let ne = geometry::timed_normal_equations(
+        &refs,
+        &returns.speeds_mm_s,
+        model,
+        &basis,
+        Some(&terms),
+        Loss::None,
+    );
+    let bound = |with_offset: bool| {
+        let mut free: Vec<usize> = (0..parameter_count(free_radius)).collect();
+        if with_offset {
+            free.push(geometry::TIME_OFFSET);
+        }
+        let p = free.len();
+        let f = DMatrix::from_fn(p, p, |r, c| ne.jtwj[(free[r], free[c])]);
+        match inverse_spd(&f) {
+            Ok(inv) => {
+                let d = geometry::DIRECTION;
+                let v = (inv[(d, d)] + inv[(d + 1, d + 1)])
+                    .max(0.0)
+                    .sqrt()
+                    .to_degrees();
+                let t = if with_offset {
+                    inv[(p - 1, p - 1)].max(0.0).sqrt()
+                } else {
+                    0.0
+                };
+                (v, t)
+            }
+            Err(_) => (f64::INFINITY, f64::INFINITY),
+        }
+    };
+    let (direction_deg, time_offset_s) = bound(true);
+    let (direction_known_offset_deg, _) = bound(false);
+    Ok(ContinuousBound {
+        direction_deg,
+        time_offset_s,
+        direction_known_offset_deg,
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

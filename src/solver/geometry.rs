@@ -67,6 +67,25 @@ pub fn offset_derivative(model: &RailSphere, gradient: &Vector6<f64>, speed_mm_s
     -model.direction.dot(&g_c) * speed_mm_s
 }
 
+/// Residual and gradient over θ = (c, a, b, r, τ) of point `p` at travel d(τ) =
+/// `travel_mm` where the track moves at `speed_mm_s`, under frozen statistics `pn`
+/// ([`term_with`] plus the τ entry of [`offset_derivative`]).
+#[inline]
+pub fn timed_term(
+    model: &RailSphere,
+    basis: &TangentBasis,
+    p: &Point2<f64>,
+    travel_mm: f64,
+    speed_mm_s: f64,
+    pn: &PointNoise,
+) -> (f64, SVector<f64, 7>) {
+    let (e, g6) = term_with(model, basis, p, travel_mm, pn);
+    let mut g = SVector::<f64, 7>::zeros();
+    g.fixed_rows_mut::<6>(0).copy_from(&g6);
+    g[TIME_OFFSET] = offset_derivative(model, &g6, speed_mm_s);
+    (e, g)
+}
+
 /// Gauss-Newton normal equations of the continuous model, θ = (c, a, b, r, τ), over
 /// returns given one per entry of `returns` (a [`StopPoints`] of one point at its own
 /// travel d_i) with the track speed ẋ_i in `speeds_mm_s`. Nothing is held fixed here: the
@@ -104,10 +123,7 @@ pub fn timed_normal_equations(
                 .copied()
                 .unwrap_or(PointNoise::UNIT);
             i += 1;
-            let (e, g6) = term_with(model, basis, p, s.travel_mm, &pn);
-            let mut g = SVector::<f64, 7>::zeros();
-            g.fixed_rows_mut::<6>(0).copy_from(&g6);
-            g[TIME_OFFSET] = offset_derivative(model, &g6, speed);
+            let (e, g) = timed_term(model, basis, p, s.travel_mm, speed, &pn);
             let t = pn.loss_scale;
             let w = pn.weight * loss.irls_weight(t * e);
             for c in 0..7 {
