@@ -91,6 +91,7 @@ pub fn run(args: &InspectArgs, io: &mut Output<'_>) -> Result<(), CliError> {
     )
     .ok();
     writeln!(t, "returns        {returns} ({valid} valid)").ok();
+    writeln!(t, "motion         {}", motion_text(s)).ok();
 
     let detection = s.sphere_radius_mm.map(|r| {
         let opts = FindOptions {
@@ -149,4 +150,50 @@ pub fn run(args: &InspectArgs, io: &mut Output<'_>) -> Result<(), CliError> {
         .ok();
     }
     write_report(io, &t)
+}
+
+/// The session's motion in words: "stop-and-go", or for a continuous sweep its duration,
+/// the rail reports and their rate, the speeds and the travel within one revolution.
+fn motion_text(s: &crate::model::Session) -> String {
+    use crate::model::Motion;
+    let Some(track) = s
+        .rail_track
+        .as_ref()
+        .filter(|_| s.motion == Motion::Continuous)
+    else {
+        return s.motion.as_str().to_owned();
+    };
+    let times = s
+        .stops
+        .iter()
+        .flat_map(|st| &st.scans)
+        .filter_map(|sc| sc.t_s.as_ref())
+        .flat_map(|t| t.first().into_iter().chain(t.last()));
+    let (t0, t1) = times.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| {
+        (a.min(x), b.max(x))
+    });
+    let n = track.t_s.len();
+    let track_s = track.t_s[n - 1] - track.t_s[0];
+    // The median speed of the intervals in which the rail moves (one interval's slope
+    // carries the report jitter).
+    let mut speeds: Vec<f64> = track
+        .t_s
+        .windows(2)
+        .zip(track.rail_mm.windows(2))
+        .map(|(t, x)| ((x[1] - x[0]) / (t[1] - t[0])).abs())
+        .filter(|v| *v > 0.1)
+        .collect();
+    speeds.sort_by(f64::total_cmp);
+    let median_speed = speeds.get(speeds.len() / 2).copied().unwrap_or(0.0);
+    let reversals = track
+        .rail_mm
+        .windows(3)
+        .filter(|x| (x[1] - x[0]) * (x[2] - x[1]) < 0.0)
+        .count();
+    format!(
+        "continuous: {:.2} s of returns, rail track of {n} reports over {track_s:.2} s ({:.1} Hz), median speed {median_speed:.1} mm/s while moving, {reversals} reversal(s), up to {:.3} mm of travel within a revolution",
+        t1 - t0,
+        (n - 1) as f64 / track_s.max(f64::MIN_POSITIVE),
+        crate::solver::continuous::revolution_span_mm(s)
+    )
 }
