@@ -3,6 +3,7 @@
 
 mod cli;
 mod common;
+mod continuous;
 mod device_capture;
 mod device_cli;
 mod device_pty_capture;
