@@ -158,7 +158,7 @@ impl RailTrack {
         // The interval [t[j], t[j+1]] holding t_s, clamped to the first and last.
         let j = t[..n].partition_point(|&tk| tk <= t_s).clamp(1, n - 1) - 1;
         let dt = t[j + 1] - t[j];
-        if !(dt > 0.0) {
+        if dt.is_nan() || dt <= 0.0 {
             return None;
         }
         let speed = (x[j + 1] - x[j]) / dt;

@@ -176,7 +176,7 @@ pub fn run(args: &SolveArgs, io: &mut Output<'_>) -> Result<(), CliError> {
         .map_err(|e| CliError::Solve(format!("{}: finding the sphere: {e}", loaded.source)))?;
     let stops = detection.stop_points();
     let solve_error = |e| CliError::Solve(format!("{}: solving: {e}", loaded.source));
-    let (solution, calibration, time_offset) = if continuous {
+    let (solution, calibration) = if continuous {
         let data = pipeline::continuous_data(session, &detection, None).ok_or_else(|| {
             CliError::Solve(format!(
                 "{}: a found sphere return has no time in the continuous session",
@@ -194,12 +194,12 @@ pub fn run(args: &SolveArgs, io: &mut Output<'_>) -> Result<(), CliError> {
         )
         .map_err(solve_error)?;
         let calibration = sweep.to_calibration();
-        (sweep.solution, calibration, Some(sweep.time_offset))
+        (sweep.solution, calibration)
     } else {
         let solution = pipeline::solve(session, &stops, radius_mm, &opts, None, &mut |_| {})
             .map_err(solve_error)?;
         let calibration = solution.to_calibration();
-        (solution, calibration, None)
+        (solution, calibration)
     };
     if args.json {
         // The summary carries the warnings; with --json stdout is the document alone.
@@ -225,7 +225,6 @@ pub fn run(args: &SolveArgs, io: &mut Output<'_>) -> Result<(), CliError> {
             &detection,
             &solution,
             &calibration,
-            time_offset.as_ref(),
             args,
         );
         if args.diagnostics {
@@ -299,7 +298,6 @@ fn summary(
     detection: &SphereDetection,
     solution: &Solution,
     calibration: &Calibration,
-    time_offset: Option<&TimeOffset>,
     args: &SolveArgs,
 ) -> String {
     let mut t = String::new();
@@ -357,7 +355,7 @@ fn summary(
         solution.direction_sigma_deg
     )
     .ok();
-    if let Some(offset) = time_offset {
+    if let Some(offset) = &calibration.time_offset {
         writeln!(t, "time offset τ          {}", time_offset_text(offset)).ok();
     }
     writeln!(

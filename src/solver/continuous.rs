@@ -257,7 +257,7 @@ fn offset_observability(
     let (f, _) = reduced(&ne, &free);
     let last = free.len() - 1;
     let f_tt = f[(last, last)];
-    if !(f_tt > 0.0) {
+    if f_tt.is_nan() || f_tt <= 0.0 {
         return Ok(0.0);
     }
     Ok(match inverse_spd(&f) {
@@ -301,7 +301,8 @@ pub fn solve_continuous(
     let returns = Returns::at(&data, held_s, 0.0)?;
     let refs = returns.refs();
     let radius = (!jo.free_radius).then_some(jo.radius_mm);
-    if !jo.free_radius && !(jo.radius_mm.is_finite() && jo.radius_mm > 0.0) {
+    let radius_ok = jo.radius_mm.is_finite() && jo.radius_mm > 0.0;
+    if !(jo.free_radius || radius_ok) {
         return Err(SolveError::MissingRadius {
             radius_mm: jo.radius_mm,
         });
@@ -328,7 +329,6 @@ pub fn solve_continuous(
     } else {
         (model, tau, termination)
     };
-    drop(watch);
     let mut warnings = usable.warnings;
     if opts.offset == OffsetChoice::Estimate && !estimate {
         warnings.push(SolveWarning::Other(undetermined_offset_warning(
