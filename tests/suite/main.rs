@@ -4,6 +4,7 @@
 mod cli;
 mod cli_edge;
 mod common;
+mod continuous;
 mod device_capture;
 mod device_cli;
 mod device_pty_capture;
