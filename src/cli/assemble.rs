@@ -23,16 +23,23 @@ pub struct AssembleArgs {
     /// Where to write the cloud.
     #[arg(long)]
     pub out: PathBuf,
-    /// The cloud's format. Default: from the extension of `--out` (`.pcd` is PCD, anything
-    /// else PLY).
+    /// The cloud's format. Default: from the extension of `--out` (`.pcd` PCD, `.mcap` a
+    /// ROS 2 PointCloud2 in MCAP, anything else PLY).
     #[arg(long, value_enum)]
     pub format: Option<CloudFormat>,
     /// Write binary (little-endian) instead of ASCII.
     #[arg(long)]
     pub binary: bool,
-    /// Unit of the coordinates: PLY is always in mm; PCD in mm or m (ROS and PCL expect m).
+    /// Unit of the coordinates: PLY is always in mm, MCAP in m; PCD in mm or m (ROS and PCL
+    /// expect m).
     #[arg(long, value_enum, default_value_t = UnitArg::Mm)]
     pub units: UnitArg,
+    /// MCAP: the PointCloud2's frame_id (the lidar frame at stop 0).
+    #[arg(long, default_value = "railcal_stop0")]
+    pub frame_id: String,
+    /// MCAP: the topic of the PointCloud2 message.
+    #[arg(long, default_value = "/railcal/cloud")]
+    pub topic: String,
 }
 
 /// A point cloud format.
@@ -42,6 +49,8 @@ pub enum CloudFormat {
     Ply,
     /// PCL's PCD v0.7: x y z intensity stop.
     Pcd,
+    /// One ROS 2 sensor_msgs/msg/PointCloud2 in an MCAP file (Foxglove, ros2 bag play).
+    Mcap,
 }
 
 /// `--units`.
@@ -56,14 +65,14 @@ pub enum UnitArg {
 impl AssembleArgs {
     fn cloud_format(&self) -> CloudFormat {
         self.format.unwrap_or_else(|| {
-            let pcd = self
+            let ext = self
                 .out
                 .extension()
-                .is_some_and(|e| e.eq_ignore_ascii_case("pcd"));
-            if pcd {
-                CloudFormat::Pcd
-            } else {
-                CloudFormat::Ply
+                .map(|e| e.to_string_lossy().to_ascii_lowercase());
+            match ext.as_deref() {
+                Some("pcd") => CloudFormat::Pcd,
+                Some("mcap") => CloudFormat::Mcap,
+                _ => CloudFormat::Ply,
             }
         })
     }
@@ -112,6 +121,22 @@ pub fn run(args: &AssembleArgs, io: &mut Output<'_>) -> Result<(), CliError> {
             };
             files::pcd::write_pcd(&args.out, &points, data, unit)?;
             format!("{encoding} PCD, {}", unit.symbol())
+        }
+        CloudFormat::Mcap => {
+            let now = std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map_or(0, |d| u64::try_from(d.as_nanos()).unwrap_or(0));
+            files::ros::pointcloud::write_point_cloud_mcap(
+                &args.out,
+                &points,
+                &args.topic,
+                &args.frame_id,
+                files::ros::msgs::Time::from_nanos(now),
+            )?;
+            format!(
+                "PointCloud2 on {} in MCAP, m, frame {}",
+                args.topic, args.frame_id
+            )
         }
     };
     let mut t = String::new();

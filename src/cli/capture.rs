@@ -247,7 +247,7 @@ pub struct CaptureArgs {
     pub grbl: GrblArgs,
 }
 
-fn parse_toward(s: &str) -> Result<RailToward, String> {
+pub(super) fn parse_toward(s: &str) -> Result<RailToward, String> {
     match s {
         "+z" => Ok(RailToward::PlusZ),
         "-z" => Ok(RailToward::MinusZ),

@@ -7,6 +7,7 @@
 
 mod assemble;
 mod capture;
+mod import_bag;
 mod inspect;
 mod interrupt;
 mod measure;
@@ -47,6 +48,8 @@ pub enum Command {
     Assemble(assemble::AssembleArgs),
     /// Write the calibration as a URDF prismatic joint and print its ROS 2 static transform.
     ExportRos(ros::ExportRosArgs),
+    /// Turn a rosbag2 recording (MCAP) of LaserScan and rail topics into a session.
+    ImportBag(import_bag::ImportBagArgs),
     /// Find the planes of a scanned object and measure their angles and distances.
     Measure(measure::MeasureArgs),
     /// Write the calibration report: one self-contained HTML file with the setup, the
@@ -189,6 +192,7 @@ where
         Some(Command::Simulate(args)) => simulate::run(&args, io),
         Some(Command::Assemble(args)) => assemble::run(&args, io),
         Some(Command::ExportRos(args)) => ros::run(&args, io),
+        Some(Command::ImportBag(args)) => import_bag::run(&args, io),
         Some(Command::Measure(args)) => measure::run(&args, io),
         Some(Command::Report(args)) => report::run(&args, io),
         Some(Command::Inspect(args)) => inspect::run(&args, io),

@@ -28,6 +28,7 @@ mod planner;
 mod rail_grbl;
 mod rail_protocol;
 mod report;
+mod ros_bag;
 mod sim_noise;
 mod sim_props;
 mod sim_scenarios;

@@ -1,4 +1,4 @@
-//! A calibration in ROS terms: a URDF prismatic joint and a static transform.
+//! A calibration in ROS terms: the rail frame, a URDF prismatic joint and a static transform.
 //!
 //! Frames. The **lidar frame** is railcal's (x the scan's 0°, z the scan plane's normal). The
 //! **rail frame** has its z axis along v, the direction in which the lidar moves as rail_mm
