@@ -242,6 +242,10 @@ pub struct CaptureArgs {
     /// Serial lidar: added to every angle (after mirroring), degrees.
     #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
     pub angle_offset_deg: f64,
+    /// RPLIDAR scan mode, by the device's name for it (e.g. Standard, Boost) or its id;
+    /// default: the best mode the device offers.
+    #[arg(long)]
+    pub mode: Option<String>,
     /// GRBL rail (axis, feed, coordinates) and GRBL or manual rail (travel limits).
     #[command(flatten)]
     pub grbl: GrblArgs,
@@ -421,24 +425,33 @@ fn check_plan(plan: &CapturePlan, limits: TravelLimits) -> Result<(), CliError> 
 /// The rig these arguments describe.
 fn rig_choice(args: &CaptureArgs) -> Result<RigChoice, CliError> {
     let lidar = match &args.lidar {
+        LidarSpec::Sim if args.mode.is_some() => {
+            return Err(CliError::Input(
+                "--mode: scan modes are an RPLIDAR setting; the simulated lidar has none".into(),
+            ));
+        }
         LidarSpec::Sim => LidarChoice::Sim,
         LidarSpec::Serial {
             protocol,
             port,
             baud,
-        } => LidarChoice::Serial {
-            protocol: match protocol {
+        } => {
+            let protocol = match protocol {
                 LidarProtocol::Delta => Protocol::Delta,
                 LidarProtocol::Ld06 => Protocol::Ld06,
                 LidarProtocol::Rplidar => Protocol::Rplidar,
-            },
-            port: port.clone(),
-            baud: *baud,
-            mounting: Mounting {
-                mirrored: args.mirror,
-                angle_offset_deg: args.angle_offset_deg,
-            },
-        },
+            };
+            LidarChoice::Serial {
+                protocol,
+                port: port.clone(),
+                baud: *baud,
+                mounting: Mounting {
+                    mirrored: args.mirror,
+                    angle_offset_deg: args.angle_offset_deg,
+                },
+                scan_mode: super::scan::scan_mode_choice(args.mode.as_deref(), protocol)?,
+            }
+        }
     };
     let rail = match &args.rail {
         RailSpec::Sim => RailChoice::Sim,

@@ -14,6 +14,7 @@ use clap::Args;
 
 use super::{CliError, Output, write_report};
 use crate::device::lidar::revolution::Mounting;
+use crate::device::lidar::rplidar::ModeChoice;
 use crate::device::port::{DeviceSpec, Protocol};
 use crate::device::serial_lidar::{SerialLidar, SerialLidarConfig, protocol_title};
 use crate::files;
@@ -45,6 +46,32 @@ pub struct ScanArgs {
     /// Added to every angle (after mirroring), degrees.
     #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
     pub angle_offset_deg: f64,
+    /// RPLIDAR scan mode, by the device's name for it (e.g. Standard, Express, Boost,
+    /// Sensitivity, DenseBoost) or its id; default: the best mode the device offers.
+    #[arg(long)]
+    pub mode: Option<String>,
+}
+
+/// The RPLIDAR scan mode asked for by `--mode`: the device's best without one. Only the
+/// RPLIDAR has modes, so `--mode` with any other protocol is an input error.
+///
+/// # Errors
+/// `--mode` given for a lidar other than `rplidar`, or empty.
+pub(super) fn scan_mode_choice(
+    mode: Option<&str>,
+    protocol: Protocol,
+) -> Result<ModeChoice, CliError> {
+    match mode.map(str::trim) {
+        None => Ok(ModeChoice::Best),
+        Some("") => Err(CliError::Input(
+            "--mode: empty; name a scan mode (e.g. Standard, Boost) or its id".into(),
+        )),
+        Some(m) if protocol == Protocol::Rplidar => Ok(ModeChoice::Named(m.to_owned())),
+        Some(m) => Err(CliError::Input(format!(
+            "--mode {m}: scan modes are an RPLIDAR setting; the {} lidar has none",
+            protocol.as_str()
+        ))),
+    }
 }
 
 /// Runs `railcal scan`.
@@ -78,10 +105,11 @@ pub fn run(args: &ScanArgs, io: &mut Output<'_>) -> Result<(), CliError> {
     }
     let timeout = Duration::try_from_secs_f64(args.timeout_s)
         .map_err(|e| CliError::Input(format!("--timeout-s: {e}")))?;
+    let mode = scan_mode_choice(args.mode.as_deref(), spec.protocol)?;
     let (scans, info, summary) = match spec.protocol {
         Protocol::Sim => scan_sim(&spec, args.revolutions, mounting)?,
         Protocol::Delta | Protocol::Ld06 | Protocol::Rplidar => {
-            scan_serial(&spec, args.revolutions, mounting, timeout, io)?
+            scan_serial(&spec, args.revolutions, (mounting, mode), timeout, io)?
         }
         Protocol::Grbl => {
             return Err(CliError::Input(format!(
@@ -166,7 +194,7 @@ fn scan_sim(
 fn scan_serial(
     spec: &DeviceSpec,
     n: usize,
-    mounting: Mounting,
+    (mounting, mode): (Mounting, ModeChoice),
     timeout: Duration,
     io: &mut Output<'_>,
 ) -> Result<(Vec<Scan>, LidarInfo, String), CliError> {
@@ -174,6 +202,7 @@ fn scan_serial(
     let mut cfg = SerialLidarConfig::new(spec.protocol, &spec.port);
     cfg.bauds = spec.bauds();
     cfg.mounting = mounting;
+    cfg.rplidar_mode = mode;
     // Share the time budget between the baud rates tried, and keep silence under it.
     let per_baud = timeout / u32::try_from(cfg.bauds.len().max(1)).unwrap_or(1);
     cfg.detect_window = per_baud.min(Duration::from_secs(3));

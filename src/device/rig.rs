@@ -10,6 +10,7 @@ use std::time::{Duration, Instant};
 
 use super::clock::Clock;
 use super::lidar::revolution::Mounting;
+use super::lidar::rplidar::ModeChoice;
 use super::port::{Protocol, SerialLink};
 use super::rail::{
     GrblConfig, GrblRail, ManualRail, RailError, RailEvent, RailLogic, RailState, TravelLimits,
@@ -38,6 +39,8 @@ pub enum LidarChoice {
         baud: Option<u32>,
         /// How the unit is mounted (mirrored, angle offset).
         mounting: Mounting,
+        /// RPLIDAR: which scan mode to start (other protocols ignore it).
+        scan_mode: ModeChoice,
     },
 }
 
@@ -213,7 +216,12 @@ pub fn connect(choice: &RigChoice, waker: Waker) -> Result<Rig, RigError> {
             port,
             baud,
             mounting,
-        } => connect_serial(choice, (*protocol, port, *baud, *mounting), waker),
+            scan_mode,
+        } => connect_serial(
+            choice,
+            (*protocol, port, *baud, *mounting, scan_mode.clone()),
+            waker,
+        ),
     }
 }
 
@@ -250,7 +258,13 @@ fn connect_sim(choice: &RigChoice, waker: Waker) -> Result<Rig, RigError> {
 
 fn connect_serial(
     choice: &RigChoice,
-    (protocol, port, baud, mounting): (Protocol, &str, Option<u32>, Mounting),
+    (protocol, port, baud, mounting, scan_mode): (
+        Protocol,
+        &str,
+        Option<u32>,
+        Mounting,
+        ModeChoice,
+    ),
     waker: Waker,
 ) -> Result<Rig, RigError> {
     let input = |s: String| RigError::Input(s);
@@ -259,6 +273,7 @@ fn connect_serial(
         lidar_cfg.bauds = vec![b];
     }
     lidar_cfg.mounting = mounting;
+    lidar_cfg.rplidar_mode = scan_mode;
     let lidar = SerialLidar::open(&lidar_cfg).map_err(|e| input(e.to_string()))?;
     let warnings = lidar.warnings().to_vec();
     // Read the lidar from now on (a GRBL controller may take seconds to answer).

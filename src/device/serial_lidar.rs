@@ -16,7 +16,8 @@
 //!   [`PortError::NoData`]; bytes but no frames: [`PortError::NoValidFrames`]
 //!   ("no valid Delta-2 frames at 230400/115200 baud on PORT").
 //! - RPLIDAR runs the `rplidar` branch's [`RplidarDriver`] start sequence (STOP, flush,
-//!   GET_HEALTH, GET_INFO, motor on, SCAN). DTR motor control (A1) is applied with
+//!   GET_HEALTH, GET_INFO, the mode table, motor on, the chosen mode's scan request). DTR
+//!   motor control (A1) is applied with
 //!   [`set_dtr_tolerant`]: a refusal (pseudo-terminals) becomes a warning in
 //!   [`SerialLidar::warnings`]. Dropping the lidar sends STOP and stops the motor.
 
@@ -27,7 +28,7 @@ use super::lidar::delta2::Delta2Decoder;
 use super::lidar::ldrobot::LdDecoder;
 use super::lidar::revolution::{Mounting, RevolutionAssembler};
 use super::lidar::rplidar::{
-    Action, Measurement, MotorControl, RplidarDriver, ScanMode, StartError,
+    Action, Measurement, ModeChoice, MotorControl, RplidarDriver, StartError,
 };
 use super::lidar::{Decoder, DecoderStats};
 use super::port::{PortError, Protocol, SerialLink, bauds_text, set_dtr_tolerant};
@@ -57,8 +58,10 @@ pub struct SerialLidarConfig {
     pub detect_window: Duration,
     /// No valid frame for this long is an error. Default: 2 s.
     pub silence: Duration,
-    /// RPLIDAR motor control. Default: DTR (A1 on the standard adapter).
+    /// RPLIDAR motor control. Default: [`MotorControl::Auto`] (DTR, PWM or rpm by model).
     pub rplidar_motor: MotorControl,
+    /// RPLIDAR scan mode. Default: [`ModeChoice::Best`].
+    pub rplidar_mode: ModeChoice,
 }
 
 impl SerialLidarConfig {
@@ -72,7 +75,8 @@ impl SerialLidarConfig {
             mounting: Mounting::default(),
             detect_window: Duration::from_millis(1500),
             silence: Duration::from_secs(2),
-            rplidar_motor: MotorControl::Dtr,
+            rplidar_motor: MotorControl::Auto,
+            rplidar_mode: ModeChoice::Best,
         }
     }
 }
@@ -98,13 +102,13 @@ enum Engine {
 }
 
 impl Engine {
-    fn fresh(protocol: Protocol, motor: MotorControl) -> Option<Self> {
-        match protocol {
+    fn fresh(cfg: &SerialLidarConfig) -> Option<Self> {
+        match cfg.protocol {
             Protocol::Delta => Some(Self::Delta(Delta2Decoder::new())),
             Protocol::Ld06 => Some(Self::Ld(LdDecoder::new())),
             Protocol::Rplidar => Some(Self::Rplidar(Box::new(RplidarDriver::new(
-                ScanMode::Standard,
-                motor,
+                cfg.rplidar_mode.clone(),
+                cfg.rplidar_motor,
             )))),
             Protocol::Sim | Protocol::Grbl => None,
         }
@@ -204,7 +208,7 @@ impl SerialLidar {
                 reason: "no baud rate to try".to_owned(),
             });
         };
-        let Some(engine) = Engine::fresh(cfg.protocol, cfg.rplidar_motor) else {
+        let Some(engine) = Engine::fresh(cfg) else {
             return Err(PortError::Start {
                 port: cfg.port.clone(),
                 reason: format!("{} is not a serial lidar protocol", cfg.protocol.as_str()),
@@ -248,11 +252,10 @@ impl SerialLidar {
                 self.link.clear_input()?;
             }
             self.baud = baud;
-            self.engine =
-                Engine::fresh(cfg.protocol, cfg.rplidar_motor).ok_or_else(|| PortError::Start {
-                    port: cfg.port.clone(),
-                    reason: "not a lidar protocol".to_owned(),
-                })?;
+            self.engine = Engine::fresh(cfg).ok_or_else(|| PortError::Start {
+                port: cfg.port.clone(),
+                reason: "not a lidar protocol".to_owned(),
+            })?;
             self.assembler = RevolutionAssembler::new(cfg.mounting);
             self.ready.clear();
             let deadline = Instant::now() + cfg.detect_window;
@@ -354,7 +357,14 @@ impl SerialLidar {
                         }
                     }
                 }
-                Action::Stream => break,
+                Action::Stream => {
+                    if driver.fell_back_to_standard() {
+                        self.warnings.push(format!(
+                            "RPLIDAR on {port} did not answer the scan request of its best mode; using the Standard scan"
+                        ));
+                    }
+                    break;
+                }
                 Action::Failed(e) => {
                     return Err(match e {
                         StartError::NoAnswer { .. } if !got_bytes => PortError::NoData {
@@ -501,12 +511,16 @@ impl SerialLidar {
             .insert("port".to_owned(), serde_json::Value::from(cfg.port.clone()));
         info.extra
             .insert("baud".to_owned(), serde_json::Value::from(self.baud));
-        if let Engine::Rplidar(d) = &self.engine
-            && let Some(i) = d.info()
-        {
+        if let Engine::Rplidar(d) = &self.engine {
+            if let Some(i) = d.info() {
+                info.extra.insert(
+                    "serial_number".to_owned(),
+                    serde_json::Value::from(i.serial_hex()),
+                );
+            }
             info.extra.insert(
-                "serial_number".to_owned(),
-                serde_json::Value::from(i.serial_hex()),
+                "scan_mode".to_owned(),
+                serde_json::Value::from(d.scan_mode_name()),
             );
         }
         info

@@ -11,6 +11,7 @@ use super::jobs::{Job, Reporter};
 use super::settings::{LidarKind, RailKind, Settings, UnfinishedCapture};
 use crate::device::clock::Clock;
 use crate::device::lidar::revolution::Mounting;
+use crate::device::lidar::rplidar::ModeChoice;
 use crate::device::port::Protocol;
 use crate::device::rail::{Axis, GrblConfig, RailEvent, RailState, TravelLimits};
 use crate::device::rail_driver::{RailCommand, RailHandleEvent, RailStatus};
@@ -136,6 +137,7 @@ pub fn rig_choice(s: &Settings) -> Result<RigChoice, String> {
                 mirrored: s.lidar_mirrored,
                 angle_offset_deg: s.lidar_angle_offset_deg,
             },
+            scan_mode: ModeChoice::Best,
         },
     };
     let rail = match s.rail {

@@ -81,7 +81,7 @@ const FERDINAND_NODES: [[u8; 5]; 49] = [
     [0x41, 0x4D, 0x01, 0x5F, 0x04],
 ];
 
-type Out = Vec<Result<Event, DecodeError>>;
+pub(crate) type Out = Vec<Result<Event, DecodeError>>;
 
 fn ferdinand_session() -> Vec<u8> {
     let mut b = Vec::new();
@@ -94,14 +94,14 @@ fn ferdinand_session() -> Vec<u8> {
     b
 }
 
-fn decode_all(bytes: &[u8]) -> (Out, RplidarDecoder) {
+pub(crate) fn decode_all(bytes: &[u8]) -> (Out, RplidarDecoder) {
     let mut d = RplidarDecoder::new();
     let mut out = Vec::new();
     d.decode(bytes, &mut out);
     (out, d)
 }
 
-fn decode_chunks(bytes: &[u8], cuts: &[usize]) -> (Out, RplidarDecoder) {
+pub(crate) fn decode_chunks(bytes: &[u8], cuts: &[usize]) -> (Out, RplidarDecoder) {
     let mut d = RplidarDecoder::new();
     let mut out = Vec::new();
     let mut at = 0;
@@ -114,7 +114,7 @@ fn decode_chunks(bytes: &[u8], cuts: &[usize]) -> (Out, RplidarDecoder) {
     (out, d)
 }
 
-fn measurements(out: &Out) -> Vec<Measurement> {
+pub(crate) fn measurements(out: &Out) -> Vec<Measurement> {
     out.iter()
         .filter_map(|e| match e {
             Ok(Event::Measurement(m)) => Some(*m),
@@ -123,7 +123,7 @@ fn measurements(out: &Out) -> Vec<Measurement> {
         .collect()
 }
 
-fn errors(out: &Out) -> Vec<DecodeError> {
+pub(crate) fn errors(out: &Out) -> Vec<DecodeError> {
     out.iter()
         .filter_map(|e| e.as_ref().err().copied())
         .collect()
@@ -135,7 +135,7 @@ fn node_measurement(b: [u8; 5]) -> Measurement {
 
 /// A room-like revolution in our convention: `n` evenly spaced samples, ranges varying
 /// with angle, some invalid (0), intensities 0..=63.
-fn room(n: usize, phase: f64) -> Vec<LidarSample> {
+pub(crate) fn room(n: usize, phase: f64) -> Vec<LidarSample> {
     (0..n)
         .map(|i| {
             let a = 360.0 * i as f64 / n as f64;
@@ -577,14 +577,15 @@ fn reset_returns_to_await_descriptor() {
 
 #[test]
 fn unsupported_stream_is_reported_and_swallowed() {
-    let mut bytes = vec![0xA5, 0x5A, 0x84, 0x00, 0x00, 0x40, 0x84];
+    // Ultra-dense capsules (0x86) are the one stream type not decoded.
+    let mut bytes = vec![0xA5, 0x5A, 0x84, 0x00, 0x00, 0x40, 0x86];
     bytes.extend_from_slice(&[0x11; 500]);
     let (out, d) = decode_all(&bytes);
     assert_eq!(out.len(), 1);
     let Ok(Event::Descriptor(desc)) = out[0] else {
         panic!()
     };
-    assert_eq!(desc.answer, AnswerType::UltraCapsuled);
+    assert_eq!(desc.answer, AnswerType::UltraDenseCapsuled);
     assert_eq!(d.stats().common.bytes_skipped, 500);
 }
 
@@ -733,7 +734,7 @@ fn corrupted_capsule_costs_only_itself() {
     assert_eq!(m, want);
 }
 
-fn ang(a: f64, b: f64) -> f64 {
+pub(crate) fn ang(a: f64, b: f64) -> f64 {
     let d = (a - b).rem_euclid(360.0);
     d.min(360.0 - d)
 }
@@ -829,7 +830,7 @@ fn emulator_with_error_health_refuses_to_scan() {
 
 /// Runs the driver against the emulator; returns the actions taken and the measurements.
 /// `silent`: the device never answers.
-fn run_driver(
+pub(crate) fn run_driver(
     driver: &mut RplidarDriver,
     emu: &mut RplidarEmulator,
     silent: bool,
@@ -1013,7 +1014,7 @@ fn driver_pwm_motor_and_express_mode() {
 
 #[test]
 fn driver_fails_on_an_unsupported_scan_answer() {
-    // A fake device answering the scan with an ultra-capsule descriptor.
+    // A fake device answering the scan with an ultra-dense-capsule descriptor.
     let mut drv = RplidarDriver::new(ScanMode::Standard, MotorControl::None);
     let mut out = Vec::new();
     loop {
@@ -1022,12 +1023,12 @@ fn driver_fails_on_an_unsupported_scan_answer() {
                 let answer: &[u8] = match drv.health() {
                     None => &FERDINAND_HEALTH,
                     Some(_) if drv.info().is_none() => &FERDINAND_INFO,
-                    Some(_) => &[0xA5, 0x5A, 0x84, 0x00, 0x00, 0x40, 0x84],
+                    Some(_) => &[0xA5, 0x5A, 0x84, 0x00, 0x00, 0x40, 0x86],
                 };
                 drv.on_bytes(answer, &mut out);
             }
             Action::Failed(e) => {
-                assert_eq!(e, StartError::UnsupportedStream { code: 0x84 });
+                assert_eq!(e, StartError::UnsupportedStream { code: 0x86 });
                 break;
             }
             Action::Stream | Action::Stopped => panic!("should fail"),
@@ -1040,7 +1041,7 @@ fn driver_fails_on_an_unsupported_scan_answer() {
 
 /// Replaces each byte with probability `p` by a different random value; returns the
 /// corrupted stream and the set of corrupted byte indices.
-fn corrupt(bytes: &[u8], p: f64, rng: &mut ChaCha20Rng) -> (Vec<u8>, Vec<bool>) {
+pub(crate) fn corrupt(bytes: &[u8], p: f64, rng: &mut ChaCha20Rng) -> (Vec<u8>, Vec<bool>) {
     let mut out = bytes.to_vec();
     let mut hit = vec![false; bytes.len()];
     for (i, b) in out.iter_mut().enumerate() {

@@ -18,6 +18,7 @@ mod lidar_delta2;
 mod lidar_ldrobot;
 mod lidar_revolution;
 mod lidar_rplidar;
+mod lidar_rplidar_modes;
 mod measure_box;
 mod measure_cli;
 mod planner;

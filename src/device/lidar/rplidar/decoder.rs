@@ -86,9 +86,63 @@
 //! a lost capsule does not lose the boundary. (The SDK flags the sample one step earlier.) A capsule
 //! lost to corruption would make the next span cover two capsules; the capsule before the
 //! gap is then decoded with the last good span instead. Spans above
-//! [`MAX_CAPSULE_SPAN_Q6`] drop that capsule's samples (counted).
+//! [`MAX_CAPSULE_SPAN_Q6`] ([`MAX_ULTRA_CAPSULE_SPAN_Q6`] for ultra capsules) drop that
+//! capsule's samples (counted).
 //!
-//! Ultra (0x84), HQ (0x83) and ultra-dense (0x86) streams are recognised and reported as
+//! # Ultra capsule (type 0x84, 132 bytes)
+//!
+//! The same 4-byte head (sync nibbles 0xA / 0x5 with the checksum, XOR of bytes 2..=131,
+//! and the start word), then 32 cabins of one u32 each (SL-SDK `sl_lidar_cmd.h`
+//! `sl_lidar_response_ultra_capsule_measurement_nodes_t`):
+//!
+//! ```text
+//! bit 31                    22 21                  12 11            0
+//!     | predict2 (i10)         | predict1 (i10)       | major (u12)   |
+//! ```
+//!
+//! Each cabin gives three samples (SL-SDK `handler_capsules.cpp`
+//! `_onScanNodeUltraCapsuleData`, which this follows step by step):
+//!
+//! 1. `major` and the next cabin's `major` (the next capsule's first cabin for the last
+//!    one) are expanded by the variable bit scale [`varbitscale_decode`] to a distance `D`
+//!    in mm and a scale level `L`.
+//! 2. Sample 0 is `D₁`. Sample 1 is `(predict1 << L₁) + base₁`, sample 2 is
+//!    `(predict2 << L₂) + D₂`, where `base₁ = D₁`, except that when `D₁ = 0` and `D₂ ≠ 0`
+//!    both base and level of sample 1 come from `D₂`. A predict of −512 or +511 means "no
+//!    return" (0). (A prediction below zero, which the SDK would wrap, is taken as 0.)
+//! 3. Sample k (0..96) of capsule i sits at `start_i + k · span / 96` (span as for
+//!    express capsules) minus an angle offset that depends on the distance in q2 units
+//!    `d`: 7.5° as a q16 radian constant when `d < 200`, otherwise
+//!    `8° − (k₂ << 6) − k₂³ / 98304` (q16 radians) with `k₂ = 98361 / d`. The q16 radian
+//!    offset is turned into q16 degrees by `· 180 / 3.14159265`, truncated, as the SDK does.
+//!
+//! Quality is 47 (the SDK's `0x2F`) for a return and 0 for none.
+//!
+//! # HQ capsule (type 0x83, 781 bytes)
+//!
+//! | byte | meaning |
+//! |---|---|
+//! | 0 | sync 0xA5 |
+//! | 1–8 | u64 device timestamp, µs (not used) |
+//! | 9–776 | 96 nodes × {angle_z_q14 u16, dist_mm_q2 u32, quality u8, flag u8} |
+//! | 777–780 | u32 CRC-32 |
+//!
+//! The CRC is the SL-SDK's `sl_crc.cpp`: CRC-32 (polynomial 0x04C11DB7 reflected, init and
+//! final XOR 0xFFFFFFFF) over bytes 0..777 followed by `4 − (777 mod 4)` = 3 zero bytes
+//! ([`hq_crc32`]). Node angle: the SDK's own q14 → q6 conversion
+//! `angle_q6 = (angle_z_q14 · 90) >> 8` (`sl_lidar_driver.cpp` `convert`); distance
+//! `dist_mm_q2` in 1/4 mm; quality `>> 2` into the 6-bit scale of standard nodes; flag bit 0
+//! = new revolution (`SL_LIDAR_RESP_HQ_FLAG_SYNCBIT`). Each node carries its own angle, so
+//! HQ capsules decode without lag.
+//!
+//! # Configuration answers
+//!
+//! | type | layout |
+//! |---|---|
+//! | 0x20 GET_LIDAR_CONF | u32 conf type (echoes the request), then the value |
+//! | 0xFF GET_ACC_BOARD_FLAG | u32 support flags (bit 0: motor PWM control) |
+//!
+//! Ultra-dense (0x86) streams are recognised and reported as
 //! [`DecodeError::UnsupportedStream`]; their bytes are skipped and counted.
 
 use std::collections::VecDeque;
@@ -118,8 +172,26 @@ pub const MAX_SINGLE_LEN: usize = 256;
 pub const NODE_LEN: usize = 5;
 /// Express / dense capsule size.
 pub const CAPSULE_LEN: usize = 84;
-/// Ultra capsule size (recognised, not decoded).
+/// Ultra capsule size.
 pub const ULTRA_CAPSULE_LEN: usize = 132;
+/// Cabins (u32 words) per ultra capsule.
+pub const ULTRA_CABINS: usize = 32;
+/// Samples per ultra capsule (three per cabin).
+pub const ULTRA_SAMPLES: usize = 3 * ULTRA_CABINS;
+/// HQ capsule size: sync, u64 timestamp, 96 nodes of 8 bytes, u32 CRC.
+pub const HQ_CAPSULE_LEN: usize = 1 + 8 + HQ_NODES * HQ_NODE_LEN + 4;
+/// HQ capsule sync byte.
+pub const HQ_SYNC: u8 = 0xA5;
+/// Nodes per HQ capsule.
+pub const HQ_NODES: usize = 96;
+/// Size of one HQ node.
+pub const HQ_NODE_LEN: usize = 8;
+/// HQ node flag: first node of a new revolution.
+pub const HQ_FLAG_SYNC: u8 = 0x01;
+/// Longest stream unit length accepted in an HQ descriptor (lenient: the SDK never checks).
+pub const MAX_HQ_UNIT_LEN: usize = 4096;
+/// Configuration value bytes kept from a GET_LIDAR_CONF answer (mode names are shorter).
+pub const CONF_DATA_MAX: usize = 32;
 /// Node byte 0: start flag.
 pub const NODE_START_BIT: u8 = 0x01;
 /// Node byte 0: inverted start flag.
@@ -158,8 +230,11 @@ pub const MIN_REVOLUTION_Q6: i64 = 350 * 64;
 pub const START_ANGLE_TOLERANCE_Q6: i64 = 5 * 64;
 /// With no start flag after a full turn plus this much (q6, 5°), the decoder sets one.
 pub const MISSED_START_SLACK_Q6: i64 = 5 * 64;
-/// Largest start-angle span between two successive capsules, q6 (90°).
+/// Largest start-angle span between two successive express or dense capsules, q6 (90°).
 pub const MAX_CAPSULE_SPAN_Q6: u32 = 90 * 64;
+/// Largest start-angle span between two successive ultra capsules (three times the
+/// samples of an express capsule), q6 (180°).
+pub const MAX_ULTRA_CAPSULE_SPAN_Q6: u32 = 180 * 64;
 /// Consumed bytes kept before the buffer is compacted.
 const COMPACT_AT: usize = 4096;
 
@@ -176,14 +251,18 @@ pub enum AnswerType {
     Measurement,
     /// 0x82: express capsules.
     Capsuled,
-    /// 0x83: HQ capsules (not decoded).
+    /// 0x83: HQ capsules.
     Hq,
-    /// 0x84: ultra capsules (not decoded).
+    /// 0x84: ultra capsules.
     UltraCapsuled,
     /// 0x85: dense capsules.
     DenseCapsuled,
     /// 0x86: ultra-dense capsules (not decoded).
     UltraDenseCapsuled,
+    /// 0x20: a GET_LIDAR_CONF answer.
+    LidarConf,
+    /// 0xFF: a GET_ACC_BOARD_FLAG answer.
+    AccBoardFlag,
 }
 
 impl AnswerType {
@@ -199,6 +278,8 @@ impl AnswerType {
             Self::UltraCapsuled => 0x84,
             Self::DenseCapsuled => 0x85,
             Self::UltraDenseCapsuled => 0x86,
+            Self::LidarConf => 0x20,
+            Self::AccBoardFlag => 0xFF,
         }
     }
 
@@ -214,13 +295,27 @@ impl AnswerType {
             0x84 => Self::UltraCapsuled,
             0x85 => Self::DenseCapsuled,
             0x86 => Self::UltraDenseCapsuled,
+            0x20 => Self::LidarConf,
+            0xFF => Self::AccBoardFlag,
             _ => return None,
         })
     }
 
     /// Whether the answer is a measurement stream.
     pub fn is_stream(self) -> bool {
-        !matches!(self, Self::DevInfo | Self::DevHealth | Self::SampleRate)
+        !matches!(
+            self,
+            Self::DevInfo
+                | Self::DevHealth
+                | Self::SampleRate
+                | Self::LidarConf
+                | Self::AccBoardFlag
+        )
+    }
+
+    /// Whether this decoder decodes the stream (every stream type but ultra-dense).
+    pub fn is_decoded_stream(self) -> bool {
+        self.is_stream() && self != Self::UltraDenseCapsuled
     }
 
     /// Whether `length` is plausible for this type.
@@ -232,7 +327,9 @@ impl AnswerType {
             Self::Measurement => return length == NODE_LEN,
             Self::Capsuled | Self::DenseCapsuled => return length == CAPSULE_LEN,
             Self::UltraCapsuled => return length == ULTRA_CAPSULE_LEN,
-            Self::Hq | Self::UltraDenseCapsuled => 1,
+            Self::Hq => return (1..=MAX_HQ_UNIT_LEN).contains(&length),
+            Self::LidarConf | Self::AccBoardFlag => 4,
+            Self::UltraDenseCapsuled => 1,
         };
         (min..=MAX_SINGLE_LEN).contains(&length)
     }
@@ -454,6 +551,60 @@ impl SampleRate {
     }
 }
 
+/// A GET_LIDAR_CONF answer: the conf type it answers and the value's bytes (the first
+/// [`CONF_DATA_MAX`] of them).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct LidarConf {
+    /// The configuration entry (e.g. [`super::request::CONF_SCAN_MODE_COUNT`]).
+    pub conf_type: u32,
+    /// Value bytes kept (at most [`CONF_DATA_MAX`]).
+    pub len: u8,
+    /// The value, little-endian as sent; bytes past `len` are 0.
+    pub data: [u8; CONF_DATA_MAX],
+}
+
+impl LidarConf {
+    /// An answer for `conf_type` carrying `value` (truncated to [`CONF_DATA_MAX`] bytes).
+    pub fn new(conf_type: u32, value: &[u8]) -> Self {
+        let mut data = [0u8; CONF_DATA_MAX];
+        let n = value.len().min(CONF_DATA_MAX);
+        data[..n].copy_from_slice(&value[..n]);
+        Self {
+            conf_type,
+            len: n as u8,
+            data,
+        }
+    }
+
+    /// Parses a payload: u32 type, then the value. `None` when shorter than 4 bytes.
+    pub fn parse(payload: &[u8]) -> Option<Self> {
+        let (head, value) = payload.split_first_chunk::<4>()?;
+        Some(Self::new(u32::from_le_bytes(*head), value))
+    }
+
+    /// The value bytes.
+    pub fn value(&self) -> &[u8] {
+        &self.data[..usize::from(self.len).min(CONF_DATA_MAX)]
+    }
+
+    /// The value as a little-endian u16 (mode count, typical mode), if long enough.
+    pub fn as_u16(&self) -> Option<u16> {
+        Some(u16::from_le_bytes(*self.value().first_chunk::<2>()?))
+    }
+
+    /// The value as a little-endian u32 (µs per sample in q8, max distance in q8).
+    pub fn as_u32(&self) -> Option<u32> {
+        Some(u32::from_le_bytes(*self.value().first_chunk::<4>()?))
+    }
+
+    /// The value as text up to the first NUL (mode names), lossy.
+    pub fn as_text(&self) -> String {
+        let v = self.value();
+        let end = v.iter().position(|&b| b == 0).unwrap_or(v.len());
+        String::from_utf8_lossy(&v[..end]).trim().to_owned()
+    }
+}
+
 /// Why a standard node failed its checks.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
 pub enum NodeError {
@@ -563,7 +714,11 @@ pub enum Event {
     Health(Health),
     /// GET_SAMPLERATE answer.
     SampleRate(SampleRate),
-    /// A measurement from a standard, express or dense stream.
+    /// GET_LIDAR_CONF answer.
+    LidarConf(LidarConf),
+    /// GET_ACC_BOARD_FLAG answer: the support flags.
+    AccBoardFlag(u32),
+    /// A measurement from a standard, express, dense, ultra or HQ stream.
     Measurement(Measurement),
 }
 
@@ -586,7 +741,15 @@ pub enum DecodeError {
         /// Its angle.
         angle_q6: u16,
     },
-    /// An express/dense capsule failed its checksum.
+    /// An HQ capsule failed its CRC-32.
+    #[error("HQ capsule CRC-32 0x{computed:08X} != received 0x{received:08X}")]
+    HqCrc {
+        /// Received CRC.
+        received: u32,
+        /// Computed CRC.
+        computed: u32,
+    },
+    /// An express/dense/ultra capsule failed its checksum.
     #[error("capsule checksum 0x{computed:02X} != received 0x{received:02X}")]
     CapsuleChecksum {
         /// Received checksum.
@@ -656,13 +819,44 @@ enum Lock {
 enum CapsuleKind {
     Express,
     Dense,
+    Ultra,
 }
+
+impl CapsuleKind {
+    /// Bytes per capsule.
+    fn len(self) -> usize {
+        match self {
+            Self::Express | Self::Dense => CAPSULE_LEN,
+            Self::Ultra => ULTRA_CAPSULE_LEN,
+        }
+    }
+
+    /// Largest plausible start-angle span to the next capsule, q6.
+    fn max_span_q6(self) -> u32 {
+        match self {
+            Self::Express | Self::Dense => MAX_CAPSULE_SPAN_Q6,
+            Self::Ultra => MAX_ULTRA_CAPSULE_SPAN_Q6,
+        }
+    }
+
+    /// Samples per capsule.
+    fn samples(self) -> usize {
+        match self {
+            Self::Express => EXPRESS_SAMPLES,
+            Self::Dense => DENSE_SAMPLES,
+            Self::Ultra => ULTRA_SAMPLES,
+        }
+    }
+}
+
+/// Body bytes kept per capsule (the ultra capsule's, the longest; shorter kinds use a prefix).
+const CAPSULE_BODY_MAX: usize = ULTRA_CAPSULE_LEN - 4;
 
 #[derive(Debug, Clone, Copy)]
 struct Capsule {
     start_q6: u16,
     new_scan: bool,
-    body: [u8; CAPSULE_LEN - 4],
+    body: [u8; CAPSULE_BODY_MAX],
 }
 
 /// The decoder's state.
@@ -678,7 +872,7 @@ enum State {
         last_angle_q6: Option<u16>,
         starts: Starts,
     },
-    /// Express or dense capsules.
+    /// Express, dense or ultra capsules.
     Capsules {
         kind: CapsuleKind,
         prev: Option<Capsule>,
@@ -688,6 +882,8 @@ enum State {
         /// sample: a revolution starts where the angle falls below it.
         last_base_q16: Option<i64>,
     },
+    /// HQ capsules.
+    Hq,
     /// A stream type not decoded: swallow.
     Unsupported,
 }
@@ -804,6 +1000,7 @@ impl RplidarDecoder {
                 State::Single { answer, length } => self.step_single(answer, length),
                 State::Standard { .. } => self.step_standard(),
                 State::Capsules { .. } => self.step_capsules(),
+                State::Hq => self.step_hq(),
                 State::Unsupported => {
                     let n = self.buffered();
                     self.skip(n);
@@ -884,7 +1081,11 @@ impl RplidarDecoder {
         self.pos += DESCRIPTOR_LEN;
         self.stats.common.frames_ok += 1;
         self.state = match d.answer {
-            AnswerType::DevInfo | AnswerType::DevHealth | AnswerType::SampleRate => State::Single {
+            AnswerType::DevInfo
+            | AnswerType::DevHealth
+            | AnswerType::SampleRate
+            | AnswerType::LidarConf
+            | AnswerType::AccBoardFlag => State::Single {
                 answer: d.answer,
                 length: d.length as usize,
             },
@@ -893,20 +1094,21 @@ impl RplidarDecoder {
                 last_angle_q6: None,
                 starts: Starts::NONE,
             },
-            AnswerType::Capsuled | AnswerType::DenseCapsuled => State::Capsules {
-                kind: if d.answer == AnswerType::Capsuled {
-                    CapsuleKind::Express
-                } else {
-                    CapsuleKind::Dense
-                },
-                prev: None,
-                last_span_q6: None,
-                gap: false,
-                last_base_q16: None,
-            },
-            AnswerType::Hq | AnswerType::UltraCapsuled | AnswerType::UltraDenseCapsuled => {
-                State::Unsupported
+            AnswerType::Capsuled | AnswerType::DenseCapsuled | AnswerType::UltraCapsuled => {
+                State::Capsules {
+                    kind: match d.answer {
+                        AnswerType::Capsuled => CapsuleKind::Express,
+                        AnswerType::DenseCapsuled => CapsuleKind::Dense,
+                        _ => CapsuleKind::Ultra,
+                    },
+                    prev: None,
+                    last_span_q6: None,
+                    gap: false,
+                    last_base_q16: None,
+                }
             }
+            AnswerType::Hq => State::Hq,
+            AnswerType::UltraDenseCapsuled => State::Unsupported,
         };
         Step::Emit(Ok(Event::Descriptor(d)))
     }
@@ -931,6 +1133,14 @@ impl RplidarDecoder {
                 .array_at(self.pos)
                 .map(SampleRate::parse)
                 .map(Event::SampleRate),
+            AnswerType::LidarConf => self
+                .buf
+                .get(self.pos..end)
+                .and_then(LidarConf::parse)
+                .map(Event::LidarConf),
+            AnswerType::AccBoardFlag => self
+                .array_at(self.pos)
+                .map(|b| Event::AccBoardFlag(u32::from_le_bytes(b))),
             _ => None,
         };
         self.pos = end;
@@ -1121,10 +1331,26 @@ impl RplidarDecoder {
         else {
             return Step::NeedMore;
         };
-        let Some(bytes) = self.array_at::<CAPSULE_LEN>(self.pos) else {
+        let len = kind.len();
+        let Some(bytes) = self
+            .pos
+            .checked_add(len)
+            .and_then(|end| self.buf.get(self.pos..end))
+        else {
             return Step::NeedMore;
         };
-        let [b0, b1, a0, a1, body @ ..] = bytes;
+        let &[b0, b1, a0, a1, ref rest @ ..] = bytes else {
+            return Step::NeedMore;
+        };
+        let computed = bytes
+            .get(2..)
+            .unwrap_or(&[])
+            .iter()
+            .fold(0u8, |acc, b| acc ^ b);
+        let mut body = [0u8; CAPSULE_BODY_MAX];
+        if let Some(dst) = body.get_mut(..rest.len()) {
+            dst.copy_from_slice(rest);
+        }
         if b0 >> 4 != CAPSULE_SYNC_1 || b1 >> 4 != CAPSULE_SYNC_2 {
             self.skip(1);
             self.state = State::Capsules {
@@ -1137,11 +1363,6 @@ impl RplidarDecoder {
             return Step::Continue;
         }
         let received = (b0 & 0x0F) | ((b1 & 0x0F) << 4);
-        let computed = bytes
-            .get(2..)
-            .unwrap_or(&[])
-            .iter()
-            .fold(0u8, |acc, b| acc ^ b);
         if received != computed {
             self.stats.common.checksum_failures += 1;
             self.skip(1);
@@ -1154,7 +1375,7 @@ impl RplidarDecoder {
             };
             return Step::Emit(Err(DecodeError::CapsuleChecksum { received, computed }));
         }
-        self.pos += CAPSULE_LEN;
+        self.pos += len;
         self.stats.common.frames_ok += 1;
         let word = u16::from_le_bytes([a0, a1]);
         let current = Capsule {
@@ -1170,19 +1391,16 @@ impl RplidarDecoder {
             let measured = (cur + FULL_TURN_Q6 - before) % FULL_TURN_Q6;
             let span = if gap || current.new_scan {
                 last_span_q6
-            } else if measured <= MAX_CAPSULE_SPAN_Q6 {
+            } else if measured <= kind.max_span_q6() {
                 new_span = Some(measured);
                 Some(measured)
             } else {
                 None
             };
             match span {
-                Some(s) => self.expand(kind, &p, s, &mut last_base_q16),
+                Some(s) => self.expand(kind, &p, &current, s, &mut last_base_q16),
                 None => {
-                    let samples = match kind {
-                        CapsuleKind::Express => EXPRESS_SAMPLES,
-                        CapsuleKind::Dense => DENSE_SAMPLES,
-                    } as u32;
+                    let samples = kind.samples() as u32;
                     self.stats.capsule_samples_dropped += u64::from(samples);
                     error = Some(DecodeError::CapsuleDropped { samples });
                 }
@@ -1201,11 +1419,13 @@ impl RplidarDecoder {
         }
     }
 
-    /// Interpolates capsule `c`'s samples over `span_q6` into `pending`.
+    /// Interpolates capsule `c`'s samples over `span_q6` into `pending` (`next` is the
+    /// capsule after it: the ultra decoding reads its first cabin).
     fn expand(
         &mut self,
         kind: CapsuleKind,
         c: &Capsule,
+        next: &Capsule,
         span_q6: u32,
         last_base_q16: &mut Option<i64>,
     ) {
@@ -1215,7 +1435,7 @@ impl RplidarDecoder {
         match kind {
             CapsuleKind::Express => {
                 let inc_q16 = span_q16 / EXPRESS_SAMPLES as i64;
-                for cabin in c.body.chunks_exact(5) {
+                for cabin in c.body.get(..CAPSULE_LEN - 4).unwrap_or(&[]).chunks_exact(5) {
                     let [d1a, d1b, d2a, d2b, offsets] = cabin else {
                         continue;
                     };
@@ -1240,7 +1460,7 @@ impl RplidarDecoder {
             }
             CapsuleKind::Dense => {
                 let inc_q16 = span_q16 / DENSE_SAMPLES as i64;
-                for pair in c.body.chunks_exact(2) {
+                for pair in c.body.get(..CAPSULE_LEN - 4).unwrap_or(&[]).chunks_exact(2) {
                     let [lo, hi] = pair else { continue };
                     let mm = u16::from_le_bytes([*lo, *hi]);
                     let angle_q6 = wrap_turn(base_q16 >> 10, i64::from(FULL_TURN_Q6));
@@ -1254,7 +1474,66 @@ impl RplidarDecoder {
                     base_q16 += inc_q16;
                 }
             }
+            CapsuleKind::Ultra => {
+                let inc_q16 = span_q16 / ULTRA_SAMPLES as i64;
+                let words = ultra_words(&c.body);
+                let next_first = ultra_words(&next.body)[0];
+                for (i, &word) in words.iter().enumerate() {
+                    let following = words.get(i + 1).copied().unwrap_or(next_first);
+                    for distance_q2 in ultra_cabin_distances_q2(word, following) {
+                        let offset_q16 = ultra_angle_offset_q16(distance_q2);
+                        let angle_q6 =
+                            wrap_turn((base_q16 - offset_q16) >> 10, i64::from(FULL_TURN_Q6));
+                        let wrapped = wraps(base_q16, inc_q16, full_q16, last_base_q16);
+                        self.push_sample(Measurement {
+                            new_revolution: wrapped,
+                            angle_q6: angle_q6 as u16,
+                            distance_q2,
+                            quality: if distance_q2 > 0 { ULTRA_QUALITY } else { 0 },
+                        });
+                        base_q16 += inc_q16;
+                    }
+                }
+            }
         }
+    }
+
+    fn step_hq(&mut self) -> Step {
+        if let Some(m) = self.pending.pop_front() {
+            return Step::Emit(Ok(Event::Measurement(m)));
+        }
+        let rest = self.buf.get(self.pos..).unwrap_or(&[]);
+        match rest.iter().position(|&b| b == HQ_SYNC) {
+            Some(0) => {}
+            Some(k) => {
+                self.skip(k);
+                return Step::Continue;
+            }
+            None => {
+                let n = rest.len();
+                self.skip(n);
+                return Step::NeedMore;
+            }
+        }
+        let Some(capsule) = self.array_at::<HQ_CAPSULE_LEN>(self.pos) else {
+            return Step::NeedMore;
+        };
+        let (covered, crc) = capsule.split_at(HQ_CAPSULE_LEN - 4);
+        let received = crc.first_chunk::<4>().map_or(0, |b| u32::from_le_bytes(*b));
+        let computed = hq_crc32(covered);
+        if received != computed {
+            self.stats.common.checksum_failures += 1;
+            self.skip(1);
+            return Step::Emit(Err(DecodeError::HqCrc { received, computed }));
+        }
+        self.pos += HQ_CAPSULE_LEN;
+        self.stats.common.frames_ok += 1;
+        for node in covered.get(9..).unwrap_or(&[]).chunks_exact(HQ_NODE_LEN) {
+            if let Some(m) = hq_node(node) {
+                self.push_sample(m);
+            }
+        }
+        Step::Continue
     }
 
     fn push_sample(&mut self, m: Measurement) {
@@ -1263,6 +1542,150 @@ impl RplidarDecoder {
         }
         self.pending.push_back(m);
     }
+}
+
+/// Quality given to an ultra-capsule return (the SL-SDK's `0x2F`, in the 6-bit scale).
+pub const ULTRA_QUALITY: u8 = 0x2F;
+
+/// The 32 cabin words of an ultra capsule body.
+fn ultra_words(body: &[u8; CAPSULE_BODY_MAX]) -> [u32; ULTRA_CABINS] {
+    let mut words = [0u32; ULTRA_CABINS];
+    for (w, b) in words.iter_mut().zip(body.chunks_exact(4)) {
+        if let Ok(b) = <[u8; 4]>::try_from(b) {
+            *w = u32::from_le_bytes(b);
+        }
+    }
+    words
+}
+
+/// Variable bit scale decoding of an ultra-capsule major distance (SL-SDK
+/// `_varbitscale_decode`, constants `SL_LIDAR_VARBITSCALE_*` in `sl_lidar_cmd.h`): the
+/// 12-bit code `scaled` becomes (distance in mm, scale level). Codes from 3328 stand for
+/// 16384 mm plus 16 mm steps, from 1792 for 4096 + 8 mm steps, from 1280 for 2048 + 4 mm
+/// steps, from 512 for 512 + 2 mm steps; below 512 the code is the distance.
+///
+/// ```
+/// use railcal::device::lidar::rplidar::decoder::varbitscale_decode;
+/// assert_eq!(varbitscale_decode(100), (100, 0));
+/// assert_eq!(varbitscale_decode(512), (512, 1));
+/// assert_eq!(varbitscale_decode(1281), (2048 + 4, 2));
+/// assert_eq!(varbitscale_decode(4095), (16384 + (4095 - 3328) * 16, 4));
+/// ```
+pub fn varbitscale_decode(scaled: u32) -> (u32, u32) {
+    const LEVELS: [(u32, u32, u32); 5] = [
+        (3328, 4, 1 << 14),
+        (1792, 3, 1 << 12),
+        (1280, 2, 1 << 11),
+        (512, 1, 1 << 9),
+        (0, 0, 0),
+    ];
+    for (base, level, target) in LEVELS {
+        if scaled >= base {
+            return (target + ((scaled - base) << level), level);
+        }
+    }
+    (scaled, 0)
+}
+
+/// A predicted ultra distance that means "no return" (−512 and +511, the 10-bit extremes).
+fn ultra_predict_is_void(predict: i32) -> bool {
+    predict == -512 || predict == 511
+}
+
+/// The three distances (q2, 1/4 mm) of an ultra cabin `word`, given the next cabin's word
+/// (module docs, step 1–2).
+pub fn ultra_cabin_distances_q2(word: u32, next_word: u32) -> [u32; 3] {
+    let (major, level1) = varbitscale_decode(word & 0xFFF);
+    let (major2, level2) = varbitscale_decode(next_word & 0xFFF);
+    // Sign-extend the two 10-bit predictions (bits 12..22 and 22..32).
+    let predict1 = ((word << 10) as i32) >> 22;
+    let predict2 = (word as i32) >> 22;
+    let (base1, level1) = if major == 0 && major2 != 0 {
+        (major2, level2)
+    } else {
+        (major, level1)
+    };
+    let predicted = |predict: i32, level: u32, base: u32| -> u32 {
+        if ultra_predict_is_void(predict) {
+            return 0;
+        }
+        let mm = i64::from(predict) * (1i64 << level) + i64::from(base);
+        u32::try_from(mm.max(0) * 4).unwrap_or(0)
+    };
+    [
+        major << 2,
+        predicted(predict1, level1, base1),
+        predicted(predict2, level2, major2),
+    ]
+}
+
+/// The ultra angle offset for a return at `distance_q2`, in q16 **degrees**, computed as the
+/// SL-SDK does (module docs, step 3): a q16-radian value from integer arithmetic, then
+/// `· 180 / 3.14159265` truncated.
+// The SDK's own truncated π values (3.1415926535 and 3.14159265) are part of its maths:
+// std's PI would move some offsets by one q16 unit.
+#[allow(clippy::approx_constant)]
+pub fn ultra_angle_offset_q16(distance_q2: u32) -> i64 {
+    const PI_SDK: f64 = 3.1415926535;
+    let mut offset_rad_q16 = (7.5 * PI_SDK * 65536.0 / 180.0) as i64;
+    if distance_q2 >= 50 * 4 {
+        let k1: i64 = 98361;
+        let k2 = k1 / i64::from(distance_q2);
+        offset_rad_q16 =
+            (8.0 * PI_SDK * 65536.0 / 180.0) as i64 - (k2 << 6) - (k2 * k2 * k2) / 98304;
+    }
+    (offset_rad_q16 as f64 * 180.0 / 3.14159265) as i64
+}
+
+/// One HQ node (8 bytes) as a measurement (module docs); `None` for a short slice.
+fn hq_node(node: &[u8]) -> Option<Measurement> {
+    let [a0, a1, d0, d1, d2, d3, quality, flag] = *node else {
+        return None;
+    };
+    let angle_z_q14 = u32::from(u16::from_le_bytes([a0, a1]));
+    Some(Measurement {
+        new_revolution: flag & HQ_FLAG_SYNC != 0,
+        // (q14 · 90) >> 8 < 23040 for every u16: always inside one turn.
+        angle_q6: ((angle_z_q14 * 90) >> 8) as u16,
+        distance_q2: u32::from_le_bytes([d0, d1, d2, d3]),
+        quality: quality >> 2,
+    })
+}
+
+/// The reflected CRC-32 table (polynomial 0x04C11DB7, reflected 0xEDB88320).
+const CRC32_TABLE: [u32; 256] = {
+    let mut table = [0u32; 256];
+    let mut i = 0;
+    while i < 256 {
+        let mut c = i as u32;
+        let mut bit = 0;
+        while bit < 8 {
+            c = if c & 1 != 0 {
+                0xEDB8_8320 ^ (c >> 1)
+            } else {
+                c >> 1
+            };
+            bit += 1;
+        }
+        table[i] = c;
+        i += 1;
+    }
+    table
+};
+
+/// The HQ capsule CRC as the SL-SDK computes it (`sl_crc.cpp` `cal`): CRC-32 with init and
+/// final XOR 0xFFFFFFFF over `bytes`, then over `4 − (len mod 4)` zero bytes (1 to 4).
+///
+/// ```
+/// use railcal::device::lidar::rplidar::decoder::hq_crc32;
+/// // "1234" padded with four zero bytes, i.e. the standard CRC-32 of "1234\0\0\0\0".
+/// assert_eq!(hq_crc32(b"1234"), 0xC5F6_53B4);
+/// ```
+pub fn hq_crc32(bytes: &[u8]) -> u32 {
+    let step = |crc: u32, b: u8| (crc >> 8) ^ CRC32_TABLE[usize::from((crc as u8) ^ b)];
+    let pad = 4 - (bytes.len() & 3);
+    let crc = bytes.iter().fold(0xFFFF_FFFF, |c, &b| step(c, b));
+    (0..pad).fold(crc, |c, _| step(c, 0)) ^ 0xFFFF_FFFF
 }
 
 /// Applies the start-flag rules (module docs) to an accepted node.

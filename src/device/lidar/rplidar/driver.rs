@@ -6,13 +6,34 @@
 //!
 //! ```text
 //! start:  STOP → sleep → flush input → GET_HEALTH (error status: fail) → GET_INFO
+//!         → [motor Auto, series 2–5: GET_ACC_BOARD_FLAG]
+//!         → [mode Best or Named, firmware ≥ 1.24: GET_LIDAR_CONF mode count, then per
+//!            mode its answer type, name and µs per sample, then the typical mode]
+//!         → choose the mode
 //!         → motor on (DTR deasserted on A1 / SET_MOTOR_PWM / MOTOR_SPEED_RPM)
-//!         → SCAN | FORCE_SCAN | EXPRESS_SCAN → descriptor → stream
+//!         → SCAN | FORCE_SCAN | EXPRESS_SCAN(mode id) → descriptor → stream
 //! stop:   STOP → motor off (DTR asserted on A1 / PWM 0) → stopped
 //! ```
 //!
 //! Each request that expects an answer is tried [`ANSWER_ATTEMPTS`] times, each with
-//! [`DEFAULT_ANSWER_TIMEOUT_MS`] to answer, before the sequence fails with a clear error.
+//! [`DEFAULT_ANSWER_TIMEOUT_MS`] to answer. Health, info and the scan request then fail
+//! with a clear error; the optional queries (accessory board, configuration) fall back
+//! instead (DTR motor; no mode table).
+//!
+//! # Choosing the scan mode ([`ModeChoice`])
+//!
+//! The SL-SDK (`sl_lidar_driver.cpp` `startScan` with `useTypicalScan`) starts the mode the
+//! device calls typical (GET_LIDAR_CONF `SCAN_MODE_TYPICAL`), reading the mode table only
+//! on firmware ≥ 1.24 (`checkSupportConfigCommands`); older firmware has no table, and the
+//! SDK then uses legacy express (working mode 0, answer 0x82). [`ModeChoice::Best`] does
+//! the same, and also keeps to what this crate decodes: the typical mode when its answer
+//! type is decoded, otherwise the decoded mode with the fewest µs per sample, otherwise
+//! Standard. When the chosen mode's scan request gets no answer at all, Best falls back to
+//! Standard (an old A1 may know no express scan). [`ModeChoice::Named`] starts the mode with
+//! that name or id and fails, listing the device's modes, when there is none.
+//!
+//! Modes whose answer type is 0x81 start with SCAN (`A5 20`), the others with EXPRESS_SCAN
+//! carrying the mode id as working mode (the SDK's `startScanExpress`).
 //!
 //! A port loop, in outline (I/O and clocks live there, not here):
 //!
@@ -39,10 +60,13 @@
 //! ```
 
 use super::decoder::{
-    AnswerType, DeviceInfo, Event, Health, HealthStatus, Measurement, RplidarDecoder, RplidarStats,
-    SampleRate,
+    AnswerType, DeviceInfo, Event, Health, HealthStatus, LidarConf, Measurement, RplidarDecoder,
+    RplidarStats, SampleRate,
 };
-use super::request::Request;
+use super::request::{
+    ACC_BOARD_FLAG_MOTOR_CTRL, CONF_SCAN_MODE_ANS_TYPE, CONF_SCAN_MODE_COUNT, CONF_SCAN_MODE_NAME,
+    CONF_SCAN_MODE_TYPICAL, CONF_SCAN_MODE_US_PER_SAMPLE, DEFAULT_MOTOR_PWM, Request,
+};
 
 /// Wait after STOP before flushing, µs. The protocol asks ≥ 1 ms; this also lets bytes
 /// already in flight at 115200–1000000 baud arrive so the flush removes them.
@@ -51,6 +75,14 @@ pub const STOP_DRAIN_US: u32 = 20_000;
 pub const DEFAULT_ANSWER_TIMEOUT_MS: u32 = 500;
 /// Tries per request that expects an answer.
 pub const ANSWER_ATTEMPTS: u32 = 3;
+/// Motor speed asked of rpm-controlled models by [`MotorControl::Auto`] (the SL-SDK's
+/// fallback when the device reports no desired speed).
+pub const DEFAULT_MOTOR_RPM: u16 = 600;
+/// First firmware with GET_LIDAR_CONF, as `major << 8 | minor` (1.24; SL-SDK
+/// `checkSupportConfigCommands`).
+pub const LIDAR_CONF_MIN_FIRMWARE: u16 = (1 << 8) | 24;
+/// Most modes read from a device's table (real devices have up to about 10).
+pub const MAX_SCAN_MODES: u16 = 32;
 
 /// Which measurement stream to start.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -68,7 +100,8 @@ pub enum ScanMode {
 }
 
 impl ScanMode {
-    fn request(self) -> Request {
+    /// The request that starts this mode.
+    pub fn request(self) -> Request {
         match self {
             Self::Standard => Request::Scan,
             Self::ForceStandard => Request::ForceScan,
@@ -81,9 +114,60 @@ impl ScanMode {
     }
 }
 
+/// Which scan mode to start (module docs, "Choosing the scan mode").
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum ModeChoice {
+    /// This mode, without reading the device's mode table.
+    Fixed(ScanMode),
+    /// The device's best mode.
+    Best,
+    /// The device's mode with this name (case-insensitive) or id (a number).
+    Named(String),
+}
+
+impl From<ScanMode> for ModeChoice {
+    fn from(mode: ScanMode) -> Self {
+        Self::Fixed(mode)
+    }
+}
+
+/// One entry of the device's mode table (GET_LIDAR_CONF).
+#[derive(Debug, Clone, PartialEq)]
+pub struct ScanModeInfo {
+    /// Mode id (its index in the table).
+    pub id: u16,
+    /// The device's name for it, e.g. `"Boost"`.
+    pub name: String,
+    /// Answer type code of its stream (0x81 standard, 0x82 express, 0x83 HQ, 0x84 ultra,
+    /// 0x85 dense, 0x86 ultra-dense).
+    pub answer_code: u8,
+    /// Time per sample, µs (the wire's q8 value / 256).
+    pub us_per_sample: f64,
+}
+
+impl ScanModeInfo {
+    /// Whether this crate decodes the mode's stream.
+    pub fn is_decoded(&self) -> bool {
+        AnswerType::from_code(self.answer_code).is_some_and(|a| a.is_decoded_stream())
+    }
+
+    /// The scan mode that starts it.
+    pub fn scan_mode(&self) -> ScanMode {
+        if self.answer_code == AnswerType::Measurement.code() {
+            ScanMode::Standard
+        } else {
+            ScanMode::Express {
+                working_mode: self.id.min(u16::from(u8::MAX)) as u8,
+            }
+        }
+    }
+}
+
 /// How the motor is driven.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum MotorControl {
+    /// Decided from the device (module docs of [`super`], "Motor").
+    Auto,
     /// Not driven by us (always spinning, or controlled elsewhere).
     None,
     /// A1 on the standard USB adapter: DTR asserted = stopped, deasserted = running.
@@ -155,12 +239,50 @@ pub enum StartError {
         /// Answer type code.
         code: u8,
     },
+    /// The scan mode asked for is not one the device offers (or not one decoded here).
+    #[error("RPLIDAR has no usable scan mode `{asked}` (it offers: {offered})")]
+    UnknownMode {
+        /// The name or id asked for.
+        asked: String,
+        /// The device's modes, `id name (0xTYPE)` comma-separated.
+        offered: String,
+    },
+}
+
+/// Per-mode entries read from the table, in the order asked.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum ModeEntry {
+    AnswerType,
+    Name,
+    UsPerSample,
+}
+
+impl ModeEntry {
+    fn conf_type(self) -> u32 {
+        match self {
+            Self::AnswerType => CONF_SCAN_MODE_ANS_TYPE,
+            Self::Name => CONF_SCAN_MODE_NAME,
+            Self::UsPerSample => CONF_SCAN_MODE_US_PER_SAMPLE,
+        }
+    }
+
+    fn next(self) -> Option<Self> {
+        match self {
+            Self::AnswerType => Some(Self::Name),
+            Self::Name => Some(Self::UsPerSample),
+            Self::UsPerSample => None,
+        }
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Await {
     Health,
     Info,
+    AccBoard,
+    ModeCount,
+    Mode { id: u16, entry: ModeEntry },
+    Typical,
     Scan,
 }
 
@@ -169,8 +291,31 @@ impl Await {
         match self {
             Self::Health => "GET_HEALTH",
             Self::Info => "GET_INFO",
+            Self::AccBoard => "GET_ACC_BOARD_FLAG",
+            Self::ModeCount | Self::Mode { .. } | Self::Typical => "GET_LIDAR_CONF",
             Self::Scan => "the scan request",
         }
+    }
+
+    /// Whether the start can go on without this answer.
+    fn optional(self) -> bool {
+        matches!(
+            self,
+            Self::AccBoard | Self::ModeCount | Self::Mode { .. } | Self::Typical
+        )
+    }
+
+    fn request(self) -> Option<Request> {
+        let conf = |conf_type, mode| Request::GetLidarConf { conf_type, mode };
+        Some(match self {
+            Self::Health => Request::GetHealth,
+            Self::Info => Request::GetInfo,
+            Self::AccBoard => Request::GetAccBoardFlag { flags: 0 },
+            Self::ModeCount => conf(CONF_SCAN_MODE_COUNT, None),
+            Self::Mode { id, entry } => conf(entry.conf_type(), Some(id)),
+            Self::Typical => conf(CONF_SCAN_MODE_TYPICAL, None),
+            Self::Scan => return None,
+        })
     }
 }
 
@@ -200,8 +345,13 @@ enum Phase {
 /// Start sequence, streaming and stop for one RPLIDAR (sans-IO).
 #[derive(Debug, Clone)]
 pub struct RplidarDriver {
+    choice: ModeChoice,
     mode: ScanMode,
     motor: MotorControl,
+    modes: Vec<ScanModeInfo>,
+    mode_count: u16,
+    typical: Option<u16>,
+    fell_back: bool,
     timeout_ms: u32,
     phase: Phase,
     decoder: RplidarDecoder,
@@ -213,11 +363,21 @@ pub struct RplidarDriver {
 }
 
 impl RplidarDriver {
-    /// A driver that will start `mode` with `motor` control.
-    pub fn new(mode: ScanMode, motor: MotorControl) -> Self {
+    /// A driver that will start `mode` (a [`ScanMode`] or a [`ModeChoice`]) with `motor`
+    /// control.
+    pub fn new(mode: impl Into<ModeChoice>, motor: MotorControl) -> Self {
+        let choice = mode.into();
         Self {
-            mode,
+            mode: match &choice {
+                ModeChoice::Fixed(m) => *m,
+                _ => ScanMode::Standard,
+            },
+            choice,
             motor,
+            modes: Vec::new(),
+            mode_count: 0,
+            typical: None,
+            fell_back: false,
             timeout_ms: DEFAULT_ANSWER_TIMEOUT_MS,
             phase: Phase::SendStop,
             decoder: RplidarDecoder::new(),
@@ -253,6 +413,51 @@ impl RplidarDriver {
     /// The stream type being decoded, once the scan descriptor arrived.
     pub fn stream(&self) -> Option<AnswerType> {
         self.stream
+    }
+
+    /// The device's mode table, as far as it was read (empty without GET_LIDAR_CONF).
+    pub fn scan_modes(&self) -> &[ScanModeInfo] {
+        &self.modes
+    }
+
+    /// The device's typical mode id, if it told.
+    pub fn typical_mode(&self) -> Option<u16> {
+        self.typical
+    }
+
+    /// The scan mode started (final once streaming).
+    pub fn scan_mode(&self) -> ScanMode {
+        self.mode
+    }
+
+    /// The started mode's name: the device's, or `Standard` / `Express` / `Force` for modes
+    /// outside a table.
+    pub fn scan_mode_name(&self) -> String {
+        if let ScanMode::Express { working_mode } = self.mode
+            && let Some(m) = self.modes.iter().find(|m| m.id == u16::from(working_mode))
+        {
+            return m.name.clone();
+        }
+        match self.mode {
+            ScanMode::Standard => self
+                .modes
+                .iter()
+                .find(|m| m.answer_code == AnswerType::Measurement.code())
+                .map_or_else(|| "Standard".to_owned(), |m| m.name.clone()),
+            ScanMode::ForceStandard => "Force".to_owned(),
+            ScanMode::Express { working_mode } => format!("Express (working mode {working_mode})"),
+        }
+    }
+
+    /// Whether [`ModeChoice::Best`] fell back to Standard because the chosen mode's scan
+    /// request went unanswered.
+    pub fn fell_back_to_standard(&self) -> bool {
+        self.fell_back
+    }
+
+    /// The motor control in use (after [`MotorControl::Auto`] was resolved).
+    pub fn motor(&self) -> MotorControl {
+        self.motor
     }
 
     /// Whether measurements are flowing.
@@ -293,11 +498,7 @@ impl RplidarDriver {
                     return Action::FlushInput;
                 }
                 Phase::Ask { what, attempt } => {
-                    let req = match what {
-                        Await::Health => Request::GetHealth,
-                        Await::Info => Request::GetInfo,
-                        Await::Scan => self.mode.request(),
-                    };
+                    let req = what.request().unwrap_or_else(|| self.mode.request());
                     self.decoder.reset();
                     self.requests_sent = self.requests_sent.wrapping_add(1);
                     self.phase = Phase::Wait {
@@ -319,7 +520,7 @@ impl RplidarDriver {
                         attempt: 1,
                     };
                     match self.motor {
-                        MotorControl::None => {}
+                        MotorControl::None | MotorControl::Auto => {}
                         MotorControl::Dtr => return Action::SetDtr { asserted: false },
                         MotorControl::Pwm(pwm) => {
                             return Action::Send(Request::SetMotorPwm { pwm }.to_bytes());
@@ -338,7 +539,7 @@ impl RplidarDriver {
                 Phase::StopMotor => {
                     self.phase = Phase::Stopped;
                     match self.motor {
-                        MotorControl::None => {}
+                        MotorControl::None | MotorControl::Auto => {}
                         MotorControl::Dtr => return Action::SetDtr { asserted: true },
                         MotorControl::Pwm(_) => {
                             return Action::Send(Request::SetMotorPwm { pwm: 0 }.to_bytes());
@@ -353,20 +554,127 @@ impl RplidarDriver {
         }
     }
 
-    /// The answer did not arrive in time: retry or fail.
+    /// The answer did not arrive in time: retry, fall back or fail.
     pub fn on_timeout(&mut self) {
-        if let Phase::Wait { what, attempt, .. } = self.phase {
-            self.phase = if attempt < ANSWER_ATTEMPTS {
-                Phase::Ask {
-                    what,
-                    attempt: attempt + 1,
+        let Phase::Wait { what, attempt, .. } = self.phase else {
+            return;
+        };
+        self.phase = if attempt < ANSWER_ATTEMPTS {
+            Phase::Ask {
+                what,
+                attempt: attempt + 1,
+            }
+        } else if what.optional() {
+            match what {
+                Await::AccBoard => {
+                    self.motor = MotorControl::Dtr;
+                    self.probe_modes()
                 }
-            } else {
-                Phase::Failed(StartError::NoAnswer {
-                    request: what.name(),
-                    attempts: attempt,
-                })
-            };
+                // No (complete) mode table: choose as for old firmware.
+                Await::ModeCount | Await::Mode { .. } => {
+                    self.modes.clear();
+                    self.choose_mode()
+                }
+                _ => self.choose_mode(),
+            }
+        } else if what == Await::Scan
+            && self.choice == ModeChoice::Best
+            && self.mode != ScanMode::Standard
+        {
+            self.fell_back = true;
+            self.mode = ScanMode::Standard;
+            Phase::Ask {
+                what: Await::Scan,
+                attempt: 1,
+            }
+        } else {
+            Phase::Failed(StartError::NoAnswer {
+                request: what.name(),
+                attempts: attempt,
+            })
+        };
+    }
+
+    /// After GET_INFO: resolve [`MotorControl::Auto`] (maybe asking the accessory board).
+    fn probe_motor(&mut self) -> Phase {
+        if self.motor == MotorControl::Auto {
+            let series = self.info.map_or(0, |i| i.model >> 4);
+            match series {
+                6.. => self.motor = MotorControl::Rpm(DEFAULT_MOTOR_RPM),
+                2..=5 => {
+                    return Phase::Ask {
+                        what: Await::AccBoard,
+                        attempt: 1,
+                    };
+                }
+                _ => self.motor = MotorControl::Dtr,
+            }
+        }
+        self.probe_modes()
+    }
+
+    /// After the motor is known: read the mode table when the choice needs it.
+    fn probe_modes(&mut self) -> Phase {
+        if let ModeChoice::Fixed(m) = self.choice {
+            self.mode = m;
+            return Phase::MotorOn;
+        }
+        let firmware = self.info.map_or(0, |i| {
+            (u16::from(i.firmware_major) << 8) | u16::from(i.firmware_minor)
+        });
+        if firmware >= LIDAR_CONF_MIN_FIRMWARE {
+            Phase::Ask {
+                what: Await::ModeCount,
+                attempt: 1,
+            }
+        } else {
+            self.choose_mode()
+        }
+    }
+
+    /// The next mode-table query after `id`'s `entry`, or the typical mode at the end.
+    fn next_mode_query(&self, id: u16, entry: ModeEntry) -> Phase {
+        let what = match entry.next() {
+            Some(entry) => Await::Mode { id, entry },
+            None if id + 1 < self.mode_count => Await::Mode {
+                id: id + 1,
+                entry: ModeEntry::AnswerType,
+            },
+            None => Await::Typical,
+        };
+        Phase::Ask { what, attempt: 1 }
+    }
+
+    /// Picks the mode (module docs) and goes on to the motor, or fails.
+    fn choose_mode(&mut self) -> Phase {
+        match pick_mode(&self.choice, &self.modes, self.typical) {
+            Ok(mode) => {
+                self.mode = mode;
+                Phase::MotorOn
+            }
+            Err(e) => Phase::Failed(e),
+        }
+    }
+
+    /// Stores one mode-table answer.
+    fn on_mode_entry(&mut self, id: u16, entry: ModeEntry, conf: &LidarConf) {
+        if self.modes.last().is_none_or(|m| m.id != id) {
+            self.modes.push(ScanModeInfo {
+                id,
+                name: String::new(),
+                answer_code: 0,
+                us_per_sample: 0.0,
+            });
+        }
+        let Some(m) = self.modes.last_mut() else {
+            return;
+        };
+        match entry {
+            ModeEntry::AnswerType => m.answer_code = conf.value().first().copied().unwrap_or(0),
+            ModeEntry::Name => m.name = conf.as_text(),
+            ModeEntry::UsPerSample => {
+                m.us_per_sample = conf.as_u32().map_or(0.0, |q8| f64::from(q8) / 256.0);
+            }
         }
     }
 
@@ -405,15 +713,49 @@ impl RplidarDriver {
             }
             (Await::Info, Event::Info(i)) => {
                 self.info = Some(i);
-                self.phase = Phase::MotorOn;
+                self.phase = self.probe_motor();
+            }
+            (Await::AccBoard, Event::AccBoardFlag(flags)) => {
+                self.motor = if flags & ACC_BOARD_FLAG_MOTOR_CTRL != 0 {
+                    MotorControl::Pwm(DEFAULT_MOTOR_PWM)
+                } else {
+                    MotorControl::Dtr
+                };
+                self.phase = self.probe_modes();
+            }
+            (Await::ModeCount, Event::LidarConf(c)) if c.conf_type == CONF_SCAN_MODE_COUNT => {
+                self.mode_count = c.as_u16().unwrap_or(0).min(MAX_SCAN_MODES);
+                self.modes.clear();
+                self.phase = if self.mode_count == 0 {
+                    self.choose_mode()
+                } else {
+                    Phase::Ask {
+                        what: Await::Mode {
+                            id: 0,
+                            entry: ModeEntry::AnswerType,
+                        },
+                        attempt: 1,
+                    }
+                };
+            }
+            (Await::Mode { id, entry }, Event::LidarConf(c))
+                if c.conf_type == entry.conf_type() =>
+            {
+                self.on_mode_entry(id, entry, &c);
+                self.phase = self.next_mode_query(id, entry);
+            }
+            (Await::Typical, Event::LidarConf(c)) if c.conf_type == CONF_SCAN_MODE_TYPICAL => {
+                self.typical = c.as_u16();
+                self.phase = self.choose_mode();
             }
             (Await::Scan, Event::Descriptor(d)) if d.answer.is_stream() => {
-                self.phase = match d.answer {
-                    AnswerType::Measurement | AnswerType::Capsuled | AnswerType::DenseCapsuled => {
-                        self.stream = Some(d.answer);
-                        Phase::Streaming
-                    }
-                    other => Phase::Failed(StartError::UnsupportedStream { code: other.code() }),
+                self.phase = if d.answer.is_decoded_stream() {
+                    self.stream = Some(d.answer);
+                    Phase::Streaming
+                } else {
+                    Phase::Failed(StartError::UnsupportedStream {
+                        code: d.answer.code(),
+                    })
                 };
             }
             (_, Event::SampleRate(s)) => self.sample_rate = Some(s),
@@ -421,4 +763,68 @@ impl RplidarDriver {
             _ => {}
         }
     }
+}
+
+/// The mode to start for `choice`, given the device's table (empty: none, or old firmware)
+/// and its typical mode (module docs, "Choosing the scan mode").
+///
+/// # Errors
+/// [`StartError::UnknownMode`] when a named mode is not in the table (or not decoded).
+pub fn pick_mode(
+    choice: &ModeChoice,
+    modes: &[ScanModeInfo],
+    typical: Option<u16>,
+) -> Result<ScanMode, StartError> {
+    let legacy_express = ScanMode::Express { working_mode: 0 };
+    match choice {
+        ModeChoice::Fixed(m) => Ok(*m),
+        ModeChoice::Best if modes.is_empty() => Ok(legacy_express),
+        ModeChoice::Best => {
+            let typical = typical
+                .and_then(|t| modes.iter().find(|m| m.id == t))
+                .filter(|m| m.is_decoded());
+            let fastest = modes
+                .iter()
+                .filter(|m| m.is_decoded() && m.us_per_sample > 0.0)
+                .min_by(|a, b| a.us_per_sample.total_cmp(&b.us_per_sample));
+            Ok(typical
+                .or(fastest)
+                .map_or(ScanMode::Standard, ScanModeInfo::scan_mode))
+        }
+        ModeChoice::Named(asked) => {
+            let wanted = asked.trim();
+            let by_id = wanted.parse::<u16>().ok();
+            let found = modes
+                .iter()
+                .find(|m| Some(m.id) == by_id || m.name.eq_ignore_ascii_case(wanted));
+            match found {
+                Some(m) if m.is_decoded() => Ok(m.scan_mode()),
+                None if modes.is_empty() && wanted.eq_ignore_ascii_case("standard") => {
+                    Ok(ScanMode::Standard)
+                }
+                None if modes.is_empty() && wanted.eq_ignore_ascii_case("express") => {
+                    Ok(legacy_express)
+                }
+                _ => Err(StartError::UnknownMode {
+                    asked: wanted.to_owned(),
+                    offered: offered_modes(modes),
+                }),
+            }
+        }
+    }
+}
+
+/// `0 Standard (0x81), 1 Express (0x82)` for messages; the legacy pair without a table.
+fn offered_modes(modes: &[ScanModeInfo]) -> String {
+    if modes.is_empty() {
+        return "Standard, Express (no mode table: firmware before 1.24)".to_owned();
+    }
+    modes
+        .iter()
+        .map(|m| {
+            let note = if m.is_decoded() { "" } else { ", not decoded" };
+            format!("{} {} (0x{:02X}{note})", m.id, m.name, m.answer_code)
+        })
+        .collect::<Vec<_>>()
+        .join(", ")
 }

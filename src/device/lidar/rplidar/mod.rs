@@ -5,8 +5,8 @@
 //!
 //! - [`request`]: the pure request encoder ([`Request::encode`]).
 //! - [`decoder`]: the response decoder ([`RplidarDecoder`]): response descriptors, single
-//!   answers (device info, health, sample rate) and measurement streams (standard 5-byte
-//!   nodes, express and dense capsules) as [`Measurement`]s.
+//!   answers (device info, health, sample rate, configuration) and measurement streams
+//!   (standard 5-byte nodes; express, dense, ultra and HQ capsules) as [`Measurement`]s.
 //! - [`emulator`]: a sans-IO device ([`RplidarEmulator`]) that answers requests and streams
 //!   revolutions you give it.
 //! - [`driver`]: the start sequence as a state machine ([`RplidarDriver`]) that tells a
@@ -44,6 +44,9 @@
 //!   tolerates failure (pseudo-terminals and some adapters refuse DTR) with a warning.
 //! - A2/A3 with the accessory board: [`Request::SetMotorPwm`] (`0xF0`).
 //! - S1/C1: [`Request::MotorSpeedRpm`] (`0xA8`).
+//! - [`MotorControl::Auto`] picks one of these as the SL-SDK's `checkMotorCtrlSupport` does:
+//!   model series ≥ 6 → rpm; series 2–5 → ask GET_ACC_BOARD_FLAG, PWM when its bit 0 is
+//!   set, DTR otherwise; series 1 → DTR.
 
 pub mod decoder;
 pub mod driver;
@@ -51,11 +54,14 @@ pub mod emulator;
 pub mod request;
 
 pub use decoder::{
-    AnswerType, DecodeError, Descriptor, DeviceInfo, Event, Health, HealthStatus, Measurement,
-    NodeError, RevolutionBuilder, RplidarDecoder, RplidarStats, SampleRate, ScanNode, SendMode,
+    AnswerType, DecodeError, Descriptor, DeviceInfo, Event, Health, HealthStatus, LidarConf,
+    Measurement, NodeError, RevolutionBuilder, RplidarDecoder, RplidarStats, SampleRate, ScanNode,
+    SendMode,
 };
-pub use driver::{Action, MotorControl, RplidarDriver, ScanMode, StartError};
-pub use emulator::{EmulatorMode, RplidarEmulator};
+pub use driver::{
+    Action, ModeChoice, MotorControl, RplidarDriver, ScanMode, ScanModeInfo, StartError,
+};
+pub use emulator::{EmulatedScanMode, EmulatorMode, RplidarEmulator};
 pub use request::Request;
 
 use super::LidarSample;

@@ -38,6 +38,24 @@ pub const CMD_SET_MOTOR_PWM: u8 = 0xF0;
 pub const CMD_MOTOR_SPEED_RPM: u8 = 0xA8;
 /// GET_ACC_BOARD_FLAG: payload u32 (reserved, 0).
 pub const CMD_GET_ACC_BOARD_FLAG: u8 = 0xFF;
+/// GET_LIDAR_CONF (firmware ≥ 1.24): payload {type u32, then the entry's argument}.
+pub const CMD_GET_LIDAR_CONF: u8 = 0x84;
+
+/// GET_LIDAR_CONF entry: number of scan modes (answer u16). SL-SDK `sl_lidar_cmd.h`
+/// `SL_LIDAR_CONF_SCAN_MODE_COUNT`, like the entries below.
+pub const CONF_SCAN_MODE_COUNT: u32 = 0x70;
+/// GET_LIDAR_CONF entry: µs per sample of a mode (argument u16 mode; answer u32, q8).
+pub const CONF_SCAN_MODE_US_PER_SAMPLE: u32 = 0x71;
+/// GET_LIDAR_CONF entry: maximum distance of a mode (argument u16 mode; answer u32, q8 m).
+pub const CONF_SCAN_MODE_MAX_DISTANCE: u32 = 0x74;
+/// GET_LIDAR_CONF entry: answer type of a mode's stream (argument u16 mode; answer u8).
+pub const CONF_SCAN_MODE_ANS_TYPE: u32 = 0x75;
+/// GET_LIDAR_CONF entry: the mode the vendor recommends (answer u16 mode id).
+pub const CONF_SCAN_MODE_TYPICAL: u32 = 0x7C;
+/// GET_LIDAR_CONF entry: a mode's name (argument u16 mode; answer text).
+pub const CONF_SCAN_MODE_NAME: u32 = 0x7F;
+/// GET_ACC_BOARD_FLAG answer bit: the board drives the motor by SET_MOTOR_PWM.
+pub const ACC_BOARD_FLAG_MOTOR_CTRL: u32 = 0x1;
 
 /// Minimum wait after STOP before the next request, µs (Slamtec protocol doc: ≥ 1 ms).
 pub const STOP_SETTLE_US: u32 = 1_000;
@@ -88,6 +106,13 @@ pub enum Request {
         /// Reserved flags (0).
         flags: u32,
     },
+    /// Configuration query (`A5 84 size type[4] [mode[2]] xor`).
+    GetLidarConf {
+        /// The entry, e.g. [`CONF_SCAN_MODE_COUNT`].
+        conf_type: u32,
+        /// The scan mode the entry is asked for (per-mode entries only).
+        mode: Option<u16>,
+    },
 }
 
 impl Request {
@@ -105,6 +130,7 @@ impl Request {
             Self::SetMotorPwm { .. } => CMD_SET_MOTOR_PWM,
             Self::MotorSpeedRpm { .. } => CMD_MOTOR_SPEED_RPM,
             Self::GetAccBoardFlag { .. } => CMD_GET_ACC_BOARD_FLAG,
+            Self::GetLidarConf { .. } => CMD_GET_LIDAR_CONF,
         }
     }
 
@@ -113,7 +139,7 @@ impl Request {
         let start = out.len();
         out.push(REQUEST_SYNC);
         out.push(self.cmd());
-        let mut payload = [0u8; 5];
+        let mut payload = [0u8; 6];
         let len = match *self {
             Self::ExpressScan {
                 working_mode,
@@ -133,6 +159,16 @@ impl Request {
                 payload[..4].copy_from_slice(&flags.to_le_bytes());
                 4
             }
+            Self::GetLidarConf { conf_type, mode } => {
+                payload[..4].copy_from_slice(&conf_type.to_le_bytes());
+                match mode {
+                    Some(m) => {
+                        payload[4..6].copy_from_slice(&m.to_le_bytes());
+                        6
+                    }
+                    None => 4,
+                }
+            }
             _ => 0,
         };
         if self.cmd() & CMD_FLAG_HAS_PAYLOAD != 0 {
@@ -149,7 +185,7 @@ impl Request {
 
     /// The request's bytes.
     pub fn to_bytes(&self) -> Vec<u8> {
-        let mut out = Vec::with_capacity(9);
+        let mut out = Vec::with_capacity(10);
         self.encode(&mut out);
         out
     }
@@ -166,6 +202,8 @@ impl Request {
             Self::ExpressScan {
                 working_mode: 0, ..
             } => Some(AnswerType::Capsuled),
+            Self::GetLidarConf { .. } => Some(AnswerType::LidarConf),
+            Self::GetAccBoardFlag { .. } => Some(AnswerType::AccBoardFlag),
             _ => None,
         }
     }
@@ -209,6 +247,37 @@ mod tests {
         assert_eq!(
             Request::GetAccBoardFlag { flags: 0 }.to_bytes(),
             [0xA5, 0xFF, 0x04, 0, 0, 0, 0, 0xA5 ^ 0xFF ^ 0x04]
+        );
+    }
+
+    #[test]
+    fn lidar_conf_request_carries_type_and_mode() {
+        let count = Request::GetLidarConf {
+            conf_type: CONF_SCAN_MODE_COUNT,
+            mode: None,
+        };
+        assert_eq!(
+            count.to_bytes(),
+            [0xA5, 0x84, 0x04, 0x70, 0, 0, 0, 0xA5 ^ 0x84 ^ 0x04 ^ 0x70]
+        );
+        let name = Request::GetLidarConf {
+            conf_type: CONF_SCAN_MODE_NAME,
+            mode: Some(3),
+        };
+        assert_eq!(
+            name.to_bytes(),
+            [
+                0xA5,
+                0x84,
+                0x06,
+                0x7F,
+                0,
+                0,
+                0,
+                3,
+                0,
+                0xA5 ^ 0x84 ^ 0x06 ^ 0x7F ^ 3
+            ]
         );
     }
 
