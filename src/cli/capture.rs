@@ -63,6 +63,8 @@ pub enum LidarProtocol {
     Ld06,
     /// Slamtec RPLIDAR.
     Rplidar,
+    /// YDLIDAR X2 / X4 / T-mini.
+    Ydlidar,
 }
 
 /// A rail on the command line: `sim`, `manual` or `grbl:PORT[@BAUD]`.
@@ -107,16 +109,17 @@ impl FromStr for LidarSpec {
         }
         let Some((proto, rest)) = s.split_once(':') else {
             return Err(format!(
-                "{s:?}: expected sim or PROTO:PORT[@BAUD] with PROTO delta, ld06 or rplidar"
+                "{s:?}: expected sim or PROTO:PORT[@BAUD] with PROTO delta, ld06, rplidar or ydlidar"
             ));
         };
         let protocol = match proto {
             "delta" => LidarProtocol::Delta,
             "ld06" => LidarProtocol::Ld06,
             "rplidar" => LidarProtocol::Rplidar,
+            "ydlidar" => LidarProtocol::Ydlidar,
             other => {
                 return Err(format!(
-                    "{other:?}: unknown lidar protocol; choose delta, ld06, rplidar or sim"
+                    "{other:?}: unknown lidar protocol; choose delta, ld06, rplidar, ydlidar or sim"
                 ));
             }
         };
@@ -186,7 +189,8 @@ impl FromStr for PlanRange {
 /// Arguments of `railcal capture`.
 #[derive(Debug, Args)]
 pub struct CaptureArgs {
-    /// The lidar: `sim`, or `delta:PORT[@BAUD]`, `ld06:PORT[@BAUD]`, `rplidar:PORT[@BAUD]`.
+    /// The lidar: `sim`, or `delta:PORT[@BAUD]`, `ld06:PORT[@BAUD]`, `rplidar:PORT[@BAUD]`,
+    /// `ydlidar:PORT[@BAUD]`.
     #[arg(long, default_value = "sim")]
     pub lidar: LidarSpec,
     /// The rail: `sim`, `manual` or `grbl:PORT[@BAUD]`.
@@ -440,6 +444,7 @@ fn rig_choice(args: &CaptureArgs) -> Result<RigChoice, CliError> {
                 LidarProtocol::Delta => Protocol::Delta,
                 LidarProtocol::Ld06 => Protocol::Ld06,
                 LidarProtocol::Rplidar => Protocol::Rplidar,
+                LidarProtocol::Ydlidar => Protocol::Ydlidar,
             };
             LidarChoice::Serial {
                 protocol,

@@ -1,6 +1,7 @@
 //! `railcal scan --lidar PROTO:PORT[@BAUD] --revolutions N --out S.json`: records N
 //! complete revolutions at one position as a one-stop session (each revolution one scan;
-//! the partial first revolution is dropped). PROTO is `delta`, `ld06`, `rplidar` or `sim`
+//! the partial first revolution is dropped). PROTO is `delta`, `ld06`, `rplidar`, `ydlidar`
+//! or `sim`
 //! (`sim` or `sim:SCENARIO`). Works on any pseudo-terminal path as on a USB port.
 //!
 //! Every failure names the port and exits with 2: missing port, permission denied, busy,
@@ -24,7 +25,8 @@ use crate::sim;
 /// Arguments of `railcal scan`.
 #[derive(Debug, Args)]
 pub struct ScanArgs {
-    /// The lidar: `delta:PORT`, `ld06:PORT`, `rplidar:PORT` (each optionally `@BAUD`), or
+    /// The lidar: `delta:PORT`, `ld06:PORT`, `rplidar:PORT`, `ydlidar:PORT` (each optionally
+    /// `@BAUD`), or
     /// `sim` / `sim:SCENARIO`.
     #[arg(long)]
     pub lidar: String,
@@ -108,7 +110,7 @@ pub fn run(args: &ScanArgs, io: &mut Output<'_>) -> Result<(), CliError> {
     let mode = scan_mode_choice(args.mode.as_deref(), spec.protocol)?;
     let (scans, info, summary) = match spec.protocol {
         Protocol::Sim => scan_sim(&spec, args.revolutions, mounting)?,
-        Protocol::Delta | Protocol::Ld06 | Protocol::Rplidar => {
+        Protocol::Delta | Protocol::Ld06 | Protocol::Rplidar | Protocol::Ydlidar => {
             scan_serial(&spec, args.revolutions, (mounting, mode), timeout, io)?
         }
         Protocol::Grbl => {

@@ -146,10 +146,9 @@ fn open_error(path: &str, baud: u32, e: &serialport::Error) -> PortError {
 pub fn set_dtr_tolerant(port: &mut dyn SerialPort, asserted: bool) -> Option<String> {
     port.write_data_terminal_ready(asserted).err().map(|e| {
         format!(
-            "could not {} DTR on {} ({e}); if this is an RPLIDAR A1 its motor may not {}",
+            "could not {} DTR on {} ({e}); a motor driven by DTR (RPLIDAR A1: runs with DTR clear; YDLIDAR: runs with DTR set) may not follow",
             if asserted { "assert" } else { "clear" },
             port.name().unwrap_or_default(),
-            if asserted { "stop" } else { "start" },
         )
     })
 }
@@ -290,8 +289,10 @@ pub enum Protocol {
     Delta,
     /// LDROBOT LD06/LD19/STL-19P/STL-27L.
     Ld06,
-    /// Slamtec RPLIDAR (standard scan).
+    /// Slamtec RPLIDAR (the device's best scan mode, or the one asked for).
     Rplidar,
+    /// YDLIDAR X2 / X4 / T-mini (`AA 55` packets).
+    Ydlidar,
     /// The built-in simulated lidar (no port).
     Sim,
     /// A GRBL 1.1 rail controller.
@@ -306,6 +307,7 @@ impl Protocol {
             Self::Delta => "delta",
             Self::Ld06 => "ld06",
             Self::Rplidar => "rplidar",
+            Self::Ydlidar => "ydlidar",
             Self::Sim => "sim",
             Self::Grbl => "grbl",
         }
@@ -318,6 +320,7 @@ impl Protocol {
             "delta" | "delta2" => Self::Delta,
             "ld06" | "ld19" | "ldrobot" | "stl27l" => Self::Ld06,
             "rplidar" => Self::Rplidar,
+            "ydlidar" | "x2" | "x4" | "tmini" => Self::Ydlidar,
             "sim" => Self::Sim,
             "grbl" => Self::Grbl,
             _ => return None,
@@ -332,6 +335,8 @@ impl Protocol {
             // LD06/LD19/STL-19P run at 230400; the STL-27L at 921600.
             Self::Ld06 => &[230_400, 921_600],
             Self::Rplidar | Self::Grbl => &[115_200],
+            // X4 at 128000, X2 at 115200, T-mini at 230400 (YD-SDK `doc/Dataset.md`).
+            Self::Ydlidar => &[128_000, 115_200, 230_400],
             Self::Sim => &[],
         }
     }
@@ -360,7 +365,9 @@ impl DeviceSpec {
             None => (text, ""),
         };
         let protocol = Protocol::from_name(proto).ok_or_else(|| {
-            format!("`{text}`: unknown protocol `{proto}` (delta, ld06, rplidar, sim, grbl)")
+            format!(
+                "`{text}`: unknown protocol `{proto}` (delta, ld06, rplidar, ydlidar, sim, grbl)"
+            )
         })?;
         let (port, baud) = match rest.rsplit_once('@') {
             Some((p, b)) => {

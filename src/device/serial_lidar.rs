@@ -15,6 +15,9 @@
 //!   accepted frames outnumbering the bytes skipped. Nothing at any rate:
 //!   [`PortError::NoData`]; bytes but no frames: [`PortError::NoValidFrames`]
 //!   ("no valid Delta-2 frames at 230400/115200 baud on PORT").
+//! - YDLIDAR: the motor is switched on (DTR asserted, as the YDLIDAR SDK's `startMotor`)
+//!   and `A5 60` sent at each baud rate tried (X4 128000, X2 115200, T-mini 230400); then
+//!   as Delta-2. Dropping the lidar sends `A5 65` and clears DTR.
 //! - RPLIDAR runs the `rplidar` branch's [`RplidarDriver`] start sequence (STOP, flush,
 //!   GET_HEALTH, GET_INFO, the mode table, motor on, the chosen mode's scan request). DTR
 //!   motor control (A1) is applied with
@@ -30,6 +33,7 @@ use super::lidar::revolution::{Mounting, RevolutionAssembler};
 use super::lidar::rplidar::{
     Action, Measurement, ModeChoice, MotorControl, RplidarDriver, StartError,
 };
+use super::lidar::ydlidar::{self, YdDecoder};
 use super::lidar::{Decoder, DecoderStats};
 use super::port::{PortError, Protocol, SerialLink, bauds_text, set_dtr_tolerant};
 use super::source::{LidarSource, Revolution, SourceCounters, SourceError};
@@ -99,6 +103,7 @@ enum Engine {
     Delta(Delta2Decoder),
     Ld(LdDecoder),
     Rplidar(Box<RplidarDriver>),
+    Yd(YdDecoder),
 }
 
 impl Engine {
@@ -110,6 +115,7 @@ impl Engine {
                 cfg.rplidar_mode.clone(),
                 cfg.rplidar_motor,
             )))),
+            Protocol::Ydlidar => Some(Self::Yd(YdDecoder::new())),
             Protocol::Sim | Protocol::Grbl => None,
         }
     }
@@ -119,6 +125,7 @@ impl Engine {
             Self::Delta(d) => d.stats(),
             Self::Ld(d) => d.stats(),
             Self::Rplidar(d) => d.stats().common,
+            Self::Yd(d) => d.stats(),
         }
     }
 
@@ -127,6 +134,7 @@ impl Engine {
             Self::Delta(d) => d.buffered_len(),
             Self::Ld(d) => d.buffered_len(),
             Self::Rplidar(_) => 0,
+            Self::Yd(d) => d.buffered_len(),
         }
     }
 
@@ -141,6 +149,13 @@ impl Engine {
                 }
             }
             Self::Ld(d) => {
+                let mut frames = Vec::new();
+                d.feed(bytes, &mut frames);
+                for f in &frames {
+                    asm.push_frame(f, out);
+                }
+            }
+            Self::Yd(d) => {
                 let mut frames = Vec::new();
                 d.feed(bytes, &mut frames);
                 for f in &frames {
@@ -251,6 +266,9 @@ impl SerialLidar {
                 self.link.set_baud(baud)?;
                 self.link.clear_input()?;
             }
+            if cfg.protocol == Protocol::Ydlidar {
+                self.start_ydlidar(i == 0)?;
+            }
             self.baud = baud;
             self.engine = Engine::fresh(cfg).ok_or_else(|| PortError::Start {
                 port: cfg.port.clone(),
@@ -289,6 +307,17 @@ impl SerialLidar {
                 skipped: total_skipped,
             })
         }
+    }
+
+    /// YDLIDAR: motor on (DTR asserted; a refusal is warned about once) and `A5 60` (an X4
+    /// waits for it; an X2 streams anyway).
+    fn start_ydlidar(&mut self, first: bool) -> Result<(), PortError> {
+        if let Some(w) = set_dtr_tolerant(self.link.port_mut(), true)
+            && first
+        {
+            self.warnings.push(w);
+        }
+        self.link.write_bytes(&ydlidar::start_command())
     }
 
     /// The detection score: enough frames, and more bytes in frames than skipped.
@@ -488,6 +517,10 @@ impl SerialLidar {
         let (model, resolution) = match &self.engine {
             Engine::Delta(_) => ("Delta-2".to_owned(), 0.25),
             Engine::Ld(_) => ("LDROBOT LD06/LD19".to_owned(), 1.0),
+            Engine::Yd(d) => match d.sample_width() {
+                ydlidar::SampleWidth::Plain => ("YDLIDAR X2/X4".to_owned(), 0.25),
+                ydlidar::SampleWidth::Intensity => ("YDLIDAR T-mini".to_owned(), 1.0),
+            },
             Engine::Rplidar(d) => {
                 let model = d
                     .info()
@@ -564,8 +597,16 @@ impl LidarSource for SerialLidar {
 }
 
 impl Drop for SerialLidar {
-    /// RPLIDAR: STOP and motor off, best effort (the port may already be gone).
+    /// RPLIDAR: STOP and motor off; YDLIDAR: `A5 65` and DTR cleared. Best effort (the port
+    /// may already be gone).
     fn drop(&mut self) {
+        if let Engine::Yd(_) = self.engine {
+            if self.link.write_bytes(&ydlidar::stop_command()).is_ok() {
+                // A refusal here (pseudo-terminal) was already warned about at start.
+                set_dtr_tolerant(self.link.port_mut(), false);
+            }
+            return;
+        }
         let Engine::Rplidar(driver) = &mut self.engine else {
             return;
         };
@@ -594,6 +635,7 @@ pub fn protocol_title(p: Protocol) -> &'static str {
         Protocol::Delta => "Delta-2",
         Protocol::Ld06 => "LDROBOT",
         Protocol::Rplidar => "RPLIDAR",
+        Protocol::Ydlidar => "YDLIDAR",
         Protocol::Sim => "simulated",
         Protocol::Grbl => "GRBL",
     }

@@ -129,6 +129,7 @@ pub fn rig_choice(s: &Settings) -> Result<RigChoice, String> {
             protocol: match kind {
                 LidarKind::Delta2 => Protocol::Delta,
                 LidarKind::Ldrobot => Protocol::Ld06,
+                LidarKind::Ydlidar => Protocol::Ydlidar,
                 _ => Protocol::Rplidar,
             },
             port: s.lidar_port.trim().to_owned(),

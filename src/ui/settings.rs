@@ -20,15 +20,18 @@ pub enum LidarKind {
     Ldrobot,
     /// Slamtec RPLIDAR.
     Rplidar,
+    /// YDLIDAR X2 / X4 / T-mini.
+    Ydlidar,
 }
 
 impl LidarKind {
     /// All choices, in menu order.
-    pub const ALL: [LidarKind; 4] = [
+    pub const ALL: [LidarKind; 5] = [
         LidarKind::Simulated,
         LidarKind::Delta2,
         LidarKind::Ldrobot,
         LidarKind::Rplidar,
+        LidarKind::Ydlidar,
     ];
 
     /// The name shown in menus.
@@ -39,6 +42,7 @@ impl LidarKind {
             LidarKind::Delta2 => "3irobotix Delta-2",
             LidarKind::Ldrobot => "LDROBOT LD06/LD19/STL",
             LidarKind::Rplidar => "Slamtec RPLIDAR",
+            LidarKind::Ydlidar => "YDLIDAR X2/X4/T-mini",
         }
     }
 }

@@ -8,6 +8,8 @@ use std::time::{Duration, Instant};
 
 use pty::BEAMS;
 use railcal::device::lidar::revolution::Mounting;
+use railcal::device::lidar::rplidar::{AnswerType, EmulatedScanMode, RplidarEmulator};
+use railcal::device::lidar::ydlidar::YdModel;
 use railcal::device::port::{PortError, Protocol};
 use railcal::device::serial_lidar::{SerialLidar, SerialLidarConfig};
 use railcal::model::Scan;
@@ -301,6 +303,141 @@ fn scan_command_on_a_pty_writes_a_one_stop_session() {
     for scan in &s.stops[0].scans {
         assert_matches_scene(scan, &truth, 0.125, mounting);
     }
+}
+
+#[test]
+fn ydlidar_x4_over_pty_needs_the_scan_command_and_decodes() {
+    let truth = pty::scene_revolutions(1).remove(0);
+    let s = pty::samples(&truth);
+    let emu = pty::ydlidar("emu-x4", YdModel::X4, move |_| s.clone());
+    let mut lidar = SerialLidar::open(&config(Protocol::Ydlidar, &emu.path)).unwrap();
+    // The first rate tried (a pseudo-terminal takes any).
+    assert_eq!(lidar.baud(), 128_000);
+    for scan in revolutions(&mut lidar, 2) {
+        // Triangulation angles: the emulator's raw angles are evenly spaced per packet
+        // while the correction varies with range, so where the range changes fast a
+        // decoded angle lands next to its beam; most returns match their beam exactly.
+        // (The correction itself is checked exactly in lidar_ydlidar.)
+        assert_eq!(scan.range_mm.len(), BEAMS);
+        let close = scan
+            .angle_deg
+            .iter()
+            .zip(&scan.range_mm)
+            .filter(|(a, r)| (pty::truth_range(&truth, **a) - **r).abs() <= 0.125)
+            .count();
+        assert!(close > BEAMS * 7 / 10, "{close} of {BEAMS}");
+    }
+    assert_eq!(lidar.info().model.as_deref(), Some("YDLIDAR X2/X4"));
+    assert!(lidar.stats().decoder.checksum_failures == 0);
+}
+
+#[test]
+fn ydlidar_tmini_and_x2_over_pty_decode_the_scene() {
+    let truth = pty::scene_revolutions(1).remove(0);
+    let s = pty::samples(&truth);
+    let emu = pty::ydlidar("emu-tmini", YdModel::TMini, move |_| s.clone());
+    let mut lidar = SerialLidar::open(&config(Protocol::Ydlidar, &emu.path)).unwrap();
+    for scan in revolutions(&mut lidar, 2) {
+        // 1 mm ranges, exact angles (no correction on the T-mini).
+        assert_matches_scene(&scan, &truth, 0.5, Mounting::default());
+    }
+    assert_eq!(lidar.info().model.as_deref(), Some("YDLIDAR T-mini"));
+    drop(lidar);
+    let s = pty::samples(&truth);
+    let emu = pty::ydlidar("emu-x2", YdModel::X2, move |_| s.clone());
+    let mut lidar = SerialLidar::open(&config(Protocol::Ydlidar, &emu.path)).unwrap();
+    assert_eq!(revolutions(&mut lidar, 2).len(), 2);
+}
+
+#[test]
+fn rplidar_best_mode_over_pty_streams_ultra_capsules() {
+    let truth = pty::scene_revolutions(1).remove(0);
+    let s = pty::samples(&truth);
+    let emu = RplidarEmulator::new().with_scan_modes(
+        vec![
+            EmulatedScanMode::new("Standard", AnswerType::Measurement, 500),
+            EmulatedScanMode::new("Express", AnswerType::Capsuled, 250),
+            EmulatedScanMode::new("Boost", AnswerType::UltraCapsuled, 125),
+        ],
+        2,
+    );
+    let emu = pty::rplidar_with("emu-rp-boost", emu, move |_| s.clone());
+    let mut lidar = SerialLidar::open(&config(Protocol::Rplidar, &emu.path)).unwrap();
+    for scan in revolutions(&mut lidar, 2) {
+        let close = scan
+            .angle_deg
+            .iter()
+            .zip(&scan.range_mm)
+            .filter(|(a, r)| (pty::truth_range(&truth, **a) - **r).abs() <= 16.0)
+            .count();
+        assert!(close > BEAMS * 8 / 10, "{close} of {}", scan.range_mm.len());
+    }
+    assert_eq!(
+        lidar.info().extra.get("scan_mode").and_then(|v| v.as_str()),
+        Some("Boost")
+    );
+}
+
+#[test]
+fn scan_binary_on_a_pty_ydlidar_and_rplidar_mode_override() {
+    let truth = pty::scene_revolutions(1).remove(0);
+    let s = pty::samples(&truth);
+    let emu = pty::ydlidar("emu-scan-yd", YdModel::X4, move |_| s.clone());
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("yd.json");
+    let (code, _, err) = railcal(&[
+        "scan",
+        "--lidar",
+        &format!("ydlidar:{}", emu.path),
+        "--revolutions",
+        "2",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let loaded = railcal::files::read_session(&out).unwrap();
+    assert_eq!(loaded.session.stops[0].scans.len(), 2);
+    // --mode picks an RPLIDAR mode by name; an unknown one lists the offered modes.
+    let s = pty::samples(&truth);
+    let emu = pty::rplidar("emu-scan-rp-mode", move |_| s.clone());
+    let out = dir.path().join("rp.json");
+    let lidar = format!("rplidar:{}", emu.path);
+    let args = ["scan", "--lidar", &lidar, "--revolutions", "1"];
+    let (code, _, err) = railcal(
+        &[
+            &args[..],
+            &["--mode", "express", "--out", out.to_str().unwrap()],
+        ]
+        .concat(),
+    );
+    assert_eq!(code, 0, "{err}");
+    let loaded = railcal::files::read_session(&out).unwrap();
+    let mode = loaded.session.lidar.unwrap().extra["scan_mode"].clone();
+    assert_eq!(mode, "Express");
+    let (code, _, err) = railcal(
+        &[
+            &args[..],
+            &["--mode", "turbo", "--out", out.to_str().unwrap()],
+        ]
+        .concat(),
+    );
+    assert_eq!(code, 2);
+    assert!(
+        err.contains("turbo") && err.contains("1 Express (0x82)"),
+        "{err}"
+    );
+    // --mode is an RPLIDAR setting.
+    let (code, _, err) = railcal(&[
+        "scan",
+        "--lidar",
+        "ydlidar:/dev/null",
+        "--mode",
+        "boost",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 2);
+    assert!(err.contains("RPLIDAR setting"), "{err}");
 }
 
 #[test]

@@ -15,6 +15,7 @@ use railcal::device::lidar::delta2::{
 };
 use railcal::device::lidar::ldrobot::{self, LdMeasurement, LdMessage, LdPoint};
 use railcal::device::lidar::rplidar::{EmulatorMode, RplidarEmulator};
+use railcal::device::lidar::ydlidar::{YdEmulator, YdModel};
 use railcal::device::rail::GrblEmulator;
 use railcal::model::Scan;
 use serialport::{SerialPort, TTYPort};
@@ -210,10 +211,18 @@ pub fn streaming(
 /// `revolution(i)` while scanning.
 pub fn rplidar(
     name: &str,
+    revolution: impl FnMut(usize) -> Vec<LidarSample> + Send + 'static,
+) -> Pty {
+    rplidar_with(name, RplidarEmulator::new(), revolution)
+}
+
+/// As [`rplidar`], with this emulator (its scan modes, info, motor board).
+pub fn rplidar_with(
+    name: &str,
+    mut emu: RplidarEmulator,
     mut revolution: impl FnMut(usize) -> Vec<LidarSample> + Send + 'static,
 ) -> Pty {
     Pty::spawn(name, move |mut master, stop| {
-        let mut emu = RplidarEmulator::new();
         let mut buf = [0u8; 256];
         let mut i = 0;
         while !stop.load(Ordering::SeqCst) {
@@ -226,6 +235,34 @@ pub fn rplidar(
                 }
             }
             if emu.mode() != EmulatorMode::Idle && emu.push_revolution(&revolution(i)) {
+                i += 1;
+            }
+            let out = emu.take_output();
+            if !out.is_empty() && !write_all(&mut master, &out, stop) {
+                break;
+            }
+        }
+    })
+}
+
+/// A YDLIDAR `model` through the `ydlidar` module's emulator: answers `A5 xx` commands and
+/// streams `revolution(i)` while scanning (an X2 from the start), about 100 revolutions/s.
+pub fn ydlidar(
+    name: &str,
+    model: YdModel,
+    mut revolution: impl FnMut(usize) -> Vec<LidarSample> + Send + 'static,
+) -> Pty {
+    Pty::spawn(name, move |mut master, stop| {
+        let mut emu = YdEmulator::new(model);
+        let mut buf = [0u8; 256];
+        let mut i = 0;
+        while !stop.load(Ordering::SeqCst) {
+            match master.read(&mut buf) {
+                Ok(n) => emu.receive(&buf[..n]),
+                Err(e) if e.kind() == std::io::ErrorKind::TimedOut => {}
+                Err(_) => std::thread::sleep(Duration::from_millis(2)),
+            }
+            if emu.push_revolution(&revolution(i)) {
                 i += 1;
             }
             let out = emu.take_output();
