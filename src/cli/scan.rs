@@ -14,7 +14,7 @@ use std::time::{Duration, Instant};
 use clap::Args;
 
 use super::{CliError, Output, write_report};
-use crate::device::lidar::revolution::Mounting;
+use crate::device::lidar::revolution::{Mounting, empty_revolutions_warning};
 use crate::device::lidar::rplidar::ModeChoice;
 use crate::device::port::{DeviceSpec, Protocol};
 use crate::device::serial_lidar::{SerialLidar, SerialLidarConfig, protocol_title};
@@ -120,6 +120,10 @@ pub fn run(args: &ScanArgs, io: &mut Output<'_>) -> Result<(), CliError> {
             )));
         }
     };
+    let empty = scans.iter().filter(|s| s.valid_count() == 0).count();
+    if let Some(w) = empty_revolutions_warning(empty, scans.len()) {
+        writeln!(io.err, "railcal: warning: {w}").ok();
+    }
     let session = Session {
         sphere_radius_mm: args.sphere_radius_mm,
         rail_toward: RailToward::default(),

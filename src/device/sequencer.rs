@@ -75,6 +75,7 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use super::clock::Clock;
+use super::lidar::revolution::empty_revolutions_warning;
 use super::rail::{RailEvent, RailState, TravelLimits};
 use super::rail_driver::{RailCommand, RailHandle, RailHandleEvent};
 use super::source::{LidarEvent, LidarHandle, Revolution, Waker, send_until_delivered};
@@ -680,6 +681,12 @@ impl Run {
             self.wait_if_paused()?;
             let target = plan.stops_mm.get(i).copied().unwrap_or_default();
             let (rail_mm, unsteady, scans) = self.capture_stop(i, target)?;
+            let empty = scans.iter().filter(|s| s.valid_count() == 0).count();
+            if let Some(w) = empty_revolutions_warning(empty, scans.len()) {
+                self.emit(SequencerEvent::Warning(format!(
+                    "stop at {rail_mm} mm: {w}"
+                )));
+            }
             let stops_in_file = self.append_and_save(rail_mm, scans)?;
             done_now += 1;
             let per_stop = (clock.now_s() - t_start) / done_now as f64;
@@ -947,8 +954,12 @@ impl Run {
                     break;
                 }
                 if let Some(p) = &previous {
+                    // Two revolutions without a single return (a covered lidar) agree: the
+                    // stop is kept, and warned about once captured.
+                    let both_empty = p.scan.valid_count() == 0 && r.scan.valid_count() == 0;
                     match scan_difference_mm(&p.scan, &r.scan)
                         .map(|d| d <= plan.steady_tolerance_mm)
+                        .or(both_empty.then_some(true))
                     {
                         Some(true) => {
                             steady_found = Some(r);

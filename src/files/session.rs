@@ -55,8 +55,9 @@ pub fn read_session(path: &Path) -> Result<LoadedSession, FileError> {
 /// Parses and checks session bytes; `source` names them in messages (usually the file name).
 ///
 /// Ranges of 0, negative or not finite are invalid returns: kept as they are, skipped by
-/// [`Scan::is_valid`], never an error. A stop with no valid return gives a warning; a
-/// session with none at all is an error.
+/// [`Scan::is_valid`], never an error. A stop with no valid return gives a warning, and so
+/// does a session with none at all (a covered lidar's recording is kept; solving it fails
+/// later with its own message).
 ///
 /// # Errors
 /// See [`read_session`].
@@ -463,10 +464,10 @@ pub(crate) fn check_session(s: &Session) -> Result<Vec<String>, Invalid> {
         ));
     }
     if total_valid == 0 {
-        return Err(Invalid::new(
-            "stops",
-            "no valid return in the whole session (every range is 0, negative or not finite)",
-        ));
+        warnings.push(
+            "stops: no valid return in the whole session (every range is 0, negative or not finite): a covered or still-starting lidar? The session is kept, but nothing can be solved from it"
+                .to_owned(),
+        );
     }
     Ok(warnings)
 }

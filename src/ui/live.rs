@@ -271,6 +271,12 @@ impl Workbench {
                 let valid = rev.scan.valid_count();
                 ui.label(format!("revolution #{} · {valid} valid returns", rev.seq))
                     .on_hover_text("The newest complete revolution and how many of its returns have a range.");
+                // All-zero revolution (covered or starting lidar): kept, and said so.
+                if valid == 0 {
+                    ui.separator();
+                    ui.colored_label(ui.visuals().warn_fg_color, "⚠ no return in this revolution")
+                        .on_hover_text(crate::device::lidar::revolution::empty_revolutions_warning(1, 1).unwrap_or_default());
+                }
                 if let Some(h) = h {
                     ui.separator();
                     ui.label(format!("{:.1} rev/s", h.revolutions_per_s))

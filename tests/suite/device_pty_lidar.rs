@@ -441,6 +441,40 @@ fn scan_binary_on_a_pty_ydlidar_and_rplidar_mode_override() {
 }
 
 #[test]
+fn scan_keeps_all_zero_revolutions_and_warns() {
+    // A covered lidar: every range 0.
+    let truth = pty::scene_revolutions(1).remove(0);
+    let covered: Vec<_> = pty::samples(&truth)
+        .into_iter()
+        .map(|mut s| {
+            s.range_mm = 0.0;
+            s
+        })
+        .collect();
+    let emu = pty::rplidar("emu-scan-covered", move |_| covered.clone());
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("covered.json");
+    let (code, _, err) = railcal(&[
+        "scan",
+        "--lidar",
+        &format!("rplidar:{}", emu.path),
+        "--revolutions",
+        "2",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    assert!(
+        err.contains("warning: 2 of 2 revolutions have no return"),
+        "{err}"
+    );
+    let loaded = railcal::files::read_session(&out).unwrap();
+    assert_eq!(loaded.session.stops[0].scans.len(), 2);
+    assert_eq!(loaded.session.stops[0].valid_count(), 0);
+    assert!(!loaded.warnings.is_empty());
+}
+
+#[test]
 fn scan_binary_on_a_pty_rplidar() {
     let truth = pty::scene_revolutions(1).remove(0);
     let s = pty::samples(&truth);

@@ -516,14 +516,26 @@ fn files_session_rejects_non_finite_angles() {
 }
 
 #[test]
-fn files_session_rejects_no_valid_return_anywhere() {
+fn files_session_keeps_a_session_without_any_valid_return_with_a_warning() {
+    // A covered or starting lidar records only zeros: kept, and the reader is told.
     let mut v = base();
     set(&mut v, "/stops/0/scans/0/range_mm", json!([0, 0, -3]));
     set(&mut v, "/stops/1/scans/0/range_mm", json!([0.0, 0]));
-    let e = expect_err(&v, "stops", "no valid return in the whole session");
+    let l = parse(&v).unwrap();
+    assert!(
+        l.warnings
+            .iter()
+            .any(|w| w.starts_with("stops: no valid return in the whole session")),
+        "{:?}",
+        l.warnings
+    );
     assert_eq!(
-        e.to_string(),
-        "t.json: stops: no valid return in the whole session (every range is 0, negative or not finite)"
+        l.session
+            .stops
+            .iter()
+            .map(|s| s.valid_count())
+            .sum::<usize>(),
+        0
     );
 }
 

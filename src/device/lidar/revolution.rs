@@ -44,6 +44,25 @@ pub const MAX_SAMPLES_PER_REVOLUTION: usize = 1 << 18;
 /// The key under which [`Mounting::record`] stores itself in [`LidarInfo::extra`].
 pub const MOUNTING_KEY: &str = "mounting";
 
+/// The warning for revolutions whose every return is 0 (no valid range at all): a covered
+/// lidar, one still spinning up, or one in a space with nothing in range. Such revolutions
+/// are kept (they are what the lidar saw) and the user is told; `None` when `empty` is 0.
+///
+/// ```
+/// use railcal::device::lidar::revolution::empty_revolutions_warning;
+/// assert!(empty_revolutions_warning(0, 5).is_none());
+/// let w = empty_revolutions_warning(2, 5).unwrap();
+/// assert!(w.starts_with("2 of 5 revolutions have no return"), "{w}");
+/// ```
+pub fn empty_revolutions_warning(empty: usize, total: usize) -> Option<String> {
+    (empty > 0).then(|| {
+        format!(
+            "{empty} of {total} revolution{} have no return (every range is 0): is the lidar covered, still spinning up, or facing nothing in range? They are kept as recorded",
+            if total == 1 { "" } else { "s" }
+        )
+    })
+}
+
 /// How a lidar is mounted: θ_ours = normalise(±θ_device + offset).
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct Mounting {
