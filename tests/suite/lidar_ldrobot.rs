@@ -404,7 +404,7 @@ fn check_invariants(input: &[u8], frames: &[LdFrame], stats: DecoderStats, buffe
 }
 
 /// Corrupts each byte with probability `p` (to a different value); returns the positions.
-fn corrupt(stream: &mut [u8], p: f64, rng: &mut ChaCha8Rng) -> HashSet<usize> {
+pub(crate) fn corrupt(stream: &mut [u8], p: f64, rng: &mut ChaCha8Rng) -> HashSet<usize> {
     let mut hit = HashSet::new();
     for (i, b) in stream.iter_mut().enumerate() {
         if rng.random_bool(p) {

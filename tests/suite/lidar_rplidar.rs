@@ -618,12 +618,7 @@ fn express_round_trip_through_the_emulator() {
         let want = room(n, r as f64 * 0.1);
         assert_eq!(rev.len(), n);
         for s in rev {
-            let w = want
-                .iter()
-                .min_by(|a, b| {
-                    ang(a.angle_deg, s.angle_deg).total_cmp(&ang(b.angle_deg, s.angle_deg))
-                })
-                .unwrap();
+            let w = nearest(&want, s);
             assert!(
                 ang(w.angle_deg, s.angle_deg) <= 1.0 / 64.0,
                 "{w:?} vs {s:?}"
@@ -737,6 +732,13 @@ fn corrupted_capsule_costs_only_itself() {
 pub(crate) fn ang(a: f64, b: f64) -> f64 {
     let d = (a - b).rem_euclid(360.0);
     d.min(360.0 - d)
+}
+
+/// The sample of `want` nearest in angle to `s`.
+pub(crate) fn nearest<'a>(want: &'a [LidarSample], s: &LidarSample) -> &'a LidarSample {
+    want.iter()
+        .min_by(|a, b| ang(a.angle_deg, s.angle_deg).total_cmp(&ang(b.angle_deg, s.angle_deg)))
+        .unwrap()
 }
 
 // ---------------------------------------------------------------- emulator round trip

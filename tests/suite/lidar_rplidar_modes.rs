@@ -21,7 +21,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha20Rng;
 
 use super::lidar_rplidar::{
-    Out, ang, corrupt, decode_all, decode_chunks, errors, measurements, room, run_driver,
+    Out, ang, corrupt, decode_all, decode_chunks, errors, measurements, nearest, room, run_driver,
 };
 
 // ------------------------------------------------------------ the SDK's maths, literally
@@ -296,12 +296,7 @@ fn ultra_round_trip_through_the_emulator() {
     for got in &full {
         assert!(got.len().abs_diff(n) <= 2, "{}", got.len());
         for s in got {
-            let w = want
-                .iter()
-                .min_by(|a, b| {
-                    ang(a.angle_deg, s.angle_deg).total_cmp(&ang(b.angle_deg, s.angle_deg))
-                })
-                .unwrap();
+            let w = nearest(&want, s);
             // q6 angles, and the offset's q16 → q6 truncations: within 2/64°.
             assert!(
                 ang(w.angle_deg, s.angle_deg) <= 2.0 / 64.0,

@@ -17,6 +17,9 @@ use railcal::model::Scan;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
+use super::lidar_ldrobot::corrupt;
+use super::lidar_rplidar::{ang, nearest};
+
 /// The zero packet of the YDLIDAR SDK's `doc/YDLidar-SDK-Communication-Protocol.md`.
 const SDK_ZERO_PACKET: [u8; 12] = [
     0xAA, 0x55, 0x01, 0x01, 0x53, 0xAE, 0x53, 0xAE, 0xAB, 0x54, 0x00, 0x00,
@@ -331,17 +334,6 @@ fn incomplete_packet_waits_and_lsn_zero_is_no_packet() {
     assert_eq!(stats.bytes_skipped, 10);
 }
 
-fn corrupt(stream: &mut [u8], p: f64, rng: &mut ChaCha8Rng) -> HashSet<usize> {
-    let mut hit = HashSet::new();
-    for (i, b) in stream.iter_mut().enumerate() {
-        if rng.random_bool(p) {
-            *b ^= rng.random_range(1..=255u8);
-            hit.insert(i);
-        }
-    }
-    hit
-}
-
 #[test]
 fn one_percent_corruption_keeps_untouched_packets() {
     let lines = tmini_capture();
@@ -393,11 +385,6 @@ fn scene(n: usize) -> Vec<LidarSample> {
         .collect()
 }
 
-fn ang(a: f64, b: f64) -> f64 {
-    let d = (a - b).rem_euclid(360.0);
-    d.min(360.0 - d)
-}
-
 /// Revolutions an emulated `model` streams for `revs` pushes of `scene`, assembled.
 fn emulated(model: YdModel, revs: usize, scene: &[LidarSample]) -> (Vec<Scan>, DecoderStats) {
     let mut emu = YdEmulator::new(model);
@@ -445,10 +432,12 @@ fn x4_round_trip_with_the_correction() {
             if *r == 0.0 {
                 continue;
             }
-            let w = want
-                .iter()
-                .min_by(|x, y| ang(x.angle_deg, *a).total_cmp(&ang(y.angle_deg, *a)))
-                .unwrap();
+            let at = LidarSample {
+                angle_deg: *a,
+                range_mm: *r,
+                intensity: 0.0,
+            };
+            let w = nearest(&want, &at);
             // Raw angles are not evenly spaced when the range varies inside a packet; the
             // correction's variation over a packet of 40 samples stays below 0.1° here.
             assert!(ang(*a, w.angle_deg) < 0.1, "{a} vs {w:?}");

@@ -273,49 +273,10 @@ pub fn sample_from_raw(
     }
 }
 
-/// Device info as sent (the same layout as RPLIDAR's).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub struct YdDeviceInfo {
-    /// Model code (e.g. 6 for X4 and X2 in the SDK's table, 150–152 for the T-mini family).
-    pub model: u8,
-    /// Firmware minor version.
-    pub firmware_minor: u8,
-    /// Firmware major version.
-    pub firmware_major: u8,
-    /// Hardware version.
-    pub hardware: u8,
-    /// Serial number bytes.
-    pub serial: [u8; 16],
-}
-
-impl YdDeviceInfo {
-    /// The 20 wire bytes.
-    pub fn encode(&self) -> [u8; INFO_LEN] {
-        let mut out = [0u8; INFO_LEN];
-        out[0] = self.model;
-        out[1] = self.firmware_minor;
-        out[2] = self.firmware_major;
-        out[3] = self.hardware;
-        out[4..].copy_from_slice(&self.serial);
-        out
-    }
-
-    fn parse(b: [u8; INFO_LEN]) -> Self {
-        let [model, firmware_minor, firmware_major, hardware, serial @ ..] = b;
-        Self {
-            model,
-            firmware_minor,
-            firmware_major,
-            hardware,
-            serial,
-        }
-    }
-
-    /// Serial number as 32 hex digits.
-    pub fn serial_hex(&self) -> String {
-        self.serial.iter().map(|b| format!("{b:02X}")).collect()
-    }
-}
+/// Device info: the same 20-byte layout as RPLIDAR's (model, firmware minor and major,
+/// hardware, serial), so the same type. YDLIDAR model codes: 6 for the X4 and X2 in the
+/// SDK's table, 150–152 for the T-mini family (`doc/Dataset.md`).
+pub use super::rplidar::DeviceInfo as YdDeviceInfo;
 
 /// What one accepted frame holds.
 #[derive(Debug, Clone, PartialEq, Eq)]

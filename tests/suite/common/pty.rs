@@ -222,22 +222,38 @@ pub fn rplidar_with(
     mut emu: RplidarEmulator,
     mut revolution: impl FnMut(usize) -> Vec<LidarSample> + Send + 'static,
 ) -> Pty {
+    answering(name, move |input, i| {
+        if let Some(bytes) = input {
+            emu.receive(bytes);
+        }
+        let pushed = emu.mode() != EmulatorMode::Idle && emu.push_revolution(&revolution(i));
+        (pushed, emu.take_output())
+    })
+}
+
+/// A request/response device on a pty: `turn(read bytes, revolutions pushed so far)` feeds
+/// what the app wrote and returns (pushed a revolution, bytes to write), until stopped.
+fn answering(
+    name: &str,
+    mut turn: impl FnMut(Option<&[u8]>, usize) -> (bool, Vec<u8>) + Send + 'static,
+) -> Pty {
     Pty::spawn(name, move |mut master, stop| {
         let mut buf = [0u8; 256];
         let mut i = 0;
         while !stop.load(Ordering::SeqCst) {
-            match master.read(&mut buf) {
-                Ok(n) => emu.receive(&buf[..n]),
-                Err(e) if e.kind() == std::io::ErrorKind::TimedOut => {}
+            let input = match master.read(&mut buf) {
+                Ok(n) => Some(&buf[..n]),
+                Err(e) if e.kind() == std::io::ErrorKind::TimedOut => None,
                 Err(_) => {
                     // No slave open yet (EIO) or a hiccup: try again shortly.
                     std::thread::sleep(Duration::from_millis(2));
+                    None
                 }
-            }
-            if emu.mode() != EmulatorMode::Idle && emu.push_revolution(&revolution(i)) {
+            };
+            let (pushed, out) = turn(input, i);
+            if pushed {
                 i += 1;
             }
-            let out = emu.take_output();
             if !out.is_empty() && !write_all(&mut master, &out, stop) {
                 break;
             }
@@ -252,24 +268,13 @@ pub fn ydlidar(
     model: YdModel,
     mut revolution: impl FnMut(usize) -> Vec<LidarSample> + Send + 'static,
 ) -> Pty {
-    Pty::spawn(name, move |mut master, stop| {
-        let mut emu = YdEmulator::new(model);
-        let mut buf = [0u8; 256];
-        let mut i = 0;
-        while !stop.load(Ordering::SeqCst) {
-            match master.read(&mut buf) {
-                Ok(n) => emu.receive(&buf[..n]),
-                Err(e) if e.kind() == std::io::ErrorKind::TimedOut => {}
-                Err(_) => std::thread::sleep(Duration::from_millis(2)),
-            }
-            if emu.push_revolution(&revolution(i)) {
-                i += 1;
-            }
-            let out = emu.take_output();
-            if !out.is_empty() && !write_all(&mut master, &out, stop) {
-                break;
-            }
+    let mut emu = YdEmulator::new(model);
+    answering(name, move |input, i| {
+        if let Some(bytes) = input {
+            emu.receive(bytes);
         }
+        let pushed = emu.push_revolution(&revolution(i));
+        (pushed, emu.take_output())
     })
 }
 

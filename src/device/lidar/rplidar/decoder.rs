@@ -1048,21 +1048,29 @@ impl RplidarDecoder {
         self.buf.get(at..end)?.try_into().ok()
     }
 
-    fn step_descriptor(&mut self) -> Step {
+    /// Skips (counted) to the next `sync` byte: `None` when one is at the position, else
+    /// the step to take (`Continue` after skipping, `NeedMore` when none is buffered).
+    fn hunt(&mut self, sync: u8) -> Option<Step> {
         let rest = self.buf.get(self.pos..).unwrap_or(&[]);
-        // Skip to the next A5.
-        match rest.iter().position(|&b| b == ANSWER_SYNC_1) {
-            Some(0) => {}
+        match rest.iter().position(|&b| b == sync) {
+            Some(0) => None,
             Some(k) => {
                 self.skip(k);
-                return Step::Continue;
+                Some(Step::Continue)
             }
             None => {
                 let n = rest.len();
                 self.skip(n);
-                return Step::NeedMore;
+                Some(Step::NeedMore)
             }
         }
+    }
+
+    fn step_descriptor(&mut self) -> Step {
+        if let Some(step) = self.hunt(ANSWER_SYNC_1) {
+            return step;
+        }
+        let rest = self.buf.get(self.pos..).unwrap_or(&[]);
         let Some(bytes) = self.array_at::<DESCRIPTOR_LEN>(self.pos) else {
             // A lone trailing A5 5A..: wait, unless the second byte already rules it out.
             if rest.get(1).is_some_and(|&b| b != ANSWER_SYNC_2) {
@@ -1502,18 +1510,8 @@ impl RplidarDecoder {
         if let Some(m) = self.pending.pop_front() {
             return Step::Emit(Ok(Event::Measurement(m)));
         }
-        let rest = self.buf.get(self.pos..).unwrap_or(&[]);
-        match rest.iter().position(|&b| b == HQ_SYNC) {
-            Some(0) => {}
-            Some(k) => {
-                self.skip(k);
-                return Step::Continue;
-            }
-            None => {
-                let n = rest.len();
-                self.skip(n);
-                return Step::NeedMore;
-            }
+        if let Some(step) = self.hunt(HQ_SYNC) {
+            return step;
         }
         let Some(capsule) = self.array_at::<HQ_CAPSULE_LEN>(self.pos) else {
             return Step::NeedMore;
