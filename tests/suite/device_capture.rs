@@ -455,3 +455,63 @@ fn manual_rail_prompts_the_operator_and_records_the_confirmed_position() {
         Some("manual")
     );
 }
+
+/// The simulated lidar with its lens covered: every range 0.
+struct Covered<S>(S);
+
+impl<S: railcal::device::source::LidarSource> railcal::device::source::LidarSource for Covered<S> {
+    fn info(&self) -> railcal::model::LidarInfo {
+        self.0.info()
+    }
+    fn next_revolution(
+        &mut self,
+        max_wait: Duration,
+    ) -> Result<Option<railcal::device::source::Revolution>, railcal::device::source::SourceError>
+    {
+        Ok(self.0.next_revolution(max_wait)?.map(|mut r| {
+            r.scan.range_mm.iter_mut().for_each(|x| *x = 0.0);
+            r
+        }))
+    }
+    fn counters(&self) -> railcal::device::source::SourceCounters {
+        self.0.counters()
+    }
+}
+
+#[test]
+fn covered_lidar_capture_keeps_all_zero_stops_and_warns() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("covered.json");
+    let clock = Clock::scaled(SPEED);
+    let cfg = SimRigConfig {
+        seed: 3,
+        ..SimRigConfig::default()
+    }
+    .with_clock(clock);
+    let rig = SimRig::new(&cfg).unwrap();
+    let lidar = LidarHandle::spawn(Covered(rig.lidar), no_waker()).unwrap();
+    let rail = RailHandle::spawn(rig.rail, no_waker()).unwrap();
+    let mut plan = CapturePlan::from_range(0.0, 20.0, 10.0).unwrap();
+    plan.revolutions_per_stop = 2;
+    let h =
+        SequencerHandle::spawn(lidar, rail, capture_cfg(plan, &out, clock), no_waker()).unwrap();
+    let (outcome, stops, events) = run_to_end(&h, Duration::from_secs(20), |_| {});
+    // Empty revolutions agree with each other: every stop settles and is kept.
+    assert_eq!(outcome, Outcome::Completed, "{events:?}");
+    assert_eq!(stops, 3);
+    let warnings: Vec<&String> = events
+        .iter()
+        .filter_map(|e| match e {
+            SequencerEvent::Warning(w) => Some(w),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(warnings.len(), 3, "{warnings:?}");
+    assert!(
+        warnings[0].contains("2 of 2 revolutions have no return"),
+        "{warnings:?}"
+    );
+    let loaded = files::read_session(&out).unwrap();
+    assert_eq!(loaded.session.stops.len(), 3);
+    assert!(loaded.session.stops.iter().all(|s| s.valid_count() == 0));
+}
