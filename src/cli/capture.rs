@@ -63,6 +63,8 @@ pub enum LidarProtocol {
     Ld06,
     /// Slamtec RPLIDAR.
     Rplidar,
+    /// YDLIDAR X2 / X4 / T-mini.
+    Ydlidar,
 }
 
 /// A rail on the command line: `sim`, `manual` or `grbl:PORT[@BAUD]`.
@@ -107,16 +109,17 @@ impl FromStr for LidarSpec {
         }
         let Some((proto, rest)) = s.split_once(':') else {
             return Err(format!(
-                "{s:?}: expected sim or PROTO:PORT[@BAUD] with PROTO delta, ld06 or rplidar"
+                "{s:?}: expected sim or PROTO:PORT[@BAUD] with PROTO delta, ld06, rplidar or ydlidar"
             ));
         };
         let protocol = match proto {
             "delta" => LidarProtocol::Delta,
             "ld06" => LidarProtocol::Ld06,
             "rplidar" => LidarProtocol::Rplidar,
+            "ydlidar" => LidarProtocol::Ydlidar,
             other => {
                 return Err(format!(
-                    "{other:?}: unknown lidar protocol; choose delta, ld06, rplidar or sim"
+                    "{other:?}: unknown lidar protocol; choose delta, ld06, rplidar, ydlidar or sim"
                 ));
             }
         };
@@ -186,7 +189,8 @@ impl FromStr for PlanRange {
 /// Arguments of `railcal capture`.
 #[derive(Debug, Args)]
 pub struct CaptureArgs {
-    /// The lidar: `sim`, or `delta:PORT[@BAUD]`, `ld06:PORT[@BAUD]`, `rplidar:PORT[@BAUD]`.
+    /// The lidar: `sim`, or `delta:PORT[@BAUD]`, `ld06:PORT[@BAUD]`, `rplidar:PORT[@BAUD]`,
+    /// `ydlidar:PORT[@BAUD]`.
     #[arg(long, default_value = "sim")]
     pub lidar: LidarSpec,
     /// The rail: `sim`, `manual` or `grbl:PORT[@BAUD]`.
@@ -242,6 +246,10 @@ pub struct CaptureArgs {
     /// Serial lidar: added to every angle (after mirroring), degrees.
     #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
     pub angle_offset_deg: f64,
+    /// RPLIDAR scan mode, by the device's name for it (e.g. Standard, Boost) or its id;
+    /// default: the best mode the device offers.
+    #[arg(long)]
+    pub mode: Option<String>,
     /// GRBL rail (axis, feed, coordinates) and GRBL or manual rail (travel limits).
     #[command(flatten)]
     pub grbl: GrblArgs,
@@ -442,24 +450,34 @@ fn check_plan(plan: &CapturePlan, limits: TravelLimits) -> Result<(), CliError> 
 /// The rig these arguments describe.
 fn rig_choice(args: &CaptureArgs) -> Result<RigChoice, CliError> {
     let lidar = match &args.lidar {
+        LidarSpec::Sim if args.mode.is_some() => {
+            return Err(CliError::Input(
+                "--mode: scan modes are an RPLIDAR setting; the simulated lidar has none".into(),
+            ));
+        }
         LidarSpec::Sim => LidarChoice::Sim,
         LidarSpec::Serial {
             protocol,
             port,
             baud,
-        } => LidarChoice::Serial {
-            protocol: match protocol {
+        } => {
+            let protocol = match protocol {
                 LidarProtocol::Delta => Protocol::Delta,
                 LidarProtocol::Ld06 => Protocol::Ld06,
                 LidarProtocol::Rplidar => Protocol::Rplidar,
-            },
-            port: port.clone(),
-            baud: *baud,
-            mounting: Mounting {
-                mirrored: args.mirror,
-                angle_offset_deg: args.angle_offset_deg,
-            },
-        },
+                LidarProtocol::Ydlidar => Protocol::Ydlidar,
+            };
+            LidarChoice::Serial {
+                protocol,
+                port: port.clone(),
+                baud: *baud,
+                mounting: Mounting {
+                    mirrored: args.mirror,
+                    angle_offset_deg: args.angle_offset_deg,
+                },
+                scan_mode: super::scan::scan_mode_choice(args.mode.as_deref(), protocol)?,
+            }
+        }
     };
     let rail = match &args.rail {
         RailSpec::Sim => RailChoice::Sim,

@@ -15,8 +15,12 @@
 //!   accepted frames outnumbering the bytes skipped. Nothing at any rate:
 //!   [`PortError::NoData`]; bytes but no frames: [`PortError::NoValidFrames`]
 //!   ("no valid Delta-2 frames at 230400/115200 baud on PORT").
+//! - YDLIDAR: the motor is switched on (DTR asserted, as the YDLIDAR SDK's `startMotor`)
+//!   and `A5 60` sent at each baud rate tried (X4 128000, X2 115200, T-mini 230400); then
+//!   as Delta-2. Dropping the lidar sends `A5 65` and clears DTR.
 //! - RPLIDAR runs the `rplidar` branch's [`RplidarDriver`] start sequence (STOP, flush,
-//!   GET_HEALTH, GET_INFO, motor on, SCAN). DTR motor control (A1) is applied with
+//!   GET_HEALTH, GET_INFO, the mode table, motor on, the chosen mode's scan request). DTR
+//!   motor control (A1) is applied with
 //!   [`set_dtr_tolerant`]: a refusal (pseudo-terminals) becomes a warning in
 //!   [`SerialLidar::warnings`]. Dropping the lidar sends STOP and stops the motor.
 
@@ -27,8 +31,9 @@ use super::lidar::delta2::Delta2Decoder;
 use super::lidar::ldrobot::LdDecoder;
 use super::lidar::revolution::{Mounting, RevolutionAssembler};
 use super::lidar::rplidar::{
-    Action, Measurement, MotorControl, RplidarDriver, ScanMode, StartError,
+    Action, Measurement, ModeChoice, MotorControl, RplidarDriver, StartError,
 };
+use super::lidar::ydlidar::{self, YdDecoder};
 use super::lidar::{Decoder, DecoderStats};
 use super::port::{PortError, Protocol, SerialLink, bauds_text, set_dtr_tolerant};
 use super::source::{LidarSource, Revolution, SourceCounters, SourceError};
@@ -57,8 +62,10 @@ pub struct SerialLidarConfig {
     pub detect_window: Duration,
     /// No valid frame for this long is an error. Default: 2 s.
     pub silence: Duration,
-    /// RPLIDAR motor control. Default: DTR (A1 on the standard adapter).
+    /// RPLIDAR motor control. Default: [`MotorControl::Auto`] (DTR, PWM or rpm by model).
     pub rplidar_motor: MotorControl,
+    /// RPLIDAR scan mode. Default: [`ModeChoice::Best`].
+    pub rplidar_mode: ModeChoice,
 }
 
 impl SerialLidarConfig {
@@ -72,7 +79,8 @@ impl SerialLidarConfig {
             mounting: Mounting::default(),
             detect_window: Duration::from_millis(1500),
             silence: Duration::from_secs(2),
-            rplidar_motor: MotorControl::Dtr,
+            rplidar_motor: MotorControl::Auto,
+            rplidar_mode: ModeChoice::Best,
         }
     }
 }
@@ -95,17 +103,19 @@ enum Engine {
     Delta(Delta2Decoder),
     Ld(LdDecoder),
     Rplidar(Box<RplidarDriver>),
+    Yd(YdDecoder),
 }
 
 impl Engine {
-    fn fresh(protocol: Protocol, motor: MotorControl) -> Option<Self> {
-        match protocol {
+    fn fresh(cfg: &SerialLidarConfig) -> Option<Self> {
+        match cfg.protocol {
             Protocol::Delta => Some(Self::Delta(Delta2Decoder::new())),
             Protocol::Ld06 => Some(Self::Ld(LdDecoder::new())),
             Protocol::Rplidar => Some(Self::Rplidar(Box::new(RplidarDriver::new(
-                ScanMode::Standard,
-                motor,
+                cfg.rplidar_mode.clone(),
+                cfg.rplidar_motor,
             )))),
+            Protocol::Ydlidar => Some(Self::Yd(YdDecoder::new())),
             Protocol::Sim | Protocol::Grbl => None,
         }
     }
@@ -115,6 +125,7 @@ impl Engine {
             Self::Delta(d) => d.stats(),
             Self::Ld(d) => d.stats(),
             Self::Rplidar(d) => d.stats().common,
+            Self::Yd(d) => d.stats(),
         }
     }
 
@@ -123,6 +134,7 @@ impl Engine {
             Self::Delta(d) => d.buffered_len(),
             Self::Ld(d) => d.buffered_len(),
             Self::Rplidar(_) => 0,
+            Self::Yd(d) => d.buffered_len(),
         }
     }
 
@@ -137,6 +149,13 @@ impl Engine {
                 }
             }
             Self::Ld(d) => {
+                let mut frames = Vec::new();
+                d.feed(bytes, &mut frames);
+                for f in &frames {
+                    asm.push_frame(f, out);
+                }
+            }
+            Self::Yd(d) => {
                 let mut frames = Vec::new();
                 d.feed(bytes, &mut frames);
                 for f in &frames {
@@ -204,7 +223,7 @@ impl SerialLidar {
                 reason: "no baud rate to try".to_owned(),
             });
         };
-        let Some(engine) = Engine::fresh(cfg.protocol, cfg.rplidar_motor) else {
+        let Some(engine) = Engine::fresh(cfg) else {
             return Err(PortError::Start {
                 port: cfg.port.clone(),
                 reason: format!("{} is not a serial lidar protocol", cfg.protocol.as_str()),
@@ -247,12 +266,14 @@ impl SerialLidar {
                 self.link.set_baud(baud)?;
                 self.link.clear_input()?;
             }
+            if cfg.protocol == Protocol::Ydlidar {
+                self.start_ydlidar(i == 0)?;
+            }
             self.baud = baud;
-            self.engine =
-                Engine::fresh(cfg.protocol, cfg.rplidar_motor).ok_or_else(|| PortError::Start {
-                    port: cfg.port.clone(),
-                    reason: "not a lidar protocol".to_owned(),
-                })?;
+            self.engine = Engine::fresh(cfg).ok_or_else(|| PortError::Start {
+                port: cfg.port.clone(),
+                reason: "not a lidar protocol".to_owned(),
+            })?;
             self.assembler = RevolutionAssembler::new(cfg.mounting);
             self.ready.clear();
             let deadline = Instant::now() + cfg.detect_window;
@@ -286,6 +307,17 @@ impl SerialLidar {
                 skipped: total_skipped,
             })
         }
+    }
+
+    /// YDLIDAR: motor on (DTR asserted; a refusal is warned about once) and `A5 60` (an X4
+    /// waits for it; an X2 streams anyway).
+    fn start_ydlidar(&mut self, first: bool) -> Result<(), PortError> {
+        if let Some(w) = set_dtr_tolerant(self.link.port_mut(), true)
+            && first
+        {
+            self.warnings.push(w);
+        }
+        self.link.write_bytes(&ydlidar::start_command())
     }
 
     /// The detection score: enough frames, and more bytes in frames than skipped.
@@ -354,7 +386,14 @@ impl SerialLidar {
                         }
                     }
                 }
-                Action::Stream => break,
+                Action::Stream => {
+                    if driver.fell_back_to_standard() {
+                        self.warnings.push(format!(
+                            "RPLIDAR on {port} did not answer the scan request of its best mode; using the Standard scan"
+                        ));
+                    }
+                    break;
+                }
                 Action::Failed(e) => {
                     return Err(match e {
                         StartError::NoAnswer { .. } if !got_bytes => PortError::NoData {
@@ -478,6 +517,10 @@ impl SerialLidar {
         let (model, resolution) = match &self.engine {
             Engine::Delta(_) => ("Delta-2".to_owned(), 0.25),
             Engine::Ld(_) => ("LDROBOT LD06/LD19".to_owned(), 1.0),
+            Engine::Yd(d) => match d.sample_width() {
+                ydlidar::SampleWidth::Plain => ("YDLIDAR X2/X4".to_owned(), 0.25),
+                ydlidar::SampleWidth::Intensity => ("YDLIDAR T-mini".to_owned(), 1.0),
+            },
             Engine::Rplidar(d) => {
                 let model = d
                     .info()
@@ -501,12 +544,16 @@ impl SerialLidar {
             .insert("port".to_owned(), serde_json::Value::from(cfg.port.clone()));
         info.extra
             .insert("baud".to_owned(), serde_json::Value::from(self.baud));
-        if let Engine::Rplidar(d) = &self.engine
-            && let Some(i) = d.info()
-        {
+        if let Engine::Rplidar(d) = &self.engine {
+            if let Some(i) = d.info() {
+                info.extra.insert(
+                    "serial_number".to_owned(),
+                    serde_json::Value::from(i.serial_hex()),
+                );
+            }
             info.extra.insert(
-                "serial_number".to_owned(),
-                serde_json::Value::from(i.serial_hex()),
+                "scan_mode".to_owned(),
+                serde_json::Value::from(d.scan_mode_name()),
             );
         }
         info
@@ -550,8 +597,16 @@ impl LidarSource for SerialLidar {
 }
 
 impl Drop for SerialLidar {
-    /// RPLIDAR: STOP and motor off, best effort (the port may already be gone).
+    /// RPLIDAR: STOP and motor off; YDLIDAR: `A5 65` and DTR cleared. Best effort (the port
+    /// may already be gone).
     fn drop(&mut self) {
+        if let Engine::Yd(_) = self.engine {
+            if self.link.write_bytes(&ydlidar::stop_command()).is_ok() {
+                // A refusal here (pseudo-terminal) was already warned about at start.
+                set_dtr_tolerant(self.link.port_mut(), false);
+            }
+            return;
+        }
         let Engine::Rplidar(driver) = &mut self.engine else {
             return;
         };
@@ -580,6 +635,7 @@ pub fn protocol_title(p: Protocol) -> &'static str {
         Protocol::Delta => "Delta-2",
         Protocol::Ld06 => "LDROBOT",
         Protocol::Rplidar => "RPLIDAR",
+        Protocol::Ydlidar => "YDLIDAR",
         Protocol::Sim => "simulated",
         Protocol::Grbl => "GRBL",
     }

@@ -15,6 +15,7 @@ use railcal::device::lidar::delta2::{
 };
 use railcal::device::lidar::ldrobot::{self, LdMeasurement, LdMessage, LdPoint};
 use railcal::device::lidar::rplidar::{EmulatorMode, RplidarEmulator};
+use railcal::device::lidar::ydlidar::{YdEmulator, YdModel};
 use railcal::device::rail::GrblEmulator;
 use railcal::model::Scan;
 use serialport::{SerialPort, TTYPort};
@@ -210,29 +211,70 @@ pub fn streaming(
 /// `revolution(i)` while scanning.
 pub fn rplidar(
     name: &str,
+    revolution: impl FnMut(usize) -> Vec<LidarSample> + Send + 'static,
+) -> Pty {
+    rplidar_with(name, RplidarEmulator::new(), revolution)
+}
+
+/// As [`rplidar`], with this emulator (its scan modes, info, motor board).
+pub fn rplidar_with(
+    name: &str,
+    mut emu: RplidarEmulator,
     mut revolution: impl FnMut(usize) -> Vec<LidarSample> + Send + 'static,
 ) -> Pty {
+    answering(name, move |input, i| {
+        if let Some(bytes) = input {
+            emu.receive(bytes);
+        }
+        let pushed = emu.mode() != EmulatorMode::Idle && emu.push_revolution(&revolution(i));
+        (pushed, emu.take_output())
+    })
+}
+
+/// A request/response device on a pty: `turn(read bytes, revolutions pushed so far)` feeds
+/// what the app wrote and returns (pushed a revolution, bytes to write), until stopped.
+fn answering(
+    name: &str,
+    mut turn: impl FnMut(Option<&[u8]>, usize) -> (bool, Vec<u8>) + Send + 'static,
+) -> Pty {
     Pty::spawn(name, move |mut master, stop| {
-        let mut emu = RplidarEmulator::new();
         let mut buf = [0u8; 256];
         let mut i = 0;
         while !stop.load(Ordering::SeqCst) {
-            match master.read(&mut buf) {
-                Ok(n) => emu.receive(&buf[..n]),
-                Err(e) if e.kind() == std::io::ErrorKind::TimedOut => {}
+            let input = match master.read(&mut buf) {
+                Ok(n) => Some(&buf[..n]),
+                Err(e) if e.kind() == std::io::ErrorKind::TimedOut => None,
                 Err(_) => {
                     // No slave open yet (EIO) or a hiccup: try again shortly.
                     std::thread::sleep(Duration::from_millis(2));
+                    None
                 }
-            }
-            if emu.mode() != EmulatorMode::Idle && emu.push_revolution(&revolution(i)) {
+            };
+            let (pushed, out) = turn(input, i);
+            if pushed {
                 i += 1;
             }
-            let out = emu.take_output();
             if !out.is_empty() && !write_all(&mut master, &out, stop) {
                 break;
             }
         }
+    })
+}
+
+/// A YDLIDAR `model` through the `ydlidar` module's emulator: answers `A5 xx` commands and
+/// streams `revolution(i)` while scanning (an X2 from the start), about 100 revolutions/s.
+pub fn ydlidar(
+    name: &str,
+    model: YdModel,
+    mut revolution: impl FnMut(usize) -> Vec<LidarSample> + Send + 'static,
+) -> Pty {
+    let mut emu = YdEmulator::new(model);
+    answering(name, move |input, i| {
+        if let Some(bytes) = input {
+            emu.receive(bytes);
+        }
+        let pushed = emu.push_revolution(&revolution(i));
+        (pushed, emu.take_output())
     })
 }
 
