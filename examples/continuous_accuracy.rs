@@ -3,7 +3,7 @@
 //! the Cramér-Rao bound of v and τ.
 //!
 //! ```sh
-//! cargo run --release --example continuous_accuracy -- [--draws 200] [--scenario continuous] [--seed 1] [--precise]
+//! cargo run --release --example continuous_accuracy -- [--draws 200] [--scenario continuous] [--seed 1] [--precise] [--exact-track]
 //! ```
 //!
 //! Per draw: the angle between the estimated and the true v, the error of τ, the reported
@@ -11,7 +11,9 @@
 //! Fisher information of the range-noise model at the true parameters over the draw's
 //! selected returns moved onto the true sphere along their beams). RMS over the draws.
 //! `--precise` swaps the lidar for one with 0.36° steps and 0.3 mm noise and sweeps four
-//! passes (the rig of the 1 ms test). Also solved with τ held at 0, to show what ignoring
+//! passes (the rig of the 1 ms test); `--exact-track` moves the lidar exactly along the
+//! interpolated reports (no jitter or ramp error between the track and the truth, which
+//! the bound does not model). Also solved with τ held at 0, to show what ignoring
 //! the offset costs.
 
 use std::process::ExitCode;
@@ -72,6 +74,7 @@ struct Args {
     scenario: String,
     seed: u64,
     precise: bool,
+    exact_track: bool,
 }
 
 fn parse_args() -> Result<Args, String> {
@@ -80,6 +83,7 @@ fn parse_args() -> Result<Args, String> {
         scenario: "continuous".into(),
         seed: 1,
         precise: false,
+        exact_track: false,
     };
     let mut args = std::env::args().skip(1);
     while let Some(flag) = args.next() {
@@ -89,6 +93,7 @@ fn parse_args() -> Result<Args, String> {
             "--scenario" => a.scenario = value()?,
             "--seed" => a.seed = value()?.parse().map_err(|e| format!("--seed: {e}"))?,
             "--precise" => a.precise = true,
+            "--exact-track" => a.exact_track = true,
             // `cargo bench` passes --bench to every target; nothing to do with it.
             "--bench" => {}
             other => return Err(format!("unknown argument {other}")),
@@ -122,6 +127,7 @@ fn config(a: &Args) -> Option<ContinuousConfig> {
         cfg.base.lidar.noise.sigma_mm = 0.3;
         cfg.sweep.passes = 4;
     }
+    cfg.sweep.exact_track |= a.exact_track;
     Some(cfg)
 }
 
@@ -212,7 +218,12 @@ fn main() -> ExitCode {
     println!(
         "scenario {}{}, true offset {:.1} ms, seeds {}..{}, {n} draws ({failures} failed), ~{} sphere returns per sweep, {:.1} s",
         a.scenario,
-        if a.precise { " (precise rig)" } else { "" },
+        match (a.precise, a.exact_track) {
+            (true, true) => " (precise rig, exact track)",
+            (true, false) => " (precise rig)",
+            (false, true) => " (exact track)",
+            (false, false) => "",
+        },
         1e3 * tau_true,
         a.seed,
         a.seed + a.draws as u64 - 1,

@@ -144,7 +144,8 @@ pub fn calibration_to_json(c: &Calibration) -> String {
     out
 }
 
-/// The time-offset fields of a continuous calibration, in file order: `time_offset_s` and
+/// The time-offset fields of a continuous calibration, in file order (after `points_used`,
+/// before `iterations`): `time_offset_s` and
 /// `time_offset_uncertainty_s` when the offset was estimated (`time_offset_s` also when a
 /// non-zero offset was held), then `time_offset_estimated`.
 fn time_offset_fields(t: &TimeOffset) -> Vec<(&'static str, serde_json::Value)> {
@@ -533,13 +534,13 @@ impl Serialize for Calibration {
         m.serialize_entry("direction_uncertainty_deg", &self.direction_uncertainty_deg)?;
         m.serialize_entry("stops_used", &self.stops_used)?;
         m.serialize_entry("points_used", &self.points_used)?;
-        let its: Vec<IterationOut<'_>> = self.iterations.iter().map(IterationOut).collect();
-        m.serialize_entry("iterations", &its)?;
         if let Some(t) = &self.time_offset {
             for (k, v) in time_offset_fields(t) {
                 m.serialize_entry(k, &v)?;
             }
         }
+        let its: Vec<IterationOut<'_>> = self.iterations.iter().map(IterationOut).collect();
+        m.serialize_entry("iterations", &its)?;
         for (k, v) in &self.extra {
             if !KNOWN_FIELDS.contains(&k.as_str()) {
                 m.serialize_entry(k, v)?;
