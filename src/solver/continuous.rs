@@ -39,9 +39,10 @@ use nalgebra::{DMatrix, DVector, Matrix2, Point2, Vector6};
 
 use super::StopPoints;
 use super::crlb::{inverse_spd, robust_residual_variance};
-use super::geometry::{self, Loss, RailSphere, TangentBasis};
+use super::geometry::{self, Loss, PointNoise, RailSphere, ResidualModel, TangentBasis};
 use super::initial::closed_form_on;
-use super::joint::{JointOptions, NOISE_REFRESHES};
+use super::joint::{JointOptions, NOISE_REFRESHES, nielsen_damping};
+use super::noise::RangeNoise;
 use super::solution::{
     Assembly, Convergence, Covariance, Solution, SolveError, SolveWarning, StopResidual,
     Termination, assemble, record, usable_stops,
@@ -210,6 +211,30 @@ impl Returns {
     pub(crate) fn refs(&self) -> Vec<&StopPoints> {
         self.stops.iter().collect()
     }
+
+    /// Jᵀ W J (no loss) at `model` with the noise terms of `noise` and `residual` there
+    /// (unit weights without a noise model), and those terms: the information of the
+    /// observability test, of the covariance and of the Cramér-Rao bound.
+    pub(crate) fn information(
+        &self,
+        model: &RailSphere,
+        noise: Option<&RangeNoise>,
+        residual: ResidualModel,
+    ) -> (geometry::TimedNormalEquations, Vec<PointNoise>) {
+        let refs = self.refs();
+        let mut terms = Vec::new();
+        geometry::noise_terms_into(&refs, model, noise, residual, &mut terms);
+        let basis = TangentBasis::at(&model.direction);
+        let ne = geometry::timed_normal_equations(
+            &refs,
+            &self.speeds_mm_s,
+            model,
+            &basis,
+            Some(&terms),
+            Loss::None,
+        );
+        (ne, terms)
+    }
 }
 
 /// The free entries of θ = (c, a, b, r, τ).
@@ -241,18 +266,7 @@ fn offset_observability(
     opts: &JointOptions,
 ) -> Result<f64, SolveError> {
     let smooth = Returns::at(data, tau_s, SMOOTHING_S)?;
-    let refs = smooth.refs();
-    let mut terms = Vec::new();
-    geometry::noise_terms_into(&refs, model, opts.noise.as_ref(), opts.residual, &mut terms);
-    let basis = TangentBasis::at(&model.direction);
-    let ne = geometry::timed_normal_equations(
-        &refs,
-        &smooth.speeds_mm_s,
-        model,
-        &basis,
-        Some(&terms),
-        Loss::None,
-    );
+    let (ne, _) = smooth.information(model, opts.noise.as_ref(), opts.residual);
     let free = free_parameters(opts.free_radius, true);
     let (f, _) = reduced(&ne, &free);
     let last = free.len() - 1;
@@ -471,9 +485,7 @@ fn lm(
                 for j in 0..p {
                     predicted += step[j] * (lambda * h[(j, j)].max(1e-300) * step[j] - g[j]);
                 }
-                let gain = (ne.cost - trial_cost) / (0.5 * predicted).max(f64::MIN_POSITIVE);
-                let factor = (1.0 - (2.0 * gain - 1.0).powi(3)).max(1.0 / 3.0);
-                lambda = (lambda * factor).max(1e-12);
+                lambda = nielsen_damping(lambda, ne.cost - trial_cost, predicted);
                 accepted = Some((
                     trial,
                     trial_tau,
@@ -594,17 +606,8 @@ fn timed_covariance(
     estimated: bool,
 ) -> Result<(Covariance, Option<f64>), SolveError> {
     let refs = returns.refs();
-    let mut terms = Vec::new();
-    geometry::noise_terms_into(&refs, model, opts.noise.as_ref(), opts.residual, &mut terms);
+    let (ne, terms) = returns.information(model, opts.noise.as_ref(), opts.residual);
     let basis = TangentBasis::at(&model.direction);
-    let ne = geometry::timed_normal_equations(
-        &refs,
-        &returns.speeds_mm_s,
-        model,
-        &basis,
-        Some(&terms),
-        Loss::None,
-    );
     let free = free_parameters(opts.free_radius, estimated);
     let p = free.len();
     if ne.points <= p {

@@ -239,24 +239,7 @@ pub fn continuous_bound(
     free_radius: bool,
 ) -> Result<ContinuousBound, SolveError> {
     let returns = super::continuous::Returns::at(data, tau_s, 0.0)?;
-    let refs = returns.refs();
-    let mut terms = Vec::new();
-    geometry::noise_terms_into(
-        &refs,
-        model,
-        Some(noise),
-        ResidualModel::FirstOrder,
-        &mut terms,
-    );
-    let basis = TangentBasis::at(&model.direction);
-    let ne = geometry::timed_normal_equations(
-        &refs,
-        &returns.speeds_mm_s,
-        model,
-        &basis,
-        Some(&terms),
-        Loss::None,
-    );
+    let (ne, _) = returns.information(model, Some(noise), ResidualModel::FirstOrder);
     let bound = |with_offset: bool| {
         let mut free: Vec<usize> = (0..parameter_count(free_radius)).collect();
         if with_offset {

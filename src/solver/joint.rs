@@ -250,6 +250,15 @@ const LAMBDA_START: f64 = 1e-4;
 /// Damping above which no step is tried any more.
 const LAMBDA_MAX: f64 = 1e16;
 
+/// Nielsen's (1999) damping update after an accepted step: the gain ratio ρ = actual over
+/// predicted decrease (`predicted` = δᵀ(λ D δ − g), twice the model's decrease) scales λ by
+/// max(1 − (2ρ − 1)³, 1/3), floored at 1e-12.
+pub(crate) fn nielsen_damping(lambda: f64, actual_decrease: f64, predicted: f64) -> f64 {
+    let gain = actual_decrease / (0.5 * predicted).max(f64::MIN_POSITIVE);
+    let factor = (1.0 - (2.0 * gain - 1.0).powi(3)).max(1.0 / 3.0);
+    (lambda * factor).max(1e-12)
+}
+
 /// LM on `stops` from `start`. Returns the last iterate, the error curve, the termination.
 pub(crate) fn levenberg_marquardt(
     stops: &[&StopPoints],
@@ -320,9 +329,7 @@ pub(crate) fn levenberg_marquardt(
                     predicted +=
                         step[j] * (lambda * ne.jtwj[(j, j)].max(1e-300) * step[j] - ne.gradient[j]);
                 }
-                let gain = (ne.cost - trial_cost) / (0.5 * predicted).max(f64::MIN_POSITIVE);
-                let factor = (1.0 - (2.0 * gain - 1.0).powi(3)).max(1.0 / 3.0);
-                lambda = (lambda * factor).max(1e-12);
+                lambda = nielsen_damping(lambda, ne.cost - trial_cost, predicted);
                 accepted = Some((trial, trial_cost, trial_mean_abs, step));
                 break;
             }
