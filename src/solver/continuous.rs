@@ -35,10 +35,10 @@
 
 use std::sync::atomic::Ordering;
 
-use nalgebra::{DMatrix, DVector, Matrix2, Point2, Vector6};
+use nalgebra::{DMatrix, DVector, Point2, Vector6};
 
 use super::StopPoints;
-use super::crlb::{inverse_spd, robust_residual_variance};
+use super::crlb::{covariance_of, inverse_spd, robust_residual_variance};
 use super::geometry::{self, Loss, PointNoise, RailSphere, ResidualModel, TangentBasis};
 use super::initial::closed_form_on;
 use super::joint::{JointOptions, NOISE_REFRESHES, nielsen_damping};
@@ -623,24 +623,8 @@ fn timed_covariance(
     };
     let (h, _) = reduced(&ne, &free);
     let parameters = inverse_spd(&h)? * sigma2;
-    let d = geometry::DIRECTION;
-    let direction_tangent = Matrix2::new(
-        parameters[(d, d)],
-        parameters[(d, d + 1)],
-        parameters[(d + 1, d)],
-        parameters[(d + 1, d + 1)],
-    );
     let tau_sigma = estimated.then(|| parameters[(p - 1, p - 1)].max(0.0).sqrt());
-    Ok((
-        Covariance {
-            parameters,
-            direction_tangent,
-            tangent_basis: [basis.e1, basis.e2],
-            residual_variance: sigma2,
-            degrees_of_freedom: dof,
-        },
-        tau_sigma,
-    ))
+    Ok((covariance_of(parameters, &basis, sigma2, dof), tau_sigma))
 }
 
 /// Residual statistics per real stop, each return at its own travel; h_k and the slice

@@ -194,7 +194,17 @@ pub fn covariance_at(
         _ => robust_residual_variance(stops, model, &basis, &terms, loss, dof),
     };
     let inv = inverse_spd(&top_left(&ne.jtwj, p))?;
-    let parameters = inv * sigma2;
+    Ok(covariance_of(inv * sigma2, &basis, sigma2, dof))
+}
+
+/// The [`Covariance`] of `parameters` (θ's covariance, v's tangent parameters at
+/// [`geometry::DIRECTION`]) in the tangent `basis`.
+pub(crate) fn covariance_of(
+    parameters: DMatrix<f64>,
+    basis: &TangentBasis,
+    residual_variance: f64,
+    degrees_of_freedom: usize,
+) -> Covariance {
     let d = geometry::DIRECTION;
     let direction_tangent = Matrix2::new(
         parameters[(d, d)],
@@ -202,13 +212,13 @@ pub fn covariance_at(
         parameters[(d + 1, d)],
         parameters[(d + 1, d + 1)],
     );
-    Ok(Covariance {
+    Covariance {
         parameters,
         direction_tangent,
         tangent_basis: [basis.e1, basis.e2],
-        residual_variance: sigma2,
-        degrees_of_freedom: dof,
-    })
+        residual_variance,
+        degrees_of_freedom,
+    }
 }
 
 /// The Cramér-Rao bound of a continuous sweep: the RMS errors no unbiased estimator of

@@ -42,21 +42,24 @@ fn solve_with(session: &Session, joint: JointOptions) -> ContinuousSolution {
     solve_continuous(&data, &co, &mut |_| {}).unwrap()
 }
 
-/// As `railcal solve` does it: the session's noise model.
-fn solve_default(session: &Session) -> ContinuousSolution {
-    let opts = CalibrateOptions::default();
-    let detection = pipeline::find(session, 114.0, &opts).unwrap();
+/// As `railcal solve` does it, with the session's noise model and `opts`.
+fn solve_as_cli(session: &Session, opts: &CalibrateOptions) -> ContinuousSolution {
+    let detection = pipeline::find(session, 114.0, opts).unwrap();
     let data = pipeline::continuous_data(session, &detection, None).unwrap();
     pipeline::solve_continuous(
         session,
         &data,
         114.0,
-        &opts,
+        opts,
         OffsetChoice::Estimate,
         None,
         &mut |_| {},
     )
     .unwrap()
+}
+
+fn solve_default(session: &Session) -> ContinuousSolution {
+    solve_as_cli(session, &CalibrateOptions::default())
 }
 
 fn true_offset(truth: &Truth) -> f64 {
@@ -137,18 +140,7 @@ fn continuous_20_ms_at_20_mm_s_is_recovered_to_better_than_1_ms() {
         noise_mm: 0.3,
         ..CalibrateOptions::default()
     };
-    let detection = pipeline::find(&session, 114.0, &opts).unwrap();
-    let data = pipeline::continuous_data(&session, &detection, None).unwrap();
-    let sol = pipeline::solve_continuous(
-        &session,
-        &data,
-        114.0,
-        &opts,
-        OffsetChoice::Estimate,
-        None,
-        &mut |_| {},
-    )
-    .unwrap();
+    let sol = solve_as_cli(&session, &opts);
     let t = sol.time_offset;
     let sigma = t.uncertainty_s.unwrap();
     let err = (t.offset_s - true_offset(&truth)).abs();
