@@ -117,6 +117,29 @@ fn continuous_noisy_sweeps_land_within_three_sigma() {
     assert_eq!(checked, 8);
 }
 
+#[test]
+fn continuous_robust_loss_and_free_radius_hold_with_outliers() {
+    // 2 % of the returns are outliers within ±25 mm of the true range (they reach the
+    // sphere's band); Huber with the free radius still lands within 3σ.
+    let mut cfg = continuous_scenario("continuous").unwrap();
+    cfg.base.lidar.outlier_prob = 0.02;
+    cfg.base.lidar.outlier_spread_mm = Some(25.0);
+    let (session, truth) = try_simulate_continuous(&cfg, 21).unwrap();
+    let opts = CalibrateOptions {
+        loss: railcal::solver::joint::Loss::Huber { scale_mm: 2.0 },
+        free_radius: true,
+        ..CalibrateOptions::default()
+    };
+    let sol = solve_as_cli(&session, &opts);
+    let angle = angle_rad(&sol.solution.direction, truth.direction).to_degrees();
+    assert!(angle < 3.0 * sol.solution.direction_sigma_deg, "{angle}°");
+    let t = sol.time_offset;
+    let err = (t.offset_s - true_offset(&truth)).abs();
+    assert!(err < 3.0 * t.uncertainty_s.unwrap(), "{err} s");
+    let r_sigma = sol.solution.radius_sigma_mm.unwrap();
+    assert!((sol.solution.sphere_radius_mm - 114.0).abs() < 3.0 * r_sigma);
+}
+
 /// A rig that can tell a 1 ms offset at 20 mm/s: a lidar with 0.36° steps and 0.3 mm
 /// range noise, four passes.
 fn precise_rig() -> ContinuousConfig {
