@@ -149,6 +149,16 @@ impl RailTrack {
     ///
     /// Linear interpolation is exact at constant speed; in a ramp of acceleration a
     /// between reports δt apart it is off by at most a·δt²/8.
+    ///
+    /// ```
+    /// use railcal::model::RailTrack;
+    ///
+    /// let track = RailTrack { t_s: vec![0.0, 0.05, 0.10], rail_mm: vec![0.0, 1.0, 1.5] };
+    /// let s = track.sample(0.025).expect("two reports or more");
+    /// assert!((s.rail_mm - 0.5).abs() < 1e-12 && (s.speed_mm_s - 20.0).abs() < 1e-9);
+    /// // Beyond the last report the last interval is extended (10 mm/s).
+    /// assert!((track.sample(0.2).unwrap().rail_mm - 2.5).abs() < 1e-12);
+    /// ```
     pub fn sample(&self, t_s: f64) -> Option<TrackSample> {
         let (t, x) = (&self.t_s, &self.rail_mm);
         let n = t.len().min(x.len());
