@@ -96,7 +96,8 @@ pub struct ContinuousOptions {
 pub struct ContinuousSolution {
     /// Direction, centre, radius, their covariance (θ = (c, a, b[, r][, τ])), residuals.
     /// Its per-stop statistics are at each return's own travel, h_k at the stop's mean
-    /// travel.
+    /// travel. Its error curve holds both fits of the procedure (τ held, then free),
+    /// numbered on from m = 0.
     pub solution: Solution,
     /// The time offset used and whether it was estimated.
     pub time_offset: TimeOffset,
