@@ -35,13 +35,14 @@
 
 use std::sync::atomic::Ordering;
 
-use nalgebra::{DMatrix, DVector, Matrix2, Point2, Vector6};
+use nalgebra::{DMatrix, DVector, Point2, Vector6};
 
 use super::StopPoints;
-use super::crlb::{inverse_spd, robust_residual_variance};
-use super::geometry::{self, Loss, RailSphere, TangentBasis};
+use super::crlb::{covariance_of, inverse_spd, robust_residual_variance};
+use super::geometry::{self, Loss, PointNoise, RailSphere, ResidualModel, TangentBasis};
 use super::initial::closed_form_on;
-use super::joint::{JointOptions, NOISE_REFRESHES};
+use super::joint::{JointOptions, NOISE_REFRESHES, nielsen_damping};
+use super::noise::RangeNoise;
 use super::solution::{
     Assembly, Convergence, Covariance, Solution, SolveError, SolveWarning, StopResidual,
     Termination, assemble, record, usable_stops,
@@ -95,7 +96,8 @@ pub struct ContinuousOptions {
 pub struct ContinuousSolution {
     /// Direction, centre, radius, their covariance (θ = (c, a, b[, r][, τ])), residuals.
     /// Its per-stop statistics are at each return's own travel, h_k at the stop's mean
-    /// travel.
+    /// travel. Its error curve holds both fits of the procedure (τ held, then free),
+    /// numbered on from m = 0.
     pub solution: Solution,
     /// The time offset used and whether it was estimated.
     pub time_offset: TimeOffset,
@@ -210,6 +212,30 @@ impl Returns {
     pub(crate) fn refs(&self) -> Vec<&StopPoints> {
         self.stops.iter().collect()
     }
+
+    /// Jᵀ W J (no loss) at `model` with the noise terms of `noise` and `residual` there
+    /// (unit weights without a noise model), and those terms: the information of the
+    /// observability test, of the covariance and of the Cramér-Rao bound.
+    pub(crate) fn information(
+        &self,
+        model: &RailSphere,
+        noise: Option<&RangeNoise>,
+        residual: ResidualModel,
+    ) -> (geometry::TimedNormalEquations, Vec<PointNoise>) {
+        let refs = self.refs();
+        let mut terms = Vec::new();
+        geometry::noise_terms_into(&refs, model, noise, residual, &mut terms);
+        let basis = TangentBasis::at(&model.direction);
+        let ne = geometry::timed_normal_equations(
+            &refs,
+            &self.speeds_mm_s,
+            model,
+            &basis,
+            Some(&terms),
+            Loss::None,
+        );
+        (ne, terms)
+    }
 }
 
 /// The free entries of θ = (c, a, b, r, τ).
@@ -241,18 +267,7 @@ fn offset_observability(
     opts: &JointOptions,
 ) -> Result<f64, SolveError> {
     let smooth = Returns::at(data, tau_s, SMOOTHING_S)?;
-    let refs = smooth.refs();
-    let mut terms = Vec::new();
-    geometry::noise_terms_into(&refs, model, opts.noise.as_ref(), opts.residual, &mut terms);
-    let basis = TangentBasis::at(&model.direction);
-    let ne = geometry::timed_normal_equations(
-        &refs,
-        &smooth.speeds_mm_s,
-        model,
-        &basis,
-        Some(&terms),
-        Loss::None,
-    );
+    let (ne, _) = smooth.information(model, opts.noise.as_ref(), opts.residual);
     let free = free_parameters(opts.free_radius, true);
     let (f, _) = reduced(&ne, &free);
     let last = free.len() - 1;
@@ -471,9 +486,7 @@ fn lm(
                 for j in 0..p {
                     predicted += step[j] * (lambda * h[(j, j)].max(1e-300) * step[j] - g[j]);
                 }
-                let gain = (ne.cost - trial_cost) / (0.5 * predicted).max(f64::MIN_POSITIVE);
-                let factor = (1.0 - (2.0 * gain - 1.0).powi(3)).max(1.0 / 3.0);
-                lambda = (lambda * factor).max(1e-12);
+                lambda = nielsen_damping(lambda, ne.cost - trial_cost, predicted);
                 accepted = Some((
                     trial,
                     trial_tau,
@@ -594,17 +607,8 @@ fn timed_covariance(
     estimated: bool,
 ) -> Result<(Covariance, Option<f64>), SolveError> {
     let refs = returns.refs();
-    let mut terms = Vec::new();
-    geometry::noise_terms_into(&refs, model, opts.noise.as_ref(), opts.residual, &mut terms);
+    let (ne, terms) = returns.information(model, opts.noise.as_ref(), opts.residual);
     let basis = TangentBasis::at(&model.direction);
-    let ne = geometry::timed_normal_equations(
-        &refs,
-        &returns.speeds_mm_s,
-        model,
-        &basis,
-        Some(&terms),
-        Loss::None,
-    );
     let free = free_parameters(opts.free_radius, estimated);
     let p = free.len();
     if ne.points <= p {
@@ -620,24 +624,8 @@ fn timed_covariance(
     };
     let (h, _) = reduced(&ne, &free);
     let parameters = inverse_spd(&h)? * sigma2;
-    let d = geometry::DIRECTION;
-    let direction_tangent = Matrix2::new(
-        parameters[(d, d)],
-        parameters[(d, d + 1)],
-        parameters[(d + 1, d)],
-        parameters[(d + 1, d + 1)],
-    );
     let tau_sigma = estimated.then(|| parameters[(p - 1, p - 1)].max(0.0).sqrt());
-    Ok((
-        Covariance {
-            parameters,
-            direction_tangent,
-            tangent_basis: [basis.e1, basis.e2],
-            residual_variance: sigma2,
-            degrees_of_freedom: dof,
-        },
-        tau_sigma,
-    ))
+    Ok((covariance_of(parameters, &basis, sigma2, dof), tau_sigma))
 }
 
 /// Residual statistics per real stop, each return at its own travel; h_k and the slice
