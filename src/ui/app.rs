@@ -8,7 +8,7 @@ use std::time::Instant;
 use egui::{Key, KeyboardShortcut, Modifiers, Ui};
 
 use super::document::{Analysis, Document, SolveRun};
-use super::jobs::{Job, Reporter};
+use super::jobs::{JobSlot, Reporter, Spawner};
 use super::live::LiveScan;
 use super::rig_state::RigState;
 use super::scene::SceneView;
@@ -142,12 +142,14 @@ pub struct Workbench {
     pub path_input: String,
     /// Text of the ROI field.
     pub roi_input: String,
-    pub(super) find_job: Option<Job<(), FindDone>>,
-    pub(super) solve_job: Option<Job<(MethodChoice, IterationRecord), SolveDone>>,
-    pub(super) dialog_job: Option<Job<(), DialogResult>>,
+    pub(super) find_job: JobSlot<FindDone>,
+    pub(super) solve_job: JobSlot<SolveDone, (MethodChoice, IterationRecord)>,
+    pub(super) dialog_job: JobSlot<DialogResult>,
     /// Bumped whenever the data or the options change; stale results are dropped.
     pub(super) generation: u64,
     pub(super) waker: Waker,
+    /// Starts the background jobs.
+    pub jobs: Spawner,
     /// The offer to resume an unfinished capture is showing.
     pub resume_offer: Option<PathBuf>,
 }
@@ -198,10 +200,11 @@ impl Workbench {
             live_curve: Vec::new(),
             path_input: String::new(),
             roi_input: String::new(),
-            find_job: None,
-            solve_job: None,
-            dialog_job: None,
+            find_job: JobSlot::new(),
+            solve_job: JobSlot::new(),
+            dialog_job: JobSlot::new(),
             generation: 0,
+            jobs: Spawner::new(waker.clone()),
             waker,
             resume_offer,
         }
@@ -339,7 +342,7 @@ impl Workbench {
     /// Opens a native file dialog on a worker thread (never blocks a frame); without a
     /// desktop portal it answers "no dialog" and the path field in Files is the way.
     pub(super) fn ask_path(&mut self, kind: fn(Option<PathBuf>) -> DialogResult, save: bool) {
-        if self.dialog_job.is_some() {
+        if self.dialog_job.is_running() {
             return;
         }
         let start_dir = self
@@ -347,10 +350,9 @@ impl Workbench {
             .as_ref()
             .and_then(|d| d.path.as_ref())
             .and_then(|p| p.parent().map(Path::to_path_buf));
-        let job = Job::spawn(
-            "file-dialog",
-            self.waker.clone(),
-            move |_: &Reporter<()>, _| {
+        let job = self
+            .dialog_job
+            .start(&self.jobs, "file-dialog", move |_: &Reporter<()>, _| {
                 let mut dialog = rfd::FileDialog::new();
                 if let Some(d) = start_dir {
                     dialog = dialog.set_directory(d);
@@ -364,22 +366,21 @@ impl Workbench {
                         .pick_file()
                 };
                 kind(path)
-            },
-        );
-        match job {
-            Ok(j) => self.dialog_job = Some(j),
-            Err(e) => self.say(Level::Error, format!("no file dialog: {e}")),
+            });
+        if let Err(e) = job {
+            self.say(Level::Error, format!("no file dialog: {e}"));
         }
     }
 
     fn poll_dialog(&mut self) {
-        let Some(result) = self.dialog_job.as_mut().and_then(Job::result) else {
-            if self.dialog_job.as_ref().is_some_and(Job::is_finished) {
-                self.dialog_job = None;
+        let result = match self.dialog_job.poll() {
+            None => return,
+            Some(Ok(r)) => r,
+            Some(Err(e)) => {
+                self.say(Level::Error, e);
+                return;
             }
-            return;
         };
-        self.dialog_job = None;
         let no_dialog = "no file chosen (without a desktop file dialog, type the path in Files)";
         match result {
             DialogResult::Open(Some(p)) => self.open_path(&p),
@@ -424,7 +425,7 @@ impl Workbench {
     /// Finds the sphere in the document on a worker thread (then solves).
     pub fn start_find(&mut self) {
         self.generation += 1;
-        self.solve_job = None;
+        self.solve_job.clear();
         let Some(doc) = self.doc.as_ref() else {
             return;
         };
@@ -432,21 +433,18 @@ impl Workbench {
         let radius_mm = self.radius_mm();
         let opts = self.calibrate_options(MethodChoice::Joint);
         let generation = self.generation;
-        let job = Job::spawn(
-            "find-sphere",
-            self.waker.clone(),
-            move |_: &Reporter<()>, _| {
+        let job = self
+            .find_job
+            .start(&self.jobs, "find-sphere", move |_: &Reporter<()>, _| {
                 let result = pipeline::find(&session, radius_mm, &opts).map_err(|e| e.to_string());
                 FindDone {
                     generation,
                     radius_mm,
                     result,
                 }
-            },
-        );
-        match job {
-            Ok(j) => self.find_job = Some(j),
-            Err(e) => self.say(Level::Error, format!("cannot start the sphere search: {e}")),
+            });
+        if let Err(e) = job {
+            self.say(Level::Error, e);
         }
     }
 
@@ -454,7 +452,7 @@ impl Workbench {
     pub fn start_solve(&mut self) {
         self.generation += 1;
         let (Some(doc), Some(det)) = (self.doc.as_ref(), self.analysis.detection.as_ref()) else {
-            if self.find_job.is_none() {
+            if !self.find_job.is_running() {
                 self.say(
                     Level::Warning,
                     "nothing to solve: open or capture a session first",
@@ -474,9 +472,9 @@ impl Workbench {
             methods.iter().map(|m| self.calibrate_options(*m)).collect();
         let generation = self.generation;
         self.live_curve.clear();
-        let job = Job::spawn(
+        let job = self.solve_job.start(
+            &self.jobs,
             "solver",
-            self.waker.clone(),
             move |rep: &Reporter<(MethodChoice, IterationRecord)>, cancel| {
                 let mut done = SolveDone {
                     generation,
@@ -513,31 +511,29 @@ impl Workbench {
                 done
             },
         );
-        match job {
-            Ok(j) => self.solve_job = Some(j),
-            Err(e) => self.say(Level::Error, format!("cannot start the solver: {e}")),
+        if let Err(e) = job {
+            self.say(Level::Error, e);
         }
     }
 
     /// Whether a solve is running.
     #[must_use]
     pub fn is_solving(&self) -> bool {
-        self.solve_job.is_some()
+        self.solve_job.is_running()
     }
 
     /// Whether anything is still being worked out (sphere search or solve).
     #[must_use]
     pub fn is_busy(&self) -> bool {
-        self.find_job.is_some() || self.solve_job.is_some()
+        self.find_job.is_running() || self.solve_job.is_running()
     }
 
     /// Cancels the running solve.
     pub fn cancel_solve(&mut self) {
-        if let Some(j) = &self.solve_job {
-            j.cancel();
+        if self.solve_job.is_running() {
             self.say(Level::Info, "solve cancelled");
         }
-        self.solve_job = None;
+        self.solve_job.clear();
     }
 
     /// Includes or excludes a stop and re-solves.
@@ -563,71 +559,71 @@ impl Workbench {
     }
 
     fn poll_analysis(&mut self) {
-        if let Some(done) = self.find_job.as_mut().and_then(Job::result) {
-            self.find_job = None;
-            if done.generation == self.generation {
-                match done.result {
-                    Ok(det) => {
-                        self.analysis.detection = Some(det);
-                        self.analysis.radius_mm = Some(done.radius_mm);
-                        self.analysis.find_error = None;
-                        self.start_solve();
-                    }
-                    Err(e) => {
-                        self.say(Level::Error, format!("sphere not found: {e}"));
-                        self.analysis.detection = None;
-                        self.analysis.find_error = Some(e);
+        match self.find_job.poll() {
+            Some(Ok(done)) if done.generation == self.generation => match done.result {
+                Ok(det) => {
+                    self.analysis.detection = Some(det);
+                    self.analysis.radius_mm = Some(done.radius_mm);
+                    self.analysis.find_error = None;
+                    self.start_solve();
+                }
+                Err(e) => {
+                    self.say(Level::Error, format!("sphere not found: {e}"));
+                    self.analysis.detection = None;
+                    self.analysis.find_error = Some(e);
+                }
+            },
+            Some(Err(e)) => {
+                self.say(Level::Error, e.clone());
+                self.analysis.find_error = Some(e);
+            }
+            Some(Ok(_)) | None => {}
+        }
+        self.live_curve.extend(self.solve_job.progress());
+        match self.solve_job.poll() {
+            Some(Ok(done)) if done.generation == self.generation => self.take_solve(done),
+            Some(Err(e)) => {
+                self.say(Level::Error, e.clone());
+                self.analysis.solve_error = Some(e);
+            }
+            Some(Ok(_)) | None => {}
+        }
+    }
+
+    /// Takes in a finished solve of the current data.
+    fn take_solve(&mut self, done: SolveDone) {
+        self.analysis.clear_solutions();
+        self.view3d.invalidate();
+        let mut errors = Vec::new();
+        for (name, result) in [("joint", done.joint), ("paper", done.paper)] {
+            match result {
+                Some(Ok(run)) => {
+                    let s = &run.solution;
+                    let text = format!(
+                        "{name} solve: v = [{:.6}, {:.6}, {:.6}] ± {:.4}°, E = {:.4} mm ({} stops, {:.1} ms)",
+                        s.direction.x,
+                        s.direction.y,
+                        s.direction.z,
+                        s.direction_sigma_deg,
+                        s.mean_abs_residual_mm,
+                        s.stops_used,
+                        run.elapsed_s * 1e3
+                    );
+                    self.say(Level::Info, text);
+                    if name == "joint" {
+                        self.analysis.joint = Some(run);
+                    } else {
+                        self.analysis.paper = Some(run);
                     }
                 }
+                Some(Err(e)) => errors.push(format!("{name} solve failed: {e}")),
+                None => {}
             }
-        } else if self.find_job.as_ref().is_some_and(Job::is_finished) {
-            self.find_job = None;
-            self.say(Level::Error, "the sphere search stopped unexpectedly");
         }
-        if let Some(job) = &self.solve_job {
-            self.live_curve.extend(job.progress());
-        }
-        if let Some(done) = self.solve_job.as_mut().and_then(Job::result) {
-            self.solve_job = None;
-            if done.generation != self.generation {
-                return;
-            }
-            self.analysis.clear_solutions();
-            self.view3d.invalidate();
-            let mut errors = Vec::new();
-            for (name, result) in [("joint", done.joint), ("paper", done.paper)] {
-                match result {
-                    Some(Ok(run)) => {
-                        let s = &run.solution;
-                        let text = format!(
-                            "{name} solve: v = [{:.6}, {:.6}, {:.6}] ± {:.4}°, E = {:.4} mm ({} stops, {:.1} ms)",
-                            s.direction.x,
-                            s.direction.y,
-                            s.direction.z,
-                            s.direction_sigma_deg,
-                            s.mean_abs_residual_mm,
-                            s.stops_used,
-                            run.elapsed_s * 1e3
-                        );
-                        self.say(Level::Info, text);
-                        if name == "joint" {
-                            self.analysis.joint = Some(run);
-                        } else {
-                            self.analysis.paper = Some(run);
-                        }
-                    }
-                    Some(Err(e)) => errors.push(format!("{name} solve failed: {e}")),
-                    None => {}
-                }
-            }
-            if !errors.is_empty() {
-                let text = errors.join("; ");
-                self.say(Level::Error, text.clone());
-                self.analysis.solve_error = Some(text);
-            }
-        } else if self.solve_job.as_ref().is_some_and(Job::is_finished) {
-            self.solve_job = None;
-            self.say(Level::Error, "the solver stopped unexpectedly");
+        if !errors.is_empty() {
+            let text = errors.join("; ");
+            self.say(Level::Error, text.clone());
+            self.analysis.solve_error = Some(text);
         }
     }
 
@@ -663,8 +659,8 @@ impl Workbench {
         });
         if self.rig.is_active()
             || self.is_busy()
-            || self.dialog_job.is_some()
-            || self.validate.job.is_some()
+            || self.dialog_job.is_running()
+            || self.validate.job.is_running()
             || self.is_planning()
         {
             // Device threads wake us on events; this keeps ETA and rates ticking.
@@ -760,10 +756,10 @@ impl Workbench {
                 ui.label(format!("{}{dirty}", doc.title()));
                 ui.separator();
             }
-            if self.find_job.is_some() {
+            if self.find_job.is_running() {
                 ui.spinner();
                 ui.label("finding the sphere…");
-            } else if self.solve_job.is_some() {
+            } else if self.solve_job.is_running() {
                 ui.spinner();
                 ui.label("solving…");
             }

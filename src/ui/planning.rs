@@ -6,7 +6,7 @@
 use egui::Ui;
 
 use super::app::{Level, Workbench};
-use super::jobs::{Job, Reporter};
+use super::jobs::{JobSlot, Reporter};
 use super::widgets;
 use crate::pipeline::{self, MethodChoice};
 use crate::solver::diagnostics::{self, DiagnosticOptions, Diagnostics, Verdict};
@@ -25,11 +25,11 @@ pub struct PlanningState {
     pub prediction: Option<Result<PlanPrediction, String>>,
     /// The suggestion.
     pub suggestion: Option<Result<Suggestion, String>>,
-    pub(super) predict_job: Option<Job<(), Result<PlanPrediction, String>>>,
-    pub(super) suggest_job: Option<Job<(), Result<Suggestion, String>>>,
+    pub(super) predict_job: JobSlot<Result<PlanPrediction, String>>,
+    pub(super) suggest_job: JobSlot<Result<Suggestion, String>>,
     /// The diagnostics of the current joint solution.
     pub diagnostics: Option<Diagnostics>,
-    pub(super) diagnostics_job: Option<Job<(), (u64, Diagnostics)>>,
+    pub(super) diagnostics_job: JobSlot<(u64, Diagnostics)>,
     /// Which solution the diagnostics belong to.
     pub(super) diagnostics_generation: u64,
 }
@@ -87,12 +87,14 @@ impl Workbench {
                 return;
             }
         };
-        let job = Job::spawn("planner", self.waker.clone(), move |_: &Reporter<()>, _| {
-            planner::predict(&spec, &plan).map_err(|e| e.to_string())
-        });
-        match job {
-            Ok(j) => self.planning.predict_job = Some(j),
-            Err(e) => self.say(Level::Error, format!("cannot start the planner: {e}")),
+        let job =
+            self.planning
+                .predict_job
+                .start(&self.jobs, "planner", move |_: &Reporter<()>, _| {
+                    planner::predict(&spec, &plan).map_err(|e| e.to_string())
+                });
+        if let Err(e) = job {
+            self.say(Level::Error, e);
         }
     }
 
@@ -100,13 +102,15 @@ impl Workbench {
     pub fn start_suggest(&mut self) {
         let spec = self.plan_spec();
         let target = self.planning.target_deg;
-        let job = Job::spawn("planner", self.waker.clone(), move |_: &Reporter<()>, _| {
-            planner::suggest_plan(&spec, target, &SuggestLimits::default())
-                .map_err(|e| e.to_string())
-        });
-        match job {
-            Ok(j) => self.planning.suggest_job = Some(j),
-            Err(e) => self.say(Level::Error, format!("cannot start the planner: {e}")),
+        let job =
+            self.planning
+                .suggest_job
+                .start(&self.jobs, "planner", move |_: &Reporter<()>, _| {
+                    planner::suggest_plan(&spec, target, &SuggestLimits::default())
+                        .map_err(|e| e.to_string())
+                });
+        if let Err(e) = job {
+            self.say(Level::Error, e);
         }
     }
 
@@ -125,9 +129,9 @@ impl Workbench {
         let opts = self.calibrate_options(MethodChoice::Joint);
         let session = std::sync::Arc::clone(&doc.session);
         let generation = self.generation;
-        let job = Job::spawn(
+        let job = self.planning.diagnostics_job.start(
+            &self.jobs,
             "diagnostics",
-            self.waker.clone(),
             move |_: &Reporter<()>, cancel| {
                 let joint = pipeline::joint_options(
                     &session,
@@ -141,32 +145,30 @@ impl Workbench {
                 )
             },
         );
-        match job {
-            Ok(j) => self.planning.diagnostics_job = Some(j),
-            Err(e) => self.say(Level::Error, format!("cannot start the diagnostics: {e}")),
+        if let Err(e) = job {
+            self.say(Level::Error, e);
         }
     }
 
     pub(super) fn poll_planning(&mut self) {
-        if let Some(r) = self.planning.predict_job.as_mut().and_then(Job::result) {
-            self.planning.predict_job = None;
-            self.planning.prediction = Some(r);
+        // A dead planner thread is an error of the result it owed.
+        if let Some(r) = self.planning.predict_job.poll() {
+            self.planning.prediction = Some(r.and_then(|r| r));
         }
-        if let Some(r) = self.planning.suggest_job.as_mut().and_then(Job::result) {
-            self.planning.suggest_job = None;
-            self.planning.suggestion = Some(r);
+        if let Some(r) = self.planning.suggest_job.poll() {
+            self.planning.suggestion = Some(r.and_then(|r| r));
         }
-        if let Some((generation, d)) = self.planning.diagnostics_job.as_mut().and_then(Job::result)
-        {
-            self.planning.diagnostics_job = None;
-            if generation == self.generation {
+        match self.planning.diagnostics_job.poll() {
+            Some(Ok((generation, d))) if generation == self.generation => {
                 self.planning.diagnostics = Some(d);
                 self.planning.diagnostics_generation = generation;
             }
+            Some(Err(e)) => self.say(Level::Error, e),
+            Some(Ok(_)) | None => {}
         }
         // A new joint solution gets its diagnostics.
         if self.analysis.joint.is_some()
-            && self.planning.diagnostics_job.is_none()
+            && !self.planning.diagnostics_job.is_running()
             && self.planning.diagnostics_generation != self.generation
             && !self.is_busy()
         {
@@ -179,9 +181,9 @@ impl Workbench {
     /// Whether a planner or diagnostics job is running.
     #[must_use]
     pub fn is_planning(&self) -> bool {
-        self.planning.predict_job.is_some()
-            || self.planning.suggest_job.is_some()
-            || self.planning.diagnostics_job.is_some()
+        self.planning.predict_job.is_running()
+            || self.planning.suggest_job.is_running()
+            || self.planning.diagnostics_job.is_running()
     }
 
     pub(super) fn planner_section(&mut self, ui: &mut Ui) {
@@ -214,20 +216,20 @@ impl Workbench {
         });
         ui.horizontal(|ui| {
             if ui
-                .add_enabled(self.planning.predict_job.is_none(), egui::Button::new("Predict this plan"))
+                .add_enabled(!self.planning.predict_job.is_running(), egui::Button::new("Predict this plan"))
                 .on_hover_text("The Cramér-Rao bound of the planned stops: the smallest 1σ cone of v any unbiased solver can reach with them.")
                 .clicked()
             {
                 self.start_predict();
             }
             if ui
-                .add_enabled(self.planning.suggest_job.is_none(), egui::Button::new("Suggest a plan"))
+                .add_enabled(!self.planning.suggest_job.is_running(), egui::Button::new("Suggest a plan"))
                 .on_hover_text("The quickest plan (stops, span, revolutions) whose predicted cone reaches the target.")
                 .clicked()
             {
                 self.start_suggest();
             }
-            if self.planning.predict_job.is_some() || self.planning.suggest_job.is_some() {
+            if self.planning.predict_job.is_running() || self.planning.suggest_job.is_running() {
                 ui.spinner();
             }
         });
@@ -277,11 +279,13 @@ impl Workbench {
     pub(super) fn diagnostics_section(&self, ui: &mut Ui) {
         ui.label("Diagnostics").on_hover_text("Checks of the calibration data itself: do subsets agree, is the rail's scale right, is it straight, do the ranges read true, is the ball the stated size?");
         let Some(d) = &self.planning.diagnostics else {
-            if self.planning.diagnostics_job.is_some() {
+            if self.planning.diagnostics_job.is_running() {
                 ui.horizontal(|ui| {
                     ui.spinner();
                     ui.label("running the diagnostics…");
                 });
+            } else if let Some(e) = self.planning.diagnostics_job.died() {
+                ui.colored_label(ui.visuals().error_fg_color, e);
             } else {
                 ui.label("solve with the joint method to run them");
             }

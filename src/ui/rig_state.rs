@@ -7,7 +7,7 @@ use std::time::Instant;
 
 use super::app::{Level, Workbench};
 use super::document::Document;
-use super::jobs::{Job, Reporter};
+use super::jobs::{JobSlot, Reporter};
 use super::settings::{LidarKind, RailKind, Settings, UnfinishedCapture};
 use crate::device::clock::Clock;
 use crate::device::lidar::revolution::Mounting;
@@ -65,7 +65,7 @@ pub enum RigState {
     #[default]
     Disconnected,
     /// Opening ports on a worker thread.
-    Connecting(Job<(), Result<Rig, RigError>>),
+    Connecting(JobSlot<Result<Rig, RigError>>),
     /// Both devices running.
     Connected(Box<Rig>, RigMeta),
     /// A capture owns the devices.
@@ -186,12 +186,12 @@ impl Workbench {
             }
         };
         let waker = self.waker.clone();
-        let job = Job::spawn("connect", self.waker.clone(), move |_: &Reporter<()>, _| {
+        let mut slot = JobSlot::new();
+        match slot.start(&self.jobs, "connect", move |_: &Reporter<()>, _| {
             rig::connect(&choice, waker)
-        });
-        match job {
-            Ok(j) => {
-                self.rig = RigState::Connecting(j);
+        }) {
+            Ok(_) => {
+                self.rig = RigState::Connecting(slot);
                 self.say(Level::Info, "connecting…");
             }
             Err(e) => self.say(Level::Error, format!("cannot connect: {e}")),
@@ -375,14 +375,10 @@ impl Workbench {
         match &mut self.rig {
             RigState::Disconnected => {}
             RigState::Connecting(job) => {
-                let Some(result) = job.result() else {
-                    if job.is_finished() {
-                        self.rig = RigState::Disconnected;
-                        self.say(Level::Error, "connecting stopped unexpectedly");
-                    }
+                let Some(result) = job.poll() else {
                     return;
                 };
-                match result {
+                match result.and_then(|r| r.map_err(|e| e.to_string())) {
                     Ok(rig) => {
                         let meta = RigMeta {
                             clock: rig.clock,

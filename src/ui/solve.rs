@@ -179,7 +179,7 @@ impl Workbench {
             {
                 self.start_solve();
             }
-            if self.find_job.is_some() {
+            if self.find_job.is_running() {
                 ui.spinner();
                 ui.label("finding the sphere…");
             }

@@ -12,7 +12,7 @@ use egui::{Color32, Ui};
 use nalgebra::{Point3, Vector3};
 
 use super::app::{Level, Workbench};
-use super::jobs::{Job, Reporter};
+use super::jobs::{JobSlot, Reporter};
 use super::view3d::{CloudLayer, PolygonOverlay, Scene3d, View3d};
 use super::widgets;
 use crate::files;
@@ -67,7 +67,7 @@ pub struct ValidateState {
     pub tolerance_deg: f64,
     /// Planes to look for.
     pub max_planes: usize,
-    pub(super) job: Option<Job<(), Result<MeasuredScan, String>>>,
+    pub(super) job: JobSlot<Result<MeasuredScan, String>>,
     /// The view.
     pub view: Option<View3d>,
     layers: Vec<CloudLayer>,
@@ -262,26 +262,24 @@ impl Workbench {
             ),
         };
         let session = Arc::clone(session);
-        let job = Job::spawn("measure", self.waker.clone(), move |_: &Reporter<()>, _| {
-            let cloud = RailCloud::from_stops(&session.stops);
-            let m = measure::measure_cloud(&cloud, &v, &opts).map_err(|e| e.to_string())?;
-            Ok((m, Arc::new(cloud.assemble(&v))))
-        });
-        match job {
-            Ok(j) => self.validate.job = Some(j),
-            Err(e) => self.say(Level::Error, format!("cannot start measuring: {e}")),
+        let job = self
+            .validate
+            .job
+            .start(&self.jobs, "measure", move |_: &Reporter<()>, _| {
+                let cloud = RailCloud::from_stops(&session.stops);
+                let m = measure::measure_cloud(&cloud, &v, &opts).map_err(|e| e.to_string())?;
+                Ok((m, Arc::new(cloud.assemble(&v))))
+            });
+        if let Err(e) = job {
+            self.say(Level::Error, e);
         }
     }
 
     pub(super) fn poll_validate(&mut self) {
-        let Some(result) = self.validate.job.as_mut().and_then(Job::result) else {
-            if self.validate.job.as_ref().is_some_and(Job::is_finished) {
-                self.validate.job = None;
-            }
+        let Some(result) = self.validate.job.poll() else {
             return;
         };
-        self.validate.job = None;
-        match result {
+        match result.and_then(|r| r) {
             Ok((m, cloud)) => {
                 self.say(
                     Level::Info,
@@ -405,7 +403,7 @@ impl Workbench {
         });
         ui.horizontal(|ui| {
             widgets::count(ui, "planes", &mut self.validate.max_planes, 1..=20, "How many dominant planes to look for.");
-            let busy = self.validate.job.is_some();
+            let busy = self.validate.job.is_running();
             if ui
                 .add_enabled(!busy, egui::Button::new("Measure"))
                 .on_hover_text("Assemble the scan with the calibration, find the planes, and measure every pair.")

@@ -457,3 +457,52 @@ fn dragging_in_the_live_scan_sets_the_region_of_interest() {
     h.step();
     assert!(h.state().live.roi.is_none());
 }
+
+/// Whether the button labelled `label` can be clicked.
+fn button_enabled(h: &Harness<'_, Workbench>, label: &str) -> bool {
+    use egui_kittest::kittest::NodeT;
+    !h.get_by_label(label).accesskit_node().is_disabled()
+}
+
+#[test]
+fn a_worker_that_panics_shows_its_error_and_gives_its_button_back() {
+    let dir = tempfile::tempdir().unwrap();
+    let good = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/paper_like.session.json");
+    let mut h = harness(fast_sim_settings(dir.path()));
+    // The diagnostics thread dies after the solve: the panel says so, nothing stays busy.
+    h.state().jobs.panic_next("diagnostics");
+    h.state_mut().open_path(&good);
+    step_until(&mut h, "the solve", |a| {
+        !a.is_busy() && a.analysis.joint.is_some()
+    });
+    step_until(&mut h, "the diagnostics to die", |a| !a.is_planning());
+    click_tab(&mut h, Tab::Solve);
+    // In the diagnostics section and on the status line.
+    assert_eq!(
+        h.query_all_by_label_contains("the diagnostics thread failed")
+            .count(),
+        2
+    );
+    assert!(h.state().planning.diagnostics.is_none());
+
+    // The planner thread dies: its error shows where the prediction goes, and the
+    // button works again.
+    click_tab(&mut h, Tab::Capture);
+    h.state().jobs.panic_next("planner");
+    h.get_by_label("Predict this plan").click();
+    h.step();
+    step_until(&mut h, "the planner to die", |a| !a.is_planning());
+    assert!(
+        h.query_by_label_contains("the planner thread failed")
+            .is_some()
+    );
+    assert!(button_enabled(&h, "Predict this plan"));
+    h.get_by_label("Predict this plan").click();
+    step_until(&mut h, "the second prediction", |a| {
+        matches!(a.planning.prediction, Some(Ok(_)))
+    });
+    assert!(
+        h.query_by_label_contains("predicted 1σ cone of v")
+            .is_some()
+    );
+}
