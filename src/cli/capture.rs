@@ -331,8 +331,10 @@ pub fn run(args: &CaptureArgs, io: &mut Output<'_>) -> Result<(), CliError> {
         .map_err(|e| input(e.to_string()))?;
     let mut operator = Operator::default();
     let (outcome, stops_in_file) = loop {
-        if let Some(answer) = operator.answer(io) {
-            handle.send(answer);
+        if let Some(answer) = operator.answer(io)
+            && let Err(e) = handle.send(answer)
+        {
+            writeln!(io.err, "\nrailcal: answer not sent: {e}").ok();
         }
         match handle.recv_timeout(Duration::from_millis(100)) {
             Ok(SequencerEvent::OperatorPrompt { target_mm }) => operator.prompt(target_mm, io),
@@ -373,7 +375,7 @@ pub fn run(args: &CaptureArgs, io: &mut Output<'_>) -> Result<(), CliError> {
         }
     };
     writeln!(io.err).ok();
-    drop(handle);
+    handle.shutdown();
     match outcome {
         Outcome::Completed => {
             writeln!(

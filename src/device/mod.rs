@@ -18,3 +18,4 @@ pub mod sequencer;
 pub mod serial_lidar;
 pub mod sim_rig;
 pub mod source;
+pub mod worker;

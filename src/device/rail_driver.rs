@@ -11,9 +11,11 @@
 //! - Position reports are droppable (try_send, counted in [`RailStatus::dropped_events`]);
 //!   every other event is delivered (the thread waits for room, or for the handle to be
 //!   dropped).
-//! - Dropping the handle stops the thread; a [`RailCommand::StopNow`] still queued is
-//!   applied first (other queued commands are not started). A move already under way is
-//!   not stopped by the drop itself: send `StopNow` first for that.
+//! - The handle is a [`Worker`]: [`RailHandle::send`] never blocks (a full queue is an
+//!   error), and dropping the handle stops the thread without waiting for it
+//!   ([`RailHandle::shutdown`] waits). A [`RailCommand::StopNow`] still queued is applied
+//!   first (other queued commands are not started). A move already under way is not
+//!   stopped by the drop itself: send `StopNow` first for that.
 //! - When the link is lost ([`RailDevice::pump`] fails, or the logic falls to
 //!   [`RailState::Disconnected`] after having been connecting or connected, e.g. no GRBL
 //!   banner or a silent controller) the thread sends one
@@ -24,14 +26,14 @@
 //! terminal, an in-process emulator); [`ManualRail`] is a `RailDevice` as it is.
 
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::mpsc::{Receiver, SyncSender, TryRecvError, TrySendError, sync_channel};
+use std::sync::mpsc::{Receiver, SyncSender, TryRecvError, TrySendError};
 use std::sync::{Arc, Mutex};
-use std::thread::JoinHandle;
 use std::time::Duration;
 
 use super::clock::Clock;
 use super::rail::{GrblRail, ManualRail, RailError, RailEvent, RailLogic, RailState};
 use super::source::{Waker, send_until_delivered};
+use super::worker::{SendError, Worker, WorkerEnds};
 use crate::model::RailInfo;
 
 /// A byte transport: a serial port, a pseudo terminal, an in-process emulator.
@@ -124,30 +126,13 @@ impl<L: ByteLink> GrblLink<L> {
     }
 }
 
-impl<L: ByteLink> RailLogic for GrblLink<L> {
-    fn limits(&self) -> super::rail::TravelLimits {
-        self.rail.limits()
+impl<L: ByteLink> super::rail::RailLogicVia for GrblLink<L> {
+    type Logic = GrblRail;
+    fn logic(&self) -> &GrblRail {
+        &self.rail
     }
-    fn state(&self) -> RailState {
-        self.rail.state()
-    }
-    fn position_mm(&self) -> Option<f64> {
-        self.rail.position_mm()
-    }
-    fn move_to(&mut self, target_mm: f64) -> Result<(), RailError> {
-        self.rail.move_to(target_mm)
-    }
-    fn stop_now(&mut self) {
-        self.rail.stop_now();
-    }
-    fn resume(&mut self) -> Result<(), RailError> {
-        self.rail.resume()
-    }
-    fn home(&mut self) -> Result<(), RailError> {
-        RailLogic::home(&mut self.rail)
-    }
-    fn next_event(&mut self) -> Option<RailEvent> {
-        RailLogic::next_event(&mut self.rail)
+    fn logic_mut(&mut self) -> &mut GrblRail {
+        &mut self.rail
     }
 }
 
@@ -244,10 +229,7 @@ impl Default for RailHandleOptions {
 
 /// A rail device running on its own thread (`rail`).
 pub struct RailHandle {
-    cmd_tx: Option<SyncSender<RailCommand>>,
-    event_rx: Receiver<RailHandleEvent>,
-    cancel: Arc<AtomicBool>,
-    join: Option<JoinHandle<()>>,
+    worker: Worker<RailCommand, RailHandleEvent>,
     info: RailInfo,
     limits: super::rail::TravelLimits,
     status: Arc<Mutex<RailStatus>>,
@@ -280,9 +262,6 @@ impl RailHandle {
         waker: Waker,
         opts: RailHandleOptions,
     ) -> std::io::Result<Self> {
-        let (cmd_tx, cmd_rx) = sync_channel(8);
-        let (event_tx, event_rx) = sync_channel(opts.event_capacity.max(1));
-        let cancel = Arc::new(AtomicBool::new(false));
         let info = device.info();
         let limits = device.limits();
         let status = Arc::new(Mutex::new(RailStatus {
@@ -290,26 +269,29 @@ impl RailHandle {
             position_mm: device.position_mm(),
             dropped_events: 0,
         }));
-        let worker = RailWorker {
-            device,
-            cmd_rx,
-            event_tx,
-            cancel: Arc::clone(&cancel),
-            waker,
-            opts,
-            status: Arc::clone(&status),
-            dropped: 0,
-            was_connected: false,
-            last_error: None,
-        };
-        let join = std::thread::Builder::new()
-            .name("rail".into())
-            .spawn(move || worker.run())?;
+        let shared = Arc::clone(&status);
+        let worker = Worker::spawn(
+            "rail",
+            8,
+            opts.event_capacity,
+            move |ends: WorkerEnds<RailCommand, RailHandleEvent>| {
+                RailWorker {
+                    device,
+                    cmd_rx: ends.commands,
+                    event_tx: ends.events,
+                    cancel: ends.cancel,
+                    waker,
+                    opts,
+                    status: shared,
+                    dropped: 0,
+                    was_connected: false,
+                    last_error: None,
+                }
+                .run();
+            },
+        )?;
         Ok(Self {
-            cmd_tx: Some(cmd_tx),
-            event_rx,
-            cancel,
-            join: Some(join),
+            worker,
             info,
             limits,
             status,
@@ -338,10 +320,21 @@ impl RailHandle {
         })
     }
 
-    /// Sends a command, waiting for room in the (small) queue while the thread runs.
-    /// `false` when the thread has ended.
-    pub fn send(&self, cmd: RailCommand) -> bool {
-        self.cmd_tx.as_ref().is_some_and(|tx| tx.send(cmd).is_ok())
+    /// Sends a command without waiting (for the UI).
+    ///
+    /// # Errors
+    /// The (small) queue is full or the thread has ended.
+    pub fn send(&self, cmd: RailCommand) -> Result<(), SendError> {
+        self.worker.send(cmd)
+    }
+
+    /// Sends a command, waiting for room in the queue while the thread runs (for worker
+    /// threads such as the sequencer).
+    ///
+    /// # Errors
+    /// The thread has ended.
+    pub fn send_waiting(&self, cmd: RailCommand) -> Result<(), SendError> {
+        self.worker.send_waiting(cmd)
     }
 
     /// The next event if one is waiting.
@@ -349,7 +342,7 @@ impl RailHandle {
     /// # Errors
     /// [`TryRecvError::Empty`] or [`TryRecvError::Disconnected`] (thread ended, all read).
     pub fn try_recv(&self) -> Result<RailHandleEvent, TryRecvError> {
-        self.event_rx.try_recv()
+        self.worker.try_recv()
     }
 
     /// The next event, waiting at most `timeout`.
@@ -360,23 +353,20 @@ impl RailHandle {
         &self,
         timeout: Duration,
     ) -> Result<RailHandleEvent, std::sync::mpsc::RecvTimeoutError> {
-        self.event_rx.recv_timeout(timeout)
+        self.worker.recv_timeout(timeout)
     }
 
     /// Whether the thread is still running.
     #[must_use]
     pub fn is_running(&self) -> bool {
-        self.join.as_ref().is_some_and(|j| !j.is_finished())
+        self.worker.is_running()
     }
-}
 
-impl Drop for RailHandle {
-    fn drop(&mut self) {
-        self.cancel.store(true, Ordering::SeqCst);
-        self.cmd_tx = None;
-        if let Some(j) = self.join.take() {
-            j.join().ok();
-        }
+    /// Stops the thread (applying a queued [`RailCommand::StopNow`] first) and waits for
+    /// it to end; `false` if it had panicked. Not for the UI thread, where dropping the
+    /// handle is the way.
+    pub fn shutdown(self) -> bool {
+        self.worker.shutdown().is_some()
     }
 }
 

@@ -12,7 +12,7 @@ use super::clock::Clock;
 use super::lidar::revolution::Mounting;
 use super::port::{Protocol, SerialLink};
 use super::rail::{
-    GrblConfig, GrblRail, ManualRail, RailError, RailEvent, RailLogic, RailState, TravelLimits,
+    GrblConfig, GrblRail, ManualRail, RailError, RailEvent, RailLogicVia, RailState, TravelLimits,
 };
 use super::rail_driver::{GrblLink, RailDevice, RailHandle};
 use super::serial_lidar::{SerialLidar, SerialLidarConfig};
@@ -366,30 +366,13 @@ struct Recorded<D> {
     extra: serde_json::Map<String, serde_json::Value>,
 }
 
-impl<D: RailDevice> RailLogic for Recorded<D> {
-    fn limits(&self) -> TravelLimits {
-        self.device.limits()
+impl<D: RailDevice> RailLogicVia for Recorded<D> {
+    type Logic = D;
+    fn logic(&self) -> &D {
+        &self.device
     }
-    fn state(&self) -> RailState {
-        self.device.state()
-    }
-    fn position_mm(&self) -> Option<f64> {
-        self.device.position_mm()
-    }
-    fn move_to(&mut self, target_mm: f64) -> Result<(), RailError> {
-        self.device.move_to(target_mm)
-    }
-    fn stop_now(&mut self) {
-        self.device.stop_now();
-    }
-    fn resume(&mut self) -> Result<(), RailError> {
-        self.device.resume()
-    }
-    fn home(&mut self) -> Result<(), RailError> {
-        self.device.home()
-    }
-    fn next_event(&mut self) -> Option<RailEvent> {
-        self.device.next_event()
+    fn logic_mut(&mut self) -> &mut D {
+        &mut self.device
     }
 }
 

@@ -27,7 +27,7 @@
 //! [`CapturePlan::match_tolerance_mm`] of a stop already in the file are skipped.
 //!
 //! The sequencer owns the two device handles for the run: dropping the
-//! [`SequencerHandle`] stops and joins them, [`SequencerHandle::into_devices`] gives them
+//! [`SequencerHandle`] stops the run and them (without waiting for the threads), [`SequencerHandle::into_devices`] gives them
 //! back (the workbench keeps showing live scans after a capture). Durations are in [`Clock`] seconds.
 //!
 //! ```
@@ -67,17 +67,15 @@
 
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::mpsc::{
-    Receiver, RecvTimeoutError, SyncSender, TryRecvError, TrySendError, sync_channel,
-};
+use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender, TryRecvError, TrySendError};
 use std::sync::{Arc, Mutex};
-use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use super::clock::Clock;
 use super::rail::{RailEvent, RailState, TravelLimits};
 use super::rail_driver::{RailCommand, RailHandle, RailHandleEvent};
 use super::source::{LidarEvent, LidarHandle, Revolution, Waker, send_until_delivered};
+use super::worker::{SendError, Worker, WorkerEnds};
 use crate::files;
 use crate::model::{RailToward, Scan, Session, Stop};
 
@@ -416,10 +414,7 @@ pub fn scan_difference_mm(a: &Scan, b: &Scan) -> Option<f64> {
 
 /// A capture running on its own thread (`capture`).
 pub struct SequencerHandle {
-    cmd_tx: Option<SyncSender<SequencerCommand>>,
-    event_rx: Receiver<SequencerEvent>,
-    cancel: Arc<AtomicBool>,
-    join: Option<JoinHandle<(LidarHandle, RailHandle)>>,
+    worker: Worker<SequencerCommand, SequencerEvent, (LidarHandle, RailHandle)>,
     progress: Arc<Mutex<Option<Progress>>>,
 }
 
@@ -443,43 +438,41 @@ impl SequencerHandle {
         waker: Waker,
     ) -> Result<Self, SpawnError> {
         cfg.plan.validate()?;
-        let (cmd_tx, cmd_rx) = sync_channel(8);
-        let (event_tx, event_rx) = sync_channel(256);
-        let cancel = Arc::new(AtomicBool::new(false));
         let progress = Arc::new(Mutex::new(None));
-        let mut run = Run {
-            lidar,
-            rail,
-            cfg,
-            cmd_rx,
-            event_tx,
-            cancel: Arc::clone(&cancel),
-            waker,
-            progress: Arc::clone(&progress),
-            session: None,
-            paused: false,
-            recent: Vec::new(),
-            last_dropped: 0,
-        };
-        let join = std::thread::Builder::new()
-            .name("capture".into())
-            .spawn(move || {
+        let shared = Arc::clone(&progress);
+        let worker = Worker::spawn(
+            "capture",
+            8,
+            256,
+            move |ends: WorkerEnds<SequencerCommand, SequencerEvent>| {
+                let mut run = Run {
+                    lidar,
+                    rail,
+                    cfg,
+                    cmd_rx: ends.commands,
+                    event_tx: ends.events,
+                    cancel: ends.cancel,
+                    waker,
+                    progress: shared,
+                    session: None,
+                    paused: false,
+                    recent: Vec::new(),
+                    last_dropped: 0,
+                };
                 run.run();
                 (run.lidar, run.rail)
-            })
-            .map_err(SpawnError::Thread)?;
-        Ok(Self {
-            cmd_tx: Some(cmd_tx),
-            event_rx,
-            cancel,
-            join: Some(join),
-            progress,
-        })
+            },
+        )
+        .map_err(SpawnError::Thread)?;
+        Ok(Self { worker, progress })
     }
 
-    /// Sends a command; `false` when the run has ended.
-    pub fn send(&self, cmd: SequencerCommand) -> bool {
-        self.cmd_tx.as_ref().is_some_and(|tx| tx.send(cmd).is_ok())
+    /// Sends a command without waiting.
+    ///
+    /// # Errors
+    /// The queue is full or the run has ended.
+    pub fn send(&self, cmd: SequencerCommand) -> Result<(), SendError> {
+        self.worker.send(cmd)
     }
 
     /// The latest progress.
@@ -493,7 +486,7 @@ impl SequencerHandle {
     /// # Errors
     /// [`TryRecvError::Empty`] or [`TryRecvError::Disconnected`] (run ended, all read).
     pub fn try_recv(&self) -> Result<SequencerEvent, TryRecvError> {
-        self.event_rx.try_recv()
+        self.worker.try_recv()
     }
 
     /// The next event, waiting at most `timeout`.
@@ -501,32 +494,31 @@ impl SequencerHandle {
     /// # Errors
     /// As [`Receiver::recv_timeout`].
     pub fn recv_timeout(&self, timeout: Duration) -> Result<SequencerEvent, RecvTimeoutError> {
-        self.event_rx.recv_timeout(timeout)
+        self.worker.recv_timeout(timeout)
     }
 
     /// Whether the thread is still running.
     #[must_use]
     pub fn is_running(&self) -> bool {
-        self.join.as_ref().is_some_and(|j| !j.is_finished())
+        self.worker.is_running()
     }
 
     /// Ends the run (cancelling it if it is still going) and gives the two device handles
     /// back, still connected unless a device failed, e.g. for live display after a capture.
-    /// `None` if the capture thread panicked.
+    /// `None` if the capture thread panicked. Waits for the thread: on the UI thread,
+    /// call it once [`SequencerHandle::is_running`] is false.
     #[must_use]
-    pub fn into_devices(mut self) -> Option<(LidarHandle, RailHandle)> {
-        self.cancel.store(true, Ordering::SeqCst);
-        self.cmd_tx = None;
-        self.join.take().and_then(|j| j.join().ok())
+    pub fn into_devices(self) -> Option<(LidarHandle, RailHandle)> {
+        self.worker.shutdown()
     }
-}
 
-impl Drop for SequencerHandle {
-    fn drop(&mut self) {
-        self.cancel.store(true, Ordering::SeqCst);
-        self.cmd_tx = None;
-        if let Some(j) = self.join.take() {
-            j.join().ok();
+    /// Stops the run and both devices and waits for the three threads (the ports are
+    /// released and a queued rail stop applied when it returns). Not for the UI thread.
+    pub fn shutdown(self) {
+        if let Some((lidar, rail)) = self.into_devices() {
+            // A device thread that panicked has nothing more to release.
+            lidar.shutdown();
+            rail.shutdown();
         }
     }
 }
@@ -751,11 +743,13 @@ impl Run {
                 Ok(SequencerCommand::Resume) => self.paused = false,
                 Ok(SequencerCommand::Cancel) => return Err(Abort::Cancelled),
                 Ok(SequencerCommand::StopNow) => {
-                    self.rail.send(RailCommand::StopNow);
+                    // A rail thread that has ended shows as its Disconnected event.
+                    self.rail.send_waiting(RailCommand::StopNow).ok();
                     return Err(Abort::Cancelled);
                 }
                 Ok(SequencerCommand::ConfirmRail(p)) => {
-                    self.rail.send(RailCommand::Confirm(p));
+                    // As above: an ended rail thread reports itself.
+                    self.rail.send_waiting(RailCommand::Confirm(p)).ok();
                 }
                 Err(TryRecvError::Empty) => return Ok(()),
                 Err(TryRecvError::Disconnected) => return Err(Abort::Cancelled),
@@ -876,7 +870,8 @@ impl Run {
         // 1. Move.
         self.phase(Phase::Moving, Some(index));
         self.pump_devices(Duration::ZERO)?;
-        self.rail.send(RailCommand::MoveTo(target_mm));
+        // An ended rail thread reports itself on the next pump.
+        self.rail.send_waiting(RailCommand::MoveTo(target_mm)).ok();
         let t_move = clock.now_s();
         let rail_mm = loop {
             self.poll_commands()?;

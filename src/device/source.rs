@@ -16,13 +16,14 @@
 //!   (this one is not dropped: the thread retries until it is delivered, the handle is
 //!   dropped or the receiver is gone) and the thread ends.
 //!
-//! After every successful send the thread calls the [`Waker`]. Dropping the handle sets
-//! the cancel flag, drops the command sender and joins the thread.
+//! After every successful send the thread calls the [`Waker`]. The handle is a
+//! [`Worker`](super::worker::Worker): dropping it sets the cancel flag, drops the command
+//! sender and detaches the thread (which ends within one poll wait);
+//! [`LidarHandle::shutdown`] also waits for it.
 
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::mpsc::{Receiver, SyncSender, TryRecvError, TrySendError, sync_channel};
+use std::sync::mpsc::{Receiver, SyncSender, TryRecvError, TrySendError};
 use std::sync::{Arc, Mutex};
-use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use crate::model::{LidarInfo, Scan};
@@ -187,10 +188,7 @@ impl Default for LidarHandleOptions {
 
 /// A lidar source running on its own thread (`lidar-rx`).
 pub struct LidarHandle {
-    cmd_tx: Option<SyncSender<LidarCommand>>,
-    event_rx: Receiver<LidarEvent>,
-    cancel: Arc<AtomicBool>,
-    join: Option<JoinHandle<()>>,
+    worker: super::worker::Worker<LidarCommand, LidarEvent>,
     info: LidarInfo,
     health: Arc<Mutex<LidarHealth>>,
 }
@@ -222,28 +220,28 @@ impl LidarHandle {
         waker: Waker,
         opts: LidarHandleOptions,
     ) -> std::io::Result<Self> {
-        let (cmd_tx, cmd_rx) = sync_channel(8);
-        let (event_tx, event_rx) = sync_channel(opts.event_capacity.max(1));
-        let cancel = Arc::new(AtomicBool::new(false));
         let info = source.info();
         let health = Arc::new(Mutex::new(LidarHealth::default()));
-        let worker = Worker {
-            source,
-            cmd_rx,
-            event_tx,
-            cancel: Arc::clone(&cancel),
-            waker,
-            opts,
-            health: Arc::clone(&health),
-        };
-        let join = std::thread::Builder::new()
-            .name("lidar-rx".into())
-            .spawn(move || worker.run())?;
+        let shared = Arc::clone(&health);
+        let worker = super::worker::Worker::spawn(
+            "lidar-rx",
+            8,
+            opts.event_capacity,
+            move |ends: super::worker::WorkerEnds<LidarCommand, LidarEvent>| {
+                Worker {
+                    source,
+                    cmd_rx: ends.commands,
+                    event_tx: ends.events,
+                    cancel: ends.cancel,
+                    waker,
+                    opts,
+                    health: shared,
+                }
+                .run();
+            },
+        )?;
         Ok(Self {
-            cmd_tx: Some(cmd_tx),
-            event_rx,
-            cancel,
-            join: Some(join),
+            worker,
             info,
             health,
         })
@@ -261,11 +259,12 @@ impl LidarHandle {
         self.health.lock().map(|h| *h).unwrap_or_default()
     }
 
-    /// Sends a command; `false` when the thread has ended or its queue is full.
-    pub fn send(&self, cmd: LidarCommand) -> bool {
-        self.cmd_tx
-            .as_ref()
-            .is_some_and(|tx| tx.try_send(cmd).is_ok())
+    /// Sends a command without waiting.
+    ///
+    /// # Errors
+    /// The queue is full or the thread has ended.
+    pub fn send(&self, cmd: LidarCommand) -> Result<(), super::worker::SendError> {
+        self.worker.send(cmd)
     }
 
     /// The next event if one is waiting.
@@ -274,7 +273,7 @@ impl LidarHandle {
     /// [`TryRecvError::Empty`] when none is waiting, [`TryRecvError::Disconnected`] when
     /// the thread has ended and every event was read.
     pub fn try_recv(&self) -> Result<LidarEvent, TryRecvError> {
-        self.event_rx.try_recv()
+        self.worker.try_recv()
     }
 
     /// The next event, waiting at most `timeout`.
@@ -285,24 +284,20 @@ impl LidarHandle {
         &self,
         timeout: Duration,
     ) -> Result<LidarEvent, std::sync::mpsc::RecvTimeoutError> {
-        self.event_rx.recv_timeout(timeout)
+        self.worker.recv_timeout(timeout)
     }
 
     /// Whether the thread is still running.
     #[must_use]
     pub fn is_running(&self) -> bool {
-        self.join.as_ref().is_some_and(|j| !j.is_finished())
+        self.worker.is_running()
     }
-}
 
-impl Drop for LidarHandle {
-    fn drop(&mut self) {
-        self.cancel.store(true, Ordering::SeqCst);
-        self.cmd_tx = None;
-        if let Some(j) = self.join.take() {
-            // A panicking worker has already reported nothing more; nothing to add here.
-            j.join().ok();
-        }
+    /// Stops the thread and waits for it to end (releasing its port); `false` if it had
+    /// panicked. Blocks for up to one poll wait: not for the UI thread, where dropping the
+    /// handle is the way.
+    pub fn shutdown(self) -> bool {
+        self.worker.shutdown().is_some()
     }
 }
 

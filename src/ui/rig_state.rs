@@ -56,6 +56,8 @@ pub struct CaptureRun {
     pub paused: bool,
     /// When it started.
     pub started: Instant,
+    /// How it ended, once the sequencer said so (its thread may still be winding down).
+    pub finished: Option<(Outcome, usize)>,
 }
 
 /// The devices.
@@ -202,7 +204,8 @@ impl Workbench {
     /// Disconnects (cancels a capture first; its stops are already on disk).
     pub fn disconnect(&mut self) {
         if let RigState::Capturing(run) = &self.rig {
-            run.handle.send(SequencerCommand::Cancel);
+            // Dropping the handle below cancels the run even if this finds no room.
+            run.handle.send(SequencerCommand::Cancel).ok();
         }
         self.rig = RigState::Disconnected;
         self.live.clear();
@@ -223,8 +226,8 @@ impl Workbench {
                     self.say(Level::Warning, text);
                     return;
                 }
-                if !rig.rail.send(cmd) {
-                    self.say(Level::Error, "the rail is not answering");
+                if let Err(e) = rig.rail.send(cmd) {
+                    self.say(Level::Error, format!("rail command not sent: {e}"));
                 }
             }
             RigState::Capturing(_) => self.say(Level::Warning, "the capture is moving the rail"),
@@ -348,6 +351,7 @@ impl Workbench {
                     prompt_input: String::new(),
                     paused: false,
                     started: Instant::now(),
+                    finished: None,
                 }));
             }
             Err(e) => {
@@ -360,14 +364,17 @@ impl Workbench {
 
     /// Sends a command to the running capture.
     pub fn capture_command(&mut self, cmd: SequencerCommand) {
-        if let RigState::Capturing(run) = &mut self.rig {
-            match cmd {
+        let RigState::Capturing(run) = &mut self.rig else {
+            return;
+        };
+        match run.handle.send(cmd) {
+            Ok(()) => match cmd {
                 SequencerCommand::Pause => run.paused = true,
                 SequencerCommand::Resume => run.paused = false,
                 SequencerCommand::ConfirmRail(_) => run.prompt_mm = None,
                 _ => {}
-            }
-            run.handle.send(cmd);
+            },
+            Err(e) => self.say(Level::Error, format!("capture command not sent: {e}")),
         }
     }
 
@@ -492,13 +499,28 @@ impl Workbench {
         if captured || finished.is_some() {
             self.reload_capture(&out, finished.is_some());
         }
-        let Some((outcome, stops)) = finished else {
+        let RigState::Capturing(run) = &mut self.rig else {
             return;
         };
+        if finished.is_some() {
+            run.finished = finished;
+        }
+        // The devices come back once the thread has ended: taking them never waits.
+        if run.finished.is_none() {
+            return;
+        }
+        if run.handle.is_running() {
+            // Look again soon: the thread ends right after its last event.
+            (self.waker)();
+            return;
+        }
         let RigState::Capturing(run) = std::mem::take(&mut self.rig) else {
             return;
         };
         let run = *run;
+        let Some((outcome, stops)) = run.finished.clone() else {
+            return;
+        };
         match &outcome {
             Outcome::Completed => {
                 self.settings.unfinished_capture = None;

@@ -179,17 +179,17 @@ fn pause_resume_and_cancel() {
             // command arrived just as stop 2 began.
             assert!((1..=2).contains(&on_disk), "{on_disk}");
             paused_since = None;
-            assert!(h.send(SequencerCommand::Resume));
+            h.send(SequencerCommand::Resume).unwrap();
         }
         match h.recv_timeout(Duration::from_millis(10)) {
             Ok(SequencerEvent::StopCaptured { .. }) => {
                 captured += 1;
                 assert!(paused_since.is_none(), "a stop was captured while paused");
                 if captured == 1 {
-                    assert!(h.send(SequencerCommand::Pause));
+                    h.send(SequencerCommand::Pause).unwrap();
                 }
                 if captured == 4 {
-                    assert!(h.send(SequencerCommand::Cancel));
+                    h.send(SequencerCommand::Cancel).unwrap();
                 }
             }
             Ok(SequencerEvent::Progress(p)) if p.phase == Phase::Paused => {
@@ -389,7 +389,7 @@ fn stop_now_mid_move_keeps_only_finished_stops() {
         {
             // Let it get going (15 ms wall = 0.75 clock s = ~37 mm).
             std::thread::sleep(Duration::from_millis(15));
-            sent = h.send(SequencerCommand::StopNow);
+            sent = h.send(SequencerCommand::StopNow).is_ok();
         }
         _ => {}
     });
@@ -400,8 +400,9 @@ fn stop_now_mid_move_keeps_only_finished_stops() {
     let rails: Vec<f64> = s.stops.iter().map(|s| s.rail_mm).collect();
     assert_eq!(rails, vec![0.0, 100.0]);
     // The rail was feed-held short of 200 mm and stays there.
-    // Dropping the handle joins the capture thread, which drops (joins) the rail.
-    drop(h);
+    // Shutting the handle down waits for the capture thread and the rail's (a drop would
+    // not wait).
+    h.shutdown();
     let held = control.carriage_mm(clock.now_s());
     assert!(held > 100.0 && held < 200.0, "held at {held}");
     std::thread::sleep(Duration::from_millis(60));
@@ -433,9 +434,10 @@ fn manual_rail_prompts_the_operator_and_records_the_confirmed_position() {
             prompts.push(*target_mm);
             if prompts.len() == 1 {
                 // A typo outside the limits first: refused, the prompt stays open.
-                assert!(h.send(SequencerCommand::ConfirmRail(Some(999.0))));
+                h.send(SequencerCommand::ConfirmRail(Some(999.0))).unwrap();
             }
-            assert!(h.send(SequencerCommand::ConfirmRail(Some(target_mm + 0.02))));
+            h.send(SequencerCommand::ConfirmRail(Some(target_mm + 0.02)))
+                .unwrap();
         }
         SequencerEvent::Warning(w) => {
             assert!(w.contains("999"), "{w}");

@@ -198,7 +198,7 @@ fn rail_handle_over_a_pty_moves_through_grbl_link() {
     loop {
         assert!(t.elapsed() < Duration::from_secs(10), "no MoveDone");
         if !sent && handle.status().state == railcal::device::rail::RailState::Idle {
-            assert!(handle.send(RailCommand::MoveTo(4.0)));
+            handle.send(RailCommand::MoveTo(4.0)).unwrap();
             sent = true;
         }
         match handle.recv_timeout(Duration::from_millis(50)) {

@@ -147,7 +147,7 @@ fn handles_join_on_drop_within_a_timeout() {
     let lidar = LidarHandle::spawn(rig.lidar, no_waker()).unwrap();
     let rail = RailHandle::spawn(rig.rail, no_waker()).unwrap();
     // Mid-move at real speed (a 300 mm move takes 6 s).
-    assert!(rail.send(RailCommand::MoveTo(300.0)));
+    rail.send(RailCommand::MoveTo(300.0)).unwrap();
     std::thread::sleep(Duration::from_millis(50));
     assert!(lidar.is_running() && rail.is_running());
     drops_within(lidar, Duration::from_millis(500));
@@ -180,7 +180,7 @@ fn sim_rail_handle_moves_refuses_out_of_travel_and_holds() {
     let rail = RailHandle::spawn(rig.rail, no_waker()).unwrap();
     assert_eq!(rail.limits(), TravelLimits::new(0.0, 400.0).unwrap());
     // Out of travel: refused, nothing moves.
-    assert!(rail.send(RailCommand::MoveTo(400.5)));
+    rail.send(RailCommand::MoveTo(400.5)).unwrap();
     let refused = wait_rail(&rail, |e| matches!(e, RailHandleEvent::Refused { .. }));
     assert!(matches!(
         refused,
@@ -192,10 +192,10 @@ fn sim_rail_handle_moves_refuses_out_of_travel_and_holds() {
     assert_eq!(rail.status().state, RailState::Idle);
     // 100 mm at 50 mm/s: 2 clock s = 200 ms wall.
     let t0 = Instant::now();
-    assert!(rail.send(RailCommand::MoveTo(100.0)));
+    rail.send(RailCommand::MoveTo(100.0)).unwrap();
     // Feed hold mid-move, check it stays put, resume.
     std::thread::sleep(Duration::from_millis(60));
-    assert!(rail.send(RailCommand::StopNow));
+    rail.send(RailCommand::StopNow).unwrap();
     wait_rail(&rail, |e| {
         matches!(e, RailHandleEvent::Rail(RailEvent::State(RailState::Hold)))
     });
@@ -203,7 +203,7 @@ fn sim_rail_handle_moves_refuses_out_of_travel_and_holds() {
     assert!(held_at > 5.0 && held_at < 95.0, "held at {held_at}");
     std::thread::sleep(Duration::from_millis(100));
     assert_eq!(rail.status().position_mm, Some(held_at));
-    assert!(rail.send(RailCommand::Resume));
+    rail.send(RailCommand::Resume).unwrap();
     let done = wait_rail(&rail, |e| {
         matches!(e, RailHandleEvent::Rail(RailEvent::MoveDone { .. }))
     });
@@ -219,7 +219,7 @@ fn sim_rail_handle_moves_refuses_out_of_travel_and_holds() {
         "finite speed and hold time"
     );
     // Resume with nothing held is refused.
-    assert!(rail.send(RailCommand::Resume));
+    rail.send(RailCommand::Resume).unwrap();
     let r = wait_rail(&rail, |e| matches!(e, RailHandleEvent::Refused { .. }));
     assert!(matches!(
         r,
@@ -229,7 +229,7 @@ fn sim_rail_handle_moves_refuses_out_of_travel_and_holds() {
         }
     ));
     // Home: back to the lower limit.
-    assert!(rail.send(RailCommand::Home));
+    rail.send(RailCommand::Home).unwrap();
     wait_rail(&rail, |e| {
         matches!(e, RailHandleEvent::Rail(RailEvent::Homed))
     });
@@ -265,7 +265,7 @@ fn rail_handle_drives_grbl_emulator_and_reports_unplug() {
     wait_rail(&rail, |e| {
         matches!(e, RailHandleEvent::Rail(RailEvent::State(RailState::Idle)))
     });
-    assert!(rail.send(RailCommand::MoveTo(250.0)));
+    rail.send(RailCommand::MoveTo(250.0)).unwrap();
     let r = wait_rail(&rail, |e| matches!(e, RailHandleEvent::Refused { .. }));
     assert!(
         matches!(
@@ -278,7 +278,7 @@ fn rail_handle_drives_grbl_emulator_and_reports_unplug() {
         "{r:?}"
     );
     // 20 mm at 20 mm/s: 1 clock s.
-    assert!(rail.send(RailCommand::MoveTo(20.0)));
+    rail.send(RailCommand::MoveTo(20.0)).unwrap();
     let done = wait_rail(&rail, |e| {
         matches!(
             e,
@@ -311,7 +311,7 @@ fn manual_rail_waits_for_the_operator() {
         no_waker(),
     )
     .unwrap();
-    assert!(rail.send(RailCommand::MoveTo(30.0)));
+    rail.send(RailCommand::MoveTo(30.0)).unwrap();
     wait_rail(&rail, |e| {
         matches!(
             e,
@@ -319,9 +319,9 @@ fn manual_rail_waits_for_the_operator() {
         )
     });
     // Outside the limits: refused, still pending.
-    assert!(rail.send(RailCommand::Confirm(Some(130.0))));
+    rail.send(RailCommand::Confirm(Some(130.0))).unwrap();
     wait_rail(&rail, |e| matches!(e, RailHandleEvent::Refused { .. }));
-    assert!(rail.send(RailCommand::Confirm(Some(30.2))));
+    rail.send(RailCommand::Confirm(Some(30.2))).unwrap();
     let done = wait_rail(&rail, |e| {
         matches!(e, RailHandleEvent::Rail(RailEvent::MoveDone { .. }))
     });

@@ -2,10 +2,7 @@
 //! monotonic clock. The full GRBL protocol path without a port: a simulated rail that the
 //! rest of the program cannot tell from a real one at the [`RailLogic`] level.
 
-use super::{
-    EmulatorConfig, GrblConfig, GrblEmulator, GrblRail, RailError, RailEvent, RailLogic, RailState,
-    TravelLimits,
-};
+use super::{EmulatorConfig, GrblConfig, GrblEmulator, GrblRail, RailError, RailLogicVia};
 
 /// Exchange step between controller and emulator, s.
 const EXCHANGE_STEP_S: f64 = 0.005;
@@ -87,43 +84,20 @@ impl EmulatedGrblRail {
     }
 }
 
-impl RailLogic for EmulatedGrblRail {
-    fn limits(&self) -> TravelLimits {
-        self.rail.limits()
+impl RailLogicVia for EmulatedGrblRail {
+    type Logic = GrblRail;
+    fn logic(&self) -> &GrblRail {
+        &self.rail
     }
-
-    fn state(&self) -> RailState {
-        self.rail.state()
-    }
-
-    fn position_mm(&self) -> Option<f64> {
-        self.rail.position_mm()
-    }
-
-    fn move_to(&mut self, target_mm: f64) -> Result<(), RailError> {
-        self.rail.move_to(target_mm)
-    }
-
-    fn stop_now(&mut self) {
-        self.rail.stop_now();
-    }
-
-    fn resume(&mut self) -> Result<(), RailError> {
-        self.rail.resume()
-    }
-
-    fn home(&mut self) -> Result<(), RailError> {
-        self.rail.home()
-    }
-
-    fn next_event(&mut self) -> Option<RailEvent> {
-        self.rail.next_event()
+    fn logic_mut(&mut self) -> &mut GrblRail {
+        &mut self.rail
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::device::rail::{RailEvent, RailLogic, RailState};
 
     #[test]
     fn moves_through_the_protocol_at_caller_time() {

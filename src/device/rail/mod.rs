@@ -343,3 +343,42 @@ pub trait RailLogic {
     /// The next event, oldest first.
     fn next_event(&mut self) -> Option<RailEvent>;
 }
+
+/// A rail whose logic is another rail's: a controller behind a byte link, an emulated
+/// controller, a device carrying extra metadata. Implementing this (two accessors) gives
+/// the whole of [`RailLogic`], forwarded to [`RailLogicVia::logic`], in one place.
+pub trait RailLogicVia {
+    /// The rail that does the work.
+    type Logic: RailLogic;
+    /// The rail that does the work.
+    fn logic(&self) -> &Self::Logic;
+    /// The rail that does the work, mutably.
+    fn logic_mut(&mut self) -> &mut Self::Logic;
+}
+
+impl<T: RailLogicVia> RailLogic for T {
+    fn limits(&self) -> TravelLimits {
+        self.logic().limits()
+    }
+    fn state(&self) -> RailState {
+        self.logic().state()
+    }
+    fn position_mm(&self) -> Option<f64> {
+        self.logic().position_mm()
+    }
+    fn move_to(&mut self, target_mm: f64) -> Result<(), RailError> {
+        self.logic_mut().move_to(target_mm)
+    }
+    fn stop_now(&mut self) {
+        self.logic_mut().stop_now();
+    }
+    fn resume(&mut self) -> Result<(), RailError> {
+        self.logic_mut().resume()
+    }
+    fn home(&mut self) -> Result<(), RailError> {
+        self.logic_mut().home()
+    }
+    fn next_event(&mut self) -> Option<RailEvent> {
+        self.logic_mut().next_event()
+    }
+}
