@@ -329,10 +329,16 @@ pub enum SequencerEvent {
         /// Stops of the plan already in the file (skipped).
         already_captured: usize,
     },
+    /// The session the run writes, as it stands before its first new stop (the stops of
+    /// an unfinished capture it continues included). Sent once, after `Started`; with the
+    /// stops of [`SequencerEvent::StopCaptured`] it is the file, without reading it back.
+    Session(Box<Session>),
     /// Progress changed.
     Progress(Progress),
     /// A stop was captured and the session written.
     StopCaptured {
+        /// The stop, as appended to the file.
+        stop: Box<Stop>,
         /// Index of the stop in the plan.
         plan_index: usize,
         /// The rail's reported position, mm.
@@ -646,6 +652,10 @@ impl Run {
     }
 
     fn run_plan(&mut self) -> Result<(), Abort> {
+        if let Some(dir) = self.cfg.out.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir)
+                .map_err(|e| Abort::Failed(format!("cannot create {}: {e}", dir.display())))?;
+        }
         self.load_existing()?;
         self.wait_rail_settled()?;
         let plan = self.cfg.plan.clone();
@@ -658,6 +668,8 @@ impl Run {
             total,
             already_captured: already,
         });
+        let session = self.session_mut().clone();
+        self.emit(SequencerEvent::Session(Box::new(session)));
         self.set_progress(Progress {
             done: already,
             total,
@@ -672,11 +684,12 @@ impl Run {
             self.wait_if_paused()?;
             let target = plan.stops_mm.get(i).copied().unwrap_or_default();
             let (rail_mm, unsteady, scans) = self.capture_stop(i, target)?;
-            let stops_in_file = self.append_and_save(rail_mm, scans)?;
+            let (stops_in_file, stop) = self.append_and_save(rail_mm, scans)?;
             done_now += 1;
             let per_stop = (clock.now_s() - t_start) / done_now as f64;
             let left = todo.len() - k - 1;
             self.emit(SequencerEvent::StopCaptured {
+                stop: Box::new(stop),
                 plan_index: i,
                 rail_mm,
                 unsteady_revolutions: unsteady,
@@ -693,22 +706,31 @@ impl Run {
         Ok(())
     }
 
-    fn append_and_save(&mut self, rail_mm: f64, scans: Vec<Scan>) -> Result<usize, Abort> {
-        let session = self.session.get_or_insert_with(|| Session {
+    /// The session being written: the file's (when continuing one), else a new one with
+    /// this rig's metadata and no stops yet.
+    fn session_mut(&mut self) -> &mut Session {
+        self.session.get_or_insert_with(|| Session {
             sphere_radius_mm: self.cfg.sphere_radius_mm,
             rail_toward: self.cfg.rail_toward,
             lidar: Some(self.lidar.info().clone()),
             rail: Some(self.rail.info().clone()),
             notes: self.cfg.notes.clone(),
             stops: Vec::new(),
-        });
+        })
+    }
+
+    /// Appends a stop and writes the file; the stops now in it and a copy of the new one.
+    fn append_and_save(&mut self, rail_mm: f64, scans: Vec<Scan>) -> Result<(usize, Stop), Abort> {
+        let out = self.cfg.out.clone();
+        let session = self.session_mut();
         session.stops.push(Stop { rail_mm, scans });
-        if let Err(e) = files::write_session(&self.cfg.out, session) {
+        if let Err(e) = files::write_session(&out, session) {
             // Not on disk: do not pretend it is.
             session.stops.pop();
             return Err(Abort::Failed(format!("saving the session: {e}")));
         }
-        Ok(session.stops.len())
+        let stop = session.stops.last().cloned().unwrap_or_default();
+        Ok((session.stops.len(), stop))
     }
 
     /// Waits while the rail is still moving or homing (e.g. finishing the move of a run

@@ -145,6 +145,14 @@ pub struct Workbench {
     pub(super) find_job: JobSlot<FindDone>,
     pub(super) solve_job: JobSlot<SolveDone, (MethodChoice, IterationRecord)>,
     pub(super) dialog_job: JobSlot<DialogResult>,
+    /// Reading and writing files (one at a time, never on the UI thread).
+    pub(super) file_job: JobSlot<FileDone>,
+    /// Writing the settings.
+    settings_job: JobSlot<Result<(), String>>,
+    /// Checking which recent files (and the unfinished capture) still exist.
+    recent_job: JobSlot<Vec<(PathBuf, bool)>>,
+    /// The last answer of that check, and when it was asked.
+    pub(super) recent_exist: (Vec<(PathBuf, bool)>, Option<Instant>),
     /// Bumped whenever the data or the options change; stale results are dropped.
     pub(super) generation: u64,
     pub(super) waker: Waker,
@@ -152,6 +160,20 @@ pub struct Workbench {
     pub jobs: Spawner,
     /// The offer to resume an unfinished capture is showing.
     pub resume_offer: Option<PathBuf>,
+}
+
+/// What a file worker did.
+pub(super) enum FileDone {
+    /// A session was read.
+    Opened(PathBuf, Result<Document, String>),
+    /// The session was written.
+    Saved(PathBuf, Arc<Session>, Result<(), String>),
+    /// Something else was written: what to say, or why not.
+    Wrote(Result<String, String>),
+    /// The Validate panel's calibration was read.
+    ValidationCalibration(PathBuf, Result<crate::model::Calibration, String>),
+    /// The Validate panel's scan was read.
+    ValidationSession(PathBuf, Result<Session, String>),
 }
 
 /// A file dialog's answer.
@@ -177,12 +199,7 @@ impl Workbench {
     /// (e.g. `ctx.request_repaint()`).
     #[must_use]
     pub fn new(settings: Settings, settings_path: Option<PathBuf>, waker: Waker) -> Self {
-        let resume_offer = settings
-            .unfinished_capture
-            .as_ref()
-            .filter(|u| u.path.exists())
-            .map(|u| u.path.clone());
-        Self {
+        let mut app = Self {
             settings,
             settings_path,
             tab: Tab::Connect,
@@ -203,11 +220,18 @@ impl Workbench {
             find_job: JobSlot::new(),
             solve_job: JobSlot::new(),
             dialog_job: JobSlot::new(),
+            file_job: JobSlot::new(),
+            settings_job: JobSlot::new(),
+            recent_job: JobSlot::new(),
+            recent_exist: (Vec::new(), None),
             generation: 0,
             jobs: Spawner::new(waker.clone()),
             waker,
-            resume_offer,
-        }
+            resume_offer: None,
+        };
+        // The unfinished capture is offered once the check finds its file.
+        app.check_recent_files();
+        app
     }
 
     /// A workbench for `egui`: repaints `ctx` when workers report, at most about 30 times
@@ -240,40 +264,89 @@ impl Workbench {
         self.status.last()
     }
 
-    /// Saves the settings (if they have a path); failures go to the status line.
+    /// Saves the settings (if they have a path) on a worker thread; failures go to the
+    /// status line.
     pub fn save_settings(&mut self) {
-        if let Some(p) = self.settings_path.clone()
-            && let Err(e) = self.settings.save(&p)
+        let Some(path) = self.settings_path.clone() else {
+            return;
+        };
+        let settings = self.settings.clone();
+        if let Err(e) =
+            self.settings_job
+                .start(&self.jobs, "settings", move |_: &Reporter<()>, _| {
+                    settings.save(&path)
+                })
         {
             self.say(Level::Warning, format!("settings not saved: {e}"));
         }
     }
 
+    /// Waits up to `limit` for the settings being written (at exit, and in tests): `true`
+    /// when none is being written any more.
+    pub fn flush_settings(&mut self, limit: std::time::Duration) -> bool {
+        let t0 = Instant::now();
+        while self.settings_job.is_running() && t0.elapsed() < limit {
+            std::thread::sleep(std::time::Duration::from_millis(2));
+            self.poll_files();
+        }
+        !self.settings_job.is_running()
+    }
+
     // ---- files -------------------------------------------------------------------
 
-    /// Opens a session file: replaces the document and starts finding the sphere.
-    pub fn open_path(&mut self, path: &Path) {
-        match Document::open(path) {
-            Ok(doc) => {
-                let n = doc.session.stops.len();
-                for w in &doc.warnings {
-                    self.say(Level::Warning, w.clone());
-                }
-                self.say(
-                    Level::Info,
-                    format!("opened {} ({n} stops)", path.display()),
-                );
-                self.settings.remember(path);
-                self.resume_offer = self
-                    .settings
-                    .unfinished_capture
-                    .as_ref()
-                    .filter(|u| u.path == path)
-                    .map(|u| u.path.clone());
-                self.set_document(doc);
-            }
-            Err(e) => self.say(Level::Error, format!("cannot open: {e}")),
+    /// Runs `work` on the file thread; refused (with a message) while another file job
+    /// runs, so nothing a user asked for is dropped unseen.
+    pub(super) fn file_job(&mut self, work: impl FnOnce() -> FileDone + Send + 'static) {
+        if self.file_job.is_running() {
+            self.say(
+                Level::Warning,
+                "still busy with the last file: try again when it is done",
+            );
+            return;
         }
+        if let Err(e) = self
+            .file_job
+            .start(&self.jobs, "files", move |_: &Reporter<()>, _| work())
+        {
+            self.say(Level::Error, e);
+        }
+    }
+
+    /// Whether a file is being read or written.
+    #[must_use]
+    pub fn is_busy_with_files(&self) -> bool {
+        self.file_job.is_running() || self.settings_job.is_running()
+    }
+
+    /// Opens a session file on the file thread: then replaces the document and starts
+    /// finding the sphere.
+    pub fn open_path(&mut self, path: &Path) {
+        let path = path.to_path_buf();
+        self.say(Level::Info, format!("opening {}…", path.display()));
+        self.file_job(move || {
+            let doc = Document::open(&path).map_err(|e| e.to_string());
+            FileDone::Opened(path, doc)
+        });
+    }
+
+    /// Takes in an opened session.
+    fn opened(&mut self, path: &Path, doc: Document) {
+        let n = doc.session.stops.len();
+        for w in &doc.warnings {
+            self.say(Level::Warning, w.clone());
+        }
+        self.say(
+            Level::Info,
+            format!("opened {} ({n} stops)", path.display()),
+        );
+        self.settings.remember(path);
+        self.resume_offer = self
+            .settings
+            .unfinished_capture
+            .as_ref()
+            .filter(|u| u.path == path)
+            .map(|u| u.path.clone());
+        self.set_document(doc);
     }
 
     /// Makes `doc` the document and analyses it.
@@ -285,42 +358,42 @@ impl Workbench {
         self.start_find();
     }
 
-    /// Saves the session to `path`.
+    /// Saves the session to `path` on the file thread.
     pub fn save_session_to(&mut self, path: &Path) {
-        let Some(doc) = self.doc.as_mut() else {
+        let Some(doc) = self.doc.as_ref() else {
             self.say(Level::Warning, "no session to save");
             return;
         };
-        match doc.save_to(path) {
-            Ok(()) => {
-                self.settings.remember(path);
-                self.say(Level::Info, format!("saved {}", path.display()));
-            }
-            Err(e) => self.say(Level::Error, format!("not saved: {e}")),
-        }
+        let session = Arc::clone(&doc.session);
+        let path = path.to_path_buf();
+        self.file_job(move || {
+            let r = files::write_session(&path, &session).map_err(|e| e.to_string());
+            FileDone::Saved(path, session, r)
+        });
     }
 
-    /// Writes the best solution's calibration JSON to `path`.
+    /// Writes the best solution's calibration JSON to `path` on the file thread.
     pub fn export_calibration_to(&mut self, path: &Path) {
         let Some(run) = self.analysis.best() else {
             self.say(Level::Warning, "nothing to export: solve first");
             return;
         };
         let cal = run.calibration();
-        match files::write_calibration(path, &cal) {
-            Ok(()) => self.say(
-                Level::Info,
-                format!(
+        let path = path.to_path_buf();
+        self.file_job(move || {
+            FileDone::Wrote(match files::write_calibration(&path, &cal) {
+                Ok(()) => Ok(format!(
                     "calibration ({} method) written to {}",
                     cal.method.as_str(),
                     path.display()
-                ),
-            ),
-            Err(e) => self.say(Level::Error, format!("calibration not written: {e}")),
-        }
+                )),
+                Err(e) => Err(format!("calibration not written: {e}")),
+            })
+        });
     }
 
-    /// Writes the session assembled with the best solution's v as a binary PLY cloud.
+    /// Writes the session assembled with the best solution's v as a binary PLY cloud, on
+    /// the file thread.
     pub fn export_ply_to(&mut self, path: &Path) {
         let (Some(doc), Some(run)) = (self.doc.as_ref(), self.analysis.best()) else {
             self.say(
@@ -330,12 +403,104 @@ impl Workbench {
             return;
         };
         let v = run.solution.direction;
-        match super::document::export_ply(path, &doc.session, &v, true) {
-            Ok(n) => self.say(
-                Level::Info,
-                format!("{n} points written to {}", path.display()),
-            ),
-            Err(e) => self.say(Level::Error, format!("cloud not written: {e}")),
+        let session = Arc::clone(&doc.session);
+        let path = path.to_path_buf();
+        self.file_job(move || {
+            FileDone::Wrote(
+                match super::document::export_ply(&path, &session, &v, true) {
+                    Ok(n) => Ok(format!("{n} points written to {}", path.display())),
+                    Err(e) => Err(format!("cloud not written: {e}")),
+                },
+            )
+        });
+    }
+
+    /// Asks the file thread which recent files (and the unfinished capture) exist.
+    pub(super) fn check_recent_files(&mut self) {
+        if self.recent_job.is_running() {
+            return;
+        }
+        let mut paths = self.settings.recent_files.clone();
+        paths.extend(
+            self.settings
+                .unfinished_capture
+                .as_ref()
+                .map(|u| u.path.clone()),
+        );
+        self.recent_exist.1 = Some(Instant::now());
+        if let Err(e) =
+            self.recent_job
+                .start(&self.jobs, "recent-files", move |_: &Reporter<()>, _| {
+                    paths
+                        .into_iter()
+                        .map(|p| {
+                            let e = p.exists();
+                            (p, e)
+                        })
+                        .collect()
+                })
+        {
+            self.say(Level::Warning, e);
+        }
+    }
+
+    /// Whether `path` was there at the last check (`false` until checked).
+    #[must_use]
+    pub fn recent_exists(&self, path: &Path) -> bool {
+        self.recent_exist
+            .0
+            .iter()
+            .any(|(p, e)| *e && p.as_path() == path)
+    }
+
+    fn poll_files(&mut self) {
+        if let Some(Err(e)) = self.settings_job.poll().map(|r| r.and_then(|r| r)) {
+            self.say(Level::Warning, format!("settings not saved: {e}"));
+        }
+        match self.recent_job.poll() {
+            Some(Ok(found)) => {
+                let first_check = self.recent_exist.0.is_empty();
+                self.recent_exist.0 = found;
+                if first_check && self.doc.is_none() && !self.rig.is_active() {
+                    self.resume_offer = self
+                        .settings
+                        .unfinished_capture
+                        .as_ref()
+                        .map(|u| u.path.clone())
+                        .filter(|p| self.recent_exists(p));
+                }
+            }
+            Some(Err(e)) => self.say(Level::Warning, e),
+            None => {}
+        }
+        let done = match self.file_job.poll() {
+            None => return,
+            Some(Ok(done)) => done,
+            Some(Err(e)) => {
+                self.say(Level::Error, e);
+                return;
+            }
+        };
+        match done {
+            FileDone::Opened(path, Ok(doc)) => self.opened(&path, doc),
+            FileDone::Opened(_, Err(e)) => self.say(Level::Error, format!("cannot open: {e}")),
+            FileDone::Saved(path, session, Ok(())) => {
+                if let Some(doc) = self
+                    .doc
+                    .as_mut()
+                    .filter(|d| Arc::ptr_eq(&d.session, &session))
+                {
+                    doc.path = Some(path.clone());
+                    doc.dirty = false;
+                }
+                self.settings.remember(&path);
+                self.say(Level::Info, format!("saved {}", path.display()));
+            }
+            FileDone::Saved(_, _, Err(e)) => self.say(Level::Error, format!("not saved: {e}")),
+            FileDone::Wrote(Ok(text)) => self.say(Level::Info, text),
+            FileDone::Wrote(Err(text)) => self.say(Level::Error, text),
+            FileDone::ValidationCalibration(path, r) => self.validation_calibration_read(&path, r),
+            FileDone::ValidationSession(path, r) => self.validation_session_read(&path, r),
         }
     }
 
@@ -522,10 +687,10 @@ impl Workbench {
         self.solve_job.is_running()
     }
 
-    /// Whether anything is still being worked out (sphere search or solve).
+    /// Whether anything is still being worked out (file, sphere search or solve).
     #[must_use]
     pub fn is_busy(&self) -> bool {
-        self.find_job.is_running() || self.solve_job.is_running()
+        self.find_job.is_running() || self.solve_job.is_running() || self.is_busy_with_files()
     }
 
     /// Cancels the running solve.
@@ -636,6 +801,7 @@ impl Workbench {
         self.poll_validate();
         self.poll_planning();
         self.poll_dialog();
+        self.poll_files();
     }
 
     // ---- frame -------------------------------------------------------------------
@@ -660,6 +826,7 @@ impl Workbench {
         if self.rig.is_active()
             || self.is_busy()
             || self.dialog_job.is_running()
+            || self.recent_job.is_running()
             || self.validate.job.is_running()
             || self.is_planning()
         {
@@ -756,7 +923,10 @@ impl Workbench {
                 ui.label(format!("{}{dirty}", doc.title()));
                 ui.separator();
             }
-            if self.find_job.is_running() {
+            if self.file_job.is_running() {
+                ui.spinner();
+                ui.label("reading or writing a file…");
+            } else if self.find_job.is_running() {
                 ui.spinner();
                 ui.label("finding the sphere…");
             } else if self.solve_job.is_running() {
@@ -787,5 +957,12 @@ impl eframe::App for Workbench {
 
     fn save(&mut self, _storage: &mut dyn eframe::Storage) {
         self.save_settings();
+    }
+
+    fn on_exit(&mut self, _gl: Option<&eframe::glow::Context>) {
+        // The window is closing: the one place the UI thread waits (briefly) for a file.
+        if !self.flush_settings(std::time::Duration::from_secs(2)) {
+            eprintln!("railcal: the settings were still being written at exit");
+        }
     }
 }

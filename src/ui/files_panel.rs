@@ -116,8 +116,16 @@ impl Workbench {
         if recent.is_empty() {
             ui.label("none yet");
         }
+        // Which files are still there is asked of the file thread every few seconds.
+        if self
+            .recent_exist
+            .1
+            .is_none_or(|t| t.elapsed() > std::time::Duration::from_secs(3))
+        {
+            self.check_recent_files();
+        }
         for p in recent {
-            let exists = p.exists();
+            let exists = self.recent_exists(&p);
             if ui
                 .add_enabled(exists, egui::Button::new(p.display().to_string()))
                 .on_disabled_hover_text("the file is no longer there")
@@ -223,9 +231,12 @@ impl Workbench {
             generated_at: report::utc_now(),
         };
         let html = report::render_html(&input);
-        match report::write_report(path, &html) {
-            Ok(()) => self.say(Level::Info, format!("report written to {}", path.display())),
-            Err(e) => self.say(Level::Error, format!("report not written: {e}")),
-        }
+        let path = path.to_path_buf();
+        self.file_job(move || {
+            super::app::FileDone::Wrote(match report::write_report(&path, &html) {
+                Ok(()) => Ok(format!("report written to {}", path.display())),
+                Err(e) => Err(format!("report not written: {e}")),
+            })
+        });
     }
 }

@@ -19,7 +19,7 @@ use crate::device::sequencer::{
     CaptureConfig, Outcome, Progress, SequencerCommand, SequencerEvent, SequencerHandle,
 };
 use crate::device::source::{LidarEvent, LidarHealth};
-use crate::model::RailToward;
+use crate::model::{RailToward, Session, Stop};
 
 /// What a connected rig carries besides its two handles.
 #[derive(Debug, Clone)]
@@ -58,6 +58,8 @@ pub struct CaptureRun {
     pub started: Instant,
     /// How it ended, once the sequencer said so (its thread may still be winding down).
     pub finished: Option<(Outcome, usize)>,
+    /// The session the sequencer writes, until its first stop makes it the document.
+    pub header: Option<Session>,
 }
 
 /// The devices.
@@ -249,25 +251,19 @@ impl Workbench {
         self.start_capture_into(path);
     }
 
-    /// A fresh file name in the capture folder.
+    /// A fresh file name in the capture folder (the time to the millisecond: unique
+    /// without asking the file system, which the UI thread never does).
     #[must_use]
     pub fn new_capture_path(&self) -> PathBuf {
-        let secs = std::time::SystemTime::now()
+        let now = std::time::SystemTime::now()
             .duration_since(std::time::UNIX_EPOCH)
-            .map_or(0, |d| d.as_secs());
-        let mut n = 0;
-        loop {
-            let name = if n == 0 {
-                format!("capture-{secs}.session.json")
-            } else {
-                format!("capture-{secs}-{n}.session.json")
-            };
-            let p = self.settings.capture_dir.join(name);
-            if !p.exists() {
-                return p;
-            }
-            n += 1;
-        }
+            .unwrap_or_default();
+        let name = format!(
+            "capture-{}-{:03}.session.json",
+            now.as_secs(),
+            now.subsec_millis()
+        );
+        self.settings.capture_dir.join(name)
     }
 
     /// Starts (or continues) a capture of the settings' plan into `out`.
@@ -295,16 +291,6 @@ impl Workbench {
             );
             self.rig = RigState::Connected(rig, meta);
             self.say(Level::Error, text);
-            return;
-        }
-        if let Some(dir) = out.parent()
-            && let Err(e) = std::fs::create_dir_all(dir)
-        {
-            self.rig = RigState::Connected(rig, meta);
-            self.say(
-                Level::Error,
-                format!("cannot create {}: {e}", dir.display()),
-            );
             return;
         }
         let Rig {
@@ -352,6 +338,7 @@ impl Workbench {
                     paused: false,
                     started: Instant::now(),
                     finished: None,
+                    header: None,
                 }));
             }
             Err(e) => {
@@ -469,13 +456,14 @@ impl Workbench {
             return;
         };
         let mut finished: Option<(Outcome, usize)> = None;
-        let mut captured = false;
+        let mut stops: Vec<Stop> = Vec::new();
         let mut messages: Vec<(Level, String)> = Vec::new();
         while let Ok(ev) = run.handle.try_recv() {
             match ev {
                 SequencerEvent::Progress(p) => run.progress = Some(p),
                 SequencerEvent::Revolution(r) => self.live.push(r, &self.settings),
-                SequencerEvent::StopCaptured { .. } => captured = true,
+                SequencerEvent::Session(session) => run.header = Some(*session),
+                SequencerEvent::StopCaptured { stop, .. } => stops.push(*stop),
                 SequencerEvent::OperatorPrompt { target_mm } => run.prompt_mm = Some(target_mm),
                 SequencerEvent::Warning(w) => messages.push((Level::Warning, w)),
                 SequencerEvent::Started {
@@ -493,11 +481,16 @@ impl Workbench {
             }
         }
         let out = run.out.clone();
+        let header = if stops.is_empty() && finished.is_none() {
+            None
+        } else {
+            run.header.take()
+        };
         for (l, m) in messages {
             self.say(l, m);
         }
-        if captured || finished.is_some() {
-            self.reload_capture(&out, finished.is_some());
+        if !stops.is_empty() || finished.is_some() {
+            self.append_captured(&out, header, stops, finished.is_some());
         }
         let RigState::Capturing(run) = &mut self.rig else {
             return;
@@ -565,28 +558,47 @@ impl Workbench {
         };
     }
 
-    /// Re-reads the session the capture is writing; `finished` also solves it.
-    fn reload_capture(&mut self, out: &std::path::Path, finished: bool) {
-        match Document::open(out) {
-            Ok(mut doc) => {
+    /// Adds the stops the sequencer sent to the capture's document (made from `header`,
+    /// the session it announced, at its first stops): the file is never read back.
+    /// Searches for the sphere from the third stop on, and when the run `finished`.
+    fn append_captured(
+        &mut self,
+        out: &std::path::Path,
+        header: Option<Session>,
+        stops: Vec<Stop>,
+        finished: bool,
+    ) {
+        let current = self.doc.as_mut().filter(|d| d.path.as_deref() == Some(out));
+        match (header, current) {
+            (Some(mut session), old) => {
+                if session.stops.is_empty() && stops.is_empty() {
+                    return;
+                }
+                session.stops.extend(stops);
+                let mut doc = Document::new(session, Some(out.to_path_buf()), Vec::new());
                 // Keep the user's exclusions for stops already seen.
-                if let Some(old) = self.doc.as_ref().filter(|d| d.path.as_deref() == Some(out)) {
-                    for (i, inc) in old.included.iter().enumerate() {
-                        if let Some(f) = doc.included.get_mut(i) {
-                            *f = *inc;
-                        }
+                if let Some(old) = old {
+                    for (f, inc) in doc.included.iter_mut().zip(&old.included) {
+                        *f = *inc;
                     }
                 }
-                doc.sync_included();
-                let n = doc.session.stops.len();
-                self.settings.remember(out);
                 self.doc = Some(doc);
-                self.view3d.invalidate();
-                if finished || n >= 3 {
-                    self.start_find();
-                }
             }
-            Err(e) => self.say(Level::Error, format!("cannot read the capture back: {e}")),
+            (None, Some(doc)) => {
+                // Unique unless a search still holds it: then one copy, not a re-read.
+                std::sync::Arc::make_mut(&mut doc.session)
+                    .stops
+                    .extend(stops);
+                doc.sync_included();
+            }
+            // Another session was opened meanwhile: the capture goes on in its file.
+            (None, None) => return,
+        }
+        self.settings.remember(out);
+        self.view3d.invalidate();
+        let n = self.doc.as_ref().map_or(0, |d| d.session.stops.len());
+        if finished || n >= 3 {
+            self.start_find();
         }
     }
 

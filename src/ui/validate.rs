@@ -11,7 +11,7 @@ use std::sync::Arc;
 use egui::{Color32, Ui};
 use nalgebra::{Point3, Vector3};
 
-use super::app::{Level, Workbench};
+use super::app::{FileDone, Level, Workbench};
 use super::jobs::{JobSlot, Reporter};
 use super::view3d::{CloudLayer, PolygonOverlay, Scene3d, View3d};
 use super::widgets;
@@ -209,9 +209,22 @@ impl Workbench {
         }
     }
 
-    /// Reads the calibration to validate from a file.
+    /// Reads the calibration to validate from a file, on the file thread.
     pub fn validate_calibration_file(&mut self, path: &Path) {
-        match files::read_calibration(path) {
+        let path = path.to_path_buf();
+        self.file_job(move || {
+            let r = files::read_calibration(&path).map_err(|e| e.to_string());
+            FileDone::ValidationCalibration(path, r)
+        });
+    }
+
+    /// Takes in the calibration read for validation.
+    pub(super) fn validation_calibration_read(
+        &mut self,
+        path: &Path,
+        read: Result<crate::model::Calibration, String>,
+    ) {
+        match read {
             Ok(c) => {
                 self.validate.calibration = Some(ValidationCalibration {
                     source: path.display().to_string(),
@@ -226,11 +239,23 @@ impl Workbench {
         }
     }
 
-    /// Reads the scan of the known object from a file (it may omit the sphere radius).
+    /// Reads the scan of the known object from a file (it may omit the sphere radius), on
+    /// the file thread.
     pub fn validate_session_file(&mut self, path: &Path) {
-        match files::read_session(path) {
-            Ok(l) => {
-                self.validate.session = Some((path.to_path_buf(), Arc::new(l.session)));
+        let path = path.to_path_buf();
+        self.file_job(move || {
+            let r = files::read_session(&path)
+                .map(|l| l.session)
+                .map_err(|e| e.to_string());
+            FileDone::ValidationSession(path, r)
+        });
+    }
+
+    /// Takes in the scan read for validation.
+    pub(super) fn validation_session_read(&mut self, path: &Path, read: Result<Session, String>) {
+        match read {
+            Ok(session) => {
+                self.validate.session = Some((path.to_path_buf(), Arc::new(session)));
                 self.validate.result = None;
                 self.validate.picked.clear();
                 self.say(

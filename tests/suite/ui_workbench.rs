@@ -163,10 +163,12 @@ fn capture_solve_and_exclude_on_the_simulated_rig() {
     // Export the calibration and the cloud through the app's own file actions.
     let cal = dir.path().join("out.calib.json");
     h.state_mut().export_calibration_to(&cal);
+    step_until(&mut h, "the calibration file", |a| !a.is_busy());
     let back = railcal::files::read_calibration(&cal).unwrap();
     assert!((back.direction[0] - lib17.direction.x).abs() < 1e-12);
     let ply = dir.path().join("out.ply");
     h.state_mut().export_ply_to(&ply);
+    step_until(&mut h, "the PLY file", |a| !a.is_busy());
     let bytes = std::fs::read(&ply).unwrap();
     assert!(
         railcal::files::ply::read_ply(&bytes, "out.ply")
@@ -199,10 +201,11 @@ fn a_bad_file_shows_its_error_and_keeps_the_open_session() {
     h.step();
     h.get_by_label("Open").click();
     h.step();
+    step_until(&mut h, "the bad file to be read", |a| !a.is_busy());
     let status = h.state().last_status().unwrap().text.clone();
     assert!(status.contains("bad.session.json"), "{status}");
     assert!(
-        h.query_by_label_contains("cannot open").is_some(),
+        h.query_all_by_label_contains("cannot open").count() >= 1,
         "shown in the log"
     );
     // Nothing already loaded is lost.
@@ -248,6 +251,7 @@ fn settings_survive_a_restart() {
     app.settings.plan_step_mm = 2.5;
     app.settings.rail_port = "/dev/ttyACM7".into();
     app.save_settings();
+    assert!(app.flush_settings(Duration::from_secs(10)));
     let (back, msg) = Settings::load(&path);
     assert_eq!(msg, None);
     assert_eq!(back.plan_step_mm, 2.5);
@@ -262,8 +266,10 @@ fn validate_measures_the_box_and_checks_nominal_values() {
     click_tab(&mut h, Tab::Validate);
     h.state_mut()
         .validate_calibration_file(&root.join("assets/box_validation.calib.json"));
+    step_until(&mut h, "the calibration to load", |a| !a.is_busy());
     h.state_mut()
         .validate_session_file(&root.join("assets/box_validation.session.json"));
+    step_until(&mut h, "the scan to load", |a| !a.is_busy());
     h.get_by_label("Measure").click();
     step_until(&mut h, "the measurement", |a| a.validate.result.is_some());
     let pairs = h.state().validate.pairs();
@@ -358,6 +364,7 @@ fn the_report_button_writes_a_self_contained_report() {
     h.step();
     h.get_by_label("Write report").click();
     h.step();
+    step_until(&mut h, "the report file", |a| !a.is_busy());
     let html = std::fs::read_to_string(&out).unwrap();
     let v = h
         .state()
@@ -374,7 +381,7 @@ fn the_report_button_writes_a_self_contained_report() {
         "the diagnostics are in the report"
     );
     assert!(!html.contains("<script") && !html.contains("https://"));
-    assert!(h.query_by_label_contains("report written to").is_some());
+    assert!(h.query_all_by_label_contains("report written to").count() >= 1);
 }
 
 #[test]
@@ -408,7 +415,9 @@ fn an_unfinished_capture_is_offered_for_resuming_and_completes_in_the_same_file(
 
     // Reopening the file offers the resume; it captures the missing stops into it.
     h.state_mut().open_path(&path);
-    h.step();
+    step_until(&mut h, "the partial file to open", |a| {
+        a.resume_offer.is_some()
+    });
     assert_eq!(h.state().resume_offer.as_deref(), Some(path.as_path()));
     assert!(h.query_by_label_contains("An unfinished capture").is_some());
     h.get_by_label("Resume capture").click();
@@ -505,4 +514,44 @@ fn a_worker_that_panics_shows_its_error_and_gives_its_button_back() {
         h.query_by_label_contains("predicted 1σ cone of v")
             .is_some()
     );
+}
+
+#[test]
+fn frames_keep_coming_while_a_large_session_opens() {
+    let dir = tempfile::tempdir().unwrap();
+    // The built-in big case: 300 stops of 2000 rays.
+    let cfg = railcal::sim::scenario("big").unwrap();
+    let (session, _) = railcal::sim::simulate(&cfg, 1);
+    assert_eq!(session.stops.len(), 300);
+    assert_eq!(session.stops[0].scans[0].range_mm.len(), 2000);
+    let path = dir.path().join("big.session.json");
+    railcal::files::write_session(&path, &session).unwrap();
+
+    let mut h = harness(fast_sim_settings(dir.path()));
+    h.state_mut().open_path(&path);
+    let mut frames_while_loading = 0;
+    while h.state().doc.is_none() {
+        h.step();
+        if h.state().doc.is_none() {
+            frames_while_loading += 1;
+            // The status line says what is going on meanwhile.
+            assert!(
+                h.query_by_label_contains("reading or writing a file")
+                    .is_some()
+            );
+        }
+        assert!(
+            frames_while_loading < 100_000,
+            "the session never arrived: {:?}",
+            h.state().last_status()
+        );
+    }
+    assert!(
+        frames_while_loading > 0,
+        "the UI waited for the file instead of drawing"
+    );
+    assert_eq!(h.state().doc.as_ref().unwrap().session.stops.len(), 300);
+    step_until(&mut h, "the big session's solve", |a| {
+        !a.is_busy() && a.analysis.joint.is_some()
+    });
 }
