@@ -1,7 +1,10 @@
 //! Frame CPU time of the workbench itself, stepped headless in an egui_kittest harness
 //! (the UI pass and the tessellation of its shapes, no GPU): every panel with a 2000-point live scan, 35 stops and
 //! a ~100k-point 3D cloud; then frames drawn while the big case (300 stops × 2000 rays) is
-//! found and solved on the worker threads. Prints median, 95th percentile and worst.
+//! found and solved on the worker threads; then a 1200 × 2000 session opened from its
+//! file, searched and solved, with the UI thread's own CPU time per frame (what the UI
+//! pass costs, whatever the workers take from the two cores). Prints median, 95th
+//! percentile and worst.
 //!
 //! `cargo bench --bench ui_frames`
 
@@ -38,6 +41,38 @@ fn frame_ms(h: &mut Harness<'_, Workbench>) -> f64 {
     let primitives = h.ctx.tessellate(out.shapes, out.pixels_per_point);
     std::hint::black_box(primitives);
     t.elapsed().as_secs_f64() * 1e3
+}
+
+/// CPU time of the calling thread, s (Linux: `CLOCK_THREAD_CPUTIME_ID`).
+#[cfg(target_os = "linux")]
+fn thread_cpu_s() -> f64 {
+    #[repr(C)]
+    struct Timespec {
+        tv_sec: i64,
+        tv_nsec: i64,
+    }
+    unsafe extern "C" {
+        fn clock_gettime(clock: i32, ts: *mut Timespec) -> i32;
+    }
+    const CLOCK_THREAD_CPUTIME_ID: i32 = 3;
+    let mut ts = Timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: clock_gettime writes one timespec through a valid pointer; glibc is linked.
+    let rc = unsafe { clock_gettime(CLOCK_THREAD_CPUTIME_ID, &raw mut ts) };
+    if rc == 0 {
+        ts.tv_sec as f64 + ts.tv_nsec as f64 * 1e-9
+    } else {
+        f64::NAN
+    }
+}
+
+/// One frame: (UI thread CPU ms, wall ms).
+fn frame_cpu_ms(h: &mut Harness<'_, Workbench>) -> (f64, f64) {
+    let c0 = thread_cpu_s();
+    let wall = frame_ms(h);
+    ((thread_cpu_s() - c0) * 1e3, wall)
 }
 
 fn time_frames(h: &mut Harness<'_, Workbench>, n: usize) -> Vec<f64> {
@@ -134,6 +169,75 @@ fn main() {
         None => println!(
             "  big case: no solution ({:?})",
             h.state().analysis.find_error
+        ),
+    }
+
+    huge_case(&mut h);
+}
+
+/// A 1200-stop × 2000-ray session opened from its file, searched and solved while the UI
+/// draws: the UI thread's CPU per frame, and its wall time.
+fn huge_case(h: &mut Harness<'_, Workbench>) {
+    let mut cfg = sim::scenario("big").expect("big scenario");
+    let first = cfg.rail_mm.first().copied().unwrap_or(0.0);
+    // The big case's span, four times as densely.
+    cfg.rail_mm = (0..1200).map(|i| first + 0.15 * f64::from(i)).collect();
+    let (session, _) = sim::simulate(&cfg, 11);
+    let dir = tempfile::tempdir().expect("temp dir");
+    let path = dir.path().join("huge.session.json");
+    railcal::files::write_session(&path, &session).expect("write the huge session");
+    let bytes = std::fs::metadata(&path).map_or(0, |m| m.len());
+    drop(session);
+    h.state_mut().tab = Tab::Solve;
+    let t0 = Instant::now();
+    h.state_mut().open_path(&path);
+    let mut cpu = Vec::new();
+    let mut wall = Vec::new();
+    let mut opened_s = None;
+    while (h
+        .state()
+        .doc
+        .as_ref()
+        .is_none_or(|d| d.session.stops.len() != 1200)
+        || h.state().is_busy())
+        && t0.elapsed() < Duration::from_secs(300)
+    {
+        let (c, w) = frame_cpu_ms(h);
+        cpu.push(c);
+        wall.push(w);
+        if opened_s.is_none()
+            && h.state()
+                .doc
+                .as_ref()
+                .is_some_and(|d| d.session.stops.len() == 1200)
+        {
+            opened_s = Some(t0.elapsed().as_secs_f64());
+        }
+    }
+    let busy_s = t0.elapsed().as_secs_f64();
+    let over = wall.iter().filter(|w| **w > 1e3 / 60.0).count();
+    let (cmed, cp95, cmax) = stats(cpu);
+    let (wmed, wp95, wmax) = stats(wall.clone());
+    println!(
+        "huge case (1200 stops × 2000 rays, {:.0} MB file): opened in {:.2} s, found and solved by {busy_s:.2} s, {} frames drawn meanwhile",
+        bytes as f64 / 1e6,
+        opened_s.unwrap_or(f64::NAN),
+        wall.len()
+    );
+    println!("  UI thread CPU per frame: median {cmed:.2} ms, p95 {cp95:.2} ms, max {cmax:.2} ms");
+    println!(
+        "  wall per frame: median {wmed:.2} ms, p95 {wp95:.2} ms, max {wmax:.2} ms; {over} of {} frames over 16.7 ms",
+        wall.len()
+    );
+    match h.state().analysis.joint.as_ref() {
+        Some(r) => println!(
+            "  huge-case joint solution: {} stops, E = {:.4} mm",
+            r.solution.stops_used, r.solution.mean_abs_residual_mm
+        ),
+        None => println!(
+            "  huge case: no solution ({:?}; {:?})",
+            h.state().analysis.find_error,
+            h.state().last_status().map(|s| &s.text)
         ),
     }
 }
