@@ -4,7 +4,7 @@
 use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
 
-use crate::model::{IterationRecord, Session};
+use crate::model::{IterationRecord, Method, Session};
 use crate::solver::joint::{self, JointOptions, Loss};
 use crate::solver::noise::RangeNoise;
 use crate::solver::paper::{self, Exclude, PaperOptions};
@@ -12,21 +12,11 @@ use crate::solver::planes::{PlaneOptions, band_for_noise_mm};
 use crate::solver::sphere_find::{FindError, FindOptions, Roi, SphereDetection, find_sphere};
 use crate::solver::{Solution, SolveError, StopPoints};
 
-/// Which solver.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub enum MethodChoice {
-    /// Joint maximum-likelihood fit of centre and direction.
-    #[default]
-    Joint,
-    /// The paper's alternating method (Liu et al. 2025), the baseline.
-    Paper,
-}
-
 /// Everything that shapes a calibration apart from the data.
 #[derive(Debug, Clone, PartialEq)]
 pub struct CalibrateOptions {
     /// Which solver.
-    pub method: MethodChoice,
+    pub method: Method,
     /// Estimate the sphere radius too (joint method only).
     pub free_radius: bool,
     /// Robust loss of the joint method.
@@ -44,7 +34,7 @@ pub struct CalibrateOptions {
 impl Default for CalibrateOptions {
     fn default() -> Self {
         Self {
-            method: MethodChoice::Joint,
+            method: Method::Joint,
             free_radius: false,
             loss: Loss::None,
             roi: None,
@@ -148,11 +138,11 @@ pub fn solve(
     observer: &mut dyn FnMut(&IterationRecord),
 ) -> Result<Solution, SolveError> {
     match opts.method {
-        MethodChoice::Joint => {
+        Method::Joint => {
             let jo = joint_options(session, radius_mm, opts, cancel);
             joint::solve_with_observer(stops, &jo, observer)
         }
-        MethodChoice::Paper => {
+        Method::Paper => {
             let defaults = PaperOptions::default();
             let po = PaperOptions {
                 exclude: opts.exclude,

@@ -17,8 +17,6 @@ mod scan;
 mod simulate;
 mod solve;
 
-pub use solve::termination_text;
-
 use std::ffi::OsString;
 use std::io::Write;
 

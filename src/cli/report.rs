@@ -21,7 +21,7 @@ use nalgebra::Vector3;
 use super::{CliError, Output, write_report};
 use crate::files;
 use crate::model::{IterationRecord, Method};
-use crate::pipeline::{self, CalibrateOptions, MethodChoice};
+use crate::pipeline::{self, CalibrateOptions};
 use crate::report::{self, NominalCheck, ReportInput, ValidationInput};
 use crate::solver::crlb::covariance_at;
 use crate::solver::diagnostics::{self, DiagnosticOptions};
@@ -103,10 +103,7 @@ pub fn run(args: &ReportArgs, io: &mut Output<'_>) -> Result<(), CliError> {
         .sphere_radius_mm
         .unwrap_or(calibration.sphere_radius_mm);
     let opts = CalibrateOptions {
-        method: match calibration.method {
-            Method::Joint => MethodChoice::Joint,
-            Method::Paper => MethodChoice::Paper,
-        },
+        method: calibration.method,
         free_radius: calibration.radius_estimated,
         roi: args.roi,
         noise_mm: args.noise_mm,
@@ -160,8 +157,8 @@ pub fn run(args: &ReportArgs, io: &mut Output<'_>) -> Result<(), CliError> {
     let mut other: Option<(String, Vec<IterationRecord>)> = None;
     if args.compare {
         let (method, name) = match calibration.method {
-            Method::Joint => (MethodChoice::Paper, "paper"),
-            Method::Paper => (MethodChoice::Joint, "joint"),
+            Method::Joint => (Method::Paper, "paper"),
+            Method::Paper => (Method::Joint, "joint"),
         };
         let other_opts = CalibrateOptions {
             method,
@@ -190,7 +187,7 @@ pub fn run(args: &ReportArgs, io: &mut Output<'_>) -> Result<(), CliError> {
             session,
             stated_mm,
             &CalibrateOptions {
-                method: MethodChoice::Joint,
+                method: Method::Joint,
                 ..opts.clone()
             },
             None,

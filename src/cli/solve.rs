@@ -8,14 +8,14 @@ use clap::{Args, ValueEnum};
 
 use super::{CliError, Output, write_report};
 use crate::files;
+use crate::model::Method;
 use crate::model::{Calibration, Session};
-use crate::pipeline::{self, CalibrateOptions, MethodChoice};
+use crate::pipeline::{self, CalibrateOptions};
 use crate::solver::Solution;
 use crate::solver::diagnostics::{self, DiagnosticOptions, Diagnostics};
 use crate::solver::joint::Loss;
 use crate::solver::noise::RangeNoise;
 use crate::solver::paper::Exclude;
-use crate::solver::solution::{Convergence, Termination};
 use crate::solver::sphere_find::{Roi, SphereDetection};
 
 /// Solver choice on the command line.
@@ -135,14 +135,14 @@ pub fn run(args: &SolveArgs, io: &mut Output<'_>) -> Result<(), CliError> {
         (None, None) => Exclude::PaperFraction,
     };
     let method = match args.method {
-        MethodArg::Joint => MethodChoice::Joint,
+        MethodArg::Joint => Method::Joint,
         MethodArg::Paper => {
             if args.free_radius || args.loss != LossArg::None {
                 return Err(CliError::Input(
                     "--method paper: the paper's method has a known radius and no robust loss; drop --free-radius and --loss".into(),
                 ));
             }
-            MethodChoice::Paper
+            Method::Paper
         }
     };
     let opts = CalibrateOptions {
@@ -225,20 +225,6 @@ fn diagnostics_table(t: &mut String, d: &Diagnostics) {
         writeln!(t, "     {}", s.reason).ok();
     }
     writeln!(t, "overall                    {}", d.worst().as_str()).ok();
-}
-
-/// Why the solver stopped, in words.
-pub fn termination_text(t: &Termination) -> &'static str {
-    match t {
-        Termination::Converged { criterion } => match criterion {
-            Convergence::StepSize => "converged: step below tolerance",
-            Convergence::CostChange => "converged: cost no longer falling",
-            Convergence::Gradient => "converged: gradient below tolerance",
-            Convergence::NoFurtherDecrease => "converged: no step lowers the cost",
-        },
-        Termination::MaxIterations => "stopped at the iteration limit, not converged",
-        Termination::Cancelled => "cancelled",
-    }
 }
 
 /// The human summary of a solve.
@@ -341,7 +327,7 @@ fn summary(
     writeln!(
         t,
         "iterations             {iterations} ({})",
-        termination_text(&solution.termination)
+        solution.termination
     )
     .ok();
     if let (Some(first), Some(last)) = (solution.iterations.first(), solution.iterations.last()) {

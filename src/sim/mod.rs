@@ -25,6 +25,7 @@ pub mod lidar;
 pub mod rail;
 pub mod scenario;
 pub mod scene;
+pub mod synth;
 pub mod truth;
 
 use nalgebra::Point3;

@@ -214,7 +214,7 @@ pub fn covariance_at(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::solver::synth::Scene;
+    use crate::sim::synth::Scene;
     use rand::SeedableRng;
     use rand_chacha::ChaCha20Rng;
 

@@ -195,7 +195,7 @@ pub(crate) fn closed_form_on(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::solver::synth::{Scene, angle_between};
+    use crate::sim::synth::{Scene, angle_between};
     use rand::SeedableRng;
     use rand_chacha::ChaCha20Rng;
 

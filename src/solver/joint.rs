@@ -375,7 +375,7 @@ pub(crate) fn levenberg_marquardt(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::solver::synth::{Scene, angle_between};
+    use crate::sim::synth::{Scene, angle_between};
     use rand::SeedableRng;
     use rand_chacha::ChaCha20Rng;
 

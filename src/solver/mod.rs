@@ -18,12 +18,6 @@ pub mod sphere_find;
 
 pub use solution::{Solution, SolveError};
 
-#[cfg(test)]
-use noise::RangeNoise;
-#[cfg(test)]
-#[path = "../../tests/suite/common/synth.rs"]
-pub(crate) mod synth;
-
 use nalgebra::Point2;
 
 /// One stop's sphere points, as the solvers take them.

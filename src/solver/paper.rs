@@ -537,7 +537,7 @@ fn solve_eq10(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::solver::synth::{Scene, angle_between};
+    use crate::sim::synth::{Scene, angle_between};
     use rand::SeedableRng;
     use rand_chacha::ChaCha20Rng;
 

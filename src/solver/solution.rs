@@ -128,6 +128,22 @@ impl Termination {
     }
 }
 
+/// Why the solver stopped, in words (the CLI's summary and the workbench say the same).
+impl std::fmt::Display for Termination {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Termination::Converged { criterion } => match criterion {
+                Convergence::StepSize => "converged: step below tolerance",
+                Convergence::CostChange => "converged: cost no longer falling",
+                Convergence::Gradient => "converged: gradient below tolerance",
+                Convergence::NoFurtherDecrease => "converged: no step lowers the cost",
+            },
+            Termination::MaxIterations => "stopped at the iteration limit, not converged",
+            Termination::Cancelled => "cancelled",
+        })
+    }
+}
+
 /// Something the caller should know about a solution that is not an error.
 #[derive(Debug, Clone, PartialEq)]
 pub enum SolveWarning {

@@ -15,8 +15,9 @@ use super::scene::SceneView;
 use super::settings::{LossSetting, MethodSetting, Settings};
 use crate::device::source::Waker;
 use crate::files;
+use crate::model::Method;
 use crate::model::{IterationRecord, Session};
-use crate::pipeline::{self, CalibrateOptions, MethodChoice};
+use crate::pipeline::{self, CalibrateOptions};
 use crate::solver::joint::Loss;
 use crate::solver::sphere_find::{Roi, SphereDetection};
 
@@ -137,13 +138,13 @@ pub struct Workbench {
     /// Status log, newest last.
     pub status: Vec<StatusEntry>,
     /// Error curves of the solve in progress, per method.
-    pub live_curve: Vec<(MethodChoice, IterationRecord)>,
+    pub live_curve: Vec<(Method, IterationRecord)>,
     /// Text of the path field in the Files panel (for machines without file dialogs).
     pub path_input: String,
     /// Text of the ROI field.
     pub roi_input: String,
     pub(super) find_job: JobSlot<FindDone>,
-    pub(super) solve_job: JobSlot<SolveDone, (MethodChoice, IterationRecord)>,
+    pub(super) solve_job: JobSlot<SolveDone, (Method, IterationRecord)>,
     pub(super) dialog_job: JobSlot<DialogResult>,
     /// Reading and writing files (one at a time, never on the UI thread).
     pub(super) file_job: JobSlot<FileDone>,
@@ -561,14 +562,14 @@ impl Workbench {
 
     /// The options of the Solve panel, for one method.
     #[must_use]
-    pub fn calibrate_options(&self, method: MethodChoice) -> CalibrateOptions {
+    pub fn calibrate_options(&self, method: Method) -> CalibrateOptions {
         let s = &self.settings;
         let scale_mm = s.loss_scale_mm.max(1e-3);
         CalibrateOptions {
             method,
-            free_radius: s.free_radius && method == MethodChoice::Joint,
+            free_radius: s.free_radius && method == Method::Joint,
             loss: match (method, s.loss) {
-                (MethodChoice::Paper, _) | (_, LossSetting::None) => Loss::None,
+                (Method::Paper, _) | (_, LossSetting::None) => Loss::None,
                 (_, LossSetting::Huber) => Loss::Huber { scale_mm },
                 (_, LossSetting::Cauchy) => Loss::Cauchy { scale_mm },
             },
@@ -596,7 +597,7 @@ impl Workbench {
         };
         let session: Arc<Session> = Arc::clone(&doc.session);
         let radius_mm = self.radius_mm();
-        let opts = self.calibrate_options(MethodChoice::Joint);
+        let opts = self.calibrate_options(Method::Joint);
         let generation = self.generation;
         let job = self
             .find_job
@@ -628,10 +629,10 @@ impl Workbench {
         let stops = crate::pipeline::included_points(det, Some(&doc.included));
         let session: Arc<Session> = Arc::clone(&doc.session);
         let radius_mm = self.analysis.radius_mm.unwrap_or_else(|| self.radius_mm());
-        let methods: Vec<MethodChoice> = match self.settings.method {
-            MethodSetting::Joint => vec![MethodChoice::Joint],
-            MethodSetting::Paper => vec![MethodChoice::Paper],
-            MethodSetting::Both => vec![MethodChoice::Joint, MethodChoice::Paper],
+        let methods: Vec<Method> = match self.settings.method {
+            MethodSetting::Joint => vec![Method::Joint],
+            MethodSetting::Paper => vec![Method::Paper],
+            MethodSetting::Both => vec![Method::Joint, Method::Paper],
         };
         let options: Vec<CalibrateOptions> =
             methods.iter().map(|m| self.calibrate_options(*m)).collect();
@@ -640,7 +641,7 @@ impl Workbench {
         let job = self.solve_job.start(
             &self.jobs,
             "solver",
-            move |rep: &Reporter<(MethodChoice, IterationRecord)>, cancel| {
+            move |rep: &Reporter<(Method, IterationRecord)>, cancel| {
                 let mut done = SolveDone {
                     generation,
                     joint: None,
@@ -669,8 +670,8 @@ impl Workbench {
                     })
                     .map_err(|e| e.to_string());
                     match method {
-                        MethodChoice::Joint => done.joint = Some(result),
-                        MethodChoice::Paper => done.paper = Some(result),
+                        Method::Joint => done.joint = Some(result),
+                        Method::Paper => done.paper = Some(result),
                     }
                 }
                 done

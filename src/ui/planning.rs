@@ -8,7 +8,8 @@ use egui::Ui;
 use super::app::{Level, Workbench};
 use super::jobs::{JobSlot, Reporter};
 use super::widgets;
-use crate::pipeline::{self, MethodChoice};
+use crate::model::Method;
+use crate::pipeline;
 use crate::solver::diagnostics::{self, DiagnosticOptions, Diagnostics, Verdict};
 use crate::solver::planner::{self, Plan, PlanPrediction, PlanSpec, SuggestLimits, Suggestion};
 
@@ -126,7 +127,7 @@ impl Workbench {
         let stops = crate::pipeline::included_points(det, Some(&doc.included));
         let solution = run.solution.clone();
         let radius = self.analysis.radius_mm.unwrap_or_else(|| self.radius_mm());
-        let opts = self.calibrate_options(MethodChoice::Joint);
+        let opts = self.calibrate_options(Method::Joint);
         let session = std::sync::Arc::clone(&doc.session);
         let generation = self.generation;
         let job = self.planning.diagnostics_job.start(

@@ -10,7 +10,7 @@ use super::app::Workbench;
 use super::document::{SolveRun, support_warnings};
 use super::settings::{LossSetting, MethodSetting};
 use super::widgets::{self, vec3};
-use crate::pipeline::MethodChoice;
+use crate::model::Method;
 
 const JOINT_COLOR: Color32 = Color32::from_rgb(40, 120, 220);
 const PAPER_COLOR: Color32 = Color32::from_rgb(220, 110, 30);
@@ -192,8 +192,8 @@ impl Workbench {
     fn error_chart(&self, ui: &mut Ui) {
         ui.label("Iteration error (Fig. 4)")
             .on_hover_text("E_m, the mean distance of the sphere points from the sphere, after each iteration m (0 = the initial estimate).");
-        let curves: Vec<(MethodChoice, Vec<[f64; 2]>)> = if self.is_solving() {
-            [MethodChoice::Joint, MethodChoice::Paper]
+        let curves: Vec<(Method, Vec<[f64; 2]>)> = if self.is_solving() {
+            [Method::Joint, Method::Paper]
                 .into_iter()
                 .map(|m| {
                     let pts = self
@@ -207,8 +207,8 @@ impl Workbench {
                 .collect()
         } else {
             [
-                (MethodChoice::Joint, self.analysis.joint.as_ref()),
-                (MethodChoice::Paper, self.analysis.paper.as_ref()),
+                (Method::Joint, self.analysis.joint.as_ref()),
+                (Method::Paper, self.analysis.paper.as_ref()),
             ]
             .into_iter()
             .filter_map(|(m, r)| {
@@ -235,8 +235,8 @@ impl Workbench {
                         continue;
                     }
                     let (name, color) = match m {
-                        MethodChoice::Joint => ("joint", JOINT_COLOR),
-                        MethodChoice::Paper => ("paper", PAPER_COLOR),
+                        Method::Joint => ("joint", JOINT_COLOR),
+                        Method::Paper => ("paper", PAPER_COLOR),
                     };
                     plot.line(
                         Line::new(name, PlotPoints::from(pts.clone()))
@@ -291,10 +291,7 @@ impl Workbench {
             });
         if let Some(r) = joint.or(paper) {
             ui.add_space(6.0);
-            ui.label(format!(
-                "stopped: {}",
-                crate::cli::termination_text(&r.solution.termination)
-            ));
+            ui.label(format!("stopped: {}", r.solution.termination));
         }
         ui.add_space(10.0);
         self.diagnostics_section(ui);

@@ -8,7 +8,7 @@ use railcal::solver::planner::{Plan, PlanSpec, SuggestLimits, predict, suggest_p
 use rand::SeedableRng;
 use rand_chacha::ChaCha20Rng;
 
-use crate::common::synth;
+use railcal::sim::synth;
 use synth::{Scene, angle_between};
 
 fn spec() -> PlanSpec {

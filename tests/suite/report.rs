@@ -7,8 +7,9 @@ use crate::common::cli as common_cli;
 use common_cli::*;
 
 use railcal::files;
+use railcal::model::Method;
 use railcal::model::{Calibration, IterationRecord, Session};
-use railcal::pipeline::{self, CalibrateOptions, MethodChoice};
+use railcal::pipeline::{self, CalibrateOptions};
 use railcal::report::{self, ReportInput, civil_from_days, format_utc};
 use railcal::solver::Solution;
 use railcal::solver::sphere_find::SphereDetection;
@@ -17,7 +18,7 @@ const DATE: &str = "2026-12-13 01:01:01 UTC";
 
 /// The paper-like sample, the sphere found in it and a solve of `method` on the stops
 /// `included` keeps.
-fn solved(method: MethodChoice, included: &[bool]) -> (Session, SphereDetection, Solution) {
+fn solved(method: Method, included: &[bool]) -> (Session, SphereDetection, Solution) {
     let session = files::read_session(&data("paper_like.session.json"))
         .unwrap()
         .session;
@@ -79,8 +80,8 @@ fn assert_self_contained(html: &str) {
 fn report_holds_results_charts_stops_version_and_date() {
     let mut included = vec![true; 35];
     included[3] = false;
-    let (session, detection, joint) = solved(MethodChoice::Joint, &included);
-    let (_, _, paper) = solved(MethodChoice::Paper, &included);
+    let (session, detection, joint) = solved(Method::Joint, &included);
+    let (_, _, paper) = solved(Method::Paper, &included);
     assert_eq!(session.stops.len(), 35);
     let html = render(&session, &detection, &joint, &paper);
     assert!(html.starts_with("<!DOCTYPE html>"));
@@ -124,7 +125,7 @@ fn report_holds_results_charts_stops_version_and_date() {
 #[test]
 fn text_from_files_is_escaped() {
     let included = vec![true; 35];
-    let (mut session, detection, joint) = solved(MethodChoice::Joint, &included);
+    let (mut session, detection, joint) = solved(Method::Joint, &included);
     session.notes = Some("<script>alert('x')</script> & <b>bold</b>".to_owned());
     let lidar = session.lidar.as_mut().unwrap();
     lidar.model = Some("\"><svg onload=x>".to_owned());

@@ -15,7 +15,7 @@ use railcal::solver::{crlb, joint};
 use rand::SeedableRng;
 use rand_chacha::ChaCha20Rng;
 
-use crate::common::synth;
+use railcal::sim::synth;
 use railcal::solver::StopPoints;
 use synth::{Scene, angle_between};
 

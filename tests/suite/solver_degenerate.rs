@@ -9,7 +9,7 @@ use railcal::solver::{SolveError, StopPoints, initial};
 use rand::SeedableRng;
 use rand_chacha::ChaCha20Rng;
 
-use crate::common::synth;
+use railcal::sim::synth;
 use synth::Scene;
 
 /// Runs all three solvers; returns their errors (panics if any returns a non-finite result).

@@ -8,7 +8,7 @@ use railcal::solver::{StopPoints, initial};
 use rand::SeedableRng;
 use rand_chacha::ChaCha20Rng;
 
-use crate::common::synth;
+use railcal::sim::synth;
 use synth::{Scene, angle_between};
 
 /// Noise-free data: the solution is exact up to rounding.

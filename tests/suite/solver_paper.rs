@@ -11,7 +11,7 @@ use railcal::solver::solution::{Convergence, Termination};
 use rand::SeedableRng;
 use rand_chacha::ChaCha20Rng;
 
-use crate::common::synth;
+use railcal::sim::synth;
 use synth::{Scene, angle_between};
 
 /// Noise-free data with correct h signs: every step of the method is exact.

@@ -13,7 +13,7 @@ use rand::SeedableRng;
 use rand::seq::SliceRandom;
 use rand_chacha::ChaCha20Rng;
 
-use crate::common::synth;
+use railcal::sim::synth;
 use synth::{Scene, angle_between};
 
 /// Noise-free recovery, known radius (conditioning varies a lot across geometries).

@@ -1,31 +1,35 @@
-//! Test-support generator of synthetic sphere scans (shared by the solver's unit tests and
-//! the `tests/suite` integration tests; included by `#[path]`, so it names the crate's
-//! types through its parent module, which must have `StopPoints` and `RangeNoise` in scope).
+//! A generator of synthetic sphere points straight in the solvers' form ([`StopPoints`]),
+//! with no session or scene in between: what the solver's unit tests, the integration
+//! tests and the benches draw their ground truth from.
 //!
 //! The lidar at stop k sits at o_k = d_k v in frame 0 with its axes parallel to frame 0's; a
 //! beam at angle θ is the ray o_k + t (cos θ, sin θ, 0). The first hit on the sphere gives the
 //! range ρ = t; Gaussian noise of σ_ρ(cos ι) (the `RangeNoise` model) is added along the beam,
 //! then ρ is quantised. The point in frame k is ρ (cos θ, sin θ).
 
-#![allow(dead_code)]
-
 use nalgebra::{Point2, Point3, Vector3};
 use rand::Rng;
 use rand_distr::{Distribution, StandardNormal};
 
-use super::{RangeNoise, StopPoints};
+use crate::solver::StopPoints;
+use crate::solver::noise::RangeNoise;
 
 /// A synthetic scene and scan pattern.
 #[derive(Debug, Clone)]
 pub struct Scene {
+    /// The sphere's centre in frame 0, mm.
     pub center_mm: Point3<f64>,
+    /// The rail direction v (unit).
     pub direction: Vector3<f64>,
+    /// The sphere's radius, mm.
     pub radius_mm: f64,
     /// d_k of every stop, in stop order (stop 0 first; need not be 0 or sorted).
     pub travels_mm: Vec<f64>,
+    /// Angle between beams, degrees.
     pub angle_step_deg: f64,
     /// Angle of the first beam; each stop adds a random offset in [0, step) when `jitter`.
     pub start_angle_deg: f64,
+    /// Whether each stop's first beam is offset at random.
     pub jitter: bool,
     /// None: noise-free, unquantised.
     pub noise: Option<RangeNoise>,
