@@ -8,11 +8,14 @@ use std::time::Instant;
 use egui::{Key, KeyboardShortcut, Modifiers, Ui};
 
 use super::document::{Analysis, Document, SolveRun};
+use super::files_panel::FilesPanel;
 use super::jobs::{JobSlot, Reporter, Spawner};
 use super::live::LiveScan;
+use super::panel::{Action, FileAction, Panel, PanelCtx};
 use super::rig_state::RigState;
 use super::scene::SceneView;
 use super::settings::{LossSetting, MethodSetting, Settings};
+pub use super::status::{Level, StatusEntry};
 use crate::device::source::Waker;
 use crate::files;
 use crate::model::Method;
@@ -71,28 +74,6 @@ impl Tab {
     }
 }
 
-/// How serious a status message is.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Level {
-    /// Something worked.
-    Info,
-    /// Worth a look.
-    Warning,
-    /// Something failed.
-    Error,
-}
-
-/// One line of the status log.
-#[derive(Debug, Clone)]
-pub struct StatusEntry {
-    /// How serious.
-    pub level: Level,
-    /// What happened.
-    pub text: String,
-    /// When.
-    pub at: Instant,
-}
-
 /// The result of a sphere search.
 pub(super) struct FindDone {
     generation: u64,
@@ -139,8 +120,8 @@ pub struct Workbench {
     pub status: Vec<StatusEntry>,
     /// Error curves of the solve in progress, per method.
     pub live_curve: Vec<(Method, IterationRecord)>,
-    /// Text of the path field in the Files panel (for machines without file dialogs).
-    pub path_input: String,
+    /// The Files panel.
+    pub files: FilesPanel,
     /// Text of the ROI field.
     pub roi_input: String,
     pub(super) find_job: JobSlot<FindDone>,
@@ -177,14 +158,8 @@ pub(super) enum FileDone {
     ValidationSession(PathBuf, Result<Session, String>),
 }
 
-/// A file dialog's answer.
-pub(super) enum DialogResult {
-    Open(Option<PathBuf>),
-    SaveSession(Option<PathBuf>),
-    ExportCalibration(Option<PathBuf>),
-    ExportPly(Option<PathBuf>),
-    Report(Option<PathBuf>),
-}
+/// A file dialog's answer: the action it was for and the path chosen (`None`: none).
+pub(super) type DialogResult = (FileAction, Option<PathBuf>);
 
 /// Keyboard shortcuts.
 pub const OPEN: KeyboardShortcut = KeyboardShortcut::new(Modifiers::COMMAND, Key::O);
@@ -216,7 +191,7 @@ impl Workbench {
             planning: super::planning::PlanningState::default(),
             status: Vec::new(),
             live_curve: Vec::new(),
-            path_input: String::new(),
+            files: FilesPanel::default(),
             roi_input: String::new(),
             find_job: JobSlot::new(),
             solve_job: JobSlot::new(),
@@ -317,6 +292,27 @@ impl Workbench {
     #[must_use]
     pub fn is_busy_with_files(&self) -> bool {
         self.file_job.is_running() || self.settings_job.is_running()
+    }
+
+    /// Does a file action with `path`.
+    pub fn file_action(&mut self, action: FileAction, path: &Path) {
+        match action {
+            FileAction::Open => self.open_path(path),
+            FileAction::SaveSession => self.save_session_to(path),
+            FileAction::ExportCalibration => self.export_calibration_to(path),
+            FileAction::ExportPly => self.export_ply_to(path),
+            FileAction::Report => self.write_report_to(path),
+        }
+    }
+
+    /// Applies what the panels asked for while drawing.
+    pub fn apply(&mut self, action: Action) {
+        match action {
+            Action::AskPath(a) => self.ask_path(a),
+            Action::File(a, path) => self.file_action(a, &path),
+            Action::CheckRecentFiles => self.check_recent_files(),
+            Action::Say(level, text) => self.say(level, text),
+        }
     }
 
     /// Opens a session file on the file thread: then replaces the document and starts
@@ -445,15 +441,6 @@ impl Workbench {
         }
     }
 
-    /// Whether `path` was there at the last check (`false` until checked).
-    #[must_use]
-    pub fn recent_exists(&self, path: &Path) -> bool {
-        self.recent_exist
-            .0
-            .iter()
-            .any(|(p, e)| *e && p.as_path() == path)
-    }
-
     fn poll_files(&mut self) {
         if let Some(Err(e)) = self.settings_job.poll().map(|r| r.and_then(|r| r)) {
             self.say(Level::Warning, format!("settings not saved: {e}"));
@@ -468,7 +455,7 @@ impl Workbench {
                         .unfinished_capture
                         .as_ref()
                         .map(|u| u.path.clone())
-                        .filter(|p| self.recent_exists(p));
+                        .filter(|p| super::panel::was_there(&self.recent_exist.0, p));
                 }
             }
             Some(Err(e)) => self.say(Level::Warning, e),
@@ -507,7 +494,8 @@ impl Workbench {
 
     /// Opens a native file dialog on a worker thread (never blocks a frame); without a
     /// desktop portal it answers "no dialog" and the path field in Files is the way.
-    pub(super) fn ask_path(&mut self, kind: fn(Option<PathBuf>) -> DialogResult, save: bool) {
+    pub(super) fn ask_path(&mut self, action: FileAction) {
+        let save = action.writes();
         if self.dialog_job.is_running() {
             return;
         }
@@ -531,7 +519,7 @@ impl Workbench {
                         .add_filter("any file", &["*"])
                         .pick_file()
                 };
-                kind(path)
+                (action, path)
             });
         if let Err(e) = job {
             self.say(Level::Error, format!("no file dialog: {e}"));
@@ -549,12 +537,8 @@ impl Workbench {
         };
         let no_dialog = "no file chosen (without a desktop file dialog, type the path in Files)";
         match result {
-            DialogResult::Open(Some(p)) => self.open_path(&p),
-            DialogResult::SaveSession(Some(p)) => self.save_session_to(&p),
-            DialogResult::ExportCalibration(Some(p)) => self.export_calibration_to(&p),
-            DialogResult::ExportPly(Some(p)) => self.export_ply_to(&p),
-            DialogResult::Report(Some(p)) => self.write_report_to(&p),
-            _ => self.say(Level::Info, no_dialog),
+            (action, Some(p)) => self.file_action(action, &p),
+            (_, None) => self.say(Level::Info, no_dialog),
         }
     }
 
@@ -814,6 +798,7 @@ impl Workbench {
         self.dropped_files(ui);
         egui::Panel::top("menu").show(ui, |ui| self.menu_bar(ui));
         egui::Panel::bottom("status").show(ui, |ui| self.status_line(ui));
+        let mut actions = Vec::new();
         egui::CentralPanel::default().show(ui, |ui| match self.tab {
             Tab::Connect => self.connect_panel(ui),
             Tab::Live => self.live_panel(ui),
@@ -822,8 +807,21 @@ impl Workbench {
             Tab::Solve => self.solve_panel(ui),
             Tab::View3d => self.view3d_panel(ui),
             Tab::Validate => self.validate_panel(ui),
-            Tab::Files => self.files_panel(ui),
+            Tab::Files => {
+                let ctx = PanelCtx {
+                    settings: &self.settings,
+                    doc: self.doc.as_ref(),
+                    analysis: &self.analysis,
+                    status: &self.status,
+                    recent_exist: &self.recent_exist.0,
+                    recent_checked_s: self.recent_exist.1.map(|t| t.elapsed().as_secs_f64()),
+                };
+                self.files.ui(ui, &ctx, &mut actions);
+            }
         });
+        for a in actions {
+            self.apply(a);
+        }
         if self.rig.is_active()
             || self.is_busy()
             || self.dialog_job.is_running()
@@ -847,12 +845,12 @@ impl Workbench {
             )
         });
         if open {
-            self.ask_path(DialogResult::Open, false);
+            self.ask_path(FileAction::Open);
         }
         if save {
             match self.doc.as_ref().and_then(|d| d.path.clone()) {
                 Some(p) => self.save_session_to(&p),
-                None => self.ask_path(DialogResult::SaveSession, true),
+                None => self.ask_path(FileAction::SaveSession),
             }
         }
         if solve {
@@ -881,19 +879,19 @@ impl Workbench {
         egui::MenuBar::new().ui(ui, |ui| {
             ui.menu_button("File", |ui| {
                 if ui.button("Open session…  (Ctrl+O)").clicked() {
-                    self.ask_path(DialogResult::Open, false);
+                    self.ask_path(FileAction::Open);
                 }
                 if ui.button("Save session as…  (Ctrl+S)").clicked() {
-                    self.ask_path(DialogResult::SaveSession, true);
+                    self.ask_path(FileAction::SaveSession);
                 }
                 if ui.button("Export calibration…").clicked() {
-                    self.ask_path(DialogResult::ExportCalibration, true);
+                    self.ask_path(FileAction::ExportCalibration);
                 }
                 if ui.button("Export PLY cloud…").clicked() {
-                    self.ask_path(DialogResult::ExportPly, true);
+                    self.ask_path(FileAction::ExportPly);
                 }
                 if ui.button("Write report…").clicked() {
-                    self.ask_path(DialogResult::Report, true);
+                    self.ask_path(FileAction::Report);
                 }
                 ui.separator();
                 let recent = self.settings.recent_files.clone();
@@ -936,17 +934,101 @@ impl Workbench {
             }
             match self.status.last() {
                 Some(e) => {
-                    let color = match e.level {
-                        Level::Info => ui.visuals().text_color(),
-                        Level::Warning => ui.visuals().warn_fg_color,
-                        Level::Error => ui.visuals().error_fg_color,
-                    };
-                    ui.colored_label(color, &e.text);
+                    ui.colored_label(e.level.color(ui.visuals()), &e.text);
                 }
                 None => {
                     ui.label("ready");
                 }
             }
+        });
+    }
+}
+
+impl Workbench {
+    /// Writes the calibration report (one self-contained HTML file) of the open session
+    /// and its best solution, with the diagnostics and the validation when they exist.
+    pub fn write_report_to(&mut self, path: &std::path::Path) {
+        use crate::report::{self, NominalCheck, NominalKind, ReportInput, ValidationInput};
+        let (Some(doc), Some(run)) = (self.doc.as_ref(), self.analysis.best()) else {
+            self.say(
+                Level::Warning,
+                "nothing to report: open a session and solve first",
+            );
+            return;
+        };
+        let calibration = run.calibration();
+        let detection = self.analysis.detection.as_ref();
+        let residuals = detection.map_or_else(
+            || run.solution.stops.clone(),
+            |d| crate::solver::solution::stop_residuals(&d.stop_points(), &run.solution.model()),
+        );
+        let method = calibration.method.as_str();
+        let mut curves: Vec<(&str, &[crate::model::IterationRecord])> = vec![(method, &run.curve)];
+        // The best run is the joint one when both ran: the paper's curve goes beside it.
+        let other = match (&self.analysis.joint, &self.analysis.paper) {
+            (Some(_), Some(p)) => Some(("paper", p)),
+            _ => None,
+        };
+        if let Some((name, r)) = other {
+            curves.push((name, &r.curve));
+        }
+        let mut nominal = Vec::new();
+        for (&(a, b), n) in &self.validate.nominal {
+            if let Some(deg) = n.angle_deg {
+                nominal.push(NominalCheck {
+                    a,
+                    b,
+                    kind: NominalKind::AngleDeg,
+                    nominal: deg,
+                    tolerance: self.validate.tolerance_deg,
+                });
+            }
+            if n.distance_mm > 0.0 {
+                nominal.push(NominalCheck {
+                    a,
+                    b,
+                    kind: NominalKind::DistanceMm,
+                    nominal: n.distance_mm,
+                    tolerance: self.validate.tolerance_mm,
+                });
+            }
+        }
+        let validation_source = self
+            .validate
+            .session
+            .as_ref()
+            .map_or_else(String::new, |(p, _)| p.display().to_string());
+        let validation = self.validate.result.as_ref().map(|(m, _)| ValidationInput {
+            source: &validation_source,
+            measurement: m,
+            nominal,
+        });
+        let title = doc.title();
+        let notes: Vec<String> =
+            super::document::support_warnings(run, detection, self.settings.noise_mm);
+        let input = ReportInput {
+            session_source: &title,
+            session: &doc.session,
+            calibration_source: "solved in the workbench",
+            calibration: &calibration,
+            radius_sigma_mm: run.solution.radius_sigma_mm,
+            detection,
+            stop_residuals: &residuals,
+            included: &doc.included,
+            iterations: &curves,
+            diagnostics: self.planning.diagnostics.as_ref(),
+            validation,
+            notes,
+            software_version: env!("CARGO_PKG_VERSION"),
+            generated_at: report::utc_now(),
+        };
+        let html = report::render_html(&input);
+        let path = path.to_path_buf();
+        self.file_job(move || {
+            FileDone::Wrote(match report::write_report(&path, &html) {
+                Ok(()) => Ok(format!("report written to {}", path.display())),
+                Err(e) => Err(format!("report not written: {e}")),
+            })
         });
     }
 }

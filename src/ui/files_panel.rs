@@ -6,13 +6,23 @@ use std::path::PathBuf;
 
 use egui::Ui;
 
-use super::app::{DialogResult, Level, Workbench};
+use super::panel::{Action, FileAction, Panel, PanelCtx};
 use super::widgets;
 
-impl Workbench {
-    pub(super) fn files_panel(&mut self, ui: &mut Ui) {
+/// Seconds between checks of which recent files are still there.
+const RECENT_CHECK_S: f64 = 3.0;
+
+/// The Files panel and the path typed into it.
+#[derive(Debug, Default)]
+pub struct FilesPanel {
+    /// Text of the path field (for machines without file dialogs).
+    pub path_input: String,
+}
+
+impl Panel for FilesPanel {
+    fn ui(&mut self, ui: &mut Ui, ctx: &PanelCtx<'_>, actions: &mut Vec<Action>) {
         ui.heading("Session");
-        match &self.doc {
+        match ctx.doc {
             Some(doc) => {
                 let s = &doc.session;
                 ui.label(format!(
@@ -30,42 +40,10 @@ impl Workbench {
             }
         }
         ui.horizontal(|ui| {
-            if ui
-                .button("Open…")
-                .on_hover_text("Open a session file (Ctrl+O).")
-                .clicked()
-            {
-                self.ask_path(DialogResult::Open, false);
-            }
-            if ui
-                .button("Save as…")
-                .on_hover_text("Save the session (Ctrl+S saves to its own file).")
-                .clicked()
-            {
-                self.ask_path(DialogResult::SaveSession, true);
-            }
-            if ui
-                .button("Export calibration…")
-                .on_hover_text("Write the calibration JSON of the current solution.")
-                .clicked()
-            {
-                self.ask_path(DialogResult::ExportCalibration, true);
-            }
-            if ui
-                .button("Export PLY…")
-                .on_hover_text(
-                    "Write every return, assembled with the solved v, as a binary PLY cloud.",
-                )
-                .clicked()
-            {
-                self.ask_path(DialogResult::ExportPly, true);
-            }
-            if ui
-                .button("Write report…")
-                .on_hover_text("One self-contained HTML file: setup, charts, results with uncertainty, stops, diagnostics and validation.")
-                .clicked()
-            {
-                self.ask_path(DialogResult::Report, true);
+            for (label, tip, action) in DIALOG_BUTTONS {
+                if ui.button(label).on_hover_text(tip).clicked() {
+                    actions.push(Action::AskPath(action));
+                }
             }
         });
         ui.add_space(6.0);
@@ -81,57 +59,32 @@ impl Workbench {
         });
         ui.horizontal(|ui| {
             let path = PathBuf::from(self.path_input.trim());
-            let has = !self.path_input.trim().is_empty();
-            if ui.add_enabled(has, egui::Button::new("Open")).clicked() {
-                self.open_path(&path);
-            }
-            if ui
-                .add_enabled(has, egui::Button::new("Save session"))
-                .clicked()
-            {
-                self.save_session_to(&path);
-            }
-            if ui
-                .add_enabled(has, egui::Button::new("Export calibration"))
-                .clicked()
-            {
-                self.export_calibration_to(&path);
-            }
-            if ui
-                .add_enabled(has, egui::Button::new("Export PLY"))
-                .clicked()
-            {
-                self.export_ply_to(&path);
-            }
-            if ui
-                .add_enabled(has, egui::Button::new("Write report"))
-                .clicked()
-            {
-                self.write_report_to(&path);
+            let typed = !self.path_input.trim().is_empty();
+            for (label, action) in PATH_BUTTONS {
+                if ui.add_enabled(typed, egui::Button::new(label)).clicked() {
+                    actions.push(Action::File(action, path.clone()));
+                }
             }
         });
         ui.add_space(6.0);
         ui.heading("Recent files");
-        let recent = self.settings.recent_files.clone();
-        if recent.is_empty() {
+        if ctx.settings.recent_files.is_empty() {
             ui.label("none yet");
         }
         // Which files are still there is asked of the file thread every few seconds.
-        if self
-            .recent_exist
-            .1
-            .is_none_or(|t| t.elapsed() > std::time::Duration::from_secs(3))
-        {
-            self.check_recent_files();
+        if ctx.recent_checked_s.is_none_or(|s| s > RECENT_CHECK_S) {
+            actions.push(Action::CheckRecentFiles);
         }
-        for p in recent {
-            let exists = self.recent_exists(&p);
+        for p in &ctx.settings.recent_files {
             if ui
-                .add_enabled(exists, egui::Button::new(p.display().to_string()))
+                .add_enabled(
+                    ctx.recent_exists(p),
+                    egui::Button::new(p.display().to_string()),
+                )
                 .on_disabled_hover_text("the file is no longer there")
                 .clicked()
             {
-                self.open_path(&p);
+                actions.push(Action::File(FileAction::Open, p.clone()));
             }
         }
         ui.add_space(6.0);
@@ -140,103 +93,43 @@ impl Workbench {
             .id_salt("log")
             .stick_to_bottom(true)
             .show(ui, |ui| {
-                for e in &self.status {
-                    let color = match e.level {
-                        Level::Info => ui.visuals().text_color(),
-                        Level::Warning => ui.visuals().warn_fg_color,
-                        Level::Error => ui.visuals().error_fg_color,
-                    };
-                    ui.colored_label(color, &e.text);
+                for e in ctx.status {
+                    ui.colored_label(e.level.color(ui.visuals()), &e.text);
                 }
             });
     }
 }
 
-impl Workbench {
-    /// Writes the calibration report (one self-contained HTML file) of the open session
-    /// and its best solution, with the diagnostics and the validation when they exist.
-    pub fn write_report_to(&mut self, path: &std::path::Path) {
-        use crate::report::{self, NominalCheck, NominalKind, ReportInput, ValidationInput};
-        let (Some(doc), Some(run)) = (self.doc.as_ref(), self.analysis.best()) else {
-            self.say(
-                Level::Warning,
-                "nothing to report: open a session and solve first",
-            );
-            return;
-        };
-        let calibration = run.calibration();
-        let detection = self.analysis.detection.as_ref();
-        let residuals = detection.map_or_else(
-            || run.solution.stops.clone(),
-            |d| crate::solver::solution::stop_residuals(&d.stop_points(), &run.solution.model()),
-        );
-        let method = calibration.method.as_str();
-        let mut curves: Vec<(&str, &[crate::model::IterationRecord])> = vec![(method, &run.curve)];
-        // The best run is the joint one when both ran: the paper's curve goes beside it.
-        let other = match (&self.analysis.joint, &self.analysis.paper) {
-            (Some(_), Some(p)) => Some(("paper", p)),
-            _ => None,
-        };
-        if let Some((name, r)) = other {
-            curves.push((name, &r.curve));
-        }
-        let mut nominal = Vec::new();
-        for (&(a, b), n) in &self.validate.nominal {
-            if let Some(deg) = n.angle_deg {
-                nominal.push(NominalCheck {
-                    a,
-                    b,
-                    kind: NominalKind::AngleDeg,
-                    nominal: deg,
-                    tolerance: self.validate.tolerance_deg,
-                });
-            }
-            if n.distance_mm > 0.0 {
-                nominal.push(NominalCheck {
-                    a,
-                    b,
-                    kind: NominalKind::DistanceMm,
-                    nominal: n.distance_mm,
-                    tolerance: self.validate.tolerance_mm,
-                });
-            }
-        }
-        let validation_source = self
-            .validate
-            .session
-            .as_ref()
-            .map_or_else(String::new, |(p, _)| p.display().to_string());
-        let validation = self.validate.result.as_ref().map(|(m, _)| ValidationInput {
-            source: &validation_source,
-            measurement: m,
-            nominal,
-        });
-        let title = doc.title();
-        let notes: Vec<String> =
-            super::document::support_warnings(run, detection, self.settings.noise_mm);
-        let input = ReportInput {
-            session_source: &title,
-            session: &doc.session,
-            calibration_source: "solved in the workbench",
-            calibration: &calibration,
-            radius_sigma_mm: run.solution.radius_sigma_mm,
-            detection,
-            stop_residuals: &residuals,
-            included: &doc.included,
-            iterations: &curves,
-            diagnostics: self.planning.diagnostics.as_ref(),
-            validation,
-            notes,
-            software_version: env!("CARGO_PKG_VERSION"),
-            generated_at: report::utc_now(),
-        };
-        let html = report::render_html(&input);
-        let path = path.to_path_buf();
-        self.file_job(move || {
-            super::app::FileDone::Wrote(match report::write_report(&path, &html) {
-                Ok(()) => Ok(format!("report written to {}", path.display())),
-                Err(e) => Err(format!("report not written: {e}")),
-            })
-        });
-    }
-}
+/// The buttons that ask a file dialog: label, tooltip, action.
+const DIALOG_BUTTONS: [(&str, &str, FileAction); 5] = [
+    ("Open…", "Open a session file (Ctrl+O).", FileAction::Open),
+    (
+        "Save as…",
+        "Save the session (Ctrl+S saves to its own file).",
+        FileAction::SaveSession,
+    ),
+    (
+        "Export calibration…",
+        "Write the calibration JSON of the current solution.",
+        FileAction::ExportCalibration,
+    ),
+    (
+        "Export PLY…",
+        "Write every return, assembled with the solved v, as a binary PLY cloud.",
+        FileAction::ExportPly,
+    ),
+    (
+        "Write report…",
+        "One self-contained HTML file: setup, charts, results with uncertainty, stops, diagnostics and validation.",
+        FileAction::Report,
+    ),
+];
+
+/// The buttons that use the typed path: label, action.
+const PATH_BUTTONS: [(&str, FileAction); 5] = [
+    ("Open", FileAction::Open),
+    ("Save session", FileAction::SaveSession),
+    ("Export calibration", FileAction::ExportCalibration),
+    ("Export PLY", FileAction::ExportPly),
+    ("Write report", FileAction::Report),
+];

@@ -197,7 +197,7 @@ fn a_bad_file_shows_its_error_and_keeps_the_open_session() {
         !a.is_busy() && a.analysis.joint.is_some()
     });
     click_tab(&mut h, Tab::Files);
-    h.state_mut().path_input = bad.display().to_string();
+    h.state_mut().files.path_input = bad.display().to_string();
     h.step();
     h.get_by_label("Open").click();
     h.step();
@@ -360,7 +360,7 @@ fn the_report_button_writes_a_self_contained_report() {
     });
     let out = dir.path().join("report.html");
     click_tab(&mut h, Tab::Files);
-    h.state_mut().path_input = out.display().to_string();
+    h.state_mut().files.path_input = out.display().to_string();
     h.step();
     h.get_by_label("Write report").click();
     h.step();
