@@ -7,11 +7,12 @@ use std::time::Instant;
 
 use egui::{Key, KeyboardShortcut, Modifiers, Ui};
 
+use super::connect::ConnectPanel;
 use super::document::{Analysis, Document, SolveRun};
 use super::files_panel::FilesPanel;
 use super::jobs::{JobSlot, Reporter, Spawner};
 use super::live::LiveScan;
-use super::panel::{Action, FileAction, Panel, PanelCtx};
+use super::panel::{Action, FileAction, Panel, PanelCtx, RigPhase, RigView};
 use super::rig_state::RigState;
 use super::scene::SceneView;
 use super::settings::{LossSetting, MethodSetting, Settings};
@@ -108,8 +109,8 @@ pub struct Workbench {
     pub selected_stop: Option<usize>,
     /// The 3D view's camera and cached cloud.
     pub view3d: SceneView,
-    /// The serial ports listed in Connect.
-    pub ports: super::PortList,
+    /// The Connect panel.
+    pub connect_panel: ConnectPanel,
     /// The Capture panel's go-to target, mm.
     pub goto_mm: f64,
     /// The Validate panel.
@@ -185,7 +186,7 @@ impl Workbench {
             analysis: Analysis::default(),
             selected_stop: None,
             view3d: SceneView::new(),
-            ports: super::PortList::default(),
+            connect_panel: ConnectPanel::default(),
             goto_mm: 0.0,
             validate: super::validate::ValidateState::default(),
             planning: super::planning::PlanningState::default(),
@@ -305,6 +306,22 @@ impl Workbench {
         }
     }
 
+    /// The devices as panels see them.
+    #[must_use]
+    pub fn rig_view(&self) -> RigView {
+        use super::rig_state::RigState;
+        RigView {
+            phase: match self.rig {
+                RigState::Disconnected => RigPhase::Disconnected,
+                RigState::Connecting(_) => RigPhase::Connecting,
+                RigState::Connected(..) => RigPhase::Connected,
+                RigState::Capturing(_) => RigPhase::Capturing,
+            },
+            lidar_health: self.live.health,
+            rail: self.rail_line(),
+        }
+    }
+
     /// Applies what the panels asked for while drawing.
     pub fn apply(&mut self, action: Action) {
         match action {
@@ -312,6 +329,9 @@ impl Workbench {
             Action::File(a, path) => self.file_action(a, &path),
             Action::CheckRecentFiles => self.check_recent_files(),
             Action::Say(level, text) => self.say(level, text),
+            Action::SetSettings(s) => self.settings = *s,
+            Action::Connect => self.connect(),
+            Action::Disconnect => self.disconnect(),
         }
     }
 
@@ -799,24 +819,36 @@ impl Workbench {
         egui::Panel::top("menu").show(ui, |ui| self.menu_bar(ui));
         egui::Panel::bottom("status").show(ui, |ui| self.status_line(ui));
         let mut actions = Vec::new();
-        egui::CentralPanel::default().show(ui, |ui| match self.tab {
-            Tab::Connect => self.connect_panel(ui),
-            Tab::Live => self.live_panel(ui),
-            Tab::Capture => self.capture_panel(ui),
-            Tab::Stops => self.stops_panel(ui),
-            Tab::Solve => self.solve_panel(ui),
-            Tab::View3d => self.view3d_panel(ui),
-            Tab::Validate => self.validate_panel(ui),
-            Tab::Files => {
-                let ctx = PanelCtx {
-                    settings: &self.settings,
-                    doc: self.doc.as_ref(),
-                    analysis: &self.analysis,
-                    status: &self.status,
-                    recent_exist: &self.recent_exist.0,
-                    recent_checked_s: self.recent_exist.1.map(|t| t.elapsed().as_secs_f64()),
-                };
-                self.files.ui(ui, &ctx, &mut actions);
+        egui::CentralPanel::default().show(ui, |ui| {
+            let ctx = PanelCtx {
+                settings: &self.settings,
+                doc: self.doc.as_ref(),
+                analysis: &self.analysis,
+                status: &self.status,
+                recent_exist: &self.recent_exist.0,
+                recent_checked_s: self.recent_exist.1.map(|t| t.elapsed().as_secs_f64()),
+                rig: self.rig_view(),
+                jobs: &self.jobs,
+            };
+            // The panels that own their state draw from the context...
+            let panel: Option<&mut dyn Panel> = match self.tab {
+                Tab::Connect => Some(&mut self.connect_panel),
+                Tab::Files => Some(&mut self.files),
+                _ => None,
+            };
+            if let Some(panel) = panel {
+                panel.ui(ui, &ctx, &mut actions);
+                return;
+            }
+            // ...the others are still drawn as parts of the workbench.
+            match self.tab {
+                Tab::Live => self.live_panel(ui),
+                Tab::Capture => self.capture_panel(ui),
+                Tab::Stops => self.stops_panel(ui),
+                Tab::Solve => self.solve_panel(ui),
+                Tab::View3d => self.view3d_panel(ui),
+                Tab::Validate => self.validate_panel(ui),
+                Tab::Connect | Tab::Files => {}
             }
         });
         for a in actions {

@@ -3,9 +3,9 @@
 
 use egui::Ui;
 
-use super::app::Workbench;
-use super::rig_state::RigState;
-use super::settings::{LidarKind, RailKind};
+use super::jobs::{JobSlot, Reporter};
+use super::panel::{Action, Panel, PanelCtx, RigPhase};
+use super::settings::{LidarKind, RailKind, Settings};
 use super::widgets;
 use crate::device::ports::{PortListing, list_ports};
 
@@ -21,9 +21,9 @@ pub struct PortList {
 }
 
 impl PortList {
-    /// Reads the ports again (fast: /sys or the OS's list, no port is opened).
-    pub fn refresh(&mut self) {
-        match list_ports() {
+    /// Takes in a listing (from [`list_ports`]).
+    fn take(&mut self, listing: Result<Vec<PortListing>, String>) {
+        match listing {
             Ok(p) => {
                 self.ports = p;
                 self.error = None;
@@ -34,54 +34,84 @@ impl PortList {
     }
 }
 
-impl Workbench {
-    pub(super) fn connect_panel(&mut self, ui: &mut Ui) {
-        if !self.ports.read {
-            self.ports.refresh();
+/// The Connect panel: the device settings, the ports it lists, connect / disconnect.
+#[derive(Debug, Default)]
+pub struct ConnectPanel {
+    /// The serial ports listed.
+    pub ports: PortList,
+    /// Listing the ports (it reads /sys: never on the UI thread).
+    ports_job: JobSlot<Result<Vec<PortListing>, String>>,
+}
+
+impl ConnectPanel {
+    /// Lists the ports again on a worker thread.
+    fn refresh(&mut self, ctx: &PanelCtx<'_>, actions: &mut Vec<Action>) {
+        if self.ports_job.is_running() {
+            return;
         }
-        let editable = !self.rig.is_active();
+        if let Err(e) = self
+            .ports_job
+            .start(ctx.jobs, "list-ports", |_: &Reporter<()>, _| list_ports())
+        {
+            actions.push(Action::Say(super::status::Level::Error, e));
+        }
+    }
+}
+
+impl Panel for ConnectPanel {
+    fn ui(&mut self, ui: &mut Ui, ctx: &PanelCtx<'_>, actions: &mut Vec<Action>) {
+        match self.ports_job.poll() {
+            Some(listing) => self.ports.take(listing.and_then(|l| l)),
+            None if !self.ports.read => self.refresh(ctx, actions),
+            None => {}
+        }
+        let editable = ctx.rig.phase == RigPhase::Disconnected;
+        let mut s = ctx.settings.clone();
         ui.heading("Lidar");
-        ui.add_enabled_ui(editable, |ui| self.lidar_settings(ui));
+        ui.add_enabled_ui(editable, |ui| lidar_settings(ui, &mut s, &self.ports.ports));
         ui.add_space(8.0);
         ui.heading("Rail");
-        ui.add_enabled_ui(editable, |ui| self.rail_settings(ui));
+        ui.add_enabled_ui(editable, |ui| rail_settings(ui, &mut s, &self.ports.ports));
+        if s != *ctx.settings {
+            actions.push(Action::SetSettings(Box::new(s)));
+        }
         ui.add_space(8.0);
         ui.horizontal(|ui| {
-            match &self.rig {
-                RigState::Disconnected => {
+            match ctx.rig.phase {
+                RigPhase::Disconnected => {
                     if ui
                         .button("Connect devices")
                         .on_hover_text("Open the ports and start reading the lidar and the rail.")
                         .clicked()
                     {
-                        self.connect();
+                        actions.push(Action::Connect);
                     }
                 }
-                RigState::Connecting(_) => {
+                RigPhase::Connecting => {
                     ui.spinner();
                     ui.label("connecting…");
                 }
-                _ => {
+                RigPhase::Connected | RigPhase::Capturing => {
                     if ui
                         .button("Disconnect")
                         .on_hover_text("Stop reading the devices (a running capture is cancelled; its stops are on disk).")
                         .clicked()
                     {
-                        self.disconnect();
+                        actions.push(Action::Disconnect);
                     }
                 }
             }
             if ui
-                .button("Refresh ports")
+                .add_enabled(!self.ports_job.is_running(), egui::Button::new("Refresh ports"))
                 .on_hover_text("List the serial ports again (after plugging a device in).")
                 .clicked()
             {
-                self.ports.refresh();
+                self.refresh(ctx, actions);
             }
         });
         ui.add_space(8.0);
         ui.heading("Health");
-        self.health(ui);
+        health(ui, ctx);
         ui.add_space(8.0);
         ui.collapsing("Serial ports", |ui| {
             if let Some(e) = &self.ports.error {
@@ -95,177 +125,175 @@ impl Workbench {
             }
         });
     }
+}
 
-    fn port_picker(ui: &mut Ui, id: &str, port: &mut String, ports: &[PortListing]) {
-        widgets::text(
-            ui,
-            "port",
-            port,
-            160.0,
-            "The serial port, e.g. /dev/ttyUSB0.",
-        );
-        egui::ComboBox::from_id_salt(id)
-            .selected_text("pick…")
-            .show_ui(ui, |ui| {
-                for p in ports {
-                    let text = format!("{}  ({})", p.path, p.guess);
-                    ui.selectable_value(port, p.path.clone(), text);
-                }
-            });
-    }
-
-    fn lidar_settings(&mut self, ui: &mut Ui) {
-        let s = &mut self.settings;
-        let kinds: Vec<(LidarKind, &str)> =
-            LidarKind::ALL.iter().map(|k| (*k, k.label())).collect();
-        ui.horizontal(|ui| {
-            widgets::choice(
-                ui,
-                "protocol",
-                &mut s.lidar,
-                &kinds,
-                "The lidar's serial protocol, or the built-in simulated rig.",
-            );
+fn port_picker(ui: &mut Ui, id: &str, port: &mut String, ports: &[PortListing]) {
+    widgets::text(
+        ui,
+        "port",
+        port,
+        160.0,
+        "The serial port, e.g. /dev/ttyUSB0.",
+    );
+    egui::ComboBox::from_id_salt(id)
+        .selected_text("pick…")
+        .show_ui(ui, |ui| {
+            for p in ports {
+                let text = format!("{}  ({})", p.path, p.guess);
+                ui.selectable_value(port, p.path.clone(), text);
+            }
         });
-        if s.lidar == LidarKind::Simulated {
-            ui.horizontal(|ui| {
-                widgets::number(
-                    ui,
-                    "speed-up",
-                    &mut s.sim_speed,
-                    "×",
-                    0.5,
-                    "The simulated rig runs this many times faster than real time.",
-                );
-                let mut seed = s.sim_seed as f64;
-                if widgets::number(
-                    ui,
-                    "seed",
-                    &mut seed,
-                    "",
-                    1.0,
-                    "Noise seed of the simulated lidar.",
-                )
-                .changed()
-                {
-                    s.sim_seed = seed.max(0.0) as u64;
-                }
-            });
-            return;
-        }
+}
+
+fn lidar_settings(ui: &mut Ui, s: &mut Settings, ports: &[PortListing]) {
+    let kinds: Vec<(LidarKind, &str)> = LidarKind::ALL.iter().map(|k| (*k, k.label())).collect();
+    ui.horizontal(|ui| {
+        widgets::choice(
+            ui,
+            "protocol",
+            &mut s.lidar,
+            &kinds,
+            "The lidar's serial protocol, or the built-in simulated rig.",
+        );
+    });
+    if s.lidar == LidarKind::Simulated {
         ui.horizontal(|ui| {
-            Self::port_picker(ui, "lidar-port", &mut s.lidar_port, &self.ports.ports);
-            let mut baud = f64::from(s.lidar_baud);
+            widgets::number(
+                ui,
+                "speed-up",
+                &mut s.sim_speed,
+                "×",
+                0.5,
+                "The simulated rig runs this many times faster than real time.",
+            );
+            let mut seed = s.sim_seed as f64;
+            if widgets::number(
+                ui,
+                "seed",
+                &mut seed,
+                "",
+                1.0,
+                "Noise seed of the simulated lidar.",
+            )
+            .changed()
+            {
+                s.sim_seed = seed.max(0.0) as u64;
+            }
+        });
+        return;
+    }
+    ui.horizontal(|ui| {
+        port_picker(ui, "lidar-port", &mut s.lidar_port, ports);
+        let mut baud = f64::from(s.lidar_baud);
+        if widgets::number(
+            ui,
+            "baud",
+            &mut baud,
+            "",
+            100.0,
+            "0 tries the protocol's usual rates.",
+        )
+        .changed()
+        {
+            s.lidar_baud = baud.clamp(0.0, 4e6) as u32;
+        }
+    });
+    ui.horizontal(|ui| {
+        ui.checkbox(&mut s.lidar_mirrored, "mounted upside down")
+            .on_hover_text("Mirror the angles of a lidar mounted upside down.");
+        widgets::number(
+            ui,
+            "angle offset",
+            &mut s.lidar_angle_offset_deg,
+            "°",
+            0.1,
+            "Added to every angle, after mirroring.",
+        );
+    });
+}
+
+fn rail_settings(ui: &mut Ui, s: &mut Settings, ports: &[PortListing]) {
+    let kinds: Vec<(RailKind, &str)> = RailKind::ALL.iter().map(|k| (*k, k.label())).collect();
+    ui.horizontal(|ui| {
+        widgets::choice(
+            ui,
+            "rail",
+            &mut s.rail,
+            &kinds,
+            "How the lidar is moved along the rail.",
+        );
+    });
+    if s.rail == RailKind::Grbl {
+        ui.horizontal(|ui| {
+            port_picker(ui, "rail-port", &mut s.rail_port, ports);
+            let mut baud = f64::from(s.rail_baud);
             if widgets::number(
                 ui,
                 "baud",
                 &mut baud,
                 "",
                 100.0,
-                "0 tries the protocol's usual rates.",
+                "GRBL's default is 115200.",
             )
             .changed()
             {
-                s.lidar_baud = baud.clamp(0.0, 4e6) as u32;
+                s.rail_baud = baud.clamp(300.0, 4e6) as u32;
             }
         });
         ui.horizontal(|ui| {
-            ui.checkbox(&mut s.lidar_mirrored, "mounted upside down")
-                .on_hover_text("Mirror the angles of a lidar mounted upside down.");
+            let mut axis = s.rail_axis.to_string();
+            if widgets::text(
+                ui,
+                "axis",
+                &mut axis,
+                24.0,
+                "The GRBL axis letter that drives the rail.",
+            )
+            .changed()
+                && let Some(c) = axis.chars().last()
+            {
+                s.rail_axis = c.to_ascii_uppercase();
+            }
             widgets::number(
                 ui,
-                "angle offset",
-                &mut s.lidar_angle_offset_deg,
-                "°",
-                0.1,
-                "Added to every angle, after mirroring.",
+                "feed",
+                &mut s.rail_feed_mm_per_min,
+                " mm/min",
+                10.0,
+                "Speed of the rail's moves.",
             );
         });
     }
-
-    fn rail_settings(&mut self, ui: &mut Ui) {
-        let s = &mut self.settings;
-        let kinds: Vec<(RailKind, &str)> = RailKind::ALL.iter().map(|k| (*k, k.label())).collect();
+    if s.rail != RailKind::Simulated {
         ui.horizontal(|ui| {
-            widgets::choice(
+            widgets::number(
                 ui,
-                "rail",
-                &mut s.rail,
-                &kinds,
-                "How the lidar is moved along the rail.",
+                "travel from",
+                &mut s.rail_min_mm,
+                " mm",
+                1.0,
+                "Lowest position the rail may go to.",
+            );
+            widgets::number(
+                ui,
+                "to",
+                &mut s.rail_max_mm,
+                " mm",
+                1.0,
+                "Highest position the rail may go to.",
             );
         });
-        if s.rail == RailKind::Grbl {
-            ui.horizontal(|ui| {
-                Self::port_picker(ui, "rail-port", &mut s.rail_port, &self.ports.ports);
-                let mut baud = f64::from(s.rail_baud);
-                if widgets::number(
-                    ui,
-                    "baud",
-                    &mut baud,
-                    "",
-                    100.0,
-                    "GRBL's default is 115200.",
-                )
-                .changed()
-                {
-                    s.rail_baud = baud.clamp(300.0, 4e6) as u32;
-                }
-            });
-            ui.horizontal(|ui| {
-                let mut axis = s.rail_axis.to_string();
-                if widgets::text(
-                    ui,
-                    "axis",
-                    &mut axis,
-                    24.0,
-                    "The GRBL axis letter that drives the rail.",
-                )
-                .changed()
-                    && let Some(c) = axis.chars().last()
-                {
-                    s.rail_axis = c.to_ascii_uppercase();
-                }
-                widgets::number(
-                    ui,
-                    "feed",
-                    &mut s.rail_feed_mm_per_min,
-                    " mm/min",
-                    10.0,
-                    "Speed of the rail's moves.",
-                );
-            });
-        }
-        if s.rail != RailKind::Simulated {
-            ui.horizontal(|ui| {
-                widgets::number(
-                    ui,
-                    "travel from",
-                    &mut s.rail_min_mm,
-                    " mm",
-                    1.0,
-                    "Lowest position the rail may go to.",
-                );
-                widgets::number(
-                    ui,
-                    "to",
-                    &mut s.rail_max_mm,
-                    " mm",
-                    1.0,
-                    "Highest position the rail may go to.",
-                );
-            });
-        }
-        ui.checkbox(&mut s.rail_toward_minus_z, "increasing rail position moves the lidar toward −z")
-            .on_hover_text("The session's sign convention: leave unticked when moving up the rail moves the lidar toward its +z side.");
     }
+    ui.checkbox(&mut s.rail_toward_minus_z, "increasing rail position moves the lidar toward −z")
+            .on_hover_text("The session's sign convention: leave unticked when moving up the rail moves the lidar toward its +z side.");
+}
 
-    fn health(&mut self, ui: &mut Ui) {
-        let weak = ui.visuals().weak_text_color();
-        egui::Grid::new("health").num_columns(2).striped(true).show(ui, |ui| {
+fn health(ui: &mut Ui, ctx: &PanelCtx<'_>) {
+    let weak = ui.visuals().weak_text_color();
+    egui::Grid::new("health").num_columns(2).striped(true).show(ui, |ui| {
             ui.label("lidar");
-            match (&self.rig, &self.live.health) {
-                (RigState::Disconnected, _) => {
+            match (ctx.rig.phase, &ctx.rig.lidar_health) {
+                (RigPhase::Disconnected, _) => {
                     ui.colored_label(weak, "not connected");
                 }
                 (_, Some(h)) => {
@@ -286,7 +314,7 @@ impl Workbench {
             }
             ui.end_row();
             ui.label("rail");
-            match self.rail_line() {
+            match ctx.rig.rail {
                 Some((state, pos)) => {
                     let text = format!(
                         "{} at {}",
@@ -299,7 +327,7 @@ impl Workbench {
                         ui.label(text);
                     }
                 }
-                None if matches!(self.rig, RigState::Capturing(_)) => {
+                None if ctx.rig.phase == RigPhase::Capturing => {
                     ui.label("driven by the capture");
                 }
                 None => {
@@ -308,5 +336,4 @@ impl Workbench {
             }
             ui.end_row();
         });
-    }
 }

@@ -10,8 +10,11 @@ use std::path::{Path, PathBuf};
 use egui::Ui;
 
 use super::document::{Analysis, Document};
+use super::jobs::Spawner;
 use super::settings::Settings;
 use super::status::{Level, StatusEntry};
+use crate::device::rail::RailState;
+use crate::device::source::LidarHealth;
 
 /// The file actions, each asked for with a dialog or a typed path.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -47,6 +50,36 @@ pub enum Action {
     CheckRecentFiles,
     /// Add a line to the status log.
     Say(Level, String),
+    /// Replace the settings (a panel edited a copy).
+    SetSettings(Box<Settings>),
+    /// Connect the devices the settings describe.
+    Connect,
+    /// Disconnect them (cancelling a capture).
+    Disconnect,
+}
+
+/// Where the devices are.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RigPhase {
+    /// Nothing connected.
+    Disconnected,
+    /// Opening the ports.
+    Connecting,
+    /// Both devices running.
+    Connected,
+    /// A capture owns them.
+    Capturing,
+}
+
+/// The devices as panels see them.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RigView {
+    /// Where they are.
+    pub phase: RigPhase,
+    /// The lidar's latest health figures.
+    pub lidar_health: Option<LidarHealth>,
+    /// The rail's state and position, when connected (not capturing).
+    pub rail: Option<(RailState, Option<f64>)>,
 }
 
 /// What panels may read while they draw.
@@ -63,6 +96,10 @@ pub struct PanelCtx<'a> {
     pub recent_exist: &'a [(PathBuf, bool)],
     /// Seconds since the recent files were last checked (`None`: never).
     pub recent_checked_s: Option<f64>,
+    /// The devices.
+    pub rig: RigView,
+    /// Starts background jobs a panel owns.
+    pub jobs: &'a Spawner,
 }
 
 impl PanelCtx<'_> {
