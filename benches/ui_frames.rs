@@ -75,6 +75,21 @@ fn frame_cpu_ms(h: &mut Harness<'_, Workbench>) -> (f64, f64) {
     ((thread_cpu_s() - c0) * 1e3, wall)
 }
 
+/// The joint solution the workbench ended with, or why there is none.
+fn print_solution(app: &Workbench, case: &str) {
+    match app.analysis.joint.as_ref() {
+        Some(r) => println!(
+            "  {case}: joint solution from {} stops, E = {:.4} mm",
+            r.solution.stops_used, r.solution.mean_abs_residual_mm
+        ),
+        None => println!(
+            "  {case}: no solution ({:?}; {:?})",
+            app.analysis.find_error,
+            app.last_status().map(|s| &s.text)
+        ),
+    }
+}
+
 fn time_frames(h: &mut Harness<'_, Workbench>, n: usize) -> Vec<f64> {
     (0..n).map(|_| frame_ms(h)).collect()
 }
@@ -161,16 +176,7 @@ fn main() {
         "big case (300 stops × 2000 rays) found and solved in {busy_s:.2} s on the workers while the UI drew {} frames: median {med:.2} ms, p95 {p95:.2} ms, max {max:.2} ms",
         frames.len()
     );
-    match h.state().analysis.joint.as_ref() {
-        Some(r) => println!(
-            "  big-case joint solution: {} stops, E = {:.4} mm",
-            r.solution.stops_used, r.solution.mean_abs_residual_mm
-        ),
-        None => println!(
-            "  big case: no solution ({:?})",
-            h.state().analysis.find_error
-        ),
-    }
+    print_solution(h.state(), "big case");
 
     huge_case(&mut h);
 }
@@ -229,15 +235,5 @@ fn huge_case(h: &mut Harness<'_, Workbench>) {
         "  wall per frame: median {wmed:.2} ms, p95 {wp95:.2} ms, max {wmax:.2} ms; {over} of {} frames over 16.7 ms",
         wall.len()
     );
-    match h.state().analysis.joint.as_ref() {
-        Some(r) => println!(
-            "  huge-case joint solution: {} stops, E = {:.4} mm",
-            r.solution.stops_used, r.solution.mean_abs_residual_mm
-        ),
-        None => println!(
-            "  huge case: no solution ({:?}; {:?})",
-            h.state().analysis.find_error,
-            h.state().last_status().map(|s| &s.text)
-        ),
-    }
+    print_solution(h.state(), "huge case");
 }

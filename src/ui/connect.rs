@@ -145,6 +145,14 @@ fn port_picker(ui: &mut Ui, id: &str, port: &mut String, ports: &[PortListing]) 
         });
 }
 
+/// A baud-rate field, at least `min_baud`.
+fn baud_field(ui: &mut Ui, baud: &mut u32, min_baud: u32, tip: &str) {
+    let mut value = f64::from(*baud);
+    if widgets::number(ui, "baud", &mut value, "", 100.0, tip).changed() {
+        *baud = value.clamp(f64::from(min_baud), 4e6) as u32;
+    }
+}
+
 fn lidar_settings(ui: &mut Ui, s: &mut Settings, ports: &[PortListing]) {
     let kinds: Vec<(LidarKind, &str)> = LidarKind::ALL.iter().map(|k| (*k, k.label())).collect();
     ui.horizontal(|ui| {
@@ -184,19 +192,12 @@ fn lidar_settings(ui: &mut Ui, s: &mut Settings, ports: &[PortListing]) {
     }
     ui.horizontal(|ui| {
         port_picker(ui, "lidar-port", &mut s.lidar_port, ports);
-        let mut baud = f64::from(s.lidar_baud);
-        if widgets::number(
+        baud_field(
             ui,
-            "baud",
-            &mut baud,
-            "",
-            100.0,
+            &mut s.lidar_baud,
+            0,
             "0 tries the protocol's usual rates.",
-        )
-        .changed()
-        {
-            s.lidar_baud = baud.clamp(0.0, 4e6) as u32;
-        }
+        );
     });
     ui.horizontal(|ui| {
         ui.checkbox(&mut s.lidar_mirrored, "mounted upside down")
@@ -226,19 +227,7 @@ fn rail_settings(ui: &mut Ui, s: &mut Settings, ports: &[PortListing]) {
     if s.rail == RailKind::Grbl {
         ui.horizontal(|ui| {
             port_picker(ui, "rail-port", &mut s.rail_port, ports);
-            let mut baud = f64::from(s.rail_baud);
-            if widgets::number(
-                ui,
-                "baud",
-                &mut baud,
-                "",
-                100.0,
-                "GRBL's default is 115200.",
-            )
-            .changed()
-            {
-                s.rail_baud = baud.clamp(300.0, 4e6) as u32;
-            }
+            baud_field(ui, &mut s.rail_baud, 300, "GRBL's default is 115200.");
         });
         ui.horizontal(|ui| {
             let mut axis = s.rail_axis.to_string();
