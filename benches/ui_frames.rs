@@ -129,7 +129,7 @@ fn main() {
         let s = settings.clone();
         h.state_mut().live.push(rev, &s);
     }
-    h.state_mut().selected_stop = Some(17);
+    h.state_mut().stops.selected = Some(17);
     println!("workbench frame CPU time (headless egui_kittest step, 1600×1000)");
     println!(
         "live scan {} rays × {} revolutions shown, {} stops",

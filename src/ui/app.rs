@@ -17,6 +17,7 @@ use super::rig_state::RigState;
 use super::scene::SceneView;
 use super::settings::{LossSetting, MethodSetting, Settings};
 pub use super::status::{Level, StatusEntry};
+use super::stops::StopsPanel;
 use crate::device::source::Waker;
 use crate::files;
 use crate::model::Method;
@@ -105,8 +106,8 @@ pub struct Workbench {
     pub doc: Option<Document>,
     /// What has been worked out from it.
     pub analysis: Analysis,
-    /// The stop selected in the Stops panel.
-    pub selected_stop: Option<usize>,
+    /// The Stops panel.
+    pub stops: StopsPanel,
     /// The 3D view's camera and cached cloud.
     pub view3d: SceneView,
     /// The Connect panel.
@@ -184,7 +185,7 @@ impl Workbench {
             live: LiveScan::default(),
             doc: None,
             analysis: Analysis::default(),
-            selected_stop: None,
+            stops: StopsPanel::default(),
             view3d: SceneView::new(),
             connect_panel: ConnectPanel::default(),
             goto_mm: 0.0,
@@ -332,6 +333,7 @@ impl Workbench {
             Action::SetSettings(s) => self.settings = *s,
             Action::Connect => self.connect(),
             Action::Disconnect => self.disconnect(),
+            Action::SetIncluded(stop, included) => self.set_included(stop, included),
         }
     }
 
@@ -368,7 +370,7 @@ impl Workbench {
 
     /// Makes `doc` the document and analyses it.
     pub fn set_document(&mut self, doc: Document) {
-        self.selected_stop = None;
+        self.stops.selected = None;
         self.doc = Some(doc);
         self.analysis = Analysis::default();
         self.view3d.invalidate();
@@ -833,6 +835,7 @@ impl Workbench {
             // The panels that own their state draw from the context...
             let panel: Option<&mut dyn Panel> = match self.tab {
                 Tab::Connect => Some(&mut self.connect_panel),
+                Tab::Stops => Some(&mut self.stops),
                 Tab::Files => Some(&mut self.files),
                 _ => None,
             };
@@ -844,11 +847,10 @@ impl Workbench {
             match self.tab {
                 Tab::Live => self.live_panel(ui),
                 Tab::Capture => self.capture_panel(ui),
-                Tab::Stops => self.stops_panel(ui),
                 Tab::Solve => self.solve_panel(ui),
                 Tab::View3d => self.view3d_panel(ui),
                 Tab::Validate => self.validate_panel(ui),
-                Tab::Connect | Tab::Files => {}
+                Tab::Connect | Tab::Stops | Tab::Files => {}
             }
         });
         for a in actions {

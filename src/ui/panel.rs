@@ -56,6 +56,8 @@ pub enum Action {
     Connect,
     /// Disconnect them (cancelling a capture).
     Disconnect,
+    /// Include (or exclude) a stop in the solve, and solve again.
+    SetIncluded(usize, bool),
 }
 
 /// Where the devices are.
@@ -103,6 +105,14 @@ pub struct PanelCtx<'a> {
 }
 
 impl PanelCtx<'_> {
+    /// The sphere radius to use: the session's, else the settings', mm.
+    #[must_use]
+    pub fn radius_mm(&self) -> f64 {
+        self.doc
+            .and_then(|d| d.session.sphere_radius_mm)
+            .unwrap_or(self.settings.sphere_radius_mm)
+    }
+
     /// Whether `path` was there at the last check (`false` until checked).
     #[must_use]
     pub fn recent_exists(&self, path: &Path) -> bool {

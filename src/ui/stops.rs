@@ -6,8 +6,8 @@
 use egui::{Color32, Ui};
 use egui_plot::{Bar, BarChart, Legend, MarkerShape, Plot, Points};
 
-use super::app::Workbench;
-use super::document::{point_residuals, stop_returns};
+use super::document::{Analysis, Document, point_residuals, stop_returns};
+use super::panel::{Action, Panel, PanelCtx};
 use super::plots::{binned_points, circle_line, diverging_bins, lidar_frame, polar_label};
 
 /// One row of the stops table.
@@ -31,50 +31,57 @@ pub struct StopRow {
     pub included: bool,
 }
 
-impl Workbench {
-    /// The rows of the stops table.
-    #[must_use]
-    pub fn stop_rows(&self) -> Vec<StopRow> {
-        let Some(doc) = &self.doc else {
-            return Vec::new();
-        };
-        let det = self.analysis.detection.as_ref();
-        let sol = self.analysis.best().map(|r| &r.solution);
-        doc.session
-            .stops
-            .iter()
-            .enumerate()
-            .map(|(k, s)| {
-                let d = det.and_then(|d| d.stops.iter().find(|x| x.stop_index == k));
-                let r = sol.and_then(|s| s.stops.iter().find(|x| x.stop_index == k));
-                StopRow {
-                    stop: k,
-                    rail_mm: s.rail_mm,
-                    points: d.map_or(0, |d| d.points_mm.len()),
-                    circle_radius_mm: d.and_then(|d| d.circle.map(|c| c.circle.radius_mm)),
-                    h_mm: r.map(|r| r.h_mm),
-                    arc_deg: d.and_then(|d| d.circle.map(|c| c.arc_deg)),
-                    rms_mm: r.map(|r| r.rms_mm),
-                    included: doc.included.get(k).copied().unwrap_or(true),
-                }
-            })
-            .collect()
-    }
+/// The rows of the stops table of `doc`, with what `analysis` found.
+#[must_use]
+pub fn stop_rows(doc: Option<&Document>, analysis: &Analysis) -> Vec<StopRow> {
+    let Some(doc) = doc else {
+        return Vec::new();
+    };
+    let det = analysis.detection.as_ref();
+    let sol = analysis.best().map(|r| &r.solution);
+    doc.session
+        .stops
+        .iter()
+        .enumerate()
+        .map(|(k, s)| {
+            let d = det.and_then(|d| d.stops.iter().find(|x| x.stop_index == k));
+            let r = sol.and_then(|s| s.stops.iter().find(|x| x.stop_index == k));
+            StopRow {
+                stop: k,
+                rail_mm: s.rail_mm,
+                points: d.map_or(0, |d| d.points_mm.len()),
+                circle_radius_mm: d.and_then(|d| d.circle.map(|c| c.circle.radius_mm)),
+                h_mm: r.map(|r| r.h_mm),
+                arc_deg: d.and_then(|d| d.circle.map(|c| c.arc_deg)),
+                rms_mm: r.map(|r| r.rms_mm),
+                included: doc.included.get(k).copied().unwrap_or(true),
+            }
+        })
+        .collect()
+}
 
-    pub(super) fn stops_panel(&mut self, ui: &mut Ui) {
-        if self.doc.is_none() {
+/// The Stops panel and the stop selected in it.
+#[derive(Debug, Default)]
+pub struct StopsPanel {
+    /// The stop whose scan is shown.
+    pub selected: Option<usize>,
+}
+
+impl Panel for StopsPanel {
+    fn ui(&mut self, ui: &mut Ui, ctx: &PanelCtx<'_>, actions: &mut Vec<Action>) {
+        if ctx.doc.is_none() {
             ui.label("No session: open one (Files, Ctrl+O, or drop a file here) or capture one.");
             return;
         }
-        if let Some(e) = &self.analysis.find_error {
+        if let Some(e) = &ctx.analysis.find_error {
             ui.colored_label(
                 ui.visuals().error_fg_color,
                 format!("sphere not found: {e}"),
             );
         }
-        let rows = self.stop_rows();
+        let rows = stop_rows(ctx.doc, ctx.analysis);
         let mut toggled: Option<(usize, bool)> = None;
-        let mut selected = self.selected_stop;
+        let mut selected = self.selected;
         let avail = ui.available_height();
         ui.columns(2, |cols| {
             let left = &mut cols[0];
@@ -164,31 +171,33 @@ impl Workbench {
                     selected = Some(k as usize);
                 }
             }
-            self.selected_stop = selected;
-            self.stop_detail(&mut cols[1]);
+            self.selected = selected;
+            self.stop_detail(&mut cols[1], ctx);
         });
         if let Some((k, inc)) = toggled {
-            self.set_included(k, inc);
+            actions.push(Action::SetIncluded(k, inc));
         }
     }
+}
 
-    fn stop_detail(&self, ui: &mut Ui) {
-        let Some(k) = self.selected_stop else {
+impl StopsPanel {
+    fn stop_detail(&self, ui: &mut Ui, ctx: &PanelCtx<'_>) {
+        let Some(k) = self.selected else {
             ui.label("Select a stop to see its scan, sphere points and fitted circle.");
             return;
         };
-        let Some(doc) = &self.doc else {
+        let Some(doc) = ctx.doc else {
             return;
         };
-        let det = self
+        let det = ctx
             .analysis
             .detection
             .as_ref()
             .and_then(|d| d.stops.iter().find(|s| s.stop_index == k));
-        let run = self.analysis.best();
+        let run = ctx.analysis.best();
         // The returns near the ball (within 4 ball radii of its circle), so the plot opens
         // on the ball rather than on the whole room.
-        let near = self.radius_mm() * 4.0;
+        let near = ctx.radius_mm() * 4.0;
         let raw: Vec<_> = stop_returns(&doc.session, k)
             .into_iter()
             .filter(|(_, p)| {
@@ -220,7 +229,7 @@ impl Workbench {
                 .collect(),
             None => Vec::new(),
         };
-        let outlier_limit = 3.0 * self.settings.noise_mm;
+        let outlier_limit = 3.0 * ctx.settings.noise_mm;
         let outliers: Vec<[f64; 2]> = sphere
             .iter()
             .zip(&residuals)

@@ -149,7 +149,7 @@ fn capture_solve_and_exclude_on_the_simulated_rig() {
     // Select a stop: its scan and circle are shown.
     h.get_by_label("5").click();
     h.step();
-    assert_eq!(h.state().selected_stop, Some(5));
+    assert_eq!(h.state().stops.selected, Some(5));
     assert!(h.query_by_label_contains("stop 5:").is_some());
 
     // The 3D view and the files panel render with data.
