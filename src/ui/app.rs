@@ -836,6 +836,7 @@ impl Workbench {
             let panel: Option<&mut dyn Panel> = match self.tab {
                 Tab::Connect => Some(&mut self.connect_panel),
                 Tab::Stops => Some(&mut self.stops),
+                Tab::View3d => Some(&mut self.view3d),
                 Tab::Files => Some(&mut self.files),
                 _ => None,
             };
@@ -848,9 +849,8 @@ impl Workbench {
                 Tab::Live => self.live_panel(ui),
                 Tab::Capture => self.capture_panel(ui),
                 Tab::Solve => self.solve_panel(ui),
-                Tab::View3d => self.view3d_panel(ui),
                 Tab::Validate => self.validate_panel(ui),
-                Tab::Connect | Tab::Stops | Tab::Files => {}
+                Tab::Connect | Tab::Stops | Tab::View3d | Tab::Files => {}
             }
         });
         for a in actions {

@@ -5,9 +5,9 @@
 use egui::{Color32, Ui};
 use nalgebra::Vector3;
 
-use super::app::Workbench;
 use super::colormap;
 use super::document::point_residuals;
+use super::panel::{Action, Panel, PanelCtx};
 use super::view3d::{CloudLayer, Scene3d, SphereOverlay, View3d};
 use crate::solver::assemble::{assemble, to_frame0};
 
@@ -62,17 +62,17 @@ impl SceneView {
     }
 }
 
-impl Workbench {
+impl SceneView {
     /// Builds the 3D layers from the document and the best solution.
-    pub fn build_scene(&mut self) {
-        let scene = &mut self.view3d;
+    pub fn build_scene(&mut self, ctx: &PanelCtx<'_>) {
+        let scene = self;
         scene.layers.clear();
         scene.spheres.clear();
         scene.built = true;
-        let Some(doc) = &self.doc else {
+        let Some(doc) = ctx.doc else {
             return;
         };
-        let run = self.analysis.best();
+        let run = ctx.analysis.best();
         let v = match (scene.naive, run) {
             (false, Some(r)) => r.solution.direction,
             _ => Vector3::new(0.0, 0.0, 1.0),
@@ -100,8 +100,8 @@ impl Workbench {
             point_size: 1.5,
             visible: true,
         });
-        if let (Some(det), Some(r)) = (self.analysis.detection.as_ref(), run) {
-            let lim = (3.0 * self.settings.noise_mm).max(1e-3);
+        if let (Some(det), Some(r)) = (ctx.analysis.detection.as_ref(), run) {
+            let lim = (3.0 * ctx.settings.noise_mm).max(1e-3);
             let mut sp = Vec::new();
             let mut sc = Vec::new();
             for d in &det.stops {
@@ -129,31 +129,33 @@ impl Workbench {
             }
         }
     }
+}
 
-    pub(super) fn view3d_panel(&mut self, ui: &mut Ui) {
-        if self.doc.is_none() {
+impl Panel for SceneView {
+    fn ui(&mut self, ui: &mut Ui, ctx: &PanelCtx<'_>, _actions: &mut Vec<Action>) {
+        if ctx.doc.is_none() {
             ui.label("No session: open or capture one first.");
             return;
         }
-        if !self.view3d.built {
-            self.build_scene();
+        if !self.built {
+            self.build_scene(ctx);
         }
         let mut rebuild = false;
-        let mut reset = !self.view3d.framed;
+        let mut reset = !self.framed;
         ui.horizontal(|ui| {
-            let has_solution = self.analysis.best().is_some();
-            let mut naive = self.view3d.naive;
+            let has_solution = ctx.analysis.best().is_some();
+            let mut naive = self.naive;
             ui.add_enabled_ui(has_solution, |ui| {
                 ui.radio_value(&mut naive, false, "calibrated v")
                     .on_hover_text("Stack the scans along the solved rail direction.");
                 ui.radio_value(&mut naive, true, "naive v = (0, 0, 1)")
                     .on_hover_text("Stack them as if the rail were perpendicular to the scan plane: the distortion the calibration removes.");
             });
-            if naive != self.view3d.naive {
-                self.view3d.naive = naive;
+            if naive != self.naive {
+                self.naive = naive;
                 rebuild = true;
             }
-            for l in &mut self.view3d.layers {
+            for l in &mut self.layers {
                 ui.checkbox(&mut l.visible, l.name.clone());
             }
             if ui.button("Reset view").on_hover_text("Frame the whole cloud (or double-click the view).").clicked() {
@@ -163,9 +165,9 @@ impl Workbench {
         ui.label("Drag to orbit, right-drag or shift-drag to pan, scroll to zoom.")
             .on_hover_text("Colours: the scene by height; the sphere points blue (inside) to red (outside) by residual.");
         if rebuild {
-            self.build_scene();
+            self.build_scene(ctx);
         }
-        let scene = &mut self.view3d;
+        let scene = self;
         let s3 = Scene3d {
             layers: &scene.layers,
             spheres: &scene.spheres,
