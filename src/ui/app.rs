@@ -334,6 +334,7 @@ impl Workbench {
             Action::Connect => self.connect(),
             Action::Disconnect => self.disconnect(),
             Action::SetIncluded(stop, included) => self.set_included(stop, included),
+            Action::SetRoi(roi) => self.set_roi(roi),
         }
     }
 
@@ -835,6 +836,7 @@ impl Workbench {
             // The panels that own their state draw from the context...
             let panel: Option<&mut dyn Panel> = match self.tab {
                 Tab::Connect => Some(&mut self.connect_panel),
+                Tab::Live => Some(&mut self.live),
                 Tab::Stops => Some(&mut self.stops),
                 Tab::View3d => Some(&mut self.view3d),
                 Tab::Files => Some(&mut self.files),
@@ -846,11 +848,10 @@ impl Workbench {
             }
             // ...the others are still drawn as parts of the workbench.
             match self.tab {
-                Tab::Live => self.live_panel(ui),
                 Tab::Capture => self.capture_panel(ui),
                 Tab::Solve => self.solve_panel(ui),
                 Tab::Validate => self.validate_panel(ui),
-                Tab::Connect | Tab::Stops | Tab::View3d | Tab::Files => {}
+                Tab::Connect | Tab::Live | Tab::Stops | Tab::View3d | Tab::Files => {}
             }
         });
         for a in actions {

@@ -8,7 +8,7 @@ use std::sync::Arc;
 use egui::{Color32, Ui};
 use egui_plot::{Legend, Line, Plot, PlotPoints, Points};
 
-use super::app::Workbench;
+use super::panel::{Action, Panel, PanelCtx, RigPhase};
 use super::plots::{binned_points, circle_line, lidar_frame, polar_label, viridis_bins};
 use super::settings::Settings;
 use crate::device::source::{LidarHealth, Revolution};
@@ -129,41 +129,45 @@ pub fn roi_outline(roi: &Roi) -> Vec<[f64; 2]> {
     pts
 }
 
-impl Workbench {
-    pub(super) fn live_panel(&mut self, ui: &mut Ui) {
+impl Panel for LiveScan {
+    fn ui(&mut self, ui: &mut Ui, ctx: &PanelCtx<'_>, actions: &mut Vec<Action>) {
+        let mut settings = ctx.settings.clone();
         ui.horizontal(|ui| {
-            ui.checkbox(&mut self.settings.live_decay, "Fade older revolutions")
+            ui.checkbox(&mut settings.live_decay, "Fade older revolutions")
                 .on_hover_text("Keep the last few revolutions on screen, fading with age.");
-            if self.settings.live_decay {
+            if settings.live_decay {
                 super::widgets::count(
                     ui,
                     "kept",
-                    &mut self.settings.live_history,
+                    &mut settings.live_history,
                     1..=50,
                     "How many revolutions stay on screen.",
                 );
             }
             ui.separator();
-            ui.toggle_value(&mut self.live.roi_mode, "Draw region")
+            ui.toggle_value(&mut self.roi_mode, "Draw region")
                 .on_hover_text("Drag in the plot from one corner of the region to the other: the sphere search then looks only there.");
             if ui
-                .add_enabled(self.live.roi.is_some(), egui::Button::new("Clear region"))
+                .add_enabled(self.roi.is_some(), egui::Button::new("Clear region"))
                 .on_hover_text("Search the whole scan again.")
                 .clicked()
             {
-                self.set_roi(None);
+                actions.push(Action::SetRoi(None));
             }
-            if let Some(roi) = self.live.roi {
+            if let Some(roi) = self.roi {
                 ui.label(format!("region {roi} (deg:deg:mm:mm)"));
             }
         });
-        self.live_summary(ui);
-        let newest = self.live.history.back().cloned();
-        let roi_mode = self.live.roi_mode;
-        let (mut drag_start, mut drag_now) = (self.live.roi_drag_start, self.live.roi_drag_now);
-        let circle = self.live.circle.clone();
-        let roi = self.live.roi;
-        let history: Vec<Arc<Revolution>> = self.live.history.iter().cloned().collect();
+        if settings != *ctx.settings {
+            actions.push(Action::SetSettings(Box::new(settings.clone())));
+        }
+        self.live_summary(ui, ctx);
+        let newest = self.history.back().cloned();
+        let roi_mode = self.roi_mode;
+        let (mut drag_start, mut drag_now) = (self.roi_drag_start, self.roi_drag_now);
+        let circle = self.circle.clone();
+        let roi = self.roi;
+        let history: Vec<Arc<Revolution>> = self.history.iter().cloned().collect();
         let response = Plot::new("live-scan")
             .data_aspect(1.0)
             .legend(Legend::default())
@@ -238,29 +242,31 @@ impl Workbench {
                 }
             });
         let resp = response.response;
-        self.live.roi_drag_start = drag_start;
-        self.live.roi_drag_now = drag_now;
+        self.roi_drag_start = drag_start;
+        self.roi_drag_now = drag_now;
         if roi_mode && resp.drag_stopped() {
             if let (Some(a), Some(b)) = (drag_start, drag_now) {
                 match roi_from_drag(a, b) {
                     Some(r) => {
-                        self.set_roi(Some(r));
-                        self.live.roi_mode = false;
+                        actions.push(Action::SetRoi(Some(r)));
+                        self.roi_mode = false;
                     }
-                    None => self.say(
-                        super::app::Level::Warning,
-                        "region too small: drag across the ball",
-                    ),
+                    None => actions.push(Action::Say(
+                        super::status::Level::Warning,
+                        "region too small: drag across the ball".into(),
+                    )),
                 }
             }
-            self.live.roi_drag_start = None;
-            self.live.roi_drag_now = None;
+            self.roi_drag_start = None;
+            self.roi_drag_now = None;
         }
     }
+}
 
-    fn live_summary(&self, ui: &mut Ui) {
-        ui.horizontal(|ui| match (&self.live.health, self.live.history.back()) {
-            (_, None) if !self.rig.is_active() => {
+impl LiveScan {
+    fn live_summary(&self, ui: &mut Ui, ctx: &PanelCtx<'_>) {
+        ui.horizontal(|ui| match (&self.health, self.history.back()) {
+            (_, None) if ctx.rig.phase == RigPhase::Disconnected => {
                 ui.label("Not connected: connect a lidar in Connect (the simulated rig works without hardware).");
             }
             (_, None) => {
@@ -277,7 +283,7 @@ impl Workbench {
                         .on_hover_text("Revolutions per second over the last second.");
                 }
                 ui.separator();
-                match &self.live.circle {
+                match &self.circle {
                     Some(c) => ui.label(format!(
                         "ball slice: {} returns, circle r = {:.1} mm at ({:.0}, {:.0}) mm",
                         c.points_mm.len(),

@@ -58,6 +58,8 @@ pub enum Action {
     Disconnect,
     /// Include (or exclude) a stop in the solve, and solve again.
     SetIncluded(usize, bool),
+    /// Set (or clear) the region of interest, and search again.
+    SetRoi(Option<crate::solver::sphere_find::Roi>),
 }
 
 /// Where the devices are.
