@@ -4,7 +4,7 @@
 use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
 
-use crate::model::{IterationRecord, Motion, Session};
+use crate::model::{IterationRecord, Method, Motion, Session};
 use crate::solver::continuous::{
     self, ContinuousData, ContinuousOptions, ContinuousSolution, OffsetChoice, TimedStopPoints,
 };
@@ -15,21 +15,11 @@ use crate::solver::planes::{PlaneOptions, band_for_noise_mm};
 use crate::solver::sphere_find::{FindError, FindOptions, Roi, SphereDetection, find_sphere};
 use crate::solver::{Solution, SolveError, StopPoints};
 
-/// Which solver.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub enum MethodChoice {
-    /// Joint maximum-likelihood fit of centre and direction.
-    #[default]
-    Joint,
-    /// The paper's alternating method (Liu et al. 2025), the baseline.
-    Paper,
-}
-
 /// Everything that shapes a calibration apart from the data.
 #[derive(Debug, Clone, PartialEq)]
 pub struct CalibrateOptions {
     /// Which solver.
-    pub method: MethodChoice,
+    pub method: Method,
     /// Estimate the sphere radius too (joint method only).
     pub free_radius: bool,
     /// Robust loss of the joint method.
@@ -47,7 +37,7 @@ pub struct CalibrateOptions {
 impl Default for CalibrateOptions {
     fn default() -> Self {
         Self {
-            method: MethodChoice::Joint,
+            method: Method::Joint,
             free_radius: false,
             loss: Loss::None,
             roi: None,
@@ -151,11 +141,11 @@ pub fn solve(
     observer: &mut dyn FnMut(&IterationRecord),
 ) -> Result<Solution, SolveError> {
     match opts.method {
-        MethodChoice::Joint => {
+        Method::Joint => {
             let jo = joint_options(session, radius_mm, opts, cancel);
             joint::solve_with_observer(stops, &jo, observer)
         }
-        MethodChoice::Paper => {
+        Method::Paper => {
             let defaults = PaperOptions::default();
             let po = PaperOptions {
                 exclude: opts.exclude,
@@ -223,7 +213,7 @@ pub fn solve_continuous(
     cancel: Option<Arc<AtomicBool>>,
     observer: &mut dyn FnMut(&IterationRecord),
 ) -> Result<ContinuousSolution, SolveError> {
-    if opts.method == MethodChoice::Paper {
+    if opts.method == Method::Paper {
         return Err(SolveError::InvalidOption(continuous::paper_method_refusal(
             session,
         )));

@@ -342,8 +342,10 @@ pub fn run(args: &CaptureArgs, io: &mut Output<'_>) -> Result<(), CliError> {
     let mut interrupted = false;
     let mut progress = ProgressWriter::default();
     let (outcome, stops_in_file) = loop {
-        if let Some(answer) = operator.answer(io) {
-            handle.send(answer);
+        if let Some(answer) = operator.answer(io)
+            && let Err(e) = handle.send(answer)
+        {
+            writeln!(io.err, "\nrailcal: answer not sent: {e}").ok();
         }
         if ctrl_c.interrupted() && !interrupted {
             // The stop being written is written whole (atomic replace); the one being
@@ -396,7 +398,7 @@ pub fn run(args: &CaptureArgs, io: &mut Output<'_>) -> Result<(), CliError> {
     if io.err_is_terminal {
         writeln!(io.err).ok(); // end the redrawn progress line
     }
-    drop(handle);
+    handle.shutdown();
     match outcome {
         Outcome::Completed => {
             writeln!(

@@ -21,8 +21,6 @@ mod shell;
 mod simulate;
 mod solve;
 
-pub use solve::termination_text;
-
 use std::ffi::OsString;
 use std::io::Write;
 

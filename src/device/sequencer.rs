@@ -27,7 +27,7 @@
 //! [`CapturePlan::match_tolerance_mm`] of a stop already in the file are skipped.
 //!
 //! The sequencer owns the two device handles for the run: dropping the
-//! [`SequencerHandle`] stops and joins them, [`SequencerHandle::into_devices`] gives them
+//! [`SequencerHandle`] stops the run and them (without waiting for the threads), [`SequencerHandle::into_devices`] gives them
 //! back (the workbench keeps showing live scans after a capture). Durations are in [`Clock`] seconds.
 //!
 //! ```
@@ -67,11 +67,8 @@
 
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::mpsc::{
-    Receiver, RecvTimeoutError, SyncSender, TryRecvError, TrySendError, sync_channel,
-};
+use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender, TryRecvError, TrySendError};
 use std::sync::{Arc, Mutex};
-use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use super::clock::Clock;
@@ -79,6 +76,7 @@ use super::lidar::revolution::empty_revolutions_warning;
 use super::rail::{RailEvent, RailState, TravelLimits};
 use super::rail_driver::{RailCommand, RailHandle, RailHandleEvent};
 use super::source::{LidarEvent, LidarHandle, Revolution, Waker, send_until_delivered};
+use super::worker::{SendError, Worker, WorkerEnds};
 use crate::files;
 use crate::model::{RailToward, Scan, Session, Stop};
 
@@ -332,10 +330,16 @@ pub enum SequencerEvent {
         /// Stops of the plan already in the file (skipped).
         already_captured: usize,
     },
+    /// The session the run writes, as it stands before its first new stop (the stops of
+    /// an unfinished capture it continues included). Sent once, after `Started`; with the
+    /// stops of [`SequencerEvent::StopCaptured`] it is the file, without reading it back.
+    Session(Box<Session>),
     /// Progress changed.
     Progress(Progress),
     /// A stop was captured and the session written.
     StopCaptured {
+        /// The stop, as appended to the file.
+        stop: Box<Stop>,
         /// Index of the stop in the plan.
         plan_index: usize,
         /// The rail's reported position, mm.
@@ -417,10 +421,7 @@ pub fn scan_difference_mm(a: &Scan, b: &Scan) -> Option<f64> {
 
 /// A capture running on its own thread (`capture`).
 pub struct SequencerHandle {
-    cmd_tx: Option<SyncSender<SequencerCommand>>,
-    event_rx: Receiver<SequencerEvent>,
-    cancel: Arc<AtomicBool>,
-    join: Option<JoinHandle<(LidarHandle, RailHandle)>>,
+    worker: Worker<SequencerCommand, SequencerEvent, (LidarHandle, RailHandle)>,
     progress: Arc<Mutex<Option<Progress>>>,
 }
 
@@ -444,43 +445,41 @@ impl SequencerHandle {
         waker: Waker,
     ) -> Result<Self, SpawnError> {
         cfg.plan.validate()?;
-        let (cmd_tx, cmd_rx) = sync_channel(8);
-        let (event_tx, event_rx) = sync_channel(256);
-        let cancel = Arc::new(AtomicBool::new(false));
         let progress = Arc::new(Mutex::new(None));
-        let mut run = Run {
-            lidar,
-            rail,
-            cfg,
-            cmd_rx,
-            event_tx,
-            cancel: Arc::clone(&cancel),
-            waker,
-            progress: Arc::clone(&progress),
-            session: None,
-            paused: false,
-            recent: Vec::new(),
-            last_dropped: 0,
-        };
-        let join = std::thread::Builder::new()
-            .name("capture".into())
-            .spawn(move || {
+        let shared = Arc::clone(&progress);
+        let worker = Worker::spawn(
+            "capture",
+            8,
+            256,
+            move |ends: WorkerEnds<SequencerCommand, SequencerEvent>| {
+                let mut run = Run {
+                    lidar,
+                    rail,
+                    cfg,
+                    cmd_rx: ends.commands,
+                    event_tx: ends.events,
+                    cancel: ends.cancel,
+                    waker,
+                    progress: shared,
+                    session: None,
+                    paused: false,
+                    recent: Vec::new(),
+                    last_dropped: 0,
+                };
                 run.run();
                 (run.lidar, run.rail)
-            })
-            .map_err(SpawnError::Thread)?;
-        Ok(Self {
-            cmd_tx: Some(cmd_tx),
-            event_rx,
-            cancel,
-            join: Some(join),
-            progress,
-        })
+            },
+        )
+        .map_err(SpawnError::Thread)?;
+        Ok(Self { worker, progress })
     }
 
-    /// Sends a command; `false` when the run has ended.
-    pub fn send(&self, cmd: SequencerCommand) -> bool {
-        self.cmd_tx.as_ref().is_some_and(|tx| tx.send(cmd).is_ok())
+    /// Sends a command without waiting.
+    ///
+    /// # Errors
+    /// The queue is full or the run has ended.
+    pub fn send(&self, cmd: SequencerCommand) -> Result<(), SendError> {
+        self.worker.send(cmd)
     }
 
     /// The latest progress.
@@ -494,7 +493,7 @@ impl SequencerHandle {
     /// # Errors
     /// [`TryRecvError::Empty`] or [`TryRecvError::Disconnected`] (run ended, all read).
     pub fn try_recv(&self) -> Result<SequencerEvent, TryRecvError> {
-        self.event_rx.try_recv()
+        self.worker.try_recv()
     }
 
     /// The next event, waiting at most `timeout`.
@@ -502,32 +501,31 @@ impl SequencerHandle {
     /// # Errors
     /// As [`Receiver::recv_timeout`].
     pub fn recv_timeout(&self, timeout: Duration) -> Result<SequencerEvent, RecvTimeoutError> {
-        self.event_rx.recv_timeout(timeout)
+        self.worker.recv_timeout(timeout)
     }
 
     /// Whether the thread is still running.
     #[must_use]
     pub fn is_running(&self) -> bool {
-        self.join.as_ref().is_some_and(|j| !j.is_finished())
+        self.worker.is_running()
     }
 
     /// Ends the run (cancelling it if it is still going) and gives the two device handles
     /// back, still connected unless a device failed, e.g. for live display after a capture.
-    /// `None` if the capture thread panicked.
+    /// `None` if the capture thread panicked. Waits for the thread: on the UI thread,
+    /// call it once [`SequencerHandle::is_running`] is false.
     #[must_use]
-    pub fn into_devices(mut self) -> Option<(LidarHandle, RailHandle)> {
-        self.cancel.store(true, Ordering::SeqCst);
-        self.cmd_tx = None;
-        self.join.take().and_then(|j| j.join().ok())
+    pub fn into_devices(self) -> Option<(LidarHandle, RailHandle)> {
+        self.worker.shutdown()
     }
-}
 
-impl Drop for SequencerHandle {
-    fn drop(&mut self) {
-        self.cancel.store(true, Ordering::SeqCst);
-        self.cmd_tx = None;
-        if let Some(j) = self.join.take() {
-            j.join().ok();
+    /// Stops the run and both devices and waits for the three threads (the ports are
+    /// released and a queued rail stop applied when it returns). Not for the UI thread.
+    pub fn shutdown(self) {
+        if let Some((lidar, rail)) = self.into_devices() {
+            // A device thread that panicked has nothing more to release.
+            lidar.shutdown();
+            rail.shutdown();
         }
     }
 }
@@ -655,6 +653,10 @@ impl Run {
     }
 
     fn run_plan(&mut self) -> Result<(), Abort> {
+        if let Some(dir) = self.cfg.out.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir)
+                .map_err(|e| Abort::Failed(format!("cannot create {}: {e}", dir.display())))?;
+        }
         self.load_existing()?;
         self.wait_rail_settled()?;
         let plan = self.cfg.plan.clone();
@@ -667,6 +669,8 @@ impl Run {
             total,
             already_captured: already,
         });
+        let session = self.session_mut().clone();
+        self.emit(SequencerEvent::Session(Box::new(session)));
         self.set_progress(Progress {
             done: already,
             total,
@@ -687,11 +691,12 @@ impl Run {
                     "stop at {rail_mm} mm: {w}"
                 )));
             }
-            let stops_in_file = self.append_and_save(rail_mm, scans)?;
+            let (stops_in_file, stop) = self.append_and_save(rail_mm, scans)?;
             done_now += 1;
             let per_stop = (clock.now_s() - t_start) / done_now as f64;
             let left = todo.len() - k - 1;
             self.emit(SequencerEvent::StopCaptured {
+                stop: Box::new(stop),
                 plan_index: i,
                 rail_mm,
                 unsteady_revolutions: unsteady,
@@ -708,8 +713,10 @@ impl Run {
         Ok(())
     }
 
-    fn append_and_save(&mut self, rail_mm: f64, scans: Vec<Scan>) -> Result<usize, Abort> {
-        let session = self.session.get_or_insert_with(|| Session {
+    /// The session being written: the file's (when continuing one), else a new one with
+    /// this rig's metadata and no stops yet.
+    fn session_mut(&mut self) -> &mut Session {
+        self.session.get_or_insert_with(|| Session {
             sphere_radius_mm: self.cfg.sphere_radius_mm,
             rail_toward: self.cfg.rail_toward,
             lidar: Some(self.lidar.info().clone()),
@@ -718,14 +725,21 @@ impl Run {
             motion: crate::model::Motion::StopAndGo,
             rail_track: None,
             stops: Vec::new(),
-        });
+        })
+    }
+
+    /// Appends a stop and writes the file; the stops now in it and a copy of the new one.
+    fn append_and_save(&mut self, rail_mm: f64, scans: Vec<Scan>) -> Result<(usize, Stop), Abort> {
+        let out = self.cfg.out.clone();
+        let session = self.session_mut();
         session.stops.push(Stop { rail_mm, scans });
-        if let Err(e) = files::write_session(&self.cfg.out, session) {
+        if let Err(e) = files::write_session(&out, session) {
             // Not on disk: do not pretend it is.
             session.stops.pop();
             return Err(Abort::Failed(format!("saving the session: {e}")));
         }
-        Ok(session.stops.len())
+        let stop = session.stops.last().cloned().unwrap_or_default();
+        Ok((session.stops.len(), stop))
     }
 
     /// Waits while the rail is still moving or homing (e.g. finishing the move of a run
@@ -760,11 +774,13 @@ impl Run {
                 Ok(SequencerCommand::Resume) => self.paused = false,
                 Ok(SequencerCommand::Cancel) => return Err(Abort::Cancelled),
                 Ok(SequencerCommand::StopNow) => {
-                    self.rail.send(RailCommand::StopNow);
+                    // A rail thread that has ended shows as its Disconnected event.
+                    self.rail.send_waiting(RailCommand::StopNow).ok();
                     return Err(Abort::Cancelled);
                 }
                 Ok(SequencerCommand::ConfirmRail(p)) => {
-                    self.rail.send(RailCommand::Confirm(p));
+                    // As above: an ended rail thread reports itself.
+                    self.rail.send_waiting(RailCommand::Confirm(p)).ok();
                 }
                 Err(TryRecvError::Empty) => return Ok(()),
                 Err(TryRecvError::Disconnected) => return Err(Abort::Cancelled),
@@ -885,7 +901,8 @@ impl Run {
         // 1. Move.
         self.phase(Phase::Moving, Some(index));
         self.pump_devices(Duration::ZERO)?;
-        self.rail.send(RailCommand::MoveTo(target_mm));
+        // An ended rail thread reports itself on the next pump.
+        self.rail.send_waiting(RailCommand::MoveTo(target_mm)).ok();
         let t_move = clock.now_s();
         let rail_mm = loop {
             self.poll_commands()?;

@@ -286,7 +286,7 @@ pub fn continuous_bound(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::solver::synth::Scene;
+    use crate::sim::synth::Scene;
     use rand::SeedableRng;
     use rand_chacha::ChaCha20Rng;
 

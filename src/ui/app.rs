@@ -7,16 +7,22 @@ use std::time::Instant;
 
 use egui::{Key, KeyboardShortcut, Modifiers, Ui};
 
+use super::connect::ConnectPanel;
 use super::document::{Analysis, Document, SolveRun};
-use super::jobs::{Job, Reporter};
+use super::files_panel::FilesPanel;
+use super::jobs::{JobSlot, Reporter, Spawner};
 use super::live::LiveScan;
+use super::panel::{Action, FileAction, Panel, PanelCtx, RigPhase, RigView};
 use super::rig_state::RigState;
 use super::scene::SceneView;
 use super::settings::{LossSetting, MethodSetting, Settings};
+pub use super::status::{Level, StatusEntry};
+use super::stops::StopsPanel;
 use crate::device::source::Waker;
 use crate::files;
+use crate::model::Method;
 use crate::model::{IterationRecord, Session};
-use crate::pipeline::{self, CalibrateOptions, MethodChoice};
+use crate::pipeline::{self, CalibrateOptions};
 use crate::solver::joint::Loss;
 use crate::solver::sphere_find::{Roi, SphereDetection};
 
@@ -70,28 +76,6 @@ impl Tab {
     }
 }
 
-/// How serious a status message is.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Level {
-    /// Something worked.
-    Info,
-    /// Worth a look.
-    Warning,
-    /// Something failed.
-    Error,
-}
-
-/// One line of the status log.
-#[derive(Debug, Clone)]
-pub struct StatusEntry {
-    /// How serious.
-    pub level: Level,
-    /// What happened.
-    pub text: String,
-    /// When.
-    pub at: Instant,
-}
-
 /// The result of a sphere search.
 pub(super) struct FindDone {
     generation: u64,
@@ -122,12 +106,12 @@ pub struct Workbench {
     pub doc: Option<Document>,
     /// What has been worked out from it.
     pub analysis: Analysis,
-    /// The stop selected in the Stops panel.
-    pub selected_stop: Option<usize>,
+    /// The Stops panel.
+    pub stops: StopsPanel,
     /// The 3D view's camera and cached cloud.
     pub view3d: SceneView,
-    /// The serial ports listed in Connect.
-    pub ports: super::PortList,
+    /// The Connect panel.
+    pub connect_panel: ConnectPanel,
     /// The Capture panel's go-to target, mm.
     pub goto_mm: f64,
     /// The Validate panel.
@@ -137,29 +121,47 @@ pub struct Workbench {
     /// Status log, newest last.
     pub status: Vec<StatusEntry>,
     /// Error curves of the solve in progress, per method.
-    pub live_curve: Vec<(MethodChoice, IterationRecord)>,
-    /// Text of the path field in the Files panel (for machines without file dialogs).
-    pub path_input: String,
+    pub live_curve: Vec<(Method, IterationRecord)>,
+    /// The Files panel.
+    pub files: FilesPanel,
     /// Text of the ROI field.
     pub roi_input: String,
-    pub(super) find_job: Option<Job<(), FindDone>>,
-    pub(super) solve_job: Option<Job<(MethodChoice, IterationRecord), SolveDone>>,
-    pub(super) dialog_job: Option<Job<(), DialogResult>>,
+    pub(super) find_job: JobSlot<FindDone>,
+    pub(super) solve_job: JobSlot<SolveDone, (Method, IterationRecord)>,
+    pub(super) dialog_job: JobSlot<DialogResult>,
+    /// Reading and writing files (one at a time, never on the UI thread).
+    pub(super) file_job: JobSlot<FileDone>,
+    /// Writing the settings.
+    settings_job: JobSlot<Result<(), String>>,
+    /// Checking which recent files (and the unfinished capture) still exist.
+    recent_job: JobSlot<Vec<(PathBuf, bool)>>,
+    /// The last answer of that check, and when it was asked.
+    pub(super) recent_exist: (Vec<(PathBuf, bool)>, Option<Instant>),
     /// Bumped whenever the data or the options change; stale results are dropped.
     pub(super) generation: u64,
     pub(super) waker: Waker,
+    /// Starts the background jobs.
+    pub jobs: Spawner,
     /// The offer to resume an unfinished capture is showing.
     pub resume_offer: Option<PathBuf>,
 }
 
-/// A file dialog's answer.
-pub(super) enum DialogResult {
-    Open(Option<PathBuf>),
-    SaveSession(Option<PathBuf>),
-    ExportCalibration(Option<PathBuf>),
-    ExportPly(Option<PathBuf>),
-    Report(Option<PathBuf>),
+/// What a file worker did.
+pub(super) enum FileDone {
+    /// A session was read.
+    Opened(PathBuf, Result<Document, String>),
+    /// The session was written.
+    Saved(PathBuf, Arc<Session>, Result<(), String>),
+    /// Something else was written: what to say, or why not.
+    Wrote(Result<String, String>),
+    /// The Validate panel's calibration was read.
+    ValidationCalibration(PathBuf, Result<crate::model::Calibration, String>),
+    /// The Validate panel's scan was read.
+    ValidationSession(PathBuf, Result<Session, String>),
 }
+
+/// A file dialog's answer: the action it was for and the path chosen (`None`: none).
+pub(super) type DialogResult = (FileAction, Option<PathBuf>);
 
 /// Keyboard shortcuts.
 pub const OPEN: KeyboardShortcut = KeyboardShortcut::new(Modifiers::COMMAND, Key::O);
@@ -175,12 +177,7 @@ impl Workbench {
     /// (e.g. `ctx.request_repaint()`).
     #[must_use]
     pub fn new(settings: Settings, settings_path: Option<PathBuf>, waker: Waker) -> Self {
-        let resume_offer = settings
-            .unfinished_capture
-            .as_ref()
-            .filter(|u| u.path.exists())
-            .map(|u| u.path.clone());
-        Self {
+        let mut app = Self {
             settings,
             settings_path,
             tab: Tab::Connect,
@@ -188,23 +185,31 @@ impl Workbench {
             live: LiveScan::default(),
             doc: None,
             analysis: Analysis::default(),
-            selected_stop: None,
+            stops: StopsPanel::default(),
             view3d: SceneView::new(),
-            ports: super::PortList::default(),
+            connect_panel: ConnectPanel::default(),
             goto_mm: 0.0,
             validate: super::validate::ValidateState::default(),
             planning: super::planning::PlanningState::default(),
             status: Vec::new(),
             live_curve: Vec::new(),
-            path_input: String::new(),
+            files: FilesPanel::default(),
             roi_input: String::new(),
-            find_job: None,
-            solve_job: None,
-            dialog_job: None,
+            find_job: JobSlot::new(),
+            solve_job: JobSlot::new(),
+            dialog_job: JobSlot::new(),
+            file_job: JobSlot::new(),
+            settings_job: JobSlot::new(),
+            recent_job: JobSlot::new(),
+            recent_exist: (Vec::new(), None),
             generation: 0,
+            jobs: Spawner::new(waker.clone()),
             waker,
-            resume_offer,
-        }
+            resume_offer: None,
+        };
+        // The unfinished capture is offered once the check finds its file.
+        app.check_recent_files();
+        app
     }
 
     /// A workbench for `egui`: repaints `ctx` when workers report, at most about 30 times
@@ -237,87 +242,178 @@ impl Workbench {
         self.status.last()
     }
 
-    /// Saves the settings (if they have a path); failures go to the status line.
+    /// Saves the settings (if they have a path) on a worker thread; failures go to the
+    /// status line.
     pub fn save_settings(&mut self) {
-        if let Some(p) = self.settings_path.clone()
-            && let Err(e) = self.settings.save(&p)
+        let Some(path) = self.settings_path.clone() else {
+            return;
+        };
+        let settings = self.settings.clone();
+        if let Err(e) =
+            self.settings_job
+                .start(&self.jobs, "settings", move |_: &Reporter<()>, _| {
+                    settings.save(&path)
+                })
         {
             self.say(Level::Warning, format!("settings not saved: {e}"));
         }
     }
 
+    /// Waits up to `limit` for the settings being written (at exit, and in tests): `true`
+    /// when none is being written any more.
+    pub fn flush_settings(&mut self, limit: std::time::Duration) -> bool {
+        let t0 = Instant::now();
+        while self.settings_job.is_running() && t0.elapsed() < limit {
+            std::thread::sleep(std::time::Duration::from_millis(2));
+            self.poll_files();
+        }
+        !self.settings_job.is_running()
+    }
+
     // ---- files -------------------------------------------------------------------
 
-    /// Opens a session file: replaces the document and starts finding the sphere.
-    pub fn open_path(&mut self, path: &Path) {
-        match Document::open(path) {
-            Ok(doc) => {
-                let n = doc.session.stops.len();
-                for w in &doc.warnings {
-                    self.say(Level::Warning, w.clone());
-                }
-                self.say(
-                    Level::Info,
-                    format!("opened {} ({n} stops)", path.display()),
-                );
-                self.settings.remember(path);
-                self.resume_offer = self
-                    .settings
-                    .unfinished_capture
-                    .as_ref()
-                    .filter(|u| u.path == path)
-                    .map(|u| u.path.clone());
-                self.set_document(doc);
-            }
-            Err(e) => self.say(Level::Error, format!("cannot open: {e}")),
+    /// Runs `work` on the file thread; refused (with a message) while another file job
+    /// runs, so nothing a user asked for is dropped unseen.
+    pub(super) fn file_job(&mut self, work: impl FnOnce() -> FileDone + Send + 'static) {
+        if self.file_job.is_running() {
+            self.say(
+                Level::Warning,
+                "still busy with the last file: try again when it is done",
+            );
+            return;
         }
+        if let Err(e) = self
+            .file_job
+            .start(&self.jobs, "files", move |_: &Reporter<()>, _| work())
+        {
+            self.say(Level::Error, e);
+        }
+    }
+
+    /// Whether a file is being read or written.
+    #[must_use]
+    pub fn is_busy_with_files(&self) -> bool {
+        self.file_job.is_running() || self.settings_job.is_running()
+    }
+
+    /// Does a file action with `path`.
+    pub fn file_action(&mut self, action: FileAction, path: &Path) {
+        match action {
+            FileAction::Open => self.open_path(path),
+            FileAction::SaveSession => self.save_session_to(path),
+            FileAction::ExportCalibration => self.export_calibration_to(path),
+            FileAction::ExportPly => self.export_ply_to(path),
+            FileAction::Report => self.write_report_to(path),
+        }
+    }
+
+    /// The devices as panels see them.
+    #[must_use]
+    pub fn rig_view(&self) -> RigView {
+        use super::rig_state::RigState;
+        RigView {
+            phase: match self.rig {
+                RigState::Disconnected => RigPhase::Disconnected,
+                RigState::Connecting(_) => RigPhase::Connecting,
+                RigState::Connected(..) => RigPhase::Connected,
+                RigState::Capturing(_) => RigPhase::Capturing,
+            },
+            lidar_health: self.live.health,
+            rail: self.rail_line(),
+        }
+    }
+
+    /// Applies what the panels asked for while drawing.
+    pub fn apply(&mut self, action: Action) {
+        match action {
+            Action::AskPath(a) => self.ask_path(a),
+            Action::File(a, path) => self.file_action(a, &path),
+            Action::CheckRecentFiles => self.check_recent_files(),
+            Action::Say(level, text) => self.say(level, text),
+            Action::SetSettings(s) => self.settings = *s,
+            Action::Connect => self.connect(),
+            Action::Disconnect => self.disconnect(),
+            Action::SetIncluded(stop, included) => self.set_included(stop, included),
+            Action::SetRoi(roi) => self.set_roi(roi),
+        }
+    }
+
+    /// Opens a session file on the file thread: then replaces the document and starts
+    /// finding the sphere.
+    pub fn open_path(&mut self, path: &Path) {
+        let path = path.to_path_buf();
+        self.say(Level::Info, format!("opening {}…", path.display()));
+        self.file_job(move || {
+            let doc = Document::open(&path).map_err(|e| e.to_string());
+            FileDone::Opened(path, doc)
+        });
+    }
+
+    /// Takes in an opened session.
+    fn opened(&mut self, path: &Path, doc: Document) {
+        let n = doc.session.stops.len();
+        for w in &doc.warnings {
+            self.say(Level::Warning, w.clone());
+        }
+        self.say(
+            Level::Info,
+            format!("opened {} ({n} stops)", path.display()),
+        );
+        self.settings.remember(path);
+        self.resume_offer = self
+            .settings
+            .unfinished_capture
+            .as_ref()
+            .filter(|u| u.path == path)
+            .map(|u| u.path.clone());
+        self.set_document(doc);
     }
 
     /// Makes `doc` the document and analyses it.
     pub fn set_document(&mut self, doc: Document) {
-        self.selected_stop = None;
+        self.stops.selected = None;
         self.doc = Some(doc);
         self.analysis = Analysis::default();
         self.view3d.invalidate();
         self.start_find();
     }
 
-    /// Saves the session to `path`.
+    /// Saves the session to `path` on the file thread.
     pub fn save_session_to(&mut self, path: &Path) {
-        let Some(doc) = self.doc.as_mut() else {
+        let Some(doc) = self.doc.as_ref() else {
             self.say(Level::Warning, "no session to save");
             return;
         };
-        match doc.save_to(path) {
-            Ok(()) => {
-                self.settings.remember(path);
-                self.say(Level::Info, format!("saved {}", path.display()));
-            }
-            Err(e) => self.say(Level::Error, format!("not saved: {e}")),
-        }
+        let session = Arc::clone(&doc.session);
+        let path = path.to_path_buf();
+        self.file_job(move || {
+            let r = files::write_session(&path, &session).map_err(|e| e.to_string());
+            FileDone::Saved(path, session, r)
+        });
     }
 
-    /// Writes the best solution's calibration JSON to `path`.
+    /// Writes the best solution's calibration JSON to `path` on the file thread.
     pub fn export_calibration_to(&mut self, path: &Path) {
         let Some(run) = self.analysis.best() else {
             self.say(Level::Warning, "nothing to export: solve first");
             return;
         };
         let cal = run.calibration();
-        match files::write_calibration(path, &cal) {
-            Ok(()) => self.say(
-                Level::Info,
-                format!(
+        let path = path.to_path_buf();
+        self.file_job(move || {
+            FileDone::Wrote(match files::write_calibration(&path, &cal) {
+                Ok(()) => Ok(format!(
                     "calibration ({} method) written to {}",
                     cal.method.as_str(),
                     path.display()
-                ),
-            ),
-            Err(e) => self.say(Level::Error, format!("calibration not written: {e}")),
-        }
+                )),
+                Err(e) => Err(format!("calibration not written: {e}")),
+            })
+        });
     }
 
-    /// Writes the session assembled with the best solution's v as a binary PLY cloud.
+    /// Writes the session assembled with the best solution's v as a binary PLY cloud, on
+    /// the file thread.
     pub fn export_ply_to(&mut self, path: &Path) {
         let (Some(doc), Some(run)) = (self.doc.as_ref(), self.analysis.best()) else {
             self.say(
@@ -327,19 +423,103 @@ impl Workbench {
             return;
         };
         let v = run.solution.direction;
-        match super::document::export_ply(path, &doc.session, &v, true) {
-            Ok(n) => self.say(
-                Level::Info,
-                format!("{n} points written to {}", path.display()),
-            ),
-            Err(e) => self.say(Level::Error, format!("cloud not written: {e}")),
+        let session = Arc::clone(&doc.session);
+        let path = path.to_path_buf();
+        self.file_job(move || {
+            FileDone::Wrote(
+                match super::document::export_ply(&path, &session, &v, true) {
+                    Ok(n) => Ok(format!("{n} points written to {}", path.display())),
+                    Err(e) => Err(format!("cloud not written: {e}")),
+                },
+            )
+        });
+    }
+
+    /// Asks the file thread which recent files (and the unfinished capture) exist.
+    pub(super) fn check_recent_files(&mut self) {
+        if self.recent_job.is_running() {
+            return;
+        }
+        let mut paths = self.settings.recent_files.clone();
+        paths.extend(
+            self.settings
+                .unfinished_capture
+                .as_ref()
+                .map(|u| u.path.clone()),
+        );
+        self.recent_exist.1 = Some(Instant::now());
+        if let Err(e) =
+            self.recent_job
+                .start(&self.jobs, "recent-files", move |_: &Reporter<()>, _| {
+                    paths
+                        .into_iter()
+                        .map(|p| {
+                            let e = p.exists();
+                            (p, e)
+                        })
+                        .collect()
+                })
+        {
+            self.say(Level::Warning, e);
+        }
+    }
+
+    fn poll_files(&mut self) {
+        if let Some(Err(e)) = self.settings_job.poll().map(|r| r.and_then(|r| r)) {
+            self.say(Level::Warning, format!("settings not saved: {e}"));
+        }
+        match self.recent_job.poll() {
+            Some(Ok(found)) => {
+                let first_check = self.recent_exist.0.is_empty();
+                self.recent_exist.0 = found;
+                if first_check && self.doc.is_none() && !self.rig.is_active() {
+                    self.resume_offer = self
+                        .settings
+                        .unfinished_capture
+                        .as_ref()
+                        .map(|u| u.path.clone())
+                        .filter(|p| super::panel::was_there(&self.recent_exist.0, p));
+                }
+            }
+            Some(Err(e)) => self.say(Level::Warning, e),
+            None => {}
+        }
+        let done = match self.file_job.poll() {
+            None => return,
+            Some(Ok(done)) => done,
+            Some(Err(e)) => {
+                self.say(Level::Error, e);
+                return;
+            }
+        };
+        match done {
+            FileDone::Opened(path, Ok(doc)) => self.opened(&path, doc),
+            FileDone::Opened(_, Err(e)) => self.say(Level::Error, format!("cannot open: {e}")),
+            FileDone::Saved(path, session, Ok(())) => {
+                if let Some(doc) = self
+                    .doc
+                    .as_mut()
+                    .filter(|d| Arc::ptr_eq(&d.session, &session))
+                {
+                    doc.path = Some(path.clone());
+                    doc.dirty = false;
+                }
+                self.settings.remember(&path);
+                self.say(Level::Info, format!("saved {}", path.display()));
+            }
+            FileDone::Saved(_, _, Err(e)) => self.say(Level::Error, format!("not saved: {e}")),
+            FileDone::Wrote(Ok(text)) => self.say(Level::Info, text),
+            FileDone::Wrote(Err(text)) => self.say(Level::Error, text),
+            FileDone::ValidationCalibration(path, r) => self.validation_calibration_read(&path, r),
+            FileDone::ValidationSession(path, r) => self.validation_session_read(&path, r),
         }
     }
 
     /// Opens a native file dialog on a worker thread (never blocks a frame); without a
     /// desktop portal it answers "no dialog" and the path field in Files is the way.
-    pub(super) fn ask_path(&mut self, kind: fn(Option<PathBuf>) -> DialogResult, save: bool) {
-        if self.dialog_job.is_some() {
+    pub(super) fn ask_path(&mut self, action: FileAction) {
+        let save = action.writes();
+        if self.dialog_job.is_running() {
             return;
         }
         let start_dir = self
@@ -347,10 +527,9 @@ impl Workbench {
             .as_ref()
             .and_then(|d| d.path.as_ref())
             .and_then(|p| p.parent().map(Path::to_path_buf));
-        let job = Job::spawn(
-            "file-dialog",
-            self.waker.clone(),
-            move |_: &Reporter<()>, _| {
+        let job = self
+            .dialog_job
+            .start(&self.jobs, "file-dialog", move |_: &Reporter<()>, _| {
                 let mut dialog = rfd::FileDialog::new();
                 if let Some(d) = start_dir {
                     dialog = dialog.set_directory(d);
@@ -363,31 +542,26 @@ impl Workbench {
                         .add_filter("any file", &["*"])
                         .pick_file()
                 };
-                kind(path)
-            },
-        );
-        match job {
-            Ok(j) => self.dialog_job = Some(j),
-            Err(e) => self.say(Level::Error, format!("no file dialog: {e}")),
+                (action, path)
+            });
+        if let Err(e) = job {
+            self.say(Level::Error, format!("no file dialog: {e}"));
         }
     }
 
     fn poll_dialog(&mut self) {
-        let Some(result) = self.dialog_job.as_mut().and_then(Job::result) else {
-            if self.dialog_job.as_ref().is_some_and(Job::is_finished) {
-                self.dialog_job = None;
+        let result = match self.dialog_job.poll() {
+            None => return,
+            Some(Ok(r)) => r,
+            Some(Err(e)) => {
+                self.say(Level::Error, e);
+                return;
             }
-            return;
         };
-        self.dialog_job = None;
         let no_dialog = "no file chosen (without a desktop file dialog, type the path in Files)";
         match result {
-            DialogResult::Open(Some(p)) => self.open_path(&p),
-            DialogResult::SaveSession(Some(p)) => self.save_session_to(&p),
-            DialogResult::ExportCalibration(Some(p)) => self.export_calibration_to(&p),
-            DialogResult::ExportPly(Some(p)) => self.export_ply_to(&p),
-            DialogResult::Report(Some(p)) => self.write_report_to(&p),
-            _ => self.say(Level::Info, no_dialog),
+            (action, Some(p)) => self.file_action(action, &p),
+            (_, None) => self.say(Level::Info, no_dialog),
         }
     }
 
@@ -395,14 +569,14 @@ impl Workbench {
 
     /// The options of the Solve panel, for one method.
     #[must_use]
-    pub fn calibrate_options(&self, method: MethodChoice) -> CalibrateOptions {
+    pub fn calibrate_options(&self, method: Method) -> CalibrateOptions {
         let s = &self.settings;
         let scale_mm = s.loss_scale_mm.max(1e-3);
         CalibrateOptions {
             method,
-            free_radius: s.free_radius && method == MethodChoice::Joint,
+            free_radius: s.free_radius && method == Method::Joint,
             loss: match (method, s.loss) {
-                (MethodChoice::Paper, _) | (_, LossSetting::None) => Loss::None,
+                (Method::Paper, _) | (_, LossSetting::None) => Loss::None,
                 (_, LossSetting::Huber) => Loss::Huber { scale_mm },
                 (_, LossSetting::Cauchy) => Loss::Cauchy { scale_mm },
             },
@@ -424,29 +598,26 @@ impl Workbench {
     /// Finds the sphere in the document on a worker thread (then solves).
     pub fn start_find(&mut self) {
         self.generation += 1;
-        self.solve_job = None;
+        self.solve_job.clear();
         let Some(doc) = self.doc.as_ref() else {
             return;
         };
         let session: Arc<Session> = Arc::clone(&doc.session);
         let radius_mm = self.radius_mm();
-        let opts = self.calibrate_options(MethodChoice::Joint);
+        let opts = self.calibrate_options(Method::Joint);
         let generation = self.generation;
-        let job = Job::spawn(
-            "find-sphere",
-            self.waker.clone(),
-            move |_: &Reporter<()>, _| {
+        let job = self
+            .find_job
+            .start(&self.jobs, "find-sphere", move |_: &Reporter<()>, _| {
                 let result = pipeline::find(&session, radius_mm, &opts).map_err(|e| e.to_string());
                 FindDone {
                     generation,
                     radius_mm,
                     result,
                 }
-            },
-        );
-        match job {
-            Ok(j) => self.find_job = Some(j),
-            Err(e) => self.say(Level::Error, format!("cannot start the sphere search: {e}")),
+            });
+        if let Err(e) = job {
+            self.say(Level::Error, e);
         }
     }
 
@@ -454,7 +625,7 @@ impl Workbench {
     pub fn start_solve(&mut self) {
         self.generation += 1;
         let (Some(doc), Some(det)) = (self.doc.as_ref(), self.analysis.detection.as_ref()) else {
-            if self.find_job.is_none() {
+            if !self.find_job.is_running() {
                 self.say(
                     Level::Warning,
                     "nothing to solve: open or capture a session first",
@@ -465,19 +636,19 @@ impl Workbench {
         let stops = crate::pipeline::included_points(det, Some(&doc.included));
         let session: Arc<Session> = Arc::clone(&doc.session);
         let radius_mm = self.analysis.radius_mm.unwrap_or_else(|| self.radius_mm());
-        let methods: Vec<MethodChoice> = match self.settings.method {
-            MethodSetting::Joint => vec![MethodChoice::Joint],
-            MethodSetting::Paper => vec![MethodChoice::Paper],
-            MethodSetting::Both => vec![MethodChoice::Joint, MethodChoice::Paper],
+        let methods: Vec<Method> = match self.settings.method {
+            MethodSetting::Joint => vec![Method::Joint],
+            MethodSetting::Paper => vec![Method::Paper],
+            MethodSetting::Both => vec![Method::Joint, Method::Paper],
         };
         let options: Vec<CalibrateOptions> =
             methods.iter().map(|m| self.calibrate_options(*m)).collect();
         let generation = self.generation;
         self.live_curve.clear();
-        let job = Job::spawn(
+        let job = self.solve_job.start(
+            &self.jobs,
             "solver",
-            self.waker.clone(),
-            move |rep: &Reporter<(MethodChoice, IterationRecord)>, cancel| {
+            move |rep: &Reporter<(Method, IterationRecord)>, cancel| {
                 let mut done = SolveDone {
                     generation,
                     joint: None,
@@ -506,38 +677,36 @@ impl Workbench {
                     })
                     .map_err(|e| e.to_string());
                     match method {
-                        MethodChoice::Joint => done.joint = Some(result),
-                        MethodChoice::Paper => done.paper = Some(result),
+                        Method::Joint => done.joint = Some(result),
+                        Method::Paper => done.paper = Some(result),
                     }
                 }
                 done
             },
         );
-        match job {
-            Ok(j) => self.solve_job = Some(j),
-            Err(e) => self.say(Level::Error, format!("cannot start the solver: {e}")),
+        if let Err(e) = job {
+            self.say(Level::Error, e);
         }
     }
 
     /// Whether a solve is running.
     #[must_use]
     pub fn is_solving(&self) -> bool {
-        self.solve_job.is_some()
+        self.solve_job.is_running()
     }
 
-    /// Whether anything is still being worked out (sphere search or solve).
+    /// Whether anything is still being worked out (file, sphere search or solve).
     #[must_use]
     pub fn is_busy(&self) -> bool {
-        self.find_job.is_some() || self.solve_job.is_some()
+        self.find_job.is_running() || self.solve_job.is_running() || self.is_busy_with_files()
     }
 
     /// Cancels the running solve.
     pub fn cancel_solve(&mut self) {
-        if let Some(j) = &self.solve_job {
-            j.cancel();
+        if self.solve_job.is_running() {
             self.say(Level::Info, "solve cancelled");
         }
-        self.solve_job = None;
+        self.solve_job.clear();
     }
 
     /// Includes or excludes a stop and re-solves.
@@ -563,71 +732,71 @@ impl Workbench {
     }
 
     fn poll_analysis(&mut self) {
-        if let Some(done) = self.find_job.as_mut().and_then(Job::result) {
-            self.find_job = None;
-            if done.generation == self.generation {
-                match done.result {
-                    Ok(det) => {
-                        self.analysis.detection = Some(det);
-                        self.analysis.radius_mm = Some(done.radius_mm);
-                        self.analysis.find_error = None;
-                        self.start_solve();
-                    }
-                    Err(e) => {
-                        self.say(Level::Error, format!("sphere not found: {e}"));
-                        self.analysis.detection = None;
-                        self.analysis.find_error = Some(e);
+        match self.find_job.poll() {
+            Some(Ok(done)) if done.generation == self.generation => match done.result {
+                Ok(det) => {
+                    self.analysis.detection = Some(det);
+                    self.analysis.radius_mm = Some(done.radius_mm);
+                    self.analysis.find_error = None;
+                    self.start_solve();
+                }
+                Err(e) => {
+                    self.say(Level::Error, format!("sphere not found: {e}"));
+                    self.analysis.detection = None;
+                    self.analysis.find_error = Some(e);
+                }
+            },
+            Some(Err(e)) => {
+                self.say(Level::Error, e.clone());
+                self.analysis.find_error = Some(e);
+            }
+            Some(Ok(_)) | None => {}
+        }
+        self.live_curve.extend(self.solve_job.progress());
+        match self.solve_job.poll() {
+            Some(Ok(done)) if done.generation == self.generation => self.take_solve(done),
+            Some(Err(e)) => {
+                self.say(Level::Error, e.clone());
+                self.analysis.solve_error = Some(e);
+            }
+            Some(Ok(_)) | None => {}
+        }
+    }
+
+    /// Takes in a finished solve of the current data.
+    fn take_solve(&mut self, done: SolveDone) {
+        self.analysis.clear_solutions();
+        self.view3d.invalidate();
+        let mut errors = Vec::new();
+        for (name, result) in [("joint", done.joint), ("paper", done.paper)] {
+            match result {
+                Some(Ok(run)) => {
+                    let s = &run.solution;
+                    let text = format!(
+                        "{name} solve: v = [{:.6}, {:.6}, {:.6}] ± {:.4}°, E = {:.4} mm ({} stops, {:.1} ms)",
+                        s.direction.x,
+                        s.direction.y,
+                        s.direction.z,
+                        s.direction_sigma_deg,
+                        s.mean_abs_residual_mm,
+                        s.stops_used,
+                        run.elapsed_s * 1e3
+                    );
+                    self.say(Level::Info, text);
+                    if name == "joint" {
+                        self.analysis.joint = Some(run);
+                    } else {
+                        self.analysis.paper = Some(run);
                     }
                 }
+                Some(Err(e)) => errors.push(format!("{name} solve failed: {e}")),
+                None => {}
             }
-        } else if self.find_job.as_ref().is_some_and(Job::is_finished) {
-            self.find_job = None;
-            self.say(Level::Error, "the sphere search stopped unexpectedly");
         }
-        if let Some(job) = &self.solve_job {
-            self.live_curve.extend(job.progress());
-        }
-        if let Some(done) = self.solve_job.as_mut().and_then(Job::result) {
-            self.solve_job = None;
-            if done.generation != self.generation {
-                return;
-            }
-            self.analysis.clear_solutions();
-            self.view3d.invalidate();
-            let mut errors = Vec::new();
-            for (name, result) in [("joint", done.joint), ("paper", done.paper)] {
-                match result {
-                    Some(Ok(run)) => {
-                        let s = &run.solution;
-                        let text = format!(
-                            "{name} solve: v = [{:.6}, {:.6}, {:.6}] ± {:.4}°, E = {:.4} mm ({} stops, {:.1} ms)",
-                            s.direction.x,
-                            s.direction.y,
-                            s.direction.z,
-                            s.direction_sigma_deg,
-                            s.mean_abs_residual_mm,
-                            s.stops_used,
-                            run.elapsed_s * 1e3
-                        );
-                        self.say(Level::Info, text);
-                        if name == "joint" {
-                            self.analysis.joint = Some(run);
-                        } else {
-                            self.analysis.paper = Some(run);
-                        }
-                    }
-                    Some(Err(e)) => errors.push(format!("{name} solve failed: {e}")),
-                    None => {}
-                }
-            }
-            if !errors.is_empty() {
-                let text = errors.join("; ");
-                self.say(Level::Error, text.clone());
-                self.analysis.solve_error = Some(text);
-            }
-        } else if self.solve_job.as_ref().is_some_and(Job::is_finished) {
-            self.solve_job = None;
-            self.say(Level::Error, "the solver stopped unexpectedly");
+        if !errors.is_empty() {
+            let text = errors.join("; ");
+            self.say(Level::Error, text.clone());
+            self.analysis.solve_error = Some(text);
         }
     }
 
@@ -640,6 +809,7 @@ impl Workbench {
         self.poll_validate();
         self.poll_planning();
         self.poll_dialog();
+        self.poll_files();
     }
 
     // ---- frame -------------------------------------------------------------------
@@ -651,20 +821,47 @@ impl Workbench {
         self.dropped_files(ui);
         egui::Panel::top("menu").show(ui, |ui| self.menu_bar(ui));
         egui::Panel::bottom("status").show(ui, |ui| self.status_line(ui));
-        egui::CentralPanel::default().show(ui, |ui| match self.tab {
-            Tab::Connect => self.connect_panel(ui),
-            Tab::Live => self.live_panel(ui),
-            Tab::Capture => self.capture_panel(ui),
-            Tab::Stops => self.stops_panel(ui),
-            Tab::Solve => self.solve_panel(ui),
-            Tab::View3d => self.view3d_panel(ui),
-            Tab::Validate => self.validate_panel(ui),
-            Tab::Files => self.files_panel(ui),
+        let mut actions = Vec::new();
+        egui::CentralPanel::default().show(ui, |ui| {
+            let ctx = PanelCtx {
+                settings: &self.settings,
+                doc: self.doc.as_ref(),
+                analysis: &self.analysis,
+                status: &self.status,
+                recent_exist: &self.recent_exist.0,
+                recent_checked_s: self.recent_exist.1.map(|t| t.elapsed().as_secs_f64()),
+                rig: self.rig_view(),
+                jobs: &self.jobs,
+            };
+            // The panels that own their state draw from the context...
+            let panel: Option<&mut dyn Panel> = match self.tab {
+                Tab::Connect => Some(&mut self.connect_panel),
+                Tab::Live => Some(&mut self.live),
+                Tab::Stops => Some(&mut self.stops),
+                Tab::View3d => Some(&mut self.view3d),
+                Tab::Files => Some(&mut self.files),
+                _ => None,
+            };
+            if let Some(panel) = panel {
+                panel.ui(ui, &ctx, &mut actions);
+                return;
+            }
+            // ...the others are still drawn as parts of the workbench.
+            match self.tab {
+                Tab::Capture => self.capture_panel(ui),
+                Tab::Solve => self.solve_panel(ui),
+                Tab::Validate => self.validate_panel(ui),
+                Tab::Connect | Tab::Live | Tab::Stops | Tab::View3d | Tab::Files => {}
+            }
         });
+        for a in actions {
+            self.apply(a);
+        }
         if self.rig.is_active()
             || self.is_busy()
-            || self.dialog_job.is_some()
-            || self.validate.job.is_some()
+            || self.dialog_job.is_running()
+            || self.recent_job.is_running()
+            || self.validate.job.is_running()
             || self.is_planning()
         {
             // Device threads wake us on events; this keeps ETA and rates ticking.
@@ -683,12 +880,12 @@ impl Workbench {
             )
         });
         if open {
-            self.ask_path(DialogResult::Open, false);
+            self.ask_path(FileAction::Open);
         }
         if save {
             match self.doc.as_ref().and_then(|d| d.path.clone()) {
                 Some(p) => self.save_session_to(&p),
-                None => self.ask_path(DialogResult::SaveSession, true),
+                None => self.ask_path(FileAction::SaveSession),
             }
         }
         if solve {
@@ -717,19 +914,19 @@ impl Workbench {
         egui::MenuBar::new().ui(ui, |ui| {
             ui.menu_button("File", |ui| {
                 if ui.button("Open session…  (Ctrl+O)").clicked() {
-                    self.ask_path(DialogResult::Open, false);
+                    self.ask_path(FileAction::Open);
                 }
                 if ui.button("Save session as…  (Ctrl+S)").clicked() {
-                    self.ask_path(DialogResult::SaveSession, true);
+                    self.ask_path(FileAction::SaveSession);
                 }
                 if ui.button("Export calibration…").clicked() {
-                    self.ask_path(DialogResult::ExportCalibration, true);
+                    self.ask_path(FileAction::ExportCalibration);
                 }
                 if ui.button("Export PLY cloud…").clicked() {
-                    self.ask_path(DialogResult::ExportPly, true);
+                    self.ask_path(FileAction::ExportPly);
                 }
                 if ui.button("Write report…").clicked() {
-                    self.ask_path(DialogResult::Report, true);
+                    self.ask_path(FileAction::Report);
                 }
                 ui.separator();
                 let recent = self.settings.recent_files.clone();
@@ -760,26 +957,113 @@ impl Workbench {
                 ui.label(format!("{}{dirty}", doc.title()));
                 ui.separator();
             }
-            if self.find_job.is_some() {
+            if self.file_job.is_running() {
+                ui.spinner();
+                ui.label("reading or writing a file…");
+            } else if self.find_job.is_running() {
                 ui.spinner();
                 ui.label("finding the sphere…");
-            } else if self.solve_job.is_some() {
+            } else if self.solve_job.is_running() {
                 ui.spinner();
                 ui.label("solving…");
             }
             match self.status.last() {
                 Some(e) => {
-                    let color = match e.level {
-                        Level::Info => ui.visuals().text_color(),
-                        Level::Warning => ui.visuals().warn_fg_color,
-                        Level::Error => ui.visuals().error_fg_color,
-                    };
-                    ui.colored_label(color, &e.text);
+                    ui.colored_label(e.level.color(ui.visuals()), &e.text);
                 }
                 None => {
                     ui.label("ready");
                 }
             }
+        });
+    }
+}
+
+impl Workbench {
+    /// Writes the calibration report (one self-contained HTML file) of the open session
+    /// and its best solution, with the diagnostics and the validation when they exist.
+    pub fn write_report_to(&mut self, path: &std::path::Path) {
+        use crate::report::{self, NominalCheck, NominalKind, ReportInput, ValidationInput};
+        let (Some(doc), Some(run)) = (self.doc.as_ref(), self.analysis.best()) else {
+            self.say(
+                Level::Warning,
+                "nothing to report: open a session and solve first",
+            );
+            return;
+        };
+        let calibration = run.calibration();
+        let detection = self.analysis.detection.as_ref();
+        let residuals = detection.map_or_else(
+            || run.solution.stops.clone(),
+            |d| crate::solver::solution::stop_residuals(&d.stop_points(), &run.solution.model()),
+        );
+        let method = calibration.method.as_str();
+        let mut curves: Vec<(&str, &[crate::model::IterationRecord])> = vec![(method, &run.curve)];
+        // The best run is the joint one when both ran: the paper's curve goes beside it.
+        let other = match (&self.analysis.joint, &self.analysis.paper) {
+            (Some(_), Some(p)) => Some(("paper", p)),
+            _ => None,
+        };
+        if let Some((name, r)) = other {
+            curves.push((name, &r.curve));
+        }
+        let mut nominal = Vec::new();
+        for (&(a, b), n) in &self.validate.nominal {
+            if let Some(deg) = n.angle_deg {
+                nominal.push(NominalCheck {
+                    a,
+                    b,
+                    kind: NominalKind::AngleDeg,
+                    nominal: deg,
+                    tolerance: self.validate.tolerance_deg,
+                });
+            }
+            if n.distance_mm > 0.0 {
+                nominal.push(NominalCheck {
+                    a,
+                    b,
+                    kind: NominalKind::DistanceMm,
+                    nominal: n.distance_mm,
+                    tolerance: self.validate.tolerance_mm,
+                });
+            }
+        }
+        let validation_source = self
+            .validate
+            .session
+            .as_ref()
+            .map_or_else(String::new, |(p, _)| p.display().to_string());
+        let validation = self.validate.result.as_ref().map(|(m, _)| ValidationInput {
+            source: &validation_source,
+            measurement: m,
+            nominal,
+        });
+        let title = doc.title();
+        let notes: Vec<String> =
+            super::document::support_warnings(run, detection, self.settings.noise_mm);
+        let input = ReportInput {
+            session_source: &title,
+            session: &doc.session,
+            calibration_source: "solved in the workbench",
+            calibration: &calibration,
+            radius_sigma_mm: run.solution.radius_sigma_mm,
+            detection,
+            stop_residuals: &residuals,
+            included: &doc.included,
+            iterations: &curves,
+            diagnostics: self.planning.diagnostics.as_ref(),
+            validation,
+            notes,
+            software_version: env!("CARGO_PKG_VERSION"),
+            generated_at: report::utc_now(),
+        };
+        let html = report::render_html(&input);
+        let path = path.to_path_buf();
+        self.file_job(move || {
+            FileDone::Wrote(match report::write_report(&path, &html) {
+                Ok(()) => Ok(format!("report written to {}", path.display())),
+                Err(e) => Err(format!("report not written: {e}")),
+            })
         });
     }
 }
@@ -791,5 +1075,12 @@ impl eframe::App for Workbench {
 
     fn save(&mut self, _storage: &mut dyn eframe::Storage) {
         self.save_settings();
+    }
+
+    fn on_exit(&mut self, _gl: Option<&eframe::glow::Context>) {
+        // The window is closing: the one place the UI thread waits (briefly) for a file.
+        if !self.flush_settings(std::time::Duration::from_secs(2)) {
+            eprintln!("railcal: the settings were still being written at exit");
+        }
     }
 }

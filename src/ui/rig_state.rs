@@ -7,7 +7,7 @@ use std::time::Instant;
 
 use super::app::{Level, Workbench};
 use super::document::Document;
-use super::jobs::{Job, Reporter};
+use super::jobs::{JobSlot, Reporter};
 use super::settings::{LidarKind, RailKind, Settings, UnfinishedCapture};
 use crate::device::clock::Clock;
 use crate::device::lidar::revolution::Mounting;
@@ -20,7 +20,7 @@ use crate::device::sequencer::{
     CaptureConfig, Outcome, Progress, SequencerCommand, SequencerEvent, SequencerHandle,
 };
 use crate::device::source::{LidarEvent, LidarHealth};
-use crate::model::RailToward;
+use crate::model::{RailToward, Session, Stop};
 
 /// What a connected rig carries besides its two handles.
 #[derive(Debug, Clone)]
@@ -57,6 +57,10 @@ pub struct CaptureRun {
     pub paused: bool,
     /// When it started.
     pub started: Instant,
+    /// How it ended, once the sequencer said so (its thread may still be winding down).
+    pub finished: Option<(Outcome, usize)>,
+    /// The session the sequencer writes, until its first stop makes it the document.
+    pub header: Option<Session>,
 }
 
 /// The devices.
@@ -66,7 +70,7 @@ pub enum RigState {
     #[default]
     Disconnected,
     /// Opening ports on a worker thread.
-    Connecting(Job<(), Result<Rig, RigError>>),
+    Connecting(JobSlot<Result<Rig, RigError>>),
     /// Both devices running.
     Connected(Box<Rig>, RigMeta),
     /// A capture owns the devices.
@@ -189,12 +193,12 @@ impl Workbench {
             }
         };
         let waker = self.waker.clone();
-        let job = Job::spawn("connect", self.waker.clone(), move |_: &Reporter<()>, _| {
+        let mut slot = JobSlot::new();
+        match slot.start(&self.jobs, "connect", move |_: &Reporter<()>, _| {
             rig::connect(&choice, waker)
-        });
-        match job {
-            Ok(j) => {
-                self.rig = RigState::Connecting(j);
+        }) {
+            Ok(_) => {
+                self.rig = RigState::Connecting(slot);
                 self.say(Level::Info, "connecting…");
             }
             Err(e) => self.say(Level::Error, format!("cannot connect: {e}")),
@@ -205,7 +209,8 @@ impl Workbench {
     /// Disconnects (cancels a capture first; its stops are already on disk).
     pub fn disconnect(&mut self) {
         if let RigState::Capturing(run) = &self.rig {
-            run.handle.send(SequencerCommand::Cancel);
+            // Dropping the handle below cancels the run even if this finds no room.
+            run.handle.send(SequencerCommand::Cancel).ok();
         }
         self.rig = RigState::Disconnected;
         self.live.clear();
@@ -226,8 +231,8 @@ impl Workbench {
                     self.say(Level::Warning, text);
                     return;
                 }
-                if !rig.rail.send(cmd) {
-                    self.say(Level::Error, "the rail is not answering");
+                if let Err(e) = rig.rail.send(cmd) {
+                    self.say(Level::Error, format!("rail command not sent: {e}"));
                 }
             }
             RigState::Capturing(_) => self.say(Level::Warning, "the capture is moving the rail"),
@@ -249,25 +254,19 @@ impl Workbench {
         self.start_capture_into(path);
     }
 
-    /// A fresh file name in the capture folder.
+    /// A fresh file name in the capture folder (the time to the millisecond: unique
+    /// without asking the file system, which the UI thread never does).
     #[must_use]
     pub fn new_capture_path(&self) -> PathBuf {
-        let secs = std::time::SystemTime::now()
+        let now = std::time::SystemTime::now()
             .duration_since(std::time::UNIX_EPOCH)
-            .map_or(0, |d| d.as_secs());
-        let mut n = 0;
-        loop {
-            let name = if n == 0 {
-                format!("capture-{secs}.session.json")
-            } else {
-                format!("capture-{secs}-{n}.session.json")
-            };
-            let p = self.settings.capture_dir.join(name);
-            if !p.exists() {
-                return p;
-            }
-            n += 1;
-        }
+            .unwrap_or_default();
+        let name = format!(
+            "capture-{}-{:03}.session.json",
+            now.as_secs(),
+            now.subsec_millis()
+        );
+        self.settings.capture_dir.join(name)
     }
 
     /// Starts (or continues) a capture of the settings' plan into `out`.
@@ -295,16 +294,6 @@ impl Workbench {
             );
             self.rig = RigState::Connected(rig, meta);
             self.say(Level::Error, text);
-            return;
-        }
-        if let Some(dir) = out.parent()
-            && let Err(e) = std::fs::create_dir_all(dir)
-        {
-            self.rig = RigState::Connected(rig, meta);
-            self.say(
-                Level::Error,
-                format!("cannot create {}: {e}", dir.display()),
-            );
             return;
         }
         let Rig {
@@ -351,6 +340,8 @@ impl Workbench {
                     prompt_input: String::new(),
                     paused: false,
                     started: Instant::now(),
+                    finished: None,
+                    header: None,
                 }));
             }
             Err(e) => {
@@ -363,14 +354,17 @@ impl Workbench {
 
     /// Sends a command to the running capture.
     pub fn capture_command(&mut self, cmd: SequencerCommand) {
-        if let RigState::Capturing(run) = &mut self.rig {
-            match cmd {
+        let RigState::Capturing(run) = &mut self.rig else {
+            return;
+        };
+        match run.handle.send(cmd) {
+            Ok(()) => match cmd {
                 SequencerCommand::Pause => run.paused = true,
                 SequencerCommand::Resume => run.paused = false,
                 SequencerCommand::ConfirmRail(_) => run.prompt_mm = None,
                 _ => {}
-            }
-            run.handle.send(cmd);
+            },
+            Err(e) => self.say(Level::Error, format!("capture command not sent: {e}")),
         }
     }
 
@@ -378,14 +372,10 @@ impl Workbench {
         match &mut self.rig {
             RigState::Disconnected => {}
             RigState::Connecting(job) => {
-                let Some(result) = job.result() else {
-                    if job.is_finished() {
-                        self.rig = RigState::Disconnected;
-                        self.say(Level::Error, "connecting stopped unexpectedly");
-                    }
+                let Some(result) = job.poll() else {
                     return;
                 };
-                match result {
+                match result.and_then(|r| r.map_err(|e| e.to_string())) {
                     Ok(rig) => {
                         let meta = RigMeta {
                             clock: rig.clock,
@@ -469,13 +459,14 @@ impl Workbench {
             return;
         };
         let mut finished: Option<(Outcome, usize)> = None;
-        let mut captured = false;
+        let mut stops: Vec<Stop> = Vec::new();
         let mut messages: Vec<(Level, String)> = Vec::new();
         while let Ok(ev) = run.handle.try_recv() {
             match ev {
                 SequencerEvent::Progress(p) => run.progress = Some(p),
                 SequencerEvent::Revolution(r) => self.live.push(r, &self.settings),
-                SequencerEvent::StopCaptured { .. } => captured = true,
+                SequencerEvent::Session(session) => run.header = Some(*session),
+                SequencerEvent::StopCaptured { stop, .. } => stops.push(*stop),
                 SequencerEvent::OperatorPrompt { target_mm } => run.prompt_mm = Some(target_mm),
                 SequencerEvent::Warning(w) => messages.push((Level::Warning, w)),
                 SequencerEvent::Started {
@@ -493,19 +484,39 @@ impl Workbench {
             }
         }
         let out = run.out.clone();
+        let header = if stops.is_empty() && finished.is_none() {
+            None
+        } else {
+            run.header.take()
+        };
         for (l, m) in messages {
             self.say(l, m);
         }
-        if captured || finished.is_some() {
-            self.reload_capture(&out, finished.is_some());
+        if !stops.is_empty() || finished.is_some() {
+            self.append_captured(&out, header, stops, finished.is_some());
         }
-        let Some((outcome, stops)) = finished else {
+        let RigState::Capturing(run) = &mut self.rig else {
             return;
         };
+        if finished.is_some() {
+            run.finished = finished;
+        }
+        // The devices come back once the thread has ended: taking them never waits.
+        if run.finished.is_none() {
+            return;
+        }
+        if run.handle.is_running() {
+            // Look again soon: the thread ends right after its last event.
+            (self.waker)();
+            return;
+        }
         let RigState::Capturing(run) = std::mem::take(&mut self.rig) else {
             return;
         };
         let run = *run;
+        let Some((outcome, stops)) = run.finished.clone() else {
+            return;
+        };
         match &outcome {
             Outcome::Completed => {
                 self.settings.unfinished_capture = None;
@@ -550,28 +561,47 @@ impl Workbench {
         };
     }
 
-    /// Re-reads the session the capture is writing; `finished` also solves it.
-    fn reload_capture(&mut self, out: &std::path::Path, finished: bool) {
-        match Document::open(out) {
-            Ok(mut doc) => {
+    /// Adds the stops the sequencer sent to the capture's document (made from `header`,
+    /// the session it announced, at its first stops): the file is never read back.
+    /// Searches for the sphere from the third stop on, and when the run `finished`.
+    fn append_captured(
+        &mut self,
+        out: &std::path::Path,
+        header: Option<Session>,
+        stops: Vec<Stop>,
+        finished: bool,
+    ) {
+        let current = self.doc.as_mut().filter(|d| d.path.as_deref() == Some(out));
+        match (header, current) {
+            (Some(mut session), old) => {
+                if session.stops.is_empty() && stops.is_empty() {
+                    return;
+                }
+                session.stops.extend(stops);
+                let mut doc = Document::new(session, Some(out.to_path_buf()), Vec::new());
                 // Keep the user's exclusions for stops already seen.
-                if let Some(old) = self.doc.as_ref().filter(|d| d.path.as_deref() == Some(out)) {
-                    for (i, inc) in old.included.iter().enumerate() {
-                        if let Some(f) = doc.included.get_mut(i) {
-                            *f = *inc;
-                        }
+                if let Some(old) = old {
+                    for (f, inc) in doc.included.iter_mut().zip(&old.included) {
+                        *f = *inc;
                     }
                 }
-                doc.sync_included();
-                let n = doc.session.stops.len();
-                self.settings.remember(out);
                 self.doc = Some(doc);
-                self.view3d.invalidate();
-                if finished || n >= 3 {
-                    self.start_find();
-                }
             }
-            Err(e) => self.say(Level::Error, format!("cannot read the capture back: {e}")),
+            (None, Some(doc)) => {
+                // Unique unless a search still holds it: then one copy, not a re-read.
+                std::sync::Arc::make_mut(&mut doc.session)
+                    .stops
+                    .extend(stops);
+                doc.sync_included();
+            }
+            // Another session was opened meanwhile: the capture goes on in its file.
+            (None, None) => return,
+        }
+        self.settings.remember(out);
+        self.view3d.invalidate();
+        let n = self.doc.as_ref().map_or(0, |d| d.session.stops.len());
+        if finished || n >= 3 {
+            self.start_find();
         }
     }
 

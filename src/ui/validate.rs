@@ -11,8 +11,8 @@ use std::sync::Arc;
 use egui::{Color32, Ui};
 use nalgebra::{Point3, Vector3};
 
-use super::app::{Level, Workbench};
-use super::jobs::{Job, Reporter};
+use super::app::{FileDone, Level, Workbench};
+use super::jobs::{JobSlot, Reporter};
 use super::view3d::{CloudLayer, PolygonOverlay, Scene3d, View3d};
 use super::widgets;
 use crate::files;
@@ -67,7 +67,7 @@ pub struct ValidateState {
     pub tolerance_deg: f64,
     /// Planes to look for.
     pub max_planes: usize,
-    pub(super) job: Option<Job<(), Result<MeasuredScan, String>>>,
+    pub(super) job: JobSlot<Result<MeasuredScan, String>>,
     /// The view.
     pub view: Option<View3d>,
     layers: Vec<CloudLayer>,
@@ -209,9 +209,22 @@ impl Workbench {
         }
     }
 
-    /// Reads the calibration to validate from a file.
+    /// Reads the calibration to validate from a file, on the file thread.
     pub fn validate_calibration_file(&mut self, path: &Path) {
-        match files::read_calibration(path) {
+        let path = path.to_path_buf();
+        self.file_job(move || {
+            let r = files::read_calibration(&path).map_err(|e| e.to_string());
+            FileDone::ValidationCalibration(path, r)
+        });
+    }
+
+    /// Takes in the calibration read for validation.
+    pub(super) fn validation_calibration_read(
+        &mut self,
+        path: &Path,
+        read: Result<crate::model::Calibration, String>,
+    ) {
+        match read {
             Ok(c) => {
                 self.validate.calibration = Some(ValidationCalibration {
                     source: path.display().to_string(),
@@ -226,11 +239,23 @@ impl Workbench {
         }
     }
 
-    /// Reads the scan of the known object from a file (it may omit the sphere radius).
+    /// Reads the scan of the known object from a file (it may omit the sphere radius), on
+    /// the file thread.
     pub fn validate_session_file(&mut self, path: &Path) {
-        match files::read_session(path) {
-            Ok(l) => {
-                self.validate.session = Some((path.to_path_buf(), Arc::new(l.session)));
+        let path = path.to_path_buf();
+        self.file_job(move || {
+            let r = files::read_session(&path)
+                .map(|l| l.session)
+                .map_err(|e| e.to_string());
+            FileDone::ValidationSession(path, r)
+        });
+    }
+
+    /// Takes in the scan read for validation.
+    pub(super) fn validation_session_read(&mut self, path: &Path, read: Result<Session, String>) {
+        match read {
+            Ok(session) => {
+                self.validate.session = Some((path.to_path_buf(), Arc::new(session)));
                 self.validate.result = None;
                 self.validate.picked.clear();
                 self.say(
@@ -262,26 +287,24 @@ impl Workbench {
             ),
         };
         let session = Arc::clone(session);
-        let job = Job::spawn("measure", self.waker.clone(), move |_: &Reporter<()>, _| {
-            let cloud = RailCloud::from_stops(&session.stops);
-            let m = measure::measure_cloud(&cloud, &v, &opts).map_err(|e| e.to_string())?;
-            Ok((m, Arc::new(cloud.assemble(&v))))
-        });
-        match job {
-            Ok(j) => self.validate.job = Some(j),
-            Err(e) => self.say(Level::Error, format!("cannot start measuring: {e}")),
+        let job = self
+            .validate
+            .job
+            .start(&self.jobs, "measure", move |_: &Reporter<()>, _| {
+                let cloud = RailCloud::from_stops(&session.stops);
+                let m = measure::measure_cloud(&cloud, &v, &opts).map_err(|e| e.to_string())?;
+                Ok((m, Arc::new(cloud.assemble(&v))))
+            });
+        if let Err(e) = job {
+            self.say(Level::Error, e);
         }
     }
 
     pub(super) fn poll_validate(&mut self) {
-        let Some(result) = self.validate.job.as_mut().and_then(Job::result) else {
-            if self.validate.job.as_ref().is_some_and(Job::is_finished) {
-                self.validate.job = None;
-            }
+        let Some(result) = self.validate.job.poll() else {
             return;
         };
-        self.validate.job = None;
-        match result {
+        match result.and_then(|r| r) {
             Ok((m, cloud)) => {
                 self.say(
                     Level::Info,
@@ -405,7 +428,7 @@ impl Workbench {
         });
         ui.horizontal(|ui| {
             widgets::count(ui, "planes", &mut self.validate.max_planes, 1..=20, "How many dominant planes to look for.");
-            let busy = self.validate.job.is_some();
+            let busy = self.validate.job.is_running();
             if ui
                 .add_enabled(!busy, egui::Button::new("Measure"))
                 .on_hover_text("Assemble the scan with the calibration, find the planes, and measure every pair.")
