@@ -134,7 +134,7 @@ impl BoxOnTable {
                     reflectivity: 0.7,
                 },
             ],
-            cylinders: Vec::new(),
+            ..Scene::default()
         };
         if let Some(below) = self.floor_below_mm {
             scene.planes.push(PlaneShape {

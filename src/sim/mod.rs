@@ -40,10 +40,10 @@ pub use lidar::{
     scan_revolution_labelled,
 };
 pub use rail::{RailError, RailPath};
-pub use scenario::{SCENARIOS, scenario};
+pub use scenario::{SCENARIOS, densified, scenario};
 pub use scene::{
-    BoxShape, CylinderShape, Hit, ObjectId, PlaneBounds, PlaneShape, PreparedScene, Ray, Scene,
-    SceneError, SphereShape,
+    BoxShape, CylinderShape, Hit, MovingCylinder, ObjectId, PlaneBounds, PlaneShape, PreparedScene,
+    Ray, Scene, SceneError, SphereShape,
 };
 pub use truth::{TRUTH_FORMAT, TrueCircle, Truth, TruthStats};
 
@@ -161,7 +161,8 @@ impl SimConfig {
     }
 }
 
-/// A simulated lidar riding the rail through a fixed scene, one revolution at a time: what
+/// A simulated lidar riding the rail through a scene (fixed, but for its moving objects,
+/// which are placed by the travel of each revolution), one revolution at a time: what
 /// a virtual rig streams. [`simulate`] is built on it, so the revolutions a `VirtualLidar`
 /// yields for the same configuration, seed and sequence of travels are exactly those of
 /// the simulated session.
@@ -212,6 +213,9 @@ impl VirtualLidar {
             0.0
         };
         let origin = self.path.origin_mm(travel_mm);
+        if self.scene.has_moving() {
+            self.scene.place_moving(travel_mm);
+        }
         scan_revolution_labelled(&self.scene, &self.lidar, origin, start, &mut self.rng)
     }
 

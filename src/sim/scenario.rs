@@ -14,7 +14,7 @@ use crate::sim::SimConfig;
 use crate::sim::box_scene::BoxOnTable;
 use crate::sim::lidar::LidarModel;
 use crate::sim::rail::RailError;
-use crate::sim::scene::{BoxShape, CylinderShape, PlaneShape, Scene, SphereShape};
+use crate::sim::scene::{BoxShape, CylinderShape, MovingCylinder, PlaneShape, Scene, SphereShape};
 use crate::solver::noise::RangeNoise;
 
 /// The named scenarios: (name, one-line description).
@@ -73,6 +73,26 @@ pub const SCENARIOS: &[(&str, &str)] = &[
         "paper-like with a lidar that reads every range 2 mm long",
     ),
     (
+        "room-pole",
+        "paper-like in a closed 4 x 4.5 m room (four walls, floor) with a 25 mm pole 2.3 m off",
+    ),
+    (
+        "poles-legs",
+        "paper-like in a room with four poles (r 25-90 mm) and a table's four 20 mm legs",
+    ),
+    (
+        "second-ball",
+        "paper-like with a second ball of radius 90 mm 700 mm away",
+    ),
+    (
+        "walking-legs",
+        "paper-like with a person's legs (two 60 mm cylinders) walking past between stops",
+    ),
+    (
+        "wall-behind",
+        "paper-like with a wall 25 mm behind the ball's back",
+    ),
+    (
         "box-validation",
         "the paper's section 2.2: a 300x200x220 mm box on a table, vertical scan plane, 500 stops x 1 mm, no sphere",
     ),
@@ -97,9 +117,43 @@ pub fn scenario(name: &str) -> Option<SimConfig> {
         "bowed-rail" => bowed_rail(),
         "range-bias" => range_bias(),
         "box-validation" => box_validation(),
+        "room-pole" => room_pole(),
+        "poles-legs" => poles_legs(),
+        "second-ball" => second_ball(),
+        "walking-legs" => walking_legs(),
+        "wall-behind" => wall_behind(),
         _ => return None,
     };
     Some(cfg)
+}
+
+/// `cfg` captured more densely or sparsely: `stops` stops evenly over the same rail span
+/// (first to last rail position of `cfg`, in order) and `rays` beams per revolution, with
+/// a beam footprint of 0.3 angular steps as in the "big" scenario. For scaling
+/// benchmarks: the scene and the lidar's noise are unchanged.
+pub fn densified(cfg: &SimConfig, stops: usize, rays: usize) -> SimConfig {
+    let lo = cfg.rail_mm.iter().copied().fold(f64::INFINITY, f64::min);
+    let hi = cfg
+        .rail_mm
+        .iter()
+        .copied()
+        .fold(f64::NEG_INFINITY, f64::max);
+    let step_mm = if stops > 1 {
+        (hi - lo) / (stops - 1) as f64
+    } else {
+        0.0
+    };
+    let angle_step_deg = 360.0 / rays.max(1) as f64;
+    SimConfig {
+        name: format!("{} {stops}x{rays}", cfg.name),
+        rail_mm: (0..stops).map(|k| lo + k as f64 * step_mm).collect(),
+        lidar: LidarModel {
+            angle_step_deg,
+            beam_half_angle_deg: 0.3 * angle_step_deg,
+            ..cfg.lidar.clone()
+        },
+        ..cfg.clone()
+    }
 }
 
 /// The paper's result (Table 1, v_20), normalised.
@@ -240,6 +294,7 @@ fn cluttered() -> SimConfig {
                 reflectivity: 0.65,
             }],
             cylinders: vec![pole("pole r=30", [-120.0, 410.0], 30.0, 250.0, 1500.0, v)],
+            ..Scene::default()
         },
         file_sphere_radius_mm: None,
         direction: v,
@@ -451,6 +506,137 @@ fn range_bias() -> SimConfig {
         notes: "paper-like, every range reads 2 mm long".to_owned(),
         lidar: LidarModel {
             range_bias_mm: 2.0,
+            ..delta2(0.005)
+        },
+        ..paper_like()
+    }
+}
+
+/// The four walls and the floor of a room around the lidar: x from −1200 to 2800 mm, y
+/// from −1900 to 2600 mm, the floor 400 mm below.
+fn room(up: [f64; 3]) -> Vec<PlaneShape> {
+    vec![
+        floor(400.0, up),
+        wall("wall y=2600", [0.0, 2600.0], [0.0, -1.0], up),
+        wall("wall y=-1900", [0.0, -1900.0], [0.0, 1.0], up),
+        wall("wall x=-1200", [-1200.0, 0.0], [1.0, 0.0], up),
+        wall("wall x=2800", [2800.0, 0.0], [-1.0, 0.0], up),
+    ]
+}
+
+/// The issue-10 profile case: a closed room, and a thin pole (radius 25 mm: circles of
+/// 8 returns at 2000 rays, at every stop) 2.3 m from the lidar.
+fn room_pole() -> SimConfig {
+    let v = normalized(PAPER_DIRECTION);
+    SimConfig {
+        name: "room-pole".to_owned(),
+        notes:
+            "closed 4 x 4.5 m room, floor 400 mm below, a 25 mm pole at (1800, -1500) mm, 2.3 m off"
+                .to_owned(),
+        scene: Scene {
+            planes: room(v),
+            cylinders: vec![pole("pole r=25", [1800.0, -1500.0], 25.0, 400.0, 2200.0, v)],
+            ..paper_like().scene
+        },
+        ..paper_like()
+    }
+}
+
+/// Poles of several radii (one nearly the ball's) and a table whose four legs, 20 mm in
+/// radius, stand 600 x 400 mm apart, all in the closed room.
+fn poles_legs() -> SimConfig {
+    let v = normalized(PAPER_DIRECTION);
+    let mut cylinders = vec![
+        pole("pole r=90", [-450.0, 650.0], 90.0, 400.0, 2200.0, v),
+        pole("pole r=50", [520.0, 300.0], 50.0, 400.0, 2200.0, v),
+        pole("pole r=25", [-300.0, -700.0], 25.0, 400.0, 2200.0, v),
+        pole("pole r=40", [1300.0, 1400.0], 40.0, 400.0, 2200.0, v),
+    ];
+    for (i, xy) in [
+        [600.0, -700.0],
+        [1200.0, -700.0],
+        [600.0, -1100.0],
+        [1200.0, -1100.0],
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        cylinders.push(pole(&format!("table leg {i}"), xy, 20.0, 400.0, 720.0, v));
+    }
+    SimConfig {
+        name: "poles-legs".to_owned(),
+        notes: "closed room, poles of radius 90, 50, 40 and 25 mm, a table's four 20 mm legs"
+            .to_owned(),
+        scene: Scene {
+            planes: room(v),
+            cylinders,
+            ..paper_like().scene
+        },
+        ..paper_like()
+    }
+}
+
+/// A second ball, of radius 90 mm, whose slices are circles of at most the calibration
+/// ball's radius but follow another profile.
+fn second_ball() -> SimConfig {
+    let v = normalized(PAPER_DIRECTION);
+    SimConfig {
+        name: "second-ball".to_owned(),
+        notes: "a second ball of radius 90 mm at (-560, 880) mm, level with the first".to_owned(),
+        scene: Scene {
+            other_spheres: vec![sphere([-560.0, 880.0], -10.0, 85.0, v, 90.0)],
+            ..paper_like().scene
+        },
+        ..paper_like()
+    }
+}
+
+/// A person walking past behind the ball while the rail moves: two legs of radius 60 mm,
+/// 250 mm apart, crossing the room 8 mm per mm of rail travel (1.4 m over the 35 stops).
+fn walking_legs() -> SimConfig {
+    let v = normalized(PAPER_DIRECTION);
+    let walk = Vector3::new(8.0, -1.5, 0.0);
+    let walk = walk - vec3(v) * vec3(v).dot(&walk);
+    let leg = |name: &str, xy: [f64; 2]| MovingCylinder {
+        cylinder: pole(name, xy, 60.0, 400.0, 850.0, v),
+        velocity_mm_per_mm: arr(walk),
+    };
+    SimConfig {
+        name: "walking-legs".to_owned(),
+        notes: "two 60 mm legs walking from x = -900 to +500 mm about 1 m from the lidar"
+            .to_owned(),
+        scene: Scene {
+            moving: vec![
+                leg("left leg", [-900.0, 1000.0]),
+                leg("right leg", [-650.0, 1050.0]),
+            ],
+            ..paper_like().scene
+        },
+        ..paper_like()
+    }
+}
+
+/// A wall 25 mm behind the ball's back, facing the lidar: the ball's silhouette returns
+/// and mixed pixels sit right against a background barely behind it.
+fn wall_behind() -> SimConfig {
+    let v = normalized(PAPER_DIRECTION);
+    let mut scene = paper_like().scene;
+    let c: [f64; 2] = [40.0, 498.0];
+    let dist = c[0].hypot(c[1]);
+    let n = [-c[0] / dist, -c[1] / dist];
+    let back = dist + 114.0 + 25.0;
+    scene.planes.push(wall(
+        "wall behind the ball",
+        [-n[0] * back, -n[1] * back],
+        n,
+        v,
+    ));
+    SimConfig {
+        name: "wall-behind".to_owned(),
+        notes: "a wall 25 mm behind the ball, facing the lidar".to_owned(),
+        scene,
+        lidar: LidarModel {
+            mixed_pixel_prob: 0.5,
             ..delta2(0.005)
         },
         ..paper_like()

@@ -9,6 +9,10 @@
 //!
 //! Shapes are plain serialisable data ([f64; 3] vectors) so that a scene can be written
 //! into a truth file; directions are normalised when a ray is cast.
+//!
+//! Moving objects ([`MovingCylinder`], a person's legs) are placed by the rail travel of
+//! the stop being scanned ([`PreparedScene::place_moving`]): they stand still during a
+//! revolution and have moved by the next stop.
 
 use nalgebra::{Point3, Vector3};
 use serde::{Deserialize, Serialize};
@@ -49,6 +53,10 @@ pub enum ObjectId {
     Box(usize),
     /// `Scene::cylinders[i]`.
     Cylinder(usize),
+    /// `Scene::other_spheres[i]`: a ball that is not the calibration sphere.
+    OtherSphere(usize),
+    /// `Scene::moving[i]`.
+    Moving(usize),
 }
 
 /// The nearest hit of a ray in a scene.
@@ -159,6 +167,16 @@ pub struct CylinderShape {
     pub reflectivity: f64,
 }
 
+/// A cylinder that moves between stops (a person's leg): at rail travel d (mm from stop
+/// 0) its base is `cylinder.base_mm` + d · `velocity_mm_per_mm`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MovingCylinder {
+    /// The cylinder as placed at travel 0.
+    pub cylinder: CylinderShape,
+    /// Displacement of the base per mm of rail travel, frame 0 (mm/mm).
+    pub velocity_mm_per_mm: [f64; 3],
+}
+
 /// Everything a lidar ray can hit, in frame 0.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct Scene {
@@ -174,6 +192,12 @@ pub struct Scene {
     /// Cylinders (poles).
     #[serde(default)]
     pub cylinders: Vec<CylinderShape>,
+    /// Balls other than the calibration sphere (another target, a decoy).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub other_spheres: Vec<SphereShape>,
+    /// Objects that move between stops.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub moving: Vec<MovingCylinder>,
 }
 
 fn v3(a: &[f64; 3]) -> Vector3<f64> {
@@ -357,6 +381,17 @@ pub struct PreparedScene {
     planes: Vec<PreparedPlane>,
     boxes: Vec<PreparedBox>,
     cylinders: Vec<PreparedCylinder>,
+    other_spheres: Vec<PreparedSphere>,
+    moving: Vec<PreparedMoving>,
+}
+
+#[derive(Debug, Clone)]
+struct PreparedMoving {
+    /// The cylinder where it stands now.
+    placed: PreparedCylinder,
+    /// Its base at travel 0.
+    base0: Point3<f64>,
+    velocity: Vector3<f64>,
 }
 
 #[derive(Debug, Clone)]
@@ -520,17 +555,25 @@ impl Scene {
         }
         let mut cylinders = Vec::with_capacity(self.cylinders.len());
         for (i, c) in self.cylinders.iter().enumerate() {
-            let what = format!("cylinders[{i}]");
-            let height = match c.height_mm {
-                Some(h) => Some(check_size(&what, h)?),
-                None => None,
-            };
-            cylinders.push(PreparedCylinder {
-                base: check_point(&what, &c.base_mm)?,
-                axis: check_dir(&what, &c.axis)?,
-                radius_mm: check_size(&what, c.radius_mm)?,
-                height_mm: height,
-                reflectivity: c.reflectivity,
+            cylinders.push(prepare_cylinder(&format!("cylinders[{i}]"), c)?);
+        }
+        let mut other_spheres = Vec::with_capacity(self.other_spheres.len());
+        for (i, s) in self.other_spheres.iter().enumerate() {
+            let what = format!("other_spheres[{i}]");
+            other_spheres.push(PreparedSphere {
+                center: check_point(&what, &s.center_mm)?,
+                radius_mm: check_size(&what, s.radius_mm)?,
+                reflectivity: s.reflectivity,
+            });
+        }
+        let mut moving = Vec::with_capacity(self.moving.len());
+        for (i, m) in self.moving.iter().enumerate() {
+            let what = format!("moving[{i}]");
+            let placed = prepare_cylinder(&what, &m.cylinder)?;
+            moving.push(PreparedMoving {
+                base0: placed.base,
+                velocity: check_point(&what, &m.velocity_mm_per_mm)?.coords,
+                placed,
             });
         }
         Ok(PreparedScene {
@@ -538,11 +581,40 @@ impl Scene {
             planes,
             boxes,
             cylinders,
+            other_spheres,
+            moving,
         })
     }
 }
 
+fn prepare_cylinder(what: &str, c: &CylinderShape) -> Result<PreparedCylinder, SceneError> {
+    let height = match c.height_mm {
+        Some(h) => Some(check_size(what, h)?),
+        None => None,
+    };
+    Ok(PreparedCylinder {
+        base: check_point(what, &c.base_mm)?,
+        axis: check_dir(what, &c.axis)?,
+        radius_mm: check_size(what, c.radius_mm)?,
+        height_mm: height,
+        reflectivity: c.reflectivity,
+    })
+}
+
 impl PreparedScene {
+    /// Places the moving objects where they stand at rail travel `travel_mm` (from stop
+    /// 0); [`Scene::prepare`] places them at travel 0.
+    pub fn place_moving(&mut self, travel_mm: f64) {
+        for m in &mut self.moving {
+            m.placed.base = m.base0 + m.velocity * travel_mm;
+        }
+    }
+
+    /// True when the scene holds objects that move between stops.
+    pub fn has_moving(&self) -> bool {
+        !self.moving.is_empty()
+    }
+
     /// The nearest hit of `ray` among all objects, if any.
     pub fn cast(&self, ray: &Ray) -> Option<Hit> {
         let mut best: Option<Hit> = None;
@@ -584,6 +656,18 @@ impl PreparedScene {
         for (i, c) in self.cylinders.iter().enumerate() {
             let hit = intersect_cylinder(ray, &c.base, &c.axis, c.radius_mm, c.height_mm);
             consider(ObjectId::Cylinder(i), hit, c.reflectivity);
+        }
+        for (i, sp) in self.other_spheres.iter().enumerate() {
+            consider(
+                ObjectId::OtherSphere(i),
+                intersect_sphere(ray, &sp.center, sp.radius_mm),
+                sp.reflectivity,
+            );
+        }
+        for (i, m) in self.moving.iter().enumerate() {
+            let c = &m.placed;
+            let hit = intersect_cylinder(ray, &c.base, &c.axis, c.radius_mm, c.height_mm);
+            consider(ObjectId::Moving(i), hit, c.reflectivity);
         }
         best
     }

@@ -3,7 +3,7 @@
 
 use nalgebra::Vector3;
 use railcal::model::{Scan, Session};
-use railcal::sim::{CylinderShape, Truth, scenario, simulate};
+use railcal::sim::{CylinderShape, ObjectId, ReturnKind, Truth, scenario, simulate};
 use railcal::solver::joint::{self, JointOptions};
 use railcal::solver::sphere_find::{FindError, FindOptions, Roi, SphereDetection, find_sphere};
 
@@ -690,4 +690,126 @@ fn run_err(session: &Session) -> FindError {
         "{err}"
     );
     err
+}
+
+/// Clean returns of `object` at each stop of `truth`.
+fn clean_hits_per_stop(truth: &Truth, object: ObjectId) -> Vec<usize> {
+    truth
+        .labels
+        .iter()
+        .map(|stop| {
+            stop.iter()
+                .flatten()
+                .filter(|l| l.kind == ReturnKind::Clean && l.object == Some(object))
+                .count()
+        })
+        .collect()
+}
+
+/// The found sphere's centre and radius against the truth: a joint fit with the radius
+/// free on the selection lands on the true ball.
+fn assert_found_ball_is_the_true_one(name: &str, det: &SphereDetection, truth: &Truth) {
+    let sol = joint::solve(
+        &det.stop_points(),
+        &JointOptions {
+            rail_toward: truth.rail_toward,
+            free_radius: true,
+            ..JointOptions::with_radius(truth.sphere_radius_mm.expect("radius"))
+        },
+    )
+    .expect("joint solve");
+    let c = truth.sphere_center_mm.expect("centre");
+    let off = (sol.sphere_center_mm - nalgebra::Point3::new(c[0], c[1], c[2])).norm();
+    let dr = (sol.sphere_radius_mm - truth.sphere_radius_mm.expect("radius")).abs();
+    assert!(off < 2.0, "{name}: centre {off:.2} mm from the true ball");
+    assert!(dr < 1.0, "{name}: radius {dr:.2} mm off");
+}
+
+/// A stress scenario: the object that makes it hard is really seen at `min_stops`
+/// stops with ≥ `min_hits` clean returns each, and the finder still takes the right
+/// ball, over several seeds.
+fn check_stress(name: &str, stressor: ObjectId, min_hits: usize, min_stops: usize) {
+    let cfg = scenario(name).expect("scenario");
+    for seed in [1, 2, 3] {
+        let (session, truth) = simulate(&cfg, 900 + seed);
+        let seen = clean_hits_per_stop(&truth, stressor)
+            .into_iter()
+            .filter(|&n| n >= min_hits)
+            .count();
+        assert!(
+            seen >= min_stops,
+            "vacuous: {name} shows {stressor:?} at only {seen} stops"
+        );
+        check_scenario(name, 900 + seed, 0.995, 0.97);
+        let det = run(&session);
+        assert_found_ball_is_the_true_one(name, &det, &truth);
+    }
+}
+
+#[test]
+fn room_with_a_thin_pole() {
+    // The 25 mm pole 2.3 m off: a return or two per stop at 500 rays (8 at 2000).
+    check_stress("room-pole", ObjectId::Cylinder(0), 1, 20);
+    for wall in 1..5 {
+        check_stress("room-pole", ObjectId::Plane(wall), 20, 35);
+    }
+}
+
+#[test]
+fn room_with_poles_and_table_legs() {
+    for leg in 0..8 {
+        check_stress("poles-legs", ObjectId::Cylinder(leg), 1, 25);
+    }
+}
+
+#[test]
+fn second_ball_of_another_radius_is_not_taken() {
+    // About 10° wide: up to 14 returns at 500 rays.
+    check_stress("second-ball", ObjectId::OtherSphere(0), 6, 25);
+    let (session, truth) = simulate(&scenario("second-ball").expect("scenario"), 905);
+    let det = run(&session);
+    let taken_from_other: usize = det
+        .stops
+        .iter()
+        .flat_map(|s| {
+            let labels = &truth.labels[s.stop_index];
+            s.returns.iter().map(move |&(sc, i)| labels[sc][i].object)
+        })
+        .filter(|&o| o == Some(ObjectId::OtherSphere(0)))
+        .count();
+    assert_eq!(taken_from_other, 0);
+}
+
+#[test]
+fn walking_legs_between_stops() {
+    // About 6° wide at 1.2 m: up to 8 returns at 500 rays.
+    check_stress("walking-legs", ObjectId::Moving(0), 4, 25);
+    check_stress("walking-legs", ObjectId::Moving(1), 4, 25);
+    // The legs really move: the mean beam angle of their returns changes from the first
+    // to the last stop by much more than the rail's own motion explains.
+    let (session, truth) = simulate(&scenario("walking-legs").expect("scenario"), 907);
+    let mean_angle = |k: usize| {
+        let (mut sum, mut n) = (0.0, 0.0);
+        for (scan, labels) in session.stops[k].scans.iter().zip(&truth.labels[k]) {
+            for (i, l) in labels.iter().enumerate() {
+                if l.object == Some(ObjectId::Moving(0)) && l.kind == ReturnKind::Clean {
+                    sum += scan.angle_deg[i];
+                    n += 1.0;
+                }
+            }
+        }
+        sum / n
+    };
+    let last = session.stops.len() - 1;
+    assert!(
+        (mean_angle(0) - mean_angle(last)).abs() > 30.0,
+        "{} -> {}",
+        mean_angle(0),
+        mean_angle(last)
+    );
+}
+
+#[test]
+fn wall_close_behind_the_ball() {
+    check_stress("wall-behind", ObjectId::Plane(2), 50, 35);
 }
