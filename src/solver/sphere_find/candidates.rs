@@ -12,6 +12,8 @@
 //! candidate consistent with them; the best is re-estimated on its inliers (LO-RANSAC).
 //! A pole of another radius has constant slice radii and fails the known-radius profile.
 
+use std::collections::HashMap;
+
 use nalgebra::{Point2, Point3, Vector2, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha20Rng;
@@ -213,7 +215,12 @@ pub(crate) struct CircleObs {
 /// |√(ρ² + h²) − r_B| (the residual of the circle's points if the centres agreed) plus
 /// (ρ/r_B)·|m − m̂| (what a centre offset adds at most).
 pub(crate) fn circle_error_mm(h: &Hypothesis, obs: &CircleObs, radius_mm: f64) -> f64 {
-    let c = h.center_at(obs.travel_mm);
+    circle_error_at(&h.center_at(obs.travel_mm), obs, radius_mm)
+}
+
+/// [`circle_error_mm`] with the hypothesis's centre at the circle's stop, c − d_k v,
+/// given.
+fn circle_error_at(c: &Point3<f64>, obs: &CircleObs, radius_mm: f64) -> f64 {
     let offset = (obs.center - Point2::new(c.x, c.y)).norm();
     let rho = obs.radius_mm;
     ((rho * rho + c.z * c.z).sqrt() - radius_mm).abs() + rho / radius_mm * offset
@@ -365,6 +372,11 @@ pub(crate) struct Consensus {
 }
 
 /// MSAC score and per-stop best inliers of a hypothesis.
+///
+/// The error e ≥ (ρ/r_B)·|m − m̂| ≥ (ρ/r_B)·max(|Δx|, |Δy|): a candidate whose centre is
+/// that far off the predicted one is no inlier and is passed over before any square root
+/// (with a relative margin of 10⁻⁹ for rounding, so the verdicts are those of the full
+/// error). The predicted centre is computed once per stop.
 fn score(
     h: &Hypothesis,
     cands: &[CircleObs],
@@ -373,12 +385,27 @@ fn score(
     inliers: &mut Vec<Option<usize>>,
 ) -> f64 {
     let t2 = p.tolerance_mm * p.tolerance_mm;
+    let reach = p.tolerance_mm * (1.0 + 1e-9);
     let mut total = 0.0;
     inliers.clear();
+    let mut at: Option<(f64, Point3<f64>)> = None;
     for list in by_stop {
         let mut best: Option<(f64, usize)> = None;
         for &i in list {
-            let e = circle_error_mm(h, &cands[i], p.radius_mm);
+            let o = &cands[i];
+            let c = match at {
+                Some((d, c)) if d == o.travel_mm => c,
+                _ => {
+                    let c = h.center_at(o.travel_mm);
+                    at = Some((o.travel_mm, c));
+                    c
+                }
+            };
+            let off = (o.center.x - c.x).abs().max((o.center.y - c.y).abs());
+            if o.radius_mm / p.radius_mm * off > reach {
+                continue;
+            }
+            let e = circle_error_at(&c, o, p.radius_mm);
             let e2 = e * e;
             if e2 < t2 && best.is_none_or(|b| e2 < b.0) {
                 best = Some((e2, i));
@@ -407,14 +434,20 @@ fn distinct_travel(obs: &[CircleObs], tol: f64) -> usize {
 }
 
 /// Robust search for the hypothesis most stops agree on. `stop_count` is the number of
-/// stops; candidates carry their stop position. `None` when no pair of candidates at two
-/// rail positions gives a valid hypothesis.
+/// stops; candidates carry their stop position. `contradicted(h, limit)` counts the stops
+/// whose scans see through where `h`'s ball would be, exactly when fewer than `limit` and
+/// `limit` otherwise (a hypothesis is only charged as much as decides whether it wins).
+/// `None` when no pair of candidates at two rail positions gives a valid hypothesis.
+///
+/// A pair drawn again (random draws) gives the same hypothesis, score and support: it is
+/// counted among the draws again but not re-evaluated (it cannot beat the best, which
+/// only grows).
 pub(crate) fn consensus(
     cands: &[CircleObs],
     cand_stop: &[usize],
     stop_count: usize,
     p: &ConsensusParams,
-    contradicted: &dyn Fn(&Hypothesis) -> usize,
+    contradicted: &dyn Fn(&Hypothesis, usize) -> usize,
 ) -> Option<Consensus> {
     let mut by_stop: Vec<Vec<usize>> = vec![Vec::new(); stop_count];
     for (i, &s) in cand_stop.iter().enumerate() {
@@ -445,6 +478,8 @@ pub(crate) fn consensus(
     let mut best_flat: Option<(f64, Hypothesis)> = None;
     // (pair, support) of every minimal hypothesis, to measure chance alignments.
     let mut drawn_support: Vec<(usize, usize, usize)> = Vec::new();
+    // Random draws evaluated so far: the support of each, when it counts as chance.
+    let mut seen: HashMap<(usize, usize), Option<usize>> = HashMap::new();
     // Random draws stop early once the best hypothesis's support makes an all-inlier pair
     // certain enough to have been drawn (Fischler & Bolles' adaptive count).
     let mut needed = draws;
@@ -478,7 +513,16 @@ pub(crate) fn consensus(
         {
             continue;
         }
+        if !exhaustive && let Some(&chance) = seen.get(&(i, j)) {
+            if let Some(support) = chance {
+                drawn_support.push((i, j, support));
+            }
+            continue;
+        }
         let Some(h) = fit_hypothesis(&[cands[i], cands[j]], p, None) else {
+            if !exhaustive {
+                seen.insert((i, j), None);
+            }
             continue;
         };
         let s = score(&h, cands, &by_stop, p, &mut inliers);
@@ -491,18 +535,37 @@ pub(crate) fn consensus(
         if chance_like {
             drawn_support.push((i, j, support));
         }
-        if best.as_ref().is_none_or(|b| s > b.0) {
+        if !exhaustive {
+            seen.insert((i, j), chance_like.then_some(support));
+        }
+        // A pole-like minimal hypothesis is refined only when it beats the best pole-like
+        // one as well: in a room of poles and legs, refining every one of them (while no
+        // sphere-like one is known) would dominate the cost.
+        let worth = best.as_ref().is_none_or(|b| s > b.0)
+            && (chance_like || best_flat.as_ref().is_none_or(|b| s > b.0));
+        if worth {
             // Local optimisation: re-estimate on the inliers with a looser tolerance,
             // then with the nominal one, keeping whatever scores best.
-            // Each stop that contradicts it (free space) costs as much as a perfect
-            // supporting stop earns.
             let (s_lo, h_lo) = local_optimise(h, s, cands, &by_stop, p);
-            let penalised = s_lo - contradicted(&h_lo) as f64;
             // A hypothesis whose circles keep a constant radius is a pole mimicking the
             // known-radius profile over a band of stops: kept aside, never taken.
             score(&h_lo, cands, &by_stop, p, &mut inliers);
             let inlier_obs: Vec<CircleObs> = inliers.iter().flatten().map(|&i| cands[i]).collect();
-            if profile_is_flat(&h_lo, &inlier_obs, p.radius_mm, p.sigma_radius_mm).0 {
+            let flat = profile_is_flat(&h_lo, &inlier_obs, p.radius_mm, p.sigma_radius_mm).0;
+            // Each stop that contradicts it (free space) costs as much as a perfect
+            // supporting stop earns; counted only as far as it can still win.
+            let bar = if flat { &best_flat } else { &best }.as_ref().map(|b| b.0);
+            let limit = match bar {
+                None => usize::MAX,
+                Some(b) if s_lo > b => (s_lo - b).ceil() as usize + 1,
+                Some(_) => continue,
+            };
+            let charged = contradicted(&h_lo, limit);
+            if charged >= limit {
+                continue; // At least s_lo − bar + 1 stops contradict it: it cannot win.
+            }
+            let penalised = s_lo - charged as f64;
+            if flat {
                 if best_flat.as_ref().is_none_or(|b| penalised > b.0) {
                     best_flat = Some((penalised, h_lo));
                 }
@@ -529,7 +592,7 @@ pub(crate) fn consensus(
         draws: drawn_support,
         flat,
         hypothesis: h,
-        contradicted: contradicted(&h),
+        contradicted: contradicted(&h, usize::MAX),
         stops: used.len(),
         distinct_travel: distinct_travel(&used, p.min_pair_travel_mm.clamp(1e-6, 1e-3)),
         inlier_of_stop: inliers,
@@ -661,7 +724,7 @@ mod tests {
             });
             stop.push(k);
         }
-        let c = consensus(&obs, &stop, 35, &params(), &|_| 0).expect("consensus");
+        let c = consensus(&obs, &stop, 35, &params(), &|_, _| 0).expect("consensus");
         assert_eq!(c.stops, 35);
         assert!((c.hypothesis.center - t.center).norm() < 1e-3);
         for (k, i) in c.inlier_of_stop.iter().enumerate() {

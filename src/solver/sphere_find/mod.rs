@@ -402,8 +402,15 @@ pub fn find_sphere(
         .collect();
     let cand_stop: Vec<usize> = cands.iter().map(|c| c.stop).collect();
     let free_space_margin_mm = 2.0 * consensus_params.tolerance_mm;
-    let contradicted = |h: &Hypothesis| {
-        select::contradicted_stops(&prepared, &travel, h, radius_mm, free_space_margin_mm)
+    let contradicted = |h: &Hypothesis, limit: usize| {
+        select::contradicted_stops_up_to(
+            &prepared,
+            &travel,
+            h,
+            radius_mm,
+            free_space_margin_mm,
+            limit,
+        )
     };
     let Some(cons) = consensus(
         &obs,

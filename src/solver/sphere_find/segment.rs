@@ -27,11 +27,36 @@ pub(crate) struct PreparedScan {
     pub angle_rad: Vec<f64>,
     /// Range, mm (finite, > 0).
     pub range_mm: Vec<f64>,
+    /// cos θ of each return: computed once, as every hypothesis looks at the beams.
+    pub cos_t: Vec<f64>,
+    /// sin θ of each return.
+    pub sin_t: Vec<f64>,
     /// Angular step between neighbouring returns (median), radians; 0 if unknown.
     pub step_rad: f64,
 }
 
 impl PreparedScan {
+    /// A prepared scan of returns already ordered by angle (`angle_rad` in [0, 2π),
+    /// non-decreasing), with their trigonometry.
+    pub fn new(
+        scan_index: usize,
+        index: Vec<usize>,
+        angle_rad: Vec<f64>,
+        range_mm: Vec<f64>,
+        step_rad: f64,
+    ) -> PreparedScan {
+        let (sin_t, cos_t) = angle_rad.iter().map(|a| a.sin_cos()).unzip();
+        PreparedScan {
+            scan_index,
+            index,
+            angle_rad,
+            range_mm,
+            cos_t,
+            sin_t,
+            step_rad,
+        }
+    }
+
     /// Number of returns.
     pub fn len(&self) -> usize {
         self.range_mm.len()
@@ -39,8 +64,8 @@ impl PreparedScan {
 
     /// The return at position `i` in the lidar plane: (ρ cos θ, ρ sin θ).
     pub fn point(&self, i: usize) -> nalgebra::Point2<f64> {
-        let (s, c) = self.angle_rad[i].sin_cos();
-        nalgebra::Point2::new(self.range_mm[i] * c, self.range_mm[i] * s)
+        let r = self.range_mm[i];
+        nalgebra::Point2::new(r * self.cos_t[i], r * self.sin_t[i])
     }
 }
 
@@ -85,14 +110,15 @@ pub(crate) fn prepare_scan(
         rows.push((t, r, i));
     }
     order_by_angle(&mut rows);
-    let mut prepared = PreparedScan {
+    let angle_rad: Vec<f64> = rows.iter().map(|r| r.0).collect();
+    let step_rad = median_step(&angle_rad);
+    let prepared = PreparedScan::new(
         scan_index,
-        index: rows.iter().map(|r| r.2).collect(),
-        angle_rad: rows.iter().map(|r| r.0).collect(),
-        range_mm: rows.iter().map(|r| r.1).collect(),
-        step_rad: 0.0,
-    };
-    prepared.step_rad = median_step(&prepared.angle_rad);
+        rows.iter().map(|r| r.2).collect(),
+        angle_rad,
+        rows.iter().map(|r| r.1).collect(),
+        step_rad,
+    );
     (prepared, counts)
 }
 
@@ -479,13 +505,13 @@ mod noise_tests {
                 .iter()
                 .map(|a| 1500.0 / a.cos() + noise.sample(&mut rng))
                 .collect();
-            let scan = PreparedScan {
-                scan_index: 0,
-                index: (0..n).collect(),
-                angle_rad: angle_rad.iter().map(|a| a.rem_euclid(TAU)).collect(),
+            let scan = PreparedScan::new(
+                0,
+                (0..n).collect(),
+                angle_rad.iter().map(|a| a.rem_euclid(TAU)).collect(),
                 range_mm,
-                step_rad: step * 0.5,
-            };
+                step * 0.5,
+            );
             // Not sorted across the seam, but the triples only look at neighbours.
             let est = estimate_range_sigma_mm(&[&scan], 50.0).expect("estimate");
             assert!(

@@ -142,7 +142,7 @@ pub(crate) fn reselect(
             };
             for pos in window.into_iter().flat_map(|(a, b)| a..b) {
                 let rho = scan.range_mm[pos];
-                let (sin_t, cos_t) = scan.angle_rad[pos].sin_cos();
+                let (sin_t, cos_t) = (scan.sin_t[pos], scan.cos_t[pos]);
                 let t = c.x * cos_t + c.y * sin_t;
                 let b2 = (c_norm2 - t * t).max(0.0);
                 let hits = t > 0.0 && b2 < r * r;
@@ -235,86 +235,57 @@ pub(crate) fn chosen_points(scans: &[PreparedScan], chosen: &[(usize, usize)]) -
     chosen.iter().map(|&(s, pos)| scans[s].point(pos)).collect()
 }
 
-/// Per-stop verdicts of the free-space check (see [`free_space`]).
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
-pub(crate) struct FreeSpace {
-    /// Stops whose scans see through where the ball would be (or the lidar inside it).
-    pub through: usize,
-    /// Stops where most beams into the ball's core return at its predicted surface.
-    pub surface: usize,
-    /// Stops where most of those beams return in front of it (an occluder).
-    pub occluded: usize,
-}
-
-/// Free-space check of a hypothesis: beams that would meet the hypothetical ball well
-/// inside its silhouette (cos ι ≥ ½) must return at its surface (within `margin_mm`) or
-/// in front of it (an occluder); a return from behind it means there is no ball there. A
-/// stop where most such beams see through (at least 3) contradicts the hypothesis; so does
-/// a lidar inside the ball. This is what tells a pole of another radius, which matches the
-/// known-radius slice profile at a few stops, from the sphere, which matches at all of
-/// them; and the count of stops whose scans show the predicted surface is evidence that
-/// does not depend on the segmentation.
-pub(crate) fn free_space(
-    scans: &[Vec<PreparedScan>],
-    travel_mm: &[f64],
+/// Free-space check of a hypothesis at one stop (travel `travel_mm`): beams that would
+/// meet the hypothetical ball well inside its silhouette (cos ι ≥ ½) must return at its
+/// surface (within `margin_mm`) or in front of it (an occluder); a return from behind it
+/// means there is no ball there. The stop contradicts the hypothesis when most such beams
+/// see through (at least 3), or when the lidar is inside the ball. This is what tells a
+/// pole of another radius, which matches the known-radius slice profile at a few stops,
+/// from the sphere, which matches at all of them. Only the beams in the ball core's
+/// angular window are looked at (binary search), with the scan's cached trigonometry.
+fn sees_through(
+    stop_scans: &[PreparedScan],
     h: &Hypothesis,
+    travel_mm: f64,
     radius_mm: f64,
     margin_mm: f64,
-) -> FreeSpace {
+) -> bool {
     let r = radius_mm;
     let core2 = 0.75 * r * r; // b ≤ r·sin 60°, i.e. cos ι ≥ ½
-    let mut out = FreeSpace::default();
-    for (k, stop_scans) in scans.iter().enumerate() {
-        let Some(&d) = travel_mm.get(k) else { continue };
-        let c = h.center_at(d);
-        let c_norm2 = c.coords.norm_squared();
-        if c_norm2 <= r * r {
-            out.through += 1;
-            continue;
-        }
-        let in_plane2 = core2 - c.z * c.z;
-        if in_plane2 <= 0.0 {
-            continue;
-        }
-        let dist_xy = c.x.hypot(c.y);
-        let phi_c = c.y.atan2(c.x);
-        let half = (in_plane2.sqrt() / dist_xy).min(1.0).asin();
-        let (mut through, mut surface, mut front, mut total) = (0usize, 0usize, 0usize, 0usize);
-        for scan in stop_scans {
-            for pos in angle_window(&scan.angle_rad, phi_c, half)
-                .into_iter()
-                .flat_map(|(a, b)| a..b)
-            {
-                let (sin_t, cos_t) = scan.angle_rad[pos].sin_cos();
-                let t = c.x * cos_t + c.y * sin_t;
-                let b2 = c_norm2 - t * t;
-                if t <= 0.0 || b2 > core2 {
-                    continue;
-                }
-                let predicted = t - (r * r - b2).sqrt();
-                let rho = scan.range_mm[pos];
-                total += 1;
-                if rho > predicted + margin_mm {
-                    through += 1;
-                } else if rho >= predicted - margin_mm {
-                    surface += 1;
-                } else {
-                    front += 1;
-                }
+    let c = h.center_at(travel_mm);
+    let c_norm2 = c.coords.norm_squared();
+    if c_norm2 <= r * r {
+        return true;
+    }
+    let in_plane2 = core2 - c.z * c.z;
+    if in_plane2 <= 0.0 {
+        return false;
+    }
+    let dist_xy = c.x.hypot(c.y);
+    let phi_c = c.y.atan2(c.x);
+    let half = (in_plane2.sqrt() / dist_xy).min(1.0).asin();
+    let (mut through, mut total) = (0usize, 0usize);
+    for scan in stop_scans {
+        for pos in angle_window(&scan.angle_rad, phi_c, half)
+            .into_iter()
+            .flat_map(|(a, b)| a..b)
+        {
+            let t = c.x * scan.cos_t[pos] + c.y * scan.sin_t[pos];
+            let b2 = c_norm2 - t * t;
+            if t <= 0.0 || b2 > core2 {
+                continue;
+            }
+            let predicted = t - (r * r - b2).sqrt();
+            total += 1;
+            if scan.range_mm[pos] > predicted + margin_mm {
+                through += 1;
             }
         }
-        if through >= 3 && 2 * through > total {
-            out.through += 1;
-        } else if surface >= 3 && 2 * surface > total {
-            out.surface += 1;
-        } else if front >= 3 && 2 * front > total {
-            out.occluded += 1;
-        }
     }
-    out
+    through >= 3 && 2 * through > total
 }
 
-/// Stops that contradict a hypothesis by the free-space check ([`free_space`]).
+/// Stops that contradict a hypothesis by the free-space check ([`sees_through`]).
 pub(crate) fn contradicted_stops(
     scans: &[Vec<PreparedScan>],
     travel_mm: &[f64],
@@ -322,7 +293,37 @@ pub(crate) fn contradicted_stops(
     radius_mm: f64,
     margin_mm: f64,
 ) -> usize {
-    free_space(scans, travel_mm, h, radius_mm, margin_mm).through
+    contradicted_stops_up_to(scans, travel_mm, h, radius_mm, margin_mm, usize::MAX)
+}
+
+/// Stride of the first pass of [`contradicted_stops_up_to`].
+const COARSE_STRIDE: usize = 8;
+
+/// [`contradicted_stops`], counted only up to `limit`: the result is exact when below
+/// `limit`, and `limit` otherwise. The stops are visited coarse to fine (every 8th, then
+/// the rest), so a hypothesis that sees through the scans at many stops, which cannot
+/// win, is dropped after a few of them.
+pub(crate) fn contradicted_stops_up_to(
+    scans: &[Vec<PreparedScan>],
+    travel_mm: &[f64],
+    h: &Hypothesis,
+    radius_mm: f64,
+    margin_mm: f64,
+    limit: usize,
+) -> usize {
+    let n = scans.len().min(travel_mm.len());
+    let coarse = (0..n).step_by(COARSE_STRIDE);
+    let fine = (0..n).filter(|k| k % COARSE_STRIDE != 0);
+    let mut count = 0;
+    for k in coarse.chain(fine) {
+        if count >= limit {
+            break;
+        }
+        if sees_through(&scans[k], h, travel_mm[k], radius_mm, margin_mm) {
+            count += 1;
+        }
+    }
+    count
 }
 
 #[cfg(test)]
@@ -367,13 +368,13 @@ mod tests {
             }
         }
         let len = range_mm.len();
-        let scan = PreparedScan {
-            scan_index: 0,
-            index: (0..len).collect(),
+        let scan = PreparedScan::new(
+            0,
+            (0..len).collect(),
             angle_rad,
             range_mm,
-            step_rad: STEP_DEG.to_radians(),
-        };
+            STEP_DEG.to_radians(),
+        );
         (scan, ball)
     }
 
