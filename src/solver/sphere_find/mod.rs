@@ -52,9 +52,20 @@
 //! With a region of interest only the returns inside it are considered; the consistency,
 //! pole and residual checks still run.
 //!
-//! Cost: O(n) per scan plus O(n log n) only for scans that are not one rotated revolution;
-//! the re-selection looks only at beams in each stop's predicted angular window (binary
-//! search). The 300-stop × 2000-ray case takes a few tens of ms on one core.
+//! Cost: preparing and segmenting is O(n) per scan (plus O(n log n) only for scans that
+//! are not one rotated revolution), and each return's cos θ and sin θ are computed there
+//! once. The consistency search costs O(H (K + C)) for H hypotheses (all pairs when at
+//! most `max_hypotheses`, else at most that many random pairs, fewer by the adaptive
+//! count; a pair drawn again is not re-evaluated), K stops and C candidates: the score
+//! passes over a candidate whose centre is far off the predicted one with a comparison;
+//! pole-like hypotheses are refined only when they beat the best pole-like one; the
+//! free-space check looks only at the beams in each stop's core window (binary search),
+//! visits the stops coarse to fine and stops counting once the hypothesis cannot win.
+//! The re-selection looks only at beams in each stop's predicted angular window.
+//! `examples/find_scaling` (release, one core) measures 80–300 ns per valid return over
+//! 35–1200 stops × 500–2000 rays in rooms with poles, table legs, moving legs or a wall
+//! behind the ball; a second ball of another radius still costs several times that (its
+//! hypotheses are sphere-like, so they are refined and checked).
 
 mod candidates;
 mod live;

@@ -1,0 +1,260 @@
+//! Scaling of sphere finding and of the whole `railcal solve` over the session's size and
+//! the scene's clutter: a table over 35 / 300 / 1200 stops at 500 and 2000 rays per
+//! revolution, for the stress scenarios.
+//!
+//! Every case is simulated (seed 1, the scenario densified over the same rail span, see
+//! [`railcal::sim::densified`]), written to a session file, and measured in a child process
+//! of its own, so that its peak memory is its own:
+//! - `find`: `pipeline::find` on the session read from the file, and per valid return;
+//! - `solve`: the real command line `railcal solve FILE --out CALIB` run in-process (read,
+//!   find, solve, write);
+//! - times are the mean CPU time of the (single) thread over at least 3 runs and 0.3 s,
+//!   from /proc/thread-self/schedstat, so that other work on a shared machine does not
+//!   count (its cache pressure still does);
+//! - `peak`: the child's VmHWM (/proc/self/status) after the first `solve`, against the
+//!   file's size; `start` is its resident size before reading anything (the program).
+//!
+//! Everything runs on one thread. Quote it from a release build:
+//!
+//! ```sh
+//! cargo run --release --example find_scaling            # the full table
+//! cargo run --release --example find_scaling -- --quick # 35 and 300 stops only
+//! ```
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+use railcal::cli::{Output, run};
+use railcal::files::{read_session, write_session};
+use railcal::pipeline::{self, CalibrateOptions};
+use railcal::sim::{densified, scenario, simulate};
+
+/// The scenes measured: the paper-like reference and the stress scenarios.
+const SCENES: &[&str] = &[
+    "paper-like",
+    "room-pole",
+    "poles-legs",
+    "second-ball",
+    "walking-legs",
+    "wall-behind",
+];
+const STOPS: &[usize] = &[35, 300, 1200];
+const RAYS: &[usize] = &[500, 2000];
+const REPEATS: usize = 3;
+/// Least CPU time a measurement pools.
+const MIN_CPU: Duration = Duration::from_millis(300);
+
+/// A line of /proc/self/status in kB ("VmHWM", "VmRSS"), or 0 where there is none.
+fn status_kb(field: &str) -> u64 {
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with(field))
+                .and_then(|l| l.split_whitespace().nth(1))
+                .and_then(|x| x.parse().ok())
+        })
+        .unwrap_or(0)
+}
+
+/// CPU time this thread has run, from /proc/thread-self/schedstat (nanoseconds on the
+/// CPU); the wall clock where that file is missing.
+fn cpu_time() -> Duration {
+    static START: std::sync::OnceLock<Instant> = std::sync::OnceLock::new();
+    std::fs::read_to_string("/proc/thread-self/schedstat")
+        .ok()
+        .and_then(|s| s.split_whitespace().next()?.parse::<u64>().ok())
+        .map_or_else(
+            || START.get_or_init(Instant::now).elapsed(),
+            Duration::from_nanos,
+        )
+}
+
+/// `railcal solve SESSION --out CALIB` in-process.
+fn cli_solve(session: &Path, calib: &Path) -> Result<(), String> {
+    let (mut out, mut err) = (Vec::new(), Vec::new());
+    let code = run(
+        [
+            "railcal".as_ref(),
+            "solve".as_ref(),
+            session.as_os_str(),
+            "--out".as_ref(),
+            calib.as_os_str(),
+        ],
+        &mut Output {
+            out: &mut out,
+            err: &mut err,
+        },
+    );
+    if code == 0 {
+        Ok(())
+    } else {
+        Err(format!(
+            "railcal solve exited with {code}: {}",
+            String::from_utf8_lossy(&err)
+        ))
+    }
+}
+
+/// Runs `f` at least `REPEATS` times and for at least `MIN_CPU` of CPU time; the mean
+/// CPU time of a run (the scheduler's clock advances in ticks, so short runs are pooled).
+fn mean_cpu(mut f: impl FnMut() -> Result<(), String>) -> Result<Duration, String> {
+    let start = cpu_time();
+    let mut runs = 0u32;
+    loop {
+        f()?;
+        runs += 1;
+        let spent = cpu_time().saturating_sub(start);
+        if runs as usize >= REPEATS && spent >= MIN_CPU {
+            return Ok(spent / runs);
+        }
+    }
+}
+
+/// The child: measures one session file and prints
+/// `start_kb peak_kb valid_returns find_s solve_s stops_found`.
+fn child(session: &Path, calib: &Path) -> Result<(), String> {
+    let start_kb = status_kb("VmRSS:");
+    cli_solve(session, calib)?;
+    let peak_kb = status_kb("VmHWM:");
+    let solve = mean_cpu(|| cli_solve(session, calib))?;
+    let loaded = read_session(session).map_err(|e| e.to_string())?;
+    let s = &loaded.session;
+    let valid: usize = s.stops.iter().map(|st| st.valid_count()).sum();
+    let radius = s.sphere_radius_mm.ok_or("no sphere radius")?;
+    let opts = CalibrateOptions::default();
+    let mut found = 0;
+    let find = mean_cpu(|| {
+        let det = pipeline::find(s, radius, &opts).map_err(|e| e.to_string())?;
+        found = det.stops_found();
+        Ok(())
+    })?;
+    println!(
+        "{start_kb} {peak_kb} {valid} {} {} {found}",
+        find.as_secs_f64(),
+        solve.as_secs_f64()
+    );
+    Ok(())
+}
+
+/// One row of the table.
+struct Row {
+    scene: String,
+    stops: usize,
+    rays: usize,
+    file_mb: f64,
+    start_mb: f64,
+    peak_mb: f64,
+    valid: usize,
+    find_s: f64,
+    solve_s: f64,
+    found: usize,
+}
+
+fn measure(dir: &Path, name: &str, stops: usize, rays: usize) -> Result<Row, String> {
+    let base = scenario(name).ok_or_else(|| format!("no scenario {name}"))?;
+    let cfg = densified(&base, stops, rays);
+    let (session, _) = simulate(&cfg, 1);
+    let path: PathBuf = dir.join(format!("{name}-{stops}x{rays}.session.json"));
+    write_session(&path, &session).map_err(|e| e.to_string())?;
+    drop(session);
+    let calib = dir.join(format!("{name}-{stops}x{rays}.calib.json"));
+    let file_mb = std::fs::metadata(&path).map_err(|e| e.to_string())?.len() as f64 / 1e6;
+    let exe = std::env::current_exe().map_err(|e| e.to_string())?;
+    let out = Command::new(exe)
+        .arg("--child")
+        .arg(&path)
+        .arg(&calib)
+        .output()
+        .map_err(|e| e.to_string())?;
+    std::fs::remove_file(&path).ok(); // The temporary directory goes anyway.
+    if !out.status.success() {
+        return Err(format!(
+            "{name} {stops}x{rays}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        ));
+    }
+    let text = String::from_utf8_lossy(&out.stdout);
+    let f: Vec<f64> = text
+        .split_whitespace()
+        .map(|x| x.parse().unwrap_or(f64::NAN))
+        .collect();
+    let [start_kb, peak_kb, valid, find_s, solve_s, found] = f[..] else {
+        return Err(format!("{name} {stops}x{rays}: child printed {text:?}"));
+    };
+    Ok(Row {
+        scene: name.to_owned(),
+        stops,
+        rays,
+        file_mb,
+        start_mb: start_kb / 1e3,
+        peak_mb: peak_kb / 1e3,
+        valid: valid as usize,
+        find_s,
+        solve_s,
+        found: found as usize,
+    })
+}
+
+fn main() {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    if let [flag, session, calib] = &args[..]
+        && flag == "--child"
+    {
+        if let Err(e) = child(Path::new(session), Path::new(calib)) {
+            eprintln!("{e}");
+            std::process::exit(1);
+        }
+        return;
+    }
+    let quick = args.iter().any(|a| a == "--quick");
+    let dir = match tempfile::tempdir() {
+        Ok(d) => d,
+        Err(e) => {
+            eprintln!("find_scaling: no temporary directory: {e}");
+            std::process::exit(1);
+        }
+    };
+    println!(
+        "| scene | stops x rays | file | valid returns | stops found | find | find per return | \
+         whole solve | peak memory (start) | peak / file |"
+    );
+    println!("|---|---|---|---|---|---|---|---|---|---|");
+    let mut per_return: Vec<f64> = Vec::new();
+    for name in SCENES {
+        for &stops in STOPS.iter().filter(|&&s| !quick || s <= 300) {
+            for &rays in RAYS {
+                match measure(dir.path(), name, stops, rays) {
+                    Ok(r) => {
+                        let ns = r.find_s * 1e9 / r.valid.max(1) as f64;
+                        per_return.push(ns);
+                        println!(
+                            "| {} | {} x {} | {:.1} MB | {} | {} | {:.1} ms | {ns:.0} ns | \
+                             {:.0} ms | {:.0} MB ({:.0} MB) | {:.2} |",
+                            r.scene,
+                            r.stops,
+                            r.rays,
+                            r.file_mb,
+                            r.valid,
+                            r.found,
+                            r.find_s * 1e3,
+                            r.solve_s * 1e3,
+                            r.peak_mb,
+                            r.start_mb,
+                            r.peak_mb / r.file_mb,
+                        );
+                    }
+                    Err(e) => println!("| {name} | {stops} x {rays} | failed: {e} |"),
+                }
+            }
+        }
+    }
+    let lo = per_return.iter().copied().fold(f64::INFINITY, f64::min);
+    let hi = per_return.iter().copied().fold(0.0, f64::max);
+    println!();
+    println!(
+        "find per valid return: {lo:.0} to {hi:.0} ns ({:.2}x)",
+        hi / lo
+    );
+}
