@@ -544,6 +544,17 @@ pub(crate) fn consensus(
         let worth = best.as_ref().is_none_or(|b| s > b.0)
             && (chance_like || best_flat.as_ref().is_none_or(|b| s > b.0));
         if worth {
+            // Judged on free space first: a minimal hypothesis that the scans contradict at
+            // more stops than it could gain over the best is not refined (another ball,
+            // of another radius, gives many such).
+            if let Some((b, _)) = best
+                && s > b
+            {
+                let limit = (s - b).ceil() as usize + 1;
+                if contradicted(&h, limit) >= limit {
+                    continue;
+                }
+            }
             // Local optimisation: re-estimate on the inliers with a looser tolerance,
             // then with the nominal one, keeping whatever scores best.
             let (s_lo, h_lo) = local_optimise(h, s, cands, &by_stop, p);
