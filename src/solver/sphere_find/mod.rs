@@ -62,10 +62,11 @@
 //! free-space check looks only at the beams in each stop's core window (binary search),
 //! visits the stops coarse to fine and stops counting once the hypothesis cannot win.
 //! The re-selection looks only at beams in each stop's predicted angular window.
-//! `examples/find_scaling` (release, one core) measures 80–300 ns per valid return over
-//! 35–1200 stops × 500–2000 rays in rooms with poles, table legs, moving legs or a wall
-//! behind the ball; a second ball of another radius still costs several times that (its
-//! hypotheses are sphere-like, so they are refined and checked).
+//! `examples/find_scaling` (release, one core) measures 87–222 ns per valid return over
+//! 35–1200 stops × 500–2000 rays in a closed room with a thin pole, with legs walking past
+//! or a wall behind the ball; a room of poles and table legs costs up to 500 ns at 500
+//! rays, and a second ball of another radius 300–1000 ns (its hypotheses are sphere-like,
+//! so they are refined and checked).
 
 mod candidates;
 mod live;
