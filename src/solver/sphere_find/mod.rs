@@ -52,9 +52,21 @@
 //! With a region of interest only the returns inside it are considered; the consistency,
 //! pole and residual checks still run.
 //!
-//! Cost: O(n) per scan plus O(n log n) only for scans that are not one rotated revolution;
-//! the re-selection looks only at beams in each stop's predicted angular window (binary
-//! search). The 300-stop × 2000-ray case takes a few tens of ms on one core.
+//! Cost: preparing and segmenting is O(n) per scan (plus O(n log n) only for scans that
+//! are not one rotated revolution), and each return's cos θ and sin θ are computed there
+//! once. The consistency search costs O(H (K + C)) for H hypotheses (all pairs when at
+//! most `max_hypotheses`, else at most that many random pairs, fewer by the adaptive
+//! count; a pair drawn again is not re-evaluated), K stops and C candidates: the score
+//! passes over a candidate whose centre is far off the predicted one with a comparison;
+//! pole-like hypotheses are refined only when they beat the best pole-like one; the
+//! free-space check looks only at the beams in each stop's core window (binary search),
+//! visits the stops coarse to fine and stops counting once the hypothesis cannot win.
+//! The re-selection looks only at beams in each stop's predicted angular window.
+//! `examples/find_scaling` (release, one core) measures 87–222 ns per valid return over
+//! 35–1200 stops × 500–2000 rays in a closed room with a thin pole, with legs walking past
+//! or a wall behind the ball; a room of poles and table legs costs up to 500 ns at 500
+//! rays, and a second ball of another radius 300–1000 ns (its hypotheses are sphere-like,
+//! so they are refined and checked).
 
 mod candidates;
 mod live;
@@ -402,8 +414,15 @@ pub fn find_sphere(
         .collect();
     let cand_stop: Vec<usize> = cands.iter().map(|c| c.stop).collect();
     let free_space_margin_mm = 2.0 * consensus_params.tolerance_mm;
-    let contradicted = |h: &Hypothesis| {
-        select::contradicted_stops(&prepared, &travel, h, radius_mm, free_space_margin_mm)
+    let contradicted = |h: &Hypothesis, limit: usize| {
+        select::contradicted_stops_up_to(
+            &prepared,
+            &travel,
+            h,
+            radius_mm,
+            free_space_margin_mm,
+            limit,
+        )
     };
     let Some(cons) = consensus(
         &obs,
