@@ -85,6 +85,7 @@ fn cli_solve(session: &Path, calib: &Path) -> Result<(), String> {
         &mut Output {
             out: &mut out,
             err: &mut err,
+            err_is_terminal: false,
         },
     );
     if code == 0 {

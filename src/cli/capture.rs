@@ -356,7 +356,9 @@ pub fn run(args: &CaptureArgs, io: &mut Output<'_>) -> Result<(), CliError> {
                 "\nrailcal: interrupted: keeping the stops already saved, stopping the rail"
             )
             .ok();
-            handle.send(SequencerCommand::StopNow);
+            if let Err(e) = handle.send(SequencerCommand::StopNow) {
+                writeln!(io.err, "railcal: the stop was not sent: {e}").ok();
+            }
         }
         match handle.recv_timeout(Duration::from_millis(100)) {
             Ok(SequencerEvent::OperatorPrompt { target_mm }) => operator.prompt(target_mm, io),
