@@ -293,8 +293,29 @@ pub struct Calibration {
     pub iterations: Vec<IterationRecord>,
     /// The lidar-rail time offset of a continuous session; `None` for stop-and-go.
     pub time_offset: Option<TimeOffset>,
+    /// When and from what it was made; `None` in files written before it was recorded.
+    pub provenance: Option<Provenance>,
     /// Fields this version does not know, kept so a round trip loses nothing.
     pub extra: serde_json::Map<String, serde_json::Value>,
+}
+
+/// When and with what a calibration was made, so a calibration record can be traced to
+/// its session and software (the file's `provenance` object).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Provenance {
+    /// When it was solved: RFC 3339 UTC, e.g. "2026-12-18T16:20:05Z".
+    pub created_utc: String,
+    /// The program and its version, e.g. "railcal 0.1.0".
+    pub software: String,
+    /// The session's file name (without its folder), when it came from a file.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub session_file: Option<String>,
+    /// SHA-256 of the session file's bytes, lower-case hex.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub session_sha256: Option<String>,
+    /// The options of the solve (method, loss, radius, noise, region of interest...).
+    #[serde(default)]
+    pub options: serde_json::Map<String, serde_json::Value>,
 }
 
 /// The lidar-rail time offset τ of a continuous calibration: the rail position of a return

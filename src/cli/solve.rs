@@ -88,6 +88,42 @@ pub struct SolveArgs {
     pub diagnostics: bool,
 }
 
+/// The options of a solve as the calibration's provenance records them.
+fn options_record(args: &SolveArgs, radius_mm: f64) -> serde_json::Map<String, serde_json::Value> {
+    use serde_json::Value;
+    let mut m = serde_json::Map::new();
+    let method = match args.method {
+        MethodArg::Joint => "joint",
+        MethodArg::Paper => "paper",
+    };
+    let loss = match args.loss {
+        LossArg::None => "none",
+        LossArg::Huber => "huber",
+        LossArg::Cauchy => "cauchy",
+    };
+    m.insert("method".into(), Value::from(method));
+    m.insert("sphere_radius_mm".into(), Value::from(radius_mm));
+    m.insert("free_radius".into(), Value::from(args.free_radius));
+    m.insert("loss".into(), Value::from(loss));
+    if args.loss != LossArg::None {
+        m.insert("loss_scale_mm".into(), Value::from(args.loss_scale_mm));
+    }
+    m.insert("noise_mm".into(), Value::from(args.noise_mm));
+    if let Some(roi) = &args.roi {
+        m.insert("roi".into(), Value::from(roi.to_string()));
+    }
+    if let Some(n) = args.exclude_nearest {
+        m.insert("exclude_nearest".into(), Value::from(n));
+    }
+    if let Some(h) = args.exclude_h_below_mm {
+        m.insert("exclude_h_below_mm".into(), Value::from(h));
+    }
+    if let Some(n) = args.max_iterations {
+        m.insert("max_iterations".into(), Value::from(n));
+    }
+    m
+}
+
 /// Runs `railcal solve`.
 pub fn run(args: &SolveArgs, io: &mut Output<'_>) -> Result<(), CliError> {
     let loaded = files::read_session(&args.session)?;
@@ -212,6 +248,11 @@ pub fn run(args: &SolveArgs, io: &mut Output<'_>) -> Result<(), CliError> {
             writeln!(io.err, "railcal: warning: {w}").ok();
         }
     }
+    let mut calibration = calibration;
+    calibration.provenance = Some(files::provenance::provenance_of(
+        &args.session,
+        options_record(args, radius_mm),
+    )?);
     if let Some(out) = &args.out {
         files::write_calibration(out, &calibration)?;
     }

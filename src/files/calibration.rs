@@ -14,7 +14,7 @@ use super::de::{
     UInt, VERSION, Vec3, deserialize_object, keep, mismatch, reject, set, set_seeded, skip,
 };
 use super::error::{FileError, Invalid, IoOp};
-use crate::model::{Calibration, IterationRecord, Method, TimeOffset};
+use crate::model::{Provenance, Calibration, IterationRecord, Method, TimeOffset};
 
 /// How far from 1 the norm of a stored direction may be: |‖v‖ − 1| ≤ this. Loose enough for
 /// a hand-written file with 4 decimals, tight enough to catch a vector that is not a
@@ -22,7 +22,8 @@ use crate::model::{Calibration, IterationRecord, Method, TimeOffset};
 pub const UNIT_NORM_TOLERANCE: f64 = 1e-3;
 
 /// Fields of the file that the model stores outside `extra`; never copied from or to it.
-const KNOWN_FIELDS: [&str; 18] = [
+const KNOWN_FIELDS: [&str; 19] = [
+    "provenance",
     "format",
     "version",
     "direction",
@@ -113,6 +114,9 @@ pub fn calibration_to_json(c: &Calibration) -> String {
         for (k, v) in time_offset_fields(t) {
             fields.push((k, compact(&v)));
         }
+    }
+    if let Some(p) = &c.provenance {
+        fields.push(("provenance", compact(p)));
     }
     let mut iterations = String::from("[");
     for (i, it) in c.iterations.iter().enumerate() {
@@ -305,6 +309,7 @@ struct RawCalibration {
     time_offset_s: Option<Num>,
     time_offset_uncertainty_s: Option<Num>,
     time_offset_estimated: Option<Bool>,
+    provenance: Option<Provenance>,
     extra: serde_json::Map<String, serde_json::Value>,
 }
 
@@ -329,6 +334,7 @@ impl Object for RawCalibration {
             "time_offset_s" => set(&mut self.time_offset_s, key, map),
             "time_offset_uncertainty_s" => set(&mut self.time_offset_uncertainty_s, key, map),
             "time_offset_estimated" => set(&mut self.time_offset_estimated, key, map),
+            "provenance" => set(&mut self.provenance, key, map),
             _ => keep(&mut self.extra, key, map),
         }
     }
@@ -467,6 +473,7 @@ impl RawCalibration {
             points_used: self.points_used.ok_or_else(|| missing("points_used"))?.0,
             iterations,
             time_offset,
+            provenance: self.provenance,
             extra: self.extra,
         })
     }

@@ -45,6 +45,7 @@ pub(crate) mod de;
 mod error;
 pub mod pcd;
 pub mod ply;
+pub mod provenance;
 pub mod ros;
 mod session;
 

@@ -22,7 +22,7 @@ use crate::solver::measure::{Measurement, PARALLEL_TOLERANCE_DEG, Sigma};
 use crate::solver::solution::{MIN_POINTS_PER_STOP, StopResidual};
 use crate::solver::sphere_find::SphereDetection;
 
-pub use time::{civil_from_days, days_from_civil, format_utc, utc_now};
+pub use time::{civil_from_days, days_from_civil, format_rfc3339, format_utc, unix_now, utc_now};
 
 use svg::{Axis, COLOURS, Chart, EXCLUDED, Swatch};
 

@@ -55,14 +55,34 @@ pub fn format_utc(unix_secs: i64) -> String {
     )
 }
 
-/// The current UTC date and time as [`format_utc`] writes it (a clock before 1970 counts
-/// backwards).
-pub fn utc_now() -> String {
-    let secs = match SystemTime::now().duration_since(UNIX_EPOCH) {
+/// `unix_secs` as an RFC 3339 UTC time, "YYYY-MM-DDTHH:MM:SSZ", for files.
+///
+/// ```
+/// assert_eq!(railcal::report::format_rfc3339(951_825_600), "2000-02-29T12:00:00Z");
+/// ```
+pub fn format_rfc3339(unix_secs: i64) -> String {
+    let days = unix_secs.div_euclid(SECS_PER_DAY);
+    let secs = unix_secs.rem_euclid(SECS_PER_DAY);
+    let (y, m, d) = civil_from_days(days);
+    format!(
+        "{y:04}-{m:02}-{d:02}T{:02}:{:02}:{:02}Z",
+        secs / 3600,
+        secs / 60 % 60,
+        secs % 60
+    )
+}
+
+/// Seconds since 1970-01-01 00:00:00 UTC now (a clock before 1970 counts backwards).
+pub fn unix_now() -> i64 {
+    match SystemTime::now().duration_since(UNIX_EPOCH) {
         Ok(d) => i64::try_from(d.as_secs()).unwrap_or(i64::MAX),
         Err(e) => -i64::try_from(e.duration().as_secs()).unwrap_or(i64::MAX),
-    };
-    format_utc(secs)
+    }
+}
+
+/// The current UTC date and time as [`format_utc`] writes it.
+pub fn utc_now() -> String {
+    format_utc(unix_now())
 }
 
 #[cfg(test)]

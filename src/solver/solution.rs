@@ -290,6 +290,7 @@ impl Solution {
             points_used: self.points_used,
             iterations: self.iterations.clone(),
             time_offset: None,
+            provenance: None,
             extra: serde_json::Map::new(),
         }
     }

@@ -67,6 +67,7 @@ fn solved() -> Calibration {
             })
             .collect(),
         time_offset: None,
+        provenance: None,
         extra,
     }
 }
@@ -471,4 +472,47 @@ fn files_calibration_value_rules() {
     let c = parse(&v).unwrap();
     assert_eq!(c.stops_used, 35);
     assert!(c.iterations.is_empty());
+}
+
+#[test]
+fn a_solved_calibration_records_its_provenance_and_keeps_it_through_a_rewrite() {
+    let dir = tempfile::tempdir().unwrap();
+    let session = crate::common::cli::data("paper_like.session.json");
+    let out = dir.path().join("calib.json");
+    let (code, _, stderr) = crate::common::cli::railcal(&[
+        "solve",
+        session.to_str().unwrap(),
+        "--loss",
+        "huber",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{stderr}");
+    let c = read_calibration(&out).unwrap();
+    let p = c.provenance.clone().expect("provenance");
+    assert_eq!(p.session_file.as_deref(), Some("paper_like.session.json"));
+    let bytes = std::fs::read(&session).unwrap();
+    assert_eq!(
+        p.session_sha256.as_deref(),
+        Some(railcal::files::provenance::sha256_hex(&bytes).as_str())
+    );
+    assert_eq!(p.software, format!("railcal {}", env!("CARGO_PKG_VERSION")));
+    let t = p.created_utc.as_bytes();
+    assert_eq!((t.len(), t[4], t[10], t[19]), (20, b'-', b'T', b'Z'), "{}", p.created_utc);
+    assert_eq!(p.options["method"], "joint");
+    assert_eq!(p.options["loss"], "huber");
+    assert_eq!(p.options["loss_scale_mm"], 2.0);
+    assert_eq!(p.options["sphere_radius_mm"], 114.0);
+    // Written again, read again: the same.
+    let again = dir.path().join("again.json");
+    write_calibration(&again, &c).unwrap();
+    assert_eq!(read_calibration(&again).unwrap(), c);
+    // A provenance of the wrong shape is an error naming it.
+    let text = std::fs::read_to_string(&out)
+        .unwrap()
+        .replace("\"software\":", "\"software\": 7, \"x\":");
+    let bad = dir.path().join("bad.json");
+    std::fs::write(&bad, text).unwrap();
+    let err = read_calibration(&bad).unwrap_err().to_string();
+    assert!(err.contains("provenance"), "{err}");
 }
