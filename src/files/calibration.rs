@@ -14,7 +14,7 @@ use super::de::{
     UInt, VERSION, Vec3, deserialize_object, keep, mismatch, reject, set, set_seeded, skip,
 };
 use super::error::{FileError, Invalid, IoOp};
-use crate::model::{Provenance, Calibration, IterationRecord, Method, TimeOffset};
+use crate::model::{Calibration, IterationRecord, Method, Provenance, TimeOffset};
 
 /// How far from 1 the norm of a stored direction may be: |‖v‖ − 1| ≤ this. Loose enough for
 /// a hand-written file with 4 decimals, tight enough to catch a vector that is not a

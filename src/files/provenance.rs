@@ -29,14 +29,25 @@ pub fn provenance_of(
     let name = session.display().to_string();
     let bytes = std::fs::read(session).map_err(|e| FileError::io(&name, IoOp::Read, e))?;
     Ok(Provenance {
-        created_utc: crate::report::format_rfc3339(crate::report::unix_now()),
-        software: format!("railcal {}", env!("CARGO_PKG_VERSION")),
         session_file: session
             .file_name()
             .map(|n| n.to_string_lossy().into_owned()),
         session_sha256: Some(sha256_hex(&bytes)),
-        options,
+        ..provenance_now(options)
     })
+}
+
+/// The provenance of a calibration solved now from a session that has no file (a capture
+/// not yet saved).
+#[must_use]
+pub fn provenance_now(options: serde_json::Map<String, serde_json::Value>) -> Provenance {
+    Provenance {
+        created_utc: crate::report::format_rfc3339(crate::report::unix_now()),
+        software: format!("railcal {}", env!("CARGO_PKG_VERSION")),
+        session_file: None,
+        session_sha256: None,
+        options,
+    }
 }
 
 #[cfg(test)]

@@ -398,9 +398,21 @@ impl Workbench {
             self.say(Level::Warning, "nothing to export: solve first");
             return;
         };
-        let cal = run.calibration();
+        let mut cal = run.calibration();
+        let session_path = self.doc.as_ref().and_then(|d| d.path.clone());
         let path = path.to_path_buf();
         self.file_job(move || {
+            let mut options = serde_json::Map::new();
+            options.insert("method".into(), cal.method.as_str().into());
+            options.insert("sphere_radius_mm".into(), cal.sphere_radius_mm.into());
+            options.insert("free_radius".into(), cal.radius_estimated.into());
+            options.insert("made_in".into(), "workbench".into());
+            // The session file is hashed here, on the file thread.
+            cal.provenance = Some(match &session_path {
+                Some(p) => files::provenance::provenance_of(p, options.clone())
+                    .unwrap_or_else(|_| files::provenance::provenance_now(options)),
+                None => files::provenance::provenance_now(options),
+            });
             FileDone::Wrote(match files::write_calibration(&path, &cal) {
                 Ok(()) => Ok(format!(
                     "calibration ({} method) written to {}",

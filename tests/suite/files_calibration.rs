@@ -498,7 +498,12 @@ fn a_solved_calibration_records_its_provenance_and_keeps_it_through_a_rewrite() 
     );
     assert_eq!(p.software, format!("railcal {}", env!("CARGO_PKG_VERSION")));
     let t = p.created_utc.as_bytes();
-    assert_eq!((t.len(), t[4], t[10], t[19]), (20, b'-', b'T', b'Z'), "{}", p.created_utc);
+    assert_eq!(
+        (t.len(), t[4], t[10], t[19]),
+        (20, b'-', b'T', b'Z'),
+        "{}",
+        p.created_utc
+    );
     assert_eq!(p.options["method"], "joint");
     assert_eq!(p.options["loss"], "huber");
     assert_eq!(p.options["loss_scale_mm"], 2.0);
