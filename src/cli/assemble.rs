@@ -1,5 +1,7 @@
 //! `railcal assemble SESSION --calib CALIB.json --out cloud.ply`: every valid return mapped
-//! to the frame of stop 0 (eq. 8) as a PLY point cloud.
+//! to the frame of stop 0 (eq. 8) as a PLY point cloud. A continuous sweep places each
+//! return at its own time on the rail track, with the calibration's time offset
+//! ([`crate::solver::assemble::Placement`]).
 
 use std::fmt::Write as _;
 use std::path::PathBuf;
@@ -9,7 +11,7 @@ use nalgebra::Vector3;
 
 use super::{CliError, Output, write_report};
 use crate::files;
-use crate::solver::assemble::assemble;
+use crate::solver::assemble::{Placement, assemble_placed, placed_returns};
 
 /// Arguments of `railcal assemble`.
 #[derive(Debug, Args)]
@@ -45,7 +47,11 @@ pub fn run(args: &AssembleArgs, io: &mut Output<'_>) -> Result<(), CliError> {
     }
     let [x, y, z] = calib.direction;
     let v = Vector3::new(x, y, z);
-    let cloud = assemble(&loaded.session.stops, &v);
+    let session = &loaded.session;
+    let placement = Placement::with_calibration(session, calib.time_offset.as_ref())
+        .and_then(|p| placed_returns(&session.stops, &p))
+        .map_err(|e| CliError::Input(format!("{}: {e}", loaded.source)))?;
+    let cloud = assemble_placed(&placement, &v);
     let points = files::ply::ply_points(&cloud);
     files::ply::write_ply(&args.out, &points, args.binary)?;
     let mut t = String::new();
@@ -65,5 +71,23 @@ pub fn run(args: &AssembleArgs, io: &mut Output<'_>) -> Result<(), CliError> {
         z
     )
     .ok();
+    if let Some(line) = offset_line(session, calib.time_offset.as_ref()) {
+        writeln!(t, "{line}").ok();
+    }
     write_report(io, &t)
+}
+
+/// For a continuous session, how its returns were placed: "placed on the rail track at
+/// t + τ, τ = ..." (τ from the calibration, or 0 when it has none). `None` for stop-and-go.
+pub fn offset_line(
+    session: &crate::model::Session,
+    offset: Option<&crate::model::TimeOffset>,
+) -> Option<String> {
+    (session.motion == crate::model::Motion::Continuous).then(|| match offset {
+        Some(o) => format!(
+            "each return placed on the rail track at t + τ, τ = {}",
+            super::solve::time_offset_text(o)
+        ),
+        None => "each return placed on the rail track at t + τ, τ = 0 (the calibration has no time offset)".to_owned(),
+    })
 }

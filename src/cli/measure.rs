@@ -13,6 +13,8 @@ use serde::Serialize;
 
 use super::{CliError, Output, write_report};
 use crate::files;
+use crate::model::TimeOffset;
+use crate::solver::assemble::Placement;
 use crate::solver::measure::{
     MeasureError, MeasureOptions, Measurement, PARALLEL_TOLERANCE_DEG, RailCloud, Sigma,
     measure_cloud,
@@ -61,6 +63,10 @@ pub struct MeasureArgs {
     /// Print one JSON document on stdout instead of the tables.
     #[arg(long)]
     pub json: bool,
+    /// Continuous sessions: place the returns with this lidar-rail time offset τ, ms,
+    /// instead of the calibration's (0 shows what ignoring the offset costs).
+    #[arg(long, allow_hyphen_values = true)]
+    pub time_offset_ms: Option<f64>,
     /// Assemble with v = (0, 0, ±1) (no calibration, sign from the session's
     /// `rail_toward`) to see the distortion; the direction contributes no uncertainty.
     #[arg(long, conflicts_with = "direction")]
@@ -199,7 +205,22 @@ pub fn run(args: &MeasureArgs, io: &mut Output<'_>) -> Result<(), CliError> {
         },
         direction_sigma_deg: sigma_deg,
     };
-    let cloud = RailCloud::from_stops(&session.stops);
+    let offset = match args.time_offset_ms {
+        Some(ms) if !ms.is_finite() => {
+            return Err(CliError::Input(format!(
+                "--time-offset-ms {ms}: must be a finite number"
+            )));
+        }
+        Some(ms) => Some(TimeOffset {
+            offset_s: ms * 1e-3,
+            uncertainty_s: None,
+            estimated: false,
+        }),
+        None => calib.as_ref().and_then(|(_, c)| c.time_offset),
+    };
+    let cloud = Placement::with_calibration(session, offset.as_ref())
+        .and_then(|p| RailCloud::from_session(session, &p))
+        .map_err(|e| CliError::Input(format!("{}: {e}", loaded.source)))?;
     let v = Vector3::from(direction);
     let m = measure_cloud(&cloud, &v, &opts).map_err(|e| match e {
         MeasureError::BadDirection(_) | MeasureError::BadSigma(_) => {
@@ -212,7 +233,14 @@ pub fn run(args: &MeasureArgs, io: &mut Output<'_>) -> Result<(), CliError> {
             .map_err(|e| CliError::Input(format!("encoding the report: {e}")))?;
         return write_report(io, &format!("{text}\n"));
     }
-    write_report(io, &human(&m, &loaded.source, session.stops.len(), &source))
+    let mut text = human(&m, &loaded.source, session.stops.len(), &source);
+    if let Some(line) = super::assemble::offset_line(session, offset.as_ref()) {
+        text.insert_str(
+            text.find('\n').map_or(0, |i| i + 1),
+            &format!("placement              {line}\n"),
+        );
+    }
+    write_report(io, &text)
 }
 
 fn pm(value: f64, s: &Sigma, digits: usize, with_v: bool) -> String {

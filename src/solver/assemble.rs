@@ -1,9 +1,124 @@
 //! Stacking scans into one 3D cloud in the frame of stop 0 (paper eq. 8):
-//! P(0) = P(k) + d_k v, with P(k) = (ρ cos θ, ρ sin θ, 0) and d_k = `rail_mm[k] − rail_mm[0]`.
+//! P(0) = P(i) + d_i v, with P(i) = (ρ cos θ, ρ sin θ, 0) the return in its own lidar plane
+//! and d_i its travel along the rail.
+//!
+//! Where a return sits on the rail ([`Placement`]): in a stop-and-go session every return
+//! of stop k is at d_k = `rail_mm[k] − rail_mm[0]` (eq. 2); in a continuous sweep return i,
+//! stamped t_i, is at d_i = x(t_i + τ) − `rail_mm[0]`, x the rail track interpolated
+//! linearly and τ the calibration's time offset (docs/formats.md "Continuous motion").
+//! Both go through [`placed_returns`], which `assemble`, `measure` and the report use.
+
+use std::convert::Infallible;
 
 use nalgebra::{Point2, Point3, Vector3};
 
-use crate::model::{Scan, Stop};
+use crate::model::{Motion, RailTrack, Scan, Session, Stop, TimeOffset};
+
+/// Where the returns of a session sit on the rail.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Placement<'a> {
+    /// Stop-and-go: every return of stop k at d_k = `rail_mm[k] − rail_mm[0]` (eq. 2).
+    Stops,
+    /// A continuous sweep: return i stamped t_i at x(t_i + τ) − `rail_mm[0]`.
+    Track {
+        /// The rail's reported track.
+        track: &'a RailTrack,
+        /// τ, seconds: the rail's reports are stamped τ later than the returns.
+        offset_s: f64,
+    },
+}
+
+impl<'a> Placement<'a> {
+    /// The placement of `session`: its track with the offset `offset_s` for a continuous
+    /// session, the stops' positions otherwise.
+    ///
+    /// # Errors
+    /// A continuous session without a track ([`PlacementError::NoTrack`]).
+    pub fn for_session(
+        session: &'a Session,
+        offset_s: f64,
+    ) -> Result<Placement<'a>, PlacementError> {
+        match session.motion {
+            Motion::StopAndGo => Ok(Placement::Stops),
+            Motion::Continuous => session
+                .rail_track
+                .as_ref()
+                .map(|track| Placement::Track { track, offset_s })
+                .ok_or(PlacementError::NoTrack),
+        }
+    }
+
+    /// [`Placement::for_session`] with a calibration's time offset (0 when it has none, as
+    /// a stop-and-go calibration).
+    ///
+    /// # Errors
+    /// As [`Placement::for_session`].
+    pub fn with_calibration(
+        session: &'a Session,
+        time_offset: Option<&TimeOffset>,
+    ) -> Result<Placement<'a>, PlacementError> {
+        Placement::for_session(session, time_offset.map_or(0.0, |t| t.offset_s))
+    }
+}
+
+/// Why the returns of a continuous session could not be placed.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum PlacementError {
+    /// The session is continuous but has no rail track.
+    #[error("rail_track: missing: a continuous session needs the rail's reported positions")]
+    NoTrack,
+    /// The track has fewer than two reports or times that do not increase.
+    #[error("rail_track: fewer than two increasing reports, so no position can be interpolated")]
+    BadTrack,
+    /// A scan of a continuous session has no time for a return.
+    #[error(
+        "stops[{stop}].scans[{scan}].t_s[{index}]: missing: a continuous session needs the time of every return"
+    )]
+    MissingTime {
+        /// Stop index.
+        stop: usize,
+        /// Scan index within the stop.
+        scan: usize,
+        /// Return index within the scan.
+        index: usize,
+    },
+}
+
+/// A return's travel on a rail track and the track's speed there.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TrackTravel {
+    /// d = x(t + τ) − `rail_mm[0]`, mm.
+    pub travel_mm: f64,
+    /// ẋ(t + τ), the slope of the report interval, mm/s.
+    pub speed_mm_s: f64,
+}
+
+/// The travel x(t + τ) − `base_mm` on `track` of a return stamped `t_s`, with τ =
+/// `offset_s`; `None` when the track cannot be interpolated ([`RailTrack::sample`]).
+pub fn travel_on_track(
+    track: &RailTrack,
+    t_s: f64,
+    offset_s: f64,
+    base_mm: f64,
+) -> Option<TrackTravel> {
+    track.sample(t_s + offset_s).map(|s| TrackTravel {
+        travel_mm: s.rail_mm - base_mm,
+        speed_mm_s: s.speed_mm_s,
+    })
+}
+
+/// One valid return in its own lidar plane with its travel along the rail.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlacedReturn {
+    /// (ρ cos θ, ρ sin θ) in the return's own lidar plane, mm.
+    pub plane_mm: Point2<f64>,
+    /// d_i, mm (module docs).
+    pub travel_mm: f64,
+    /// Return intensity (0 when the scan has none).
+    pub intensity: f64,
+    /// Index of the stop the return came from.
+    pub stop_index: usize,
+}
 
 /// One return mapped to the frame of stop 0.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -45,22 +160,82 @@ pub fn plane_returns(scan: &Scan) -> impl Iterator<Item = (usize, Point2<f64>, f
         })
 }
 
-/// Every valid return of every stop, mapped to the frame of stop 0 with direction `v`.
-pub fn assemble(stops: &[Stop], direction: &Vector3<f64>) -> Vec<AssembledPoint> {
+/// Every valid return of `stops` with its travel under `placement`, in stop, scan and
+/// return order (module docs). `stops` are the session's, so stop 0 gives `rail_mm[0]`.
+///
+/// # Errors
+/// Under [`Placement::Track`]: a track that cannot be interpolated, or a return without
+/// its time.
+pub fn placed_returns(
+    stops: &[Stop],
+    placement: &Placement<'_>,
+) -> Result<Vec<PlacedReturn>, PlacementError> {
     let base_mm = stops.first().map_or(0.0, |s| s.rail_mm);
+    match *placement {
+        Placement::Stops => Ok(placed_at_stops(stops)),
+        Placement::Track { track, offset_s } => {
+            place(stops, |_, (k, j), scan, i| {
+                let t_s = scan.t_s.as_ref().and_then(|t| t.get(i)).ok_or(
+                    PlacementError::MissingTime {
+                        stop: k,
+                        scan: j,
+                        index: i,
+                    },
+                )?;
+                travel_on_track(track, *t_s, offset_s, base_mm)
+                    .map(|x| x.travel_mm)
+                    .ok_or(PlacementError::BadTrack)
+            })
+        }
+    }
+}
+
+/// The valid returns of `stops`, each with the travel `travel(stop, (k, j), scan, i)` gives
+/// return i of scan j of stop k.
+fn place<E>(
+    stops: &[Stop],
+    mut travel: impl FnMut(&Stop, (usize, usize), &Scan, usize) -> Result<f64, E>,
+) -> Result<Vec<PlacedReturn>, E> {
     let mut out = Vec::with_capacity(stops.iter().map(Stop::valid_count).sum());
     for (stop_index, stop) in stops.iter().enumerate() {
-        let travel_mm = stop.rail_mm - base_mm;
-        for scan in &stop.scans {
-            for (_, p, intensity) in plane_returns(scan) {
-                out.push(AssembledPoint {
-                    position_mm: to_frame0(&p, travel_mm, direction),
+        for (j, scan) in stop.scans.iter().enumerate() {
+            for (i, plane_mm, intensity) in plane_returns(scan) {
+                out.push(PlacedReturn {
+                    plane_mm,
+                    travel_mm: travel(stop, (stop_index, j), scan, i)?,
                     intensity,
                     stop_index,
                 });
             }
         }
     }
+    Ok(out)
+}
+
+/// Placed returns mapped to the frame of stop 0 with direction `v` (eq. 8).
+pub fn assemble_placed(returns: &[PlacedReturn], direction: &Vector3<f64>) -> Vec<AssembledPoint> {
+    returns
+        .iter()
+        .map(|r| AssembledPoint {
+            position_mm: to_frame0(&r.plane_mm, r.travel_mm, direction),
+            intensity: r.intensity,
+            stop_index: r.stop_index,
+        })
+        .collect()
+}
+
+/// Every valid return of every stop of a stop-and-go session, mapped to the frame of stop 0
+/// with direction `v` ([`Placement::Stops`]).
+pub fn assemble(stops: &[Stop], direction: &Vector3<f64>) -> Vec<AssembledPoint> {
+    assemble_placed(&placed_at_stops(stops), direction)
+}
+
+/// The valid returns of `stops` placed by [`Placement::Stops`], which cannot fail.
+pub fn placed_at_stops(stops: &[Stop]) -> Vec<PlacedReturn> {
+    let base_mm = stops.first().map_or(0.0, |s| s.rail_mm);
+    let Ok(out) = place(stops, |stop, _, _, _| {
+        Ok::<_, Infallible>(stop.rail_mm - base_mm)
+    });
     out
 }
 

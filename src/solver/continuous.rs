@@ -38,6 +38,7 @@ use std::sync::atomic::Ordering;
 use nalgebra::{DMatrix, DVector, Point2, Vector6};
 
 use super::StopPoints;
+use super::assemble::travel_on_track;
 use super::crlb::{covariance_of, inverse_spd, robust_residual_variance};
 use super::geometry::{self, Loss, PointNoise, RailSphere, ResidualModel, TangentBasis};
 use super::initial::closed_form_on;
@@ -189,18 +190,19 @@ impl Returns {
                 )));
             }
             for (p, &t) in s.points_mm.iter().zip(&s.t_s) {
-                let sample = data.track.sample(t + tau_s).ok_or_else(|| {
-                    SolveError::Degenerate("the rail track has fewer than two reports".into())
-                })?;
+                let at =
+                    travel_on_track(&data.track, t, tau_s, data.rail0_mm).ok_or_else(|| {
+                        SolveError::Degenerate("the rail track has fewer than two reports".into())
+                    })?;
                 let speed = if smoothing_s > 0.0 {
                     let x = |t: f64| data.track.sample(t).map_or(0.0, |s| s.rail_mm);
                     (x(t + tau_s + smoothing_s) - x(t + tau_s - smoothing_s)) / (2.0 * smoothing_s)
                 } else {
-                    sample.speed_mm_s
+                    at.speed_mm_s
                 };
                 stops.push(StopPoints {
                     stop_index: s.stop_index,
-                    travel_mm: sample.rail_mm - data.rail0_mm,
+                    travel_mm: at.travel_mm,
                     points_mm: vec![*p],
                 });
                 speeds_mm_s.push(speed);

@@ -32,9 +32,9 @@
 
 use nalgebra::{Point2, Point3, Vector3};
 
-use super::assemble::plane_returns;
+use super::assemble::{PlacedReturn, Placement, PlacementError, placed_at_stops, placed_returns};
 use super::planes::{self, PlaneError, PlaneFit, PlaneOptions};
-use crate::model::Stop;
+use crate::model::{Session, Stop};
 
 /// Planes within this angle of parallel (or antiparallel) get a separation, degrees.
 pub const PARALLEL_TOLERANCE_DEG: f64 = 5.0;
@@ -247,27 +247,40 @@ pub fn direction_sigma_points(v: &Vector3<f64>, sigma_rad: f64) -> [Vector3<f64>
 pub struct RailCloud {
     /// (ρ cos θ, ρ sin θ) in the return's own lidar plane, mm.
     pub plane_mm: Vec<Point2<f64>>,
-    /// d_k of the return's stop, mm.
+    /// d_i of the return (its stop's d_k in a stop-and-go session), mm.
     pub travel_mm: Vec<f64>,
     /// Index of the return's stop.
     pub stop_index: Vec<usize>,
 }
 
 impl RailCloud {
-    /// The valid returns of `stops` (the same selection and order as
+    /// The valid returns of stop-and-go `stops` (the same selection and order as
     /// [`super::assemble::assemble`]).
     pub fn from_stops(stops: &[Stop]) -> RailCloud {
-        let base_mm = stops.first().map_or(0.0, |s| s.rail_mm);
+        RailCloud::from_placed(placed_at_stops(stops))
+    }
+
+    /// The valid returns of `session` placed by `placement` (a continuous sweep with its
+    /// track and the calibration's time offset, [`super::assemble::Placement`]).
+    ///
+    /// # Errors
+    /// As [`super::assemble::placed_returns`].
+    pub fn from_session(
+        session: &Session,
+        placement: &Placement<'_>,
+    ) -> Result<RailCloud, PlacementError> {
+        Ok(RailCloud::from_placed(placed_returns(
+            &session.stops,
+            placement,
+        )?))
+    }
+
+    fn from_placed(returns: Vec<PlacedReturn>) -> RailCloud {
         let mut c = RailCloud::default();
-        for (k, stop) in stops.iter().enumerate() {
-            let d = stop.rail_mm - base_mm;
-            for scan in &stop.scans {
-                for (_, p, _) in plane_returns(scan) {
-                    c.plane_mm.push(p);
-                    c.travel_mm.push(d);
-                    c.stop_index.push(k);
-                }
-            }
+        for r in returns {
+            c.plane_mm.push(r.plane_mm);
+            c.travel_mm.push(r.travel_mm);
+            c.stop_index.push(r.stop_index);
         }
         c
     }

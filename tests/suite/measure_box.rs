@@ -419,3 +419,123 @@ fn extraction_is_deterministic() {
     let m2 = measure(&session, &v, 0.1);
     assert_eq!(m1, m2);
 }
+
+/// The paper's box swept continuously, 0-499 mm forward and back at 20 mm/s with a true
+/// 20 ms offset (every face seen from both directions, one revolution per 2 mm each way).
+fn swept_box(seed: u64) -> (railcal::model::Session, BoxOnTable) {
+    use railcal::sim::continuous::{
+        ContinuousConfig, continuous_scenario, try_simulate_continuous,
+    };
+    let b = BoxOnTable::paper();
+    let sweep = continuous_scenario("continuous").unwrap().sweep;
+    let cfg = ContinuousConfig {
+        base: b.config(),
+        sweep: railcal::sim::continuous::Sweep {
+            start_mm: 0.0,
+            end_mm: 499.0,
+            ..sweep
+        },
+    };
+    (try_simulate_continuous(&cfg, seed).unwrap().0, b)
+}
+
+fn measure_swept(session: &Session, v: &Vector3<f64>, offset_s: f64) -> Measurement {
+    use railcal::solver::assemble::Placement;
+    use railcal::solver::measure::measure_cloud;
+    let placement = Placement::for_session(session, offset_s).unwrap();
+    let cloud = RailCloud::from_session(session, &placement).unwrap();
+    let opts = MeasureOptions {
+        planes: PlaneOptions::default(),
+        direction_sigma_deg: 0.0,
+    };
+    measure_cloud(&cloud, v, &opts).unwrap()
+}
+
+/// The box swept continuously measures as the stop-and-go box does with the true v and the
+/// true (or a calibrated) time offset: height within 0.1 mm, right angles within 0.1°.
+/// With the offset forced to 0 every return is ẋτ = 0.4 mm off along v, forward and back in
+/// opposite directions, so each face not parallel to v is seen twice: the forward and the
+/// backward copy of a side face at yaw 45° lie 2ẋτ|n·v| = 0.57 mm apart. (The pair figures
+/// barely move: each copy is a translation of its pass at constant speed, and a plane fitted
+/// to both lies between them.)
+#[test]
+fn a_box_swept_continuously_measures_with_the_offset_and_shears_without() {
+    let (session, b) = swept_box(21);
+    let v = v3(b.config().unit_direction().unwrap());
+    let truth = b.true_planes();
+    // 21.4 ms: the offset `railcal solve` calibrates on the "continuous" sphere sweep (seed 1,
+    // README), 1.4 ms from the truth.
+    for offset_s in [0.020, 0.021_444] {
+        let m = measure_swept(&session, &v, offset_s);
+        let what = format!("offset {offset_s} s");
+        let errors = check_box(&m, &truth, &what);
+        let (angle, dist) = max_errors(&errors);
+        let gap = pass_gap_mm(&session, &m, &truth, &v, offset_s);
+        eprintln!(
+            "{what}: max angle error {angle:.4}°, max distance error {dist:.4} mm, forward/back gap of the side faces {gap:.3} mm"
+        );
+        assert!(angle < ACCURACY_DEG, "{what}: {angle}° < {ACCURACY_DEG}°?");
+        assert!(dist < ACCURACY_MM, "{what}: {dist} mm < {ACCURACY_MM} mm?");
+        // Noise alone gives ~0.07 mm; 1.4 ms of offset error adds 2ẋδτ|n·v| = 0.04 mm.
+        assert!(gap < 0.15, "{what}: the passes agree: {gap} mm");
+    }
+    let held = measure_swept(&session, &v, 0.0);
+    let (angle, dist) = max_errors(&check_box(&held, &truth, "held"));
+    let gap = pass_gap_mm(&session, &held, &truth, &v, 0.0);
+    eprintln!(
+        "offset held at 0: max angle error {angle:.4}°, max distance error {dist:.4} mm, forward/back gap of the side faces {gap:.3} mm"
+    );
+    let predicted = 2.0 * 20.0 * 0.020 * 45f64.to_radians().cos();
+    assert!(
+        (gap - predicted).abs() < 0.1,
+        "the shear shows: {gap} mm against 2ẋτ|n·v| = {predicted} mm"
+    );
+}
+
+/// The largest distance between a side face fitted to the forward pass's returns and the
+/// same face fitted to the backward pass's (the pass from the track's speed at the
+/// revolution's first return), measured along the face's normal at the forward fit's centre.
+fn pass_gap_mm(
+    session: &Session,
+    m: &Measurement,
+    truth: &[TruePlane],
+    v: &Vector3<f64>,
+    offset_s: f64,
+) -> f64 {
+    use railcal::solver::assemble::Placement;
+    let placement = Placement::for_session(session, offset_s).unwrap();
+    let cloud = RailCloud::from_session(session, &placement).unwrap();
+    let points = cloud.assemble(v);
+    let track = session.rail_track.as_ref().unwrap();
+    let forward: Vec<bool> = session
+        .stops
+        .iter()
+        .map(|s| {
+            let t0 = s.scans[0].t_s.as_ref().unwrap()[0];
+            track.sample(t0 + offset_s).unwrap().speed_mm_s > 0.0
+        })
+        .collect();
+    let matched = match_planes(m, truth);
+    let mut gaps = Vec::new();
+    for (p, t) in m.planes.iter().zip(&matched) {
+        if !t.is_some_and(|i| truth[i].name.starts_with(['+', '-', '−'])) {
+            continue;
+        }
+        let (fw, bw): (Vec<usize>, Vec<usize>) = p
+            .inliers
+            .iter()
+            .partition(|&&i| forward[cloud.stop_index[i]]);
+        let a = fit_plane_indexed(&points, &fw).unwrap();
+        let b = fit_plane_indexed(&points, &bw).unwrap();
+        let centre = fw
+            .iter()
+            .fold(Vector3::zeros(), |c, &i| c + points[i].coords)
+            / fw.len() as f64;
+        let s = a.normal.dot(&b.normal).signum();
+        gaps.push(
+            (a.normal.dot(&centre) - a.offset_mm - s * (b.normal.dot(&centre) - b.offset_mm)).abs(),
+        );
+    }
+    assert!(!gaps.is_empty(), "side faces found");
+    gaps.into_iter().fold(0.0, f64::max)
+}
