@@ -23,11 +23,13 @@ use crate::files;
 use crate::model::{IterationRecord, Method};
 use crate::pipeline::{self, CalibrateOptions, MethodChoice};
 use crate::report::{self, NominalCheck, ReportInput, ValidationInput};
+use crate::solver::assemble::Placement;
+use crate::solver::continuous::{paper_method_refusal, stop_residuals_at};
 use crate::solver::crlb::covariance_at;
 use crate::solver::diagnostics::{self, DiagnosticOptions};
 use crate::solver::geometry::{self, RailSphere, ResidualModel};
 use crate::solver::joint::{self, Loss};
-use crate::solver::measure::{MeasureError, MeasureOptions, measure_stops};
+use crate::solver::measure::{MeasureError, MeasureOptions, RailCloud, measure_cloud};
 use crate::solver::noise::RangeNoise;
 use crate::solver::solution::stop_residuals;
 use crate::solver::sphere_find::Roi;
@@ -116,7 +118,15 @@ pub fn run(args: &ReportArgs, io: &mut Output<'_>) -> Result<(), CliError> {
         .map_err(|e| CliError::Solve(format!("{}: finding the sphere: {e}", loaded.source)))?;
     let stops = detection.stop_points();
     let model = RailSphere::from_calibration(&calibration);
-    let mut residuals = stop_residuals(&stops, &model);
+    let continuous = pipeline::continuous_data(session, &detection, None);
+    let mut residuals = match &continuous {
+        Some(data) => {
+            let tau_s = calibration.time_offset.map_or(0.0, |t| t.offset_s);
+            stop_residuals_at(data, &model, tau_s)
+                .map_err(|e| CliError::Solve(format!("{}: {e}", loaded.source)))?
+        }
+        None => stop_residuals(&stops, &model),
+    };
     for r in &mut residuals {
         r.fitted_circle_radius_mm = detection
             .stops
@@ -136,7 +146,9 @@ pub fn run(args: &ReportArgs, io: &mut Output<'_>) -> Result<(), CliError> {
         ));
     }
     let noise = pipeline::noise_model(session, args.noise_mm);
-    let radius_sigma_mm = if calibration.radius_estimated {
+    // A continuous calibration's radius σ would need the returns at their own travels and
+    // τ in the covariance; the report leaves it out rather than show the per-stop one.
+    let radius_sigma_mm = if calibration.radius_estimated && continuous.is_none() {
         let refs: Vec<_> = stops.iter().collect();
         covariance_at(
             &refs,
@@ -158,7 +170,12 @@ pub fn run(args: &ReportArgs, io: &mut Output<'_>) -> Result<(), CliError> {
 
     let own_label = format!("{} (calibration)", calibration.method.as_str());
     let mut other: Option<(String, Vec<IterationRecord>)> = None;
-    if args.compare {
+    if args.compare && continuous.is_some() {
+        notes.push(format!(
+            "No other method is compared: {}.",
+            paper_method_refusal(session)
+        ));
+    } else if args.compare {
         let (method, name) = match calibration.method {
             Method::Joint => (MethodChoice::Paper, "paper"),
             Method::Paper => (MethodChoice::Joint, "joint"),
@@ -185,6 +202,11 @@ pub fn run(args: &ReportArgs, io: &mut Output<'_>) -> Result<(), CliError> {
         curves.push((label.as_str(), recs.as_slice()));
     }
 
+    if args.diagnostics && continuous.is_some() {
+        return Err(CliError::Input(
+            "--diagnostics: the checks model stop-and-go sessions and do not run on a continuous sweep yet".into(),
+        ));
+    }
     let diagnostics = if args.diagnostics {
         let joint_opts = pipeline::joint_options(
             session,
@@ -232,7 +254,11 @@ pub fn run(args: &ReportArgs, io: &mut Output<'_>) -> Result<(), CliError> {
                 direction_sigma_deg: calibration.direction_uncertainty_deg,
             };
             let v = Vector3::from(calibration.direction);
-            let m = measure_stops(&box_session.session.stops, &v, &mopts).map_err(|e| match e {
+            let placement =
+                Placement::with_calibration(&box_session.session, calibration.time_offset.as_ref())
+                    .and_then(|p| RailCloud::from_session(&box_session.session, &p))
+                    .map_err(|e| CliError::Input(format!("{}: {e}", box_session.source)))?;
+            let m = measure_cloud(&placement, &v, &mopts).map_err(|e| match e {
                 MeasureError::BadDirection(_) | MeasureError::BadSigma(_) => {
                     CliError::Input(format!("{calib_source}: {e}"))
                 }

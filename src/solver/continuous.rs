@@ -632,6 +632,20 @@ fn timed_covariance(
 
 /// Residual statistics per real stop, each return at its own travel; h_k and the slice
 /// radius at the stop's mean travel.
+/// Each stop's residual statistics under `model` with every return at its own travel
+/// x(t + τ) − x_ref, τ = `tau_s` (the report's view of a continuous calibration).
+///
+/// # Errors
+/// A track of fewer than two reports, or times not parallel to the points.
+pub fn stop_residuals_at(
+    data: &ContinuousData,
+    model: &RailSphere,
+    tau_s: f64,
+) -> Result<Vec<StopResidual>, SolveError> {
+    let returns = Returns::at(data, tau_s, 0.0)?;
+    Ok(per_stop_statistics(data, &returns, model))
+}
+
 fn per_stop_statistics(
     data: &ContinuousData,
     returns: &Returns,
