@@ -990,6 +990,43 @@ fn validation_section(out: &mut String, v: &ValidationInput<'_>) {
     }
 }
 
+/// The time offset with its σ, or that it was held and why, and what holding it at 0 costs
+/// on this sweep (every return moves by ẋτ along v).
+fn time_offset_html(t: &crate::model::TimeOffset, session: &Session) -> String {
+    // The speed over ±SMOOTHING_S, so that report jitter does not count as speed.
+    let w = crate::solver::continuous::SMOOTHING_S;
+    let top_speed_mm_s = session.rail_track.as_ref().map_or(0.0, |track| {
+        let x = |t: f64| track.sample(t).map_or(0.0, |s| s.rail_mm);
+        track
+            .t_s
+            .iter()
+            .map(|&t| ((x(t + w) - x(t - w)) / (2.0 * w)).abs())
+            .fold(0.0, f64::max)
+    });
+    let ms = 1e3 * t.offset_s;
+    match (t.estimated, t.uncertainty_s) {
+        (true, Some(sigma)) => format!(
+            "{} ± {} ms (estimated, 1σ; &gt; 0: the rail's reports arrive late). Holding it at 0 \
+             would move every return by ẋτ along v: up to {} mm at this sweep's top speed of {} mm/s, \
+             in opposite directions forward and back, so a face not parallel to v is seen twice, \
+             up to {} mm apart.",
+            num(ms, 3),
+            num(1e3 * sigma, 3),
+            num(top_speed_mm_s * t.offset_s.abs(), 3),
+            num(top_speed_mm_s, 1),
+            num(2.0 * top_speed_mm_s * t.offset_s.abs(), 3)
+        ),
+        _ => format!(
+            "{} ms, held (not estimated): this sweep does not determine it (one pass at one \
+             speed shifts every return equally, like the sphere centre). Holding it costs \
+             nothing within such a sweep (the whole cloud moves by ẋτ along v, its shape \
+             unchanged), but an object swept at another speed or direction is placed ẋτ off: \
+             sweep forward and back, or change speed, to calibrate it.",
+            num(ms, 3)
+        ),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -1037,42 +1074,5 @@ mod tests {
         assert_eq!(num(f64::NAN, 3), "-");
         assert_eq!(num(1.23456, 3), "1.235");
         assert_eq!(vec3([0.0, -0.5, 1.0], 2), "[0.00, -0.50, 1.00]");
-    }
-}
-
-/// The time offset with its σ, or that it was held and why, and what holding it at 0 costs
-/// on this sweep (every return moves by ẋτ along v).
-fn time_offset_html(t: &crate::model::TimeOffset, session: &Session) -> String {
-    // The speed over ±SMOOTHING_S, so that report jitter does not count as speed.
-    let w = crate::solver::continuous::SMOOTHING_S;
-    let top_speed_mm_s = session.rail_track.as_ref().map_or(0.0, |track| {
-        let x = |t: f64| track.sample(t).map_or(0.0, |s| s.rail_mm);
-        track
-            .t_s
-            .iter()
-            .map(|&t| ((x(t + w) - x(t - w)) / (2.0 * w)).abs())
-            .fold(0.0, f64::max)
-    });
-    let ms = 1e3 * t.offset_s;
-    match (t.estimated, t.uncertainty_s) {
-        (true, Some(sigma)) => format!(
-            "{} ± {} ms (estimated, 1σ; &gt; 0: the rail's reports arrive late). Holding it at 0 \
-             would move every return by ẋτ along v: up to {} mm at this sweep's top speed of {} mm/s, \
-             in opposite directions forward and back, so a face not parallel to v is seen twice, \
-             up to {} mm apart.",
-            num(ms, 3),
-            num(1e3 * sigma, 3),
-            num(top_speed_mm_s * t.offset_s.abs(), 3),
-            num(top_speed_mm_s, 1),
-            num(2.0 * top_speed_mm_s * t.offset_s.abs(), 3)
-        ),
-        _ => format!(
-            "{} ms, held (not estimated): this sweep does not determine it (one pass at one \
-             speed shifts every return equally, like the sphere centre). Holding it costs \
-             nothing within such a sweep (the whole cloud moves by ẋτ along v, its shape \
-             unchanged), but an object swept at another speed or direction is placed ẋτ off: \
-             sweep forward and back, or change speed, to calibrate it.",
-            num(ms, 3)
-        ),
     }
 }
