@@ -137,6 +137,15 @@ impl Sweep {
     }
 
     /// The rail's true motion.
+    /// The rail's motion time of the whole sweep, s: every pass's ramps, cruise and run-up
+    /// included (the real-time capture duration of a continuous capture).
+    pub fn duration_s(&self) -> f64 {
+        self.motion()
+            .segments
+            .last()
+            .map_or(0.0, |s| s.t0 + s.duration_s)
+    }
+
     fn motion(&self) -> RailMotion {
         let mut segments = Vec::new();
         let mut t = 0.0;

@@ -16,6 +16,7 @@ pub mod planes;
 pub mod planner;
 pub mod solution;
 pub mod sphere_find;
+pub mod sweep_planner;
 
 pub use solution::{Solution, SolveError};
 
