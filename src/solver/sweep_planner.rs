@@ -237,7 +237,7 @@ pub fn suggest_sweep(
                 });
             return Ok(SweepSuggestion {
                 message: format!(
-                    "{passes} passes (forward and back) over {:.0}-{:.0} mm at {feed} mm/s: σ(v) ≈ {:.4}° (target {target_sigma_deg}°), σ(τ) {tau}, about {:.1} s of sweep",
+                    "{passes} passes (forward and back) over {:.0}-{:.0} mm at {feed} mm/s: σ(v) ≈ {:.4}° (target {target_sigma_deg:.4}°), σ(τ) {tau}, about {:.1} s of sweep",
                     p.sweep.start_mm, p.sweep.end_mm, p.direction_sigma_deg, p.seconds
                 ),
                 prediction: p,

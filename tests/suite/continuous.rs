@@ -418,3 +418,40 @@ fn continuous_cli_simulate_solve_and_inspect() {
     assert_eq!(code, 2, "{err}");
     assert!(err.contains("bad.json: rail_track.t_s[3]: "), "{err}");
 }
+
+/// The sweep planner's prediction against a Monte Carlo of the continuous solver (fresh
+/// sweeps through sphere finding and `solve_continuous`, the lidar following the reports
+/// exactly, which the bound assumes; 200 draws; about a minute):
+/// `cargo test --test suite continuous::the_sweep_planner_predicts -- --ignored --nocapture`
+#[test]
+#[ignore]
+fn the_sweep_planner_predicts_the_continuous_solvers_spread() {
+    use railcal::solver::sweep_planner::predict_sweep;
+    let mut cfg = continuous_scenario("continuous").unwrap();
+    cfg.sweep.exact_track = true;
+    let p = predict_sweep(&cfg).unwrap();
+    let sigma_t = p.time_offset_sigma_s.unwrap();
+    let (mut v2, mut t2, draws) = (0.0, 0.0, 200);
+    for seed in 1..=draws {
+        let (session, truth) = try_simulate_continuous(&cfg, seed).unwrap();
+        let sol = solve_default(&session);
+        v2 += angle_rad(&sol.solution.direction, truth.direction)
+            .to_degrees()
+            .powi(2);
+        t2 += (sol.time_offset.offset_s - true_offset(&truth)).powi(2);
+    }
+    let (v, t) = ((v2 / draws as f64).sqrt(), (t2 / draws as f64).sqrt());
+    eprintln!(
+        "predicted σ(v) {:.4}°, σ(τ) {:.3} ms; Monte Carlo RMS {v:.4}° ({:.3}×), {:.3} ms ({:.3}×)",
+        p.direction_sigma_deg,
+        1e3 * sigma_t,
+        v / p.direction_sigma_deg,
+        1e3 * t,
+        t / sigma_t
+    );
+    // 200 draws estimate an RMS to about 5 %; the solver reaches the bound within ~1.1×.
+    let rv = v / p.direction_sigma_deg;
+    let rt = t / sigma_t;
+    assert!((0.85..1.25).contains(&rv), "v: {rv}× the prediction");
+    assert!((0.85..1.3).contains(&rt), "τ: {rt}× the prediction");
+}
