@@ -115,15 +115,7 @@ fn main() -> ExitCode {
         0.5 * STATUS_PERIOD_S,
         (0.5 + plan.revolutions_per_stop as f64 + 1.0) / rev_s
     );
-    println!(
-        "continuous      {}: σ(v) = {:.4}°, σ(τ) = {}, {:.1} s",
-        suggestion.message,
-        sweep.direction_sigma_deg,
-        sweep
-            .time_offset_sigma_s
-            .map_or("not determined".into(), |s| format!("{:.3} ms", 1e3 * s)),
-        sweep.seconds
-    );
+    println!("continuous      {}", suggestion.message);
     println!(
         "ratio           {:.3} of the stop-and-go time (target: at most 0.2){}",
         sweep.seconds / stops_s,
