@@ -299,24 +299,32 @@ impl Settings {
 }
 
 /// Where the settings live: `$RAILCAL_CONFIG_DIR`, else `$XDG_CONFIG_HOME/railcal`, else
-/// `~/.config/railcal`, else the current folder.
+/// `%APPDATA%/railcal` (Windows), else `.config/railcal` in the user's home folder (found
+/// by the OS even without `$HOME`: the user database, or the Windows profile), else a
+/// `railcal-config` folder in the temporary folder, never the working directory.
 #[must_use]
 pub fn default_settings_path() -> PathBuf {
-    let dir = std::env::var_os("RAILCAL_CONFIG_DIR")
+    let non_empty = |name: &str| std::env::var_os(name).filter(|v| !v.is_empty());
+    let dir = non_empty("RAILCAL_CONFIG_DIR")
         .map(PathBuf::from)
-        .or_else(|| std::env::var_os("XDG_CONFIG_HOME").map(|d| PathBuf::from(d).join("railcal")))
-        .or_else(|| std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".config/railcal")))
-        .unwrap_or_else(|| PathBuf::from("."));
+        .or_else(|| non_empty("XDG_CONFIG_HOME").map(|d| PathBuf::from(d).join("railcal")))
+        .or_else(|| {
+            cfg!(windows)
+                .then(|| non_empty("APPDATA").map(|d| PathBuf::from(d).join("railcal")))
+                .flatten()
+        })
+        .or_else(|| std::env::home_dir().map(|h| h.join(".config").join("railcal")))
+        .unwrap_or_else(|| std::env::temp_dir().join("railcal-config"));
     dir.join("settings.json")
 }
 
-/// Captures are autosaved to `~/railcal-captures` (or the current folder without a home).
+/// Captures are autosaved to `railcal-captures` in the user's home folder (found by the OS
+/// even without `$HOME`), else in the temporary folder.
 #[must_use]
 pub fn default_capture_dir() -> PathBuf {
-    std::env::var_os("HOME").map_or_else(
-        || PathBuf::from("railcal-captures"),
-        |h| PathBuf::from(h).join("railcal-captures"),
-    )
+    std::env::home_dir()
+        .unwrap_or_else(std::env::temp_dir)
+        .join("railcal-captures")
 }
 
 #[cfg(test)]
