@@ -318,6 +318,22 @@ pub struct Provenance {
     pub options: serde_json::Map<String, serde_json::Value>,
 }
 
+impl std::fmt::Display for TimeOffset {
+    /// "+19.840 ± 0.410 ms (estimated; > 0: the rail's reports arrive late)", or that it
+    /// was held.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let ms = 1e3 * self.offset_s;
+        match (self.estimated, self.uncertainty_s) {
+            (true, Some(sigma)) => write!(
+                f,
+                "{ms:+.3} ± {:.3} ms (estimated; > 0: the rail's reports arrive late)",
+                1e3 * sigma
+            ),
+            _ => write!(f, "{ms:+.3} ms (held, not estimated)"),
+        }
+    }
+}
+
 /// The lidar-rail time offset τ of a continuous calibration: the rail position of a return
 /// stamped t is the track at t + τ (τ > 0: the rail's reports arrive late).
 #[derive(Debug, Clone, Copy, PartialEq)]

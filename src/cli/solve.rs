@@ -306,14 +306,7 @@ fn diagnostics_table(t: &mut String, d: &Diagnostics) {
 /// The time offset in words: "+19.84 ± 0.41 ms (estimated; > 0: the rail's reports
 /// arrive late)" or that it was held.
 pub fn time_offset_text(offset: &TimeOffset) -> String {
-    let ms = 1e3 * offset.offset_s;
-    match (offset.estimated, offset.uncertainty_s) {
-        (true, Some(sigma)) => format!(
-            "{ms:+.3} ± {:.3} ms (estimated; > 0: the rail's reports arrive late)",
-            1e3 * sigma
-        ),
-        _ => format!("{ms:+.3} ms (held, not estimated)"),
-    }
+    offset.to_string()
 }
 
 /// The human summary of a solve.

@@ -23,6 +23,7 @@ use crate::files;
 use crate::model::Method;
 use crate::model::{IterationRecord, Session};
 use crate::pipeline::{self, CalibrateOptions};
+use crate::solver::continuous::OffsetChoice;
 use crate::solver::joint::Loss;
 use crate::solver::sphere_find::{Roi, SphereDetection};
 
@@ -646,6 +647,8 @@ impl Workbench {
             return;
         };
         let stops = crate::pipeline::included_points(det, Some(&doc.included));
+        // A sweep: every return at its own time on the rail track, the offset estimated.
+        let sweep = crate::pipeline::continuous_data(&doc.session, det, Some(&doc.included));
         let session: Arc<Session> = Arc::clone(&doc.session);
         let radius_mm = self.analysis.radius_mm.unwrap_or_else(|| self.radius_mm());
         let methods: Vec<Method> = match self.settings.method {
@@ -670,24 +673,40 @@ impl Workbench {
                     let t0 = Instant::now();
                     let mut curve = Vec::new();
                     let method = opts.method;
-                    let result = pipeline::solve(
-                        &session,
-                        &stops,
-                        radius_mm,
-                        &opts,
-                        Some(Arc::clone(cancel)),
-                        &mut |rec| {
-                            curve.push(rec.clone());
-                            rep.report((method, rec.clone()));
-                        },
-                    )
-                    .map(|solution| SolveRun {
-                        solution,
-                        curve,
-                        elapsed_s: t0.elapsed().as_secs_f64(),
-                        stops_used: stops.iter().map(|s| s.stop_index).collect(),
-                    })
-                    .map_err(|e| e.to_string());
+                    let mut observe = |rec: &IterationRecord| {
+                        curve.push(rec.clone());
+                        rep.report((method, rec.clone()));
+                    };
+                    let solved = match &sweep {
+                        Some(data) => pipeline::solve_continuous(
+                            &session,
+                            data,
+                            radius_mm,
+                            &opts,
+                            OffsetChoice::Estimate,
+                            Some(Arc::clone(cancel)),
+                            &mut observe,
+                        )
+                        .map(|s| (s.solution, Some(s.time_offset))),
+                        None => pipeline::solve(
+                            &session,
+                            &stops,
+                            radius_mm,
+                            &opts,
+                            Some(Arc::clone(cancel)),
+                            &mut observe,
+                        )
+                        .map(|s| (s, None)),
+                    };
+                    let result = solved
+                        .map(|(solution, time_offset)| SolveRun {
+                            solution,
+                            curve,
+                            elapsed_s: t0.elapsed().as_secs_f64(),
+                            stops_used: stops.iter().map(|s| s.stop_index).collect(),
+                            time_offset,
+                        })
+                        .map_err(|e| e.to_string());
                     match method {
                         Method::Joint => done.joint = Some(result),
                         Method::Paper => done.paper = Some(result),

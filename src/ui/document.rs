@@ -98,13 +98,18 @@ pub struct SolveRun {
     pub elapsed_s: f64,
     /// The stops it used (indices into the session).
     pub stops_used: Vec<usize>,
+    /// The lidar-rail time offset of a continuous session's solve; `None` for stop-and-go.
+    pub time_offset: Option<crate::model::TimeOffset>,
 }
 
 impl SolveRun {
     /// The calibration document of this run.
     #[must_use]
     pub fn calibration(&self) -> Calibration {
-        self.solution.to_calibration()
+        Calibration {
+            time_offset: self.time_offset,
+            ..self.solution.to_calibration()
+        }
     }
 }
 

@@ -22,7 +22,7 @@ pub type ResultRow = (&'static str, &'static str, Option<String>, Option<String>
 #[must_use]
 pub fn result_rows(joint: Option<&SolveRun>, paper: Option<&SolveRun>) -> Vec<ResultRow> {
     type Cell = fn(&SolveRun) -> String;
-    let rows: [(&'static str, &'static str, Cell); 9] = [
+    let rows: [(&'static str, &'static str, Cell); 10] = [
         (
             "initial v",
             "v_0, the closed-form first estimate the iterations start from.",
@@ -77,6 +77,11 @@ pub fn result_rows(joint: Option<&SolveRun>, paper: Option<&SolveRun>) -> Vec<Re
                 }
                 _ => format!("{:.3} mm (known)", r.solution.sphere_radius_mm),
             },
+        ),
+        (
+            "time offset τ",
+            "Continuous sweeps: how much later the rail's reports are stamped than the lidar's returns, with its 1σ (– for stop-and-go).",
+            |r| r.time_offset.map_or_else(|| "–".into(), |t| t.to_string()),
         ),
         (
             "iterations / stops / points",

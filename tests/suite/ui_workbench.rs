@@ -555,3 +555,47 @@ fn frames_keep_coming_while_a_large_session_opens() {
         !a.is_busy() && a.analysis.joint.is_some()
     });
 }
+
+#[test]
+fn a_continuous_sweep_is_solved_with_its_time_offset_and_exported_with_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/bags/sweep.mcap");
+    // The bag's sweep as a session, through the CLI's import.
+    let session_path = dir.path().join("sweep.session.json");
+    let (code, _, stderr) = crate::common::cli::railcal(&[
+        "import-bag",
+        path.to_str().unwrap(),
+        "--rail-topic",
+        "/rail/position",
+        "--rail-unit",
+        "mm",
+        "--sphere-radius-mm",
+        "114",
+        "--out",
+        session_path.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{stderr}");
+    let mut h = harness(fast_sim_settings(dir.path()));
+    h.state_mut().open_path(&session_path);
+    step_until(&mut h, "the sweep's solve", |a| {
+        !a.is_busy() && a.analysis.joint.is_some()
+    });
+    let run = h.state().analysis.joint.clone().unwrap();
+    let offset = run
+        .time_offset
+        .expect("a sweep's solve estimates the offset");
+    assert!((offset.offset_s - 0.020).abs() < 1e-5, "{offset:?}");
+    click_tab(&mut h, Tab::Solve);
+    assert!(
+        h.query_by_label_contains("+20.000").is_some(),
+        "the offset is shown"
+    );
+    let calib = dir.path().join("sweep.calib.json");
+    h.state_mut().export_calibration_to(&calib);
+    step_until(&mut h, "the export", |_| calib.exists());
+    let c = railcal::files::read_calibration(&calib).unwrap();
+    assert!((c.time_offset.unwrap().offset_s - 0.020).abs() < 1e-5);
+    let p = c.provenance.unwrap();
+    assert_eq!(p.session_file.as_deref(), Some("sweep.session.json"));
+    assert!(p.session_sha256.is_some());
+}
