@@ -85,6 +85,17 @@ fn write_bag(dir: &Path, messages: &[(usize, u64, Vec<u8>)]) -> std::path::PathB
     bag
 }
 
+/// `railcal import-bag BAG ARGS.. --sphere-radius-mm 114 --out OUT`, which must succeed;
+/// returns what it printed.
+pub(crate) fn import_ok(bag: &Path, args: &[&str], out: &Path) -> String {
+    let mut argv = vec!["import-bag", bag.to_str().unwrap()];
+    argv.extend_from_slice(args);
+    argv.extend_from_slice(&["--sphere-radius-mm", "114", "--out", out.to_str().unwrap()]);
+    let (code, stdout, stderr) = railcal(&argv);
+    assert_eq!(code, 0, "{stderr}");
+    stdout
+}
+
 fn ns(t_s: f64) -> u64 {
     (t_s * 1e9).round() as u64
 }
@@ -139,17 +150,7 @@ fn a_stop_and_go_bag_imports_to_its_session_and_calibrates() {
     let bag = write_bag(dir.path(), &messages);
 
     let out = dir.path().join("imported.session.json");
-    let (code, stdout, stderr) = railcal(&[
-        "import-bag",
-        bag.to_str().unwrap(),
-        "--joint",
-        "rail",
-        "--sphere-radius-mm",
-        "114",
-        "--out",
-        out.to_str().unwrap(),
-    ]);
-    assert_eq!(code, 0, "{stderr}");
+    let stdout = import_ok(&bag, &["--joint", "rail"], &out);
     assert!(stdout.contains("stop-and-go"), "{stdout}");
     let got: Session = railcal::files::read_session(&out).unwrap().session;
     assert_eq!(got.stops.len(), want.stops.len(), "{stdout}");
@@ -238,17 +239,7 @@ fn a_continuous_bag_imports_with_its_times_and_track_and_recovers_the_offset() {
     let dir = tempfile::tempdir().unwrap();
     let bag = write_bag(dir.path(), &messages);
     let out = dir.path().join("sweep.session.json");
-    let (code, stdout, stderr) = railcal(&[
-        "import-bag",
-        bag.join("rig_0.mcap").to_str().unwrap(),
-        "--joint",
-        "rail",
-        "--sphere-radius-mm",
-        "114",
-        "--out",
-        out.to_str().unwrap(),
-    ]);
-    assert_eq!(code, 0, "{stderr}");
+    let stdout = import_ok(&bag.join("rig_0.mcap"), &["--joint", "rail"], &out);
     assert!(stdout.contains("continuous"), "{stdout}");
     let got = railcal::files::read_session(&out).unwrap().session;
     assert_eq!(got.motion, railcal::model::Motion::Continuous);
@@ -393,17 +384,7 @@ fn truth_direction(truth: &serde_json::Value) -> [f64; 3] {
 fn an_independently_written_stop_and_go_bag_calibrates_exactly() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("s.json");
-    let (code, stdout, stderr) = railcal(&[
-        "import-bag",
-        fixture("stop_and_go.mcap").to_str().unwrap(),
-        "--joint",
-        "rail",
-        "--sphere-radius-mm",
-        "114",
-        "--out",
-        out.to_str().unwrap(),
-    ]);
-    assert_eq!(code, 0, "{stderr}");
+    let stdout = import_ok(&fixture("stop_and_go.mcap"), &["--joint", "rail"], &out);
     assert!(stdout.contains("stop-and-go"), "{stdout}");
     let session = railcal::files::read_session(&out).unwrap().session;
     assert_eq!(session.stops.len(), 13, "{stdout}");
@@ -423,19 +404,11 @@ fn an_independently_written_stop_and_go_bag_calibrates_exactly() {
 fn an_independently_written_sweep_bag_recovers_the_time_offset() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("sweep.json");
-    let (code, stdout, stderr) = railcal(&[
-        "import-bag",
-        fixture("sweep.mcap").to_str().unwrap(),
-        "--rail-topic",
-        "/rail/position",
-        "--rail-unit",
-        "mm",
-        "--sphere-radius-mm",
-        "114",
-        "--out",
-        out.to_str().unwrap(),
-    ]);
-    assert_eq!(code, 0, "{stderr}");
+    let stdout = import_ok(
+        &fixture("sweep.mcap"),
+        &["--rail-topic", "/rail/position", "--rail-unit", "mm"],
+        &out,
+    );
     assert!(stdout.contains("continuous"), "{stdout}");
     let calib = solve(&out);
     let truth = fixture_truth();

@@ -562,19 +562,11 @@ fn a_continuous_sweep_is_solved_with_its_time_offset_and_exported_with_it() {
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/bags/sweep.mcap");
     // The bag's sweep as a session, through the CLI's import.
     let session_path = dir.path().join("sweep.session.json");
-    let (code, _, stderr) = crate::common::cli::railcal(&[
-        "import-bag",
-        path.to_str().unwrap(),
-        "--rail-topic",
-        "/rail/position",
-        "--rail-unit",
-        "mm",
-        "--sphere-radius-mm",
-        "114",
-        "--out",
-        session_path.to_str().unwrap(),
-    ]);
-    assert_eq!(code, 0, "{stderr}");
+    crate::ros_bag::import_ok(
+        &path,
+        &["--rail-topic", "/rail/position", "--rail-unit", "mm"],
+        &session_path,
+    );
     let mut h = harness(fast_sim_settings(dir.path()));
     h.state_mut().open_path(&session_path);
     step_until(&mut h, "the sweep's solve", |a| {
