@@ -6,6 +6,8 @@
 //! A1/A2 adapters carry; a CH340 is common on LD06/LD19 boards and Arduino clones running
 //! GRBL; an FTDI or a genuine Arduino is most often a GRBL controller.
 
+use std::path::{Path, PathBuf};
+
 use serialport::SerialPortType;
 
 /// One serial port found.
@@ -27,6 +29,43 @@ pub struct PortListing {
     pub serial_number: Option<String>,
     /// What is probably behind it.
     pub guess: String,
+    /// Its stable name under `/dev/serial/by-id` (udev's link, which names the adapter and
+    /// its serial number and survives replugging), when there is one.
+    pub by_id: Option<String>,
+}
+
+/// Where udev keeps the stable names of serial devices (Linux).
+pub const BY_ID_DIR: &str = "/dev/serial/by-id";
+
+/// The stable names in `dir` (symlinks to device nodes) with the device each resolves to,
+/// sorted; empty when the folder does not exist (no USB serial device, or not Linux).
+#[must_use]
+pub fn stable_names(dir: &Path) -> Vec<(PathBuf, String)> {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return Vec::new();
+    };
+    let mut names: Vec<(PathBuf, String)> = entries
+        .filter_map(Result::ok)
+        .filter_map(|e| {
+            let target = std::fs::canonicalize(e.path()).ok()?;
+            Some((target, e.path().display().to_string()))
+        })
+        .collect();
+    names.sort();
+    names
+}
+
+/// Fills each listing's `by_id` from `names` ([`stable_names`]).
+pub fn attach_stable_names(ports: &mut [PortListing], names: &[(PathBuf, String)]) {
+    for p in ports {
+        let Ok(device) = std::fs::canonicalize(&p.path) else {
+            continue;
+        };
+        p.by_id = names
+            .iter()
+            .find(|(target, _)| *target == device)
+            .map(|(_, name)| name.clone());
+    }
 }
 
 /// The bridge chip and likely devices for a USB VID/PID.
@@ -65,6 +104,7 @@ pub fn listing(path: &str, kind: &SerialPortType) -> PortListing {
         product: None,
         serial_number: None,
         guess: "not a USB adapter (built-in UART or pseudo-terminal)".to_owned(),
+        by_id: None,
     };
     match kind {
         SerialPortType::UsbPort(u) => {
@@ -94,6 +134,7 @@ pub fn list_ports() -> Result<Vec<PortListing>, String> {
         .map(|p| listing(&p.port_name, &p.port_type))
         .collect();
     ports.sort_by(|a, b| a.path.cmp(&b.path));
+    attach_stable_names(&mut ports, &stable_names(Path::new(BY_ID_DIR)));
     Ok(ports)
 }
 
@@ -115,12 +156,40 @@ pub fn format_listing(l: &PortListing) -> String {
         s.push_str(&format!("  serial {n}"));
     }
     s.push_str(&format!("  -> {}", l.guess));
+    if let Some(name) = &l.by_id {
+        s.push_str(&format!("\n    stable name {name}"));
+    }
     s
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[cfg(unix)]
+    #[test]
+    fn stable_names_resolve_to_their_devices_and_are_listed() {
+        let dir = tempfile::tempdir().unwrap_or_else(|e| panic!("{e}"));
+        let dev = dir.path().join("ttyUSB7");
+        std::fs::write(&dev, b"").unwrap_or_else(|e| panic!("{e}"));
+        let by_id = dir.path().join("by-id");
+        std::fs::create_dir(&by_id).unwrap_or_else(|e| panic!("{e}"));
+        let link = by_id.join("usb-Silicon_Labs_CP2102_0001-if00-port0");
+        std::os::unix::fs::symlink(&dev, &link).unwrap_or_else(|e| panic!("{e}"));
+        let names = stable_names(&by_id);
+        assert_eq!(names.len(), 1);
+        let mut ports = vec![listing(
+            &dev.display().to_string(),
+            &SerialPortType::Unknown,
+        )];
+        attach_stable_names(&mut ports, &names);
+        assert_eq!(
+            ports[0].by_id.as_deref(),
+            Some(link.display().to_string().as_str())
+        );
+        assert!(format_listing(&ports[0]).contains("stable name"));
+        assert!(stable_names(&dir.path().join("missing")).is_empty());
+    }
     use serialport::UsbPortInfo;
 
     #[test]

@@ -139,8 +139,12 @@ fn port_picker(ui: &mut Ui, id: &str, port: &mut String, ports: &[PortListing]) 
         .selected_text("pick…")
         .show_ui(ui, |ui| {
             for p in ports {
-                let text = format!("{}  ({})", p.path, p.guess);
-                ui.selectable_value(port, p.path.clone(), text);
+                // The stable /dev/serial/by-id name survives replugging: that one is kept.
+                let (value, text) = match &p.by_id {
+                    Some(name) => (name.clone(), format!("{}  = {name}  ({})", p.path, p.guess)),
+                    None => (p.path.clone(), format!("{}  ({})", p.path, p.guess)),
+                };
+                ui.selectable_value(port, value, text);
             }
         });
 }
