@@ -10,6 +10,7 @@ use clap::Args;
 use super::plan::Interval;
 use super::{CliError, Output, write_report};
 use crate::files;
+use crate::files::ros::urdf::joint_value_formula;
 use crate::files::ros::{JointSpec, RailFrame, static_transform_command, urdf};
 
 /// Arguments of `railcal export-ros`.
@@ -85,20 +86,13 @@ pub fn run(args: &ExportRosArgs, io: &mut Output<'_>) -> Result<(), CliError> {
     .ok();
     writeln!(t, "static transform (ROS 2):").ok();
     writeln!(t, "  {}", static_transform_command(&calib, &spec)).ok();
-    match spec.rail_zero_mm {
-        Some(z) => writeln!(
-            t,
-            "joint value q = (rail_mm - {z}) / 1000 m; travel {:.3}..{:.3} m",
-            spec.travel_mm.0 / 1000.0,
-            spec.travel_mm.1 / 1000.0
-        ),
-        None => writeln!(
-            t,
-            "joint value q = (rail_mm - rail_mm at stop 0) / 1000 m; travel {:.3}..{:.3} m",
-            spec.travel_mm.0 / 1000.0,
-            spec.travel_mm.1 / 1000.0
-        ),
-    }
+    writeln!(
+        t,
+        "{}; travel {:.3}..{:.3} m",
+        joint_value_formula(&spec),
+        spec.travel_mm.0 / 1000.0,
+        spec.travel_mm.1 / 1000.0
+    )
     .ok();
     if let Some(path) = &args.urdf {
         writeln!(

@@ -7,7 +7,7 @@ use std::path::Path;
 
 use nalgebra::{Rotation3, Vector3};
 
-use crate::common::cli::{asset, data, railcal};
+use crate::common::cli::{asset, railcal, solved_paper_like};
 
 /// A PCD reader written from PCL's format description, independent of railcal's writer:
 /// any field order, F/U/I of size 4, ascii or binary. Returns the columns by field name.
@@ -73,15 +73,7 @@ fn read_pcd(bytes: &[u8]) -> HashMap<String, Vec<f64>> {
 #[test]
 fn pcd_holds_the_same_points_as_ply_in_every_encoding_and_unit() {
     let dir = tempfile::tempdir().unwrap();
-    let session = data("paper_like.session.json");
-    let calib = dir.path().join("calib.json");
-    let (code, _, stderr) = railcal(&[
-        "solve",
-        session.to_str().unwrap(),
-        "--out",
-        calib.to_str().unwrap(),
-    ]);
-    assert_eq!(code, 0, "{stderr}");
+    let (session, calib) = solved_paper_like(dir.path());
     let assemble = |out: &Path, extra: &[&str]| {
         let mut args = vec![
             "assemble",

@@ -15,7 +15,7 @@ use railcal::model::{Scan, Session};
 use railcal::sim::continuous::{continuous_scenario, try_simulate_continuous};
 use railcal::sim::{scenario, simulate};
 
-use crate::common::cli::{data, railcal};
+use crate::common::cli::{data, railcal, solved_paper_like};
 
 fn time(t_s: f64) -> Time {
     Time::from_nanos((t_s * 1e9).round() as u64)
@@ -314,15 +314,7 @@ fn a_db3_bag_or_garbage_is_refused_with_a_reason() {
 #[test]
 fn an_assembled_cloud_exports_as_a_point_cloud2_that_reads_back() {
     let dir = tempfile::tempdir().unwrap();
-    let session = data("paper_like.session.json");
-    let calib = dir.path().join("calib.json");
-    let (code, _, stderr) = railcal(&[
-        "solve",
-        session.to_str().unwrap(),
-        "--out",
-        calib.to_str().unwrap(),
-    ]);
-    assert_eq!(code, 0, "{stderr}");
+    let (session, calib) = solved_paper_like(dir.path());
     let ply = dir.path().join("cloud.ply");
     let mcap = dir.path().join("cloud.mcap");
     for out in [&ply, &mcap] {

@@ -112,11 +112,22 @@ fn xml_text(s: &str) -> String {
         .replace("--", "- -")
 }
 
-/// The joint-value sentence shared by the URDF and the transform's notes.
+/// How the joint value follows from a rail reading: "joint value q = (rail_mm - 12.5) /
+/// 1000 m", with the stop-0 reading when it is known (the URDF's comment and
+/// `railcal export-ros` both say it).
+#[must_use]
+pub fn joint_value_formula(spec: &JointSpec) -> String {
+    match spec.rail_zero_mm {
+        Some(z) => format!("joint value q = (rail_mm - {z}) / 1000 m"),
+        None => "joint value q = (rail_mm - rail_mm at stop 0) / 1000 m".to_owned(),
+    }
+}
+
+/// The joint-value sentence of the URDF's comment.
 fn joint_value_text(spec: &JointSpec) -> String {
     match spec.rail_zero_mm {
-        Some(z) => format!("joint value q = (rail_mm - {z}) / 1000 m (rail_mm {z} at stop 0)"),
-        None => "joint value q = (rail_mm - rail_mm at stop 0) / 1000 m".to_owned(),
+        Some(z) => format!("{} (rail_mm {z} at stop 0)", joint_value_formula(spec)),
+        None => joint_value_formula(spec),
     }
 }
 

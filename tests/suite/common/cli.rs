@@ -39,3 +39,17 @@ pub fn railcal(args: &[&str]) -> (i32, String, String) {
         String::from_utf8_lossy(&err).into_owned(),
     )
 }
+
+/// Solves the paper-like sample into `dir/calib.json`; returns (session, calibration) paths.
+pub fn solved_paper_like(dir: &Path) -> (PathBuf, PathBuf) {
+    let session = data("paper_like.session.json");
+    let calib = dir.join("calib.json");
+    let (code, _, stderr) = railcal(&[
+        "solve",
+        session.to_str().expect("UTF-8 path"),
+        "--out",
+        calib.to_str().expect("UTF-8 path"),
+    ]);
+    assert_eq!(code, 0, "{stderr}");
+    (session, calib)
+}
