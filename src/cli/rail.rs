@@ -302,7 +302,7 @@ pub fn run(args: &RailArgs, io: &mut Output<'_>) -> Result<(), CliError> {
                 "reading the position after homing",
                 Duration::from_secs(3),
                 |ev, _| match ev {
-                    RailEvent::Position { position_mm } => Some(Ok(*position_mm)),
+                    RailEvent::Position { position_mm, .. } => Some(Ok(*position_mm)),
                     other => failure_event(other, &port).map(Err),
                 },
                 |_| None,

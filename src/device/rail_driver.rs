@@ -172,6 +172,13 @@ impl<L: ByteLink> RailDevice for GrblLink<L> {
 pub enum RailCommand {
     /// Move to this position, mm (refused before anything is sent when out of travel).
     MoveTo(f64),
+    /// Sweep to a position at a feed ([`RailLogic::sweep_to`]).
+    SweepTo {
+        /// The target, mm.
+        target_mm: f64,
+        /// The feed, mm/min.
+        feed_mm_per_min: f64,
+    },
     /// Run the homing cycle.
     Home,
     /// Stop now (feed hold).
@@ -453,6 +460,10 @@ impl<D: RailDevice> RailWorker<D> {
     fn apply(&mut self, cmd: RailCommand) {
         let result = match cmd {
             RailCommand::MoveTo(mm) => self.device.move_to(mm),
+            RailCommand::SweepTo {
+                target_mm,
+                feed_mm_per_min,
+            } => self.device.sweep_to(target_mm, feed_mm_per_min),
             RailCommand::Home => self.device.home(),
             RailCommand::StopNow => {
                 self.device.stop_now();

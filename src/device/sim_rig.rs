@@ -323,6 +323,7 @@ impl SimRig {
                 RailEvent::State(RailState::Idle),
                 RailEvent::Position {
                     position_mm: cfg.start_mm,
+                    received_s: Some(cfg.clock.now_s()),
                 },
             ]
             .into(),
@@ -507,8 +508,10 @@ impl SimRail {
         let (pos, ended) = self.shared.commanded(now);
         if now >= self.next_position_s {
             self.next_position_s = now + self.position_interval_s;
-            self.events
-                .push_back(RailEvent::Position { position_mm: pos });
+            self.events.push_back(RailEvent::Position {
+                position_mm: pos,
+                received_s: Some(now),
+            });
         }
         if ended && matches!(self.state, RailState::Moving | RailState::Homing) {
             let arrival = self.shared.arrival_s();
@@ -518,8 +521,10 @@ impl SimRail {
             m.t0_s = arrival;
             m.stopped_at_s = Some(arrival);
             self.shared.set_motion(m);
-            self.events
-                .push_back(RailEvent::Position { position_mm: pos });
+            self.events.push_back(RailEvent::Position {
+                position_mm: pos,
+                received_s: Some(now),
+            });
             let op = std::mem::replace(&mut self.op, RailOp::None);
             self.set_state(RailState::Idle);
             match op {

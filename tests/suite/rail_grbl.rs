@@ -550,7 +550,7 @@ fn work_coordinates_use_the_cached_wco() {
         .events
         .iter()
         .filter_map(|(_, e)| match e {
-            RailEvent::Position { position_mm } => Some(*position_mm),
+            RailEvent::Position { position_mm, .. } => Some(*position_mm),
             _ => None,
         })
         .collect();

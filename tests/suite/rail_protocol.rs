@@ -135,7 +135,7 @@ proptest! {
             rail.poll(now);
             rail.move_to(10.0).ok(); // refused or accepted, never a panic
             while let Some(ev) = rail.next_event() {
-                if let RailEvent::Position { position_mm } = ev {
+                if let RailEvent::Position { position_mm, .. } = ev {
                     prop_assert!(position_mm.is_finite());
                 }
             }

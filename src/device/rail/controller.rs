@@ -138,6 +138,9 @@ impl Default for GrblConfig {
 const MAX_ABS_POSITION_MM: f64 = 1.0e6;
 /// Highest feed rate we will put in a command, mm/min (same reason).
 const MAX_FEED_MM_PER_MIN: f64 = 1.0e6;
+/// Longest status poll interval during a sweep, s (20 Hz: a continuous capture's rail
+/// track needs at least 10 Hz).
+pub const SWEEP_STATUS_INTERVAL_S: f64 = 0.05;
 /// Millimetres per inch (`$13=1` reports).
 const MM_PER_INCH: f64 = 25.4;
 
@@ -224,6 +227,9 @@ struct MoveOp {
     /// Expected duration at the feed rate plus the margin, s.
     budget_s: f64,
     accepted_s: Option<f64>,
+    /// A sweep ([`RailLogic::sweep_to`]): status is polled at least every
+    /// [`SWEEP_STATUS_INTERVAL_S`] until it ends.
+    sweep: bool,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -440,6 +446,17 @@ impl GrblRail {
         Ok(())
     }
 
+    /// The status poll interval now: the configured one, at most
+    /// [`SWEEP_STATUS_INTERVAL_S`] while a sweep is under way.
+    fn status_interval_s(&self) -> f64 {
+        match self.op {
+            Op::Move(MoveOp { sweep: true, .. }) => {
+                self.cfg.status_interval_s.min(SWEEP_STATUS_INTERVAL_S)
+            }
+            _ => self.cfg.status_interval_s,
+        }
+    }
+
     /// Feeds received bytes at monotonic time `now_s`.
     pub fn on_bytes(&mut self, bytes: &[u8], now_s: f64) {
         if self.link == Link::Closed || bytes.is_empty() {
@@ -461,7 +478,7 @@ impl GrblRail {
             let due = self.next_status_s.is_none_or(|t| now_s >= t);
             if due {
                 self.outbox.push(grbl::STATUS_QUERY);
-                self.next_status_s = Some(now_s + self.cfg.status_interval_s);
+                self.next_status_s = Some(now_s + self.status_interval_s());
             }
         }
         self.update_state();
@@ -827,8 +844,10 @@ impl GrblRail {
         }
         let position = self.position.get(self.cfg.coordinates);
         if let Some(p) = position {
-            self.events
-                .push_back(RailEvent::Position { position_mm: p });
+            self.events.push_back(RailEvent::Position {
+                position_mm: p,
+                received_s: Some(now_s),
+            });
         }
         match state {
             MachineState::Alarm if self.alarm.is_none() => self.alarm = Some(0),
@@ -957,24 +976,10 @@ impl GrblRail {
         }
         Ok(())
     }
-}
 
-impl RailLogic for GrblRail {
-    fn limits(&self) -> TravelLimits {
-        self.cfg.limits
-    }
-
-    fn state(&self) -> RailState {
-        self.public_state()
-    }
-
-    fn position_mm(&self) -> Option<f64> {
-        self.position.get(self.cfg.coordinates)
-    }
-
-    /// Queues a move to `target_mm` (in [`GrblConfig::coordinates`]): a `$J=` jog or a `G1`
-    /// line per [`GrblConfig::move_command`].
-    fn move_to(&mut self, target_mm: f64) -> Result<(), RailError> {
+    /// Queues a move to `target_mm` at `feed` mm/min; `sweep` polls status faster while
+    /// it lasts.
+    fn start_move(&mut self, target_mm: f64, feed: f64, sweep: bool) -> Result<(), RailError> {
         // Limits first: an out-of-travel target is refused whatever the state.
         self.cfg.limits.check(target_mm)?;
         self.check_ready_for_command()?;
@@ -1010,11 +1015,7 @@ impl RailLogic for GrblRail {
                 ),
             });
         }
-        let (axis, feed, coordinates) = (
-            self.cfg.axis,
-            self.cfg.feed_mm_per_min,
-            self.cfg.coordinates,
-        );
+        let (axis, coordinates) = (self.cfg.axis, self.cfg.coordinates);
         let cmd = match self.cfg.move_command {
             MoveCommand::Jog => GrblCommand::JogTo {
                 axis,
@@ -1043,8 +1044,48 @@ impl RailLogic for GrblRail {
             stop_requested: false,
             budget_s,
             accepted_s: None,
+            sweep,
         });
         self.update_state();
+        Ok(())
+    }
+}
+
+impl RailLogic for GrblRail {
+    fn limits(&self) -> TravelLimits {
+        self.cfg.limits
+    }
+
+    fn state(&self) -> RailState {
+        self.public_state()
+    }
+
+    fn position_mm(&self) -> Option<f64> {
+        self.position.get(self.cfg.coordinates)
+    }
+
+    /// Queues a move to `target_mm` (in [`GrblConfig::coordinates`]): a `$J=` jog or a `G1`
+    /// line per [`GrblConfig::move_command`].
+    fn move_to(&mut self, target_mm: f64) -> Result<(), RailError> {
+        self.start_move(target_mm, self.cfg.feed_mm_per_min, false)
+    }
+
+    /// As [`move_to`](RailLogic::move_to) at `feed_mm_per_min`, with the status polled at
+    /// least every [`SWEEP_STATUS_INTERVAL_S`] while the move lasts: `?` is a real-time
+    /// command that GRBL answers from its interrupt without touching the planner, so 20 Hz
+    /// costs the motion nothing, and each report is stamped when its bytes are read.
+    fn sweep_to(&mut self, target_mm: f64, feed_mm_per_min: f64) -> Result<(), RailError> {
+        if !(feed_mm_per_min.is_finite()
+            && feed_mm_per_min > 0.0
+            && feed_mm_per_min <= MAX_FEED_MM_PER_MIN)
+        {
+            return Err(RailError::InvalidConfig(format!(
+                "sweep feed {feed_mm_per_min} mm/min: must be in (0, {MAX_FEED_MM_PER_MIN}]"
+            )));
+        }
+        self.start_move(target_mm, feed_mm_per_min, true)?;
+        // Poll at the sweep rate from now on, not after the current (slower) interval.
+        self.next_status_s = None;
         Ok(())
     }
 

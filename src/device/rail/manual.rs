@@ -52,7 +52,10 @@ impl ManualRail {
     pub fn confirm(&mut self, position_mm: f64) -> Result<(), RailError> {
         self.limits.check(position_mm)?;
         self.position_mm = Some(position_mm);
-        self.events.push_back(RailEvent::Position { position_mm });
+        self.events.push_back(RailEvent::Position {
+            position_mm,
+            received_s: None,
+        });
         if let Some(target_mm) = self.target_mm.take() {
             self.events.push_back(RailEvent::MoveDone {
                 target_mm,
@@ -174,7 +177,10 @@ mod tests {
         assert_eq!(
             drain(&mut r),
             [
-                RailEvent::Position { position_mm: 20.4 },
+                RailEvent::Position {
+                    position_mm: 20.4,
+                    received_s: None
+                },
                 RailEvent::MoveDone {
                     target_mm: 20.0,
                     position_mm: 20.4

@@ -134,6 +134,10 @@ pub enum RailEvent {
     Position {
         /// Position along the rail, mm, in the configured coordinate space.
         position_mm: f64,
+        /// When the report was received, in seconds of the rail's [`Clock`](crate::device::clock::Clock)
+        /// (for GRBL: when its bytes were read). A continuous capture builds its rail track
+        /// from these. `None` where the rail has no clock (a manual rail).
+        received_s: Option<f64>,
     },
     /// The controller accepted a move (GRBL answered `ok`; it has been planned, not done).
     MoveAccepted {
@@ -328,6 +332,20 @@ pub trait RailLogic {
     /// [`RailError::InvalidTarget`] for a bad target, [`RailError::NotConnected`],
     /// [`RailError::Busy`], [`RailError::Alarm`] / [`RailError::Locked`].
     fn move_to(&mut self, target_mm: f64) -> Result<(), RailError>;
+    /// Starts a sweep: a move to `target_mm` at `feed_mm_per_min`, during which the rail
+    /// reports its position often enough (≥ 10 Hz) to build a continuous capture's rail
+    /// track. Completion as for [`move_to`](RailLogic::move_to).
+    ///
+    /// # Errors
+    /// As for `move_to`, plus [`RailError::InvalidConfig`] for a feed that is not a
+    /// positive number; [`RailError::Unsupported`] where the rail cannot sweep (a manual
+    /// rail).
+    fn sweep_to(&mut self, target_mm: f64, feed_mm_per_min: f64) -> Result<(), RailError> {
+        let _ = (target_mm, feed_mm_per_min);
+        Err(RailError::Unsupported(
+            "sweeps at a set feed (a continuous capture)",
+        ))
+    }
     /// Stops now (feed hold, or cancels the operator prompt). Never fails.
     fn stop_now(&mut self);
     /// Resumes after [`stop_now`](RailLogic::stop_now) where the rail supports it.
@@ -368,6 +386,9 @@ impl<T: RailLogicVia> RailLogic for T {
     }
     fn move_to(&mut self, target_mm: f64) -> Result<(), RailError> {
         self.logic_mut().move_to(target_mm)
+    }
+    fn sweep_to(&mut self, target_mm: f64, feed_mm_per_min: f64) -> Result<(), RailError> {
+        self.logic_mut().sweep_to(target_mm, feed_mm_per_min)
     }
     fn stop_now(&mut self) {
         self.logic_mut().stop_now();
