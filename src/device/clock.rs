@@ -72,6 +72,16 @@ impl Clock {
         wall.as_secs_f64() * self.speed()
     }
 
+    /// The clock time of a wall instant, s (negative for an instant before the clock was
+    /// made).
+    #[must_use]
+    pub fn at_s(&self, instant: Instant) -> f64 {
+        match instant.checked_duration_since(self.start) {
+            Some(d) => self.clock_s(d),
+            None => -self.clock_s(self.start.duration_since(instant)),
+        }
+    }
+
     /// Sleeps for `clock_s` clock seconds (returns at once for 0 or less).
     pub fn sleep_s(&self, clock_s: f64) {
         let d = self.wall(clock_s);

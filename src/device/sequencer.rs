@@ -71,6 +71,10 @@ use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender, TryRecvError, TryS
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
+mod sweep;
+
+pub use sweep::{END_TOLERANCE_MM, MAX_PASSES, SweepPlan, completed_passes};
+
 use super::clock::Clock;
 use super::lidar::revolution::empty_revolutions_warning;
 use super::rail::{RailEvent, RailState, TravelLimits};
@@ -104,6 +108,10 @@ pub struct CapturePlan {
     /// A stop in the file within this of a target counts as that target captured
     /// (resume), mm. Default: 0.05.
     pub match_tolerance_mm: f64,
+    /// A continuous capture instead of stops: the rail sweeps while the lidar spins
+    /// (`stops_mm`, `revolutions_per_stop` and the settle guard are then not used).
+    /// Default: none.
+    pub sweep: Option<SweepPlan>,
 }
 
 impl Default for CapturePlan {
@@ -117,6 +125,7 @@ impl Default for CapturePlan {
             move_timeout_s: 120.0,
             revolution_timeout_s: 3.0,
             match_tolerance_mm: 0.05,
+            sweep: None,
         }
     }
 }
@@ -181,7 +190,21 @@ impl CapturePlan {
     /// The first stop outside the rail's travel, if any (checked before anything moves).
     #[must_use]
     pub fn first_outside(&self, limits: TravelLimits) -> Option<f64> {
-        self.stops_mm.iter().copied().find(|t| !limits.contains(*t))
+        let ends = self.sweep.as_ref().map(|s| [s.from_mm, s.to_mm]);
+        self.stops_mm
+            .iter()
+            .copied()
+            .chain(ends.into_iter().flatten())
+            .find(|t| !limits.contains(*t))
+    }
+
+    /// A continuous capture of `sweep`.
+    #[must_use]
+    pub fn continuous(sweep: SweepPlan) -> Self {
+        Self {
+            sweep: Some(sweep),
+            ..Self::default()
+        }
     }
 
     /// Checks the plan.
@@ -190,7 +213,9 @@ impl CapturePlan {
     /// [`PlanError::Invalid`] naming the first bad field.
     pub fn validate(&self) -> Result<(), PlanError> {
         let bad = |s: String| Err(PlanError::Invalid(s));
-        if self.stops_mm.is_empty() {
+        if let Some(sweep) = &self.sweep {
+            sweep.validate()?;
+        } else if self.stops_mm.is_empty() {
             return bad("no stops".into());
         }
         if self.stops_mm.len() > MAX_STOPS {
@@ -462,6 +487,7 @@ impl SequencerHandle {
                     waker,
                     progress: shared,
                     session: None,
+                    journal: None,
                     paused: false,
                     recent: Vec::new(),
                     last_dropped: 0,
@@ -557,6 +583,8 @@ struct Run {
     waker: Waker,
     progress: Arc<Mutex<Option<Progress>>>,
     session: Option<Session>,
+    /// The journal every new stop is appended to (compacted into `out` at the end).
+    journal: Option<files::CaptureJournal>,
     paused: bool,
     /// Revolutions received, not yet consumed (oldest first).
     recent: Vec<Arc<Revolution>>,
@@ -572,6 +600,11 @@ impl Run {
             Ok(()) => Outcome::Completed,
             Err(Abort::Cancelled) => Outcome::Cancelled,
             Err(Abort::Failed(m)) => Outcome::Failed(m),
+        };
+        let outcome = match (self.compact(), outcome) {
+            (Ok(()), o) => o,
+            (Err(e), Outcome::Failed(m)) => Outcome::Failed(format!("{m}; and {e}")),
+            (Err(e), _) => Outcome::Failed(e),
         };
         let stops_in_file = self.session.as_ref().map_or(0, |s| s.stops.len());
         if let Some(mut p) = self.current_progress() {
@@ -589,6 +622,37 @@ impl Run {
             &self.cancel,
             &self.waker,
         );
+    }
+
+    /// Folds the journal into the session file (the end of every run, whatever its
+    /// outcome). A run that captured nothing into a new file leaves no file.
+    fn compact(&mut self) -> Result<(), String> {
+        let Some(journal) = self.journal.take() else {
+            return Ok(());
+        };
+        let path = journal.path().to_owned();
+        match self.session.as_ref().filter(|s| !s.stops.is_empty()) {
+            Some(s) => journal.compact(&self.cfg.out, s).map_err(|e| {
+                format!(
+                    "the session file could not be written ({e}): everything captured is in {}; run the same capture again to fold it in",
+                    path.display()
+                )
+            }),
+            None => {
+                drop(journal);
+                std::fs::remove_file(&path)
+                    .map_err(|e| format!("cannot remove {}: {e}", path.display()))
+            }
+        }
+    }
+
+    /// Starts the journal holding the session as it stands (after any recovery).
+    fn start_journal(&mut self) -> Result<(), Abort> {
+        let session = self.session_mut().clone();
+        let journal = files::CaptureJournal::create(&self.cfg.out, &session)
+            .map_err(|e| Abort::Failed(format!("starting the capture journal: {e}")))?;
+        self.journal = Some(journal);
+        Ok(())
     }
 
     fn emit(&self, ev: SequencerEvent) {
@@ -616,6 +680,24 @@ impl Run {
 
     fn load_existing(&mut self) -> Result<(), Abort> {
         let out = &self.cfg.out;
+        match files::recover(out) {
+            Ok(Some(r)) => self.emit(SequencerEvent::Warning(format!(
+                "{}: folded in the journal of an interrupted capture ({} stops in the file now{})",
+                out.display(),
+                r.stops,
+                if r.dropped_torn_line {
+                    "; the record being written when it stopped was incomplete and is dropped"
+                } else {
+                    ""
+                }
+            ))),
+            Ok(None) => {}
+            Err(e) => {
+                return Err(Abort::Failed(format!(
+                    "cannot fold in the journal of an interrupted capture: {e}"
+                )));
+            }
+        }
         if !out.exists() {
             return Ok(());
         }
@@ -658,6 +740,10 @@ impl Run {
                 .map_err(|e| Abort::Failed(format!("cannot create {}: {e}", dir.display())))?;
         }
         self.load_existing()?;
+        if let Some(sweep) = self.cfg.plan.sweep.clone() {
+            return self.run_sweep(&sweep);
+        }
+        self.start_journal()?;
         self.wait_rail_settled()?;
         let plan = self.cfg.plan.clone();
         let total = plan.stops_mm.len();
@@ -728,17 +814,17 @@ impl Run {
         })
     }
 
-    /// Appends a stop and writes the file; the stops now in it and a copy of the new one.
+    /// Appends a stop to the journal and the session; the stops now in it and a copy of
+    /// the new one. Costs the same for the first stop as for the thousandth.
     fn append_and_save(&mut self, rail_mm: f64, scans: Vec<Scan>) -> Result<(usize, Stop), Abort> {
-        let out = self.cfg.out.clone();
-        let session = self.session_mut();
-        session.stops.push(Stop { rail_mm, scans });
-        if let Err(e) = files::write_session(&out, session) {
+        let stop = Stop { rail_mm, scans };
+        if let Some(j) = self.journal.as_mut() {
             // Not on disk: do not pretend it is.
-            session.stops.pop();
-            return Err(Abort::Failed(format!("saving the session: {e}")));
+            j.append_stop(&stop)
+                .map_err(|e| Abort::Failed(format!("saving the stop: {e}")))?;
         }
-        let stop = session.stops.last().cloned().unwrap_or_default();
+        let session = self.session_mut();
+        session.stops.push(stop.clone());
         Ok((session.stops.len(), stop))
     }
 
@@ -898,58 +984,8 @@ impl Run {
     ) -> Result<(f64, usize, Vec<Scan>), Abort> {
         let clock = self.cfg.clock;
         let plan = self.cfg.plan.clone();
-        // 1. Move.
-        self.phase(Phase::Moving, Some(index));
-        self.pump_devices(Duration::ZERO)?;
-        // An ended rail thread reports itself on the next pump.
-        self.rail.send_waiting(RailCommand::MoveTo(target_mm)).ok();
-        let t_move = clock.now_s();
-        let rail_mm = loop {
-            self.poll_commands()?;
-            let evs = self.pump_devices(TICK)?;
-            // Scans taken while moving are never kept: do not hoard them.
-            self.recent.clear();
-            let mut done = None;
-            for ev in evs {
-                match ev {
-                    RailEvent::MoveDone {
-                        target_mm: t,
-                        position_mm,
-                    } if (t - target_mm).abs() < 1e-9 => done = Some(position_mm),
-                    RailEvent::MoveFailed {
-                        target_mm: t,
-                        error,
-                    } => {
-                        return Err(Abort::Failed(format!("the move to {t} mm failed: {error}")));
-                    }
-                    RailEvent::Error(e) => {
-                        return Err(Abort::Failed(format!("rail: {e}")));
-                    }
-                    RailEvent::AwaitingOperator { target_mm: t } => {
-                        self.emit(SequencerEvent::OperatorPrompt { target_mm: t });
-                    }
-                    _ => {}
-                }
-            }
-            if let Some(p) = done {
-                break p;
-            }
-            if clock.now_s() - t_move > plan.move_timeout_s {
-                return Err(Abort::Failed(format!(
-                    "the move to {target_mm} mm did not finish within {} s (rail {})",
-                    plan.move_timeout_s,
-                    self.rail.status().state
-                )));
-            }
-        };
-        // 2. Settle: a fixed wait, then steady scans.
-        self.phase(Phase::Settling, Some(index));
-        let settle_until = Instant::now() + clock.wall(plan.settle_s);
-        while Instant::now() < settle_until {
-            self.poll_commands()?;
-            self.pump_devices(TICK.min(settle_until.saturating_duration_since(Instant::now())))?;
-        }
-        self.recent.clear();
+        let rail_mm = self.move_and_wait(index, target_mm)?;
+        self.settle(Some(index))?;
         // The first revolution after the settle time may have started before it: skip it.
         let mut skip_first = true;
         let mut previous: Option<Arc<Revolution>> = None;
@@ -1016,6 +1052,64 @@ impl Run {
             }
         }
         Ok((rail_mm, unsteady, scans))
+    }
+
+    /// Moves to `target_mm` (at the rail's ordinary feed) and waits until the rail reports
+    /// it done; the reported position. Revolutions received meanwhile are not kept.
+    fn move_and_wait(&mut self, index: usize, target_mm: f64) -> Result<f64, Abort> {
+        let clock = self.cfg.clock;
+        let timeout_s = self.cfg.plan.move_timeout_s;
+        self.phase(Phase::Moving, Some(index));
+        self.pump_devices(Duration::ZERO)?;
+        // An ended rail thread reports itself on the next pump.
+        self.rail.send_waiting(RailCommand::MoveTo(target_mm)).ok();
+        let t_move = clock.now_s();
+        loop {
+            self.poll_commands()?;
+            let evs = self.pump_devices(TICK)?;
+            // Scans taken while moving are never kept: do not hoard them.
+            self.recent.clear();
+            for ev in evs {
+                match ev {
+                    RailEvent::MoveDone {
+                        target_mm: t,
+                        position_mm,
+                    } if (t - target_mm).abs() < 1e-9 => return Ok(position_mm),
+                    RailEvent::MoveFailed {
+                        target_mm: t,
+                        error,
+                    } => {
+                        return Err(Abort::Failed(format!("the move to {t} mm failed: {error}")));
+                    }
+                    RailEvent::Error(e) => {
+                        return Err(Abort::Failed(format!("rail: {e}")));
+                    }
+                    RailEvent::AwaitingOperator { target_mm: t } => {
+                        self.emit(SequencerEvent::OperatorPrompt { target_mm: t });
+                    }
+                    _ => {}
+                }
+            }
+            if clock.now_s() - t_move > timeout_s {
+                return Err(Abort::Failed(format!(
+                    "the move to {target_mm} mm did not finish within {timeout_s} s (rail {})",
+                    self.rail.status().state
+                )));
+            }
+        }
+    }
+
+    /// The fixed wait after a move ([`CapturePlan::settle_s`]); revolutions received
+    /// meanwhile are not kept.
+    fn settle(&mut self, index: Option<usize>) -> Result<(), Abort> {
+        self.phase(Phase::Settling, index);
+        let settle_until = Instant::now() + self.cfg.clock.wall(self.cfg.plan.settle_s);
+        while Instant::now() < settle_until {
+            self.poll_commands()?;
+            self.pump_devices(TICK.min(settle_until.saturating_duration_since(Instant::now())))?;
+        }
+        self.recent.clear();
+        Ok(())
     }
 
     /// Fails when the rail left Idle during settle or capture (moved by someone else).

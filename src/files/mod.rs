@@ -43,6 +43,7 @@ mod atomic;
 mod calibration;
 pub(crate) mod de;
 mod error;
+mod journal;
 pub mod pcd;
 pub mod ply;
 pub mod provenance;
@@ -55,6 +56,10 @@ pub use calibration::{
     validate_calibration, write_calibration,
 };
 pub use error::{FileError, IoOp};
+pub use journal::{
+    CaptureJournal, JOURNAL_FORMAT, Recovered, SYNC_INTERVAL, journal_path, journal_stop_count,
+    recover,
+};
 pub use session::{
     LoadedSession, MAX_ABS_RAIL_MM, MAX_TRACK_SHORTFALL_S, parse_session, read_session,
     session_to_json, validate_session, write_session,

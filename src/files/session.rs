@@ -49,7 +49,15 @@ impl LoadedSession {
 pub fn read_session(path: &Path) -> Result<LoadedSession, FileError> {
     let name = path.display().to_string();
     let bytes = std::fs::read(path).map_err(|e| FileError::io(&name, IoOp::Read, e))?;
-    parse_session(&bytes, &name)
+    let mut loaded = parse_session(&bytes, &name)?;
+    let journal = super::journal_path(path);
+    if journal.exists() {
+        loaded.warnings.push(format!(
+            "{} is beside this file: a capture into it is running, or was interrupted; what it recorded since is in the journal (running the same capture again folds it in)",
+            journal.display()
+        ));
+    }
+    Ok(loaded)
 }
 
 /// Parses and checks session bytes; `source` names them in messages (usually the file name).
@@ -123,7 +131,7 @@ pub fn session_to_json(s: &Session) -> String {
     out.push_str("  \"stops\": [");
     for (k, stop) in s.stops.iter().enumerate() {
         out.push_str(if k == 0 { "\n    " } else { ",\n    " });
-        out.push_str(&compact(&StopOut(stop)));
+        out.push_str(&stop_to_json(stop));
     }
     out.push_str(if s.stops.is_empty() {
         "]\n}\n"
@@ -131,6 +139,11 @@ pub fn session_to_json(s: &Session) -> String {
         "\n  ]\n}\n"
     });
     out
+}
+
+/// One stop as compact JSON, exactly as a session file holds it (non-finite ranges as 0).
+pub(crate) fn stop_to_json(stop: &Stop) -> String {
+    compact(&StopOut(stop))
 }
 
 /// Appends `  "key": json,` and a newline.

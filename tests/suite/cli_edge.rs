@@ -72,9 +72,9 @@ fn ctrl_c_keeps_every_finished_stop_exits_130_and_the_rerun_resumes() {
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
-    // Wait until two stops are on disk, then press Ctrl-C.
+    // Wait until two stops are on disk (in the capture's journal), then press Ctrl-C.
     let start = Instant::now();
-    while stops_in(&out) < 2 {
+    while railcal::files::journal_stop_count(&out) < 2 {
         assert!(
             start.elapsed() < Duration::from_secs(60),
             "no stops were captured"

@@ -161,7 +161,8 @@ fn pause_resume_and_cancel() {
         if let Some(t) = paused_since
             && t.elapsed() > Duration::from_millis(300)
         {
-            let on_disk = files::read_session(&out).unwrap().session.stops.len();
+            // A capture in progress keeps its stops in the journal beside the file.
+            let on_disk = files::journal_stop_count(&out);
             assert_eq!(on_disk, captured, "stops captured while paused");
             // Pause takes effect before the next move: after stop 1, or 2 when the
             // command arrived just as stop 2 began.

@@ -99,7 +99,7 @@ fn the_lidar_unplugged_mid_run_keeps_the_captured_stops_and_names_the_port() {
     // Streams until the first stop is on disk, then pulls the cable.
     let lidar = pty::Pty::spawn("emu-delta-unplug", move |mut master, stop| {
         let bytes = pty::delta_revolution(&scene[0]);
-        while !stop.load(Ordering::SeqCst) && !watched.exists() {
+        while !stop.load(Ordering::SeqCst) && railcal::files::journal_stop_count(&watched) == 0 {
             if !pty::write_all(&mut master, &bytes, stop) {
                 break;
             }
