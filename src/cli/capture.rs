@@ -33,7 +33,7 @@ use crate::device::rail::TravelLimits;
 use crate::device::rig::{self, LidarChoice, RailChoice, RigChoice, RigError, SimChoice};
 use crate::device::sequencer::{
     CaptureConfig, CapturePlan, Outcome, Phase, Progress, SequencerCommand, SequencerEvent,
-    SequencerHandle,
+    SequencerHandle, SweepPlan,
 };
 use crate::device::source::no_waker;
 use crate::model::RailToward;
@@ -186,6 +186,35 @@ impl FromStr for PlanRange {
     }
 }
 
+/// The ends of a sweep on the command line: `START:END` (mm).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SweepRange {
+    /// Where the first pass starts, mm.
+    pub start_mm: f64,
+    /// Where it ends, mm.
+    pub end_mm: f64,
+}
+
+impl FromStr for SweepRange {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        let num = |t: &str| {
+            t.trim()
+                .parse::<f64>()
+                .ok()
+                .filter(|v| v.is_finite())
+                .ok_or_else(|| format!("{s:?}: {t:?} is not a number"))
+        };
+        match s.split(':').collect::<Vec<_>>().as_slice() {
+            [a, b] => Ok(Self {
+                start_mm: num(a)?,
+                end_mm: num(b)?,
+            }),
+            _ => Err(format!("{s:?}: expected START:END in mm, e.g. 0:300")),
+        }
+    }
+}
+
 /// Arguments of `railcal capture`.
 #[derive(Debug, Args)]
 pub struct CaptureArgs {
@@ -197,7 +226,11 @@ pub struct CaptureArgs {
     #[arg(long, default_value = "sim")]
     pub rail: RailSpec,
     /// Rail stops START:END:STEP, mm (END included when a whole number of steps away).
-    #[arg(long, allow_hyphen_values = true, required_unless_present = "stops")]
+    #[arg(
+        long,
+        allow_hyphen_values = true,
+        required_unless_present_any = ["stops", "continuous"]
+    )]
     pub plan: Option<PlanRange>,
     /// Rail stops as an explicit list instead of --plan: A,B,C… mm, in capture order.
     #[arg(
@@ -210,6 +243,32 @@ pub struct CaptureArgs {
     /// Complete revolutions recorded per stop.
     #[arg(long, default_value_t = 1)]
     pub revolutions: usize,
+    /// Continuous capture: the rail sweeps --sweep START:END --passes times (there and
+    /// back) at --sweep-feed while the lidar spins; every revolution is kept with its
+    /// returns' times and the rail's reports, and the solve calibrates the lidar–rail
+    /// time offset too.
+    #[arg(long, requires = "sweep", conflicts_with_all = ["plan", "stops", "revolutions"])]
+    pub continuous: bool,
+    /// Continuous capture: the ends of the sweep START:END, mm.
+    #[arg(long, allow_hyphen_values = true, requires = "continuous")]
+    pub sweep: Option<SweepRange>,
+    /// Continuous capture: the feed of each pass, mm/min; a list F1,F2… is used in turn
+    /// (changing speed also makes the time offset observable).
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "1200",
+        requires = "continuous"
+    )]
+    pub sweep_feed: Vec<f64>,
+    /// Continuous capture: traversals of the sweep (2 = there and back; 1 cannot tell
+    /// the time offset apart, see `railcal capture --help`).
+    #[arg(long, default_value_t = 2, requires = "continuous")]
+    pub passes: usize,
+    /// Continuous capture: recorded standing still before the first pass and after the
+    /// last, s.
+    #[arg(long, default_value_t = 0.5, requires = "continuous")]
+    pub dwell_s: f64,
     /// The session file: created, or continued when it exists (stops already in it are
     /// skipped).
     #[arg(long)]
@@ -282,15 +341,35 @@ pub fn run(args: &CaptureArgs, io: &mut Output<'_>) -> Result<(), CliError> {
     {
         return Err(input(format!("--sphere-radius-mm {r}: must be > 0")));
     }
-    let mut plan = match (&args.plan, &args.stops) {
-        (Some(r), _) => CapturePlan::from_range(r.start_mm, r.end_mm, r.step_mm)
+    let mut plan = match (&args.plan, &args.stops, &args.sweep) {
+        (Some(r), _, _) => CapturePlan::from_range(r.start_mm, r.end_mm, r.step_mm)
             .map_err(|e| input(format!("--plan: {e}")))?,
-        (None, Some(list)) => CapturePlan {
+        (None, Some(list), _) => CapturePlan {
             stops_mm: list.clone(),
             ..CapturePlan::default()
         },
-        (None, None) => return Err(input("--plan or --stops: required".into())),
+        (None, None, Some(r)) if args.continuous => {
+            let mut sweep =
+                SweepPlan::new(r.start_mm, r.end_mm, args.sweep_feed.clone(), args.passes)
+                    .map_err(|e| input(format!("--sweep: {e}")))?;
+            sweep.dwell_s = args.dwell_s;
+            CapturePlan::continuous(sweep)
+        }
+        _ => {
+            return Err(input(
+                "--plan, --stops or --continuous --sweep: required".into(),
+            ));
+        }
     };
+    if args.continuous && matches!(args.rail, RailSpec::Manual) {
+        return Err(input(
+            "--continuous: a manual rail cannot sweep at a set feed; use --rail grbl:PORT or sim"
+                .into(),
+        ));
+    }
+    if let Some(note) = plan.sweep.as_ref().and_then(SweepPlan::offset_note) {
+        writeln!(io.err, "railcal: warning: {note}").ok();
+    }
     plan.revolutions_per_stop = args.revolutions;
     plan.settle_s = args.settle_s;
     plan.steady_tolerance_mm = args.steady_tolerance_mm;
@@ -340,7 +419,10 @@ pub fn run(args: &CaptureArgs, io: &mut Output<'_>) -> Result<(), CliError> {
     let mut operator = Operator::default();
     let ctrl_c = interrupt::Watch::start();
     let mut interrupted = false;
-    let mut progress = ProgressWriter::default();
+    let mut progress = ProgressWriter {
+        unit: if args.continuous { "pass" } else { "stop" },
+        ..ProgressWriter::default()
+    };
     let (outcome, stops_in_file) = loop {
         if let Some(answer) = operator.answer(io)
             && let Err(e) = handle.send(answer)
@@ -374,8 +456,9 @@ pub fn run(args: &CaptureArgs, io: &mut Output<'_>) -> Result<(), CliError> {
             }) if already_captured > 0 => {
                 writeln!(
                     io.err,
-                    "railcal: continuing {}: {already_captured} of {total} stops already captured",
-                    args.out.display()
+                    "railcal: continuing {}: {already_captured} of {total} {}s already captured",
+                    args.out.display(),
+                    progress.unit
                 )
                 .ok();
             }
@@ -401,30 +484,36 @@ pub fn run(args: &CaptureArgs, io: &mut Output<'_>) -> Result<(), CliError> {
         writeln!(io.err).ok(); // end the redrawn progress line
     }
     handle.shutdown();
+    // A continuous session holds one stop per revolution.
+    let noun = if args.continuous {
+        "revolutions"
+    } else {
+        "stops"
+    };
     match outcome {
         Outcome::Completed => {
             writeln!(
                 io.err,
-                "railcal: captured {stops_in_file} stops into {}",
+                "railcal: captured {stops_in_file} {noun} into {}",
                 args.out.display()
             )
             .ok();
         }
         Outcome::Cancelled if interrupted => {
             return Err(CliError::Interrupted(format!(
-                "interrupted; {stops_in_file} stops are in {}: run the same command again to resume",
+                "interrupted; {stops_in_file} {noun} are in {}: run the same command again to resume",
                 args.out.display()
             )));
         }
         Outcome::Cancelled => {
             return Err(CliError::Device(format!(
-                "capture cancelled; {stops_in_file} stops are in {}",
+                "capture cancelled; {stops_in_file} {noun} are in {}",
                 args.out.display()
             )));
         }
         Outcome::Failed(why) => {
             return Err(CliError::Device(format!(
-                "capture stopped: {why} ({stops_in_file} stops are in {})",
+                "capture stopped: {why} ({stops_in_file} {noun} are in {})",
                 args.out.display()
             )));
         }
@@ -605,17 +694,20 @@ impl Operator {
 /// a plain line each time a stop is done, so a log holds no carriage-return redraws.
 #[derive(Debug, Default)]
 struct ProgressWriter {
-    /// Stops done at the last plain line.
+    /// Stops (passes) done at the last plain line.
     logged_done: Option<usize>,
+    /// What the plan counts: "stop" or "pass".
+    unit: &'static str,
 }
 
 impl ProgressWriter {
     fn write(&mut self, p: &Progress, speed: f64, io: &mut Output<'_>) {
         if io.err_is_terminal {
-            write!(io.err, "\r{}", progress_line(p, speed)).ok();
+            write!(io.err, "\r{}", progress_line(p, speed, self.unit)).ok();
         } else if self.logged_done != Some(p.done) {
             self.logged_done = Some(p.done);
-            writeln!(io.err, "railcal: {}", progress_line(p, speed).trim_end()).ok();
+            let line = progress_line(p, speed, self.unit);
+            writeln!(io.err, "railcal: {}", line.trim_end()).ok();
         }
         io.err.flush().ok();
     }
@@ -623,7 +715,7 @@ impl ProgressWriter {
 
 /// `capture [########--------] stop 5 of 18  moving   ETA 12 s` (ETA in wall seconds:
 /// clock seconds over the clock's `speed`).
-fn progress_line(p: &Progress, speed: f64) -> String {
+fn progress_line(p: &Progress, speed: f64, unit: &str) -> String {
     const WIDTH: usize = 24;
     let filled = (p.done * WIDTH)
         .checked_div(p.total)
@@ -637,7 +729,7 @@ fn progress_line(p: &Progress, speed: f64) -> String {
         |e| format!("ETA {:.0} s", (e / speed).max(0.0)),
     );
     format!(
-        "capture [{bar}] stop {stop} of {}  {phase:<9} {eta:<12}",
+        "capture [{bar}] {unit} {stop} of {}  {phase:<9} {eta:<12}",
         p.total
     )
 }
