@@ -240,3 +240,98 @@ fn a_manual_rail_prompts_on_stderr_and_reads_positions_from_stdin() {
     assert!(mm[0].abs() < 1e-9 && (mm[1] - 20.1).abs() < 1e-9, "{mm:?}");
     assert_eq!(s["rail"]["model"], "manual", "{}", s["rail"]);
 }
+
+/// A continuous capture through the two pseudo-terminals: GRBL is polled during the sweep
+/// (at least 10 reports per second while the carriage moves, each stamped on receipt), the
+/// track goes there and back, and every revolution is a stop with per-return times that
+/// the track covers.
+#[test]
+fn a_sweep_over_ptys_polls_grbl_during_the_motion_and_keeps_every_revolution() {
+    let scene = Arc::new(pty::scene_revolutions(2));
+    let s2 = Arc::clone(&scene);
+    let lidar = pty::streaming(
+        "emu-delta-sweep",
+        move |i| pty::delta_revolution(&s2[i % s2.len()]),
+        None,
+    );
+    let rail = grbl();
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("sweep.json");
+    let lidar_spec = format!("delta:{}", lidar.path);
+    let rail_spec = format!("grbl:{}", rail.path);
+    let (code, _, err) = railcal(&[
+        "capture",
+        "--lidar",
+        lidar_spec.as_str(),
+        "--rail",
+        rail_spec.as_str(),
+        "--continuous",
+        "--sweep",
+        "0:20",
+        "--sweep-feed",
+        "600",
+        "--passes",
+        "2",
+        "--dwell-s",
+        "0.3",
+        "--feed",
+        "3000",
+        "--max-mm",
+        "100",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    assert!(err.contains("revolutions into"), "{err}");
+    assert!(!railcal::files::journal_path(&out).exists(), "journal left");
+    let loaded = railcal::files::read_session(&out).unwrap();
+    let s = loaded.session;
+    assert_eq!(s.motion, railcal::model::Motion::Continuous);
+    let track = s.rail_track.as_ref().unwrap();
+    // There (to 20 mm) and back (to 0 mm).
+    let peak = track.rail_mm.iter().copied().fold(f64::MIN, f64::max);
+    assert!((peak - 20.0).abs() < 0.05, "peak {peak}");
+    assert!(
+        track.rail_mm.last().unwrap().abs() < 0.05,
+        "{:?}",
+        track.rail_mm.last()
+    );
+    assert_eq!(
+        railcal::device::sequencer::completed_passes(
+            track,
+            &railcal::device::sequencer::SweepPlan::new(0.0, 20.0, vec![600.0], 2).unwrap()
+        ),
+        2
+    );
+    // Reports while moving: at 10 mm/s the carriage spends about 1.9 s of each pass
+    // between 0.5 and 19.5 mm.
+    let moving: Vec<f64> = track
+        .t_s
+        .iter()
+        .zip(&track.rail_mm)
+        .filter(|(_, x)| (0.5..19.5).contains(*x))
+        .map(|(t, _)| *t)
+        .collect();
+    let rate = moving.len() as f64 / (2.0 * 1.9);
+    eprintln!(
+        "sweep over ptys: {} revolutions, {} reports, {rate:.1} reports/s while moving",
+        s.stops.len(),
+        track.t_s.len()
+    );
+    assert!(
+        rate >= 10.0,
+        "{} reports while moving: {rate:.1} Hz",
+        moving.len()
+    );
+    // Every revolution is a stop with times the track covers; rail_mm is the track at
+    // its first return.
+    assert!(s.stops.len() > 50, "{} revolutions", s.stops.len());
+    let (t0, t1) = (track.t_s[0], *track.t_s.last().unwrap());
+    for st in &s.stops {
+        let t = st.scans[0].t_s.as_ref().unwrap();
+        assert_eq!(t.len(), st.scans[0].angle_deg.len());
+        assert!(t[0] >= t0 && *t.last().unwrap() <= t1);
+        let x = track.sample(t[0]).unwrap().rail_mm;
+        assert!((x - st.rail_mm).abs() < 1e-9);
+    }
+}
