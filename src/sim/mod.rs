@@ -27,6 +27,7 @@ pub mod rail;
 pub mod scenario;
 pub mod scene;
 pub mod synth;
+pub mod trapezoid;
 pub mod truth;
 
 use nalgebra::Point3;
