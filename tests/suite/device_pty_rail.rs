@@ -212,3 +212,75 @@ fn homing_a_locked_controller_over_a_pty() {
     assert_eq!(code, 0, "{err}");
     assert!(out.contains("Z at -10.000 mm"), "{out}");
 }
+
+#[test]
+fn a_grbl_sweep_over_a_pty_reports_the_moving_position() {
+    use railcal::device::clock::Clock;
+    use railcal::device::port::SerialLink;
+    use railcal::device::rail::{GrblConfig, GrblRail, RailEvent, RailLogic, RailState};
+    use railcal::device::rail_driver::{GrblLink, RailDevice};
+
+    let emu = pty::grbl(
+        "emu-grbl-sweep",
+        GrblEmulator::new(EmulatorConfig {
+            accel_mm_per_s2: Some(500.0),
+            ..EmulatorConfig::default()
+        }),
+        |_| true,
+    );
+    let clock = Clock::real();
+    let link = SerialLink::open(&emu.path, 115_200).unwrap();
+    let mut rail = GrblLink::new(GrblRail::new(GrblConfig::default()).unwrap(), link, clock);
+    let pump_until =
+        |rail: &mut GrblLink<SerialLink>, secs: f64, done: &dyn Fn(&RailEvent) -> bool| {
+            let t = Instant::now();
+            let mut seen = Vec::new();
+            while t.elapsed().as_secs_f64() < secs {
+                rail.pump(Duration::from_millis(5)).unwrap();
+                while let Some(ev) = rail.next_event() {
+                    let stop = done(&ev);
+                    seen.push(ev);
+                    if stop {
+                        return (true, seen);
+                    }
+                }
+            }
+            (false, seen)
+        };
+    let (idle, _) = pump_until(&mut rail, 5.0, &|e| {
+        matches!(e, RailEvent::State(RailState::Idle))
+    });
+    assert!(idle, "the emulator did not connect");
+    // 15 mm at 600 mm/min = 10 mm/s: 1.5 s and two 0.02 s ramps.
+    let t0 = clock.now_s();
+    rail.sweep_to(15.0, 600.0).unwrap();
+    let (done, seen) = pump_until(&mut rail, 5.0, &|e| matches!(e, RailEvent::MoveDone { .. }));
+    assert!(done, "no MoveDone: {seen:?}");
+    let track: Vec<(f64, f64)> = seen
+        .iter()
+        .filter_map(|e| match e {
+            RailEvent::Position {
+                position_mm,
+                received_s: Some(s),
+            } => Some((*s, *position_mm)),
+            _ => None,
+        })
+        .collect();
+    let moving: Vec<&(f64, f64)> = track
+        .iter()
+        .filter(|(_, x)| *x > 0.0 && *x < 15.0)
+        .collect();
+    // Stamped on receipt, at the sweep's poll rate (20 Hz; at least 10 Hz).
+    let span = track.last().unwrap().0 - t0;
+    let rate = track.len() as f64 / span;
+    assert!(rate >= 10.0, "{rate} reports/s over {span} s");
+    assert!(moving.len() >= 10, "{} reports while moving", moving.len());
+    assert!(
+        moving
+            .windows(2)
+            .all(|w| w[1].1 > w[0].1 && w[1].0 > w[0].0)
+    );
+    let (a, b) = (moving[0], moving[moving.len() - 1]);
+    let speed = (b.1 - a.1) / (b.0 - a.0);
+    assert!((speed - 10.0).abs() < 1.5, "{speed} mm/s");
+}

@@ -928,3 +928,92 @@ fn stop_now_during_homing_soft_resets() {
     assert_eq!(rig.rail.state(), RailState::Alarm);
     assert_eq!(rig.emu.state(), EmuState::Alarm);
 }
+
+/// The emulator's `Z` machine position in a status report line, mm.
+fn status_z_mm(line: &str) -> Option<f64> {
+    let pos = line.split('|').find_map(|f| f.strip_prefix("MPos:"))?;
+    pos.split(',').nth(2)?.parse().ok()
+}
+
+#[test]
+fn a_jog_moves_at_its_feed_with_the_set_acceleration() {
+    let mut emu = GrblEmulator::new(EmulatorConfig::default());
+    emu.advance(0.2);
+    emu.take_output();
+    // $120 = 200 mm/s², then a 30 mm jog at 1200 mm/min = 20 mm/s.
+    emu.receive(b"$120=200\n$$\n");
+    let settings = String::from_utf8(emu.take_output()).unwrap();
+    assert!(settings.contains("$122=200.000"), "{settings}");
+    assert!(settings.contains("$112=3000.000"), "{settings}");
+    emu.receive(b"$J=G90G21Z30F1200\n");
+    emu.take_output();
+    // Poll `?` every 10 ms: the reports show the moving position.
+    let mut track = Vec::new();
+    for k in 1..=200 {
+        emu.advance(0.01);
+        emu.receive(b"?");
+        let out = String::from_utf8(emu.take_output()).unwrap();
+        if let Some(z) = out.lines().find_map(status_z_mm) {
+            track.push((f64::from(k) * 0.01, z));
+        }
+    }
+    assert_eq!(track.len(), 200);
+    let at = |t: f64| track.iter().find(|(s, _)| (s - t).abs() < 1e-9).unwrap().1;
+    // Ramp: ½·a·t² = 0.25 mm after 0.05 s; cruise at 20 mm/s; arrival at
+    // D/v + v/a = 1.6 s (to the 1 ms integration step and 10 ms polls).
+    assert!((at(0.05) - 0.25).abs() < 0.01, "{}", at(0.05));
+    let cruise = (at(1.2) - at(0.4)) / 0.8;
+    assert!((cruise - 20.0).abs() < 0.01, "{cruise} mm/s");
+    assert!(
+        at(1.58) < 30.0 && at(1.62) == 30.0,
+        "{} {}",
+        at(1.58),
+        at(1.62)
+    );
+    assert!(track.windows(2).all(|w| w[1].1 >= w[0].1));
+    // A zero or negative acceleration is refused.
+    emu.receive(b"$120=0\n");
+    assert_eq!(String::from_utf8(emu.take_output()).unwrap(), "error:4\r\n");
+}
+
+#[test]
+fn a_sweep_reports_the_moving_position_at_least_ten_times_a_second() {
+    let emu = EmulatorConfig {
+        accel_mm_per_s2: Some(200.0),
+        ..emu_cfg()
+    };
+    let mut rig = Rig::new(rail_cfg(), emu);
+    rig.connect();
+    let t0 = rig.now_s;
+    let start = rig.events.len();
+    // 100 mm at 1200 mm/min = 20 mm/s: 5 s + 0.1 s of ramps.
+    rig.rail.sweep_to(100.0, 1200.0).unwrap();
+    let done = rig.run_until(10.0, move_done(100.0)).expect("MoveDone");
+    assert!((done - t0 - 5.1).abs() < 0.15, "took {}", done - t0);
+    let track: Vec<(f64, f64)> = rig.events[start..]
+        .iter()
+        .filter_map(|(_, e)| match e {
+            RailEvent::Position {
+                position_mm,
+                received_s: Some(s),
+            } => Some((*s, *position_mm)),
+            _ => None,
+        })
+        .collect();
+    let rate = track.len() as f64 / (done - t0);
+    assert!(rate >= 15.0, "{rate} reports/s");
+    assert!(
+        track
+            .windows(2)
+            .all(|w| w[1].0 > w[0].0 && w[1].1 >= w[0].1)
+    );
+    // In the cruise the reports advance at the feed.
+    let cruise: Vec<&(f64, f64)> = track
+        .iter()
+        .filter(|(s, _)| *s > t0 + 1.0 && *s < t0 + 4.0)
+        .collect();
+    let (first, last) = (cruise[0], cruise[cruise.len() - 1]);
+    let speed = (last.1 - first.1) / (last.0 - first.0);
+    assert!((speed - 20.0).abs() < 0.2, "{speed} mm/s");
+    assert!(cruise.windows(2).all(|w| w[1].1 > w[0].1));
+}

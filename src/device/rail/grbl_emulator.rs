@@ -11,13 +11,16 @@
 //!   reset, power-up in Alarm when homing is enabled (`HOMING_INIT_LOCK`);
 //! - one `ok`/`error:N` per line; empty lines get `ok`; over-long lines `error:11`;
 //!   upper-casing and space stripping; `$X`, `$H`/`$H<axis>` (error:5 when homing is
-//!   disabled), `$$`, `$I`, `$G`, `$10=`, other `$n=v` accepted and ignored;
+//!   disabled), `$$`, `$I`, `$G`, `$10=`, `$13=`, `$11x=` (max rate) and `$12x=`
+//!   (acceleration; one value for all axes), other `$n=v` accepted and ignored;
 //! - G-code: `G0`/`G1`, `G90`/`G91`, `G20`/`G21`, `G53`, `G54`, `F`, axis words X Y Z A B C
 //!   (others → error:20); error:9 in Alarm or Jog state; error:22 for G1 with no feed;
 //! - `$J=` jogs: error:8 unless Idle/Jog, error:16 for other words, error:22 without F,
 //!   error:15 beyond soft limits (no alarm);
-//! - motion at the feed rate, with optional constant acceleration; moves are queued (no
-//!   planner size limit; `ok` is immediate);
+//! - motion at the feed rate (a jog at its `F`, a G1 at its feed up to the max rate),
+//!   with optional constant acceleration (`$120`-like: a trapezoid in speed, a triangle
+//!   for short moves); status reports during a move show the moving position; moves are
+//!   queued (no planner size limit; `ok` is immediate);
 //! - real-time `?` (not answered while homing or in a critical alarm), `!` (hold; cancels a
 //!   jog), `~`, 0x85, 0x18;
 //! - status reports with MPos or WPos (`$10`), `FS:`, `WCO:` in the first report after a
@@ -74,9 +77,10 @@ pub struct EmulatorConfig {
     pub wco_mm: Vec<f64>,
     /// Start position per axis (machine), mm. Default: zeros.
     pub initial_mpos_mm: Vec<f64>,
-    /// Constant acceleration, mm/s²; `None` = instant speed changes. Default: None.
+    /// Constant acceleration (`$120…`), mm/s²; `None` = instant speed changes. Default:
+    /// None.
     pub accel_mm_per_s2: Option<f64>,
-    /// Rapid (G0) rate, mm/min. Default: 3000.
+    /// Rapid (G0) rate and the cap on G1 feeds (`$110…`), mm/min. Default: 3000.
     pub max_rate_mm_per_min: f64,
     /// How long `$H` takes, s. Default: 2.
     pub homing_time_s: f64,
@@ -585,6 +589,15 @@ impl GrblEmulator {
                 for l in lines {
                     self.push_line(&l);
                 }
+                let rate = self.cfg.max_rate_mm_per_min;
+                for i in 0..self.mpos.len() {
+                    self.push_line(&format!("$11{i}={rate:.3}"));
+                }
+                if let Some(a) = self.cfg.accel_mm_per_s2 {
+                    for i in 0..self.mpos.len() {
+                        self.push_line(&format!("$12{i}={a:.3}"));
+                    }
+                }
                 for i in 0..self.mpos.len() {
                     let t = self.travel(i);
                     self.push_line(&format!("$13{i}={t:.3}"));
@@ -621,6 +634,12 @@ impl GrblEmulator {
                 match number {
                     10 => self.cfg.report_mpos = (v as i64) & 1 == 1,
                     13 => self.cfg.report_inches = v != 0.0,
+                    // One rate and one acceleration for all axes (the emulator's model):
+                    // any axis's `$11x` / `$12x` sets them.
+                    110..=115 if v > 0.0 => self.cfg.max_rate_mm_per_min = v,
+                    120..=125 if v > 0.0 => self.cfg.accel_mm_per_s2 = Some(v),
+                    // error:4, a negative (or zero) value where a positive one is expected.
+                    110..=125 => return Err(4),
                     _ => {}
                 }
                 Ok(true)
