@@ -1,6 +1,7 @@
 //! The integration tests, one binary (it links the crate and eframe once, not once per file).
 //! Each module is one area; `common` holds the shared helpers.
 
+mod capture_continuous;
 mod cli;
 mod cli_edge;
 mod common;
