@@ -64,7 +64,7 @@ pub enum Command {
     /// Drive a GRBL rail: status, home, move, jog.
     Rail(rail::RailArgs),
     /// Automated capture: move, settle, capture and save every stop of a plan.
-    Capture(capture::CaptureArgs),
+    Capture(Box<capture::CaptureArgs>),
     /// Open the workbench window (the default with no subcommand), optionally on a session.
     Workbench(WorkbenchArgs),
     /// Print a shell completion script (bash, zsh, fish, elvish, powershell).
