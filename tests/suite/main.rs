@@ -11,6 +11,7 @@ mod device_pty_capture;
 mod device_pty_lidar;
 mod device_pty_rail;
 mod device_runtime;
+mod device_sim_sweep;
 mod diagnostics;
 mod files_calibration;
 mod files_export;
