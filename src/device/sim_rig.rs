@@ -191,6 +191,32 @@ impl SimRigConfig {
         self
     }
 
+    /// A rig for checking motion: the rail along `v` (as [`with_direction`](Self::with_direction)),
+    /// a plane perpendicular to it `distance_mm` ahead of frame 0 and nothing else, a
+    /// noise-free lidar and no sway. A return at angle θ with range r was then taken with
+    /// the carriage at `reference_mm + distance_mm − r·(v̂·u)`, u = (cos θ, sin θ, 0): its
+    /// range tells where the carriage was at that return's time.
+    #[must_use]
+    pub fn facing_plane_across_rail(v: [f64; 3], distance_mm: f64) -> Self {
+        let mut cfg = Self {
+            vibration_mm: 0.0,
+            ..Self::default()
+        }
+        .with_direction(v);
+        cfg.sim.scene = crate::sim::Scene {
+            planes: vec![crate::sim::PlaneShape {
+                name: "across the rail".into(),
+                normal: v,
+                offset_mm: distance_mm,
+                bounds: None,
+                reflectivity: 0.6,
+            }],
+            ..crate::sim::Scene::default()
+        };
+        cfg.sim.lidar = cfg.sim.lidar.noise_free();
+        cfg
+    }
+
     /// The true unit direction v.
     ///
     /// # Errors
@@ -841,15 +867,7 @@ impl RailDevice for SimRail {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::sim::{PlaneShape, Scene, scan_revolution};
-
-    /// A rig with no sway, so the lidar origin is exactly the rail position times v.
-    fn still_mount(cfg: SimRigConfig) -> SimRigConfig {
-        SimRigConfig {
-            vibration_mm: 0.0,
-            ..cfg
-        }
-    }
+    use crate::sim::scan_revolution;
 
     /// Steps `rail` from `from_s` to `to_s` every `dt_s`, returning each event with the
     /// clock time it was delivered.
@@ -1142,20 +1160,7 @@ mod tests {
     /// A rail along v = (0.8, 0, 0.6) facing a plane perpendicular to it, 1000 mm ahead:
     /// the return at angle θ from origin o has range (1000 − v·o)/(0.8 cos θ).
     fn plane_rig() -> SimRigConfig {
-        let v = [0.8, 0.0, 0.6];
-        let mut cfg = still_mount(SimRigConfig::default()).with_direction(v);
-        cfg.sim.scene = Scene {
-            planes: vec![PlaneShape {
-                name: "across the rail".into(),
-                normal: v,
-                offset_mm: 1000.0,
-                bounds: None,
-                reflectivity: 0.6,
-            }],
-            ..Scene::default()
-        };
-        cfg.sim.lidar = cfg.sim.lidar.noise_free();
-        cfg
+        SimRigConfig::facing_plane_across_rail([0.8, 0.0, 0.6], 1000.0)
     }
 
     /// The carriage position a return implies on the plane of [`plane_rig`].

@@ -12,31 +12,13 @@ use railcal::device::rail_driver::{RailCommand, RailHandle, RailHandleEvent};
 use railcal::device::sim_rig::{SimRig, SimRigConfig};
 use railcal::device::source::{LidarEvent, LidarHandle, no_waker};
 use railcal::model::{RailTrack, Scan};
-use railcal::sim::{PlaneShape, Scene};
 
 /// The rail runs along v = (0.8, 0, 0.6); a plane perpendicular to it stands 1000 mm
 /// ahead, so a return at angle θ with range r puts the carriage at 1000 − 0.8·r·cos θ.
 const V: [f64; 3] = [0.8, 0.0, 0.6];
 
 fn plane_rig(clock: Clock) -> SimRigConfig {
-    let mut cfg = SimRigConfig {
-        vibration_mm: 0.0,
-        ..SimRigConfig::default()
-    }
-    .with_direction(V)
-    .with_clock(clock);
-    cfg.sim.scene = Scene {
-        planes: vec![PlaneShape {
-            name: "across the rail".into(),
-            normal: V,
-            offset_mm: 1000.0,
-            bounds: None,
-            reflectivity: 0.6,
-        }],
-        ..Scene::default()
-    };
-    cfg.sim.lidar = cfg.sim.lidar.noise_free();
-    cfg
+    SimRigConfig::facing_plane_across_rail(V, 1000.0).with_clock(clock)
 }
 
 /// (carriage position the plane implies, return time) of every valid return.
