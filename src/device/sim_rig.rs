@@ -20,7 +20,7 @@
 //!   t₀ + i/(n·f) (n returns, f revolutions per second; its `t_s`) and ray-cast from where
 //!   the (vibrating) carriage is at that instant: origin = (rail_mm(t) − `reference_mm`)·v
 //!   + sway(t). A sweep at speed u thus spreads one revolution over u/f of rail.
-//! - [`SimRig::new`] builds both over one shared motion history ([`carriage`]);
+//! - [`SimRig::new`] builds both over one shared motion history (module `carriage`);
 //!   [`SimRigControl`] unplugs either device (for tests of disconnects).
 //!
 //! The scene defaults to [`default_config`]: the simulator's "cluttered" scenario (floor,
@@ -89,8 +89,9 @@ pub struct SimRigConfig {
     pub vibration_s: f64,
     /// Interval between position reports outside sweeps, clock s. Default: 0.2.
     pub position_interval_s: f64,
-    /// Position reports per clock second during a sweep. Default: 20 (the rate at which
-    /// the GRBL rail polls its status during a sweep; a continuous capture needs ≥ 10).
+    /// Position reports per clock second during a sweep, at least 10 (what a continuous
+    /// capture needs). Default: 20 (the rate at which the GRBL rail polls its status
+    /// during a sweep).
     pub sweep_report_hz: f64,
     /// True lidar–rail time offset τ: every position report is stamped on receipt this
     /// long after the instant it describes, on average, s (the format's `time_offset_s`:
@@ -389,8 +390,12 @@ fn check_rig(cfg: &SimRigConfig) -> Result<(), SimError> {
     if !(non_negative(cfg.vibration_mm) && non_negative(cfg.vibration_s)) {
         return bad("vibration_mm and vibration_s must be >= 0");
     }
-    if !(positive(cfg.position_interval_s) && positive(cfg.sweep_report_hz)) {
-        return bad("position_interval_s and sweep_report_hz must be positive");
+    if !positive(cfg.position_interval_s) {
+        return bad("position_interval_s must be positive");
+    }
+    // What `RailLogic::sweep_to` promises a continuous capture.
+    if !(cfg.sweep_report_hz.is_finite() && (10.0..=1e4).contains(&cfg.sweep_report_hz)) {
+        return bad("sweep_report_hz must be in [10, 10000]");
     }
     if !(cfg.time_offset_s.is_finite() && cfg.time_offset_s.abs() <= MAX_TIME_OFFSET_S) {
         return bad("time_offset_s must be finite, at most 1 s either way");
@@ -1151,6 +1156,13 @@ mod tests {
         assert!(
             SimRig::new(&SimRigConfig {
                 rail_accel_mm_per_s2: 0.0,
+                ..SimRigConfig::default()
+            })
+            .is_err()
+        );
+        assert!(
+            SimRig::new(&SimRigConfig {
+                sweep_report_hz: 5.0,
                 ..SimRigConfig::default()
             })
             .is_err()
