@@ -65,7 +65,8 @@ fn run() -> Result<(), String> {
     let rig = SimRig::new(&rig_cfg).map_err(|e| e.to_string())?;
     let lidar = LidarHandle::spawn(rig.lidar, no_waker()).map_err(|e| e.to_string())?;
     let rail = RailHandle::spawn(rig.rail, no_waker()).map_err(|e| e.to_string())?;
-    let sweep = SweepPlan::new(0.0, 300.0, vec![1200.0, 600.0], passes).map_err(|e| e.to_string())?;
+    let sweep =
+        SweepPlan::new(0.0, 300.0, vec![1200.0, 600.0], passes).map_err(|e| e.to_string())?;
     let cfg = CaptureConfig {
         plan: CapturePlan::continuous(sweep),
         out: out.clone(),
@@ -79,7 +80,8 @@ fn run() -> Result<(), String> {
         passes as f64 * 22.5 / 60.0
     );
     let started = Instant::now();
-    let capture = SequencerHandle::spawn(lidar, rail, cfg, no_waker()).map_err(|e| e.to_string())?;
+    let capture =
+        SequencerHandle::spawn(lidar, rail, cfg, no_waker()).map_err(|e| e.to_string())?;
     let mut arrivals: Vec<Instant> = Vec::new();
     let mut warnings = Vec::new();
     let outcome = loop {
@@ -100,9 +102,15 @@ fn run() -> Result<(), String> {
     println!(
         "  {revolutions} revolutions kept in {:.1} s wall; warnings: {}",
         wall.as_secs_f64(),
-        if warnings.is_empty() { "none".to_owned() } else { warnings.join(" | ") }
+        if warnings.is_empty() {
+            "none".to_owned()
+        } else {
+            warnings.join(" | ")
+        }
     );
-    let session = files::read_session(&out).map_err(|e| e.to_string())?.session;
+    let session = files::read_session(&out)
+        .map_err(|e| e.to_string())?
+        .session;
     let bytes = std::fs::metadata(&out).map_or(0, |m| m.len());
     println!(
         "  session: {} stops, {} track reports, {:.1} MB",
@@ -139,7 +147,9 @@ fn run() -> Result<(), String> {
         .collect();
     println!("    {}", deciles.join("  "));
     let t = Instant::now();
-    journal.compact(&jout, &session).map_err(|e| e.to_string())?;
+    journal
+        .compact(&jout, &session)
+        .map_err(|e| e.to_string())?;
     println!(
         "  compaction at the end (one atomic write of the whole session): {:.0} ms",
         t.elapsed().as_secs_f64() * 1e3
@@ -168,7 +178,10 @@ fn run() -> Result<(), String> {
         session.stops.len(),
         cal["direction"],
         cal["time_offset_s"].as_f64().unwrap_or(f64::NAN) * 1e3,
-        cal["time_offset_uncertainty_s"].as_f64().unwrap_or(f64::NAN) * 1e3,
+        cal["time_offset_uncertainty_s"]
+            .as_f64()
+            .unwrap_or(f64::NAN)
+            * 1e3,
     );
     Ok(())
 }
