@@ -7,9 +7,13 @@ use std::str::FromStr;
 use clap::Args;
 
 use super::{CliError, Output, write_report};
+use crate::sim::continuous::Sweep;
 use crate::solver::noise::RangeNoise;
 use crate::solver::planner::{
     Plan, PlanPrediction, PlanSpec, SuggestLimits, predict, suggest_plan,
+};
+use crate::solver::sweep_planner::{
+    ONE_SPEED_REASON, SweepPrediction, predict_sweep, suggest_sweep, sweep_config,
 };
 
 /// An interval `A:B` in mm.
@@ -100,14 +104,38 @@ pub struct PlanArgs {
     /// Lidar revolutions per second (the suggestion's cost).
     #[arg(long, default_value_t = SuggestLimits::default().revolutions_per_second)]
     pub revolutions_per_second: f64,
+    /// Plan a continuous sweep instead of stops: σ(v) and σ(τ) of sweeping --span (default:
+    /// the travel) at --sweep-feed for --passes; with --target-deg, the quickest sweep.
+    #[arg(long, conflicts_with_all = ["stops", "revolutions"])]
+    pub sweep: bool,
+    /// Sweep: the feed of each pass, mm/min (a list F1,F2… is used in turn).
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "1200",
+        requires = "sweep"
+    )]
+    pub sweep_feed: Vec<f64>,
+    /// Sweep: traversals (2 = there and back).
+    #[arg(long, default_value_t = 2, requires = "sweep")]
+    pub passes: usize,
+    /// Sweep: the rail's acceleration at the ends, mm/s².
+    #[arg(long, default_value_t = 500.0, requires = "sweep")]
+    pub accel_mm_s2: f64,
+    /// Sweep: rail position reports per second.
+    #[arg(long, default_value_t = 20.0, requires = "sweep")]
+    pub report_hz: f64,
+    /// Sweep: target 1-σ of the time offset, ms, for the suggestion (with --target-deg).
+    #[arg(long, requires = "sweep")]
+    pub target_offset_ms: Option<f64>,
 }
 
 /// Runs `railcal plan`.
 pub fn run(args: &PlanArgs, io: &mut Output<'_>) -> Result<(), CliError> {
     let input = CliError::Input;
-    if args.target_deg.is_none() && args.stops.is_none() {
+    if args.target_deg.is_none() && args.stops.is_none() && !args.sweep {
         return Err(input(
-            "plan: give --stops N (a plan to evaluate) and/or --target-deg DEG (a plan to suggest)"
+            "plan: give --stops N (a plan to evaluate), --sweep (a sweep to evaluate) and/or --target-deg DEG (a plan to suggest)"
                 .into(),
         ));
     }
@@ -164,6 +192,10 @@ pub fn run(args: &PlanArgs, io: &mut Output<'_>) -> Result<(), CliError> {
         if spec.free_radius { "free" } else { "known" }
     )
     .ok();
+    if args.sweep {
+        write_sweep_plans(&mut t, args, &spec)?;
+        return write_report(io, &t);
+    }
     if let Some(stops) = args.stops {
         let span = args.span.unwrap_or(args.travel);
         let plan = Plan {
@@ -193,6 +225,123 @@ pub fn run(args: &PlanArgs, io: &mut Output<'_>) -> Result<(), CliError> {
         .ok();
     }
     write_report(io, &t)
+}
+
+/// `railcal plan --sweep`: the proposed sweep's bound and, with a target, the quickest
+/// sweep reaching it.
+fn write_sweep_plans(t: &mut String, args: &PlanArgs, spec: &PlanSpec) -> Result<(), CliError> {
+    let input = CliError::Input;
+    if let Some(f) = args
+        .sweep_feed
+        .iter()
+        .find(|f| !(f.is_finite() && **f > 0.0))
+    {
+        return Err(input(format!(
+            "--sweep-feed {f}: must be a positive number of mm/min"
+        )));
+    }
+    let span = args.span.unwrap_or(args.travel);
+    let sweep = Sweep {
+        start_mm: span.from_mm,
+        end_mm: span.to_mm,
+        passes: args.passes,
+        feeds_mm_s: args.sweep_feed.iter().map(|f| f / 60.0).collect(),
+        accel_mm_s2: args.accel_mm_s2,
+        run_up: false,
+        revolutions_per_s: args.revolutions_per_second,
+        report_hz: args.report_hz,
+        report_jitter_s: 0.0,
+        report_drop_prob: 0.0,
+        time_offset_s: 0.0,
+        exact_track: false,
+        clock_origin_s: 0.0,
+    };
+    sweep.check().map_err(|e| input(e.to_string()))?;
+    let cfg = sweep_config(spec, sweep);
+    let p = predict_sweep(&cfg).map_err(|e| input(e.to_string()))?;
+    writeln!(t).ok();
+    write_sweep_prediction(t, "proposed sweep", &p);
+    if args.passes == 1 {
+        writeln!(
+            t,
+            "note                   one pass at one speed: only the ramps at its ends say anything about τ, and the solve holds τ at 0 when they say too little ({ONE_SPEED_REASON})"
+        )
+        .ok();
+    }
+    if let Some(target) = args.target_deg {
+        let target_offset_s = args.target_offset_ms.map(|ms| ms / 1e3);
+        let s = suggest_sweep(&cfg, target, target_offset_s).map_err(|e| input(e.to_string()))?;
+        writeln!(t).ok();
+        write_sweep_prediction(t, "suggested sweep", &s.prediction);
+        let verdict = if s.reached {
+            "reaches the target"
+        } else {
+            "target out of reach"
+        };
+        writeln!(t, "{verdict:<22} {}", s.message).ok();
+        let w = &s.prediction.sweep;
+        let feeds: Vec<String> = w
+            .feeds_mm_s
+            .iter()
+            .map(|f| format!("{:.0}", f * 60.0))
+            .collect();
+        writeln!(
+            t,
+            "capture with           railcal capture --continuous --sweep {}:{} --sweep-feed {} --passes {} --out SESSION.json",
+            w.start_mm,
+            w.end_mm,
+            feeds.join(","),
+            w.passes
+        )
+        .ok();
+    }
+    Ok(())
+}
+
+fn write_sweep_prediction(t: &mut String, title: &str, p: &SweepPrediction) {
+    let s = &p.sweep;
+    let feeds: Vec<String> = s
+        .feeds_mm_s
+        .iter()
+        .map(|f| format!("{:.0}", f * 60.0))
+        .collect();
+    writeln!(
+        t,
+        "{title:<22} {} pass{} over {}-{} mm at {} mm/min, {} rev/s: {:.1} s of motion",
+        s.passes,
+        if s.passes == 1 { "" } else { "es" },
+        s.start_mm,
+        s.end_mm,
+        feeds.join("/"),
+        s.revolutions_per_s,
+        p.seconds
+    )
+    .ok();
+    match p.time_offset_sigma_s {
+        Some(sigma) => {
+            writeln!(
+                t,
+                "predicted 1σ cone      {:.4}° with τ estimated ({:.4}° were τ known)",
+                p.direction_sigma_deg, p.direction_known_offset_deg
+            )
+            .ok();
+            writeln!(t, "predicted σ(τ)         {:.3} ms", 1e3 * sigma).ok();
+        }
+        None => {
+            writeln!(
+                t,
+                "predicted 1σ cone      {:.4}° with τ held at 0 (a τ ≠ 0 then biases v)",
+                p.direction_known_offset_deg
+            )
+            .ok();
+            writeln!(
+                t,
+                "predicted σ(τ)         not determined: {ONE_SPEED_REASON}"
+            )
+            .ok();
+        }
+    }
+    writeln!(t, "sphere returns         {}", p.sphere_returns).ok();
 }
 
 fn write_prediction(t: &mut String, title: &str, p: &PlanPrediction, limits: &SuggestLimits) {

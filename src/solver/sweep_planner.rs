@@ -25,13 +25,14 @@
 //! reaches the targets, keeps the quickest ([`Sweep::duration_s`]), and checks it with a
 //! full prediction (adding passes while it falls short).
 
-use crate::sim::SimError;
+use crate::model::RailToward;
 use crate::sim::continuous::{ContinuousConfig, Sweep, try_simulate_continuous};
+use crate::sim::{LidarModel, Scene, SimConfig, SimError, SphereShape};
 
 use super::continuous::{ContinuousData, TimedStopPoints};
 use super::crlb;
 use super::geometry::RailSphere;
-use super::planner::PlanError;
+use super::planner::{PlanError, PlanSpec};
 
 /// Why one pass at one constant speed cannot calibrate the time offset.
 pub const ONE_SPEED_REASON: &str = "at one constant speed the offset moves every return by the same ẋτ along v, exactly as a shift of the sphere centre does, so no sweep at one speed in one direction can separate them: sweep forward and back, or at two feeds";
@@ -44,6 +45,51 @@ pub const MAX_PASSES: usize = 64;
 
 /// Seed of the simulated start angles (the prediction is deterministic).
 const SEED: u64 = 0x5EE9;
+
+/// The rig a [`PlanSpec`] describes, swept as `sweep`: the ball alone (nothing else enters
+/// the bound), the spec's lidar noise and angle step, the rail at the spec's tilt, frame 0
+/// at the sweep's start. For `railcal plan --sweep` and the workbench's planner, which
+/// describe a rig by these few numbers.
+///
+/// ```
+/// use railcal::solver::planner::PlanSpec;
+/// use railcal::solver::sweep_planner::{predict_sweep, sweep_config};
+/// use railcal::sim::continuous::continuous_scenario;
+/// let mut sweep = continuous_scenario("continuous").unwrap().sweep;
+/// sweep.start_mm = 0.0;
+/// sweep.end_mm = 170.0;
+/// let p = predict_sweep(&sweep_config(&PlanSpec::new(114.0, 500.0, 0.0, 170.0), sweep)).unwrap();
+/// assert!(p.time_offset_sigma_s.is_some() && p.direction_sigma_deg < 1.0);
+/// ```
+#[must_use]
+pub fn sweep_config(spec: &PlanSpec, sweep: Sweep) -> ContinuousConfig {
+    let v = spec.direction();
+    let c = spec.center_mm(sweep.start_mm);
+    let base = SimConfig {
+        name: "plan".to_owned(),
+        notes: String::new(),
+        scene: Scene {
+            sphere: Some(SphereShape {
+                center_mm: [c.x, c.y, c.z],
+                radius_mm: spec.radius_mm,
+                reflectivity: 0.6,
+            }),
+            ..Scene::default()
+        },
+        file_sphere_radius_mm: None,
+        direction: [v.x, v.y, v.z],
+        rail_toward: RailToward::PlusZ,
+        rail_mm: vec![sweep.start_mm],
+        revolutions_per_stop: 1,
+        lidar: LidarModel {
+            angle_step_deg: spec.angle_step_deg,
+            noise: spec.noise,
+            ..LidarModel::default()
+        },
+        rail_error: crate::sim::RailError::default(),
+    };
+    ContinuousConfig { base, sweep }
+}
 
 /// The predicted bound of a sweep.
 #[derive(Debug, Clone, PartialEq)]

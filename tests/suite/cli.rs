@@ -312,6 +312,65 @@ fn solve_diagnostics_flags_a_wrong_label() {
 }
 
 #[test]
+fn plan_predicts_a_sweep_and_suggests_the_quickest() {
+    let base = [
+        "plan",
+        "--radius",
+        "114",
+        "--distance",
+        "500",
+        "--travel",
+        "0:170",
+        "--sweep",
+    ];
+    let (code, stdout, stderr) = railcal(&base);
+    assert_eq!(code, 0, "{stderr}");
+    assert!(
+        stdout.contains("proposed sweep         2 passes over 0-170 mm at 1200 mm/min"),
+        "{stdout}"
+    );
+    let sigma_tau = |text: &str| -> f64 {
+        let line = text
+            .lines()
+            .find(|l| l.starts_with("predicted σ(τ)"))
+            .unwrap();
+        line.split_whitespace().nth(2).unwrap().parse().unwrap()
+    };
+    let two = sigma_tau(&stdout);
+    // Four passes: twice the returns, σ(τ) about 1/√2 of two passes.
+    let (_, four, _) = railcal(&[&base[..], &["--passes", "4"]].concat());
+    let ratio = sigma_tau(&four) / two;
+    assert!(
+        (ratio - 0.5f64.sqrt()).abs() < 0.1,
+        "σ(τ) 4 passes / 2 passes = {ratio}"
+    );
+    // One pass: said to be (nearly) blind to τ.
+    let (_, one, _) = railcal(&[&base[..], &["--passes", "1"]].concat());
+    assert!(one.contains("one pass at one speed"), "{one}");
+    // A suggestion for σ(τ) ≤ 0.5 ms, with the capture command that runs it.
+    let (code, stdout, stderr) = railcal(
+        &[
+            &base[..],
+            &["--target-deg", "0.1", "--target-offset-ms", "0.5"],
+        ]
+        .concat(),
+    );
+    assert_eq!(code, 0, "{stderr}");
+    assert!(stdout.contains("reaches the target"), "{stdout}");
+    let suggested = stdout.split("suggested sweep").nth(1).unwrap();
+    assert!(sigma_tau(suggested) <= 0.5, "{stdout}");
+    let cmd = stdout
+        .lines()
+        .find(|l| l.contains("railcal capture --continuous"))
+        .unwrap();
+    assert!(cmd.contains("--sweep 0:170 --sweep-feed "), "{cmd}");
+    // Bad input: exit code 2, naming the flag.
+    let (code, _, stderr) = railcal(&[&base[..], &["--sweep-feed", "0"]].concat());
+    assert_eq!(code, 2, "{stderr}");
+    assert!(stderr.contains("--sweep-feed"), "{stderr}");
+}
+
+#[test]
 fn plan_predicts_a_proposed_plan_and_suggests_one() {
     let (code, stdout, stderr) = railcal(&[
         "plan",
