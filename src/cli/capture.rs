@@ -252,8 +252,8 @@ pub struct CaptureArgs {
     /// Continuous capture: the ends of the sweep START:END, mm.
     #[arg(long, allow_hyphen_values = true, requires = "continuous")]
     pub sweep: Option<SweepRange>,
-    /// Continuous capture: the feed of each pass, mm/min; a list F1,F2… is used in turn
-    /// (changing speed also makes the time offset observable).
+    /// Continuous capture: the feed, mm/min; a list F1,F2… sweeps there and back at each
+    /// in turn (two feeds let the diagnostics tell backlash from latency).
     #[arg(
         long,
         value_delimiter = ',',

@@ -202,15 +202,12 @@ pub fn run(args: &SolveArgs, io: &mut Output<'_>) -> Result<(), CliError> {
             paper_method_refusal(session)
         )));
     }
-    if continuous && args.diagnostics {
-        return Err(CliError::Input(
-            "--diagnostics: the checks model stop-and-go sessions and do not run on a continuous sweep yet".into(),
-        ));
-    }
     let detection = pipeline::find(session, radius_mm, &opts)
         .map_err(|e| CliError::Solve(format!("{}: finding the sphere: {e}", loaded.source)))?;
     let stops = detection.stop_points();
     let solve_error = |e| CliError::Solve(format!("{}: solving: {e}", loaded.source));
+    // A sweep's data and solution, kept for its diagnostics.
+    let mut sweep_run = None;
     let (solution, calibration) = if continuous {
         let data = pipeline::continuous_data(session, &detection, None).ok_or_else(|| {
             CliError::Solve(format!(
@@ -229,7 +226,9 @@ pub fn run(args: &SolveArgs, io: &mut Output<'_>) -> Result<(), CliError> {
         )
         .map_err(solve_error)?;
         let calibration = sweep.to_calibration();
-        (sweep.solution, calibration)
+        let solution = sweep.solution.clone();
+        sweep_run = Some((data, sweep));
+        (solution, calibration)
     } else {
         let solution = pipeline::solve(session, &stops, radius_mm, &opts, None, &mut |_| {})
             .map_err(solve_error)?;
@@ -269,7 +268,13 @@ pub fn run(args: &SolveArgs, io: &mut Output<'_>) -> Result<(), CliError> {
         );
         if args.diagnostics {
             let joint_opts = pipeline::joint_options(session, radius_mm, &opts, None);
-            let d = diagnostics::run_all(&stops, &solution, &DiagnosticOptions::new(joint_opts));
+            let dopts = DiagnosticOptions::new(joint_opts);
+            let d = match &sweep_run {
+                Some((data, sweep)) => {
+                    diagnostics::run_sweep(data, sweep, &dopts, &mut |_, _, _| {})
+                }
+                None => diagnostics::run_all(&stops, &solution, &dopts),
+            };
             diagnostics_table(&mut text, &d);
         }
         write_report(io, &text)

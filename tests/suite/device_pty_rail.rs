@@ -275,10 +275,13 @@ fn a_grbl_sweep_over_a_pty_reports_the_moving_position() {
     let rate = track.len() as f64 / span;
     assert!(rate >= 10.0, "{rate} reports/s over {span} s");
     assert!(moving.len() >= 10, "{} reports while moving", moving.len());
+    // Stamps strictly increase; positions never go back (two queries answered before the
+    // emulator's thread advanced its clock, on a loaded machine, read the same position).
     assert!(
         moving
             .windows(2)
-            .all(|w| w[1].1 > w[0].1 && w[1].0 > w[0].0)
+            .all(|w| w[1].1 >= w[0].1 && w[1].0 > w[0].0),
+        "{moving:?}"
     );
     let (a, b) = (moving[0], moving[moving.len() - 1]);
     let speed = (b.1 - a.1) / (b.0 - a.0);

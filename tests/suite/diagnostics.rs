@@ -262,3 +262,113 @@ fn false_alarm_rates() {
         }
     }
 }
+
+/// A continuous sweep of a named scenario, its found sphere returns and the continuous
+/// solve; `edit` changes the session before it is solved.
+fn sweep(
+    scenario: &str,
+    seed: u64,
+    edit: impl FnOnce(&mut railcal::model::Session),
+) -> (
+    railcal::solver::continuous::ContinuousData,
+    railcal::solver::continuous::ContinuousSolution,
+    DiagnosticOptions,
+) {
+    use railcal::pipeline::{self, CalibrateOptions};
+    use railcal::sim::continuous::{continuous_scenario, try_simulate_continuous};
+    use railcal::solver::continuous::OffsetChoice;
+    let mut cfg = continuous_scenario(scenario).unwrap();
+    if scenario == "continuous-varied" {
+        // Each feed there and back, as `railcal capture --sweep-feed F1,F2` sweeps.
+        cfg.sweep.feeds_mm_s = vec![10.0, 10.0, 30.0, 30.0];
+        cfg.sweep.passes = 4;
+    }
+    let (mut session, _) = try_simulate_continuous(&cfg, seed).unwrap();
+    edit(&mut session);
+    let radius = session.sphere_radius_mm.unwrap();
+    let opts = CalibrateOptions::default();
+    let det = pipeline::find(&session, radius, &opts).unwrap();
+    let data = pipeline::continuous_data(&session, &det, None).unwrap();
+    let sol = pipeline::solve_continuous(
+        &session,
+        &data,
+        radius,
+        &opts,
+        OffsetChoice::Estimate,
+        None,
+        &mut |_| {},
+    )
+    .unwrap();
+    let joint = pipeline::joint_options(&session, radius, &opts, None);
+    (data, sol, DiagnosticOptions::new(joint))
+}
+
+/// Reports read `mm` long while the rail moves back (backlash).
+fn backlash(s: &mut railcal::model::Session, mm: f64) {
+    let track = s.rail_track.as_mut().unwrap();
+    let x = track.rail_mm.clone();
+    for k in 1..x.len() {
+        if x[k] < x[k - 1] - 1e-6 {
+            track.rail_mm[k] += mm;
+        }
+    }
+}
+
+#[test]
+fn a_clean_sweep_passes_its_checks_and_says_which_do_not_apply() {
+    let (data, sol, opts) = sweep("continuous-varied", 3, |_| {});
+    let d = diagnostics::run_sweep(&data, &sol, &opts, &mut |_, _, _| {});
+    for s in d.summaries() {
+        eprintln!("{:<26} {:<40} {:?}", s.name, s.value, s.verdict);
+    }
+    assert_eq!(d.split_odd_even.as_ref().unwrap().verdict, Verdict::Ok);
+    assert_eq!(d.split_lower_upper.as_ref().unwrap().verdict, Verdict::Ok);
+    let o = d.offset_by_speed.as_ref().unwrap().as_ref().unwrap();
+    assert_eq!(o.verdict, Verdict::Ok, "{}", o.reason);
+    assert!(
+        o.speeds_mm_s[1] > 2.0 * o.speeds_mm_s[0],
+        "{:?}",
+        o.speeds_mm_s
+    );
+    assert_eq!(d.radius.as_ref().unwrap().verdict, Verdict::Ok);
+    // The stop-and-go checks say why they do not run.
+    assert!(matches!(
+        d.straightness,
+        Err(diagnostics::DiagnosticError::NotApplicable(_))
+    ));
+    assert_eq!(d.worst(), Verdict::Ok);
+    // At one speed, backlash and latency cannot be told apart, and the check says so.
+    let (data, sol, opts) = sweep("continuous", 3, |_| {});
+    let d = diagnostics::run_sweep(&data, &sol, &opts, &mut |_, _, _| {});
+    let e = d
+        .offset_by_speed
+        .as_ref()
+        .unwrap()
+        .as_ref()
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("one speed") && e.contains("--sweep-feed"), "{e}");
+}
+
+#[test]
+fn backlash_and_a_wrong_radius_are_flagged_on_a_sweep() {
+    let (data, sol, opts) = sweep("continuous-varied", 3, |s| backlash(s, 2.0));
+    let d = diagnostics::run_sweep(&data, &sol, &opts, &mut |_, _, _| {});
+    let o = d.offset_by_speed.as_ref().unwrap().as_ref().unwrap();
+    eprintln!(
+        "backlash 2 mm: {:+.3} ± {:.3} mm, {}",
+        o.backlash_mm, o.backlash_sigma_mm, o.reason
+    );
+    assert_eq!(o.verdict, Verdict::Fail, "{}", o.reason);
+    assert!(
+        (o.backlash_mm - 2.0).abs() < 4.0 * o.backlash_sigma_mm,
+        "{} ± {}",
+        o.backlash_mm,
+        o.backlash_sigma_mm
+    );
+    // The session states 118 mm for the 114 mm ball.
+    let (data, sol, opts) = sweep("continuous", 3, |s| s.sphere_radius_mm = Some(118.0));
+    let d = diagnostics::run_sweep(&data, &sol, &opts, &mut |_, _, _| {});
+    let r = d.radius.as_ref().unwrap();
+    assert_eq!(r.verdict, Verdict::Fail, "{}", r.reason);
+}

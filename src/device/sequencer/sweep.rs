@@ -42,7 +42,9 @@ pub struct SweepPlan {
     pub from_mm: f64,
     /// Where it ends (the second pass comes back), mm.
     pub to_mm: f64,
-    /// Feed of pass k: `feeds_mm_per_min[k % len]`, mm/min (at least one).
+    /// Feeds, mm/min (at least one): each in turn for a pass there and back, pass k at
+    /// `feeds_mm_per_min[(k / 2) % len]`, so that every feed is swept both ways (what lets
+    /// the diagnostics tell backlash from latency).
     pub feeds_mm_per_min: Vec<f64>,
     /// Traversals, either way (≥ 1).
     pub passes: usize,
@@ -59,12 +61,14 @@ pub const END_TOLERANCE_MM: f64 = 0.5;
 const RESUME_GAP_S: f64 = 1.0;
 
 impl SweepPlan {
-    /// `passes` sweeps between `from_mm` and `to_mm` at `feeds_mm_per_min` (cycled).
+    /// `passes` sweeps between `from_mm` and `to_mm` at `feeds_mm_per_min` (each there and
+    /// back, in turn).
     ///
     /// ```
     /// use railcal::device::sequencer::SweepPlan;
     /// let p = SweepPlan::new(0.0, 300.0, vec![1200.0, 600.0], 4).unwrap();
-    /// assert_eq!((p.pass_start(1), p.pass_end(1), p.feed(1)), (300.0, 0.0, 600.0));
+    /// assert_eq!((p.pass_start(1), p.pass_end(1), p.feed(1)), (300.0, 0.0, 1200.0));
+    /// assert_eq!((p.pass_start(2), p.feed(2), p.feed(3)), (0.0, 600.0, 600.0));
     /// assert!(p.offset_observable());
     /// assert!(SweepPlan::new(0.0, 300.0, vec![1200.0], 1).unwrap().offset_note().is_some());
     /// assert!(SweepPlan::new(0.0, 0.0, vec![1200.0], 2).is_err());
@@ -148,7 +152,10 @@ impl SweepPlan {
     #[must_use]
     pub fn feed(&self, k: usize) -> f64 {
         let n = self.feeds_mm_per_min.len().max(1);
-        self.feeds_mm_per_min.get(k % n).copied().unwrap_or(1.0)
+        self.feeds_mm_per_min
+            .get((k / 2) % n)
+            .copied()
+            .unwrap_or(1.0)
     }
 
     /// Clock seconds passes `k..` take at their feeds (ramps and dwell not counted).

@@ -58,6 +58,9 @@
 
 mod extended;
 pub mod stats;
+mod sweep;
+
+pub use sweep::run_sweep;
 
 use nalgebra::{Matrix2, Matrix3, Point2, SMatrix, SVector, Vector2, Vector3};
 
@@ -102,6 +105,9 @@ pub struct FaultTolerances {
     pub range_bias_mm: f64,
     /// |r − r_stated|, mm. Default: 0.5.
     pub radius_mm: f64,
+    /// Backlash (a direction-dependent position error) a sweep's offsets by speed imply,
+    /// mm. Default: 0.1.
+    pub backlash_mm: f64,
     /// Angle by which one stop (leave-one-out) or one half (split half) moves v, as a
     /// fraction of the solution's 1-σ cone. Default: 1.
     pub direction_fraction_of_sigma: f64,
@@ -114,6 +120,7 @@ impl Default for FaultTolerances {
             bow_mm: 0.3,
             range_bias_mm: 0.5,
             radius_mm: 0.5,
+            backlash_mm: 0.1,
             direction_fraction_of_sigma: 1.0,
         }
     }
@@ -174,6 +181,9 @@ pub enum DiagnosticError {
     /// The cancel flag was raised.
     #[error("cancelled")]
     Cancelled,
+    /// The check does not apply to this kind of session (the text says why).
+    #[error("{0}")]
+    NotApplicable(String),
 }
 
 /// v re-solved without one stop.
@@ -412,6 +422,33 @@ pub struct RadiusCheck {
     pub reason: String,
 }
 
+/// A sweep's time offset estimated separately at its slowest and fastest speed. A
+/// latency is one time, whatever the speed; a position error that depends on the direction
+/// of travel (backlash b: reports read b long moving back) looks, at one speed u, exactly
+/// like a latency of b/(2u) (with a rail origin shifted by b/2), so the offsets found at two
+/// speeds differ by (b/2)(1/u₁ − 1/u₂). At one speed the two cannot be told apart.
+#[derive(Debug, Clone, PartialEq)]
+pub struct OffsetBySpeed {
+    /// The two speeds, mm/s (slow, fast).
+    pub speeds_mm_s: [f64; 2],
+    /// τ at each, s.
+    pub offsets_s: [f64; 2],
+    /// Their 1-σ, s.
+    pub offset_sigmas_s: [f64; 2],
+    /// Revolutions at each.
+    pub revolutions: [usize; 2],
+    /// The backlash that explains the difference, mm (reports moving back read this long).
+    pub backlash_mm: f64,
+    /// Its 1-σ, mm.
+    pub backlash_sigma_mm: f64,
+    /// σ-equivalent of the difference.
+    pub sigmas: f64,
+    /// The verdict.
+    pub verdict: Verdict,
+    /// One sentence.
+    pub reason: String,
+}
+
 /// Every check; each may be unavailable (too little data, degenerate subset, cancelled).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Diagnostics {
@@ -421,6 +458,8 @@ pub struct Diagnostics {
     pub split_odd_even: Result<SplitHalf, DiagnosticError>,
     /// Lower/upper split.
     pub split_lower_upper: Result<SplitHalf, DiagnosticError>,
+    /// The time offset at two speeds (sweeps only; `None` for stop-and-go).
+    pub offset_by_speed: Option<Result<OffsetBySpeed, DiagnosticError>>,
     /// Rail scale.
     pub rail_scale: Result<RailScale, DiagnosticError>,
     /// Rail straightness.
@@ -482,7 +521,7 @@ impl Diagnostics {
                 s.reason.clone(),
             )
         };
-        vec![
+        let mut lines = vec![
             line("leave-one-stop-out", &self.leave_one_out, |l| {
                 (
                     format!("max {:.4}° (stop {})", l.max_angle_deg, l.worst_stop_index),
@@ -493,6 +532,24 @@ impl Diagnostics {
             }),
             line("split half (odd/even)", &self.split_odd_even, split),
             line("split half (lower/upper)", &self.split_lower_upper, split),
+        ];
+        if let Some(o) = &self.offset_by_speed {
+            lines.push(line("time offset by speed", o, |o| {
+                (
+                    format!(
+                        "{:.1}/{:.1} ms; backlash {:+.3} ± {:.3} mm",
+                        1e3 * o.offsets_s[0],
+                        1e3 * o.offsets_s[1],
+                        o.backlash_mm,
+                        o.backlash_sigma_mm
+                    ),
+                    o.sigmas,
+                    o.verdict,
+                    o.reason.clone(),
+                )
+            }));
+        }
+        lines.extend([
             line("rail scale", &self.rail_scale, |s| {
                 (
                     format!("{:.5} ± {:.5}", s.scale, s.sigma),
@@ -528,7 +585,8 @@ impl Diagnostics {
                     r.reason.clone(),
                 )
             }),
-        ]
+        ]);
+        lines
     }
 
     /// The worst verdict over the checks that could be computed (`Ok` when none could).
@@ -580,6 +638,7 @@ pub fn run_all_with_progress(
         leave_one_out,
         split_odd_even,
         split_lower_upper,
+        offset_by_speed: None,
         rail_scale,
         straightness,
         range_bias,
@@ -842,7 +901,6 @@ pub fn split_half(
         Split::LowerUpper => i < n / 2,
     };
     let start = solution.model();
-    let basis = solution.covariance.tangent_basis;
     let mut halves = Vec::with_capacity(2);
     for first in [true, false] {
         if opts.cancelled() {
@@ -859,8 +917,26 @@ pub fn split_half(
     }
     let (b_idx, b) = halves.pop().ok_or(DiagnosticError::Cancelled)?;
     let (a_idx, a) = halves.pop().ok_or(DiagnosticError::Cancelled)?;
+    Ok(compare_halves(
+        split,
+        (a_idx, &a),
+        (b_idx, &b),
+        solution,
+        opts,
+    ))
+}
+
+/// The split-half verdict on two half solutions (shared by stop-and-go and sweeps).
+fn compare_halves(
+    split: Split,
+    (a_idx, a): (Vec<usize>, &Solution),
+    (b_idx, b): (Vec<usize>, &Solution),
+    solution: &Solution,
+    opts: &DiagnosticOptions,
+) -> SplitHalf {
+    let basis = solution.covariance.tangent_basis;
     let delta = tangent_coords(&basis, &a.direction) - tangent_coords(&basis, &b.direction);
-    let combined = covariance_in(&a, &basis) + covariance_in(&b, &basis);
+    let combined = covariance_in(a, &basis) + covariance_in(b, &basis);
     let chi2 = mahalanobis2(&delta, &combined, 1e-12 * combined.trace().max(0.0));
     let sigmas = stats::sigmas_from_ln_p(stats::ln_chi2_2_upper(chi2));
     let angle = angle_deg(&a.direction, &b.direction);
@@ -879,7 +955,7 @@ pub fn split_half(
             "The lower and upper halves of the travel disagree: {angle:.4}° apart, {sigmas:.1}σ; the rail, the ball or its radius is not what the model assumes."
         ),
     };
-    Ok(SplitHalf {
+    SplitHalf {
         split,
         halves: [
             HalfSolve {
@@ -899,7 +975,7 @@ pub fn split_half(
         sigmas,
         verdict,
         reason,
-    })
+    }
 }
 
 /// A stop's own circle fit with its covariance.
@@ -1338,6 +1414,12 @@ pub fn radius_check(
         };
         joint::solve_from(stops, &solution.model(), &o)?
     };
+    Ok(radius_verdict(&free, stated, opts))
+}
+
+/// The radius verdict on a free-radius solution against the stated radius (shared by
+/// stop-and-go and sweeps).
+fn radius_verdict(free: &Solution, stated: f64, opts: &DiagnosticOptions) -> RadiusCheck {
     let sigma_mm = free.radius_sigma_mm.unwrap_or(0.0);
     let deviation = free.sphere_radius_mm - stated;
     let sigmas = stats::z_score(deviation, sigma_mm);
@@ -1361,7 +1443,7 @@ pub fn radius_check(
             if deviation > 0.0 { "long" } else { "short" }
         ),
     };
-    Ok(RadiusCheck {
+    RadiusCheck {
         stated_mm: stated,
         estimated_mm: free.sphere_radius_mm,
         sigma_mm,
@@ -1369,5 +1451,5 @@ pub fn radius_check(
         one_sided,
         verdict,
         reason,
-    })
+    }
 }
