@@ -24,7 +24,7 @@ use crate::model::{IterationRecord, Method};
 use crate::pipeline::{self, CalibrateOptions};
 use crate::report::{self, NominalCheck, ReportInput, ValidationInput};
 use crate::solver::assemble::Placement;
-use crate::solver::continuous::{paper_method_refusal, stop_residuals_at};
+use crate::solver::continuous::{OffsetChoice, paper_method_refusal, stop_residuals_at};
 use crate::solver::crlb::covariance_at;
 use crate::solver::diagnostics::{self, DiagnosticOptions};
 use crate::solver::geometry::{self, RailSphere, ResidualModel};
@@ -199,12 +199,42 @@ pub fn run(args: &ReportArgs, io: &mut Output<'_>) -> Result<(), CliError> {
         curves.push((label.as_str(), recs.as_slice()));
     }
 
-    if args.diagnostics && continuous.is_some() {
-        return Err(CliError::Input(
-            "--diagnostics: the checks model stop-and-go sessions and do not run on a continuous sweep yet".into(),
+    let diagnostics = if let (true, Some(data)) = (args.diagnostics, &continuous) {
+        // A sweep: re-solved with the continuous model, then its own checks.
+        let sweep = pipeline::solve_continuous(
+            session,
+            data,
+            stated_mm,
+            &CalibrateOptions {
+                method: Method::Joint,
+                ..opts.clone()
+            },
+            OffsetChoice::Estimate,
+            None,
+            &mut |_| {},
+        )
+        .map_err(|e| {
+            CliError::Solve(format!(
+                "{}: re-solving for the diagnostics: {e}",
+                loaded.source
+            ))
+        })?;
+        notes.push(format!(
+            "The diagnostics re-solved the sweep with the continuous model: v = [{:.6}, {:.6}, {:.6}] ± {:.4}°, τ {}.",
+            sweep.solution.direction.x,
+            sweep.solution.direction.y,
+            sweep.solution.direction.z,
+            sweep.solution.direction_sigma_deg,
+            sweep.time_offset
         ));
-    }
-    let diagnostics = if args.diagnostics {
+        let joint_opts = pipeline::joint_options(session, stated_mm, &opts, None);
+        Some(diagnostics::run_sweep(
+            data,
+            &sweep,
+            &DiagnosticOptions::new(joint_opts),
+            &mut |_, _, _| {},
+        ))
+    } else if args.diagnostics {
         let joint_opts = pipeline::joint_options(
             session,
             stated_mm,

@@ -235,8 +235,6 @@ struct Recorder {
     /// The lidar's revolution period, from receipts, for sources without per-return times.
     period: ReceiptPeriod,
     warned_untimed: bool,
-    /// Revolutions not kept because no report precedes them (the very first ones).
-    uncovered: usize,
 }
 
 /// A smoothed revolution period from consecutive receipts.
@@ -333,7 +331,6 @@ impl Run {
             taking: true,
             period: ReceiptPeriod::default(),
             warned_untimed: false,
-            uncovered: 0,
         };
         self.recent.clear();
         self.set_progress(progress(
@@ -387,10 +384,12 @@ impl Run {
             self.poll_commands()?;
             self.record_step(&mut rec, None)?;
         }
-        if !rec.pending.is_empty() || rec.uncovered > 0 {
+        // Revolutions that began before the first report are the recording's start, not a
+        // loss; one still waiting at the end is.
+        if !rec.pending.is_empty() {
             self.emit(SequencerEvent::Warning(format!(
-                "{} revolution(s) at the ends of the recording were not kept: no rail report brackets them",
-                rec.pending.len() + rec.uncovered
+                "the last {} revolution(s) were not kept: no rail report came after them",
+                rec.pending.len()
             )));
         }
         self.flush_track(&mut rec)?;
@@ -531,8 +530,8 @@ impl Run {
                 continue;
             };
             if first_report.is_none_or(|f| first < f) {
+                // Began before the rail's first report: before the recording, in effect.
                 rec.pending.pop_front();
-                rec.uncovered += 1;
                 continue;
             }
             if last > rec.last_report_s {
