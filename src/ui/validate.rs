@@ -17,6 +17,7 @@ use super::view3d::{CloudLayer, PolygonOverlay, Scene3d, View3d};
 use super::widgets;
 use crate::files;
 use crate::model::{Calibration, Session};
+use crate::solver::assemble::Placement;
 use crate::solver::measure::{self, MeasureOptions, Measurement, PairMeasurement, RailCloud};
 use crate::solver::planes::{PlaneFit, fit_plane};
 
@@ -278,6 +279,8 @@ impl Workbench {
             return;
         };
         let v = Vector3::from(cal.calibration.direction);
+        // A swept validation scan is placed on its track with the calibration's offset.
+        let time_offset = cal.calibration.time_offset;
         let opts = MeasureOptions {
             direction_sigma_deg: cal.calibration.direction_uncertainty_deg.max(0.0),
             planes: crate::pipeline::plane_options(
@@ -291,7 +294,10 @@ impl Workbench {
             .validate
             .job
             .start(&self.jobs, "measure", move |_: &Reporter<()>, _| {
-                let cloud = RailCloud::from_stops(&session.stops);
+                let placement = Placement::with_calibration(&session, time_offset.as_ref())
+                    .map_err(|e| e.to_string())?;
+                let cloud =
+                    RailCloud::from_session(&session, &placement).map_err(|e| e.to_string())?;
                 let m = measure::measure_cloud(&cloud, &v, &opts).map_err(|e| e.to_string())?;
                 Ok((m, Arc::new(cloud.assemble(&v))))
             });

@@ -591,3 +591,86 @@ fn a_continuous_sweep_is_solved_with_its_time_offset_and_exported_with_it() {
     assert_eq!(p.session_file.as_deref(), Some("sweep.session.json"));
     assert!(p.session_sha256.is_some());
 }
+
+/// The box swept continuously (the paper's box scene through the continuous simulator, a
+/// true offset of 20 ms) and a calibration with the true v and that offset, written to `dir`.
+fn swept_box_files(dir: &Path, offset_s: f64) -> (std::path::PathBuf, std::path::PathBuf) {
+    use railcal::sim::BoxOnTable;
+    use railcal::sim::continuous::{
+        ContinuousConfig, Sweep, continuous_scenario, try_simulate_continuous,
+    };
+    let b = BoxOnTable::paper();
+    let sweep = continuous_scenario("continuous").unwrap().sweep;
+    let cfg = ContinuousConfig {
+        base: b.config(),
+        sweep: Sweep {
+            start_mm: 0.0,
+            end_mm: 499.0,
+            ..sweep
+        },
+    };
+    let session = try_simulate_continuous(&cfg, 21).unwrap().0;
+    let scan = dir.join("box-sweep.session.json");
+    railcal::files::write_session(&scan, &session).unwrap();
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let mut cal =
+        railcal::files::read_calibration(&root.join("assets/box_validation.calib.json")).unwrap();
+    cal.direction = b.config().unit_direction().unwrap();
+    cal.time_offset = Some(railcal::model::TimeOffset {
+        offset_s,
+        uncertainty_s: Some(0.001),
+        estimated: true,
+    });
+    let calib = dir.join(format!("box-sweep-{offset_s}.calib.json"));
+    railcal::files::write_calibration(&calib, &cal).unwrap();
+    (scan, calib)
+}
+
+/// Validate measures a swept box with each return on the track at t + τ: with the right
+/// offset its side faces are thin; with the offset held at 0 the passes shear them apart.
+#[test]
+fn validate_places_a_swept_box_with_the_calibrations_offset() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut thickest_side = Vec::new();
+    for offset_s in [0.020, 0.0] {
+        let (scan, calib) = swept_box_files(dir.path(), offset_s);
+        let mut h = harness(fast_sim_settings(dir.path()));
+        click_tab(&mut h, Tab::Validate);
+        h.state_mut().validate_calibration_file(&calib);
+        step_until(&mut h, "the calibration to load", |a| !a.is_busy());
+        h.state_mut().validate_session_file(&scan);
+        step_until(&mut h, "the scan to load", |a| !a.is_busy());
+        h.get_by_label("Measure").click();
+        step_until(&mut h, "the measurement", |a| a.validate.result.is_some());
+        let (m, _) = h.state().validate.result.clone().unwrap();
+        // The table and the box top (other parallel pairs: the walls).
+        let height = h
+            .state()
+            .validate
+            .pairs()
+            .iter()
+            .filter_map(|p| p.distance_mm)
+            .min_by(|a, b| (a - 220.0).abs().total_cmp(&(b - 220.0).abs()))
+            .expect("a parallel pair (table and top)");
+        assert!(
+            (height - 220.0).abs() < 0.1,
+            "offset {offset_s}: height {height}"
+        );
+        // Faces not parallel to v (the box's sides) are seen once per pass.
+        let side = m
+            .planes
+            .iter()
+            .filter(|p| p.normal.dot(&m.direction).abs() > 0.3)
+            .map(|p| p.rms_mm)
+            .fold(0.0, f64::max);
+        thickest_side.push(side);
+    }
+    eprintln!(
+        "swept box, thickest side face RMS: τ = 20 ms {:.3} mm, τ = 0 {:.3} mm",
+        thickest_side[0], thickest_side[1]
+    );
+    // Held at 0, each side is two copies 2ẋτ·cos 45° = 0.57 mm apart: its variance grows by
+    // about (0.57/2)² = 0.08 mm² over the 0.8 mm noise.
+    let added = thickest_side[1].powi(2) - thickest_side[0].powi(2);
+    assert!(added > 0.03, "{thickest_side:?}: {added} mm² added");
+}
