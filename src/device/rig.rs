@@ -268,7 +268,10 @@ fn connect_serial(
     waker: Waker,
 ) -> Result<Rig, RigError> {
     let input = |s: String| RigError::Input(s);
+    // One clock for both devices: the lidar's returns and the rail's reports are timed on it.
+    let clock = Clock::real();
     let mut lidar_cfg = SerialLidarConfig::new(protocol, port);
+    lidar_cfg.clock = clock;
     if let Some(b) = baud {
         lidar_cfg.bauds = vec![b];
     }
@@ -279,7 +282,6 @@ fn connect_serial(
     // Read the lidar from now on (a GRBL controller may take seconds to answer).
     let lidar = LidarHandle::spawn(lidar, waker.clone())
         .map_err(|e| input(format!("starting the lidar thread: {e}")))?;
-    let clock = Clock::real();
     let (rail, rail_text) = match &choice.rail {
         RailChoice::Grbl {
             port: rail_port,

@@ -3,8 +3,9 @@
 //! [`SerialLidar`] owns the port, the protocol's decoder (or the RPLIDAR start-sequence
 //! driver) and a [`RevolutionAssembler`] with the unit's [`Mounting`]. Each call of
 //! [`SerialLidar::read_revolution`] reads 512-byte chunks with a short timeout, stamps
-//! each chunk with `Instant::now()`, feeds the decoder and the assembler, and returns
-//! the first complete revolution (the partial first one is dropped by the assembler). A
+//! each chunk with `Instant::now()` and the configured [`Clock`], feeds the decoder and the
+//! assembler, and returns the first complete revolution (the partial first one is dropped
+//! by the assembler). A
 //! read timeout is "no data yet"; any other read error is a disconnect; no valid frame
 //! for [`SerialLidarConfig::silence`] is reported as [`PortError::Silent`].
 //!
@@ -23,18 +24,30 @@
 //!   motor control (A1) is applied with
 //!   [`set_dtr_tolerant`]: a refusal (pseudo-terminals) becomes a warning in
 //!   [`SerialLidar::warnings`]. Dropping the lidar sends STOP and stops the motor.
+//!
+//! Every return is timed (`Scan::t_s`, seconds of [`SerialLidarConfig::clock`]) by a
+//! [`FrameStamper`] (see [`super::lidar::timing`]): each chunk is fed to the decoder byte by
+//! byte so that every frame's last byte is located in the chunk, and that byte's arrival
+//! (the chunk's stamp minus the transfer time of the bytes after it) times the frame.
+//! LDROBOT frames are then mapped by their own millisecond timestamps once that clock is
+//! locked; the other protocols are timed along the rotation.
 
 use std::collections::VecDeque;
 use std::time::{Duration, Instant};
 
+use super::clock::Clock;
 use super::lidar::delta2::Delta2Decoder;
-use super::lidar::ldrobot::LdDecoder;
+use super::lidar::ldrobot::{self, LdDecoder, LdFrame, LdMessage};
 use super::lidar::revolution::{Mounting, RevolutionAssembler};
 use super::lidar::rplidar::{
     Action, Measurement, ModeChoice, MotorControl, RplidarDriver, StartError,
 };
+use super::lidar::timing::{
+    DeviceStamp, FrameStamper, ReceiptConfig, StamperStats, byte_arrival_s, byte_time_s,
+    feed_located,
+};
 use super::lidar::ydlidar::{self, YdDecoder};
-use super::lidar::{Decoder, DecoderStats};
+use super::lidar::{Decoder, DecoderStats, LidarSample, ScanFrame};
 use super::port::{PortError, Protocol, SerialLink, bauds_text, set_dtr_tolerant};
 use super::source::{LidarSource, Revolution, SourceCounters, SourceError};
 use crate::model::{LidarInfo, Scan};
@@ -66,6 +79,9 @@ pub struct SerialLidarConfig {
     pub rplidar_motor: MotorControl,
     /// RPLIDAR scan mode. Default: [`ModeChoice::Best`].
     pub rplidar_mode: ModeChoice,
+    /// The clock every return is timed on (`Scan::t_s`, seconds of [`Clock::now_s`]); pass
+    /// the rig's. Default: [`Clock::real`] made with the config.
+    pub clock: Clock,
 }
 
 impl SerialLidarConfig {
@@ -81,6 +97,7 @@ impl SerialLidarConfig {
             silence: Duration::from_secs(2),
             rplidar_motor: MotorControl::Auto,
             rplidar_mode: ModeChoice::Best,
+            clock: Clock::real(),
         }
     }
 }
@@ -96,6 +113,8 @@ pub struct SerialLidarStats {
     pub revolutions: u64,
     /// Samples of the partial first revolution, dropped.
     pub partial_samples_dropped: u64,
+    /// How the frames were timed (since the baud rate was found).
+    pub timing: StamperStats,
 }
 
 /// The protocol engine behind the port.
@@ -138,44 +157,110 @@ impl Engine {
         }
     }
 
-    /// Feeds bytes; completed revolutions go to `out`.
-    fn feed(&mut self, bytes: &[u8], asm: &mut RevolutionAssembler, out: &mut Vec<Scan>) {
+    /// Feeds one chunk received at `chunk.received_s`; times every return and sends
+    /// completed revolutions to `out`.
+    fn feed(&mut self, bytes: &[u8], chunk: Chunk, sink: &mut Sink<'_>) {
         match self {
-            Self::Delta(d) => {
-                let mut frames = Vec::new();
-                d.feed(bytes, &mut frames);
-                for f in &frames {
-                    asm.push_frame(f, out);
-                }
-            }
-            Self::Ld(d) => {
-                let mut frames = Vec::new();
-                d.feed(bytes, &mut frames);
-                for f in &frames {
-                    asm.push_frame(f, out);
-                }
-            }
-            Self::Yd(d) => {
-                let mut frames = Vec::new();
-                d.feed(bytes, &mut frames);
-                for f in &frames {
-                    asm.push_frame(f, out);
-                }
-            }
-            Self::Rplidar(d) => {
-                let mut ms: Vec<Measurement> = Vec::new();
-                d.on_bytes(bytes, &mut ms);
-                push_measurements(&ms, asm, out);
+            Self::Delta(d) => feed_frames(d, bytes, chunk, |_| None, sink),
+            Self::Ld(d) => feed_frames(d, bytes, chunk, ld_device_stamp, sink),
+            Self::Yd(d) => feed_frames(d, bytes, chunk, |_| None, sink),
+            Self::Rplidar(d) => feed_rplidar(d, bytes, chunk, sink),
+        }
+    }
+}
+
+/// A chunk as received: when, how long, and the transfer time of one byte (host seconds).
+#[derive(Debug, Clone, Copy)]
+struct Chunk {
+    received_s: f64,
+    len: usize,
+    byte_time_s: f64,
+}
+
+impl Chunk {
+    /// When the chunk's byte `index` arrived.
+    fn arrival_s(&self, index: usize) -> f64 {
+        byte_arrival_s(self.received_s, self.len, index, self.byte_time_s)
+    }
+}
+
+/// Where timed samples go: the stamper, the assembler and the completed revolutions.
+struct Sink<'a> {
+    stamper: &'a mut FrameStamper,
+    assembler: &'a mut RevolutionAssembler,
+    out: &'a mut Vec<Scan>,
+}
+
+/// An LDROBOT measurement's timestamp and speed.
+fn ld_device_stamp(frame: &LdFrame) -> Option<DeviceStamp> {
+    match &frame.message {
+        LdMessage::Measurement(m) => Some(DeviceStamp {
+            timestamp_ms: m.timestamp_ms,
+            speed_deg_per_s: m.speed_deg_per_s,
+        }),
+        _ => None,
+    }
+}
+
+/// Decodes a chunk with a frame decoder, locating each frame's end, and times its returns.
+fn feed_frames<D: Decoder>(
+    decoder: &mut D,
+    bytes: &[u8],
+    chunk: Chunk,
+    device: impl Fn(&D::Frame) -> Option<DeviceStamp>,
+    sink: &mut Sink<'_>,
+) where
+    D::Frame: ScanFrame,
+{
+    let mut frames = Vec::new();
+    feed_located(bytes, |b, out| decoder.feed(b, out), &mut frames);
+    let mut times = Vec::new();
+    for (end, frame) in &frames {
+        times.clear();
+        sink.stamper.stamp_frame(
+            frame.samples(),
+            device(frame),
+            chunk.arrival_s(*end),
+            &mut times,
+        );
+        sink.assembler.push_frame_timed(frame, &times, sink.out);
+    }
+}
+
+/// Decodes a chunk with the RPLIDAR driver; the measurements completed by one byte are
+/// timed as one frame.
+fn feed_rplidar(driver: &mut RplidarDriver, bytes: &[u8], chunk: Chunk, sink: &mut Sink<'_>) {
+    let mut located: Vec<(usize, Measurement)> = Vec::new();
+    feed_located(bytes, |b, out| driver.on_bytes(b, out), &mut located);
+    let mut samples: Vec<LidarSample> = Vec::new();
+    let mut times = Vec::new();
+    for group in located.chunk_by(|a, b| a.0 == b.0) {
+        let Some(&(end, _)) = group.first() else {
+            continue;
+        };
+        samples.clear();
+        samples.extend(group.iter().map(|(_, m)| m.to_sample()));
+        times.clear();
+        sink.stamper
+            .stamp_frame(&samples, None, chunk.arrival_s(end), &mut times);
+        for ((_, m), (s, t)) in group.iter().zip(samples.iter().zip(&times)) {
+            if let Some(scan) = sink.assembler.push_timed(*s, Some(*t), m.new_revolution) {
+                sink.out.push(scan);
             }
         }
     }
 }
 
-fn push_measurements(ms: &[Measurement], asm: &mut RevolutionAssembler, out: &mut Vec<Scan>) {
-    for m in ms {
-        if let Some(scan) = asm.push(m.to_sample(), m.new_revolution) {
-            out.push(scan);
-        }
+/// The stamper for a protocol: LDROBOT frames carry a millisecond clock; the others are
+/// timed by receipt along the rotation.
+fn fresh_stamper(protocol: Protocol, clock: &Clock) -> FrameStamper {
+    match protocol {
+        Protocol::Ld06 => FrameStamper::device_clock(
+            ldrobot::TIMESTAMP_WRAP_MS,
+            ReceiptConfig::default(),
+            clock.speed(),
+        ),
+        _ => FrameStamper::receipt(ReceiptConfig::default(), clock.speed()),
     }
 }
 
@@ -186,6 +271,8 @@ pub struct SerialLidar {
     baud: u32,
     engine: Engine,
     assembler: RevolutionAssembler,
+    clock: Clock,
+    stamper: FrameStamper,
     ready: VecDeque<(Scan, Instant)>,
     buf: Vec<u8>,
     bytes_received: u64,
@@ -236,6 +323,8 @@ impl SerialLidar {
             baud: first_baud,
             engine,
             assembler: RevolutionAssembler::new(cfg.mounting),
+            clock: cfg.clock,
+            stamper: fresh_stamper(cfg.protocol, &cfg.clock),
             ready: VecDeque::new(),
             buf: vec![0; CHUNK_BYTES],
             bytes_received: 0,
@@ -275,6 +364,7 @@ impl SerialLidar {
                 reason: "not a lidar protocol".to_owned(),
             })?;
             self.assembler = RevolutionAssembler::new(cfg.mounting);
+            self.stamper = fresh_stamper(cfg.protocol, &self.clock);
             self.ready.clear();
             let deadline = Instant::now() + cfg.detect_window;
             let mut bytes_here = 0u64;
@@ -370,9 +460,18 @@ impl SerialLidar {
                         if n > 0 {
                             got_bytes = true;
                             self.bytes_received += n as u64;
-                            let mut ms = Vec::new();
-                            driver.on_bytes(self.buf.get(..n).unwrap_or_default(), &mut ms);
-                            push_measurements(&ms, &mut self.assembler, &mut scans);
+                            let chunk = Chunk {
+                                received_s: self.clock.now_s(),
+                                len: n,
+                                byte_time_s: byte_time_s(self.baud, self.clock.speed()),
+                            };
+                            let mut sink = Sink {
+                                stamper: &mut self.stamper,
+                                assembler: &mut self.assembler,
+                                out: &mut scans,
+                            };
+                            let bytes = self.buf.get(..n).unwrap_or_default();
+                            feed_rplidar(driver, bytes, chunk, &mut sink);
                         }
                         let next = driver.next_action();
                         // Still the same wait: keep its deadline (stray bytes do not restart it).
@@ -432,10 +531,20 @@ impl SerialLidar {
         let n = self.link.read_timeout(&mut self.buf, wait)?;
         if n > 0 {
             let stamp = Instant::now();
+            let chunk = Chunk {
+                received_s: self.clock.now_s(),
+                len: n,
+                byte_time_s: byte_time_s(self.baud, self.clock.speed()),
+            };
             self.bytes_received += n as u64;
             let mut scans = Vec::new();
             let bytes = self.buf.get(..n).unwrap_or_default();
-            self.engine.feed(bytes, &mut self.assembler, &mut scans);
+            let mut sink = Sink {
+                stamper: &mut self.stamper,
+                assembler: &mut self.assembler,
+                out: &mut scans,
+            };
+            self.engine.feed(bytes, chunk, &mut sink);
             self.ready.extend(scans.into_iter().map(|s| (s, stamp)));
             let ok = self.engine.stats().frames_ok;
             if ok > self.last_frames_ok {
@@ -485,6 +594,7 @@ impl SerialLidar {
             bytes_received: self.bytes_received,
             revolutions: a.revolutions,
             partial_samples_dropped: a.partial_samples_dropped,
+            timing: self.stamper.stats(),
         }
     }
 

@@ -23,6 +23,7 @@ mod lidar_ldrobot;
 mod lidar_revolution;
 mod lidar_rplidar;
 mod lidar_rplidar_modes;
+mod lidar_timing;
 mod lidar_ydlidar;
 mod measure_box;
 mod measure_cli;

@@ -34,6 +34,7 @@ pub struct DecoderStats {
 pub mod delta2;
 pub mod ldrobot;
 pub mod revolution;
+pub mod timing;
 pub mod ydlidar;
 
 /// A sans-IO lidar decoder: bytes in, frames out, in the order they arrived.

@@ -27,7 +27,10 @@
 //! Everything before the first boundary is a partial revolution and is dropped (counted),
 //! even when it happens to start exactly at 0°.
 //!
-//! Within a [`Scan`] the returns keep their measurement order.
+//! Within a [`Scan`] the returns keep their measurement order. Samples pushed with a time
+//! ([`RevolutionAssembler::push_timed`], e.g. from [`super::timing::FrameStamper`]) fill
+//! the scan's `t_s` in step with `angle_deg`; a revolution that holds a sample without a
+//! time has no `t_s`.
 
 use super::{LidarSample, ScanFrame, normalize_deg};
 use crate::model::{LidarInfo, Scan};
@@ -156,8 +159,9 @@ pub struct RevolutionAssembler {
     last: Option<(f64, f64)>,
     /// Unwrapped angle of the first sample.
     first_u: f64,
-    /// Samples seen while the direction is undecided: (sample, unwrapped angle, start mark).
-    undecided: Vec<(LidarSample, f64, bool)>,
+    /// Samples seen while the direction is undecided: (sample, time, unwrapped angle,
+    /// start mark).
+    undecided: Vec<(LidarSample, Option<f64>, f64, bool)>,
     /// Whether the current revolution is the partial first one.
     in_first_partial: bool,
     current: Scan,
@@ -197,9 +201,20 @@ impl RevolutionAssembler {
     /// Adds every sample of `frame`, the protocol's start mark applying to its first sample,
     /// and appends completed revolutions to `out`.
     pub fn push_frame<F: ScanFrame + ?Sized>(&mut self, frame: &F, out: &mut Vec<Scan>) {
+        self.push_frame_timed(frame, &[], out);
+    }
+
+    /// As [`RevolutionAssembler::push_frame`], sample i timed `t_s[i]` (samples past the
+    /// end of `t_s` untimed).
+    pub fn push_frame_timed<F: ScanFrame + ?Sized>(
+        &mut self,
+        frame: &F,
+        t_s: &[f64],
+        out: &mut Vec<Scan>,
+    ) {
         let mut mark = frame.starts_revolution();
-        for s in frame.samples() {
-            if let Some(scan) = self.push(*s, mark) {
+        for (i, s) in frame.samples().iter().enumerate() {
+            if let Some(scan) = self.push_timed(*s, t_s.get(i).copied(), mark) {
                 out.push(scan);
             }
             mark = false;
@@ -210,6 +225,18 @@ impl RevolutionAssembler {
     /// start mark, `false` where it has none. Returns the revolution this sample completes,
     /// if any.
     pub fn push(&mut self, sample: LidarSample, starts_revolution: bool) -> Option<Scan> {
+        self.push_timed(sample, None, starts_revolution)
+    }
+
+    /// As [`RevolutionAssembler::push`], with the sample's time (seconds on the session's
+    /// clock) stored in the scan's `t_s`. Times must come non-decreasing for the scan's
+    /// `t_s` to be.
+    pub fn push_timed(
+        &mut self,
+        sample: LidarSample,
+        t_s: Option<f64>,
+        starts_revolution: bool,
+    ) -> Option<Scan> {
         if !sample.angle_deg.is_finite() {
             self.stats.invalid_samples_dropped += 1;
             return None;
@@ -233,7 +260,7 @@ impl RevolutionAssembler {
             ..sample
         };
         match self.sweep {
-            Sweep::Decided { .. } => self.place(sample, u, starts_revolution),
+            Sweep::Decided { .. } => self.place(sample, t_s, u, starts_revolution),
             Sweep::Undecided => {
                 if self.undecided.len() >= MAX_SAMPLES_PER_REVOLUTION {
                     // Not turning: start over from this sample.
@@ -241,7 +268,7 @@ impl RevolutionAssembler {
                     self.undecided.clear();
                     self.first_u = u;
                 }
-                self.undecided.push((sample, u, starts_revolution));
+                self.undecided.push((sample, t_s, u, starts_revolution));
                 if (u - self.first_u).abs() < DIRECTION_SWEEP_DEG {
                     return None;
                 }
@@ -253,8 +280,8 @@ impl RevolutionAssembler {
                 };
                 // At most one revolution can end within the first DIRECTION_SWEEP_DEG.
                 let mut done = None;
-                for (s, u, mark) in std::mem::take(&mut self.undecided) {
-                    if let Some(scan) = self.place(s, u, mark) {
+                for (s, t, u, mark) in std::mem::take(&mut self.undecided) {
+                    if let Some(scan) = self.place(s, t, u, mark) {
                         done = Some(scan);
                     }
                 }
@@ -264,7 +291,7 @@ impl RevolutionAssembler {
     }
 
     /// Files one sample once the direction is known.
-    fn place(&mut self, sample: LidarSample, u: f64, mark: bool) -> Option<Scan> {
+    fn place(&mut self, sample: LidarSample, t_s: Option<f64>, u: f64, mark: bool) -> Option<Scan> {
         let Sweep::Decided {
             sign,
             next_boundary,
@@ -302,6 +329,16 @@ impl RevolutionAssembler {
             self.current = empty_scan();
             self.in_first_partial = true;
         }
+        // A revolution is timed when its first sample is; one untimed sample untimes it.
+        match (t_s, self.current.angle_deg.is_empty()) {
+            (Some(t), true) => self.current.t_s = Some(vec![t]),
+            (Some(t), false) => {
+                if let Some(times) = self.current.t_s.as_mut() {
+                    times.push(t);
+                }
+            }
+            (None, _) => self.current.t_s = None,
+        }
         self.current
             .angle_deg
             .push(self.mounting.apply_deg(sample.angle_deg));
@@ -324,7 +361,7 @@ fn empty_scan() -> Scan {
 }
 
 /// A difference of angles taken into (−180°, 180°].
-fn wrap_step(diff_deg: f64) -> f64 {
+pub(crate) fn wrap_step(diff_deg: f64) -> f64 {
     // Differences of two angles in [0, 360) lie in (−360, 360): no division needed there.
     let d = if (0.0..360.0).contains(&diff_deg) {
         diff_deg
