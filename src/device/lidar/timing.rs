@@ -43,15 +43,23 @@
 //! outliers do not move it; the slope b follows clock drift (±100 ppm is 18 ms over a
 //! 3-minute sweep, and it is absorbed) because the window slides.
 //!
+//! For the rotation the slope (the period) comes from this LP over
+//! [`ReceiptConfig::window_turns`], but the line is then shifted to touch the lowest of
+//! the newest [`ReceiptConfig::anchor_turns`] only ([`LowerEnvelope::new`]'s anchor), so
+//! that a slowly changing motor speed is followed.
+//!
 //! The return's time is then the line at the return's own x: a + b·x. What remains:
 //! - the least delay in the window (the adapter's minimum latency, a constant);
 //! - with a device clock: its quantisation (LDROBOT: 1 ms steps; the envelope hugs the
 //!   low edge of the step, so [`DeviceClockMapper`] maps the step's middle, leaving a
 //!   uniform ±0.5 ms, σ ≈ 0.29 ms);
 //! - with the rotation as the clock: how far the motor's speed wanders from constant
-//!   within the window (the line is straight over [`ReceiptConfig::window_turns`]
-//!   turns). A motor whose speed is held within 1 % wanders by well under a millisecond
-//!   over a revolution.
+//!   within the window, and how rarely a bursty adapter delivers a frame with almost no
+//!   delay. On synthetic streams (tests/suite/lidar_timing.rs) a steady 10 Hz Delta-2
+//!   behind adapters flushing every 1–16 ms is timed to 0.3–1.0 ms RMS (max 1–4 ms),
+//!   where stamping each return with its chunk's receipt is 8–12 ms RMS; a ±1 % speed
+//!   wander over a 2 s cycle costs about 2 ms RMS (max 6 ms). A device clock has
+//!   neither problem, which is why it is preferred where the protocol has one.
 //!
 //! # A frame's returns
 //!
@@ -66,7 +74,9 @@
 //!
 //! [`TrackedLine`] gates each new pair against the current line: a pair more than
 //! [`TrackConfig::max_early_s`] below it or more than the late bound above it is not used
-//! (the caller falls back to the raw receipt for that frame). While the line is not
+//! for the line ([`Verdict`]). A late frame is still timed by the rotation line (its angle
+//! is the device's word, only its delivery was late); an early one, and any frame the
+//! device clock rejects, falls back to the next kind of time. While the line is not
 //! locked yet, an early pair only means the earlier ones were late, and learning starts
 //! over from it. Once locked, rejections that persist (at least
 //! [`TrackConfig::relock_after`] pairs over [`TrackConfig::relock_after_s`] of host time)
@@ -179,10 +189,14 @@ impl Line {
 }
 
 /// The LP line under a sliding window of points (see the module docs): points (x, h) with
-/// x strictly increasing, at most `span` apart in x.
+/// x strictly increasing, at most `span` apart in x. With an anchor span, the line keeps
+/// the LP slope but is lowered or raised to touch the newest points only (those within the
+/// anchor span of the last): a clock whose rate wanders (a motor) is followed more
+/// closely than one straight line over the whole window can.
 #[derive(Debug, Clone)]
 pub struct LowerEnvelope {
     span: f64,
+    anchor_span: Option<f64>,
     points: VecDeque<(f64, f64)>,
     /// The fit of the current points, when it is up to date.
     fitted: Option<Option<Line>>,
@@ -190,11 +204,13 @@ pub struct LowerEnvelope {
 }
 
 impl LowerEnvelope {
-    /// An empty window keeping points at most `span` apart in x.
+    /// An empty window keeping points at most `span` apart in x, the line anchored on the
+    /// last `anchor_span` of them (`None`: the LP line itself).
     #[must_use]
-    pub fn new(span: f64) -> Self {
+    pub fn new(span: f64, anchor_span: Option<f64>) -> Self {
         Self {
             span,
+            anchor_span,
             points: VecDeque::new(),
             fitted: None,
             hull: Vec::new(),
@@ -294,10 +310,34 @@ impl LowerEnvelope {
             return None;
         };
         let slope = (hb - ha) / (xb - xa);
-        slope.is_finite().then_some(Line {
+        if !slope.is_finite() {
+            return None;
+        }
+        let lp = Line {
             x0: xa + x_ref,
             h0: ha + h_ref,
             slope,
+        };
+        let (Some(anchor_span), Some((x_last, _))) = (self.anchor_span, self.last()) else {
+            return Some(lp);
+        };
+        // The lowest of the newest points under the LP slope.
+        let (x0, h0) = self
+            .points
+            .iter()
+            .rev()
+            .take_while(|p| x_last - p.0 <= anchor_span)
+            .fold((lp.x0, f64::INFINITY), |best, &(x, h)| {
+                if h - lp.at(x) < best.1 - lp.at(best.0) {
+                    (x, h)
+                } else {
+                    best
+                }
+            });
+        Some(if h0.is_finite() {
+            Line { x0, h0, slope }
+        } else {
+            lp
         })
     }
 }
@@ -307,6 +347,8 @@ impl LowerEnvelope {
 pub struct TrackConfig {
     /// Window of the envelope, x units.
     pub window: f64,
+    /// Span of the newest points the line is anchored on, x units (`None`: the LP line).
+    pub anchor: Option<f64>,
     /// The line is used once its window spans this much, x units.
     pub lock_span: f64,
     /// Host seconds per x unit expected before two points give a slope (`None`: unknown,
@@ -331,6 +373,7 @@ impl TrackConfig {
     pub fn device_clock(clock_speed: f64) -> Self {
         Self {
             window: 4.0,
+            anchor: None,
             lock_span: 1.0,
             nominal_slope: Some(clock_speed),
             max_early_s: 0.05 * clock_speed,
@@ -346,6 +389,7 @@ impl TrackConfig {
     pub fn rotation(cfg: ReceiptConfig, clock_speed: f64) -> Self {
         Self {
             window: cfg.window_turns,
+            anchor: Some(cfg.anchor_turns),
             lock_span: cfg.lock_turns,
             nominal_slope: None,
             max_early_s: 0.05 * clock_speed,
@@ -411,7 +455,7 @@ impl TrackedLine {
     pub fn new(cfg: TrackConfig) -> Self {
         Self {
             cfg,
-            envelope: LowerEnvelope::new(cfg.window),
+            envelope: LowerEnvelope::new(cfg.window, cfg.anchor),
             locked: false,
             rejected: Vec::new(),
             stats: TrackStats::default(),
@@ -576,8 +620,11 @@ impl DeviceClockMapper {
 /// Settings of receipt timing with the rotation as the clock.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ReceiptConfig {
-    /// The envelope's window, turns. Default: 8.
+    /// The envelope's window (its slope, the rotation period, is fitted over it), turns.
+    /// Default: 16.
     pub window_turns: f64,
+    /// The line is anchored on the newest this many turns. Default: 4.
+    pub anchor_turns: f64,
     /// Turns in the window before its line is used. Default: 1.
     pub lock_turns: f64,
 }
@@ -585,7 +632,8 @@ pub struct ReceiptConfig {
 impl Default for ReceiptConfig {
     fn default() -> Self {
         Self {
-            window_turns: 8.0,
+            window_turns: 16.0,
+            anchor_turns: 4.0,
             lock_turns: 1.0,
         }
     }
@@ -769,7 +817,7 @@ mod tests {
 
     #[test]
     fn envelope_of_a_line_with_positive_noise_is_the_line() {
-        let mut e = LowerEnvelope::new(100.0);
+        let mut e = LowerEnvelope::new(100.0, None);
         for k in 0..200 {
             let x = f64::from(k) * 0.1;
             // Every third point exactly on h = 2 + 0.5x, the others above it.
@@ -791,13 +839,13 @@ mod tests {
 
     #[test]
     fn envelope_window_slides() {
-        let mut e = LowerEnvelope::new(1.0);
+        let mut e = LowerEnvelope::new(1.0, None);
         for k in 0..100 {
             e.push(f64::from(k) * 0.1, f64::from(k));
         }
         assert!(e.x_span() <= 1.0 + 1e-12);
         assert!(e.len() <= 11);
-        let mut one = LowerEnvelope::new(1.0);
+        let mut one = LowerEnvelope::new(1.0, None);
         one.push(0.0, 0.0);
         assert!(one.line().is_none());
     }
