@@ -29,6 +29,8 @@
 //! [`FrameStamper`] (see [`super::lidar::timing`]): each chunk is fed to the decoder byte by
 //! byte so that every frame's last byte is located in the chunk, and that byte's arrival
 //! (the chunk's stamp minus the transfer time of the bytes after it) times the frame.
+//! (YDLIDAR chunks are fed whole, as its decoder's width detection expects: the chunk's
+//! last frame is located exactly, the earlier ones get its arrival, an upper bound.)
 //! LDROBOT frames are then mapped by their own millisecond timestamps once that clock is
 //! locked; the other protocols are timed along the rotation.
 
@@ -44,7 +46,7 @@ use super::lidar::rplidar::{
 };
 use super::lidar::timing::{
     DeviceStamp, FrameStamper, ReceiptConfig, StamperStats, byte_arrival_s, byte_time_s,
-    feed_located,
+    feed_located, feed_whole_located,
 };
 use super::lidar::ydlidar::{self, YdDecoder};
 use super::lidar::{Decoder, DecoderStats, LidarSample, ScanFrame};
@@ -161,9 +163,10 @@ impl Engine {
     /// completed revolutions to `out`.
     fn feed(&mut self, bytes: &[u8], chunk: Chunk, sink: &mut Sink<'_>) {
         match self {
-            Self::Delta(d) => feed_frames(d, bytes, chunk, |_| None, sink),
-            Self::Ld(d) => feed_frames(d, bytes, chunk, ld_device_stamp, sink),
-            Self::Yd(d) => feed_frames(d, bytes, chunk, |_| None, sink),
+            Self::Delta(d) => feed_frames(d, bytes, chunk, Locate::Bytewise, |_| None, sink),
+            Self::Ld(d) => feed_frames(d, bytes, chunk, Locate::Bytewise, ld_device_stamp, sink),
+            // Its width detection looks past a packet: fed whole, as it expects.
+            Self::Yd(d) => feed_frames(d, bytes, chunk, Locate::Whole, |_| None, sink),
             Self::Rplidar(d) => feed_rplidar(d, bytes, chunk, sink),
         }
     }
@@ -202,18 +205,31 @@ fn ld_device_stamp(frame: &LdFrame) -> Option<DeviceStamp> {
     }
 }
 
+/// How a chunk's frames are located in it.
+#[derive(Debug, Clone, Copy)]
+enum Locate {
+    /// Exactly, feeding one byte at a time ([`feed_located`]).
+    Bytewise,
+    /// Fed whole; the chunk's last frame exactly, the others bounded ([`feed_whole_located`]).
+    Whole,
+}
+
 /// Decodes a chunk with a frame decoder, locating each frame's end, and times its returns.
 fn feed_frames<D: Decoder>(
     decoder: &mut D,
     bytes: &[u8],
     chunk: Chunk,
+    locate: Locate,
     device: impl Fn(&D::Frame) -> Option<DeviceStamp>,
     sink: &mut Sink<'_>,
 ) where
     D::Frame: ScanFrame,
 {
     let mut frames = Vec::new();
-    feed_located(bytes, |b, out| decoder.feed(b, out), &mut frames);
+    match locate {
+        Locate::Bytewise => feed_located(bytes, |b, out| decoder.feed(b, out), &mut frames),
+        Locate::Whole => feed_whole_located(decoder, bytes, &mut frames),
+    }
     let mut times = Vec::new();
     for (end, frame) in &frames {
         times.clear();

@@ -169,6 +169,26 @@ pub fn feed_located<T>(
     }
 }
 
+/// For a decoder that may pick a different frame depending on how much it is given at once
+/// (the YDLIDAR decoder tells its two sample widths apart by looking past a packet): feeds
+/// `bytes` whole, and tags every frame it completes with the index of the last byte it
+/// consumed (the chunk's length less what it holds back). Exact for the chunk's last
+/// frame (skipped bytes after it aside); later than the truth for the ones before, which
+/// is an upper bound like every receipt, and the envelope keeps to the tight ones.
+pub fn feed_whole_located<D: super::Decoder>(
+    decoder: &mut D,
+    bytes: &[u8],
+    out: &mut Vec<(usize, D::Frame)>,
+) {
+    let mut frames = Vec::new();
+    decoder.feed(bytes, &mut frames);
+    let end = bytes
+        .len()
+        .saturating_sub(decoder.buffered_len())
+        .saturating_sub(1);
+    out.extend(frames.into_iter().map(|f| (end, f)));
+}
+
 /// A line h = h0 + slope·(x − x0).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Line {
