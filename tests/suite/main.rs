@@ -10,6 +10,7 @@ mod device_cli;
 mod device_pty_capture;
 mod device_pty_lidar;
 mod device_pty_rail;
+mod device_pty_timing;
 mod device_runtime;
 mod diagnostics;
 mod files_calibration;
