@@ -16,7 +16,7 @@ use railcal::device::lidar::ldrobot::{
 use railcal::device::lidar::revolution::{Mounting, RevolutionAssembler};
 use railcal::device::lidar::timing::{
     DeviceClockMapper, DeviceStamp, FrameStamper, ReceiptConfig, TrackConfig, byte_arrival_s,
-    feed_located,
+    feed_located, feed_whole_located,
 };
 use railcal::device::lidar::{Decoder, LidarSample, ScanFrame};
 use railcal::model::Scan;
@@ -594,6 +594,35 @@ fn located_frames_are_the_frames_of_one_feed() {
             bytes[*end]
         );
     }
+}
+
+/// Fed whole, every frame of a chunk is tagged with where the consumed bytes end: exactly
+/// the last frame's last byte when a partial frame follows it.
+#[test]
+fn whole_chunks_locate_their_last_frame() {
+    let mut bytes = Vec::new();
+    for p in 0..5u32 {
+        bytes.extend(ld_packet(p * 900, p as u16, 3600));
+    }
+    let cut = 3 * ldrobot::MEASUREMENT_LEN + 10;
+    let mut d = LdDecoder::new();
+    let mut located = Vec::new();
+    feed_whole_located(&mut d, &bytes[..cut], &mut located);
+    assert_eq!(located.len(), 3);
+    assert!(
+        located
+            .iter()
+            .all(|(end, _)| *end == 3 * ldrobot::MEASUREMENT_LEN - 1)
+    );
+    located.clear();
+    feed_whole_located(&mut d, &bytes[cut..], &mut located);
+    assert_eq!(located.len(), 2);
+    assert_eq!(located[1].0, bytes.len() - cut - 1);
+    // Nothing completed: nothing tagged, whatever the chunk.
+    located.clear();
+    feed_whole_located(&mut d, &[], &mut located);
+    feed_whole_located(&mut d, &[0x54], &mut located);
+    assert!(located.is_empty());
 }
 
 #[test]

@@ -119,6 +119,8 @@ use super::{LidarSample, normalize_deg};
 pub const BITS_PER_BYTE: f64 = 10.0;
 /// Most points one [`LowerEnvelope`] keeps (bounds the cost of a fit).
 pub const MAX_ENVELOPE_POINTS: usize = 4096;
+/// A [`LowerEnvelope`] refits its LP line once this fraction (1/n) of its points is new.
+pub const LP_REFIT_FRACTION: usize = 16;
 /// LDROBOT timestamps count milliseconds.
 pub const DEVICE_TICK_S: f64 = 1.0e-3;
 
@@ -218,7 +220,10 @@ pub struct LowerEnvelope {
     span: f64,
     anchor_span: Option<f64>,
     points: VecDeque<(f64, f64)>,
-    /// The fit of the current points, when it is up to date.
+    /// The LP line and the points added since it was fitted.
+    lp: Option<Line>,
+    added_since_lp: usize,
+    /// The line of the current points, when it is up to date.
     fitted: Option<Option<Line>>,
     hull: Vec<(f64, f64)>,
 }
@@ -232,6 +237,8 @@ impl LowerEnvelope {
             span,
             anchor_span,
             points: VecDeque::new(),
+            lp: None,
+            added_since_lp: 0,
             fitted: None,
             hull: Vec::new(),
         }
@@ -240,6 +247,7 @@ impl LowerEnvelope {
     /// Forgets every point.
     pub fn clear(&mut self) {
         self.points.clear();
+        self.lp = None;
         self.fitted = None;
     }
 
@@ -258,6 +266,7 @@ impl LowerEnvelope {
         {
             self.points.pop_front();
         }
+        self.added_since_lp += 1;
         self.fitted = None;
         true
     }
@@ -289,18 +298,52 @@ impl LowerEnvelope {
         }
     }
 
-    /// The LP line: the lower-hull edge over the window's mean x. `None` with fewer than
-    /// two points.
+    /// The line: the lower-hull edge over the window's mean x (anchored, with an anchor
+    /// span). `None` with fewer than two points. The hull is O(N), so the LP line is
+    /// refitted once 1/[`LP_REFIT_FRACTION`] of the window is new (the line changes slowly
+    /// over a window); the anchor follows every point.
     pub fn line(&mut self) -> Option<Line> {
         if let Some(fit) = self.fitted {
             return fit;
         }
-        let fit = self.fit();
+        if self.lp.is_none() || self.added_since_lp * LP_REFIT_FRACTION >= self.points.len() {
+            self.lp = self.fit_lp();
+            self.added_since_lp = 0;
+        }
+        let fit = self.lp.map(|lp| self.anchored(lp));
         self.fitted = Some(fit);
         fit
     }
 
-    fn fit(&mut self) -> Option<Line> {
+    /// The LP line lowered or raised (same slope) to the lowest of the newest points.
+    fn anchored(&self, lp: Line) -> Line {
+        let (Some(anchor_span), Some((x_last, _))) = (self.anchor_span, self.last()) else {
+            return lp;
+        };
+        let (x0, h0) = self
+            .points
+            .iter()
+            .rev()
+            .take_while(|p| x_last - p.0 <= anchor_span)
+            .fold((lp.x0, f64::INFINITY), |best, &(x, h)| {
+                if h - lp.at(x) < best.1 - lp.at(best.0) {
+                    (x, h)
+                } else {
+                    best
+                }
+            });
+        if h0.is_finite() {
+            Line {
+                x0,
+                h0,
+                slope: lp.slope,
+            }
+        } else {
+            lp
+        }
+    }
+
+    fn fit_lp(&mut self) -> Option<Line> {
         let &(x_ref, h_ref) = self.points.front()?;
         if self.points.len() < 2 {
             return None;
@@ -330,34 +373,10 @@ impl LowerEnvelope {
             return None;
         };
         let slope = (hb - ha) / (xb - xa);
-        if !slope.is_finite() {
-            return None;
-        }
-        let lp = Line {
+        slope.is_finite().then_some(Line {
             x0: xa + x_ref,
             h0: ha + h_ref,
             slope,
-        };
-        let (Some(anchor_span), Some((x_last, _))) = (self.anchor_span, self.last()) else {
-            return Some(lp);
-        };
-        // The lowest of the newest points under the LP slope.
-        let (x0, h0) = self
-            .points
-            .iter()
-            .rev()
-            .take_while(|p| x_last - p.0 <= anchor_span)
-            .fold((lp.x0, f64::INFINITY), |best, &(x, h)| {
-                if h - lp.at(x) < best.1 - lp.at(best.0) {
-                    (x, h)
-                } else {
-                    best
-                }
-            });
-        Some(if h0.is_finite() {
-            Line { x0, h0, slope }
-        } else {
-            lp
         })
     }
 }
