@@ -38,9 +38,13 @@ fn revolutions(lidar: &mut SerialLidar, n: usize) -> Vec<Scan> {
     out
 }
 
-/// Every decoded return sits at a beam of the scene with the scene's range.
+/// Every decoded return sits at a beam of the scene with the scene's range, and has its
+/// time (non-decreasing).
 fn assert_matches_scene(scan: &Scan, truth: &Scan, tol_mm: f64, mounting: Mounting) {
     assert_eq!(scan.range_mm.len(), BEAMS, "one full revolution");
+    let t = scan.t_s.as_ref().expect("a serial lidar times every return");
+    assert_eq!(t.len(), BEAMS);
+    assert!(t.windows(2).all(|w| w[1] >= w[0]), "non-decreasing times");
     let mut compared = 0;
     for (a, r) in scan.angle_deg.iter().zip(&scan.range_mm) {
         // Undo the mounting to find the device angle.
