@@ -42,7 +42,10 @@ fn revolutions(lidar: &mut SerialLidar, n: usize) -> Vec<Scan> {
 /// time (non-decreasing).
 fn assert_matches_scene(scan: &Scan, truth: &Scan, tol_mm: f64, mounting: Mounting) {
     assert_eq!(scan.range_mm.len(), BEAMS, "one full revolution");
-    let t = scan.t_s.as_ref().expect("a serial lidar times every return");
+    let t = scan
+        .t_s
+        .as_ref()
+        .expect("a serial lidar times every return");
     assert_eq!(t.len(), BEAMS);
     assert!(t.windows(2).all(|w| w[1] >= w[0]), "non-decreasing times");
     let mut compared = 0;

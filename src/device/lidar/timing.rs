@@ -1,7 +1,8 @@
 //! Return timing: when each lidar return was measured, in seconds of the host's clock.
 //!
 //! Sans-IO like the decoders: the caller reads a chunk, stamps it with the host clock and
-//! says where in the chunk each frame ended ([`feed_located`]); nothing here reads a clock.
+//! says where in the chunk each frame ended ([`feed_located`], or [`feed_whole_located`]
+//! for a decoder that must see a chunk whole); nothing here reads a clock.
 //! A continuous capture places every return on the rail track at its own time, so
 //! *jitter* and *drift* of these times matter; a constant latency does not (the solver
 //! estimates one constant lidar–rail time offset).
@@ -39,7 +40,8 @@
 //! maximises the line's height at x̄, the mean x of the window, among lines below every
 //! point: the answer is the edge of the lower convex hull of the points above x̄
 //! ([`LowerEnvelope::line`]; Andrew's monotone chain, O(N) since the points arrive in x
-//! order). Only the points with the least delay touch the hull, so bursts and late
+//! order, redone once 1/[`LP_REFIT_FRACTION`] of the window is new, so the cost per frame
+//! is flat). Only the points with the least delay touch the hull, so bursts and late
 //! outliers do not move it; the slope b follows clock drift (±100 ppm is 18 ms over a
 //! 3-minute sweep, and it is absorbed) because the window slides.
 //!
@@ -52,7 +54,9 @@
 //! - the least delay in the window (the adapter's minimum latency, a constant);
 //! - with a device clock: its quantisation (LDROBOT: 1 ms steps; the envelope hugs the
 //!   low edge of the step, so [`DeviceClockMapper`] maps the step's middle, leaving a
-//!   uniform ±0.5 ms, σ ≈ 0.29 ms);
+//!   uniform ±0.5 ms, σ ≈ 0.29 ms). On synthetic streams over 3 minutes at ±100 ppm
+//!   behind adapters flushing every 3–16 ms: 0.29–0.38 ms RMS, at most 1.3 ms (0.04–0.11 ms
+//!   RMS, at most 0.7 ms, for continuous device times: the envelope itself);
 //! - with the rotation as the clock: how far the motor's speed wanders from constant
 //!   within the window, and how rarely a bursty adapter delivers a frame with almost no
 //!   delay. On synthetic streams (tests/suite/lidar_timing.rs) a steady 10 Hz Delta-2
@@ -85,8 +89,10 @@
 //! A burst of late pairs (a descheduled reader catching up) spans little host time and
 //! does not re-lock.
 //!
-//! Until a line is locked (and for rejected frames) a frame's returns get its raw receipt
-//! estimate. [`FrameStamper`] makes every time it hands out non-decreasing (a later
+//! [`FrameStamper`] takes the first that applies: the device clock (locked, pair
+//! consistent), the rotation line (locked; consistent or late), the frame's raw receipt
+//! estimate (before anything is locked, about the first turn, or for an early frame). It
+//! makes every time it hands out non-decreasing (a later
 //! return never gets an earlier time), so a scan cut anywhere keeps non-decreasing
 //! times.
 //!
