@@ -42,7 +42,10 @@ pub fn no_waker() -> Waker {
 #[derive(Debug, Clone, PartialEq)]
 pub struct Revolution {
     /// The returns: angles in degrees counter-clockwise seen from +z (mounting applied),
-    /// ranges in mm (0 = invalid), intensities when the device reports them.
+    /// ranges in mm (0 = invalid), intensities when the device reports them, and each
+    /// return's time `t_s` in seconds of the runtime's [`Clock`](super::clock::Clock) where
+    /// the source times them (every serial lidar does: see
+    /// [`timing`](crate::device::lidar::timing)).
     pub scan: Scan,
     /// When the last byte of the revolution was received (wall time).
     pub received: Instant,

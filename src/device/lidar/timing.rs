@@ -71,7 +71,8 @@
 //! turned. With the rotation as the clock each return is simply at the line at its own
 //! angle. With a device clock the frame's timestamp is mapped and the returns before the
 //! frame's last one are spread back by their angle at the frame's reported rotation speed
-//! (in host seconds: times the fitted slope). The time of the frame's transfer itself
+//! (in host seconds: times the fitted slope); were the timestamp another return's than the
+//! last, that would only be a constant. The time of the frame's transfer itself
 //! (e.g. 47 bytes, 2 ms at 230400 baud) is a constant and left in the latency.
 //!
 //! # Locking, gaps and resets
