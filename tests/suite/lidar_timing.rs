@@ -34,6 +34,10 @@ const QUANTISED_RMS_S: f64 = 0.4e-3;
 /// Turns of receipt timing left out of the figures: the rotation line locks (and may
 /// re-lock once) in the first few.
 const SETTLE_TURNS: usize = 5;
+/// … and with the timestamps smoothed along the rotation.
+const SMOOTHED_TOL_S: f64 = 1.2e-3;
+/// … in RMS.
+const SMOOTHED_RMS_S: f64 = 0.25e-3;
 /// … and with continuous device times (the envelope alone; an adapter that flushes every
 /// 16 ms leaves few frames with almost no delay, whose phase beats with the frames').
 const ENVELOPE_TOL_S: f64 = 0.75e-3;
@@ -126,6 +130,17 @@ impl Errors {
     }
 }
 
+/// What the mapper is given of the device's clock.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Given {
+    /// Continuous device seconds (no quantisation, no wrap): the envelope alone.
+    Continuous,
+    /// The millisecond timestamps.
+    Ticks,
+    /// The timestamps and each frame's rotation (a steady 10 Hz).
+    TicksAndRotation,
+}
+
 /// Runs a mapper over LD06 frames measured at host times `times` (true), received
 /// through `adapter` (then through `received(true, receipt)`).
 fn run_mapper(
@@ -135,18 +150,19 @@ fn run_mapper(
     received: impl Fn(f64, f64) -> f64,
     adapter: &mut Adapter,
     settled: impl Fn(f64) -> bool,
-    quantised: bool,
+    given: Given,
 ) -> Errors {
     let mut errors = Errors::default();
     for t in times {
         let c = clock(t);
         let h = received(t, t + adapter.delay_s(t));
-        let mapped = if quantised {
-            mapper.observe_timestamp(c.timestamp(t), h)
-        } else {
-            // Continuous device seconds (no quantisation, no wrap).
-            let d = c.ms(t) / 1000.0;
-            mapper.observe_device_s(d, h).map(|line| line.at(d))
+        let mapped = match given {
+            Given::Continuous => {
+                let d = c.ms(t) / 1000.0;
+                mapper.observe_device_s(d, h).map(|line| line.at(d))
+            }
+            Given::Ticks => mapper.observe_timestamp(c.timestamp(t), h),
+            Given::TicksAndRotation => mapper.observe_frame(c.timestamp(t), Some(10.0 * t), h),
         };
         if let Some(m) = mapped {
             errors.all.push(m - t);
@@ -172,7 +188,7 @@ fn device_clock_mapper_tracks_drift_through_bursts_over_a_three_minute_sweep() {
             drift: drift_ppm * 1e-6,
             offset_ms: rng.random_range(0.0..30000.0),
         };
-        for quantised in [false, true] {
+        for given in [Given::Continuous, Given::Ticks, Given::TicksAndRotation] {
             let mut mapper = DeviceClockMapper::new(30000, TrackConfig::device_clock(1.0));
             let mut adapter = Adapter::new(100 + i as u64);
             let errors = run_mapper(
@@ -182,33 +198,40 @@ fn device_clock_mapper_tracks_drift_through_bursts_over_a_three_minute_sweep() {
                 |_, h| h,
                 &mut adapter,
                 |t| t > 2.0,
-                quantised,
+                given,
             );
-            let tol = if quantised {
-                QUANTISED_TOL_S
-            } else {
-                ENVELOPE_TOL_S
+            let (tol, rms_tol) = match given {
+                Given::Continuous => (ENVELOPE_TOL_S, f64::INFINITY),
+                Given::Ticks => (QUANTISED_TOL_S, QUANTISED_RMS_S),
+                Given::TicksAndRotation => (SMOOTHED_TOL_S, SMOOTHED_RMS_S),
             };
-            // Nearly every frame after the lock is mapped (the late spikes are not).
-            assert!(errors.settled.len() > 175 * 370, "{drift_ppm} ppm");
-            assert!(
-                errors.worst_s() < tol,
-                "{drift_ppm} ppm, quantised {quantised}: worst {} ms < {} ms?",
-                errors.worst_s() * 1e3,
-                tol * 1e3
-            );
-            if quantised {
-                assert!(errors.rms_s() < QUANTISED_RMS_S, "{}", errors.rms_s());
-            }
-            assert_eq!(mapper.stats().relocks, 0);
             report.push(format!(
                 "{drift_ppm:+} ppm, flush {:.1} ms, {}: max {:.3} ms, rms {:.3} ms (latency {:.3} ms)",
                 adapter.flush_s * 1e3,
-                if quantised { "ms timestamps" } else { "continuous" },
+                match given {
+                    Given::Continuous => "continuous device time",
+                    Given::Ticks => "ms timestamps",
+                    Given::TicksAndRotation => "ms timestamps + rotation",
+                },
                 errors.worst_s() * 1e3,
                 errors.rms_s() * 1e3,
                 errors.latency_s() * 1e3,
             ));
+            eprintln!("{}", report.last().unwrap());
+            // Nearly every frame after the lock is mapped (the late spikes are not).
+            assert!(errors.settled.len() > 175 * 370, "{drift_ppm} ppm");
+            assert!(
+                errors.worst_s() < tol,
+                "{drift_ppm} ppm, {given:?}: worst {} ms < {} ms?",
+                errors.worst_s() * 1e3,
+                tol * 1e3
+            );
+            assert!(
+                errors.rms_s() < rms_tol,
+                "{given:?}: rms {}",
+                errors.rms_s()
+            );
+            assert_eq!(mapper.stats().relocks, 0);
         }
     }
     eprintln!(
@@ -233,7 +256,7 @@ fn device_clock_mapper_unwraps_at_30000() {
         |_, h| h,
         &mut adapter,
         |t| t > 1.5,
-        true,
+        Given::Ticks,
     );
     assert!(errors.worst_s() < QUANTISED_TOL_S, "{}", errors.worst_s());
     assert!(
@@ -268,7 +291,7 @@ fn a_device_counter_reset_relocks_and_no_mapped_time_is_wrong() {
         |_, h| h,
         &mut adapter,
         |t| t > reset_s + 1.5,
-        true,
+        Given::Ticks,
     );
     assert_eq!(mapper.stats().relocks, 1, "{:?}", mapper.stats());
     assert!(
@@ -301,7 +324,7 @@ fn a_gap_longer_than_the_wrap_relocks() {
         |_, h| h,
         &mut adapter,
         |t| t > 56.5,
-        true,
+        Given::Ticks,
     );
     assert_eq!(mapper.stats().relocks, 1, "{:?}", mapper.stats());
     assert!(errors.settled.len() > 13 * 370);
@@ -335,7 +358,7 @@ fn a_stalled_reader_catching_up_does_not_relock() {
         stalled,
         &mut adapter,
         |t| t > 1.5,
-        true,
+        Given::Ticks,
     );
     assert_eq!(mapper.stats().relocks, 0, "{:?}", mapper.stats());
     assert!(mapper.stats().rejected > 0, "the stall was seen");

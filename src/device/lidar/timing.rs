@@ -54,9 +54,13 @@
 //! - the least delay in the window (the adapter's minimum latency, a constant);
 //! - with a device clock: its quantisation (LDROBOT: 1 ms steps; the envelope hugs the
 //!   low edge of the step, so [`DeviceClockMapper`] maps the step's middle, leaving a
-//!   uniform ±0.5 ms, σ ≈ 0.29 ms). On synthetic streams over 3 minutes at ±100 ppm
-//!   behind adapters flushing every 3–16 ms: 0.29–0.38 ms RMS, at most 1.3 ms (0.04–0.11 ms
-//!   RMS, at most 0.7 ms, for continuous device times: the envelope itself);
+//!   uniform ±0.5 ms, σ ≈ 0.29 ms). Over a few dozen frames the motor's speed is
+//!   constant, so the ticks are first smoothed by a least-squares line against the
+//!   rotation ([`DeviceClockMapper::observe_frame`], [`TICK_SMOOTH_FRAMES`]), which takes
+//!   most of that out. On synthetic streams over 3 minutes at ±100 ppm behind adapters
+//!   flushing every 3–16 ms: 0.06–0.21 ms RMS, at most 1.0 ms (raw ticks: 0.29–0.38 ms
+//!   RMS, at most 1.3 ms; continuous device times, i.e. the envelope itself: 0.04–0.11 ms
+//!   RMS, at most 0.7 ms);
 //! - with the rotation as the clock: how far the motor's speed wanders from constant
 //!   within the window, and how rarely a bursty adapter delivers a frame with almost no
 //!   delay. On synthetic streams (tests/suite/lidar_timing.rs) a steady 10 Hz Delta-2
@@ -601,8 +605,70 @@ pub struct DeviceClockMapper {
     last_ms: Option<u16>,
     device_s: f64,
     track: TrackedLine,
+    smoother: TickSmoother,
     /// Timestamps at or past the wrap, ignored.
     invalid: u64,
+}
+
+/// Frames in the least-squares line of device time against rotation.
+pub const TICK_SMOOTH_FRAMES: usize = 32;
+/// Frames needed before that line is used.
+const TICK_SMOOTH_MIN_FRAMES: usize = 8;
+/// A frame this far (device s) off that line starts it over (a reset, a speed step).
+const TICK_SMOOTH_MAX_RESIDUAL_S: f64 = 3e-3;
+
+/// Smooths a millisecond device clock: over the last [`TICK_SMOOTH_FRAMES`] frames the
+/// device time is a straight line in the rotation (the motor's speed hardly changes in
+/// tens of milliseconds), so a least-squares line of the unwrapped ticks against the
+/// frames' progress (turns) averages the ±0.5 ms quantisation down (for 32 frames, to
+/// about a third at the newest frame).
+#[derive(Debug, Clone, Default)]
+struct TickSmoother {
+    /// (progress, turns; ticks' device time, s), oldest first.
+    pairs: VecDeque<(f64, f64)>,
+}
+
+impl TickSmoother {
+    /// The smoothed device time of the newest frame (half a tick early, like the floored
+    /// ticks on average), or `None` while there are too few frames.
+    fn smooth(&mut self, x: f64, d: f64) -> Option<f64> {
+        if let Some(&(lx, ld)) = self.pairs.back()
+            && !(x > lx && x - lx < 2.0 && d >= ld && d - ld < 1.0)
+        {
+            self.pairs.clear();
+        }
+        self.pairs.push_back((x, d));
+        if self.pairs.len() > TICK_SMOOTH_FRAMES {
+            self.pairs.pop_front();
+        }
+        let n = self.pairs.len();
+        if n < TICK_SMOOTH_MIN_FRAMES {
+            return None;
+        }
+        // Relative to the newest pair, which is then at (0, 0).
+        let (mut sx, mut sy) = (0.0, 0.0);
+        for &(px, pd) in &self.pairs {
+            sx += px - x;
+            sy += pd - d;
+        }
+        let (mx, my) = (sx / n as f64, sy / n as f64);
+        let (mut sxx, mut sxy) = (0.0, 0.0);
+        for &(px, pd) in &self.pairs {
+            let (u, v) = (px - x - mx, pd - d - my);
+            sxx += u * u;
+            sxy += u * v;
+        }
+        if sxx <= 0.0 {
+            return None;
+        }
+        let fitted = d + my - sxy / sxx * mx;
+        if !fitted.is_finite() || (fitted - d).abs() > TICK_SMOOTH_MAX_RESIDUAL_S {
+            self.pairs.clear();
+            self.pairs.push_back((x, d));
+            return None;
+        }
+        Some(fitted)
+    }
 }
 
 impl DeviceClockMapper {
@@ -614,6 +680,7 @@ impl DeviceClockMapper {
             last_ms: None,
             device_s: 0.0,
             track: TrackedLine::new(cfg),
+            smoother: TickSmoother::default(),
             invalid: 0,
         }
     }
@@ -638,6 +705,37 @@ impl DeviceClockMapper {
     /// Offers a frame's timestamp and its receipt estimate, host seconds. Returns the host
     /// time of the timestamp (the middle of its millisecond) once locked and consistent.
     pub fn observe_timestamp(&mut self, timestamp_ms: u16, host_s: f64) -> Option<f64> {
+        self.observe_frame(timestamp_ms, None, host_s)
+    }
+
+    /// As [`DeviceClockMapper::observe_timestamp`], with the frame's progress (turns of
+    /// rotation at the stamped return) when known: the ticks are then smoothed along the
+    /// rotation ([`TICK_SMOOTH_FRAMES`]) before they are mapped, which takes most of the
+    /// millisecond quantisation out.
+    pub fn observe_frame(
+        &mut self,
+        timestamp_ms: u16,
+        progress_turns: Option<f64>,
+        host_s: f64,
+    ) -> Option<f64> {
+        let tick_s = self.unwrap_tick(timestamp_ms)?;
+        // A tick is the low edge of its millisecond: its receipt is an upper bound of the
+        // line there, and the tick's middle is the unbiased time to map. A smoothed tick
+        // is biased by the same half tick (the least-squares line runs through the middle
+        // of the floored values), so with the half tick added it is both.
+        let half = 0.5 * DEVICE_TICK_S;
+        let (envelope_s, map_s) = match progress_turns.and_then(|x| self.smoother.smooth(x, tick_s))
+        {
+            Some(smoothed) => (smoothed + half, smoothed + half),
+            None => (tick_s, tick_s + half),
+        };
+        self.observe_device_s(envelope_s, host_s)
+            .map(|line| line.at(map_s))
+    }
+
+    /// The unwrapped device time of a timestamp, s (`None`, counted, for one at or past
+    /// the wrap).
+    fn unwrap_tick(&mut self, timestamp_ms: u16) -> Option<f64> {
         if timestamp_ms >= self.wrap_ms {
             self.invalid += 1;
             return None;
@@ -651,9 +749,7 @@ impl DeviceClockMapper {
         };
         self.last_ms = Some(timestamp_ms);
         self.device_s += f64::from(step_ms) * DEVICE_TICK_S;
-        // The envelope hugs the low edge of each tick; the middle is the unbiased time.
-        self.observe_device_s(self.device_s, host_s)
-            .map(|line| line.at(self.device_s + 0.5 * DEVICE_TICK_S))
+        Some(self.device_s)
     }
 
     /// Offers an unwrapped device time (s) and its receipt (host s): the line to map it
@@ -821,7 +917,7 @@ impl FrameStamper {
         };
         let mapped = match (&mut self.device, device) {
             (Some(mapper), Some(stamp)) => mapper
-                .observe_timestamp(stamp.timestamp_ms, received_s)
+                .observe_frame(stamp.timestamp_ms, x_last, received_s)
                 .map(|t| {
                     let host_per_device = mapper.slope().unwrap_or(1.0);
                     let turn_s = if stamp.speed_deg_per_s > 0 {
