@@ -282,29 +282,31 @@ fn a_device_counter_reset_relocks_and_no_mapped_time_is_wrong() {
         drift: clock.drift,
         offset_ms: -reset_s * 1000.0 * (1.0 + clock.drift),
     };
-    let mut mapper = DeviceClockMapper::new(30000, TrackConfig::device_clock(1.0));
-    let mut adapter = Adapter::new(4);
-    let errors = run_mapper(
-        &mut mapper,
-        |t| if t < reset_s { clock } else { after_reset },
-        ld_frame_times(0.0, 40.0),
-        |_, h| h,
-        &mut adapter,
-        |t| t > reset_s + 1.5,
-        Given::Ticks,
-    );
-    assert_eq!(mapper.stats().relocks, 1, "{:?}", mapper.stats());
-    assert!(
-        errors.settled.len() > 18 * 370,
-        "mapped again after the reset"
-    );
-    assert!(errors.worst_s() < QUANTISED_TOL_S, "{}", errors.worst_s());
-    // No frame, even around the reset, was mapped to a wrong time.
-    assert!(
-        errors.any_worst_s() < QUANTISED_TOL_S,
-        "{}",
-        errors.any_worst_s()
-    );
+    for given in [Given::Ticks, Given::TicksAndRotation] {
+        let mut mapper = DeviceClockMapper::new(30000, TrackConfig::device_clock(1.0));
+        let mut adapter = Adapter::new(4);
+        let errors = run_mapper(
+            &mut mapper,
+            |t| if t < reset_s { clock } else { after_reset },
+            ld_frame_times(0.0, 40.0),
+            |_, h| h,
+            &mut adapter,
+            |t| t > reset_s + 1.5,
+            given,
+        );
+        assert_eq!(mapper.stats().relocks, 1, "{given:?}: {:?}", mapper.stats());
+        assert!(
+            errors.settled.len() > 18 * 370,
+            "{given:?}: mapped again after the reset"
+        );
+        assert!(errors.worst_s() < QUANTISED_TOL_S, "{}", errors.worst_s());
+        // No frame, even around the reset, was mapped to a wrong time.
+        assert!(
+            errors.any_worst_s() < QUANTISED_TOL_S,
+            "{given:?}: {}",
+            errors.any_worst_s()
+        );
+    }
 }
 
 #[test]
