@@ -82,6 +82,18 @@ pub struct Scan {
 }
 
 impl Scan {
+    /// The scan without its per-return times: what a stop-and-go session keeps (the times
+    /// place returns on a moving rail; at a stop they only make the file larger).
+    #[must_use]
+    pub fn without_times(&self) -> Scan {
+        Scan {
+            angle_deg: self.angle_deg.clone(),
+            range_mm: self.range_mm.clone(),
+            intensity: self.intensity.clone(),
+            t_s: None,
+        }
+    }
+
     /// Whether return `i` is valid: a finite, positive range.
     pub fn is_valid(&self, i: usize) -> bool {
         self.range_mm

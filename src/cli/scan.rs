@@ -234,7 +234,8 @@ fn scan_serial(
             )));
         }
         match lidar.read_revolution(left.min(Duration::from_millis(200))) {
-            Ok(Some((scan, _))) => scans.push(scan),
+            // One stop: the per-return times only matter on a moving rail.
+            Ok(Some((scan, _))) => scans.push(scan.without_times()),
             Ok(None) => {}
             Err(e) => {
                 return Err(CliError::Input(format!(

@@ -444,17 +444,6 @@ pub fn scan_difference_mm(a: &Scan, b: &Scan) -> Option<f64> {
     diffs.get(mid).copied()
 }
 
-/// A revolution recorded at a stop: per-return times are for continuous sessions (where
-/// the rail moves during a revolution); at a stop they only make the file larger.
-fn still_scan(scan: &Scan) -> Scan {
-    Scan {
-        angle_deg: scan.angle_deg.clone(),
-        range_mm: scan.range_mm.clone(),
-        intensity: scan.intensity.clone(),
-        t_s: None,
-    }
-}
-
 /// A capture running on its own thread (`capture`).
 pub struct SequencerHandle {
     worker: Worker<SequencerCommand, SequencerEvent, (LidarHandle, RailHandle)>,
@@ -1052,13 +1041,13 @@ impl Run {
         };
         // 3. Capture: the steady revolution and the ones after it.
         self.phase(Phase::Capturing, Some(index));
-        let mut scans: Vec<Scan> = first_kept.iter().map(|r| still_scan(&r.scan)).collect();
+        let mut scans: Vec<Scan> = first_kept.iter().map(|r| r.scan.without_times()).collect();
         while scans.len() < plan.revolutions_per_stop {
             self.poll_commands()?;
             self.check_rail_still(target_mm)?;
             for r in self.next_revolutions(&mut last_rev_s)? {
                 if scans.len() < plan.revolutions_per_stop {
-                    scans.push(still_scan(&r.scan));
+                    scans.push(r.scan.without_times());
                 }
             }
         }

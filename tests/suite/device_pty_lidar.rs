@@ -41,13 +41,18 @@ fn revolutions(lidar: &mut SerialLidar, n: usize) -> Vec<Scan> {
 /// Every decoded return sits at a beam of the scene with the scene's range, and has its
 /// time (non-decreasing).
 fn assert_matches_scene(scan: &Scan, truth: &Scan, tol_mm: f64, mounting: Mounting) {
-    assert_eq!(scan.range_mm.len(), BEAMS, "one full revolution");
     let t = scan
         .t_s
         .as_ref()
         .expect("a serial lidar times every return");
     assert_eq!(t.len(), BEAMS);
     assert!(t.windows(2).all(|w| w[1] >= w[0]), "non-decreasing times");
+    assert_ranges_match_scene(scan, truth, tol_mm, mounting);
+}
+
+/// Every decoded return sits at a beam of the scene with the scene's range.
+fn assert_ranges_match_scene(scan: &Scan, truth: &Scan, tol_mm: f64, mounting: Mounting) {
+    assert_eq!(scan.range_mm.len(), BEAMS, "one full revolution");
     let mut compared = 0;
     for (a, r) in scan.angle_deg.iter().zip(&scan.range_mm) {
         // Undo the mounting to find the device angle.
@@ -291,7 +296,9 @@ fn scan_command_on_a_pty_writes_a_one_stop_session() {
         }
     );
     for scan in &s.stops[0].scans {
-        assert_matches_scene(scan, &truth, 0.125, mounting);
+        // One stop: the file keeps no per-return times.
+        assert!(scan.t_s.is_none());
+        assert_ranges_match_scene(scan, &truth, 0.125, mounting);
     }
 }
 
