@@ -7,6 +7,7 @@ use std::str::FromStr;
 use clap::Args;
 
 use super::{CliError, Output, write_report};
+use crate::device::sequencer::SweepPlan;
 use crate::sim::continuous::Sweep;
 use crate::solver::noise::RangeNoise;
 use crate::solver::planner::{
@@ -108,7 +109,8 @@ pub struct PlanArgs {
     /// the travel) at --sweep-feed for --passes; with --target-deg, the quickest sweep.
     #[arg(long, conflicts_with_all = ["stops", "revolutions"])]
     pub sweep: bool,
-    /// Sweep: the feed of each pass, mm/min (a list F1,F2… is used in turn).
+    /// Sweep: the feed, mm/min; a list F1,F2… sweeps there and back at each in turn, as
+    /// `railcal capture --continuous` does.
     #[arg(
         long,
         value_delimiter = ',',
@@ -241,11 +243,14 @@ fn write_sweep_plans(t: &mut String, args: &PlanArgs, spec: &PlanSpec) -> Result
         )));
     }
     let span = args.span.unwrap_or(args.travel);
+    // Pass by pass as the capture will sweep them.
+    let plan = SweepPlan::new(span.from_mm, span.to_mm, args.sweep_feed.clone(), args.passes)
+        .map_err(|e| input(format!("--sweep: {e}")))?;
     let sweep = Sweep {
         start_mm: span.from_mm,
         end_mm: span.to_mm,
         passes: args.passes,
-        feeds_mm_s: args.sweep_feed.iter().map(|f| f / 60.0).collect(),
+        feeds_mm_s: (0..args.passes).map(|k| plan.feed(k) / 60.0).collect(),
         accel_mm_s2: args.accel_mm_s2,
         run_up: false,
         revolutions_per_s: args.revolutions_per_second,
