@@ -1,11 +1,12 @@
-//! The Capture panel: the plan, jogging and go-to, the run's controls (Start, Pause,
-//! Resume, Cancel, Stop now), progress with ETA, the operator prompt of a manual rail, and
-//! the offer to resume an unfinished capture.
+//! The Capture panel: the plan (stops, or a continuous sweep), jogging and go-to, the
+//! run's controls (Start, Pause, Resume, Cancel, Stop now), progress with ETA, the
+//! operator prompt of a manual rail, and the offer to resume an unfinished capture.
 
 use egui::Ui;
 
 use super::app::{Level, Workbench};
 use super::rig_state::RigState;
+use super::settings::{ASSUMED_REVOLUTIONS_PER_S, CaptureMode};
 use super::widgets;
 use crate::device::rail_driver::RailCommand;
 use crate::device::sequencer::SequencerCommand;
@@ -40,17 +41,35 @@ impl Workbench {
             .as_ref()
             .filter(|d| d.path.as_deref() == Some(path.as_path()))
             .map(|d| d.session.stops.len());
+        let (text, tip) = match &u.sweep {
+            Some(sweep) => (
+                format!(
+                    "An unfinished sweep: {}{} (plan: {}). Connect the same rig and resume to sweep the passes not yet done into the same file.",
+                    path.display(),
+                    have.map_or_else(String::new, |n| format!(" holds {n} revolutions")),
+                    sweep.summary(self.revolutions_per_s())
+                ),
+                "Sweep the plan's remaining passes into the same file (the passes already done are counted from its rail track; an interrupted pass is swept again).",
+            ),
+            None => (
+                format!(
+                    "An unfinished capture: {}{} of {} stops. Connect the same rig and resume to capture the rest into the same file.",
+                    path.display(),
+                    have.map_or_else(String::new, |n| format!(" holds {n}")),
+                    u.stops_mm.len()
+                ),
+                "Capture the plan's missing stops into the same file (stops already there are skipped).",
+            ),
+        };
         egui::Frame::group(ui.style()).show(ui, |ui| {
-            ui.label(format!(
-                "An unfinished capture: {}{} of {} stops. Connect the same rig and resume to capture the rest into the same file.",
-                path.display(),
-                have.map_or_else(String::new, |n| format!(" holds {n}")),
-                u.stops_mm.len()
-            ));
+            ui.label(text);
             ui.horizontal(|ui| {
                 if ui
-                    .add_enabled(matches!(self.rig, RigState::Connected(..)), egui::Button::new("Resume capture"))
-                    .on_hover_text("Capture the plan's missing stops into the same file (stops already there are skipped).")
+                    .add_enabled(
+                        matches!(self.rig, RigState::Connected(..)),
+                        egui::Button::new("Resume capture"),
+                    )
+                    .on_hover_text(tip)
                     .clicked()
                 {
                     self.resume_capture();
@@ -69,6 +88,13 @@ impl Workbench {
         let Some(u) = self.settings.unfinished_capture.clone() else {
             return;
         };
+        if let Some(sweep) = u.sweep {
+            self.settings.capture_mode = CaptureMode::Sweep;
+            self.settings.sweep = sweep;
+            self.start_capture_into(u.path);
+            return;
+        }
+        self.settings.capture_mode = CaptureMode::Stops;
         let (Some(first), Some(last)) = (u.stops_mm.first(), u.stops_mm.last()) else {
             return;
         };
@@ -84,6 +110,96 @@ impl Workbench {
     }
 
     fn plan_editor(&mut self, ui: &mut Ui) {
+        ui.horizontal(|ui| {
+            let mode = &mut self.settings.capture_mode;
+            ui.selectable_value(mode, CaptureMode::Stops, "Stop and go")
+                .on_hover_text("Stop and go: move, settle and record at every stop (the paper's way).");
+            ui.selectable_value(mode, CaptureMode::Sweep, "Sweep")
+                .on_hover_text("Continuous: the rail sweeps there and back while the lidar spins; every revolution is recorded with its returns' times and the rail's track, and the solve estimates the lidar–rail time offset too.");
+        });
+        match self.settings.capture_mode {
+            CaptureMode::Stops => self.stops_editor(ui),
+            CaptureMode::Sweep => self.sweep_editor(ui),
+        }
+        ui.label(format!(
+            "Every {} is saved as it is captured, into {}",
+            match self.settings.capture_mode {
+                CaptureMode::Stops => "stop",
+                CaptureMode::Sweep => "revolution",
+            },
+            self.settings.capture_dir.display()
+        ))
+        .on_hover_text("A crash or an unplugged device never loses what was captured; resume continues the same file.");
+    }
+
+    fn sweep_editor(&mut self, ui: &mut Ui) {
+        let rate = self.revolutions_per_s();
+        let s = &mut self.settings;
+        let w = &mut s.sweep;
+        ui.horizontal(|ui| {
+            widgets::number(ui, "sweep from", &mut w.from_mm, " mm", 1.0, "Where the first pass starts (the second comes back here).");
+            widgets::number(ui, "sweep to", &mut w.to_mm, " mm", 1.0, "Where the first pass ends.");
+            widgets::count(ui, "passes", &mut w.passes, 1..=10_000, "Traversals of the span, there and back in turn: two or more let the solve tell the time offset from a shift of the rail.");
+            widgets::number(ui, "dwell", &mut w.dwell_s, " s", 0.05, "Recorded standing still before the first pass and after the last.");
+        });
+        ui.horizontal(|ui| {
+            widgets::number(ui, "feed", &mut w.feed_mm_per_min, " mm/min", 10.0, "The rail's speed during the passes (every pass, or every first one when alternating).");
+            ui.checkbox(&mut w.alternate, "alternate with")
+                .on_hover_text("Sweep every second pass at another feed: two speeds observe the time offset even better than reversing alone.");
+            ui.add_enabled_ui(w.alternate, |ui| {
+                widgets::number(ui, "second feed", &mut w.second_feed_mm_per_min, " mm/min", 10.0, "The feed of every second pass.");
+            });
+        });
+        ui.horizontal(|ui| {
+            widgets::number(
+                ui,
+                "settle",
+                &mut s.plan_settle_s,
+                " s",
+                0.05,
+                "Wait after the move to the start of the sweep.",
+            );
+            widgets::number(
+                ui,
+                "sphere radius",
+                &mut s.sphere_radius_mm,
+                " mm",
+                0.1,
+                "The calibration ball's radius, written to the session.",
+            );
+        });
+        match self.settings.plan() {
+            Ok(p) => {
+                ui.label(self.settings.sweep.summary(rate)).on_hover_text(format!(
+                    "Rig time at the feeds plus the dwells (ramps and the move to the start not counted); revolutions at {rate:.1} rev/s{}.",
+                    if self.live.health.is_some() { ", as measured" } else { ", assumed" }
+                ));
+                if let Some(note) = p.sweep.as_ref().and_then(|s| s.offset_note()) {
+                    ui.colored_label(ui.visuals().warn_fg_color, note);
+                }
+            }
+            Err(e) => {
+                ui.colored_label(ui.visuals().error_fg_color, e);
+            }
+        }
+    }
+
+    /// The lidar's revolutions per rig second: measured when connected (the health's
+    /// rate is per wall second), else [`ASSUMED_REVOLUTIONS_PER_S`].
+    pub(super) fn revolutions_per_s(&self) -> f64 {
+        let speed = match &self.rig {
+            RigState::Connected(_, meta) => meta.clock.speed(),
+            RigState::Capturing(run) => run.meta.clock.speed(),
+            _ => return ASSUMED_REVOLUTIONS_PER_S,
+        };
+        self.live
+            .health
+            .map(|h| h.revolutions_per_s / speed)
+            .filter(|r| r.is_finite() && *r > 0.0)
+            .unwrap_or(ASSUMED_REVOLUTIONS_PER_S)
+    }
+
+    fn stops_editor(&mut self, ui: &mut Ui) {
         let s = &mut self.settings;
         ui.horizontal(|ui| {
             widgets::number(
@@ -164,11 +280,6 @@ impl Workbench {
                 ui.colored_label(ui.visuals().error_fg_color, e);
             }
         }
-        ui.label(format!(
-            "Every stop is saved as it is captured, into {}",
-            self.settings.capture_dir.display()
-        ))
-        .on_hover_text("A crash or an unplugged device never loses a captured stop; resume continues the same file.");
     }
 
     fn jog(&mut self, ui: &mut Ui) {
@@ -242,18 +353,35 @@ impl Workbench {
         let mut start = false;
         match &mut self.rig {
             RigState::Capturing(run) => {
+                let (resume_tip, pause_tip, cancel_tip) = if run.continuous {
+                    (
+                        "Continue with the next pass.",
+                        "Pause at the end of the current pass (nothing is recorded while paused).",
+                        "End the run now; the revolutions captured stay on disk, and resuming sweeps the interrupted pass again. (Ctrl+Enter)",
+                    )
+                } else {
+                    (
+                        "Continue with the next stop.",
+                        "Pause before the next move.",
+                        "End the run after the current move; captured stops stay on disk. (Ctrl+Enter)",
+                    )
+                };
                 ui.horizontal(|ui| {
                     if run.paused {
-                        if ui.button("Resume").on_hover_text("Continue with the next stop.").clicked() {
+                        if ui.button("Resume").on_hover_text(resume_tip).clicked() {
                             command = Some(SequencerCommand::Resume);
                         }
-                    } else if ui.button("Pause").on_hover_text("Pause before the next move.").clicked() {
+                    } else if ui.button("Pause").on_hover_text(pause_tip).clicked() {
                         command = Some(SequencerCommand::Pause);
                     }
-                    if ui.button("Cancel").on_hover_text("End the run after the current move; captured stops stay on disk. (Ctrl+Enter)").clicked() {
+                    if ui.button("Cancel").on_hover_text(cancel_tip).clicked() {
                         command = Some(SequencerCommand::Cancel);
                     }
-                    if ui.button("Stop now").on_hover_text("Feed-hold the rail at once, then end the run.").clicked() {
+                    if ui
+                        .button("Stop now")
+                        .on_hover_text("Feed-hold the rail at once, then end the run.")
+                        .clicked()
+                    {
                         command = Some(SequencerCommand::StopNow);
                     }
                 });
@@ -263,18 +391,35 @@ impl Workbench {
                     } else {
                         0.0
                     };
-                    let phase = p.phase.as_str();
+                    let phase = if run.paused
+                        && run.continuous
+                        && p.phase != crate::device::sequencer::Phase::Paused
+                    {
+                        "pausing at the end of the pass"
+                    } else {
+                        p.phase.as_str()
+                    };
                     let eta = p.eta_s.map_or_else(
-                        || "ETA after the first stop".into(),
+                        || format!("ETA after the first {}", run.unit()),
                         |s| format!("ETA {}", widgets::duration(s / run.meta.clock.speed())),
                     );
                     let current = p.current.map_or(p.done, |c| c + 1).min(p.total);
-                    ui.add(
-                        egui::ProgressBar::new(frac)
-                            .text(format!("stop {current} of {} · {phase} · {eta}", p.total)),
-                    );
+                    let revolutions = if run.continuous {
+                        format!(" · {} revolutions captured", run.stops_in_file)
+                    } else {
+                        String::new()
+                    };
+                    ui.add(egui::ProgressBar::new(frac).text(format!(
+                        "{} {current} of {}{revolutions} · {phase} · {eta}",
+                        run.unit(),
+                        p.total
+                    )));
                 }
-                ui.label(format!("saving every stop to {}", run.out.display()));
+                ui.label(format!(
+                    "saving every {} to {}",
+                    if run.continuous { "revolution" } else { "stop" },
+                    run.out.display()
+                ));
                 if let Some(target) = run.prompt_mm {
                     egui::Frame::group(ui.style()).show(ui, |ui| {
                         ui.label(format!("Move the carriage to {target:.2} mm, then confirm."));
@@ -293,9 +438,10 @@ impl Workbench {
                 ui.horizontal(|ui| {
                     if ui
                         .add_enabled(connected, egui::Button::new("Start capture"))
-                        .on_hover_text(
-                            "Move, settle, capture and save every stop of the plan. (Ctrl+Enter)",
-                        )
+                        .on_hover_text(match self.settings.capture_mode {
+                            CaptureMode::Stops => "Move, settle, capture and save every stop of the plan. (Ctrl+Enter)",
+                            CaptureMode::Sweep => "Move to the start, then sweep the passes, saving every revolution with the rail's track. (Ctrl+Enter)",
+                        })
                         .clicked()
                     {
                         start = true;

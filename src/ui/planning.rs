@@ -1,17 +1,36 @@
 //! Before a capture: the predicted 1σ cone of v for the plan (the Cramér-Rao bound of the
-//! planned stops, [`crate::solver::planner`]) and a suggested plan that reaches a target.
+//! planned stops, [`crate::solver::planner`]) and a suggested plan that reaches a target;
+//! for a sweep, σ(v) and σ(τ) of the lidar–rail time offset
+//! ([`crate::solver::sweep_planner`]) and the quickest sweep that reaches the target.
 //! After a solve: the diagnostics of the calibration data ([`crate::solver::diagnostics`]).
-//! Both run on worker threads.
+//! All run on worker threads.
+//!
+//! The sweep planner simulates the sweep on a rig described by the same few numbers as
+//! the stop planner's [`PlanSpec`]: a ball of the settings' radius at the ball distance,
+//! its equator at the given rail position, the rail along z (tilted by the spec's tilt),
+//! a lidar of the spec's angular step and noise at the measured revolution rate, rail
+//! reports at the sequencer's 20 Hz, ramps of [`SWEEP_RAMP_MM_S2`].
 
 use egui::Ui;
 
 use super::app::{Level, Workbench};
 use super::jobs::{JobSlot, Reporter};
+use super::settings::{CaptureMode, SweepSettings};
 use super::widgets;
-use crate::model::Method;
+use crate::device::sequencer::SweepPlan;
+use crate::model::{Method, RailToward};
 use crate::pipeline;
+use crate::sim::continuous::{ContinuousConfig, Sweep};
+use crate::sim::{LidarModel, RailError, Scene, SimConfig, SphereShape};
 use crate::solver::diagnostics::{self, DiagnosticOptions, Diagnostics, Verdict};
 use crate::solver::planner::{self, Plan, PlanPrediction, PlanSpec, SuggestLimits, Suggestion};
+use crate::solver::sweep_planner::{self, SweepPrediction, SweepSuggestion};
+
+/// Acceleration assumed for the sweep's ramps, mm/s² (the simulated rig's; GRBL's `$12x`
+/// on a real rail): ramps are a small part of a sweep, so the prediction barely depends on it.
+pub const SWEEP_RAMP_MM_S2: f64 = 200.0;
+/// Rail status reports per second during a sweep (the sequencer polls GRBL at 20 Hz).
+const SWEEP_REPORT_HZ: f64 = 20.0;
 
 /// The planner's inputs and results.
 #[derive(Default)]
@@ -28,6 +47,12 @@ pub struct PlanningState {
     pub suggestion: Option<Result<Suggestion, String>>,
     pub(super) predict_job: JobSlot<Result<PlanPrediction, String>>,
     pub(super) suggest_job: JobSlot<Result<Suggestion, String>>,
+    /// The prediction for the current sweep.
+    pub sweep_prediction: Option<Result<SweepPrediction, String>>,
+    /// The quickest sweep reaching the target.
+    pub sweep_suggestion: Option<Result<SweepSuggestion, String>>,
+    pub(super) sweep_predict_job: JobSlot<Result<SweepPrediction, String>>,
+    pub(super) sweep_suggest_job: JobSlot<Result<SweepSuggestion, String>>,
     /// The diagnostics of the current joint solution.
     pub diagnostics: Option<Diagnostics>,
     pub(super) diagnostics_job: JobSlot<(u64, Diagnostics)>,
@@ -51,6 +76,99 @@ impl Workbench {
         spec.noise.sigma_mm = s.noise_mm.max(1e-3);
         spec.free_radius = s.free_radius;
         spec
+    }
+
+    /// The simulated rig and sweep the sweep planner predicts (module docs).
+    fn sweep_config(&self, plan: &SweepPlan) -> ContinuousConfig {
+        let spec = self.plan_spec();
+        let v = spec.direction();
+        let center = spec.center_mm(plan.from_mm);
+        let base = SimConfig {
+            name: "workbench sweep plan".into(),
+            notes: String::new(),
+            scene: Scene {
+                sphere: Some(SphereShape {
+                    center_mm: [center.x, center.y, center.z],
+                    radius_mm: spec.radius_mm,
+                    reflectivity: 0.6,
+                }),
+                ..Scene::default()
+            },
+            file_sphere_radius_mm: None,
+            direction: [v.x, v.y, v.z],
+            rail_toward: RailToward::PlusZ,
+            rail_mm: vec![plan.from_mm],
+            revolutions_per_stop: 1,
+            lidar: LidarModel {
+                noise: spec.noise,
+                angle_step_deg: spec.angle_step_deg,
+                beam_half_angle_deg: 0.3 * spec.angle_step_deg,
+                ..LidarModel::default()
+            },
+            rail_error: RailError::default(),
+        };
+        let sweep = Sweep {
+            start_mm: plan.from_mm,
+            end_mm: plan.to_mm,
+            passes: plan.passes,
+            feeds_mm_s: plan.feeds_mm_per_min.iter().map(|f| f / 60.0).collect(),
+            accel_mm_s2: SWEEP_RAMP_MM_S2,
+            run_up: false,
+            revolutions_per_s: self.revolutions_per_s(),
+            report_hz: SWEEP_REPORT_HZ,
+            report_jitter_s: 0.0,
+            report_drop_prob: 0.0,
+            time_offset_s: 0.0,
+            exact_track: false,
+            clock_origin_s: 0.0,
+        };
+        ContinuousConfig { base, sweep }
+    }
+
+    /// Predicts σ(v) and σ(τ) of the settings' sweep on a worker thread.
+    pub fn start_predict_sweep(&mut self) {
+        let plan = match self.settings.sweep.plan() {
+            Ok(p) => p,
+            Err(e) => {
+                self.planning.sweep_prediction = Some(Err(e));
+                return;
+            }
+        };
+        let cfg = self.sweep_config(&plan);
+        let job = self.planning.sweep_predict_job.start(
+            &self.jobs,
+            "sweep-planner",
+            move |_: &Reporter<()>, _| {
+                sweep_planner::predict_sweep(&cfg).map_err(|e| e.to_string())
+            },
+        );
+        if let Err(e) = job {
+            self.say(Level::Error, e);
+        }
+    }
+
+    /// Searches for the quickest sweep over the settings' span reaching the target cone on
+    /// a worker thread.
+    pub fn start_suggest_sweep(&mut self) {
+        let plan = match self.settings.sweep.plan() {
+            Ok(p) => p,
+            Err(e) => {
+                self.planning.sweep_suggestion = Some(Err(e));
+                return;
+            }
+        };
+        let cfg = self.sweep_config(&plan);
+        let target = self.planning.target_deg;
+        let job = self.planning.sweep_suggest_job.start(
+            &self.jobs,
+            "sweep-planner",
+            move |_: &Reporter<()>, _| {
+                sweep_planner::suggest_sweep(&cfg, target, None).map_err(|e| e.to_string())
+            },
+        );
+        if let Err(e) = job {
+            self.say(Level::Error, e);
+        }
     }
 
     /// Fills the planner's distance and equator from the current solution (or defaults).
@@ -159,6 +277,12 @@ impl Workbench {
         if let Some(r) = self.planning.suggest_job.poll() {
             self.planning.suggestion = Some(r.and_then(|r| r));
         }
+        if let Some(r) = self.planning.sweep_predict_job.poll() {
+            self.planning.sweep_prediction = Some(r.and_then(|r| r));
+        }
+        if let Some(r) = self.planning.sweep_suggest_job.poll() {
+            self.planning.sweep_suggestion = Some(r.and_then(|r| r));
+        }
         match self.planning.diagnostics_job.poll() {
             Some(Ok((generation, d))) if generation == self.generation => {
                 self.planning.diagnostics = Some(d);
@@ -184,6 +308,8 @@ impl Workbench {
     pub fn is_planning(&self) -> bool {
         self.planning.predict_job.is_running()
             || self.planning.suggest_job.is_running()
+            || self.planning.sweep_predict_job.is_running()
+            || self.planning.sweep_suggest_job.is_running()
             || self.planning.diagnostics_job.is_running()
     }
 
@@ -215,6 +341,10 @@ impl Workbench {
                 "The 1σ cone of v the calibration should reach.",
             );
         });
+        if self.settings.capture_mode == CaptureMode::Sweep {
+            self.sweep_planner_section(ui);
+            return;
+        }
         ui.horizontal(|ui| {
             if ui
                 .add_enabled(!self.planning.predict_job.is_running(), egui::Button::new("Predict this plan"))
@@ -274,6 +404,82 @@ impl Workbench {
             s.plan_revolutions = p.revolutions_per_stop;
             self.planning.prediction = None;
             self.say(Level::Info, "the suggested plan is now the capture plan");
+        }
+    }
+
+    fn sweep_planner_section(&mut self, ui: &mut Ui) {
+        let p = &self.planning;
+        let (predicting, suggesting) = (
+            p.sweep_predict_job.is_running(),
+            p.sweep_suggest_job.is_running(),
+        );
+        ui.horizontal(|ui| {
+            if ui
+                .add_enabled(!predicting, egui::Button::new("Predict this sweep"))
+                .on_hover_text("The Cramér-Rao bounds of the sweep: the smallest σ(v) and σ(τ) (the lidar–rail time offset) any unbiased solver can reach with it, from a noise-free simulation of the sweep on this rig.")
+                .clicked()
+            {
+                self.start_predict_sweep();
+            }
+            if ui
+                .add_enabled(!suggesting, egui::Button::new("Suggest a sweep"))
+                .on_hover_text("The quickest sweep over this span (there and back, one feed) whose predicted σ(v) reaches the target cone.")
+                .clicked()
+            {
+                self.start_suggest_sweep();
+            }
+            if predicting || suggesting {
+                ui.spinner();
+            }
+        });
+        match &self.planning.sweep_prediction {
+            Some(Ok(p)) => {
+                let tau = p.time_offset_sigma_s.map_or_else(
+                    || "σ(τ) not determined (one pass at one speed): held at 0".to_owned(),
+                    |s| format!("σ(τ) {:.3} ms", 1e3 * s),
+                );
+                ui.label(format!(
+                    "predicted for this sweep: σ(v) {:.4}°, {tau} (σ(v) with τ known {:.4}°; {} sphere returns, {} of motion)",
+                    p.usable_direction_sigma_deg(),
+                    p.direction_known_offset_deg,
+                    p.sphere_returns,
+                    widgets::duration(p.seconds)
+                ));
+            }
+            Some(Err(e)) => {
+                ui.colored_label(ui.visuals().error_fg_color, e);
+            }
+            None => {}
+        }
+        let mut apply: Option<SweepSettings> = None;
+        match &self.planning.sweep_suggestion {
+            Some(Ok(s)) => {
+                if s.reached {
+                    ui.label(format!("suggested: {}", s.message));
+                    let w = &s.prediction.sweep;
+                    if ui.button("Use the suggested sweep").clicked() {
+                        apply = Some(SweepSettings {
+                            from_mm: w.start_mm,
+                            to_mm: w.end_mm,
+                            feed_mm_per_min: w.feeds_mm_s.first().copied().unwrap_or(20.0) * 60.0,
+                            alternate: false,
+                            passes: w.passes,
+                            ..self.settings.sweep.clone()
+                        });
+                    }
+                } else {
+                    ui.label(format!("the target cannot be reached: {}", s.message));
+                }
+            }
+            Some(Err(e)) => {
+                ui.colored_label(ui.visuals().error_fg_color, e);
+            }
+            None => {}
+        }
+        if let Some(sweep) = apply {
+            self.settings.sweep = sweep;
+            self.planning.sweep_prediction = None;
+            self.say(Level::Info, "the suggested sweep is now the capture plan");
         }
     }
 

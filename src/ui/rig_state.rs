@@ -61,6 +61,22 @@ pub struct CaptureRun {
     pub finished: Option<(Outcome, usize)>,
     /// The session the sequencer writes, until its first stop makes it the document.
     pub header: Option<Session>,
+    /// Whether it is a continuous capture (its plan counts passes, its stops are
+    /// revolutions).
+    pub continuous: bool,
+    /// Stops (revolutions of a sweep) in the file, as the sequencer last said.
+    pub stops_in_file: usize,
+    /// Stops received but not yet in the document: held while a worker shares the
+    /// document's session, so that a long sweep is never copied whole on a frame.
+    pub pending: Vec<Stop>,
+}
+
+impl CaptureRun {
+    /// What the plan counts: "pass" for a sweep, else "stop".
+    #[must_use]
+    pub fn unit(&self) -> &'static str {
+        if self.continuous { "pass" } else { "stop" }
+    }
 }
 
 /// The devices.
@@ -101,7 +117,8 @@ impl RigState {
             }
             RigState::Capturing(run) => match run.progress {
                 Some(p) => format!(
-                    "capturing stop {} of {}",
+                    "capturing {} {} of {}",
+                    run.unit(),
                     (p.done + 1).min(p.total),
                     p.total
                 ),
@@ -316,21 +333,28 @@ impl Workbench {
         };
         match SequencerHandle::spawn(lidar, rail, cfg, self.waker.clone()) {
             Ok(handle) => {
+                let continuous = plan.sweep.is_some();
                 self.settings.unfinished_capture = Some(UnfinishedCapture {
                     path: out.clone(),
                     stops_mm: plan.stops_mm.clone(),
                     revolutions: plan.revolutions_per_stop,
+                    sweep: continuous.then(|| self.settings.sweep.clone()),
                 });
                 self.resume_offer = None;
                 self.save_settings();
-                self.say(
-                    Level::Info,
-                    format!(
+                let what = match &plan.sweep {
+                    Some(s) => format!(
+                        "sweeping {} passes; every revolution is saved to {}",
+                        s.passes,
+                        out.display()
+                    ),
+                    None => format!(
                         "capturing {} stops; every stop is saved to {}",
                         plan.stops_mm.len(),
                         out.display()
                     ),
-                );
+                };
+                self.say(Level::Info, what);
                 self.rig = RigState::Capturing(Box::new(CaptureRun {
                     handle,
                     meta,
@@ -342,6 +366,9 @@ impl Workbench {
                     started: Instant::now(),
                     finished: None,
                     header: None,
+                    continuous,
+                    stops_in_file: 0,
+                    pending: Vec::new(),
                 }));
             }
             Err(e) => {
@@ -459,14 +486,22 @@ impl Workbench {
             return;
         };
         let mut finished: Option<(Outcome, usize)> = None;
-        let mut stops: Vec<Stop> = Vec::new();
+        let mut stops: Vec<Stop> = std::mem::take(&mut run.pending);
         let mut messages: Vec<(Level, String)> = Vec::new();
+        let unit = run.unit();
         while let Ok(ev) = run.handle.try_recv() {
             match ev {
                 SequencerEvent::Progress(p) => run.progress = Some(p),
                 SequencerEvent::Revolution(r) => self.live.push(r, &self.settings),
                 SequencerEvent::Session(session) => run.header = Some(*session),
-                SequencerEvent::StopCaptured { stop, .. } => stops.push(*stop),
+                SequencerEvent::StopCaptured {
+                    stop,
+                    stops_in_file,
+                    ..
+                } => {
+                    stops.push(*stop);
+                    run.stops_in_file = stops_in_file;
+                }
                 SequencerEvent::OperatorPrompt { target_mm } => run.prompt_mm = Some(target_mm),
                 SequencerEvent::Warning(w) => messages.push((Level::Warning, w)),
                 SequencerEvent::Started {
@@ -474,7 +509,7 @@ impl Workbench {
                     already_captured,
                 } if already_captured > 0 => messages.push((
                     Level::Info,
-                    format!("continuing: {already_captured} of {total} stops already captured"),
+                    format!("continuing: {already_captured} of {total} {unit}s already captured"),
                 )),
                 SequencerEvent::Started { .. } => {}
                 SequencerEvent::Finished {
@@ -484,6 +519,7 @@ impl Workbench {
             }
         }
         let out = run.out.clone();
+        let continuous = run.continuous;
         let header = if stops.is_empty() && finished.is_none() {
             None
         } else {
@@ -492,12 +528,15 @@ impl Workbench {
         for (l, m) in messages {
             self.say(l, m);
         }
-        if !stops.is_empty() || finished.is_some() {
-            self.append_captured(&out, header, stops, finished.is_some());
-        }
+        let held = if !stops.is_empty() || finished.is_some() {
+            self.append_captured(&out, header, stops, finished.is_some(), continuous)
+        } else {
+            Vec::new()
+        };
         let RigState::Capturing(run) = &mut self.rig else {
             return;
         };
+        run.pending = held;
         if finished.is_some() {
             run.finished = finished;
         }
@@ -517,24 +556,26 @@ impl Workbench {
         let Some((outcome, stops)) = run.finished.clone() else {
             return;
         };
+        let stops = if run.continuous {
+            format!("{stops} revolutions")
+        } else {
+            format!("{stops} stops")
+        };
         match &outcome {
             Outcome::Completed => {
                 self.settings.unfinished_capture = None;
                 self.say(
                     Level::Info,
-                    format!("capture complete: {stops} stops in {}", out.display()),
+                    format!("capture complete: {stops} in {}", out.display()),
                 );
             }
             Outcome::Cancelled => self.say(
                 Level::Warning,
-                format!("capture stopped: {stops} stops are in {}", out.display()),
+                format!("capture stopped: {stops} are in {}", out.display()),
             ),
             Outcome::Failed(why) => self.say(
                 Level::Error,
-                format!(
-                    "capture failed: {why} ({stops} stops are in {})",
-                    out.display()
-                ),
+                format!("capture failed: {why} ({stops} are in {})", out.display()),
             ),
         }
         self.save_settings();
@@ -563,19 +604,28 @@ impl Workbench {
 
     /// Adds the stops the sequencer sent to the capture's document (made from `header`,
     /// the session it announced, at its first stops): the file is never read back.
-    /// Searches for the sphere from the third stop on, and when the run `finished`.
+    /// Returns the stops it holds back: while a worker (a search, a solve) shares the
+    /// document's session, adding to it would copy it whole, on every frame of a sweep
+    /// that sends revolutions at the lidar's rate; they are added once it is free, or
+    /// when the run `finished`.
+    ///
+    /// Searches for the sphere from the third stop on, one search at a time (a search
+    /// still running is not restarted), and when the run `finished`. A `continuous`
+    /// capture is searched only when it has finished: its revolutions arrive tens a
+    /// second, and its time offset needs the passes there and back anyway.
     fn append_captured(
         &mut self,
         out: &std::path::Path,
         header: Option<Session>,
         stops: Vec<Stop>,
         finished: bool,
-    ) {
+        continuous: bool,
+    ) -> Vec<Stop> {
         let current = self.doc.as_mut().filter(|d| d.path.as_deref() == Some(out));
         match (header, current) {
             (Some(mut session), old) => {
                 if session.stops.is_empty() && stops.is_empty() {
-                    return;
+                    return Vec::new();
                 }
                 session.stops.extend(stops);
                 let mut doc = Document::new(session, Some(out.to_path_buf()), Vec::new());
@@ -588,21 +638,27 @@ impl Workbench {
                 self.doc = Some(doc);
             }
             (None, Some(doc)) => {
-                // Unique unless a search still holds it: then one copy, not a re-read.
-                std::sync::Arc::make_mut(&mut doc.session)
-                    .stops
-                    .extend(stops);
+                match std::sync::Arc::get_mut(&mut doc.session) {
+                    Some(session) => session.stops.extend(stops),
+                    None if !finished => return stops,
+                    // The last stops: one copy, not a re-read.
+                    None => std::sync::Arc::make_mut(&mut doc.session)
+                        .stops
+                        .extend(stops),
+                }
                 doc.sync_included();
             }
             // Another session was opened meanwhile: the capture goes on in its file.
-            (None, None) => return,
+            (None, None) => return Vec::new(),
         }
         self.settings.remember(out);
         self.view3d.invalidate();
         let n = self.doc.as_ref().map_or(0, |d| d.session.stops.len());
-        if finished || n >= 3 {
+        let searching = self.find_job.is_running() || self.is_solving();
+        if finished || (!continuous && n >= 3 && !searching) {
             self.start_find();
         }
+        Vec::new()
     }
 
     /// The health figures of the lidar, when connected.

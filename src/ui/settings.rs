@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
-use crate::device::sequencer::CapturePlan;
+use crate::device::sequencer::{CapturePlan, SweepPlan};
 
 /// Lidar protocols offered in the Connect panel.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
@@ -98,6 +98,117 @@ pub enum LossSetting {
     Cauchy,
 }
 
+/// How the Capture panel captures.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+pub enum CaptureMode {
+    /// Stop and go: move, settle, record, at every stop of the plan (the paper's way).
+    #[default]
+    Stops,
+    /// Continuous: the rail sweeps there and back while the lidar spins.
+    Sweep,
+}
+
+/// The sweep the Capture panel plans (kept with an unfinished capture to resume it).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct SweepSettings {
+    /// Where the first pass starts, mm.
+    pub from_mm: f64,
+    /// Where it ends (the second pass comes back), mm.
+    pub to_mm: f64,
+    /// Feed of the first pass (and of every pass without `alternate`), mm/min.
+    pub feed_mm_per_min: f64,
+    /// Alternate the passes between `feed_mm_per_min` and `second_feed_mm_per_min`.
+    pub alternate: bool,
+    /// Feed of every second pass when `alternate`, mm/min.
+    pub second_feed_mm_per_min: f64,
+    /// Traversals, either way.
+    pub passes: usize,
+    /// Recorded standing still before the first pass and after the last, s.
+    pub dwell_s: f64,
+}
+
+impl Default for SweepSettings {
+    fn default() -> Self {
+        Self {
+            from_mm: 0.0,
+            to_mm: 170.0,
+            feed_mm_per_min: 1200.0,
+            alternate: true,
+            second_feed_mm_per_min: 600.0,
+            passes: 4,
+            dwell_s: 0.5,
+        }
+    }
+}
+
+/// Lidar revolutions per second assumed when none has been measured (a Delta-2's rate).
+pub const ASSUMED_REVOLUTIONS_PER_S: f64 = 10.0;
+
+impl SweepSettings {
+    /// The feeds cycled over the passes, mm/min.
+    #[must_use]
+    pub fn feeds_mm_per_min(&self) -> Vec<f64> {
+        if self.alternate {
+            vec![self.feed_mm_per_min, self.second_feed_mm_per_min]
+        } else {
+            vec![self.feed_mm_per_min]
+        }
+    }
+
+    /// The sequencer's plan of this sweep.
+    ///
+    /// # Errors
+    /// As [`SweepPlan::validate`] (the message names the field).
+    pub fn plan(&self) -> Result<SweepPlan, String> {
+        let plan = SweepPlan {
+            dwell_s: self.dwell_s,
+            ..SweepPlan::new(
+                self.from_mm,
+                self.to_mm,
+                self.feeds_mm_per_min(),
+                self.passes,
+            )
+            .map_err(|e| e.to_string())?
+        };
+        plan.validate().map_err(|e| e.to_string())?;
+        Ok(plan)
+    }
+
+    /// The sweep in words: passes, span, feeds, the rig time it takes (the moves at the
+    /// feeds and both dwells; ramps and the move to the start not counted) and the
+    /// revolutions it records at `revolutions_per_s`.
+    ///
+    /// ```
+    /// use railcal::ui::settings::SweepSettings;
+    /// let s = SweepSettings { from_mm: 0.0, to_mm: 300.0, passes: 4, dwell_s: 0.0, ..SweepSettings::default() };
+    /// assert_eq!(s.summary(10.0), "4 passes 0→300 mm at 1200/600 mm/min, about 1 min 30 s, ~900 revolutions");
+    /// ```
+    #[must_use]
+    pub fn summary(&self, revolutions_per_s: f64) -> String {
+        let Ok(plan) = self.plan() else {
+            return String::new();
+        };
+        let seconds = plan.motion_s_from(0) + 2.0 * plan.dwell_s;
+        let feeds: Vec<String> = plan
+            .feeds_mm_per_min
+            .iter()
+            .take(plan.passes)
+            .map(|f| format!("{f}"))
+            .collect();
+        format!(
+            "{} pass{} {}→{} mm at {} mm/min, about {}, ~{:.0} revolutions",
+            plan.passes,
+            if plan.passes == 1 { "" } else { "es" },
+            plan.from_mm,
+            plan.to_mm,
+            feeds.join("/"),
+            super::widgets::duration(seconds),
+            seconds * revolutions_per_s
+        )
+    }
+}
+
 /// Everything the workbench remembers.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
@@ -138,6 +249,10 @@ pub struct Settings {
     pub plan_end_mm: f64,
     /// Plan: step, mm (used unless `plan_by_count`).
     pub plan_step_mm: f64,
+    /// Stops or a sweep.
+    pub capture_mode: CaptureMode,
+    /// The sweep, for [`CaptureMode::Sweep`].
+    pub sweep: SweepSettings,
     /// Plan: number of stops (used when `plan_by_count`).
     pub plan_count: usize,
     /// Plan by a count of stops instead of a step.
@@ -181,6 +296,9 @@ pub struct UnfinishedCapture {
     pub stops_mm: Vec<f64>,
     /// Revolutions per stop.
     pub revolutions: usize,
+    /// The sweep, when it is a continuous capture (absent in older settings).
+    #[serde(default)]
+    pub sweep: Option<SweepSettings>,
 }
 
 impl Default for Settings {
@@ -204,6 +322,8 @@ impl Default for Settings {
             plan_start_mm: 0.0,
             plan_end_mm: 170.0,
             plan_step_mm: 5.0,
+            capture_mode: CaptureMode::Stops,
+            sweep: SweepSettings::default(),
             plan_count: 35,
             plan_by_count: false,
             plan_revolutions: 1,
@@ -275,6 +395,14 @@ impl Settings {
     /// # Errors
     /// The plan is not usable (message says which field).
     pub fn plan(&self) -> Result<CapturePlan, String> {
+        if self.capture_mode == CaptureMode::Sweep {
+            let plan = CapturePlan {
+                settle_s: self.plan_settle_s,
+                ..CapturePlan::continuous(self.sweep.plan()?)
+            };
+            plan.validate().map_err(|e| e.to_string())?;
+            return Ok(plan);
+        }
         let mut plan = if self.plan_by_count {
             let n = self.plan_count;
             if n < 2 {
@@ -377,5 +505,155 @@ mod tests {
             ..Settings::default()
         };
         assert!(bad.plan().is_err());
+    }
+
+    #[test]
+    fn sweep_mode_plans_the_continuous_capture() {
+        let s = Settings {
+            capture_mode: CaptureMode::Sweep,
+            sweep: SweepSettings {
+                from_mm: 10.0,
+                to_mm: 160.0,
+                feed_mm_per_min: 900.0,
+                alternate: true,
+                second_feed_mm_per_min: 300.0,
+                passes: 3,
+                dwell_s: 0.25,
+            },
+            plan_settle_s: 0.4,
+            ..Settings::default()
+        };
+        let plan = s.plan().expect("plan");
+        let sweep = plan.sweep.clone().expect("a continuous plan");
+        assert_eq!(
+            sweep,
+            SweepPlan {
+                from_mm: 10.0,
+                to_mm: 160.0,
+                feeds_mm_per_min: vec![900.0, 300.0],
+                passes: 3,
+                dwell_s: 0.25,
+            }
+        );
+        assert_eq!(plan.settle_s, 0.4);
+        assert!(plan.stops_mm.is_empty());
+        // One feed without `alternate`; the stops' settings do not leak in.
+        let one = Settings {
+            sweep: SweepSettings {
+                alternate: false,
+                ..s.sweep.clone()
+            },
+            ..s.clone()
+        };
+        let sweep = one.plan().expect("plan").sweep.expect("continuous");
+        assert_eq!(sweep.feeds_mm_per_min, vec![900.0]);
+        // Back to stops: the stop plan again.
+        let stops = Settings {
+            capture_mode: CaptureMode::Stops,
+            ..s.clone()
+        };
+        assert!(stops.plan().expect("plan").sweep.is_none());
+        // Bad sweeps are refused naming the field.
+        for (bad, word) in [
+            (
+                SweepSettings {
+                    passes: 0,
+                    ..s.sweep.clone()
+                },
+                "passes",
+            ),
+            (
+                SweepSettings {
+                    to_mm: 10.0,
+                    ..s.sweep.clone()
+                },
+                "shorter",
+            ),
+            (
+                SweepSettings {
+                    second_feed_mm_per_min: 0.0,
+                    ..s.sweep.clone()
+                },
+                "feed",
+            ),
+            (
+                SweepSettings {
+                    dwell_s: -1.0,
+                    ..s.sweep.clone()
+                },
+                "dwell",
+            ),
+        ] {
+            let e = Settings {
+                sweep: bad,
+                ..s.clone()
+            }
+            .plan()
+            .expect_err("refused");
+            assert!(e.contains(word), "{e} names {word}?");
+        }
+    }
+
+    #[test]
+    fn a_sweep_is_described_in_words_and_one_pass_is_warned_about() {
+        let s = SweepSettings {
+            from_mm: 0.0,
+            to_mm: 300.0,
+            passes: 4,
+            dwell_s: 0.5,
+            ..SweepSettings::default()
+        };
+        assert_eq!(
+            s.summary(10.0),
+            "4 passes 0→300 mm at 1200/600 mm/min, about 1 min 31 s, ~910 revolutions"
+        );
+        let one = SweepSettings {
+            passes: 1,
+            ..s.clone()
+        };
+        assert_eq!(
+            one.summary(10.0),
+            "1 pass 0→300 mm at 1200 mm/min, about 16 s, ~160 revolutions"
+        );
+        assert!(one.plan().expect("plan").offset_note().is_some());
+        assert!(s.plan().expect("plan").offset_note().is_none());
+    }
+
+    #[test]
+    fn settings_written_before_sweeps_still_load() {
+        // A settings file of the version before sweeps, with an unfinished stop capture.
+        let dir = tempfile::tempdir().expect("tempdir");
+        let path = dir.path().join("settings.json");
+        let old = r#"{
+            "lidar": "Simulated", "rail": "Simulated", "sim_speed": 5.0,
+            "plan_start_mm": 10.0, "plan_end_mm": 100.0, "plan_step_mm": 10.0,
+            "unfinished_capture": {"path": "/tmp/a.session.json", "stops_mm": [10.0, 20.0], "revolutions": 2}
+        }"#;
+        std::fs::write(&path, old).expect("write");
+        let (s, msg) = Settings::load(&path);
+        assert_eq!(msg, None);
+        assert_eq!(s.sim_speed, 5.0);
+        assert_eq!(s.capture_mode, CaptureMode::Stops);
+        assert_eq!(s.sweep, SweepSettings::default());
+        let u = s
+            .unfinished_capture
+            .clone()
+            .expect("the unfinished capture");
+        assert_eq!((u.stops_mm.len(), u.revolutions, u.sweep), (2, 2, None));
+        assert_eq!(s.plan().expect("plan").stops_mm.len(), 10);
+        // And a sweep survives a round trip, in the settings and with an unfinished capture.
+        let mut s = Settings {
+            capture_mode: CaptureMode::Sweep,
+            ..Settings::default()
+        };
+        s.sweep.passes = 6;
+        s.unfinished_capture = Some(UnfinishedCapture {
+            path: "/tmp/b.session.json".into(),
+            stops_mm: Vec::new(),
+            revolutions: 1,
+            sweep: Some(s.sweep.clone()),
+        });
+        s.save(&path).expect("save");
+        assert_eq!(Settings::load(&path), (s, None));
     }
 }

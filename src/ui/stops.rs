@@ -31,33 +31,78 @@ pub struct StopRow {
     pub included: bool,
 }
 
+/// Where each stop's detection and solution are: built once per frame in O(stops), so
+/// that a row (drawn only when visible) is found without searching.
+#[derive(Debug, Default)]
+pub struct StopIndex {
+    detection: Vec<Option<usize>>,
+    solution: Vec<Option<usize>>,
+}
+
+impl StopIndex {
+    /// The index of `analysis` for a session of `stops` stops.
+    #[must_use]
+    pub fn new(stops: usize, analysis: &Analysis) -> Self {
+        let mut detection = vec![None; stops];
+        if let Some(d) = &analysis.detection {
+            for (i, s) in d.stops.iter().enumerate() {
+                if let Some(slot) = detection.get_mut(s.stop_index) {
+                    slot.get_or_insert(i);
+                }
+            }
+        }
+        let mut solution = vec![None; stops];
+        if let Some(r) = analysis.best() {
+            for (i, s) in r.solution.stops.iter().enumerate() {
+                if let Some(slot) = solution.get_mut(s.stop_index) {
+                    slot.get_or_insert(i);
+                }
+            }
+        }
+        Self {
+            detection,
+            solution,
+        }
+    }
+
+    /// The row of stop `k` (`None` past the session's end).
+    #[must_use]
+    pub fn row(&self, doc: &Document, analysis: &Analysis, k: usize) -> Option<StopRow> {
+        let s = doc.session.stops.get(k)?;
+        let d = self
+            .detection
+            .get(k)
+            .copied()
+            .flatten()
+            .and_then(|i| analysis.detection.as_ref()?.stops.get(i));
+        let r = self
+            .solution
+            .get(k)
+            .copied()
+            .flatten()
+            .and_then(|i| analysis.best()?.solution.stops.get(i));
+        Some(StopRow {
+            stop: k,
+            rail_mm: s.rail_mm,
+            points: d.map_or(0, |d| d.points_mm.len()),
+            circle_radius_mm: d.and_then(|d| d.circle.map(|c| c.circle.radius_mm)),
+            h_mm: r.map(|r| r.h_mm),
+            arc_deg: d.and_then(|d| d.circle.map(|c| c.arc_deg)),
+            rms_mm: r.map(|r| r.rms_mm),
+            included: doc.included.get(k).copied().unwrap_or(true),
+        })
+    }
+}
+
 /// The rows of the stops table of `doc`, with what `analysis` found.
 #[must_use]
 pub fn stop_rows(doc: Option<&Document>, analysis: &Analysis) -> Vec<StopRow> {
     let Some(doc) = doc else {
         return Vec::new();
     };
-    let det = analysis.detection.as_ref();
-    let sol = analysis.best().map(|r| &r.solution);
-    doc.session
-        .stops
-        .iter()
-        .enumerate()
-        .map(|(k, s)| {
-            let d = det.and_then(|d| d.stops.iter().find(|x| x.stop_index == k));
-            let r = sol.and_then(|s| s.stops.iter().find(|x| x.stop_index == k));
-            StopRow {
-                stop: k,
-                rail_mm: s.rail_mm,
-                points: d.map_or(0, |d| d.points_mm.len()),
-                circle_radius_mm: d.and_then(|d| d.circle.map(|c| c.circle.radius_mm)),
-                h_mm: r.map(|r| r.h_mm),
-                arc_deg: d.and_then(|d| d.circle.map(|c| c.arc_deg)),
-                rms_mm: r.map(|r| r.rms_mm),
-                included: doc.included.get(k).copied().unwrap_or(true),
-            }
-        })
-        .collect()
+    let n = doc.session.stops.len();
+    let index = StopIndex::new(n, analysis);
+    (0..n).filter_map(|k| index.row(doc, analysis, k)).collect()
 }
 
 /// The Stops panel and the stop selected in it.
@@ -79,21 +124,32 @@ impl Panel for StopsPanel {
                 format!("sphere not found: {e}"),
             );
         }
-        let rows = stop_rows(ctx.doc, ctx.analysis);
+        let Some(doc) = ctx.doc else {
+            return;
+        };
+        let n = doc.session.stops.len();
+        let index = StopIndex::new(n, ctx.analysis);
         let mut toggled: Option<(usize, bool)> = None;
         let mut selected = self.selected;
         let avail = ui.available_height();
+        let unit = if doc.session.motion == crate::model::Motion::Continuous {
+            "revolutions (one stop each)"
+        } else {
+            "stops"
+        };
         ui.columns(2, |cols| {
             let left = &mut cols[0];
             left.label(format!(
-                "{} stops, {} included · click a row's number to inspect it",
-                rows.len(),
-                rows.iter().filter(|r| r.included).count()
+                "{n} {unit}, {} included · click a row's number to inspect it",
+                doc.included_count()
             ));
+            // Only the visible rows are laid out (a sweep has thousands); the header is
+            // drawn above the first visible row, over the one scrolled under it.
+            let row_height = left.spacing().interact_size.y;
             egui::ScrollArea::vertical()
                 .id_salt("stops-table")
                 .max_height(avail * 0.6)
-                .show(left, |ui| {
+                .show_rows(left, row_height, n + 1, |ui, visible| {
                     egui::Grid::new("stops-grid").striped(true).num_columns(8).show(ui, |ui| {
                         for (h, tip) in [
                             ("stop", "Index of the stop in the session (0 defines the frame)."),
@@ -109,7 +165,8 @@ impl Panel for StopsPanel {
                         }
                         ui.end_row();
                         let opt = |v: Option<f64>, d: usize| v.map_or_else(|| "–".to_string(), |x| format!("{x:.d$}"));
-                        for r in &rows {
+                        let rows = visible.start..visible.end.saturating_sub(1);
+                        for r in rows.filter_map(|k| index.row(doc, ctx.analysis, k)) {
                             if ui
                                 .selectable_label(selected == Some(r.stop), format!("{}", r.stop))
                                 .clicked()
@@ -137,19 +194,19 @@ impl Panel for StopsPanel {
             left.separator();
             left.label("RMS residual per stop (click a bar)")
                 .on_hover_text("Each bar is a stop's RMS residual under the solution; a tall bar is a stop to look at.");
-            let bars: Vec<Bar> = rows
+            let solved = ctx.analysis.best().map_or(&[][..], |r| &r.solution.stops[..]);
+            let bars: Vec<Bar> = solved
                 .iter()
-                .filter_map(|r| {
-                    r.rms_mm.map(|v| {
-                        let fill = if selected == Some(r.stop) {
-                            Color32::from_rgb(255, 140, 0)
-                        } else if r.included {
-                            Color32::from_rgb(90, 140, 220)
-                        } else {
-                            Color32::GRAY
-                        };
-                        Bar::new(r.stop as f64, v).width(0.8).fill(fill).name(format!("stop {}", r.stop))
-                    })
+                .map(|s| {
+                    let k = s.stop_index;
+                    let fill = if selected == Some(k) {
+                        Color32::from_rgb(255, 140, 0)
+                    } else if doc.included.get(k).copied().unwrap_or(true) {
+                        Color32::from_rgb(90, 140, 220)
+                    } else {
+                        Color32::GRAY
+                    };
+                    Bar::new(k as f64, s.rms_mm).width(0.8).fill(fill).name(format!("stop {k}"))
                 })
                 .collect();
             let resp = Plot::new("residual-bars")
@@ -167,7 +224,7 @@ impl Panel for StopsPanel {
                 && let Some(p) = resp.inner
             {
                 let k = p.x.round();
-                if k >= 0.0 && (k as usize) < rows.len() {
+                if k >= 0.0 && (k as usize) < n {
                     selected = Some(k as usize);
                 }
             }
