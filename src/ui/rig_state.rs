@@ -77,6 +77,12 @@ impl CaptureRun {
     pub fn unit(&self) -> &'static str {
         if self.continuous { "pass" } else { "stop" }
     }
+
+    /// [`CaptureRun::unit`] in the plural.
+    #[must_use]
+    pub fn units(&self) -> &'static str {
+        if self.continuous { "passes" } else { "stops" }
+    }
 }
 
 /// The devices.
@@ -488,7 +494,7 @@ impl Workbench {
         let mut finished: Option<(Outcome, usize)> = None;
         let mut stops: Vec<Stop> = std::mem::take(&mut run.pending);
         let mut messages: Vec<(Level, String)> = Vec::new();
-        let unit = run.unit();
+        let units = run.units();
         while let Ok(ev) = run.handle.try_recv() {
             match ev {
                 SequencerEvent::Progress(p) => run.progress = Some(p),
@@ -509,7 +515,7 @@ impl Workbench {
                     already_captured,
                 } if already_captured > 0 => messages.push((
                     Level::Info,
-                    format!("continuing: {already_captured} of {total} {unit}s already captured"),
+                    format!("continuing: {already_captured} of {total} {units} already captured"),
                 )),
                 SequencerEvent::Started { .. } => {}
                 SequencerEvent::Finished {
@@ -553,9 +559,10 @@ impl Workbench {
             return;
         };
         let run = *run;
-        let Some((outcome, stops)) = run.finished.clone() else {
+        let Some((outcome, stops_in_file)) = run.finished.clone() else {
             return;
         };
+        let stops = stops_in_file;
         let stops = if run.continuous {
             format!("{stops} revolutions")
         } else {
@@ -579,6 +586,11 @@ impl Workbench {
             ),
         }
         self.save_settings();
+        if run.continuous && stops_in_file > 0 {
+            // The file holds the track the events did not carry (compacted before
+            // `Finished`): read it back on the file thread; it opens as the document.
+            self.open_path(&out);
+        }
         let meta = run.meta;
         self.rig = match run.handle.into_devices() {
             Some((lidar, rail)) if lidar.is_running() && rail.is_running() => RigState::Connected(
@@ -611,8 +623,10 @@ impl Workbench {
     ///
     /// Searches for the sphere from the third stop on, one search at a time (a search
     /// still running is not restarted), and when the run `finished`. A `continuous`
-    /// capture is searched only when it has finished: its revolutions arrive tens a
-    /// second, and its time offset needs the passes there and back anyway.
+    /// capture is not searched here: its revolutions arrive tens a second, its time
+    /// offset needs the passes there and back, and the rail track it is solved with is
+    /// in the file only (the sequencer's events carry the revolutions, not the track), so
+    /// the finished sweep is read back and opened ([`Workbench::open_path`]).
     fn append_captured(
         &mut self,
         out: &std::path::Path,
@@ -655,7 +669,7 @@ impl Workbench {
         self.view3d.invalidate();
         let n = self.doc.as_ref().map_or(0, |d| d.session.stops.len());
         let searching = self.find_job.is_running() || self.is_solving();
-        if finished || (!continuous && n >= 3 && !searching) {
+        if !continuous && (finished || (n >= 3 && !searching)) {
             self.start_find();
         }
         Vec::new()

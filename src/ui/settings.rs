@@ -182,7 +182,7 @@ impl SweepSettings {
     /// ```
     /// use railcal::ui::settings::SweepSettings;
     /// let s = SweepSettings { from_mm: 0.0, to_mm: 300.0, passes: 4, dwell_s: 0.0, ..SweepSettings::default() };
-    /// assert_eq!(s.summary(10.0), "4 passes 0→300 mm at 1200/600 mm/min, about 1 min 30 s, ~900 revolutions");
+    /// assert_eq!(s.summary(10.0), "4 passes from 0 to 300 mm at 1200/600 mm/min, about 1 min 30 s, ~900 revolutions");
     /// ```
     #[must_use]
     pub fn summary(&self, revolutions_per_s: f64) -> String {
@@ -197,7 +197,7 @@ impl SweepSettings {
             .map(|f| format!("{f}"))
             .collect();
         format!(
-            "{} pass{} {}→{} mm at {} mm/min, about {}, ~{:.0} revolutions",
+            "{} pass{} from {} to {} mm at {} mm/min, about {}, ~{:.0} revolutions",
             plan.passes,
             if plan.passes == 1 { "" } else { "es" },
             plan.from_mm,
@@ -605,7 +605,7 @@ mod tests {
         };
         assert_eq!(
             s.summary(10.0),
-            "4 passes 0→300 mm at 1200/600 mm/min, about 1 min 31 s, ~910 revolutions"
+            "4 passes from 0 to 300 mm at 1200/600 mm/min, about 1 min 31 s, ~910 revolutions"
         );
         let one = SweepSettings {
             passes: 1,
@@ -613,7 +613,7 @@ mod tests {
         };
         assert_eq!(
             one.summary(10.0),
-            "1 pass 0→300 mm at 1200 mm/min, about 16 s, ~160 revolutions"
+            "1 pass from 0 to 300 mm at 1200 mm/min, about 16 s, ~160 revolutions"
         );
         assert!(one.plan().expect("plan").offset_note().is_some());
         assert!(s.plan().expect("plan").offset_note().is_none());

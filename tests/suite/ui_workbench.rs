@@ -11,9 +11,10 @@ use egui_kittest::Harness;
 use egui_kittest::kittest::Queryable;
 
 use railcal::device::source::no_waker;
+use railcal::model::Motion;
 use railcal::pipeline::{self, CalibrateOptions};
 use railcal::ui::rig_state::RigState;
-use railcal::ui::settings::Settings;
+use railcal::ui::settings::{CaptureMode, Settings};
 use railcal::ui::{Tab, Workbench};
 
 fn harness(settings: Settings) -> Harness<'static, Workbench> {
@@ -590,4 +591,195 @@ fn a_continuous_sweep_is_solved_with_its_time_offset_and_exported_with_it() {
     let p = c.provenance.unwrap();
     assert_eq!(p.session_file.as_deref(), Some("sweep.session.json"));
     assert!(p.session_sha256.is_some());
+}
+
+#[test]
+fn a_sweep_captured_on_the_simulated_rig_opens_as_a_continuous_session_and_solves_its_offset() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut settings = fast_sim_settings(dir.path());
+    settings.sim_speed = 20.0;
+    settings.sweep.from_mm = 0.0;
+    settings.sweep.to_mm = 170.0;
+    settings.sweep.passes = 2;
+    let mut h = harness(settings);
+    h.get_by_label("Connect devices").click();
+    step_until(&mut h, "the rig to connect", |a| {
+        matches!(a.rig, RigState::Connected(..))
+    });
+    click_tab(&mut h, Tab::Capture);
+    h.get_by_label("Sweep").click();
+    h.step();
+    assert_eq!(h.state().settings.capture_mode, CaptureMode::Sweep);
+    assert!(
+        h.query_by_label_contains("2 passes from 0 to 170 mm at 1200/600 mm/min")
+            .is_some(),
+        "the sweep in words"
+    );
+    assert!(h.state().settings.plan().unwrap().sweep.is_some());
+    h.get_by_label("Start capture").click();
+    step_until(&mut h, "the sweep to start", |a| {
+        matches!(a.rig, RigState::Capturing(_))
+    });
+    assert!(
+        h.state()
+            .settings
+            .unfinished_capture
+            .as_ref()
+            .unwrap()
+            .sweep
+            .is_some(),
+        "the unfinished capture keeps its sweep"
+    );
+    step_until(&mut h, "a pass in the progress bar", |a| {
+        !matches!(a.rig, RigState::Capturing(_)) || h_progress_shows_passes(a)
+    });
+    step_until(&mut h, "the sweep to end and its solve", |a| {
+        matches!(a.rig, RigState::Connected(..)) && !a.is_busy() && a.analysis.joint.is_some()
+    });
+    let log: Vec<String> = h.state().status.iter().map(|s| s.text.clone()).collect();
+    let doc = h.state().doc.as_ref().unwrap();
+    assert_eq!(doc.session.motion, Motion::Continuous, "{log:#?}");
+    let revolutions = doc.session.stops.len();
+    assert!(revolutions > 50, "{revolutions} revolutions; {log:#?}");
+    assert!(h.state().settings.unfinished_capture.is_none());
+    // The file on disk is the document (the journal compacted into it).
+    let path = doc.path.clone().unwrap();
+    let on_disk = railcal::files::read_session(&path).unwrap().session;
+    assert_eq!(on_disk.stops.len(), revolutions);
+    assert_eq!(on_disk.motion, Motion::Continuous);
+    let run = h.state().analysis.joint.clone().unwrap();
+    let tau = run
+        .time_offset
+        .expect("a sweep's solve estimates the offset");
+    assert!(tau.estimated, "{tau}");
+    eprintln!("{revolutions} revolutions, τ = {tau}");
+    // The simulated rig's reports arrive late by its true offset.
+    let truth = railcal::device::sim_rig::SimRigConfig::default().time_offset_s;
+    let sigma = tau.uncertainty_s.unwrap();
+    assert!(
+        (tau.offset_s - truth).abs() < 4.0 * sigma,
+        "{tau} vs the rig's {truth} s"
+    );
+    click_tab(&mut h, Tab::Solve);
+    assert!(
+        h.query_by_label_contains(&tau.to_string()).is_some(),
+        "τ {tau} is shown"
+    );
+    // The Stops panel lists the revolutions (only the visible rows are laid out).
+    click_tab(&mut h, Tab::Stops);
+    assert!(
+        h.query_by_label_contains(&format!("{revolutions} revolutions"))
+            .is_some()
+    );
+    let boxes = h.get_all_by_role(Role::CheckBox).count();
+    assert!(
+        boxes > 5 && boxes < 60,
+        "{boxes} rows laid out of {revolutions}"
+    );
+}
+
+/// Whether the capture's progress counts passes.
+fn h_progress_shows_passes(a: &Workbench) -> bool {
+    matches!(&a.rig, RigState::Capturing(run) if run.continuous && run.progress.is_some())
+}
+
+/// The capture's progress, while capturing.
+fn progress(a: &Workbench) -> Option<railcal::device::sequencer::Progress> {
+    match &a.rig {
+        RigState::Capturing(run) => run.progress,
+        _ => None,
+    }
+}
+
+#[test]
+fn a_sweep_pauses_at_the_end_of_a_pass_and_an_interrupted_sweep_resumes_in_the_same_file() {
+    use railcal::device::sequencer::{Phase, completed_passes};
+    let dir = tempfile::tempdir().unwrap();
+    let mut settings = fast_sim_settings(dir.path());
+    settings.sim_speed = 5.0; // a pass of 170 mm at 20 mm/s takes 1.7 s
+    settings.capture_mode = CaptureMode::Sweep;
+    settings.sweep.passes = 3;
+    let mut h = harness(settings);
+    h.get_by_label("Connect devices").click();
+    step_until(&mut h, "the rig", |a| {
+        matches!(a.rig, RigState::Connected(..))
+    });
+    click_tab(&mut h, Tab::Capture);
+    h.get_by_label("Start capture").click();
+    let last_mm = |a: &Workbench| {
+        a.doc
+            .as_ref()
+            .and_then(|d| d.session.stops.last().map(|s| s.rail_mm))
+            .unwrap_or(f64::NAN)
+    };
+    step_until(&mut h, "the first pass under way", |a| {
+        progress(a).is_some_and(|p| p.current == Some(0) && p.phase == Phase::Capturing)
+            && last_mm(a) > 10.0
+    });
+    assert!(h.query_by_label_contains("pass 1 of 3 ·").is_some());
+    assert!(h.query_by_label_contains("revolutions captured").is_some());
+    let pressed_at = last_mm(h.state());
+    assert!(pressed_at < 150.0, "{pressed_at} mm: the pass is under way");
+    h.get_by_label("Pause").click();
+    step_until(&mut h, "the pause", |a| {
+        progress(a).is_some_and(|p| p.phase == Phase::Paused)
+    });
+    // It paused at the end of the first pass, not where the button was pressed.
+    step_until(&mut h, "the revolutions of the pass", |a| {
+        last_mm(a) > 165.0
+    });
+    let paused_at = h.state().doc.as_ref().unwrap().session.stops.len();
+    std::thread::sleep(Duration::from_millis(300));
+    h.step();
+    assert_eq!(
+        h.state().doc.as_ref().unwrap().session.stops.len(),
+        paused_at,
+        "nothing is recorded while paused"
+    );
+    h.get_by_label("Resume").click();
+    step_until(&mut h, "the second pass", |a| {
+        progress(a).is_some_and(|p| p.current == Some(1) && p.phase == Phase::Capturing)
+    });
+    h.get_by_label("Cancel").click();
+    step_until(&mut h, "the cancelled sweep to be read back", |a| {
+        matches!(a.rig, RigState::Connected(..)) && !a.is_busy() && a.resume_offer.is_some()
+    });
+    let path = h.state().doc.as_ref().unwrap().path.clone().unwrap();
+    let partial = railcal::files::read_session(&path).unwrap().session;
+    let plan = h.state().settings.sweep.plan().unwrap();
+    assert_eq!(
+        completed_passes(partial.rail_track.as_ref().unwrap(), &plan),
+        1
+    );
+    assert!(h.query_by_label_contains("An unfinished sweep").is_some());
+
+    // Resume: the passes not yet done, into the same file.
+    h.get_by_label("Resume capture").click();
+    step_until(&mut h, "the resumed sweep", |a| {
+        matches!(a.rig, RigState::Capturing(_))
+    });
+    step_until(&mut h, "its end, read back", |a| {
+        matches!(a.rig, RigState::Connected(..))
+            && !a.is_busy()
+            && a.doc
+                .as_ref()
+                .is_some_and(|d| d.session.rail_track.is_some())
+            && a.settings.unfinished_capture.is_none()
+    });
+    let log: Vec<String> = h.state().status.iter().map(|s| s.text.clone()).collect();
+    assert!(
+        log.iter().any(|l| l.contains("continuing: 1 of 3 passes")),
+        "{log:#?}"
+    );
+    let done = railcal::files::read_session(&path).unwrap().session;
+    assert_eq!(
+        completed_passes(done.rail_track.as_ref().unwrap(), &plan),
+        3,
+        "{log:#?}"
+    );
+    assert!(done.stops.len() > partial.stops.len());
+    assert_eq!(
+        h.state().doc.as_ref().unwrap().session.stops.len(),
+        done.stops.len()
+    );
 }
