@@ -22,6 +22,9 @@ use crate::device::sequencer::{
 use crate::device::source::{LidarEvent, LidarHealth};
 use crate::model::{RailToward, Session, Stop};
 
+/// A sweep being captured redraws its 3D cloud every this many revolutions.
+const SWEEP_REDRAW_STOPS: usize = 100;
+
 /// What a connected rig carries besides its two handles.
 #[derive(Debug, Clone)]
 pub struct RigMeta {
@@ -635,6 +638,7 @@ impl Workbench {
         finished: bool,
         continuous: bool,
     ) -> Vec<Stop> {
+        let added = stops.len();
         let current = self.doc.as_mut().filter(|d| d.path.as_deref() == Some(out));
         match (header, current) {
             (Some(mut session), old) => {
@@ -666,8 +670,12 @@ impl Workbench {
             (None, None) => return Vec::new(),
         }
         self.settings.remember(out);
-        self.view3d.invalidate();
         let n = self.doc.as_ref().map_or(0, |d| d.session.stops.len());
+        // The 3D view assembles every stop on the UI thread: a sweep's cloud is rebuilt
+        // every SWEEP_REDRAW_STOPS revolutions, not on every frame's few.
+        if !continuous || finished || n / SWEEP_REDRAW_STOPS != (n - added) / SWEEP_REDRAW_STOPS {
+            self.view3d.invalidate();
+        }
         let searching = self.find_job.is_running() || self.is_solving();
         if !continuous && (finished || (n >= 3 && !searching)) {
             self.start_find();

@@ -62,6 +62,31 @@ impl SceneView {
     }
 }
 
+/// The session assembled with `v`; a continuous session with more than
+/// [`MAX_SCENE_POINTS`] returns keeps every k-th revolution only (neighbouring revolutions
+/// of a sweep overlap), so that a long sweep is assembled in the time of the points drawn
+/// rather than of all its returns.
+fn assemble_thinned(
+    session: &crate::model::Session,
+    v: &Vector3<f64>,
+) -> Vec<crate::solver::assemble::AssembledPoint> {
+    let stops = &session.stops;
+    if session.motion != crate::model::Motion::Continuous {
+        return assemble(stops, v);
+    }
+    let returns: usize = stops
+        .iter()
+        .flat_map(|s| &s.scans)
+        .map(|scan| scan.range_mm.len())
+        .sum();
+    let every = returns.div_ceil(MAX_SCENE_POINTS).max(1);
+    if every == 1 {
+        return assemble(stops, v);
+    }
+    let kept: Vec<crate::model::Stop> = stops.iter().step_by(every).cloned().collect();
+    assemble(&kept, v)
+}
+
 impl SceneView {
     /// Builds the 3D layers from the document and the best solution.
     pub fn build_scene(&mut self, ctx: &PanelCtx<'_>) {
@@ -77,7 +102,7 @@ impl SceneView {
             (false, Some(r)) => r.solution.direction,
             _ => Vector3::new(0.0, 0.0, 1.0),
         };
-        let all = assemble(&doc.session.stops, &v);
+        let all = assemble_thinned(&doc.session, &v);
         let stride = all.len().div_ceil(MAX_SCENE_POINTS).max(1);
         let (ymin, ymax) = all
             .iter()

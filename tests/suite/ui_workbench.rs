@@ -616,6 +616,24 @@ fn a_sweep_captured_on_the_simulated_rig_opens_as_a_continuous_session_and_solve
         "the sweep in words"
     );
     assert!(h.state().settings.plan().unwrap().sweep.is_some());
+    // The planner predicts the sweep's σ(v) and σ(τ) on a worker.
+    h.get_by_label("Predict this sweep").click();
+    step_until(&mut h, "the sweep's prediction", |a| {
+        a.planning.sweep_prediction.is_some()
+    });
+    let p = h
+        .state()
+        .planning
+        .sweep_prediction
+        .clone()
+        .unwrap()
+        .unwrap();
+    let sigma_tau = p.time_offset_sigma_s.expect("there and back determines τ");
+    assert!(sigma_tau > 0.0 && sigma_tau < 0.01, "{sigma_tau} s");
+    assert!(
+        h.query_by_label_contains(&format!("σ(τ) {:.3} ms", 1e3 * sigma_tau))
+            .is_some()
+    );
     h.get_by_label("Start capture").click();
     step_until(&mut h, "the sweep to start", |a| {
         matches!(a.rig, RigState::Capturing(_))
