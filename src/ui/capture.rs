@@ -151,22 +151,7 @@ impl Workbench {
             });
         });
         ui.horizontal(|ui| {
-            widgets::number(
-                ui,
-                "settle",
-                &mut s.plan_settle_s,
-                " s",
-                0.05,
-                "Wait after the move to the start of the sweep.",
-            );
-            widgets::number(
-                ui,
-                "sphere radius",
-                &mut s.sphere_radius_mm,
-                " mm",
-                0.1,
-                "The calibration ball's radius, written to the session.",
-            );
+            settle_and_radius_ui(ui, s, "Wait after the move to the start of the sweep.");
         });
         match self.settings.plan() {
             Ok(p) => {
@@ -247,21 +232,10 @@ impl Workbench {
                 1..=1000,
                 "Complete revolutions recorded at each stop (more lowers the noise).",
             );
-            widgets::number(
+            settle_and_radius_ui(
                 ui,
-                "settle",
-                &mut s.plan_settle_s,
-                " s",
-                0.05,
+                s,
                 "Wait after each move before the settle guard checks the scans are steady.",
-            );
-            widgets::number(
-                ui,
-                "sphere radius",
-                &mut s.sphere_radius_mm,
-                " mm",
-                0.1,
-                "The calibration ball's radius, written to the session.",
             );
         });
         match self.settings.plan() {
@@ -462,4 +436,18 @@ impl Workbench {
             self.start_capture();
         }
     }
+}
+
+/// The settle time (`settle_tip` says when it is waited) and the sphere radius, shared by
+/// both plan editors.
+fn settle_and_radius_ui(ui: &mut Ui, s: &mut super::settings::Settings, settle_tip: &str) {
+    widgets::number(ui, "settle", &mut s.plan_settle_s, " s", 0.05, settle_tip);
+    widgets::number(
+        ui,
+        "sphere radius",
+        &mut s.sphere_radius_mm,
+        " mm",
+        0.1,
+        "The calibration ball's radius, written to the session.",
+    );
 }

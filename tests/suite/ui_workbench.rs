@@ -50,6 +50,24 @@ fn fast_sim_settings(dir: &Path) -> Settings {
     }
 }
 
+/// A workbench with `settings`, connected to the simulated rig.
+fn connected(settings: Settings) -> Harness<'static, Workbench> {
+    let mut h = harness(settings);
+    h.get_by_label("Connect devices").click();
+    step_until(&mut h, "the rig to connect", |a| {
+        matches!(a.rig, RigState::Connected(..))
+    });
+    h
+}
+
+/// Clicks `label` (Start or Resume capture) and steps until the capture runs.
+fn start_capturing(h: &mut Harness<'_, Workbench>, label: &str) {
+    h.get_by_label(label).click();
+    step_until(h, "the capture to start", |a| {
+        matches!(a.rig, RigState::Capturing(_))
+    });
+}
+
 fn click_tab(h: &mut Harness<'_, Workbench>, tab: Tab) {
     h.get_by_label(tab.title()).click();
     h.step();
@@ -601,11 +619,7 @@ fn a_sweep_captured_on_the_simulated_rig_opens_as_a_continuous_session_and_solve
     settings.sweep.from_mm = 0.0;
     settings.sweep.to_mm = 170.0;
     settings.sweep.passes = 2;
-    let mut h = harness(settings);
-    h.get_by_label("Connect devices").click();
-    step_until(&mut h, "the rig to connect", |a| {
-        matches!(a.rig, RigState::Connected(..))
-    });
+    let mut h = connected(settings);
     click_tab(&mut h, Tab::Capture);
     h.get_by_label("Sweep").click();
     h.step();
@@ -634,10 +648,7 @@ fn a_sweep_captured_on_the_simulated_rig_opens_as_a_continuous_session_and_solve
         h.query_by_label_contains(&format!("σ(τ) {:.3} ms", 1e3 * sigma_tau))
             .is_some()
     );
-    h.get_by_label("Start capture").click();
-    step_until(&mut h, "the sweep to start", |a| {
-        matches!(a.rig, RigState::Capturing(_))
-    });
+    start_capturing(&mut h, "Start capture");
     assert!(
         h.state()
             .settings
@@ -717,11 +728,7 @@ fn a_sweep_pauses_at_the_end_of_a_pass_and_an_interrupted_sweep_resumes_in_the_s
     settings.sim_speed = 5.0; // a pass of 170 mm at 20 mm/s takes 1.7 s
     settings.capture_mode = CaptureMode::Sweep;
     settings.sweep.passes = 3;
-    let mut h = harness(settings);
-    h.get_by_label("Connect devices").click();
-    step_until(&mut h, "the rig", |a| {
-        matches!(a.rig, RigState::Connected(..))
-    });
+    let mut h = connected(settings);
     click_tab(&mut h, Tab::Capture);
     h.get_by_label("Start capture").click();
     let last_mm = |a: &Workbench| {
@@ -772,10 +779,7 @@ fn a_sweep_pauses_at_the_end_of_a_pass_and_an_interrupted_sweep_resumes_in_the_s
     assert!(h.query_by_label_contains("An unfinished sweep").is_some());
 
     // Resume: the passes not yet done, into the same file.
-    h.get_by_label("Resume capture").click();
-    step_until(&mut h, "the resumed sweep", |a| {
-        matches!(a.rig, RigState::Capturing(_))
-    });
+    start_capturing(&mut h, "Resume capture");
     step_until(&mut h, "its end, read back", |a| {
         matches!(a.rig, RigState::Connected(..))
             && !a.is_busy()
