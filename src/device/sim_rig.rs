@@ -20,7 +20,7 @@
 //!   t₀ + i/(n·f) (n returns, f revolutions per second; its `t_s`) and ray-cast from where
 //!   the (vibrating) carriage is at that instant: origin = (rail_mm(t) − `reference_mm`)·v
 //!   + sway(t). A sweep at speed u thus spreads one revolution over u/f of rail.
-//! - [`SimRig::new`] builds both over one shared motion history ([`carriage`]);
+//! - [`SimRig::new`] builds both over one shared motion history (module `carriage`);
 //!   [`SimRigControl`] unplugs either device (for tests of disconnects).
 //!
 //! The scene defaults to [`default_config`]: the simulator's "cluttered" scenario (floor,
@@ -89,8 +89,9 @@ pub struct SimRigConfig {
     pub vibration_s: f64,
     /// Interval between position reports outside sweeps, clock s. Default: 0.2.
     pub position_interval_s: f64,
-    /// Position reports per clock second during a sweep. Default: 20 (the rate at which
-    /// the GRBL rail polls its status during a sweep; a continuous capture needs ≥ 10).
+    /// Position reports per clock second during a sweep, at least 10 (what a continuous
+    /// capture needs). Default: 20 (the rate at which the GRBL rail polls its status
+    /// during a sweep).
     pub sweep_report_hz: f64,
     /// True lidar–rail time offset τ: every position report is stamped on receipt this
     /// long after the instant it describes, on average, s (the format's `time_offset_s`:
@@ -189,6 +190,32 @@ impl SimRigConfig {
     pub fn with_clock(mut self, clock: Clock) -> Self {
         self.clock = clock;
         self
+    }
+
+    /// A rig for checking motion: the rail along `v` (as [`with_direction`](Self::with_direction)),
+    /// a plane perpendicular to it `distance_mm` ahead of frame 0 and nothing else, a
+    /// noise-free lidar and no sway. A return at angle θ with range r was then taken with
+    /// the carriage at `reference_mm + distance_mm − r·(v̂·u)`, u = (cos θ, sin θ, 0): its
+    /// range tells where the carriage was at that return's time.
+    #[must_use]
+    pub fn facing_plane_across_rail(v: [f64; 3], distance_mm: f64) -> Self {
+        let mut cfg = Self {
+            vibration_mm: 0.0,
+            ..Self::default()
+        }
+        .with_direction(v);
+        cfg.sim.scene = crate::sim::Scene {
+            planes: vec![crate::sim::PlaneShape {
+                name: "across the rail".into(),
+                normal: v,
+                offset_mm: distance_mm,
+                bounds: None,
+                reflectivity: 0.6,
+            }],
+            ..crate::sim::Scene::default()
+        };
+        cfg.sim.lidar = cfg.sim.lidar.noise_free();
+        cfg
     }
 
     /// The true unit direction v.
@@ -363,8 +390,12 @@ fn check_rig(cfg: &SimRigConfig) -> Result<(), SimError> {
     if !(non_negative(cfg.vibration_mm) && non_negative(cfg.vibration_s)) {
         return bad("vibration_mm and vibration_s must be >= 0");
     }
-    if !(positive(cfg.position_interval_s) && positive(cfg.sweep_report_hz)) {
-        return bad("position_interval_s and sweep_report_hz must be positive");
+    if !positive(cfg.position_interval_s) {
+        return bad("position_interval_s must be positive");
+    }
+    // What `RailLogic::sweep_to` promises a continuous capture.
+    if !(cfg.sweep_report_hz.is_finite() && (10.0..=1e4).contains(&cfg.sweep_report_hz)) {
+        return bad("sweep_report_hz must be in [10, 10000]");
     }
     if !(cfg.time_offset_s.is_finite() && cfg.time_offset_s.abs() <= MAX_TIME_OFFSET_S) {
         return bad("time_offset_s must be finite, at most 1 s either way");
@@ -841,15 +872,7 @@ impl RailDevice for SimRail {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::sim::{PlaneShape, Scene, scan_revolution};
-
-    /// A rig with no sway, so the lidar origin is exactly the rail position times v.
-    fn still_mount(cfg: SimRigConfig) -> SimRigConfig {
-        SimRigConfig {
-            vibration_mm: 0.0,
-            ..cfg
-        }
-    }
+    use crate::sim::scan_revolution;
 
     /// Steps `rail` from `from_s` to `to_s` every `dt_s`, returning each event with the
     /// clock time it was delivered.
@@ -1137,25 +1160,19 @@ mod tests {
             })
             .is_err()
         );
+        assert!(
+            SimRig::new(&SimRigConfig {
+                sweep_report_hz: 5.0,
+                ..SimRigConfig::default()
+            })
+            .is_err()
+        );
     }
 
     /// A rail along v = (0.8, 0, 0.6) facing a plane perpendicular to it, 1000 mm ahead:
     /// the return at angle θ from origin o has range (1000 − v·o)/(0.8 cos θ).
     fn plane_rig() -> SimRigConfig {
-        let v = [0.8, 0.0, 0.6];
-        let mut cfg = still_mount(SimRigConfig::default()).with_direction(v);
-        cfg.sim.scene = Scene {
-            planes: vec![PlaneShape {
-                name: "across the rail".into(),
-                normal: v,
-                offset_mm: 1000.0,
-                bounds: None,
-                reflectivity: 0.6,
-            }],
-            ..Scene::default()
-        };
-        cfg.sim.lidar = cfg.sim.lidar.noise_free();
-        cfg
+        SimRigConfig::facing_plane_across_rail([0.8, 0.0, 0.6], 1000.0)
     }
 
     /// The carriage position a return implies on the plane of [`plane_rig`].

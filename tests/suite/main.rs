@@ -1,6 +1,7 @@
 //! The integration tests, one binary (it links the crate and eframe once, not once per file).
 //! Each module is one area; `common` holds the shared helpers.
 
+mod capture_continuous;
 mod cli;
 mod cli_edge;
 mod common;
@@ -11,6 +12,7 @@ mod device_pty_capture;
 mod device_pty_lidar;
 mod device_pty_rail;
 mod device_runtime;
+mod device_sim_sweep;
 mod diagnostics;
 mod files_calibration;
 mod files_export;
