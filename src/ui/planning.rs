@@ -5,11 +5,10 @@
 //! After a solve: the diagnostics of the calibration data ([`crate::solver::diagnostics`]).
 //! All run on worker threads.
 //!
-//! The sweep planner simulates the sweep on a rig described by the same few numbers as
-//! the stop planner's [`PlanSpec`]: a ball of the settings' radius at the ball distance,
-//! its equator at the given rail position, the rail along z (tilted by the spec's tilt),
-//! a lidar of the spec's angular step and noise at the measured revolution rate, rail
-//! reports at the sequencer's 20 Hz, ramps of [`SWEEP_RAMP_MM_S2`].
+//! The sweep planner simulates the sweep on the rig the stop planner's [`PlanSpec`]
+//! describes ([`sweep_planner::sweep_config`]: the ball at the ball distance, its equator
+//! at the given rail position, the spec's lidar), with the lidar's measured revolution
+//! rate, rail reports at the sequencer's 20 Hz and ramps of [`SWEEP_RAMP_MM_S2`].
 
 use egui::Ui;
 
@@ -18,17 +17,17 @@ use super::jobs::{JobSlot, Reporter};
 use super::settings::{CaptureMode, SweepSettings};
 use super::widgets;
 use crate::device::sequencer::SweepPlan;
-use crate::model::{Method, RailToward};
+use crate::model::Method;
 use crate::pipeline;
 use crate::sim::continuous::{ContinuousConfig, Sweep};
-use crate::sim::{LidarModel, RailError, Scene, SimConfig, SphereShape};
 use crate::solver::diagnostics::{self, DiagnosticOptions, Diagnostics, Verdict};
 use crate::solver::planner::{self, Plan, PlanPrediction, PlanSpec, SuggestLimits, Suggestion};
 use crate::solver::sweep_planner::{self, SweepPrediction, SweepSuggestion};
 
-/// Acceleration assumed for the sweep's ramps, mm/s² (the simulated rig's; GRBL's `$12x`
-/// on a real rail): ramps are a small part of a sweep, so the prediction barely depends on it.
-pub const SWEEP_RAMP_MM_S2: f64 = 200.0;
+/// Acceleration assumed for the sweep's ramps, mm/s² (the simulated rig's and `railcal
+/// plan --sweep`'s default; GRBL's `$12x` on a real rail): ramps are a small part of a
+/// sweep, so the prediction barely depends on it.
+pub const SWEEP_RAMP_MM_S2: f64 = 500.0;
 /// Rail status reports per second during a sweep (the sequencer polls GRBL at 20 Hz).
 const SWEEP_REPORT_HZ: f64 = 20.0;
 
@@ -80,33 +79,6 @@ impl Workbench {
 
     /// The simulated rig and sweep the sweep planner predicts (module docs).
     fn sweep_config(&self, plan: &SweepPlan) -> ContinuousConfig {
-        let spec = self.plan_spec();
-        let v = spec.direction();
-        let center = spec.center_mm(plan.from_mm);
-        let base = SimConfig {
-            name: "workbench sweep plan".into(),
-            notes: String::new(),
-            scene: Scene {
-                sphere: Some(SphereShape {
-                    center_mm: [center.x, center.y, center.z],
-                    radius_mm: spec.radius_mm,
-                    reflectivity: 0.6,
-                }),
-                ..Scene::default()
-            },
-            file_sphere_radius_mm: None,
-            direction: [v.x, v.y, v.z],
-            rail_toward: RailToward::PlusZ,
-            rail_mm: vec![plan.from_mm],
-            revolutions_per_stop: 1,
-            lidar: LidarModel {
-                noise: spec.noise,
-                angle_step_deg: spec.angle_step_deg,
-                beam_half_angle_deg: 0.3 * spec.angle_step_deg,
-                ..LidarModel::default()
-            },
-            rail_error: RailError::default(),
-        };
         let sweep = Sweep {
             start_mm: plan.from_mm,
             end_mm: plan.to_mm,
@@ -122,7 +94,7 @@ impl Workbench {
             exact_track: false,
             clock_origin_s: 0.0,
         };
-        ContinuousConfig { base, sweep }
+        sweep_planner::sweep_config(&self.plan_spec(), sweep)
     }
 
     /// Predicts σ(v) and σ(τ) of the settings' sweep on a worker thread.
