@@ -315,8 +315,14 @@ impl Workbench {
         };
         if let Some(t) = plan.first_outside(meta.limits) {
             let text = format!(
-                "the plan's stop {t} mm is outside the rail's travel [{}, {}] mm",
-                meta.limits.min_mm, meta.limits.max_mm
+                "the plan's {} {t} mm is outside the rail's travel [{}, {}] mm",
+                if plan.sweep.is_some() {
+                    "sweep end"
+                } else {
+                    "stop"
+                },
+                meta.limits.min_mm,
+                meta.limits.max_mm
             );
             self.rig = RigState::Connected(rig, meta);
             self.say(Level::Error, text);
