@@ -244,8 +244,13 @@ fn write_sweep_plans(t: &mut String, args: &PlanArgs, spec: &PlanSpec) -> Result
     }
     let span = args.span.unwrap_or(args.travel);
     // Pass by pass as the capture will sweep them.
-    let plan = SweepPlan::new(span.from_mm, span.to_mm, args.sweep_feed.clone(), args.passes)
-        .map_err(|e| input(format!("--sweep: {e}")))?;
+    let plan = SweepPlan::new(
+        span.from_mm,
+        span.to_mm,
+        args.sweep_feed.clone(),
+        args.passes,
+    )
+    .map_err(|e| input(format!("--sweep: {e}")))?;
     let sweep = Sweep {
         start_mm: span.from_mm,
         end_mm: span.to_mm,

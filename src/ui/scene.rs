@@ -9,7 +9,9 @@ use super::colormap;
 use super::document::point_residuals;
 use super::panel::{Action, Panel, PanelCtx};
 use super::view3d::{CloudLayer, Scene3d, SphereOverlay, View3d};
-use crate::solver::assemble::{assemble, to_frame0};
+use crate::solver::assemble::{
+    Placement, assemble, assemble_placed, placed_returns, to_frame0, travel_on_track,
+};
 
 /// At most this many scene points are drawn (evenly thinned beyond it).
 pub const MAX_SCENE_POINTS: usize = 200_000;
@@ -62,29 +64,59 @@ impl SceneView {
     }
 }
 
-/// The session assembled with `v`; a continuous session with more than
-/// [`MAX_SCENE_POINTS`] returns keeps every k-th revolution only (neighbouring revolutions
-/// of a sweep overlap), so that a long sweep is assembled in the time of the points drawn
-/// rather than of all its returns.
+/// The session assembled with `v`. A continuous session places each return on its track
+/// at t + τ (`offset_s`: the solve's offset, 0 before one); with more than
+/// [`MAX_SCENE_POINTS`] returns it keeps every k-th revolution only (neighbouring
+/// revolutions of a sweep overlap), so that a long sweep is assembled in the time of the
+/// points drawn rather than of all its returns.
 fn assemble_thinned(
     session: &crate::model::Session,
     v: &Vector3<f64>,
+    offset_s: f64,
 ) -> Vec<crate::solver::assemble::AssembledPoint> {
     let stops = &session.stops;
-    if session.motion != crate::model::Motion::Continuous {
+    let Ok(placement @ Placement::Track { .. }) = Placement::for_session(session, offset_s) else {
         return assemble(stops, v);
-    }
+    };
     let returns: usize = stops
         .iter()
         .flat_map(|s| &s.scans)
         .map(|scan| scan.range_mm.len())
         .sum();
     let every = returns.div_ceil(MAX_SCENE_POINTS).max(1);
-    if every == 1 {
-        return assemble(stops, v);
-    }
+    // Stop 0 is always kept: it defines rail_mm[0].
     let kept: Vec<crate::model::Stop> = stops.iter().step_by(every).cloned().collect();
-    assemble(&kept, v)
+    // Reading checked the track and the times; a session built in memory that breaks
+    // them is drawn at its stops rather than not at all.
+    match placed_returns(&kept, &placement) {
+        Ok(placed) => assemble_placed(&placed, v),
+        Err(_) => assemble(&kept, v),
+    }
+}
+
+/// Each found sphere return's travel: its stop's for stop-and-go, on the track at its own
+/// time + τ for a sweep.
+fn sphere_travels(
+    session: &crate::model::Session,
+    d: &crate::solver::sphere_find::StopDetection,
+    offset_s: f64,
+) -> Vec<f64> {
+    let track = match Placement::for_session(session, offset_s) {
+        Ok(Placement::Track { track, .. }) => track,
+        _ => return vec![d.travel_mm; d.points_mm.len()],
+    };
+    let base = session.stops.first().map_or(0.0, |s| s.rail_mm);
+    let scans = session.stops.get(d.stop_index).map(|s| s.scans.as_slice());
+    d.returns
+        .iter()
+        .map(|&(scan, ret)| {
+            scans
+                .and_then(|sc| sc.get(scan))
+                .and_then(|sc| sc.t_s.as_ref()?.get(ret).copied())
+                .and_then(|t| travel_on_track(track, t, offset_s, base))
+                .map_or(d.travel_mm, |x| x.travel_mm)
+        })
+        .collect()
 }
 
 impl SceneView {
@@ -102,7 +134,8 @@ impl SceneView {
             (false, Some(r)) => r.solution.direction,
             _ => Vector3::new(0.0, 0.0, 1.0),
         };
-        let all = assemble_thinned(&doc.session, &v);
+        let offset_s = run.and_then(|r| r.time_offset).map_or(0.0, |t| t.offset_s);
+        let all = assemble_thinned(&doc.session, &v, offset_s);
         let stride = all.len().div_ceil(MAX_SCENE_POINTS).max(1);
         let (ymin, ymax) = all
             .iter()
@@ -130,9 +163,13 @@ impl SceneView {
             let mut sp = Vec::new();
             let mut sc = Vec::new();
             for d in &det.stops {
-                let res = point_residuals(&r.solution, &d.points_mm, d.travel_mm);
-                for (p, e) in d.points_mm.iter().zip(res) {
-                    let q = to_frame0(p, d.travel_mm, &v);
+                let travels = sphere_travels(&doc.session, d, offset_s);
+                for (p, travel) in d.points_mm.iter().zip(travels) {
+                    let e = point_residuals(&r.solution, std::slice::from_ref(p), travel)
+                        .first()
+                        .copied()
+                        .unwrap_or(0.0);
+                    let q = to_frame0(p, travel, &v);
                     sp.push([q.x as f32, q.y as f32, q.z as f32]);
                     sc.push(colormap::diverging((e / lim) as f32));
                 }
@@ -203,5 +240,35 @@ impl Panel for SceneView {
             scene.framed = true;
         }
         scene.view.show(ui, &s3);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sim::continuous::{continuous_scenario, try_simulate_continuous};
+
+    #[test]
+    fn a_sweep_is_drawn_with_every_return_on_its_track_at_t_plus_tau() {
+        let cfg = continuous_scenario("continuous").expect("scenario");
+        let (session, _) = try_simulate_continuous(&cfg, 1).expect("simulated");
+        let v = Vector3::from(cfg.base.direction).normalize();
+        let tau = 0.02;
+        let drawn = assemble_thinned(&session, &v, tau);
+        let placement = Placement::for_session(&session, tau).expect("a track");
+        let all = placed_returns(&session.stops, &placement).expect("placed");
+        let every = all.len().div_ceil(MAX_SCENE_POINTS).max(1);
+        assert_eq!(every, 1, "the sample fits without thinning");
+        let want = assemble_placed(&all, &v);
+        assert_eq!(drawn.len(), want.len());
+        assert!(drawn.iter().zip(&want).all(|(a, b)| a == b));
+        // Not where the stops alone would put them (each revolution at its first return).
+        let at_stops = assemble(&session.stops, &v);
+        let moved = drawn
+            .iter()
+            .zip(&at_stops)
+            .map(|(a, b)| (a.position_mm - b.position_mm).norm())
+            .fold(0.0, f64::max);
+        assert!(moved > 0.5, "{moved} mm");
     }
 }
