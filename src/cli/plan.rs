@@ -310,11 +310,13 @@ fn write_sweep_plans(t: &mut String, args: &PlanArgs, spec: &PlanSpec) -> Result
 
 fn write_sweep_prediction(t: &mut String, title: &str, p: &SweepPrediction) {
     let s = &p.sweep;
-    let feeds: Vec<String> = s
+    // Per pass (each feed there and back): shown once per run of equal feeds.
+    let mut feeds: Vec<String> = s
         .feeds_mm_s
         .iter()
         .map(|f| format!("{:.0}", f * 60.0))
         .collect();
+    feeds.dedup();
     writeln!(
         t,
         "{title:<22} {} pass{} over {}-{} mm at {} mm/min, {} rev/s: {:.1} s of motion",
