@@ -56,6 +56,8 @@ fn decode_split(bytes: &[u8], cuts: &[usize]) -> (Vec<YdFrame>, DecoderStats, us
         at = c;
     }
     d.feed(&bytes[at..], &mut out);
+    // The input is a whole recording: decide what waits for bytes that will not come.
+    d.finish(&mut out);
     (out, d.stats(), d.buffered_len())
 }
 
@@ -265,6 +267,7 @@ fn plain_packets_get_the_triangulation_correction() {
     let mut d = YdDecoder::new().with_angle_correction(AngleCorrection::Never);
     let mut out = Vec::new();
     d.feed(&b, &mut out);
+    d.finish(&mut out);
     assert!((out[0].samples[0].angle_deg - 260.0).abs() < 1e-9);
 }
 
@@ -578,4 +581,35 @@ fn all_zero_intensity_packets_keep_their_variant() {
             .iter()
             .all(|s| s.range_mm.len() == 720 && s.valid_count() == 0)
     );
+}
+
+/// Emulated streams of every model decode alike whole, byte by byte and at random splits
+/// (the two-width detection must not depend on how far a read reaches).
+#[test]
+fn emulated_streams_decode_the_same_however_they_are_split() {
+    for model in [YdModel::X2, YdModel::X4, YdModel::TMini] {
+        let mut emu = YdEmulator::new(model);
+        emu.receive(&[0xA5, 0x60]);
+        let mut bytes = Vec::new();
+        for _ in 0..3 {
+            assert!(emu.push_revolution(&scene(720)));
+            bytes.extend(emu.take_output());
+        }
+        let whole = decode_all(&bytes);
+        let bytewise = decode_split(&bytes, &(0..bytes.len()).collect::<Vec<_>>());
+        // (Compared without printing: a difference is hundreds of samples long.)
+        assert!(whole.0 == bytewise.0, "{model:?}: byte by byte differs");
+        assert_eq!(whole.1, bytewise.1, "{model:?}: byte by byte");
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        for _ in 0..20 {
+            let mut cuts: Vec<usize> = (0..rng.random_range(1..60))
+                .map(|_| rng.random_range(0..bytes.len()))
+                .collect();
+            cuts.sort_unstable();
+            let split = decode_split(&bytes, &cuts);
+            assert!(whole.0 == split.0, "{model:?}: cuts {cuts:?} differ");
+        }
+        // And every revolution comes out whole, at the model's width.
+        assert!(assemble(&whole.0).len() >= 2, "{model:?}");
+    }
 }

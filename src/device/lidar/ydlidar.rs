@@ -21,7 +21,10 @@
 //! Samples come in two variants, told apart by their check code (both are tried; the
 //! decoder keeps to the one that passed last, as the SDK's automatic intensity switch does;
 //! when both pass, as all-zero samples can, the one whose packet is followed by the next
-//! header wins):
+//! header wins). To keep the decoder's output independent of how the stream is split into
+//! reads, a packet is decided only once both readings are complete, and when both pass,
+//! once the two bytes after the longer one have arrived: the last packet of a stream waits
+//! for them, and [`YdDecoder::finish`] decides it at a recording's end):
 //!
 //! - **plain** (X2, X4): 2 bytes, the distance in 1/4 mm (`Si / 4`);
 //! - **intensity** (T-mini): 3 bytes S0 S1 S2, intensity = `((S1 & 3) << 8) | S0`,
@@ -65,6 +68,9 @@
 //! let mut d = YdDecoder::new();
 //! let mut frames = Vec::new();
 //! d.feed(&bytes, &mut frames);
+//! // Alone, the packet waits: it might still be the start of a longer intensity packet.
+//! assert!(frames.is_empty());
+//! d.finish(&mut frames); // the end of the recording decides it
 //! let YdMessage::Packet(p) = &frames[0].message else { panic!() };
 //! assert!(p.is_zero_packet());
 //! assert!((p.first_angle_deg() - 348.640625).abs() < 1e-12);
@@ -323,9 +329,22 @@ pub struct YdDecoder {
     correction: AngleCorrection,
     pending: Vec<u8>,
     stats: DecoderStats,
+    /// Set by [`YdDecoder::finish`] while it decides what is held: no more bytes will come.
+    at_end: bool,
 }
 
 impl YdDecoder {
+    /// Ends the stream (a recording's end): decides the packets still held for want of the
+    /// bytes after them. No more bytes will come, so a reading that would need them fails.
+    /// What is left is a genuinely incomplete tail.
+    pub fn finish(&mut self, out: &mut Vec<YdFrame>) {
+        self.at_end = true;
+        let pending = std::mem::take(&mut self.pending);
+        let used = self.process(&pending, out);
+        self.pending = pending.get(used..).unwrap_or_default().to_vec();
+        self.at_end = false;
+    }
+
     /// A decoder trying plain samples first, correcting angles by variant.
     pub fn new() -> Self {
         Self::default()
@@ -408,19 +427,29 @@ impl YdDecoder {
         let other = locked.other();
         let here = packet_in(b, lsn, locked);
         let there = packet_in(b, lsn, other);
+        // The choice may only look at bytes both readings have (and the two after the
+        // longer one), or it would depend on how far the current read happens to reach:
+        // a reading that passes waits while the other is still incomplete.
+        let lookahead = packet_len(lsn, locked).max(packet_len(lsn, other)) + 2;
         let width = match (&here, &there) {
             // Both pass (structured data such as all-zero samples can): the variant whose
             // packet is followed by the next frame's header wins; otherwise the last one.
             (Candidate::Passes(_), Candidate::Passes(_)) => {
+                if b.len() < lookahead && !self.at_end {
+                    return Try::NeedMore;
+                }
                 if !followed_by_header(b, lsn, locked) && followed_by_header(b, lsn, other) {
                     other
                 } else {
                     locked
                 }
             }
-            (Candidate::Passes(_), _) => locked,
-            (_, Candidate::Passes(_)) => other,
+            // At the end of a stream the reading that needs more bytes never gets them.
+            (Candidate::Passes(_), Candidate::Incomplete) if self.at_end => locked,
+            (Candidate::Incomplete, Candidate::Passes(_)) if self.at_end => other,
             (Candidate::Incomplete, _) | (_, Candidate::Incomplete) => return Try::NeedMore,
+            (Candidate::Passes(_), Candidate::Fails) => locked,
+            (Candidate::Fails, Candidate::Passes(_)) => other,
             (Candidate::Fails, Candidate::Fails) => return Try::BadCheck,
         };
         let chosen = if width == locked { here } else { there };
