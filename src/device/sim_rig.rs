@@ -893,13 +893,7 @@ mod tests {
     fn reports(events: &[(f64, RailEvent)]) -> Vec<(f64, f64)> {
         events
             .iter()
-            .filter_map(|(_, e)| match e {
-                RailEvent::Position {
-                    position_mm,
-                    received_s: Some(s),
-                } => Some((*s, *position_mm)),
-                _ => None,
-            })
+            .filter_map(|(_, e)| e.stamped_position())
             .collect()
     }
 

@@ -21,6 +21,16 @@ fn grbl() -> pty::Pty {
     )
 }
 
+/// A Delta-2 streaming two revolutions of the test scene in turn.
+fn delta_stream(name: &str) -> pty::Pty {
+    let scene = Arc::new(pty::scene_revolutions(2));
+    pty::streaming(
+        name,
+        move |i| pty::delta_revolution(&scene[i % scene.len()]),
+        None,
+    )
+}
+
 fn capture(lidar: &str, rail: &str, out: &Path) -> (i32, String, String) {
     let lidar = format!("delta:{lidar}");
     let rail = format!("grbl:{rail}");
@@ -58,13 +68,7 @@ fn rail_mm(s: &serde_json::Value) -> Vec<f64> {
 
 #[test]
 fn capture_with_a_delta2_and_a_grbl_rail_over_ptys() {
-    let scene = Arc::new(pty::scene_revolutions(2));
-    let s2 = Arc::clone(&scene);
-    let lidar = pty::streaming(
-        "emu-delta",
-        move |i| pty::delta_revolution(&s2[i % s2.len()]),
-        None,
-    );
+    let lidar = delta_stream("emu-delta");
     let rail = grbl();
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("s.json");
@@ -247,13 +251,7 @@ fn a_manual_rail_prompts_on_stderr_and_reads_positions_from_stdin() {
 /// the track covers.
 #[test]
 fn a_sweep_over_ptys_polls_grbl_during_the_motion_and_keeps_every_revolution() {
-    let scene = Arc::new(pty::scene_revolutions(2));
-    let s2 = Arc::clone(&scene);
-    let lidar = pty::streaming(
-        "emu-delta-sweep",
-        move |i| pty::delta_revolution(&s2[i % s2.len()]),
-        None,
-    );
+    let lidar = delta_stream("emu-delta-sweep");
     let rail = grbl();
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("sweep.json");

@@ -258,13 +258,7 @@ fn a_grbl_sweep_over_a_pty_reports_the_moving_position() {
     assert!(done, "no MoveDone: {seen:?}");
     let track: Vec<(f64, f64)> = seen
         .iter()
-        .filter_map(|e| match e {
-            RailEvent::Position {
-                position_mm,
-                received_s: Some(s),
-            } => Some((*s, *position_mm)),
-            _ => None,
-        })
+        .filter_map(RailEvent::stamped_position)
         .collect();
     let moving: Vec<&(f64, f64)> = track
         .iter()

@@ -992,13 +992,7 @@ fn a_sweep_reports_the_moving_position_at_least_ten_times_a_second() {
     assert!((done - t0 - 5.1).abs() < 0.15, "took {}", done - t0);
     let track: Vec<(f64, f64)> = rig.events[start..]
         .iter()
-        .filter_map(|(_, e)| match e {
-            RailEvent::Position {
-                position_mm,
-                received_s: Some(s),
-            } => Some((*s, *position_mm)),
-            _ => None,
-        })
+        .filter_map(|(_, e)| e.stamped_position())
         .collect();
     let rate = track.len() as f64 / (done - t0);
     assert!(rate >= 15.0, "{rate} reports/s");

@@ -179,6 +179,21 @@ pub enum RailEvent {
     Error(RailError),
 }
 
+impl RailEvent {
+    /// (received_s, position_mm) of a position report stamped on receipt; `None` for any
+    /// other event or an unstamped report. What a continuous capture's track is made of.
+    #[must_use]
+    pub fn stamped_position(&self) -> Option<(f64, f64)> {
+        match self {
+            RailEvent::Position {
+                position_mm,
+                received_s: Some(s),
+            } => Some((*s, *position_mm)),
+            _ => None,
+        }
+    }
+}
+
 /// Why a rail command was refused or failed.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum RailError {
