@@ -11,8 +11,9 @@
 //! Enter = at the target or the position typed in mm; end of input cancels). The plan is
 //! checked against `--min-mm/--max-mm` before any port is opened, and the capture starts
 //! once the controller is ready with a known position. The session records the lidar's
-//! metadata (model, protocol, port, baud, mounting) and the rail's (model, axis, port,
-//! baud, feed, limits, firmware).
+//! metadata (model, protocol, port and its `/dev/serial/by-id` name `port_by_id`, baud,
+//! mounting, the RPLIDAR's serial number and scan mode) and the rail's (model, axis, port,
+//! `port_by_id`, baud, feed, limits, firmware).
 //!
 //! Exit codes: 2 bad input or an unusable port (missing, denied, busy, silent, no GRBL
 //! answer; the message names the port); 1 a run that failed or was cancelled after it

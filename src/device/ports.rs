@@ -58,14 +58,26 @@ pub fn stable_names(dir: &Path) -> Vec<(PathBuf, String)> {
 /// Fills each listing's `by_id` from `names` ([`stable_names`]).
 pub fn attach_stable_names(ports: &mut [PortListing], names: &[(PathBuf, String)]) {
     for p in ports {
-        let Ok(device) = std::fs::canonicalize(&p.path) else {
-            continue;
-        };
-        p.by_id = names
-            .iter()
-            .find(|(target, _)| *target == device)
-            .map(|(_, name)| name.clone());
+        p.by_id = stable_name_in(&p.path, names);
     }
+}
+
+/// The stable name among `names` ([`stable_names`]) of the device `path` opens (itself a
+/// stable name, or a device node), if any.
+#[must_use]
+pub fn stable_name_in(path: &str, names: &[(PathBuf, String)]) -> Option<String> {
+    let device = std::fs::canonicalize(path).ok()?;
+    names
+        .iter()
+        .find(|(target, _)| *target == device)
+        .map(|(_, name)| name.clone())
+}
+
+/// The stable `/dev/serial/by-id` name of the port `path`, for the session's record of
+/// which device it was (the node, e.g. `/dev/ttyUSB0`, changes with plugging order).
+#[must_use]
+pub fn stable_name(path: &str) -> Option<String> {
+    stable_name_in(path, &stable_names(Path::new(BY_ID_DIR)))
 }
 
 /// The bridge chip and likely devices for a USB VID/PID.
@@ -189,6 +201,11 @@ mod tests {
         );
         assert!(format_listing(&ports[0]).contains("stable name"));
         assert!(stable_names(&dir.path().join("missing")).is_empty());
+        // The stable name of a port opened by its node or by that name.
+        let expect = Some(link.display().to_string());
+        assert_eq!(stable_name_in(&dev.display().to_string(), &names), expect);
+        assert_eq!(stable_name_in(&link.display().to_string(), &names), expect);
+        assert_eq!(stable_name_in("/no/such/port", &names), None);
     }
     use serialport::UsbPortInfo;
 

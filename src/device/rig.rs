@@ -296,6 +296,9 @@ fn connect_serial(
             let firmware = connect_grbl(&mut device, rail_port)?;
             let mut extra = limits_extra(limits);
             extra.insert("port".into(), rail_port.clone().into());
+            if let Some(by_id) = super::ports::stable_name(rail_port) {
+                extra.insert("port_by_id".into(), by_id.into());
+            }
             extra.insert("baud".into(), (*baud).into());
             extra.insert("feed_mm_per_min".into(), feed.into());
             if let Some(f) = firmware {

@@ -668,6 +668,10 @@ impl SerialLidar {
         );
         info.extra
             .insert("port".to_owned(), serde_json::Value::from(cfg.port.clone()));
+        if let Some(by_id) = super::ports::stable_name(&cfg.port) {
+            info.extra
+                .insert("port_by_id".to_owned(), serde_json::Value::from(by_id));
+        }
         info.extra
             .insert("baud".to_owned(), serde_json::Value::from(self.baud));
         if let Engine::Rplidar(d) = &self.engine {
