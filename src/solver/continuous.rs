@@ -525,19 +525,14 @@ fn lm(
         let dr = full[geometry::RADIUS].abs() / model.radius_mm;
         let dt = full[geometry::TIME_OFFSET].abs() * max_speed / scale;
         let dof = ne.points.saturating_sub(p);
-        let sigma2 = ne.weighted_sq / dof.max(1) as f64;
         let mahalanobis2 = step.dot(&(&h * &step));
-        let within_sigma = mahalanobis2 <= tol.step_sigma * tol.step_sigma * sigma2;
-        if (dc <= tol.step && dv <= tol.step && dr <= tol.step && dt <= tol.step) || within_sigma {
-            termination = Termination::Converged {
-                criterion: Convergence::StepSize,
-            };
-            break;
-        }
-        if ne.cost - trial_cost <= tol.cost * ne.cost {
-            termination = Termination::Converged {
-                criterion: Convergence::CostChange,
-            };
+        if let Some(t) = tol.converged(
+            &[dc, dv, dr, dt],
+            mahalanobis2,
+            (ne.weighted_sq, dof),
+            (ne.cost, trial_cost),
+        ) {
+            termination = t;
             break;
         }
     }

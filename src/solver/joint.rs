@@ -71,6 +71,32 @@ impl Default for Tolerances {
     }
 }
 
+impl Tolerances {
+    /// The stopping rules after an accepted step, shared by the Levenberg-Marquardt solvers:
+    /// every relative step component in `steps` at most `step`, or the step within
+    /// `step_sigma` standard deviations (δᵀHδ = `mahalanobis2` against σ̂² =
+    /// `weighted_sq` / `dof`), or the cost falling from `cost` to `trial_cost` by less than
+    /// the fraction `cost`. `None`: go on.
+    pub(crate) fn converged(
+        &self,
+        steps: &[f64],
+        mahalanobis2: f64,
+        (weighted_sq, dof): (f64, usize),
+        (cost, trial_cost): (f64, f64),
+    ) -> Option<Termination> {
+        let sigma2 = weighted_sq / dof.max(1) as f64;
+        let within_sigma = mahalanobis2 <= self.step_sigma * self.step_sigma * sigma2;
+        if steps.iter().all(|&s| s <= self.step) || within_sigma {
+            return Some(Termination::Converged {
+                criterion: Convergence::StepSize,
+            });
+        }
+        (cost - trial_cost <= self.cost * cost).then_some(Termination::Converged {
+            criterion: Convergence::CostChange,
+        })
+    }
+}
+
 /// Options of [`solve`].
 #[derive(Debug, Clone)]
 pub struct JointOptions {
@@ -360,19 +386,14 @@ pub(crate) fn levenberg_marquardt(
         let dof = ne
             .points
             .saturating_sub(crate::solver::crlb::parameter_count(opts.free_radius));
-        let sigma2 = ne.weighted_sq / dof.max(1) as f64;
         let mahalanobis2 = step.dot(&(ne.jtwj * step));
-        let within_sigma = mahalanobis2 <= tol.step_sigma * tol.step_sigma * sigma2;
-        if (dc <= tol.step && dv <= tol.step && dr <= tol.step) || within_sigma {
-            termination = Termination::Converged {
-                criterion: Convergence::StepSize,
-            };
-            break;
-        }
-        if ne.cost - trial_cost <= tol.cost * ne.cost {
-            termination = Termination::Converged {
-                criterion: Convergence::CostChange,
-            };
+        if let Some(t) = tol.converged(
+            &[dc, dv, dr],
+            mahalanobis2,
+            (ne.weighted_sq, dof),
+            (ne.cost, trial_cost),
+        ) {
+            termination = t;
             break;
         }
     }
