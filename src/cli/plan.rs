@@ -290,11 +290,7 @@ fn write_sweep_plans(t: &mut String, args: &PlanArgs, spec: &PlanSpec) -> Result
         };
         writeln!(t, "{verdict:<22} {}", s.message).ok();
         let w = &s.prediction.sweep;
-        let feeds: Vec<String> = w
-            .feeds_mm_s
-            .iter()
-            .map(|f| format!("{:.0}", f * 60.0))
-            .collect();
+        let feeds = feeds_mm_per_min(w);
         writeln!(
             t,
             "capture with           railcal capture --continuous --sweep {}:{} --sweep-feed {} --passes {} --out SESSION.json",
@@ -308,15 +304,21 @@ fn write_sweep_plans(t: &mut String, args: &PlanArgs, spec: &PlanSpec) -> Result
     Ok(())
 }
 
-fn write_sweep_prediction(t: &mut String, title: &str, p: &SweepPrediction) {
-    let s = &p.sweep;
-    // Per pass (each feed there and back): shown once per run of equal feeds.
-    let mut feeds: Vec<String> = s
+/// A sweep's feeds in mm/min as `--sweep-feed` takes them: the sweep holds one per pass,
+/// each feed there and back, so each run of equal feeds is one entry.
+fn feeds_mm_per_min(sweep: &Sweep) -> Vec<String> {
+    let mut feeds: Vec<String> = sweep
         .feeds_mm_s
         .iter()
         .map(|f| format!("{:.0}", f * 60.0))
         .collect();
     feeds.dedup();
+    feeds
+}
+
+fn write_sweep_prediction(t: &mut String, title: &str, p: &SweepPrediction) {
+    let s = &p.sweep;
+    let feeds = feeds_mm_per_min(s);
     writeln!(
         t,
         "{title:<22} {} pass{} over {}-{} mm at {} mm/min, {} rev/s: {:.1} s of motion",

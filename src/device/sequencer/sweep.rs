@@ -311,22 +311,15 @@ impl Run {
         // 2. Record: still, the passes, still.
         let clock = self.cfg.clock;
         let now = clock.now_s();
-        let shift_s = match self.session.as_ref().and_then(|s| s.rail_track.as_ref()) {
-            Some(t) if !t.t_s.is_empty() => {
-                t.t_s.last().copied().unwrap_or_default() + RESUME_GAP_S - now
-            }
-            _ => -now,
-        };
-        let last_report_s = self
+        let last_in_file = self
             .session
             .as_ref()
             .and_then(|s| s.rail_track.as_ref())
-            .and_then(|t| t.t_s.last().copied())
-            .unwrap_or(f64::NEG_INFINITY);
+            .and_then(|t| t.t_s.last().copied());
         let mut rec = Recorder {
-            shift_s,
+            shift_s: last_in_file.map_or(-now, |last| last + RESUME_GAP_S - now),
             new_track: Vec::new(),
-            last_report_s,
+            last_report_s: last_in_file.unwrap_or(f64::NEG_INFINITY),
             pending: VecDeque::new(),
             taking: true,
             period: ReceiptPeriod::default(),
@@ -435,17 +428,15 @@ impl Run {
         let events = self.pump_devices(TICK)?;
         let mut done = false;
         for ev in events {
-            match ev {
-                RailEvent::Position {
-                    position_mm,
-                    received_s: Some(t),
-                } => {
-                    let t = t + rec.shift_s;
-                    if t > rec.last_report_s && position_mm.is_finite() {
-                        rec.new_track.push((t, position_mm));
-                        rec.last_report_s = t;
-                    }
+            if let Some((t, position_mm)) = ev.stamped_position() {
+                let t = t + rec.shift_s;
+                if t > rec.last_report_s && position_mm.is_finite() {
+                    rec.new_track.push((t, position_mm));
+                    rec.last_report_s = t;
                 }
+                continue;
+            }
+            match ev {
                 RailEvent::MoveDone { target_mm, .. }
                     if sweep_target.is_some_and(|s| (s - target_mm).abs() < 1e-9) =>
                 {
