@@ -368,15 +368,8 @@ impl Run {
             Some(plan.dwell_s),
         ));
         self.record_for(&mut rec, plan.dwell_s)?;
-        // Revolutions still waiting get the reports of a little more time.
         rec.taking = false;
-        let t_end = clock.now_s();
-        while !rec.pending.is_empty()
-            && clock.now_s() - t_end < 2.0 * self.cfg.plan.revolution_timeout_s
-        {
-            self.poll_commands()?;
-            self.record_step(&mut rec, None)?;
-        }
+        self.drain_pending(&mut rec)?;
         // Revolutions that began before the first report are the recording's start, not a
         // loss; one still waiting at the end is.
         if !rec.pending.is_empty() {
@@ -399,6 +392,20 @@ impl Run {
         Ok(())
     }
 
+    /// Takes no new revolutions and gives those still waiting the reports of a little more
+    /// time (at most two revolution timeouts).
+    fn drain_pending(&mut self, rec: &mut Recorder) -> Result<(), Abort> {
+        let clock = self.cfg.clock;
+        let t0 = clock.now_s();
+        while !rec.pending.is_empty()
+            && clock.now_s() - t0 < 2.0 * self.cfg.plan.revolution_timeout_s
+        {
+            self.poll_commands()?;
+            self.record_step(rec, None)?;
+        }
+        Ok(())
+    }
+
     /// While paused between passes, the rail stands still: reports are still kept (the
     /// track stays continuous), revolutions are not.
     fn wait_if_paused_recording(&mut self, rec: &mut Recorder) -> Result<(), Abort> {
@@ -407,8 +414,11 @@ impl Run {
             return Ok(());
         }
         let current = self.current_progress().and_then(|p| p.current);
-        self.phase(Phase::Paused, current);
+        // The pass's last revolutions are saved before the pause is announced: paused
+        // means everything of the pass is in.
         rec.taking = false;
+        self.drain_pending(rec)?;
+        self.phase(Phase::Paused, current);
         while self.paused {
             self.poll_commands()?;
             self.record_step(rec, None)?;
