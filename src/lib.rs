@@ -10,9 +10,13 @@
 //! - [`report`]: the self-contained HTML calibration report.
 //! - [`cli`]: the headless subcommands of the `railcal` binary.
 
+// `tr!` expands to paths through `::railcal`, which must resolve inside the crate too.
+extern crate self as railcal;
+
 pub mod cli;
 pub mod device;
 pub mod files;
+pub mod i18n;
 pub mod model;
 pub mod pipeline;
 pub mod report;

@@ -15,6 +15,8 @@ pub mod time;
 use std::path::Path;
 use std::str::FromStr;
 
+use crate::i18n::tr;
+
 use crate::files::{self, FileError};
 use crate::model::{Calibration, IterationRecord, Method, Session};
 use crate::solver::diagnostics::{Diagnostics, Verdict};
@@ -351,9 +353,9 @@ fn stop_rows<'a>(input: &ReportInput<'a>) -> Vec<StopRow<'a>> {
                 (Some(n), _) => Some(n),
                 (None, true) => None,
                 (None, false) if sphere_points.unwrap_or(0) >= MIN_POINTS_PER_STOP => {
-                    Some("left out of the calibration".to_owned())
+                    Some(tr!("left out of the calibration").to_owned())
                 }
-                (None, false) => Some("no sphere points".to_owned()),
+                (None, false) => Some(tr!("no sphere points").to_owned()),
             };
             StopRow {
                 index: i,
@@ -378,34 +380,38 @@ pub fn render_html(input: &ReportInput<'_>) -> String {
     let rows = stop_rows(input);
     let c = input.calibration;
     let mut out = String::with_capacity(64 * 1024);
-    out.push_str("<!DOCTYPE html>\n<html lang=\"en\">\n<head>\n<meta charset=\"utf-8\">\n");
+    out.push_str(&format!(
+        "<!DOCTYPE html>\n<html lang=\"{}\">\n<head>\n<meta charset=\"utf-8\">\n",
+        crate::i18n::language().code()
+    ));
     out.push_str("<meta name=\"viewport\" content=\"width=device-width, initial-scale=1\">\n");
     out.push_str(&format!(
         "<meta name=\"generator\" content=\"railcal {}\">\n",
         escape_html(input.software_version)
     ));
-    out.push_str(&format!(
+    out.push_str(&tr!(
         "<title>railcal calibration report: {}</title>\n<style>{STYLE}</style>\n</head>\n<body>\n",
         escape_html(input.session_source)
     ));
-    out.push_str("<h1>Calibration report</h1>\n");
-    out.push_str(&format!(
-        "<p class=\"sub\">Session <code>{}</code>, calibration <code>{}</code>; generated {} by railcal {}.</p>\n",
+    out.push_str(tr!("<h1>Calibration report</h1>\n"));
+    out.push_str(&tr!("<p class=\"sub\">Session <code>{}</code>, calibration <code>{}</code>; generated {} by railcal {}.</p>\n",
         escape_html(input.session_source),
         escape_html(input.calibration_source),
         escape_html(&input.generated_at),
         escape_html(input.software_version)
     ));
     let used = rows.iter().filter(|r| r.used).count();
-    out.push_str(&format!(
-        "<p><strong>v = {}</strong> ± {}° (1σ cone), {}° from the scan-plane normal; E = {} mm over {} points in {} stops ({} method).</p>\n",
+    out.push_str(&tr!("<p><strong>v = {}</strong> ± {}° (1σ cone), {}° from the scan-plane normal; E = {} mm over {} points in {} stops ({} method).</p>\n",
         vec3(c.direction, 6),
         num(c.direction_uncertainty_deg, 4),
         num(c.angle_from_scan_normal_deg, 4),
         num(c.mean_abs_residual_mm, 4),
         c.points_used,
         c.stops_used,
-        c.method.as_str()
+        match c.method {
+            Method::Joint => tr!("joint"),
+            Method::Paper => tr!("paper"),
+        }
     ));
     setup_section(&mut out, input, &rows);
     results_section(&mut out, input, &rows);
@@ -419,13 +425,13 @@ pub fn render_html(input: &ReportInput<'_>) -> String {
     }
     let detection_notes = input.detection.map_or(&[][..], |d| &d.warnings[..]);
     if !(input.notes.is_empty() && detection_notes.is_empty()) {
-        out.push_str("<h2 id=\"notes\">Notes</h2>\n<ul class=\"notes\">\n");
+        out.push_str(tr!("<h2 id=\"notes\">Notes</h2>\n<ul class=\"notes\">\n"));
         for n in input.notes.iter().chain(detection_notes) {
             out.push_str(&format!("<li>{}</li>\n", escape_html(n)));
         }
         out.push_str("</ul>\n");
     }
-    out.push_str(&format!(
+    out.push_str(&tr!(
         "<footer>railcal {} · generated {} · the paper method: Liu C., Luo Y., Wang Y., Sun L., \
          \"2D LiDAR Calibration of Linear Movement Based on Standard Sphere\", Journal of \
          Shenyang Ligong University, 2025(6), DOI 10.3969/j.issn.1003-1251.2025.06.006; the \
@@ -438,14 +444,16 @@ pub fn render_html(input: &ReportInput<'_>) -> String {
 
 fn setup_section(out: &mut String, input: &ReportInput<'_>, rows: &[StopRow<'_>]) {
     let s = input.session;
-    out.push_str("<h2 id=\"setup\">Setup and conventions</h2>\n<table class=\"kv\">\n");
+    out.push_str(tr!(
+        "<h2 id=\"setup\">Setup and conventions</h2>\n<table class=\"kv\">\n"
+    ));
     if let Some(l) = &s.lidar {
-        let mut text = escape_html(l.model.as_deref().unwrap_or("unnamed"));
+        let mut text = escape_html(l.model.as_deref().unwrap_or(tr!("unnamed")));
         if let Some(q) = l.range_resolution_mm {
-            text.push_str(&format!(", range resolution {} mm", num(q, 3)));
+            text.push_str(&tr!(", range resolution {} mm", num(q, 3)));
         }
         if let Some(a) = l.angle_step_deg {
-            text.push_str(&format!(", angle step {}°", num(a, 3)));
+            text.push_str(&tr!(", angle step {}°", num(a, 3)));
         }
         for (k, v) in &l.extra {
             text.push_str(&format!(
@@ -454,14 +462,18 @@ fn setup_section(out: &mut String, input: &ReportInput<'_>, rows: &[StopRow<'_>]
                 escape_html(&json_text(v))
             ));
         }
-        kv(out, "lidar", &text);
+        kv(out, tr!("lidar"), &text);
     } else {
-        kv(out, "lidar", "<span class=\"muted\">not recorded</span>");
+        kv(
+            out,
+            tr!("lidar"),
+            tr!("<span class=\"muted\">not recorded</span>"),
+        );
     }
     if let Some(r) = &s.rail {
-        let mut text = escape_html(r.model.as_deref().unwrap_or("unnamed"));
+        let mut text = escape_html(r.model.as_deref().unwrap_or(tr!("unnamed")));
         if let Some(a) = &r.axis {
-            text.push_str(&format!(", axis {}", escape_html(a)));
+            text.push_str(&tr!(", axis {}", escape_html(a)));
         }
         for (k, v) in &r.extra {
             text.push_str(&format!(
@@ -470,9 +482,13 @@ fn setup_section(out: &mut String, input: &ReportInput<'_>, rows: &[StopRow<'_>]
                 escape_html(&json_text(v))
             ));
         }
-        kv(out, "rail", &text);
+        kv(out, tr!("rail"), &text);
     } else {
-        kv(out, "rail", "<span class=\"muted\">not recorded</span>");
+        kv(
+            out,
+            tr!("rail"),
+            tr!("<span class=\"muted\">not recorded</span>"),
+        );
     }
     let rail: Vec<f64> = s.stops.iter().map(|st| st.rail_mm).collect();
     let lo = rail.iter().copied().fold(f64::INFINITY, f64::min);
@@ -484,8 +500,8 @@ fn setup_section(out: &mut String, input: &ReportInput<'_>, rows: &[StopRow<'_>]
     };
     kv(
         out,
-        "stops",
-        &format!(
+        tr!("stops"),
+        &tr!(
             "{} stops, rail_mm {} to {} (travel {} mm, {} mm apart on average)",
             s.stops.len(),
             num(lo, 3),
@@ -502,102 +518,110 @@ fn setup_section(out: &mut String, input: &ReportInput<'_>, rows: &[StopRow<'_>]
     let valid: usize = s.stops.iter().map(|st| st.valid_count()).sum();
     kv(
         out,
-        "scans",
+        tr!("scans"),
         &if rmin == rmax {
-            format!("{rmin} revolution(s) per stop, {valid} valid returns")
+            tr!("{rmin} revolution(s) per stop, {valid} valid returns")
         } else {
-            format!("{rmin} to {rmax} revolutions per stop, {valid} valid returns")
+            tr!("{rmin} to {rmax} revolutions per stop, {valid} valid returns")
         },
     );
     kv(
         out,
-        "sphere radius",
+        tr!("sphere radius"),
         &match s.sphere_radius_mm {
-            Some(r) => format!("{} mm (stated in the session)", num(r, 3)),
-            None => "<span class=\"muted\">not stated in the session</span>".to_owned(),
+            Some(r) => tr!("{} mm (stated in the session)", num(r, 3)),
+            None => tr!("<span class=\"muted\">not stated in the session</span>").to_owned(),
         },
     );
     kv(
         out,
-        "rail toward",
-        &format!(
+        tr!("rail toward"),
+        &tr!(
             "{} (increasing rail_mm moves the lidar toward its own {} side: the sign of v<sub>z</sub>, which scans of a sphere cannot tell)",
             s.rail_toward.as_str(),
             s.rail_toward.as_str()
         ),
     );
     if let Some(n) = &s.notes {
-        kv(out, "session notes", &escape_html(n));
+        kv(out, tr!("session notes"), &escape_html(n));
     }
     if let Some(serde_json::Value::String(n)) = input.calibration.extra.get("notes") {
-        kv(out, "calibration notes", &escape_html(n));
+        kv(out, tr!("calibration notes"), &escape_html(n));
     }
     kv(
         out,
-        "conventions",
-        "Lidar frame: x = the scan's 0° direction, y = 90°, z = x × y; a return at angle θ \
+        tr!("conventions"),
+        tr!(
+            "Lidar frame: x = the scan's 0° direction, y = 90°, z = x × y; a return at angle θ \
          (counter-clockwise seen from +z) and range ρ is (ρ cos θ, ρ sin θ, 0). \
          d<sub>k</sub> = rail_mm[k] − rail_mm[0]; a fixed point satisfies \
          P(0) = P(k) + d<sub>k</sub> v, v the unit direction in which the lidar travels as \
-         rail_mm increases. Results are in the frame of stop 0. Units: mm and degrees.",
+         rail_mm increases. Results are in the frame of stop 0. Units: mm and degrees."
+        ),
     );
     out.push_str("</table>\n");
 }
 
 fn results_section(out: &mut String, input: &ReportInput<'_>, rows: &[StopRow<'_>]) {
     let c = input.calibration;
-    out.push_str("<h2 id=\"results\">Results</h2>\n<table class=\"kv\">\n");
+    out.push_str(tr!(
+        "<h2 id=\"results\">Results</h2>\n<table class=\"kv\">\n"
+    ));
     let method = match c.method {
-        Method::Joint => format!(
+        Method::Joint => tr!(
             "joint maximum-likelihood ({} radius)",
             if c.radius_estimated {
-                "estimated"
+                tr!("estimated")
             } else {
-                "known"
+                tr!("known")
             }
         ),
-        Method::Paper => "paper (Liu et al. 2025, eq. 3-11)".to_owned(),
+        Method::Paper => tr!("paper (Liu et al. 2025, eq. 3-11)").to_owned(),
     };
-    kv(out, "method", &method);
-    kv(out, "direction v", &vec3(c.direction, 6));
+    kv(out, tr!("method"), &method);
+    kv(out, tr!("direction v"), &vec3(c.direction, 6));
     let caveat = match c.method {
         Method::Joint => "",
         Method::Paper => {
-            " <span class=\"muted\">(local fit only: excludes the paper method's bias)</span>"
+            tr!(" <span class=\"muted\">(local fit only: excludes the paper method's bias)</span>")
         }
     };
     kv(
         out,
-        "uncertainty (1σ cone)",
+        tr!("uncertainty (1σ cone)"),
         &format!("{}°{caveat}", num(c.direction_uncertainty_deg, 4)),
     );
     if let Some(t) = &c.time_offset {
-        kv(out, "time offset τ", &time_offset_html(t, input.session));
+        kv(
+            out,
+            tr!("time offset τ"),
+            &time_offset_html(t, input.session),
+        );
     }
     kv(
         out,
-        "angle from scan normal",
+        tr!("angle from scan normal"),
         &format!("{}°", num(c.angle_from_scan_normal_deg, 4)),
     );
     kv(
         out,
-        "sphere centre",
-        &format!("{} mm (frame of stop 0)", vec3(c.sphere_center_mm, 3)),
+        tr!("sphere centre"),
+        &tr!("{} mm (frame of stop 0)", vec3(c.sphere_center_mm, 3)),
     );
     let radius = match (c.radius_estimated, input.radius_sigma_mm) {
-        (true, Some(s)) => format!(
+        (true, Some(s)) => tr!(
             "{} ± {} mm (estimated)",
             num(c.sphere_radius_mm, 3),
             num(s, 3)
         ),
-        (true, None) => format!("{} mm (estimated)", num(c.sphere_radius_mm, 3)),
-        (false, _) => format!("{} mm (known)", num(c.sphere_radius_mm, 3)),
+        (true, None) => tr!("{} mm (estimated)", num(c.sphere_radius_mm, 3)),
+        (false, _) => tr!("{} mm (known)", num(c.sphere_radius_mm, 3)),
     };
-    kv(out, "sphere radius", &radius);
+    kv(out, tr!("sphere radius"), &radius);
     kv(
         out,
-        "E (eq. 11)",
-        &format!(
+        tr!("E (eq. 11)"),
+        &tr!(
             "{} mm (mean |residual|); RMS residual {} mm",
             num(c.mean_abs_residual_mm, 4),
             num(c.rms_residual_mm, 4)
@@ -613,8 +637,8 @@ fn results_section(out: &mut String, input: &ReportInput<'_>, rows: &[StopRow<'_
     if n > 0 {
         kv(
             out,
-            "on this session",
-            &format!(
+            tr!("on this session"),
+            &tr!(
                 "E {} mm, RMS {} mm over {n} sphere points of the stops used",
                 num(sum_abs / n as f64, 4),
                 num((sum_sq / n as f64).sqrt(), 4)
@@ -624,7 +648,7 @@ fn results_section(out: &mut String, input: &ReportInput<'_>, rows: &[StopRow<'_
     if let (Some(first), Some(last)) = (c.iterations.first(), c.iterations.last()) {
         kv(
             out,
-            "iterations",
+            tr!("iterations"),
             &format!(
                 "{} (v<sub>0</sub> = {}, E<sub>0</sub> = {} mm → E<sub>{}</sub> = {} mm)",
                 c.iterations.len().saturating_sub(1),
@@ -637,8 +661,8 @@ fn results_section(out: &mut String, input: &ReportInput<'_>, rows: &[StopRow<'_
     }
     kv(
         out,
-        "used",
-        &format!(
+        tr!("used"),
+        &tr!(
             "{} points in {} of {} stops",
             c.points_used,
             c.stops_used,
@@ -649,7 +673,7 @@ fn results_section(out: &mut String, input: &ReportInput<'_>, rows: &[StopRow<'_
 }
 
 fn charts_section(out: &mut String, input: &ReportInput<'_>, rows: &[StopRow<'_>]) {
-    out.push_str("<h2 id=\"charts\">Convergence and residuals</h2>\n");
+    out.push_str(tr!("<h2 id=\"charts\">Convergence and residuals</h2>\n"));
     // (1) The error curve, the paper's Fig. 4.
     let curves: Vec<(&str, &[IterationRecord])> = input
         .iterations
@@ -658,7 +682,7 @@ fn charts_section(out: &mut String, input: &ReportInput<'_>, rows: &[StopRow<'_>
         .copied()
         .collect();
     if curves.is_empty() {
-        out.push_str("<p class=\"muted\">No error curve was recorded.</p>\n");
+        out.push_str(tr!("<p class=\"muted\">No error curve was recorded.</p>\n"));
     } else {
         let all = curves.iter().flat_map(|(_, recs)| recs.iter());
         let (mut m_max, mut e_lo, mut e_hi) = (0usize, f64::INFINITY, f64::NEG_INFINITY);
@@ -670,10 +694,10 @@ fn charts_section(out: &mut String, input: &ReportInput<'_>, rows: &[StopRow<'_>
             }
         }
         let mut chart = Chart::new(
-            "Error E_m against iteration m",
+            tr!("Error E_m against iteration m"),
             Axis::new(0.0, m_max as f64, 10, true, false),
             Axis::new(e_lo, e_hi, 5, false, false),
-            "iteration m",
+            tr!("iteration m"),
             "E_m (mm)",
         );
         let mut legend = Vec::new();
@@ -695,14 +719,16 @@ fn charts_section(out: &mut String, input: &ReportInput<'_>, rows: &[StopRow<'_>
             out,
             "fig-iterations",
             &chart.finish(),
-            "The error E<sub>m</sub> (eq. 11, the mean distance of the points from the sphere) \
-             at each iteration m, as in the paper's Fig. 4: a curve that flattens has converged.",
+            tr!(
+                "The error E<sub>m</sub> (eq. 11, the mean distance of the points from the sphere) \
+             at each iteration m, as in the paper's Fig. 4: a curve that flattens has converged."
+            ),
         );
     }
     // (2) RMS residual per stop.
     let with_residual: Vec<&StopRow<'_>> = rows.iter().filter(|r| r.residual.is_some()).collect();
     if with_residual.is_empty() {
-        out.push_str("<p class=\"muted\">No per-stop residuals.</p>\n");
+        out.push_str(tr!("<p class=\"muted\">No per-stop residuals.</p>\n"));
         return;
     }
     let last = rows.len().saturating_sub(1) as f64;
@@ -712,23 +738,23 @@ fn charts_section(out: &mut String, input: &ReportInput<'_>, rows: &[StopRow<'_>
         .fold(input.calibration.rms_residual_mm.max(0.0), f64::max);
     let x_axis = Axis::new(0.0, last, 12, true, false);
     let mut chart = Chart::new(
-        "RMS residual per stop",
+        tr!("RMS residual per stop"),
         Axis {
             min: -0.5,
             max: last + 0.5,
             ..x_axis
         },
         Axis::new(0.0, rms_hi, 5, false, true),
-        "stop index",
-        "RMS residual (mm)",
+        tr!("stop index"),
+        tr!("RMS residual (mm)"),
     );
     for r in &with_residual {
         if let Some(s) = r.residual {
             let colour = if r.used { COLOURS[0] } else { EXCLUDED };
-            let tip = format!(
+            let tip = tr!(
                 "stop {} ({}): RMS {:.3} mm, max {:.3} mm, {} points",
                 r.index,
-                if r.used { "used" } else { "excluded" },
+                if r.used { tr!("used") } else { tr!("excluded") },
                 s.rms_mm,
                 s.max_abs_mm,
                 s.points
@@ -736,14 +762,14 @@ fn charts_section(out: &mut String, input: &ReportInput<'_>, rows: &[StopRow<'_>
             chart.bar(r.index as f64, 0.8, s.rms_mm, colour, &tip);
         }
     }
-    let mut legend = vec![("used".to_owned(), COLOURS[0], Swatch::Square)];
+    let mut legend = vec![(tr!("used").to_owned(), COLOURS[0], Swatch::Square)];
     if with_residual.iter().any(|r| !r.used) {
-        legend.push(("excluded".to_owned(), EXCLUDED, Swatch::Square));
+        legend.push((tr!("excluded").to_owned(), EXCLUDED, Swatch::Square));
     }
     if input.calibration.rms_residual_mm.is_finite() {
         chart.hline(input.calibration.rms_residual_mm, "#333", true);
         legend.push((
-            format!("overall RMS {:.3} mm", input.calibration.rms_residual_mm),
+            tr!("overall RMS {:.3} mm", input.calibration.rms_residual_mm),
             "#333",
             Swatch::Dashed,
         ));
@@ -753,9 +779,11 @@ fn charts_section(out: &mut String, input: &ReportInput<'_>, rows: &[StopRow<'_>
         out,
         "fig-residuals",
         &chart.finish(),
-        "The RMS distance of each stop's sphere points from the calibrated sphere (excluded \
+        tr!(
+            "The RMS distance of each stop's sphere points from the calibrated sphere (excluded \
          stops grey, stops without a bar have no sphere points; the dashed line is the overall \
-         RMS): a stop far above the rest holds outliers or a disturbed scan.",
+         RMS): a stop far above the rest holds outliers or a disturbed scan."
+        ),
     );
     // (3) Fitted circle radius against the slice the solved sphere predicts.
     let deltas: Vec<(&StopRow<'_>, f64)> = rows
@@ -779,27 +807,27 @@ fn charts_section(out: &mut String, input: &ReportInput<'_>, rows: &[StopRow<'_>
             .map(|d| d.0.travel_mm)
             .fold(f64::NEG_INFINITY, f64::max);
         let mut chart = Chart::new(
-            "Fitted circle radius minus predicted slice radius",
+            tr!("Fitted circle radius minus predicted slice radius"),
             Axis::new(t_lo, t_hi, 8, false, false),
             Axis::new(lo, hi, 5, false, true),
-            "rail travel d_k (mm)",
-            "r_k fitted − predicted (mm)",
+            tr!("rail travel d_k (mm)"),
+            tr!("r_k fitted − predicted (mm)"),
         );
         chart.hline(0.0, "#444", false);
         let used: Vec<f64> = deltas.iter().filter(|d| d.0.used).map(|d| d.1).collect();
-        let mut legend = vec![("stop".to_owned(), COLOURS[1], Swatch::Dot)];
+        let mut legend = vec![(tr!("stop").to_owned(), COLOURS[1], Swatch::Dot)];
         if !used.is_empty() {
             let mean = used.iter().sum::<f64>() / used.len() as f64;
             chart.hline(mean, COLOURS[1], true);
-            legend.push((format!("mean {mean:+.3} mm"), COLOURS[1], Swatch::Dashed));
+            legend.push((tr!("mean {mean:+.3} mm"), COLOURS[1], Swatch::Dashed));
         }
         if deltas.iter().any(|d| !d.0.used) {
-            legend.push(("excluded".to_owned(), EXCLUDED, Swatch::Dot));
+            legend.push((tr!("excluded").to_owned(), EXCLUDED, Swatch::Dot));
         }
         chart.legend(&legend);
         for (r, d) in &deltas {
             let colour = if r.used { COLOURS[1] } else { EXCLUDED };
-            let tip = format!(
+            let tip = tr!(
                 "stop {}: fitted {:.3} mm, predicted {:.3} mm, h {:.3} mm",
                 r.index,
                 r.circle_radius_mm.unwrap_or(f64::NAN),
@@ -812,23 +840,24 @@ fn charts_section(out: &mut String, input: &ReportInput<'_>, rows: &[StopRow<'_>
             out,
             "fig-radii",
             &chart.finish(),
-            "Each stop's fitted circle radius minus the radius √(r² − h<sub>k</sub>²) of the \
+            tr!(
+                "Each stop's fitted circle radius minus the radius √(r² − h<sub>k</sub>²) of the \
              calibrated sphere's slice by that scan plane, against the rail travel (dashed: \
              the mean over the stops used): an offset shared by all stops points to a range \
-             bias or a wrong ball radius, a trend along the travel to a wrong rail scale.",
+             bias or a wrong ball radius, a trend along the travel to a wrong rail scale."
+            ),
         );
     }
 }
 
 fn stops_section(out: &mut String, rows: &[StopRow<'_>], used: usize) {
-    out.push_str(&format!(
-        "<h2 id=\"stops\">Stops used and excluded</h2>\n<p>{used} of {} stops used; h<sub>k</sub> is the signed distance of the sphere centre from the stop's scan plane, r<sub>k</sub> the circle fitted to its sphere points and its arc seen from the centre.</p>\n",
+    out.push_str(&tr!("<h2 id=\"stops\">Stops used and excluded</h2>\n<p>{used} of {} stops used; h<sub>k</sub> is the signed distance of the sphere centre from the stop's scan plane, r<sub>k</sub> the circle fitted to its sphere points and its arc seen from the centre.</p>\n",
         rows.len()
     ));
     out.push_str(
-        "<table class=\"stops\">\n<thead><tr><th>stop</th><th>rail_mm</th><th>d_k mm</th>\
+        tr!("<table class=\"stops\">\n<thead><tr><th>stop</th><th>rail_mm</th><th>d_k mm</th>\
          <th>sphere points</th><th>r_k mm</th><th>arc °</th><th>h_k mm</th>\
-         <th>predicted r mm</th><th>RMS mm</th><th>max mm</th><th>used</th><th>note</th></tr></thead>\n<tbody>\n",
+         <th>predicted r mm</th><th>RMS mm</th><th>max mm</th><th>used</th><th>note</th></tr></thead>\n<tbody>\n"),
     );
     for r in rows {
         let opt = |x: Option<f64>, d: usize| x.map_or("-".to_owned(), |x| num(x, d));
@@ -849,7 +878,7 @@ fn stops_section(out: &mut String, rows: &[StopRow<'_>], used: usize) {
             opt(res.map(|s| s.circle_radius_mm), 3),
             opt(res.map(|s| s.rms_mm), 3),
             opt(res.map(|s| s.max_abs_mm), 3),
-            if r.used { "yes" } else { "excluded" },
+            if r.used { tr!("yes") } else { tr!("excluded") },
             r.note.as_deref().map(escape_html).unwrap_or_default()
         ));
     }
@@ -858,22 +887,22 @@ fn stops_section(out: &mut String, rows: &[StopRow<'_>], used: usize) {
 
 fn verdict_html(v: Option<Verdict>) -> String {
     match v {
-        Some(v) => format!("<span class=\"{0}\">{0}</span>", v.as_str()),
+        Some(v) => format!("<span class=\"{}\">{}</span>", v.as_str(), v.label()),
         None => "<span class=\"na\">n/a</span>".to_owned(),
     }
 }
 
 fn diagnostics_section(out: &mut String, d: &Diagnostics) {
-    out.push_str(
+    out.push_str(tr!(
         "<h2 id=\"diagnostics\">Diagnostics</h2>\n<p>The session checked against the model the \
          solver assumed (a straight rail reporting true positions, an unbiased lidar, a ball of \
          the stated radius) and the stability of v: a check is ok below 3σ of evidence, fails \
-         from 5σ when the effect is large enough to matter, and warns in between.</p>\n",
-    );
-    out.push_str(
+         from 5σ when the effect is large enough to matter, and warns in between.</p>\n"
+    ));
+    out.push_str(tr!(
         "<table class=\"diagnostics\">\n<thead><tr><th>check</th><th>value</th><th>evidence</th>\
-         <th>verdict</th><th>reason</th></tr></thead>\n<tbody>\n",
-    );
+         <th>verdict</th><th>reason</th></tr></thead>\n<tbody>\n"
+    ));
     for s in d.summaries() {
         out.push_str(&format!(
             "<tr><td>{}</td><td class=\"n\">{}</td><td class=\"n\">{}</td><td>{}</td><td>{}</td></tr>\n",
@@ -884,8 +913,7 @@ fn diagnostics_section(out: &mut String, d: &Diagnostics) {
             escape_html(&s.reason)
         ));
     }
-    out.push_str(&format!(
-        "</tbody>\n<tfoot><tr><th>overall</th><td></td><td></td><td>{}</td><td></td></tr></tfoot>\n</table>\n",
+    out.push_str(&tr!("</tbody>\n<tfoot><tr><th>overall</th><td></td><td></td><td>{}</td><td></td></tr></tfoot>\n</table>\n",
         verdict_html(Some(d.worst()))
     ));
 }
@@ -894,8 +922,7 @@ fn validation_section(out: &mut String, v: &ValidationInput<'_>) {
     let m = v.measurement;
     let with_v = m.direction_sigma_deg > 0.0;
     let d = m.direction;
-    out.push_str(&format!(
-        "<h2 id=\"validation\">Validation</h2>\n<p>The known object of <code>{}</code> ({} returns) \
+    out.push_str(&tr!("<h2 id=\"validation\">Validation</h2>\n<p>The known object of <code>{}</code> ({} returns) \
          assembled with v = {}{} and measured (the paper's section 2.2): {} planes, n·p = d in the \
          frame of stop 0 with n out of the scanned side. Uncertainties are 1σ: the plane fits and \
          the cone of v in quadrature.</p>\n",
@@ -905,13 +932,13 @@ fn validation_section(out: &mut String, v: &ValidationInput<'_>) {
         if with_v {
             format!(" ± {}°", num(m.direction_sigma_deg, 4))
         } else {
-            " (its uncertainty not included)".to_owned()
+            tr!(" (its uncertainty not included)").to_owned()
         },
         m.planes.len()
     ));
     out.push_str(
-        "<table class=\"planes\">\n<thead><tr><th>plane</th><th>normal</th><th>offset mm</th>\
-         <th>inliers</th><th>RMS mm</th><th>σ normal °</th><th>σ offset mm</th></tr></thead>\n<tbody>\n",
+        tr!("<table class=\"planes\">\n<thead><tr><th>plane</th><th>normal</th><th>offset mm</th>\
+         <th>inliers</th><th>RMS mm</th><th>σ normal °</th><th>σ offset mm</th></tr></thead>\n<tbody>\n"),
     );
     for (i, p) in m.planes.iter().enumerate() {
         out.push_str(&format!(
@@ -927,8 +954,7 @@ fn validation_section(out: &mut String, v: &ValidationInput<'_>) {
     }
     out.push_str("</tbody>\n</table>\n");
     if !m.pairs.is_empty() {
-        out.push_str(&format!(
-            "<table class=\"pairs\">\n<thead><tr><th>pair</th><th>angle between normals °</th>\
+        out.push_str(&tr!("<table class=\"pairs\">\n<thead><tr><th>pair</th><th>angle between normals °</th>\
              <th>distance mm (planes within {PARALLEL_TOLERANCE_DEG}° of parallel)</th></tr></thead>\n<tbody>\n"
         ));
         for q in &m.pairs {
@@ -947,8 +973,8 @@ fn validation_section(out: &mut String, v: &ValidationInput<'_>) {
     }
     if !v.nominal.is_empty() {
         out.push_str(
-            "<table class=\"nominal\">\n<thead><tr><th>pair</th><th>quantity</th><th>nominal</th>\
-             <th>tolerance</th><th>measured</th><th>deviation</th><th>verdict</th></tr></thead>\n<tbody>\n",
+            tr!("<table class=\"nominal\">\n<thead><tr><th>pair</th><th>quantity</th><th>nominal</th>\
+             <th>tolerance</th><th>measured</th><th>deviation</th><th>verdict</th></tr></thead>\n<tbody>\n"),
         );
         for n in &v.nominal {
             let unit = n.kind.unit();
@@ -957,9 +983,9 @@ fn validation_section(out: &mut String, v: &ValidationInput<'_>) {
                     format!("{} ± {}{unit}", num(o.measured, 3), num(o.sigma, 3)),
                     format!("{:+.3}{unit}", o.deviation),
                     if o.pass {
-                        "<span class=\"ok\">PASS</span>"
+                        tr!("<span class=\"ok\">PASS</span>")
                     } else {
-                        "<span class=\"fail\">FAIL</span>"
+                        tr!("<span class=\"fail\">FAIL</span>")
                     },
                 ),
                 None => {
@@ -969,9 +995,9 @@ fn validation_section(out: &mut String, v: &ValidationInput<'_>) {
                         "-".to_owned(),
                         "-".to_owned(),
                         if found {
-                            "<span class=\"na\">n/a (not near-parallel)</span>"
+                            tr!("<span class=\"na\">n/a (not near-parallel)</span>")
                         } else {
-                            "<span class=\"na\">n/a (no such pair)</span>"
+                            tr!("<span class=\"na\">n/a (no such pair)</span>")
                         },
                     )
                 }
@@ -1005,9 +1031,9 @@ fn time_offset_html(t: &crate::model::TimeOffset, session: &Session) -> String {
     });
     let ms = 1e3 * t.offset_s;
     match (t.estimated, t.uncertainty_s) {
-        (true, Some(sigma)) => format!(
+        (true, Some(sigma)) => tr!(
             "{} ± {} ms (estimated, 1σ; &gt; 0: the rail's reports arrive late). Holding it at 0 \
-             would move every return by ẋτ along v: up to {} mm at this sweep's top speed of {} mm/s, \
+             would move every return by speed × τ along v: up to {} mm at this sweep's top speed of {} mm/s, \
              in opposite directions forward and back, so a face not parallel to v is seen twice, \
              up to {} mm apart.",
             num(ms, 3),
@@ -1016,11 +1042,11 @@ fn time_offset_html(t: &crate::model::TimeOffset, session: &Session) -> String {
             num(top_speed_mm_s, 1),
             num(2.0 * top_speed_mm_s * t.offset_s.abs(), 3)
         ),
-        _ => format!(
+        _ => tr!(
             "{} ms, held (not estimated): this sweep does not determine it (one pass at one \
              speed shifts every return equally, like the sphere centre). Holding it costs \
-             nothing within such a sweep (the whole cloud moves by ẋτ along v, its shape \
-             unchanged), but an object swept at another speed or direction is placed ẋτ off: \
+             nothing within such a sweep (the whole cloud moves by speed × τ along v, its shape \
+             unchanged), but an object swept at another speed or direction is placed speed × τ off: \
              sweep forward and back, or change speed, to calibrate it.",
             num(ms, 3)
         ),

@@ -1,6 +1,7 @@
 //! The workbench's state and frame loop: panels as tabs, a menu bar, a status line, and
 //! the background work (devices, capture, sphere finding, solving) polled every frame.
 
+use crate::i18n::{Language, tr};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Instant;
@@ -65,14 +66,14 @@ impl Tab {
     #[must_use]
     pub fn title(self) -> &'static str {
         match self {
-            Tab::Connect => "Connect",
-            Tab::Live => "Live scan",
-            Tab::Capture => "Capture",
-            Tab::Stops => "Stops",
-            Tab::Solve => "Solve",
-            Tab::View3d => "3D view",
-            Tab::Validate => "Validate",
-            Tab::Files => "Files",
+            Tab::Connect => tr!("Connect"),
+            Tab::Live => tr!("Live scan"),
+            Tab::Capture => tr!("Capture"),
+            Tab::Stops => tr!("Stops"),
+            Tab::Solve => tr!("Solve"),
+            Tab::View3d => tr!("3D view"),
+            Tab::Validate => tr!("Validate"),
+            Tab::Files => tr!("Files"),
         }
     }
 }
@@ -145,6 +146,12 @@ pub struct Workbench {
     pub jobs: Spawner,
     /// The offer to resume an unfinished capture is showing.
     pub resume_offer: Option<PathBuf>,
+    /// The language of "follow the system" (English unless [`Self::use_system_environment`]).
+    system_language: Language,
+    /// Whether the system's CJK font is looked for (else the bundled subset alone).
+    system_fonts: bool,
+    /// The CJK font installed, once the first frame has installed the fonts.
+    pub fonts: Option<super::fonts::CjkFont>,
 }
 
 /// What a file worker did.
@@ -207,6 +214,9 @@ impl Workbench {
             jobs: Spawner::new(waker.clone()),
             waker,
             resume_offer: None,
+            system_language: Language::English,
+            system_fonts: false,
+            fonts: None,
         };
         // The unfinished capture is offered once the check finds its file.
         app.check_recent_files();
@@ -223,6 +233,21 @@ impl Workbench {
             path,
             Arc::new(move || ctx.request_repaint_after(std::time::Duration::from_millis(33))),
         )
+    }
+
+    /// Follows the machine it runs on, as the real window does: the system's locale is the
+    /// language of "follow the system", and the system's CJK font is used when installed.
+    /// Without this (tests), "follow the system" is English and the bundled CJK subset is
+    /// the only CJK font, whatever the machine has.
+    pub fn use_system_environment(&mut self) {
+        self.system_language = crate::i18n::system_language();
+        self.system_fonts = true;
+    }
+
+    /// The interface language: the settings' choice, else the system's.
+    #[must_use]
+    pub fn language(&self) -> Language {
+        self.settings.language.unwrap_or(self.system_language)
     }
 
     /// Adds a line to the status log.
@@ -256,7 +281,7 @@ impl Workbench {
                     settings.save(&path)
                 })
         {
-            self.say(Level::Warning, format!("settings not saved: {e}"));
+            self.say(Level::Warning, tr!("settings not saved: {e}"));
         }
     }
 
@@ -279,7 +304,7 @@ impl Workbench {
         if self.file_job.is_running() {
             self.say(
                 Level::Warning,
-                "still busy with the last file: try again when it is done",
+                tr!("still busy with the last file: try again when it is done"),
             );
             return;
         }
@@ -343,7 +368,7 @@ impl Workbench {
     /// finding the sphere.
     pub fn open_path(&mut self, path: &Path) {
         let path = path.to_path_buf();
-        self.say(Level::Info, format!("opening {}…", path.display()));
+        self.say(Level::Info, tr!("opening {}…", path.display()));
         self.file_job(move || {
             let doc = Document::open(&path).map_err(|e| e.to_string());
             FileDone::Opened(path, doc)
@@ -356,10 +381,7 @@ impl Workbench {
         for w in &doc.warnings {
             self.say(Level::Warning, w.clone());
         }
-        self.say(
-            Level::Info,
-            format!("opened {} ({n} stops)", path.display()),
-        );
+        self.say(Level::Info, tr!("opened {} ({n} stops)", path.display()));
         self.settings.remember(path);
         self.resume_offer = self
             .settings
@@ -382,7 +404,7 @@ impl Workbench {
     /// Saves the session to `path` on the file thread.
     pub fn save_session_to(&mut self, path: &Path) {
         let Some(doc) = self.doc.as_ref() else {
-            self.say(Level::Warning, "no session to save");
+            self.say(Level::Warning, tr!("no session to save"));
             return;
         };
         let session = Arc::clone(&doc.session);
@@ -396,7 +418,7 @@ impl Workbench {
     /// Writes the best solution's calibration JSON to `path` on the file thread.
     pub fn export_calibration_to(&mut self, path: &Path) {
         let Some(run) = self.analysis.best() else {
-            self.say(Level::Warning, "nothing to export: solve first");
+            self.say(Level::Warning, tr!("nothing to export: solve first"));
             return;
         };
         let mut cal = run.calibration();
@@ -415,12 +437,12 @@ impl Workbench {
                 None => files::provenance::provenance_now(options),
             });
             FileDone::Wrote(match files::write_calibration(&path, &cal) {
-                Ok(()) => Ok(format!(
+                Ok(()) => Ok(tr!(
                     "calibration ({} method) written to {}",
                     cal.method.as_str(),
                     path.display()
                 )),
-                Err(e) => Err(format!("calibration not written: {e}")),
+                Err(e) => Err(tr!("calibration not written: {e}")),
             })
         });
     }
@@ -431,7 +453,7 @@ impl Workbench {
         let (Some(doc), Some(run)) = (self.doc.as_ref(), self.analysis.best()) else {
             self.say(
                 Level::Warning,
-                "nothing to export: open a session and solve first",
+                tr!("nothing to export: open a session and solve first"),
             );
             return;
         };
@@ -441,8 +463,8 @@ impl Workbench {
         self.file_job(move || {
             FileDone::Wrote(
                 match super::document::export_ply(&path, &session, &v, true) {
-                    Ok(n) => Ok(format!("{n} points written to {}", path.display())),
-                    Err(e) => Err(format!("cloud not written: {e}")),
+                    Ok(n) => Ok(tr!("{n} points written to {}", path.display())),
+                    Err(e) => Err(tr!("cloud not written: {e}")),
                 },
             )
         });
@@ -479,7 +501,7 @@ impl Workbench {
 
     fn poll_files(&mut self) {
         if let Some(Err(e)) = self.settings_job.poll().map(|r| r.and_then(|r| r)) {
-            self.say(Level::Warning, format!("settings not saved: {e}"));
+            self.say(Level::Warning, tr!("settings not saved: {e}"));
         }
         match self.recent_job.poll() {
             Some(Ok(found)) => {
@@ -507,7 +529,7 @@ impl Workbench {
         };
         match done {
             FileDone::Opened(path, Ok(doc)) => self.opened(&path, doc),
-            FileDone::Opened(_, Err(e)) => self.say(Level::Error, format!("cannot open: {e}")),
+            FileDone::Opened(_, Err(e)) => self.say(Level::Error, tr!("cannot open: {e}")),
             FileDone::Saved(path, session, Ok(())) => {
                 if let Some(doc) = self
                     .doc
@@ -518,9 +540,9 @@ impl Workbench {
                     doc.dirty = false;
                 }
                 self.settings.remember(&path);
-                self.say(Level::Info, format!("saved {}", path.display()));
+                self.say(Level::Info, tr!("saved {}", path.display()));
             }
-            FileDone::Saved(_, _, Err(e)) => self.say(Level::Error, format!("not saved: {e}")),
+            FileDone::Saved(_, _, Err(e)) => self.say(Level::Error, tr!("not saved: {e}")),
             FileDone::Wrote(Ok(text)) => self.say(Level::Info, text),
             FileDone::Wrote(Err(text)) => self.say(Level::Error, text),
             FileDone::ValidationCalibration(path, r) => self.validation_calibration_read(&path, r),
@@ -551,14 +573,14 @@ impl Workbench {
                     dialog.save_file()
                 } else {
                     dialog
-                        .add_filter("railcal session", &["json"])
-                        .add_filter("any file", &["*"])
+                        .add_filter(tr!("railcal session"), &["json"])
+                        .add_filter(tr!("any file"), &["*"])
                         .pick_file()
                 };
                 (action, path)
             });
         if let Err(e) = job {
-            self.say(Level::Error, format!("no file dialog: {e}"));
+            self.say(Level::Error, tr!("no file dialog: {e}"));
         }
     }
 
@@ -571,7 +593,8 @@ impl Workbench {
                 return;
             }
         };
-        let no_dialog = "no file chosen (without a desktop file dialog, type the path in Files)";
+        let no_dialog =
+            tr!("no file chosen (without a desktop file dialog, type the path in Files)");
         match result {
             (action, Some(p)) => self.file_action(action, &p),
             (_, None) => self.say(Level::Info, no_dialog),
@@ -641,7 +664,7 @@ impl Workbench {
             if !self.find_job.is_running() {
                 self.say(
                     Level::Warning,
-                    "nothing to solve: open or capture a session first",
+                    tr!("nothing to solve: open or capture a session first"),
                 );
             }
             return;
@@ -735,7 +758,7 @@ impl Workbench {
     /// Cancels the running solve.
     pub fn cancel_solve(&mut self) {
         if self.solve_job.is_running() {
-            self.say(Level::Info, "solve cancelled");
+            self.say(Level::Info, tr!("solve cancelled"));
         }
         self.solve_job.clear();
     }
@@ -772,7 +795,7 @@ impl Workbench {
                     self.start_solve();
                 }
                 Err(e) => {
-                    self.say(Level::Error, format!("sphere not found: {e}"));
+                    self.say(Level::Error, tr!("sphere not found: {e}"));
                     self.analysis.detection = None;
                     self.analysis.find_error = Some(e);
                 }
@@ -799,11 +822,12 @@ impl Workbench {
         self.analysis.clear_solutions();
         self.view3d.invalidate();
         let mut errors = Vec::new();
-        for (name, result) in [("joint", done.joint), ("paper", done.paper)] {
+        for (joint, result) in [(true, done.joint), (false, done.paper)] {
+            let name = if joint { tr!("joint") } else { tr!("paper") };
             match result {
                 Some(Ok(run)) => {
                     let s = &run.solution;
-                    let text = format!(
+                    let text = tr!(
                         "{name} solve: v = [{:.6}, {:.6}, {:.6}] ± {:.4}°, E = {:.4} mm ({} stops, {:.1} ms)",
                         s.direction.x,
                         s.direction.y,
@@ -814,13 +838,13 @@ impl Workbench {
                         run.elapsed_s * 1e3
                     );
                     self.say(Level::Info, text);
-                    if name == "joint" {
+                    if joint {
                         self.analysis.joint = Some(run);
                     } else {
                         self.analysis.paper = Some(run);
                     }
                 }
-                Some(Err(e)) => errors.push(format!("{name} solve failed: {e}")),
+                Some(Err(e)) => errors.push(tr!("{name} solve failed: {e}")),
                 None => {}
             }
         }
@@ -847,6 +871,16 @@ impl Workbench {
 
     /// Draws the whole workbench into `ui` (the root of the window).
     pub fn show(&mut self, ui: &mut Ui) {
+        // Everything this frame says (and the workers' results it takes in) is in the
+        // chosen language.
+        crate::i18n::set_language(self.language());
+        if self.fonts.is_none() {
+            // egui's fonts have no CJK glyphs: install ours, and draw nothing until they
+            // are in (the discarded pass is redone at once, within the same frame).
+            self.fonts = Some(super::fonts::install(ui.ctx(), self.system_fonts));
+            ui.ctx().request_discard("installing the fonts");
+            return;
+        }
         self.poll();
         self.shortcuts(ui);
         self.dropped_files(ui);
@@ -943,27 +977,27 @@ impl Workbench {
 
     fn menu_bar(&mut self, ui: &mut Ui) {
         egui::MenuBar::new().ui(ui, |ui| {
-            ui.menu_button("File", |ui| {
-                if ui.button("Open session…  (Ctrl+O)").clicked() {
+            ui.menu_button(tr!("File"), |ui| {
+                if ui.button(tr!("Open session…  (Ctrl+O)")).clicked() {
                     self.ask_path(FileAction::Open);
                 }
-                if ui.button("Save session as…  (Ctrl+S)").clicked() {
+                if ui.button(tr!("Save session as…  (Ctrl+S)")).clicked() {
                     self.ask_path(FileAction::SaveSession);
                 }
-                if ui.button("Export calibration…").clicked() {
+                if ui.button(tr!("Export calibration…")).clicked() {
                     self.ask_path(FileAction::ExportCalibration);
                 }
-                if ui.button("Export PLY cloud…").clicked() {
+                if ui.button(tr!("Export PLY cloud…")).clicked() {
                     self.ask_path(FileAction::ExportPly);
                 }
-                if ui.button("Write report…").clicked() {
+                if ui.button(tr!("Write report…")).clicked() {
                     self.ask_path(FileAction::Report);
                 }
                 ui.separator();
                 let recent = self.settings.recent_files.clone();
-                ui.menu_button("Recent", |ui| {
+                ui.menu_button(tr!("Recent"), |ui| {
                     if recent.is_empty() {
-                        ui.label("no recent files");
+                        ui.label(tr!("no recent files"));
                     }
                     for p in recent {
                         if ui.button(p.display().to_string()).clicked() {
@@ -972,6 +1006,7 @@ impl Workbench {
                     }
                 });
             });
+            self.language_menu(ui);
             ui.separator();
             for tab in Tab::ALL {
                 ui.selectable_value(&mut self.tab, tab, tab.title());
@@ -981,29 +1016,54 @@ impl Workbench {
         });
     }
 
+    /// The language menu. Its title is in both languages, so that whoever landed in the
+    /// wrong one finds it.
+    fn language_menu(&mut self, ui: &mut Ui) {
+        ui.menu_button("语言 Language", |ui| {
+            let mut choice = self.settings.language;
+            let system = format!(
+                "{} ({})",
+                tr!("Follow the system"),
+                self.system_language.native_name()
+            );
+            ui.radio_value(&mut choice, None, system);
+            for language in Language::ALL {
+                ui.radio_value(&mut choice, Some(language), language.native_name());
+            }
+            if choice != self.settings.language {
+                self.settings.language = choice;
+                crate::i18n::set_language(self.language());
+                ui.ctx().send_viewport_cmd(egui::ViewportCommand::Title(
+                    tr!("railcal workbench").into(),
+                ));
+                self.save_settings();
+            }
+        });
+    }
+
     fn status_line(&mut self, ui: &mut Ui) {
         ui.horizontal(|ui| {
             if let Some(doc) = &self.doc {
-                let dirty = if doc.dirty { " (unsaved)" } else { "" };
+                let dirty = if doc.dirty { tr!(" (unsaved)") } else { "" };
                 ui.label(format!("{}{dirty}", doc.title()));
                 ui.separator();
             }
             if self.file_job.is_running() {
                 ui.spinner();
-                ui.label("reading or writing a file…");
+                ui.label(tr!("reading or writing a file…"));
             } else if self.find_job.is_running() {
                 ui.spinner();
-                ui.label("finding the sphere…");
+                ui.label(tr!("finding the sphere…"));
             } else if self.solve_job.is_running() {
                 ui.spinner();
-                ui.label("solving…");
+                ui.label(tr!("solving…"));
             }
             match self.status.last() {
                 Some(e) => {
                     ui.colored_label(e.level.color(ui.visuals()), &e.text);
                 }
                 None => {
-                    ui.label("ready");
+                    ui.label(tr!("ready"));
                 }
             }
         });
@@ -1018,7 +1078,7 @@ impl Workbench {
         let (Some(doc), Some(run)) = (self.doc.as_ref(), self.analysis.best()) else {
             self.say(
                 Level::Warning,
-                "nothing to report: open a session and solve first",
+                tr!("nothing to report: open a session and solve first"),
             );
             return;
         };
@@ -1032,7 +1092,7 @@ impl Workbench {
         let mut curves: Vec<(&str, &[crate::model::IterationRecord])> = vec![(method, &run.curve)];
         // The best run is the joint one when both ran: the paper's curve goes beside it.
         let other = match (&self.analysis.joint, &self.analysis.paper) {
-            (Some(_), Some(p)) => Some(("paper", p)),
+            (Some(_), Some(p)) => Some((tr!("paper"), p)),
             _ => None,
         };
         if let Some((name, r)) = other {
@@ -1075,7 +1135,7 @@ impl Workbench {
         let input = ReportInput {
             session_source: &title,
             session: &doc.session,
-            calibration_source: "solved in the workbench",
+            calibration_source: tr!("solved in the workbench"),
             calibration: &calibration,
             radius_sigma_mm: run.solution.radius_sigma_mm,
             detection,
@@ -1092,8 +1152,8 @@ impl Workbench {
         let path = path.to_path_buf();
         self.file_job(move || {
             FileDone::Wrote(match report::write_report(&path, &html) {
-                Ok(()) => Ok(format!("report written to {}", path.display())),
-                Err(e) => Err(format!("report not written: {e}")),
+                Ok(()) => Ok(tr!("report written to {}", path.display())),
+                Err(e) => Err(tr!("report not written: {e}")),
             })
         });
     }

@@ -2,6 +2,7 @@
 //! run's controls (Start, Pause, Resume, Cancel, Stop now), progress with ETA, the
 //! operator prompt of a manual rail, and the offer to resume an unfinished capture.
 
+use crate::i18n::tr;
 use egui::Ui;
 
 use super::app::{Level, Workbench};
@@ -15,16 +16,16 @@ impl Workbench {
     pub(super) fn capture_panel(&mut self, ui: &mut Ui) {
         self.resume_banner(ui);
         let capturing = matches!(self.rig, RigState::Capturing(_));
-        ui.heading("Plan");
+        ui.heading(tr!("Plan"));
         ui.add_enabled_ui(!capturing, |ui| self.plan_editor(ui));
         ui.add_space(8.0);
-        ui.heading("Predicted uncertainty");
+        ui.heading(tr!("Predicted uncertainty"));
         self.planner_section(ui);
         ui.add_space(8.0);
-        ui.heading("Rail");
+        ui.heading(tr!("Rail"));
         self.jog(ui);
         ui.add_space(8.0);
-        ui.heading("Run");
+        ui.heading(tr!("Run"));
         self.run_controls(ui);
     }
 
@@ -43,22 +44,26 @@ impl Workbench {
             .map(|d| d.session.stops.len());
         let (text, tip) = match &u.sweep {
             Some(sweep) => (
-                format!(
+                tr!(
                     "An unfinished sweep: {}{} (plan: {}). Connect the same rig and resume to sweep the passes not yet done into the same file.",
                     path.display(),
-                    have.map_or_else(String::new, |n| format!(" holds {n} revolutions")),
+                    have.map_or_else(String::new, |n| tr!(" holds {n} revolutions")),
                     sweep.summary(self.revolutions_per_s())
                 ),
-                "Sweep the plan's remaining passes into the same file (the passes already done are counted from its rail track; an interrupted pass is swept again).",
+                tr!(
+                    "Sweep the plan's remaining passes into the same file (the passes already done are counted from its rail track; an interrupted pass is swept again)."
+                ),
             ),
             None => (
-                format!(
+                tr!(
                     "An unfinished capture: {}{} of {} stops. Connect the same rig and resume to capture the rest into the same file.",
                     path.display(),
-                    have.map_or_else(String::new, |n| format!(" holds {n}")),
+                    have.map_or_else(String::new, |n| tr!(" holds {n}")),
                     u.stops_mm.len()
                 ),
-                "Capture the plan's missing stops into the same file (stops already there are skipped).",
+                tr!(
+                    "Capture the plan's missing stops into the same file (stops already there are skipped)."
+                ),
             ),
         };
         egui::Frame::group(ui.style()).show(ui, |ui| {
@@ -67,14 +72,14 @@ impl Workbench {
                 if ui
                     .add_enabled(
                         matches!(self.rig, RigState::Connected(..)),
-                        egui::Button::new("Resume capture"),
+                        egui::Button::new(tr!("Resume capture")),
                     )
                     .on_hover_text(tip)
                     .clicked()
                 {
                     self.resume_capture();
                 }
-                if ui.button("Dismiss").clicked() {
+                if ui.button(tr!("Dismiss")).clicked() {
                     self.resume_offer = None;
                     self.settings.unfinished_capture = None;
                     self.save_settings();
@@ -104,7 +109,7 @@ impl Workbench {
         self.settings.plan_end_mm = *last;
         self.settings.plan_revolutions = u.revolutions;
         if self.settings.plan().map(|p| p.stops_mm) != Ok(u.stops_mm.clone()) {
-            self.say(Level::Warning, "the unfinished plan is not evenly spaced; resuming with the same start, end and count");
+            self.say(Level::Warning, tr!("the unfinished plan is not evenly spaced; resuming with the same start, end and count"));
         }
         self.start_capture_into(u.path);
     }
@@ -112,24 +117,23 @@ impl Workbench {
     fn plan_editor(&mut self, ui: &mut Ui) {
         ui.horizontal(|ui| {
             let mode = &mut self.settings.capture_mode;
-            ui.selectable_value(mode, CaptureMode::Stops, "Stop and go")
-                .on_hover_text("Stop and go: move, settle and record at every stop (the paper's way).");
-            ui.selectable_value(mode, CaptureMode::Sweep, "Sweep")
-                .on_hover_text("Continuous: the rail sweeps there and back while the lidar spins; every revolution is recorded with its returns' times and the rail's track, and the solve estimates the lidar–rail time offset too.");
+            ui.selectable_value(mode, CaptureMode::Stops, tr!("Stop and go"))
+                .on_hover_text(tr!("Stop and go: move, settle and record at every stop (the paper's way)."));
+            ui.selectable_value(mode, CaptureMode::Sweep, tr!("Sweep"))
+                .on_hover_text(tr!("Continuous: the rail sweeps there and back while the lidar spins; every revolution is recorded with its returns' times and the rail's track, and the solve estimates the lidar–rail time offset too."));
         });
         match self.settings.capture_mode {
             CaptureMode::Stops => self.stops_editor(ui),
             CaptureMode::Sweep => self.sweep_editor(ui),
         }
-        ui.label(format!(
-            "Every {} is saved as it is captured, into {}",
+        ui.label(tr!("Every {} is saved as it is captured, into {}",
             match self.settings.capture_mode {
-                CaptureMode::Stops => "stop",
-                CaptureMode::Sweep => "revolution",
+                CaptureMode::Stops => tr!("stop"),
+                CaptureMode::Sweep => tr!("revolution"),
             },
             self.settings.capture_dir.display()
         ))
-        .on_hover_text("A crash or an unplugged device never loses what was captured; resume continues the same file.");
+        .on_hover_text(tr!("A crash or an unplugged device never loses what was captured; resume continues the same file."));
     }
 
     fn sweep_editor(&mut self, ui: &mut Ui) {
@@ -137,27 +141,26 @@ impl Workbench {
         let s = &mut self.settings;
         let w = &mut s.sweep;
         ui.horizontal(|ui| {
-            widgets::number(ui, "sweep from", &mut w.from_mm, " mm", 1.0, "Where the first pass starts (the second comes back here).");
-            widgets::number(ui, "sweep to", &mut w.to_mm, " mm", 1.0, "Where the first pass ends.");
-            widgets::count(ui, "passes", &mut w.passes, 1..=10_000, "Traversals of the span, there and back in turn: two or more let the solve tell the time offset from a shift of the rail.");
-            widgets::number(ui, "dwell", &mut w.dwell_s, " s", 0.05, "Recorded standing still before the first pass and after the last.");
+            widgets::number(ui, tr!("sweep from"), &mut w.from_mm, " mm", 1.0, tr!("Where the first pass starts (the second comes back here)."));
+            widgets::number(ui, tr!("sweep to"), &mut w.to_mm, " mm", 1.0, tr!("Where the first pass ends."));
+            widgets::count(ui, tr!("passes"), &mut w.passes, 1..=10_000, tr!("Traversals of the span, there and back in turn: two or more let the solve tell the time offset from a shift of the rail."));
+            widgets::number(ui, tr!("dwell"), &mut w.dwell_s, " s", 0.05, tr!("Recorded standing still before the first pass and after the last."));
         });
         ui.horizontal(|ui| {
-            widgets::number(ui, "feed", &mut w.feed_mm_per_min, " mm/min", 10.0, "The rail's speed during the passes (every pass, or every first one when alternating).");
-            ui.checkbox(&mut w.alternate, "alternate with")
-                .on_hover_text("Sweep every second pass at another feed: two speeds observe the time offset even better than reversing alone.");
+            widgets::number(ui, tr!("feed"), &mut w.feed_mm_per_min, " mm/min", 10.0, tr!("The rail's speed during the passes (every pass, or every first one when alternating)."));
+            ui.checkbox(&mut w.alternate, tr!("alternate with"))
+                .on_hover_text(tr!("Sweep every second pass at another feed: two speeds observe the time offset even better than reversing alone."));
             ui.add_enabled_ui(w.alternate, |ui| {
-                widgets::number(ui, "second feed", &mut w.second_feed_mm_per_min, " mm/min", 10.0, "The feed of every second pass.");
+                widgets::number(ui, tr!("second feed"), &mut w.second_feed_mm_per_min, " mm/min", 10.0, tr!("The feed of every second pass."));
             });
         });
         ui.horizontal(|ui| {
-            settle_and_radius_ui(ui, s, "Wait after the move to the start of the sweep.");
+            settle_and_radius_ui(ui, s, tr!("Wait after the move to the start of the sweep."));
         });
         match self.settings.plan() {
             Ok(p) => {
-                ui.label(self.settings.sweep.summary(rate)).on_hover_text(format!(
-                    "Rig time at the feeds plus the dwells (ramps and the move to the start not counted); revolutions at {rate:.1} rev/s{}.",
-                    if self.live.health.is_some() { ", as measured" } else { ", assumed" }
+                ui.label(self.settings.sweep.summary(rate)).on_hover_text(tr!("Rig time at the feeds plus the dwells (ramps and the move to the start not counted); revolutions at {rate:.1} rev/s{}.",
+                    if self.live.health.is_some() { tr!(", as measured") } else { tr!(", assumed") }
                 ));
                 if let Some(note) = p.sweep.as_ref().and_then(|s| s.offset_note()) {
                     ui.colored_label(ui.visuals().warn_fg_color, note);
@@ -189,53 +192,55 @@ impl Workbench {
         ui.horizontal(|ui| {
             widgets::number(
                 ui,
-                "from",
+                tr!("from"),
                 &mut s.plan_start_mm,
                 " mm",
                 1.0,
-                "The first stop's rail position.",
+                tr!("The first stop's rail position."),
             );
             widgets::number(
                 ui,
-                "to",
+                tr!("to"),
                 &mut s.plan_end_mm,
                 " mm",
                 1.0,
-                "The last stop's rail position.",
+                tr!("The last stop's rail position."),
             );
-            ui.checkbox(&mut s.plan_by_count, "by count")
-                .on_hover_text("Give the number of stops instead of the step between them.");
+            ui.checkbox(&mut s.plan_by_count, tr!("by count"))
+                .on_hover_text(tr!(
+                    "Give the number of stops instead of the step between them."
+                ));
             if s.plan_by_count {
                 widgets::count(
                     ui,
-                    "stops",
+                    tr!("stops"),
                     &mut s.plan_count,
                     2..=10_000,
-                    "Stops, evenly spaced from start to end.",
+                    tr!("Stops, evenly spaced from start to end."),
                 );
             } else {
                 widgets::number(
                     ui,
-                    "step",
+                    tr!("step"),
                     &mut s.plan_step_mm,
                     " mm",
                     0.5,
-                    "Distance between stops.",
+                    tr!("Distance between stops."),
                 );
             }
         });
         ui.horizontal(|ui| {
             widgets::count(
                 ui,
-                "revolutions per stop",
+                tr!("revolutions per stop"),
                 &mut s.plan_revolutions,
                 1..=1000,
-                "Complete revolutions recorded at each stop (more lowers the noise).",
+                tr!("Complete revolutions recorded at each stop (more lowers the noise)."),
             );
             settle_and_radius_ui(
                 ui,
                 s,
-                "Wait after each move before the settle guard checks the scans are steady.",
+                tr!("Wait after each move before the settle guard checks the scans are steady."),
             );
         });
         match self.settings.plan() {
@@ -245,7 +250,7 @@ impl Workbench {
                     p.stops_mm.first().copied().unwrap_or(0.0),
                     p.stops_mm.last().copied().unwrap_or(0.0),
                 );
-                ui.label(format!(
+                ui.label(tr!(
                     "{n} stops from {a:.1} to {b:.1} mm, {} revolution(s) each",
                     p.revolutions_per_stop
                 ));
@@ -263,37 +268,36 @@ impl Workbench {
             ui.horizontal(|ui| {
                 widgets::number(
                     ui,
-                    "jog step",
+                    tr!("jog step"),
                     &mut self.settings.jog_step_mm,
                     " mm",
                     0.5,
-                    "How far one jog button moves the rail.",
+                    tr!("How far one jog button moves the rail."),
                 );
                 let step = self.settings.jog_step_mm.abs();
-                for (label, sign) in [("jog −", -1.0), ("jog +", 1.0)] {
+                for (label, sign) in [(tr!("jog −"), -1.0), (tr!("jog +"), 1.0)] {
                     if ui
                         .button(label)
-                        .on_hover_text("Move the rail by one jog step.")
+                        .on_hover_text(tr!("Move the rail by one jog step."))
                         .clicked()
                     {
                         match pos {
                             Some(p) => self.rail_command(RailCommand::MoveTo(p + sign * step)),
-                            None => {
-                                self.say(Level::Warning, "the rail's position is not known yet")
-                            }
+                            None => self
+                                .say(Level::Warning, tr!("the rail's position is not known yet")),
                         }
                     }
                 }
                 if ui
-                    .button("Home")
-                    .on_hover_text("Run the controller's homing cycle.")
+                    .button(tr!("Home"))
+                    .on_hover_text(tr!("Run the controller's homing cycle."))
                     .clicked()
                 {
                     self.rail_command(RailCommand::Home);
                 }
                 if ui
-                    .button("Stop")
-                    .on_hover_text("Stop the rail now (feed hold).")
+                    .button(tr!("Stop"))
+                    .on_hover_text(tr!("Stop the rail now (feed hold)."))
                     .clicked()
                 {
                     self.rail_command(RailCommand::StopNow);
@@ -303,18 +307,18 @@ impl Workbench {
                 let mut target = self.goto_mm;
                 widgets::number(
                     ui,
-                    "go to",
+                    tr!("go to"),
                     &mut target,
                     " mm",
                     1.0,
-                    "A rail position to move to.",
+                    tr!("A rail position to move to."),
                 );
                 self.goto_mm = target;
-                if ui.button("Go").clicked() {
+                if ui.button(tr!("Go")).clicked() {
                     self.rail_command(RailCommand::MoveTo(target));
                 }
                 if let Some(p) = pos {
-                    ui.label(format!("rail at {p:.3} mm"));
+                    ui.label(tr!("rail at {p:.3} mm"));
                 }
             });
         });
@@ -329,31 +333,37 @@ impl Workbench {
             RigState::Capturing(run) => {
                 let (resume_tip, pause_tip, cancel_tip) = if run.continuous {
                     (
-                        "Continue with the next pass.",
-                        "Pause at the end of the current pass (nothing is recorded while paused).",
-                        "End the run now; the revolutions captured stay on disk, and resuming sweeps the interrupted pass again. (Ctrl+Enter)",
+                        tr!("Continue with the next pass."),
+                        tr!(
+                            "Pause at the end of the current pass (nothing is recorded while paused)."
+                        ),
+                        tr!(
+                            "End the run now; the revolutions captured stay on disk, and resuming sweeps the interrupted pass again. (Ctrl+Enter)"
+                        ),
                     )
                 } else {
                     (
-                        "Continue with the next stop.",
-                        "Pause before the next move.",
-                        "End the run after the current move; captured stops stay on disk. (Ctrl+Enter)",
+                        tr!("Continue with the next stop."),
+                        tr!("Pause before the next move."),
+                        tr!(
+                            "End the run after the current move; captured stops stay on disk. (Ctrl+Enter)"
+                        ),
                     )
                 };
                 ui.horizontal(|ui| {
                     if run.paused {
-                        if ui.button("Resume").on_hover_text(resume_tip).clicked() {
+                        if ui.button(tr!("Resume")).on_hover_text(resume_tip).clicked() {
                             command = Some(SequencerCommand::Resume);
                         }
-                    } else if ui.button("Pause").on_hover_text(pause_tip).clicked() {
+                    } else if ui.button(tr!("Pause")).on_hover_text(pause_tip).clicked() {
                         command = Some(SequencerCommand::Pause);
                     }
-                    if ui.button("Cancel").on_hover_text(cancel_tip).clicked() {
+                    if ui.button(tr!("Cancel")).on_hover_text(cancel_tip).clicked() {
                         command = Some(SequencerCommand::Cancel);
                     }
                     if ui
-                        .button("Stop now")
-                        .on_hover_text("Feed-hold the rail at once, then end the run.")
+                        .button(tr!("Stop now"))
+                        .on_hover_text(tr!("Feed-hold the rail at once, then end the run."))
                         .clicked()
                     {
                         command = Some(SequencerCommand::StopNow);
@@ -369,37 +379,41 @@ impl Workbench {
                         && run.continuous
                         && p.phase != crate::device::sequencer::Phase::Paused
                     {
-                        "pausing at the end of the pass"
+                        tr!("pausing at the end of the pass")
                     } else {
-                        p.phase.as_str()
+                        super::words::phase(p.phase)
                     };
                     let eta = p.eta_s.map_or_else(
-                        || format!("ETA after the first {}", run.unit()),
-                        |s| format!("ETA {}", widgets::duration(s / run.meta.clock.speed())),
+                        || tr!("ETA after the first {}", run.unit()),
+                        |s| tr!("ETA {}", widgets::duration(s / run.meta.clock.speed())),
                     );
                     let current = p.current.map_or(p.done, |c| c + 1).min(p.total);
                     let revolutions = if run.continuous {
-                        format!(" · {} revolutions captured", run.stops_in_file)
+                        tr!(" · {} revolutions captured", run.stops_in_file)
                     } else {
                         String::new()
                     };
-                    ui.add(egui::ProgressBar::new(frac).text(format!(
+                    ui.add(egui::ProgressBar::new(frac).text(tr!(
                         "{} {current} of {}{revolutions} · {phase} · {eta}",
                         run.unit(),
                         p.total
                     )));
                 }
-                ui.label(format!(
+                ui.label(tr!(
                     "saving every {} to {}",
-                    if run.continuous { "revolution" } else { "stop" },
+                    if run.continuous {
+                        tr!("revolution")
+                    } else {
+                        tr!("stop")
+                    },
                     run.out.display()
                 ));
                 if let Some(target) = run.prompt_mm {
                     egui::Frame::group(ui.style()).show(ui, |ui| {
-                        ui.label(format!("Move the carriage to {target:.2} mm, then confirm."));
+                        ui.label(tr!("Move the carriage to {target:.2} mm, then confirm."));
                         ui.horizontal(|ui| {
-                            widgets::text(ui, "actual position (mm, empty = at target)", &mut run.prompt_input, 80.0, "Type where the carriage really is if it is not exactly at the target.");
-                            if ui.button("Confirm position").clicked() {
+                            widgets::text(ui, tr!("actual position (mm, empty = at target)"), &mut run.prompt_input, 80.0, tr!("Type where the carriage really is if it is not exactly at the target."));
+                            if ui.button(tr!("Confirm position")).clicked() {
                                 let typed = run.prompt_input.trim();
                                 confirm = Some(if typed.is_empty() { None } else { typed.parse::<f64>().ok() });
                                 run.prompt_input.clear();
@@ -411,17 +425,17 @@ impl Workbench {
             _ => {
                 ui.horizontal(|ui| {
                     if ui
-                        .add_enabled(connected, egui::Button::new("Start capture"))
+                        .add_enabled(connected, egui::Button::new(tr!("Start capture")))
                         .on_hover_text(match self.settings.capture_mode {
-                            CaptureMode::Stops => "Move, settle, capture and save every stop of the plan. (Ctrl+Enter)",
-                            CaptureMode::Sweep => "Move to the start, then sweep the passes, saving every revolution with the rail's track. (Ctrl+Enter)",
+                            CaptureMode::Stops => tr!("Move, settle, capture and save every stop of the plan. (Ctrl+Enter)"),
+                            CaptureMode::Sweep => tr!("Move to the start, then sweep the passes, saving every revolution with the rail's track. (Ctrl+Enter)"),
                         })
                         .clicked()
                     {
                         start = true;
                     }
                     if !connected {
-                        ui.label("connect the lidar and the rail first (Connect)");
+                        ui.label(tr!("connect the lidar and the rail first (Connect)"));
                     }
                 });
             }
@@ -441,13 +455,20 @@ impl Workbench {
 /// The settle time (`settle_tip` says when it is waited) and the sphere radius, shared by
 /// both plan editors.
 fn settle_and_radius_ui(ui: &mut Ui, s: &mut super::settings::Settings, settle_tip: &str) {
-    widgets::number(ui, "settle", &mut s.plan_settle_s, " s", 0.05, settle_tip);
     widgets::number(
         ui,
-        "sphere radius",
+        tr!("settle"),
+        &mut s.plan_settle_s,
+        " s",
+        0.05,
+        settle_tip,
+    );
+    widgets::number(
+        ui,
+        tr!("sphere radius"),
         &mut s.sphere_radius_mm,
         " mm",
         0.1,
-        "The calibration ball's radius, written to the session.",
+        tr!("The calibration ball's radius, written to the session."),
     );
 }

@@ -1,6 +1,7 @@
 //! The Connect panel: lidar and rail choice, ports (refreshable, with a guess of what is
 //! behind each), connect/disconnect, and the live health of both devices.
 
+use crate::i18n::tr;
 use egui::Ui;
 
 use super::jobs::{JobSlot, Reporter};
@@ -67,10 +68,10 @@ impl Panel for ConnectPanel {
         }
         let editable = ctx.rig.phase == RigPhase::Disconnected;
         let mut s = ctx.settings.clone();
-        ui.heading("Lidar");
+        ui.heading(tr!("Lidar"));
         ui.add_enabled_ui(editable, |ui| lidar_settings(ui, &mut s, &self.ports.ports));
         ui.add_space(8.0);
-        ui.heading("Rail");
+        ui.heading(tr!("Rail"));
         ui.add_enabled_ui(editable, |ui| rail_settings(ui, &mut s, &self.ports.ports));
         if s != *ctx.settings {
             actions.push(Action::SetSettings(Box::new(s)));
@@ -80,8 +81,8 @@ impl Panel for ConnectPanel {
             match ctx.rig.phase {
                 RigPhase::Disconnected => {
                     if ui
-                        .button("Connect devices")
-                        .on_hover_text("Open the ports and start reading the lidar and the rail.")
+                        .button(tr!("Connect devices"))
+                        .on_hover_text(tr!("Open the ports and start reading the lidar and the rail."))
                         .clicked()
                     {
                         actions.push(Action::Connect);
@@ -89,12 +90,12 @@ impl Panel for ConnectPanel {
                 }
                 RigPhase::Connecting => {
                     ui.spinner();
-                    ui.label("connecting…");
+                    ui.label(tr!("connecting…"));
                 }
                 RigPhase::Connected | RigPhase::Capturing => {
                     if ui
-                        .button("Disconnect")
-                        .on_hover_text("Stop reading the devices (a running capture is cancelled; its stops are on disk).")
+                        .button(tr!("Disconnect"))
+                        .on_hover_text(tr!("Stop reading the devices (a running capture is cancelled; its stops are on disk)."))
                         .clicked()
                     {
                         actions.push(Action::Disconnect);
@@ -102,23 +103,23 @@ impl Panel for ConnectPanel {
                 }
             }
             if ui
-                .add_enabled(!self.ports_job.is_running(), egui::Button::new("Refresh ports"))
-                .on_hover_text("List the serial ports again (after plugging a device in).")
+                .add_enabled(!self.ports_job.is_running(), egui::Button::new(tr!("Refresh ports")))
+                .on_hover_text(tr!("List the serial ports again (after plugging a device in)."))
                 .clicked()
             {
                 self.refresh(ctx, actions);
             }
         });
         ui.add_space(8.0);
-        ui.heading("Health");
+        ui.heading(tr!("Health"));
         health(ui, ctx);
         ui.add_space(8.0);
-        ui.collapsing("Serial ports", |ui| {
+        ui.collapsing(tr!("Serial ports"), |ui| {
             if let Some(e) = &self.ports.error {
                 ui.colored_label(ui.visuals().error_fg_color, e);
             }
             if self.ports.ports.is_empty() {
-                ui.label("no serial ports found");
+                ui.label(tr!("no serial ports found"));
             }
             for p in &self.ports.ports {
                 ui.label(crate::device::ports::format_listing(p));
@@ -130,13 +131,13 @@ impl Panel for ConnectPanel {
 fn port_picker(ui: &mut Ui, id: &str, port: &mut String, ports: &[PortListing]) {
     widgets::text(
         ui,
-        "port",
+        tr!("port"),
         port,
         160.0,
-        "The serial port, e.g. /dev/ttyUSB0.",
+        tr!("The serial port, e.g. /dev/ttyUSB0."),
     );
     egui::ComboBox::from_id_salt(id)
-        .selected_text("pick…")
+        .selected_text(tr!("pick…"))
         .show_ui(ui, |ui| {
             for p in ports {
                 // The stable /dev/serial/by-id name survives replugging: that one is kept.
@@ -152,7 +153,7 @@ fn port_picker(ui: &mut Ui, id: &str, port: &mut String, ports: &[PortListing]) 
 /// A baud-rate field, at least `min_baud`.
 fn baud_field(ui: &mut Ui, baud: &mut u32, min_baud: u32, tip: &str) {
     let mut value = f64::from(*baud);
-    if widgets::number(ui, "baud", &mut value, "", 100.0, tip).changed() {
+    if widgets::number(ui, tr!("baud"), &mut value, "", 100.0, tip).changed() {
         *baud = value.clamp(f64::from(min_baud), 4e6) as u32;
     }
 }
@@ -162,30 +163,30 @@ fn lidar_settings(ui: &mut Ui, s: &mut Settings, ports: &[PortListing]) {
     ui.horizontal(|ui| {
         widgets::choice(
             ui,
-            "protocol",
+            tr!("protocol"),
             &mut s.lidar,
             &kinds,
-            "The lidar's serial protocol, or the built-in simulated rig.",
+            tr!("The lidar's serial protocol, or the built-in simulated rig."),
         );
     });
     if s.lidar == LidarKind::Simulated {
         ui.horizontal(|ui| {
             widgets::number(
                 ui,
-                "speed-up",
+                tr!("speed-up"),
                 &mut s.sim_speed,
                 "×",
                 0.5,
-                "The simulated rig runs this many times faster than real time.",
+                tr!("The simulated rig runs this many times faster than real time."),
             );
             let mut seed = s.sim_seed as f64;
             if widgets::number(
                 ui,
-                "seed",
+                tr!("seed"),
                 &mut seed,
                 "",
                 1.0,
-                "Noise seed of the simulated lidar.",
+                tr!("Noise seed of the simulated lidar."),
             )
             .changed()
             {
@@ -195,24 +196,24 @@ fn lidar_settings(ui: &mut Ui, s: &mut Settings, ports: &[PortListing]) {
         return;
     }
     ui.horizontal(|ui| {
-        port_picker(ui, "lidar-port", &mut s.lidar_port, ports);
+        port_picker(ui, tr!("lidar-port"), &mut s.lidar_port, ports);
         baud_field(
             ui,
             &mut s.lidar_baud,
             0,
-            "0 tries the protocol's usual rates.",
+            tr!("0 tries the protocol's usual rates."),
         );
     });
     ui.horizontal(|ui| {
-        ui.checkbox(&mut s.lidar_mirrored, "mounted upside down")
-            .on_hover_text("Mirror the angles of a lidar mounted upside down.");
+        ui.checkbox(&mut s.lidar_mirrored, tr!("mounted upside down"))
+            .on_hover_text(tr!("Mirror the angles of a lidar mounted upside down."));
         widgets::number(
             ui,
-            "angle offset",
+            tr!("angle offset"),
             &mut s.lidar_angle_offset_deg,
             "°",
             0.1,
-            "Added to every angle, after mirroring.",
+            tr!("Added to every angle, after mirroring."),
         );
     });
 }
@@ -222,25 +223,25 @@ fn rail_settings(ui: &mut Ui, s: &mut Settings, ports: &[PortListing]) {
     ui.horizontal(|ui| {
         widgets::choice(
             ui,
-            "rail",
+            tr!("rail"),
             &mut s.rail,
             &kinds,
-            "How the lidar is moved along the rail.",
+            tr!("How the lidar is moved along the rail."),
         );
     });
     if s.rail == RailKind::Grbl {
         ui.horizontal(|ui| {
-            port_picker(ui, "rail-port", &mut s.rail_port, ports);
-            baud_field(ui, &mut s.rail_baud, 300, "GRBL's default is 115200.");
+            port_picker(ui, tr!("rail-port"), &mut s.rail_port, ports);
+            baud_field(ui, &mut s.rail_baud, 300, tr!("GRBL's default is 115200."));
         });
         ui.horizontal(|ui| {
             let mut axis = s.rail_axis.to_string();
             if widgets::text(
                 ui,
-                "axis",
+                tr!("axis"),
                 &mut axis,
                 24.0,
-                "The GRBL axis letter that drives the rail.",
+                tr!("The GRBL axis letter that drives the rail."),
             )
             .changed()
                 && let Some(c) = axis.chars().last()
@@ -249,11 +250,11 @@ fn rail_settings(ui: &mut Ui, s: &mut Settings, ports: &[PortListing]) {
             }
             widgets::number(
                 ui,
-                "feed",
+                tr!("feed"),
                 &mut s.rail_feed_mm_per_min,
                 " mm/min",
                 10.0,
-                "Speed of the rail's moves.",
+                tr!("Speed of the rail's moves."),
             );
         });
     }
@@ -261,37 +262,36 @@ fn rail_settings(ui: &mut Ui, s: &mut Settings, ports: &[PortListing]) {
         ui.horizontal(|ui| {
             widgets::number(
                 ui,
-                "travel from",
+                tr!("travel from"),
                 &mut s.rail_min_mm,
                 " mm",
                 1.0,
-                "Lowest position the rail may go to.",
+                tr!("Lowest position the rail may go to."),
             );
             widgets::number(
                 ui,
-                "to",
+                tr!("to"),
                 &mut s.rail_max_mm,
                 " mm",
                 1.0,
-                "Highest position the rail may go to.",
+                tr!("Highest position the rail may go to."),
             );
         });
     }
-    ui.checkbox(&mut s.rail_toward_minus_z, "increasing rail position moves the lidar toward −z")
-            .on_hover_text("The session's sign convention: leave unticked when moving up the rail moves the lidar toward its +z side.");
+    ui.checkbox(&mut s.rail_toward_minus_z, tr!("increasing rail position moves the lidar toward −z"))
+            .on_hover_text(tr!("The session's sign convention: leave unticked when moving up the rail moves the lidar toward its +z side."));
 }
 
 fn health(ui: &mut Ui, ctx: &PanelCtx<'_>) {
     let weak = ui.visuals().weak_text_color();
     egui::Grid::new("health").num_columns(2).striped(true).show(ui, |ui| {
-            ui.label("lidar");
+            ui.label(tr!("lidar"));
             match (ctx.rig.phase, &ctx.rig.lidar_health) {
                 (RigPhase::Disconnected, _) => {
-                    ui.colored_label(weak, "not connected");
+                    ui.colored_label(weak, tr!("not connected"));
                 }
                 (_, Some(h)) => {
-                    ui.label(format!(
-                        "{:.1} rev/s · {} points/rev ({} valid) · {} checksum failures · {} malformed · {} dropped",
+                    ui.label(tr!("{:.1} rev/s · {} points/rev ({} valid) · {} checksum failures · {} malformed · {} dropped",
                         h.revolutions_per_s,
                         h.points_per_revolution,
                         h.valid_points_per_revolution,
@@ -299,32 +299,31 @@ fn health(ui: &mut Ui, ctx: &PanelCtx<'_>) {
                         h.counters.malformed_frames,
                         h.dropped_revolutions
                     ))
-                    .on_hover_text("Revolutions per second, returns per revolution, and frames lost to bad checksums or impossible fields since connecting.");
+                    .on_hover_text(tr!("Revolutions per second, returns per revolution, and frames lost to bad checksums or impossible fields since connecting."));
                 }
                 (_, None) => {
-                    ui.label("waiting for data…");
+                    ui.label(tr!("waiting for data…"));
                 }
             }
             ui.end_row();
-            ui.label("rail");
+            ui.label(tr!("rail"));
             match ctx.rig.rail {
                 Some((state, pos)) => {
-                    let text = format!(
-                        "{} at {}",
-                        state.as_str(),
-                        pos.map_or_else(|| "unknown position".into(), |p| format!("{p:.3} mm"))
+                    let text = tr!("{} at {}",
+                        super::words::rail_state(state),
+                        pos.map_or_else(|| tr!("unknown position").into(), |p| format!("{p:.3} mm"))
                     );
                     if state == crate::device::rail::RailState::Alarm {
-                        ui.colored_label(ui.visuals().error_fg_color, format!("ALARM: {text} — unlock or home the controller"));
+                        ui.colored_label(ui.visuals().error_fg_color, tr!("ALARM: {text} — unlock or home the controller"));
                     } else {
                         ui.label(text);
                     }
                 }
                 None if ctx.rig.phase == RigPhase::Capturing => {
-                    ui.label("driven by the capture");
+                    ui.label(tr!("driven by the capture"));
                 }
                 None => {
-                    ui.colored_label(weak, "not connected");
+                    ui.colored_label(weak, tr!("not connected"));
                 }
             }
             ui.end_row();

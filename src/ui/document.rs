@@ -2,6 +2,7 @@
 //! found in each stop, which stops are included, the solutions. Plain data, no egui, so
 //! the file actions and figures are testable without a window.
 
+use crate::i18n::tr;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
@@ -70,9 +71,10 @@ impl Document {
     /// The name shown in the title bar and status line.
     #[must_use]
     pub fn title(&self) -> String {
-        self.path
-            .as_ref()
-            .map_or_else(|| "unsaved session".to_owned(), |p| p.display().to_string())
+        self.path.as_ref().map_or_else(
+            || tr!("unsaved session").to_owned(),
+            |p| p.display().to_string(),
+        )
     }
 
     /// Keeps `included` as long as the stops (new stops are included).
@@ -195,14 +197,12 @@ pub fn support_warnings(
     let mut out: Vec<String> = Vec::new();
     let s = &run.solution;
     if s.stops_used < 5 {
-        out.push(format!(
-            "only {} stops carry the sphere: at least 5, spread across the ball, are needed for a trustworthy v",
+        out.push(tr!("only {} stops carry the sphere: at least 5, spread across the ball, are needed for a trustworthy v",
             s.stops_used
         ));
     }
     if s.rms_residual_mm > 3.0 * noise_mm {
-        out.push(format!(
-            "large residuals: RMS {:.2} mm is more than 3× the lidar noise ({noise_mm:.2} mm); check for clutter on the ball, a wrong radius or a moving rail",
+        out.push(tr!("large residuals: RMS {:.2} mm is more than 3× the lidar noise ({noise_mm:.2} mm); check for clutter on the ball, a wrong radius or a moving rail",
             s.rms_residual_mm
         ));
     }
@@ -210,7 +210,7 @@ pub fn support_warnings(
     let one_sided = !h.is_empty() && (h.iter().all(|x| *x > 0.0) || h.iter().all(|x| *x < 0.0));
     if one_sided && s.radius_estimated {
         out.push(
-            "all stops lie on one side of the sphere's centre: with a free radius the radius and the centre trade off, so v is weakly determined; fix the radius or add stops past the equator"
+            tr!("all stops lie on one side of the sphere's centre: with a free radius the radius and the centre trade off, so v is weakly determined; fix the radius or add stops past the equator")
                 .into(),
         );
     }

@@ -2,6 +2,7 @@
 //! (native dialogs, or a typed path where no desktop file dialog exists), recent files,
 //! and the log of every action's outcome.
 
+use crate::i18n::tr;
 use std::path::PathBuf;
 
 use egui::Ui;
@@ -21,55 +22,63 @@ pub struct FilesPanel {
 
 impl Panel for FilesPanel {
     fn ui(&mut self, ui: &mut Ui, ctx: &PanelCtx<'_>, actions: &mut Vec<Action>) {
-        ui.heading("Session");
+        ui.heading(tr!("Session"));
         match ctx.doc {
             Some(doc) => {
                 let s = &doc.session;
-                ui.label(format!(
+                ui.label(tr!(
                     "{}: {} stops, sphere radius {}, rail toward {}{}",
                     doc.title(),
                     s.stops.len(),
                     s.sphere_radius_mm
-                        .map_or_else(|| "not given".into(), |r| format!("{r} mm")),
+                        .map_or_else(|| tr!("not given").into(), |r| format!("{r} mm")),
                     s.rail_toward.as_str(),
-                    if doc.dirty { " (unsaved changes)" } else { "" }
+                    if doc.dirty {
+                        tr!(" (unsaved changes)")
+                    } else {
+                        ""
+                    }
                 ));
             }
             None => {
-                ui.label("No session open. Drop a session file onto the window, or open one.");
+                ui.label(tr!(
+                    "No session open. Drop a session file onto the window, or open one."
+                ));
             }
         }
         ui.horizontal(|ui| {
-            for (label, tip, action) in DIALOG_BUTTONS {
+            for (label, tip, action) in dialog_buttons() {
                 if ui.button(label).on_hover_text(tip).clicked() {
                     actions.push(Action::AskPath(action));
                 }
             }
         });
         ui.add_space(6.0);
-        ui.label("Or type a path (for machines without a desktop file dialog):");
+        ui.label(tr!(
+            "Or type a path (for machines without a desktop file dialog):"
+        ));
         ui.horizontal(|ui| {
             widgets::text(
                 ui,
-                "path",
+                tr!("path"),
                 &mut self.path_input,
                 520.0,
-                "A file path for the buttons below it.",
+                tr!("A file path for the buttons below it."),
             );
         });
         ui.horizontal(|ui| {
             let path = PathBuf::from(self.path_input.trim());
             let typed = !self.path_input.trim().is_empty();
-            for (label, action) in PATH_BUTTONS {
+            for (label, action) in path_buttons() {
                 if ui.add_enabled(typed, egui::Button::new(label)).clicked() {
                     actions.push(Action::File(action, path.clone()));
                 }
             }
         });
         ui.add_space(6.0);
-        ui.heading("Recent files");
+        ui.heading(tr!("Recent files"));
         if ctx.settings.recent_files.is_empty() {
-            ui.label("none yet");
+            ui.label(tr!("none yet"));
         }
         // Which files are still there is asked of the file thread every few seconds.
         if ctx.recent_checked_s.is_none_or(|s| s > RECENT_CHECK_S) {
@@ -81,14 +90,14 @@ impl Panel for FilesPanel {
                     ctx.recent_exists(p),
                     egui::Button::new(p.display().to_string()),
                 )
-                .on_disabled_hover_text("the file is no longer there")
+                .on_disabled_hover_text(tr!("the file is no longer there"))
                 .clicked()
             {
                 actions.push(Action::File(FileAction::Open, p.clone()));
             }
         }
         ui.add_space(6.0);
-        ui.heading("Log");
+        ui.heading(tr!("Log"));
         egui::ScrollArea::vertical()
             .id_salt("log")
             .stick_to_bottom(true)
@@ -101,35 +110,45 @@ impl Panel for FilesPanel {
 }
 
 /// The buttons that ask a file dialog: label, tooltip, action.
-const DIALOG_BUTTONS: [(&str, &str, FileAction); 5] = [
-    ("Open…", "Open a session file (Ctrl+O).", FileAction::Open),
-    (
-        "Save as…",
-        "Save the session (Ctrl+S saves to its own file).",
-        FileAction::SaveSession,
-    ),
-    (
-        "Export calibration…",
-        "Write the calibration JSON of the current solution.",
-        FileAction::ExportCalibration,
-    ),
-    (
-        "Export PLY…",
-        "Write every return, assembled with the solved v, as a binary PLY cloud.",
-        FileAction::ExportPly,
-    ),
-    (
-        "Write report…",
-        "One self-contained HTML file: setup, charts, results with uncertainty, stops, diagnostics and validation.",
-        FileAction::Report,
-    ),
-];
+fn dialog_buttons() -> [(&'static str, &'static str, FileAction); 5] {
+    [
+        (
+            tr!("Open…"),
+            tr!("Open a session file (Ctrl+O)."),
+            FileAction::Open,
+        ),
+        (
+            tr!("Save as…"),
+            tr!("Save the session (Ctrl+S saves to its own file)."),
+            FileAction::SaveSession,
+        ),
+        (
+            tr!("Export calibration…"),
+            tr!("Write the calibration JSON of the current solution."),
+            FileAction::ExportCalibration,
+        ),
+        (
+            tr!("Export PLY…"),
+            tr!("Write every return, assembled with the solved v, as a binary PLY cloud."),
+            FileAction::ExportPly,
+        ),
+        (
+            tr!("Write report…"),
+            tr!(
+                "One self-contained HTML file: setup, charts, results with uncertainty, stops, diagnostics and validation."
+            ),
+            FileAction::Report,
+        ),
+    ]
+}
 
 /// The buttons that use the typed path: label, action.
-const PATH_BUTTONS: [(&str, FileAction); 5] = [
-    ("Open", FileAction::Open),
-    ("Save session", FileAction::SaveSession),
-    ("Export calibration", FileAction::ExportCalibration),
-    ("Export PLY", FileAction::ExportPly),
-    ("Write report", FileAction::Report),
-];
+fn path_buttons() -> [(&'static str, FileAction); 5] {
+    [
+        (tr!("Open"), FileAction::Open),
+        (tr!("Save session"), FileAction::SaveSession),
+        (tr!("Export calibration"), FileAction::ExportCalibration),
+        (tr!("Export PLY"), FileAction::ExportPly),
+        (tr!("Write report"), FileAction::Report),
+    ]
+}

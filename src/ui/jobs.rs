@@ -5,6 +5,7 @@
 //! and its message lands in the slot (`Died`), so a dead worker never leaves a button
 //! grey or the app repainting for good.
 
+use crate::i18n::tr;
 use std::panic::{AssertUnwindSafe, catch_unwind};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{Receiver, SyncSender, TryRecvError, sync_channel};
@@ -108,7 +109,7 @@ fn panic_text(payload: &(dyn std::any::Any + Send)) -> String {
         .downcast_ref::<&str>()
         .map(|s| (*s).to_owned())
         .or_else(|| payload.downcast_ref::<String>().cloned())
-        .unwrap_or_else(|| "no message".into())
+        .unwrap_or_else(|| tr!("no message").into())
 }
 
 /// One background job of the UI, restartable: Idle, Running, Done or Died.
@@ -150,9 +151,12 @@ impl<T: Send + 'static, P: Send + 'static> JobSlot<T, P> {
         let flag = Arc::clone(&cancel);
         let waker = Arc::clone(&spawner.waker);
         let fail = spawner.take_panic(name);
+        // What the job says (errors, diagnostics, a report) is in the interface's language.
+        let language = crate::i18n::language();
         let spawned = std::thread::Builder::new()
             .name(name.to_owned())
             .spawn(move || {
+                crate::i18n::set_language(language);
                 let reporter = Reporter {
                     tx: ptx,
                     waker: Arc::clone(&waker),
@@ -178,7 +182,7 @@ impl<T: Send + 'static, P: Send + 'static> JobSlot<T, P> {
                 Ok(self.generation)
             }
             Err(e) => {
-                let text = format!("cannot start the {name} thread: {e}");
+                let text = tr!("cannot start the {name} thread: {e}");
                 self.status = JobStatus::Died(text.clone());
                 Err(text)
             }
@@ -189,7 +193,7 @@ impl<T: Send + 'static, P: Send + 'static> JobSlot<T, P> {
 impl<T, P> Default for JobSlot<T, P> {
     fn default() -> Self {
         Self {
-            name: "background",
+            name: tr!("background"),
             job: None,
             status: JobStatus::Idle,
             generation: 0,
@@ -210,10 +214,10 @@ impl<T, P> JobSlot<T, P> {
         let job = self.job.as_ref()?;
         let outcome = match job.result_rx.try_recv() {
             Ok(Ok(t)) => Ok(t),
-            Ok(Err(panic)) => Err(format!("the {} thread failed: {panic}", self.name)),
+            Ok(Err(panic)) => Err(tr!("the {} thread failed: {panic}", self.name)),
             Err(TryRecvError::Empty) => return None,
             Err(TryRecvError::Disconnected) => {
-                Err(format!("the {} thread ended without a result", self.name))
+                Err(tr!("the {} thread ended without a result", self.name))
             }
         };
         self.job = None;

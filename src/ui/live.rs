@@ -2,6 +2,7 @@
 //! coloured by intensity, older revolutions fading; the ball's slice found in it and its
 //! circle; drag to set the region of interest the sphere search uses.
 
+use crate::i18n::tr;
 use std::collections::VecDeque;
 use std::sync::Arc;
 
@@ -133,29 +134,29 @@ impl Panel for LiveScan {
     fn ui(&mut self, ui: &mut Ui, ctx: &PanelCtx<'_>, actions: &mut Vec<Action>) {
         let mut settings = ctx.settings.clone();
         ui.horizontal(|ui| {
-            ui.checkbox(&mut settings.live_decay, "Fade older revolutions")
-                .on_hover_text("Keep the last few revolutions on screen, fading with age.");
+            ui.checkbox(&mut settings.live_decay, tr!("Fade older revolutions"))
+                .on_hover_text(tr!("Keep the last few revolutions on screen, fading with age."));
             if settings.live_decay {
                 super::widgets::count(
                     ui,
-                    "kept",
+                    tr!("kept"),
                     &mut settings.live_history,
                     1..=50,
-                    "How many revolutions stay on screen.",
+                    tr!("How many revolutions stay on screen."),
                 );
             }
             ui.separator();
-            ui.toggle_value(&mut self.roi_mode, "Draw region")
-                .on_hover_text("Drag in the plot from one corner of the region to the other: the sphere search then looks only there.");
+            ui.toggle_value(&mut self.roi_mode, tr!("Draw region"))
+                .on_hover_text(tr!("Drag in the plot from one corner of the region to the other: the sphere search then looks only there."));
             if ui
-                .add_enabled(self.roi.is_some(), egui::Button::new("Clear region"))
-                .on_hover_text("Search the whole scan again.")
+                .add_enabled(self.roi.is_some(), egui::Button::new(tr!("Clear region")))
+                .on_hover_text(tr!("Search the whole scan again."))
                 .clicked()
             {
                 actions.push(Action::SetRoi(None));
             }
             if let Some(roi) = self.roi {
-                ui.label(format!("region {roi} (deg:deg:mm:mm)"));
+                ui.label(tr!("region {roi} (deg:deg:mm:mm)"));
             }
         });
         if settings != *ctx.settings {
@@ -174,8 +175,8 @@ impl Panel for LiveScan {
             .allow_drag(!roi_mode)
             .allow_boxed_zoom(!roi_mode)
             .label_formatter(polar_label)
-            .x_axis_label("x (mm)")
-            .y_axis_label("y (mm)")
+            .x_axis_label(tr!("x (mm)"))
+            .y_axis_label(tr!("y (mm)"))
             .show(ui, |plot| {
                 lidar_frame(plot, 300.0);
                 let n = history.len();
@@ -183,7 +184,7 @@ impl Panel for LiveScan {
                     let alpha = (40 + 120 * (age + 1) / n.max(1)) as u8;
                     let pts = scan_points(rev);
                     plot.points(
-                        Points::new("older revolutions", pts)
+                        Points::new(tr!("older revolutions"), pts)
                             .color(Color32::from_rgba_unmultiplied(150, 150, 150, alpha))
                             .radius(1.2),
                     );
@@ -193,7 +194,7 @@ impl Panel for LiveScan {
                     let hi = values.iter().copied().fold(0.0_f64, f64::max).max(1.0);
                     binned_points(
                         plot,
-                        "returns",
+                        tr!("returns"),
                         &pts,
                         &values,
                         (0.0, hi),
@@ -204,19 +205,19 @@ impl Panel for LiveScan {
                 if let Some(c) = &circle {
                     let pts: Vec<[f64; 2]> = c.points_mm.iter().map(|p| [p.x, p.y]).collect();
                     plot.points(
-                        Points::new("sphere returns", pts)
+                        Points::new(tr!("sphere returns"), pts)
                             .color(Color32::from_rgb(255, 140, 0))
                             .radius(3.0),
                     );
                     plot.line(circle_line(
                         &c.circle,
-                        "fitted circle",
+                        tr!("fitted circle"),
                         Color32::from_rgb(255, 80, 0),
                     ));
                 }
                 if let Some(r) = &roi {
                     plot.line(
-                        Line::new("region of interest", PlotPoints::from(roi_outline(r)))
+                        Line::new(tr!("region of interest"), PlotPoints::from(roi_outline(r)))
                             .color(Color32::from_rgb(80, 160, 255))
                             .width(1.5),
                     );
@@ -234,7 +235,7 @@ impl Panel for LiveScan {
                         && let Some(r) = roi_from_drag(a, b)
                     {
                         plot.line(
-                            Line::new("new region", PlotPoints::from(roi_outline(&r)))
+                            Line::new(tr!("new region"), PlotPoints::from(roi_outline(&r)))
                                 .color(Color32::from_rgb(80, 200, 255))
                                 .width(1.0),
                         );
@@ -253,7 +254,7 @@ impl Panel for LiveScan {
                     }
                     None => actions.push(Action::Say(
                         super::status::Level::Warning,
-                        "region too small: drag across the ball".into(),
+                        tr!("region too small: drag across the ball").into(),
                     )),
                 }
             }
@@ -267,39 +268,38 @@ impl LiveScan {
     fn live_summary(&self, ui: &mut Ui, ctx: &PanelCtx<'_>) {
         ui.horizontal(|ui| match (&self.health, self.history.back()) {
             (_, None) if ctx.rig.phase == RigPhase::Disconnected => {
-                ui.label("Not connected: connect a lidar in Connect (the simulated rig works without hardware).");
+                ui.label(tr!("Not connected: connect a lidar in Connect (the simulated rig works without hardware)."));
             }
             (_, None) => {
                 ui.spinner();
-                ui.label("waiting for the first revolution…");
+                ui.label(tr!("waiting for the first revolution…"));
             }
             (h, Some(rev)) => {
                 let valid = rev.scan.valid_count();
-                ui.label(format!("revolution #{} · {valid} valid returns", rev.seq))
-                    .on_hover_text("The newest complete revolution and how many of its returns have a range.");
+                ui.label(tr!("revolution #{} · {valid} valid returns", rev.seq))
+                    .on_hover_text(tr!("The newest complete revolution and how many of its returns have a range."));
                 // All-zero revolution (covered or starting lidar): kept, and said so.
                 if valid == 0 {
                     ui.separator();
-                    ui.colored_label(ui.visuals().warn_fg_color, "⚠ no return in this revolution")
+                    ui.colored_label(ui.visuals().warn_fg_color, tr!("⚠ no return in this revolution"))
                         .on_hover_text(crate::device::lidar::revolution::empty_revolutions_warning(1, 1).unwrap_or_default());
                 }
                 if let Some(h) = h {
                     ui.separator();
                     ui.label(format!("{:.1} rev/s", h.revolutions_per_s))
-                        .on_hover_text("Revolutions per second over the last second.");
+                        .on_hover_text(tr!("Revolutions per second over the last second."));
                 }
                 ui.separator();
                 match &self.circle {
-                    Some(c) => ui.label(format!(
-                        "ball slice: {} returns, circle r = {:.1} mm at ({:.0}, {:.0}) mm",
+                    Some(c) => ui.label(tr!("ball slice: {} returns, circle r = {:.1} mm at ({:.0}, {:.0}) mm",
                         c.points_mm.len(),
                         c.circle.radius_mm,
                         c.circle.center_mm.x,
                         c.circle.center_mm.y
                     )),
-                    None => ui.label("no ball slice in this revolution"),
+                    None => ui.label(tr!("no ball slice in this revolution")),
                 }
-                .on_hover_text("The best sphere-like arc in this one revolution (radius at most the ball's, convex, smooth).");
+                .on_hover_text(tr!("The best sphere-like arc in this one revolution (radius at most the ball's, convex, smooth)."));
             }
         });
     }

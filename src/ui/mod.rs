@@ -11,6 +11,7 @@ pub mod colormap;
 mod connect;
 pub mod document;
 pub mod files_panel;
+pub mod fonts;
 pub mod jobs;
 pub mod live;
 pub mod panel;
@@ -25,11 +26,13 @@ pub mod stops;
 pub mod validate;
 pub mod view3d;
 mod widgets;
+pub mod words;
 
 pub use app::{Tab, Workbench};
 pub use connect::PortList;
 pub use solve::result_rows;
 
+use crate::i18n::tr;
 use std::path::PathBuf;
 
 /// The application id: the window's Wayland app id / X11 class, and the name of
@@ -68,6 +71,11 @@ pub fn run(open: Option<PathBuf>) -> Result<(), String> {
         options,
         Box::new(move |cc| {
             let mut app = Workbench::for_context(&cc.egui_ctx, settings, Some(settings_path));
+            app.use_system_environment();
+            crate::i18n::set_language(app.language());
+            cc.egui_ctx.send_viewport_cmd(egui::ViewportCommand::Title(
+                tr!("railcal workbench").into(),
+            ));
             if let Some(w) = warning {
                 app.say(app::Level::Warning, w);
             }
@@ -81,5 +89,5 @@ pub fn run(open: Option<PathBuf>) -> Result<(), String> {
             Ok(Box::new(app))
         }),
     )
-    .map_err(|e| format!("cannot open the workbench window: {e}"))
+    .map_err(|e| tr!("cannot open the workbench window: {e}"))
 }

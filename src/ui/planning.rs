@@ -10,6 +10,7 @@
 //! at the given rail position, the spec's lidar), with the lidar's measured revolution
 //! rate, rail reports at the sequencer's 20 Hz and ramps of [`SWEEP_RAMP_MM_S2`].
 
+use crate::i18n::tr;
 use egui::Ui;
 
 use super::app::{Level, Workbench};
@@ -290,27 +291,27 @@ impl Workbench {
         ui.horizontal(|ui| {
             widgets::number(
                 ui,
-                "ball distance",
+                tr!("ball distance"),
                 &mut self.planning.distance_mm,
                 " mm",
                 5.0,
-                "Approximate range from the lidar to the ball's centre, in the scan plane.",
+                tr!("Approximate range from the lidar to the ball's centre, in the scan plane."),
             );
             widgets::number(
                 ui,
-                "equator at rail",
+                tr!("equator at rail"),
                 &mut self.planning.equator_mm,
                 " mm",
                 1.0,
-                "The rail position where the scan plane passes through the ball's centre.",
+                tr!("The rail position where the scan plane passes through the ball's centre."),
             );
             widgets::number(
                 ui,
-                "target cone",
+                tr!("target cone"),
                 &mut self.planning.target_deg,
                 "°",
                 0.005,
-                "The 1σ cone of v the calibration should reach.",
+                tr!("The 1σ cone of v the calibration should reach."),
             );
         });
         if self.settings.capture_mode == CaptureMode::Sweep {
@@ -319,15 +320,15 @@ impl Workbench {
         }
         ui.horizontal(|ui| {
             if ui
-                .add_enabled(!self.planning.predict_job.is_running(), egui::Button::new("Predict this plan"))
-                .on_hover_text("The Cramér-Rao bound of the planned stops: the smallest 1σ cone of v any unbiased solver can reach with them.")
+                .add_enabled(!self.planning.predict_job.is_running(), egui::Button::new(tr!("Predict this plan")))
+                .on_hover_text(tr!("The Cramér-Rao bound of the planned stops: the smallest 1σ cone of v any unbiased solver can reach with them."))
                 .clicked()
             {
                 self.start_predict();
             }
             if ui
-                .add_enabled(!self.planning.suggest_job.is_running(), egui::Button::new("Suggest a plan"))
-                .on_hover_text("The quickest plan (stops, span, revolutions) whose predicted cone reaches the target.")
+                .add_enabled(!self.planning.suggest_job.is_running(), egui::Button::new(tr!("Suggest a plan")))
+                .on_hover_text(tr!("The quickest plan (stops, span, revolutions) whose predicted cone reaches the target."))
                 .clicked()
             {
                 self.start_suggest();
@@ -338,8 +339,7 @@ impl Workbench {
         });
         match &self.planning.prediction {
             Some(Ok(p)) => {
-                ui.label(format!(
-                    "predicted 1σ cone of v for this plan: {:.4}° (known radius {:.4}°, free radius {:.4}°)",
+                ui.label(tr!("predicted 1σ cone of v for this plan: {:.4}° (known radius {:.4}°, free radius {:.4}°)",
                     p.direction_sigma_deg, p.known_radius_sigma_deg, p.free_radius_sigma_deg
                 ));
             }
@@ -353,12 +353,12 @@ impl Workbench {
             Some(Ok(s)) => {
                 let p = &s.prediction.plan;
                 let text = if s.reached {
-                    format!("suggested: {}", s.message)
+                    tr!("suggested: {}", s.message)
                 } else {
-                    format!("the target cannot be reached: {}", s.message)
+                    tr!("the target cannot be reached: {}", s.message)
                 };
                 ui.label(text);
-                if ui.button("Use the suggested plan").clicked() {
+                if ui.button(tr!("Use the suggested plan")).clicked() {
                     apply = Some(*p);
                 }
             }
@@ -375,7 +375,10 @@ impl Workbench {
             s.plan_end_mm = p.last_rail_mm;
             s.plan_revolutions = p.revolutions_per_stop;
             self.planning.prediction = None;
-            self.say(Level::Info, "the suggested plan is now the capture plan");
+            self.say(
+                Level::Info,
+                tr!("the suggested plan is now the capture plan"),
+            );
         }
     }
 
@@ -387,15 +390,15 @@ impl Workbench {
         );
         ui.horizontal(|ui| {
             if ui
-                .add_enabled(!predicting, egui::Button::new("Predict this sweep"))
-                .on_hover_text("The Cramér-Rao bounds of the sweep: the smallest σ(v) and σ(τ) (the lidar–rail time offset) any unbiased solver can reach with it, from a noise-free simulation of the sweep on this rig.")
+                .add_enabled(!predicting, egui::Button::new(tr!("Predict this sweep")))
+                .on_hover_text(tr!("The Cramér-Rao bounds of the sweep: the smallest σ(v) and σ(τ) (the lidar–rail time offset) any unbiased solver can reach with it, from a noise-free simulation of the sweep on this rig."))
                 .clicked()
             {
                 self.start_predict_sweep();
             }
             if ui
-                .add_enabled(!suggesting, egui::Button::new("Suggest a sweep"))
-                .on_hover_text("The quickest sweep over this span (there and back, one feed) whose predicted σ(v) reaches the target cone.")
+                .add_enabled(!suggesting, egui::Button::new(tr!("Suggest a sweep")))
+                .on_hover_text(tr!("The quickest sweep over this span (there and back, one feed) whose predicted σ(v) reaches the target cone."))
                 .clicked()
             {
                 self.start_suggest_sweep();
@@ -407,11 +410,10 @@ impl Workbench {
         match &self.planning.sweep_prediction {
             Some(Ok(p)) => {
                 let tau = p.time_offset_sigma_s.map_or_else(
-                    || "σ(τ) not determined (one pass at one speed): held at 0".to_owned(),
+                    || tr!("σ(τ) not determined (one pass at one speed): held at 0").to_owned(),
                     |s| format!("σ(τ) {:.3} ms", 1e3 * s),
                 );
-                ui.label(format!(
-                    "predicted for this sweep: σ(v) {:.4}°, {tau} (σ(v) with τ known {:.4}°; {} sphere returns, {} of motion)",
+                ui.label(tr!("predicted for this sweep: σ(v) {:.4}°, {tau} (σ(v) with τ known {:.4}°; {} sphere returns, {} of motion)",
                     p.usable_direction_sigma_deg(),
                     p.direction_known_offset_deg,
                     p.sphere_returns,
@@ -427,9 +429,9 @@ impl Workbench {
         match &self.planning.sweep_suggestion {
             Some(Ok(s)) => {
                 if s.reached {
-                    ui.label(format!("suggested: {}", s.message));
+                    ui.label(tr!("suggested: {}", s.message));
                     let w = &s.prediction.sweep;
-                    if ui.button("Use the suggested sweep").clicked() {
+                    if ui.button(tr!("Use the suggested sweep")).clicked() {
                         apply = Some(SweepSettings {
                             from_mm: w.start_mm,
                             to_mm: w.end_mm,
@@ -440,7 +442,7 @@ impl Workbench {
                         });
                     }
                 } else {
-                    ui.label(format!("the target cannot be reached: {}", s.message));
+                    ui.label(tr!("the target cannot be reached: {}", s.message));
                 }
             }
             Some(Err(e)) => {
@@ -451,22 +453,25 @@ impl Workbench {
         if let Some(sweep) = apply {
             self.settings.sweep = sweep;
             self.planning.sweep_prediction = None;
-            self.say(Level::Info, "the suggested sweep is now the capture plan");
+            self.say(
+                Level::Info,
+                tr!("the suggested sweep is now the capture plan"),
+            );
         }
     }
 
     pub(super) fn diagnostics_section(&self, ui: &mut Ui) {
-        ui.label("Diagnostics").on_hover_text("Checks of the calibration data itself: do subsets agree, is the rail's scale right, is it straight, do the ranges read true, is the ball the stated size?");
+        ui.label(tr!("Diagnostics")).on_hover_text(tr!("Checks of the calibration data itself: do subsets agree, is the rail's scale right, is it straight, do the ranges read true, is the ball the stated size?"));
         let Some(d) = &self.planning.diagnostics else {
             if self.planning.diagnostics_job.is_running() {
                 ui.horizontal(|ui| {
                     ui.spinner();
-                    ui.label("running the diagnostics…");
+                    ui.label(tr!("running the diagnostics…"));
                 });
             } else if let Some(e) = self.planning.diagnostics_job.died() {
                 ui.colored_label(ui.visuals().error_fg_color, e);
             } else {
-                ui.label("solve with the joint method to run them");
+                ui.label(tr!("solve with the joint method to run them"));
             }
             return;
         };
@@ -474,7 +479,7 @@ impl Workbench {
             .striped(true)
             .num_columns(4)
             .show(ui, |ui| {
-                for h in ["check", "value", "evidence", "verdict"] {
+                for h in [tr!("check"), tr!("value"), tr!("evidence"), tr!("verdict")] {
                     ui.strong(h);
                 }
                 ui.end_row();
@@ -483,18 +488,18 @@ impl Workbench {
                     ui.monospace(&s.value).on_hover_text(&s.reason);
                     ui.label(s.sigmas.map_or_else(|| "–".into(), |z| format!("{z:.1}σ")));
                     let (text, color) = match s.verdict {
-                        Some(Verdict::Ok) => ("ok", egui::Color32::from_rgb(80, 200, 80)),
-                        Some(Verdict::Warn) => ("warn", ui.visuals().warn_fg_color),
-                        Some(Verdict::Fail) => ("FAIL", ui.visuals().error_fg_color),
-                        None => ("n/a", ui.visuals().weak_text_color()),
+                        Some(Verdict::Ok) => (tr!("ok"), egui::Color32::from_rgb(80, 200, 80)),
+                        Some(Verdict::Warn) => (tr!("warn"), ui.visuals().warn_fg_color),
+                        Some(Verdict::Fail) => (tr!("FAIL"), ui.visuals().error_fg_color),
+                        None => (tr!("n/a"), ui.visuals().weak_text_color()),
                     };
                     ui.colored_label(color, text).on_hover_text(&s.reason);
                     ui.end_row();
                 }
             });
-        ui.label(format!(
+        ui.label(tr!(
             "overall: {} (hover a row for its reason)",
-            d.worst().as_str()
+            d.worst().label()
         ));
     }
 

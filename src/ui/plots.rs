@@ -1,6 +1,7 @@
 //! Pieces shared by the plots of the lidar plane (Live scan, Stops): the lidar origin and
 //! its 0° axis, circles, a hover label in range and angle, colour bins.
 
+use crate::i18n::tr;
 use egui::Color32;
 use egui_plot::{HoverPosition, Line, MarkerShape, PlotPoints, PlotUi, Points, Text};
 
@@ -9,12 +10,12 @@ use crate::solver::circle::Circle;
 /// Draws the lidar's origin and its 0° axis (length `len_mm`).
 pub fn lidar_frame(plot: &mut PlotUi<'_>, len_mm: f64) {
     plot.line(
-        Line::new("0° axis", vec![[0.0, 0.0], [len_mm, 0.0]])
+        Line::new(tr!("0° axis"), vec![[0.0, 0.0], [len_mm, 0.0]])
             .color(Color32::from_rgb(200, 80, 80))
             .width(1.5),
     );
     plot.points(
-        Points::new("lidar", vec![[0.0, 0.0]])
+        Points::new(tr!("lidar"), vec![[0.0, 0.0]])
             .shape(MarkerShape::Diamond)
             .radius(5.0)
             .color(Color32::from_rgb(200, 80, 80)),
@@ -57,11 +58,12 @@ pub fn polar_label(h: &HoverPosition<'_>) -> Option<String> {
     let head = if name.is_empty() {
         String::new()
     } else {
-        format!("{name}\n")
+        tr!("{name}\n")
     };
-    Some(format!(
+    Some(tr!(
         "{head}x {:.1} mm, y {:.1} mm\nrange {range:.1} mm, angle {angle:.2}°",
-        p.x, p.y
+        p.x,
+        p.y
     ))
 }
 

@@ -2,6 +2,7 @@
 //! thread), connected (live scans and rail status), or capturing (the sequencer owns the
 //! devices and gives them back when it ends).
 
+use crate::i18n::tr;
 use std::path::PathBuf;
 use std::time::Instant;
 
@@ -78,13 +79,21 @@ impl CaptureRun {
     /// What the plan counts: "pass" for a sweep, else "stop".
     #[must_use]
     pub fn unit(&self) -> &'static str {
-        if self.continuous { "pass" } else { "stop" }
+        if self.continuous {
+            tr!("pass")
+        } else {
+            tr!("stop")
+        }
     }
 
     /// [`CaptureRun::unit`] in the plural.
     #[must_use]
     pub fn units(&self) -> &'static str {
-        if self.continuous { "passes" } else { "stops" }
+        if self.continuous {
+            tr!("passes")
+        } else {
+            tr!("stops")
+        }
     }
 }
 
@@ -113,25 +122,25 @@ impl RigState {
     #[must_use]
     pub fn summary(&self) -> String {
         match self {
-            RigState::Disconnected => "not connected".into(),
-            RigState::Connecting(_) => "connecting…".into(),
+            RigState::Disconnected => tr!("not connected").into(),
+            RigState::Connecting(_) => tr!("connecting…").into(),
             RigState::Connected(rig, _) => {
                 let st = rig.rail.status();
-                format!(
+                tr!(
                     "connected · rail {} at {}",
-                    st.state.as_str(),
+                    super::words::rail_state(st.state),
                     st.position_mm
                         .map_or_else(|| "?".into(), |p| format!("{p:.2} mm"))
                 )
             }
             RigState::Capturing(run) => match run.progress {
-                Some(p) => format!(
+                Some(p) => tr!(
                     "capturing {} {} of {}",
                     run.unit(),
                     (p.done + 1).min(p.total),
                     p.total
                 ),
-                None => "capturing…".into(),
+                None => tr!("capturing…").into(),
             },
         }
     }
@@ -152,7 +161,7 @@ impl RigState {
 /// A setting that cannot describe a rig (message names it).
 pub fn rig_choice(s: &Settings) -> Result<RigChoice, String> {
     let limits = TravelLimits::new(s.rail_min_mm, s.rail_max_mm)
-        .map_err(|e| format!("rail travel limits: {e}"))?;
+        .map_err(|e| tr!("rail travel limits: {e}"))?;
     let lidar = match s.lidar {
         LidarKind::Simulated => LidarChoice::Sim,
         kind => LidarChoice::Serial {
@@ -179,7 +188,7 @@ pub fn rig_choice(s: &Settings) -> Result<RigChoice, String> {
             baud: s.rail_baud,
             config: GrblConfig {
                 axis: Axis::from_letter(s.rail_axis)
-                    .ok_or_else(|| format!("rail axis {:?}: one of X Y Z A B C", s.rail_axis))?,
+                    .ok_or_else(|| tr!("rail axis {:?}: one of X Y Z A B C", s.rail_axis))?,
                 feed_mm_per_min: s.rail_feed_mm_per_min,
                 limits,
                 ..GrblConfig::default()
@@ -214,7 +223,7 @@ impl Workbench {
         }) {
             Ok(c) => c,
             Err(e) => {
-                self.say(Level::Error, format!("cannot connect: {e}"));
+                self.say(Level::Error, tr!("cannot connect: {e}"));
                 return;
             }
         };
@@ -225,9 +234,9 @@ impl Workbench {
         }) {
             Ok(_) => {
                 self.rig = RigState::Connecting(slot);
-                self.say(Level::Info, "connecting…");
+                self.say(Level::Info, tr!("connecting…"));
             }
-            Err(e) => self.say(Level::Error, format!("cannot connect: {e}")),
+            Err(e) => self.say(Level::Error, tr!("cannot connect: {e}")),
         }
         self.save_settings();
     }
@@ -240,7 +249,7 @@ impl Workbench {
         }
         self.rig = RigState::Disconnected;
         self.live.clear();
-        self.say(Level::Info, "disconnected");
+        self.say(Level::Info, tr!("disconnected"));
     }
 
     /// Sends a rail command (jog, go to, home, stop) when connected and not capturing.
@@ -250,19 +259,22 @@ impl Workbench {
                 if let RailCommand::MoveTo(t) = cmd
                     && !meta.limits.contains(t)
                 {
-                    let text = format!(
+                    let text = tr!(
                         "{t:.2} mm is outside the rail's travel [{}, {}] mm",
-                        meta.limits.min_mm, meta.limits.max_mm
+                        meta.limits.min_mm,
+                        meta.limits.max_mm
                     );
                     self.say(Level::Warning, text);
                     return;
                 }
                 if let Err(e) = rig.rail.send(cmd) {
-                    self.say(Level::Error, format!("rail command not sent: {e}"));
+                    self.say(Level::Error, tr!("rail command not sent: {e}"));
                 }
             }
-            RigState::Capturing(_) => self.say(Level::Warning, "the capture is moving the rail"),
-            _ => self.say(Level::Warning, "connect a rail first"),
+            RigState::Capturing(_) => {
+                self.say(Level::Warning, tr!("the capture is moving the rail"))
+            }
+            _ => self.say(Level::Warning, tr!("connect a rail first")),
         }
     }
 
@@ -300,7 +312,7 @@ impl Workbench {
         let plan = match self.settings.plan() {
             Ok(p) => p,
             Err(e) => {
-                self.say(Level::Error, format!("cannot capture: {e}"));
+                self.say(Level::Error, tr!("cannot capture: {e}"));
                 return;
             }
         };
@@ -309,17 +321,17 @@ impl Workbench {
             RigState::Connected(rig, meta) => (rig, meta),
             other => {
                 self.rig = other;
-                self.say(Level::Warning, "connect the lidar and the rail first");
+                self.say(Level::Warning, tr!("connect the lidar and the rail first"));
                 return;
             }
         };
         if let Some(t) = plan.first_outside(meta.limits) {
-            let text = format!(
+            let text = tr!(
                 "the plan's {} {t} mm is outside the rail's travel [{}, {}] mm",
                 if plan.sweep.is_some() {
-                    "sweep end"
+                    tr!("sweep end")
                 } else {
-                    "stop"
+                    tr!("stop")
                 },
                 meta.limits.min_mm,
                 meta.limits.max_mm
@@ -343,7 +355,7 @@ impl Workbench {
                 .sphere_radius_mm
                 .or(Some(self.settings.sphere_radius_mm)),
             rail_toward,
-            notes: Some(format!("railcal workbench: {}", meta.notes)),
+            notes: Some(tr!("railcal workbench: {}", meta.notes)),
             clock,
         };
         match SequencerHandle::spawn(lidar, rail, cfg, self.waker.clone()) {
@@ -358,12 +370,12 @@ impl Workbench {
                 self.resume_offer = None;
                 self.save_settings();
                 let what = match &plan.sweep {
-                    Some(s) => format!(
+                    Some(s) => tr!(
                         "sweeping {} passes; every revolution is saved to {}",
                         s.passes,
                         out.display()
                     ),
-                    None => format!(
+                    None => tr!(
                         "capturing {} stops; every stop is saved to {}",
                         plan.stops_mm.len(),
                         out.display()
@@ -388,7 +400,7 @@ impl Workbench {
             }
             Err(e) => {
                 // The devices went with the failed spawn only if the thread started.
-                self.say(Level::Error, format!("capture not started: {e}"));
+                self.say(Level::Error, tr!("capture not started: {e}"));
                 self.rig = RigState::Disconnected;
             }
         }
@@ -406,7 +418,7 @@ impl Workbench {
                 SequencerCommand::ConfirmRail(_) => run.prompt_mm = None,
                 _ => {}
             },
-            Err(e) => self.say(Level::Error, format!("capture command not sent: {e}")),
+            Err(e) => self.say(Level::Error, tr!("capture command not sent: {e}")),
         }
     }
 
@@ -428,7 +440,11 @@ impl Workbench {
                             manual: self.settings.rail == RailKind::Manual,
                         };
                         let warnings = rig.warnings.clone();
-                        let text = format!("connected: {}", rig.notes);
+                        let text = tr!(
+                            "connected: {} and {}",
+                            self.settings.lidar.label(),
+                            self.settings.rail.label()
+                        );
                         self.rig = RigState::Connected(Box::new(rig), meta);
                         self.say(Level::Info, text);
                         for w in warnings {
@@ -437,7 +453,7 @@ impl Workbench {
                     }
                     Err(e) => {
                         self.rig = RigState::Disconnected;
-                        self.say(Level::Error, format!("cannot connect: {e}"));
+                        self.say(Level::Error, tr!("cannot connect: {e}"));
                     }
                 }
             }
@@ -456,34 +472,31 @@ impl Workbench {
             match ev {
                 LidarEvent::Revolution(r) => self.live.push(r, &self.settings),
                 LidarEvent::Health(h) => self.live.health = Some(h),
-                LidarEvent::Disconnected(why) => lost = Some(format!("lidar lost: {why}")),
+                LidarEvent::Disconnected(why) => lost = Some(tr!("lidar lost: {why}")),
             }
         }
         self.live.health = Some(rig.lidar.health());
         while let Ok(ev) = rig.rail.try_recv() {
             match ev {
                 RailHandleEvent::Rail(RailEvent::Alarm { code, message }) => {
-                    messages.push((Level::Error, format!("rail ALARM {code}: {message}")));
+                    messages.push((Level::Error, tr!("rail ALARM {code}: {message}")));
                 }
                 RailHandleEvent::Rail(RailEvent::MoveFailed { target_mm, error }) => {
-                    messages.push((
-                        Level::Error,
-                        format!("move to {target_mm} mm failed: {error}"),
-                    ));
+                    messages.push((Level::Error, tr!("move to {target_mm} mm failed: {error}")));
                 }
                 RailHandleEvent::Rail(RailEvent::MoveDone { position_mm, .. }) => {
-                    messages.push((Level::Info, format!("rail at {position_mm:.3} mm")));
+                    messages.push((Level::Info, tr!("rail at {position_mm:.3} mm")));
                 }
                 RailHandleEvent::Rail(RailEvent::Error(e)) => {
-                    messages.push((Level::Error, format!("rail: {e}")));
+                    messages.push((Level::Error, tr!("rail: {e}")));
                 }
                 RailHandleEvent::Rail(RailEvent::Message(m)) => {
-                    messages.push((Level::Info, format!("rail: {m}")));
+                    messages.push((Level::Info, tr!("rail: {m}")));
                 }
                 RailHandleEvent::Refused { error, .. } => {
-                    messages.push((Level::Warning, format!("rail refused: {error}")));
+                    messages.push((Level::Warning, tr!("rail refused: {error}")));
                 }
-                RailHandleEvent::Disconnected(why) => lost = Some(format!("rail lost: {why}")),
+                RailHandleEvent::Disconnected(why) => lost = Some(tr!("rail lost: {why}")),
                 RailHandleEvent::Rail(_) => {}
             }
         }
@@ -492,7 +505,7 @@ impl Workbench {
         }
         if let Some(why) = lost {
             self.rig = RigState::Disconnected;
-            self.say(Level::Error, format!("{why}; disconnected"));
+            self.say(Level::Error, tr!("{why}; disconnected"));
         }
     }
 
@@ -524,7 +537,7 @@ impl Workbench {
                     already_captured,
                 } if already_captured > 0 => messages.push((
                     Level::Info,
-                    format!("continuing: {already_captured} of {total} {units} already captured"),
+                    tr!("continuing: {already_captured} of {total} {units} already captured"),
                 )),
                 SequencerEvent::Started { .. } => {}
                 SequencerEvent::Finished {
@@ -573,25 +586,25 @@ impl Workbench {
         };
         let stops = stops_in_file;
         let stops = if run.continuous {
-            format!("{stops} revolutions")
+            tr!("{stops} revolutions")
         } else {
-            format!("{stops} stops")
+            tr!("{stops} stops")
         };
         match &outcome {
             Outcome::Completed => {
                 self.settings.unfinished_capture = None;
                 self.say(
                     Level::Info,
-                    format!("capture complete: {stops} in {}", out.display()),
+                    tr!("capture complete: {stops} in {}", out.display()),
                 );
             }
             Outcome::Cancelled => self.say(
                 Level::Warning,
-                format!("capture stopped: {stops} are in {}", out.display()),
+                tr!("capture stopped: {stops} are in {}", out.display()),
             ),
             Outcome::Failed(why) => self.say(
                 Level::Error,
-                format!("capture failed: {why} ({stops} are in {})", out.display()),
+                tr!("capture failed: {why} ({stops} are in {})", out.display()),
             ),
         }
         self.save_settings();
@@ -616,7 +629,7 @@ impl Workbench {
             _ => {
                 self.say(
                     Level::Warning,
-                    "the devices are disconnected after the capture",
+                    tr!("the devices are disconnected after the capture"),
                 );
                 RigState::Disconnected
             }

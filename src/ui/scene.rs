@@ -2,6 +2,7 @@
 //! naive v = (0,0,1), to see the difference), the sphere points coloured by residual, and
 //! the fitted sphere. Orbit, pan, zoom and reset are the [`View3d`] widget's.
 
+use crate::i18n::tr;
 use egui::{Color32, Ui};
 use nalgebra::Vector3;
 
@@ -152,7 +153,7 @@ impl SceneView {
             colors.push(colormap::viridis(0.15 + 0.7 * t).gamma_multiply(0.8));
         }
         scene.layers.push(CloudLayer {
-            name: format!("scene ({} of {} returns)", pts.len(), all.len()),
+            name: tr!("scene ({} of {} returns)", pts.len(), all.len()),
             points_mm: pts,
             colors,
             point_size: 1.5,
@@ -175,7 +176,7 @@ impl SceneView {
                 }
             }
             scene.layers.push(CloudLayer {
-                name: format!("sphere points by residual (±{lim:.1} mm)"),
+                name: tr!("sphere points by residual (±{lim:.1} mm)"),
                 points_mm: sp,
                 colors: sc,
                 point_size: 3.0,
@@ -196,7 +197,7 @@ impl SceneView {
 impl Panel for SceneView {
     fn ui(&mut self, ui: &mut Ui, ctx: &PanelCtx<'_>, _actions: &mut Vec<Action>) {
         if ctx.doc.is_none() {
-            ui.label("No session: open or capture one first.");
+            ui.label(tr!("No session: open or capture one first."));
             return;
         }
         if !self.built {
@@ -208,10 +209,10 @@ impl Panel for SceneView {
             let has_solution = ctx.analysis.best().is_some();
             let mut naive = self.naive;
             ui.add_enabled_ui(has_solution, |ui| {
-                ui.radio_value(&mut naive, false, "calibrated v")
-                    .on_hover_text("Stack the scans along the solved rail direction.");
-                ui.radio_value(&mut naive, true, "naive v = (0, 0, 1)")
-                    .on_hover_text("Stack them as if the rail were perpendicular to the scan plane: the distortion the calibration removes.");
+                ui.radio_value(&mut naive, false, tr!("calibrated v"))
+                    .on_hover_text(tr!("Stack the scans along the solved rail direction."));
+                ui.radio_value(&mut naive, true, tr!("naive v = (0, 0, 1)"))
+                    .on_hover_text(tr!("Stack them as if the rail were perpendicular to the scan plane: the distortion the calibration removes."));
             });
             if naive != self.naive {
                 self.naive = naive;
@@ -220,12 +221,12 @@ impl Panel for SceneView {
             for l in &mut self.layers {
                 ui.checkbox(&mut l.visible, l.name.clone());
             }
-            if ui.button("Reset view").on_hover_text("Frame the whole cloud (or double-click the view).").clicked() {
+            if ui.button(tr!("Reset view")).on_hover_text(tr!("Frame the whole cloud (or double-click the view).")).clicked() {
                 reset = true;
             }
         });
-        ui.label("Drag to orbit, right-drag or shift-drag to pan, scroll to zoom.")
-            .on_hover_text("Colours: the scene by height; the sphere points blue (inside) to red (outside) by residual.");
+        ui.label(tr!("Drag to orbit, right-drag or shift-drag to pan, scroll to zoom."))
+            .on_hover_text(tr!("Colours: the scene by height; the sphere points blue (inside) to red (outside) by residual."));
         if rebuild {
             self.build_scene(ctx);
         }

@@ -2,6 +2,7 @@
 //! options, recent files. Stored as JSON in the user's config folder (window size and
 //! panel layout are kept by eframe itself).
 
+use crate::i18n::tr;
 use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
@@ -38,11 +39,11 @@ impl LidarKind {
     #[must_use]
     pub fn label(self) -> &'static str {
         match self {
-            LidarKind::Simulated => "Simulated rig",
-            LidarKind::Delta2 => "3irobotix Delta-2",
-            LidarKind::Ldrobot => "LDROBOT LD06/LD19/STL",
-            LidarKind::Rplidar => "Slamtec RPLIDAR",
-            LidarKind::Ydlidar => "YDLIDAR X2/X4/T-mini",
+            LidarKind::Simulated => tr!("Simulated rig"),
+            LidarKind::Delta2 => tr!("3irobotix Delta-2"),
+            LidarKind::Ldrobot => tr!("LDROBOT LD06/LD19/STL"),
+            LidarKind::Rplidar => tr!("Slamtec RPLIDAR"),
+            LidarKind::Ydlidar => tr!("YDLIDAR X2/X4/T-mini"),
         }
     }
 }
@@ -67,9 +68,9 @@ impl RailKind {
     #[must_use]
     pub fn label(self) -> &'static str {
         match self {
-            RailKind::Simulated => "Simulated rail",
-            RailKind::Grbl => "GRBL 1.1 controller",
-            RailKind::Manual => "Manual (by hand)",
+            RailKind::Simulated => tr!("Simulated rail"),
+            RailKind::Grbl => tr!("GRBL 1.1 controller"),
+            RailKind::Manual => tr!("Manual (by hand)"),
         }
     }
 }
@@ -196,16 +197,19 @@ impl SweepSettings {
             .take(plan.passes)
             .map(|f| format!("{f}"))
             .collect();
-        format!(
-            "{} pass{} from {} to {} mm at {} mm/min, about {}, ~{:.0} revolutions",
-            plan.passes,
-            if plan.passes == 1 { "" } else { "es" },
-            plan.from_mm,
-            plan.to_mm,
-            feeds.join("/"),
-            super::widgets::duration(seconds),
-            seconds * revolutions_per_s
-        )
+        let (from, to, feeds) = (plan.from_mm, plan.to_mm, feeds.join("/"));
+        let duration = super::widgets::duration(seconds);
+        let revolutions = seconds * revolutions_per_s;
+        if plan.passes == 1 {
+            tr!(
+                "1 pass from {from} to {to} mm at {feeds} mm/min, about {duration}, ~{revolutions:.0} revolutions"
+            )
+        } else {
+            tr!(
+                "{passes} passes from {from} to {to} mm at {feeds} mm/min, about {duration}, ~{revolutions:.0} revolutions",
+                passes = plan.passes
+            )
+        }
     }
 }
 
@@ -249,6 +253,8 @@ pub struct Settings {
     pub plan_end_mm: f64,
     /// Plan: step, mm (used unless `plan_by_count`).
     pub plan_step_mm: f64,
+    /// The interface language; `None` follows the system's locale.
+    pub language: Option<crate::i18n::Language>,
     /// Stops or a sweep.
     pub capture_mode: CaptureMode,
     /// The sweep, for [`CaptureMode::Sweep`].
@@ -322,6 +328,7 @@ impl Default for Settings {
             plan_start_mm: 0.0,
             plan_end_mm: 170.0,
             plan_step_mm: 5.0,
+            language: None,
             capture_mode: CaptureMode::Stops,
             sweep: SweepSettings::default(),
             plan_count: 35,
@@ -356,13 +363,13 @@ impl Settings {
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => (Settings::default(), None),
             Err(e) => (
                 Settings::default(),
-                Some(format!("{}: {e}; using default settings", path.display())),
+                Some(tr!("{}: {e}; using default settings", path.display())),
             ),
             Ok(text) => match serde_json::from_str(&text) {
                 Ok(s) => (s, None),
                 Err(e) => (
                     Settings::default(),
-                    Some(format!(
+                    Some(tr!(
                         "{}: not valid settings ({e}); using defaults",
                         path.display()
                     )),
@@ -406,7 +413,7 @@ impl Settings {
         let mut plan = if self.plan_by_count {
             let n = self.plan_count;
             if n < 2 {
-                return Err("plan: at least 2 stops".into());
+                return Err(tr!("plan: at least 2 stops").into());
             }
             let (a, b) = (self.plan_start_mm, self.plan_end_mm);
             CapturePlan {

@@ -3,6 +3,7 @@
 //! Table 1 plus the angle from the scan normal, centre, radius and 1σ cone); warnings when
 //! the data cannot support the result.
 
+use crate::i18n::tr;
 use egui::{Color32, Ui};
 use egui_plot::{Legend, Line, MarkerShape, Plot, PlotPoints, Points};
 
@@ -24,8 +25,8 @@ pub fn result_rows(joint: Option<&SolveRun>, paper: Option<&SolveRun>) -> Vec<Re
     type Cell = fn(&SolveRun) -> String;
     let rows: [(&'static str, &'static str, Cell); 10] = [
         (
-            "initial v",
-            "v_0, the closed-form first estimate the iterations start from.",
+            tr!("initial v"),
+            tr!("v_0, the closed-form first estimate the iterations start from."),
             |r| {
                 r.curve
                     .first()
@@ -33,59 +34,63 @@ pub fn result_rows(joint: Option<&SolveRun>, paper: Option<&SolveRun>) -> Vec<Re
             },
         ),
         (
-            "final v",
-            "The solved direction of rail travel in the lidar frame (unit vector).",
+            tr!("final v"),
+            tr!("The solved direction of rail travel in the lidar frame (unit vector)."),
             |r| {
                 let v = r.solution.direction;
                 vec3(&[v.x, v.y, v.z], 6)
             },
         ),
         (
-            "1σ cone of v",
-            "The angle within which v lies with 68% confidence (joint method: from the Fisher information; paper method: local fit only).",
+            tr!("1σ cone of v"),
+            tr!(
+                "The angle within which v lies with 68% confidence (joint method: from the Fisher information; paper method: local fit only)."
+            ),
             |r| format!("{:.4}°", r.solution.direction_sigma_deg),
         ),
         (
-            "E (eq. 11)",
-            "Mean absolute distance of the sphere points from the fitted sphere.",
+            tr!("E (eq. 11)"),
+            tr!("Mean absolute distance of the sphere points from the fitted sphere."),
             |r| format!("{:.4} mm", r.solution.mean_abs_residual_mm),
         ),
         (
-            "RMS residual",
-            "Root-mean-square of the same distances.",
+            tr!("RMS residual"),
+            tr!("Root-mean-square of the same distances."),
             |r| format!("{:.4} mm", r.solution.rms_residual_mm),
         ),
         (
-            "angle from scan normal",
-            "How far the rail is from perpendicular to the scan plane.",
+            tr!("angle from scan normal"),
+            tr!("How far the rail is from perpendicular to the scan plane."),
             |r| format!("{:.4}°", r.solution.angle_from_scan_normal_deg()),
         ),
         (
-            "sphere centre",
-            "The ball's centre in the frame of stop 0, mm.",
+            tr!("sphere centre"),
+            tr!("The ball's centre in the frame of stop 0, mm."),
             |r| {
                 let c = r.solution.sphere_center_mm;
                 vec3(&[c.x, c.y, c.z], 3)
             },
         ),
         (
-            "sphere radius",
-            "Known, or estimated with its 1σ when the radius is free.",
+            tr!("sphere radius"),
+            tr!("Known, or estimated with its 1σ when the radius is free."),
             |r| match r.solution.radius_sigma_mm {
                 Some(s) if r.solution.radius_estimated => {
-                    format!("{:.3} ± {s:.3} mm (estimated)", r.solution.sphere_radius_mm)
+                    tr!("{:.3} ± {s:.3} mm (estimated)", r.solution.sphere_radius_mm)
                 }
-                _ => format!("{:.3} mm (known)", r.solution.sphere_radius_mm),
+                _ => tr!("{:.3} mm (known)", r.solution.sphere_radius_mm),
             },
         ),
         (
-            "time offset τ",
-            "Continuous sweeps: how much later the rail's reports are stamped than the lidar's returns, with its 1σ (– for stop-and-go).",
+            tr!("time offset τ"),
+            tr!(
+                "Continuous sweeps: how much later the rail's reports are stamped than the lidar's returns, with its 1σ (– for stop-and-go)."
+            ),
             |r| r.time_offset.map_or_else(|| "–".into(), |t| t.to_string()),
         ),
         (
-            "iterations / stops / points",
-            "Iterations to convergence, stops and points used.",
+            tr!("iterations / stops / points"),
+            tr!("Iterations to convergence, stops and points used."),
             |r| {
                 format!(
                     "{} / {} / {}",
@@ -106,14 +111,11 @@ impl Workbench {
         self.solve_options(ui);
         ui.separator();
         if self.doc.is_none() {
-            ui.label("No session: open or capture one first.");
+            ui.label(tr!("No session: open or capture one first."));
             return;
         }
         if let Some(e) = &self.analysis.find_error {
-            ui.colored_label(
-                ui.visuals().error_fg_color,
-                format!("sphere not found: {e}"),
-            );
+            ui.colored_label(ui.visuals().error_fg_color, tr!("sphere not found: {e}"));
         }
         if let Some(e) = &self.analysis.solve_error {
             ui.colored_label(ui.visuals().error_fg_color, e);
@@ -138,55 +140,57 @@ impl Workbench {
             let s = &mut self.settings;
             changed |= widgets::choice(
                 ui,
-                "method",
+                tr!("method"),
                 &mut s.method,
                 &[
-                    (MethodSetting::Joint, "joint (maximum likelihood)"),
-                    (MethodSetting::Paper, "paper (Liu et al. 2025)"),
-                    (MethodSetting::Both, "both, overlaid"),
+                    (MethodSetting::Joint, tr!("joint (maximum likelihood)")),
+                    (MethodSetting::Paper, tr!("paper (Liu et al. 2025)")),
+                    (MethodSetting::Both, tr!("both, overlaid")),
                 ],
-                "The joint method fits centre and direction together; the paper's alternates between them.",
+                tr!("The joint method fits centre and direction together; the paper's alternates between them."),
             );
             changed |= ui
-                .checkbox(&mut s.free_radius, "free radius")
-                .on_hover_text("Estimate the ball's radius too (joint method), e.g. to check its label.")
+                .checkbox(&mut s.free_radius, tr!("free radius"))
+                .on_hover_text(tr!("Estimate the ball's radius too (joint method), e.g. to check its label."))
                 .changed();
             changed |= widgets::choice(
                 ui,
-                "loss",
+                tr!("loss"),
                 &mut s.loss,
                 &[
-                    (LossSetting::None, "least squares"),
-                    (LossSetting::Huber, "Huber"),
-                    (LossSetting::Cauchy, "Cauchy"),
+                    (LossSetting::None, tr!("least squares")),
+                    (LossSetting::Huber, tr!("Huber")),
+                    (LossSetting::Cauchy, tr!("Cauchy")),
                 ],
-                "A robust loss down-weights points far from the sphere (joint method).",
+                tr!("A robust loss down-weights points far from the sphere (joint method)."),
             );
             if s.loss != LossSetting::None {
-                changed |= widgets::number(ui, "scale", &mut s.loss_scale_mm, " mm", 0.1, "Residual beyond which the robust loss down-weights.").drag_stopped();
+                changed |= widgets::number(ui, tr!("scale"), &mut s.loss_scale_mm, " mm", 0.1, tr!("Residual beyond which the robust loss down-weights.")).drag_stopped();
             }
-            changed |= widgets::number(ui, "noise σ", &mut s.noise_mm, " mm", 0.01, "The lidar's range noise at normal incidence (weights the fit and sets the uncertainty).").drag_stopped();
+            changed |= widgets::number(ui, tr!("noise σ"), &mut s.noise_mm, " mm", 0.01, tr!("The lidar's range noise at normal incidence (weights the fit and sets the uncertainty).")).drag_stopped();
         });
         ui.horizontal(|ui| {
             if self.is_solving() {
                 ui.spinner();
-                ui.label("solving…");
-                if ui.button("Cancel solve").clicked() {
+                ui.label(tr!("solving…"));
+                if ui.button(tr!("Cancel solve")).clicked() {
                     self.cancel_solve();
                 }
             } else if ui
                 .add_enabled(
                     self.analysis.detection.is_some(),
-                    egui::Button::new("Solve"),
+                    egui::Button::new(tr!("Solve")),
                 )
-                .on_hover_text("Solve for v with these options on the solver thread. (Ctrl+R)")
+                .on_hover_text(tr!(
+                    "Solve for v with these options on the solver thread. (Ctrl+R)"
+                ))
                 .clicked()
             {
                 self.start_solve();
             }
             if self.find_job.is_running() {
                 ui.spinner();
-                ui.label("finding the sphere…");
+                ui.label(tr!("finding the sphere…"));
             }
         });
         if changed && self.analysis.detection.is_some() {
@@ -195,8 +199,8 @@ impl Workbench {
     }
 
     fn error_chart(&self, ui: &mut Ui) {
-        ui.label("Iteration error (Fig. 4)")
-            .on_hover_text("E_m, the mean distance of the sphere points from the sphere, after each iteration m (0 = the initial estimate).");
+        ui.label(tr!("Iteration error (Fig. 4)"))
+            .on_hover_text(tr!("E_m, the mean distance of the sphere points from the sphere, after each iteration m (0 = the initial estimate)."));
         let curves: Vec<(Method, Vec<[f64; 2]>)> = if self.is_solving() {
             [Method::Joint, Method::Paper]
                 .into_iter()
@@ -231,8 +235,8 @@ impl Workbench {
         };
         Plot::new("error-curve")
             .legend(Legend::default())
-            .x_axis_label("iteration m")
-            .y_axis_label("E_m (mm)")
+            .x_axis_label(tr!("iteration m"))
+            .y_axis_label(tr!("E_m (mm)"))
             .height(ui.available_height().max(200.0))
             .show(ui, |plot| {
                 for (m, pts) in curves {
@@ -240,8 +244,8 @@ impl Workbench {
                         continue;
                     }
                     let (name, color) = match m {
-                        Method::Joint => ("joint", JOINT_COLOR),
-                        Method::Paper => ("paper", PAPER_COLOR),
+                        Method::Joint => (tr!("joint"), JOINT_COLOR),
+                        Method::Paper => (tr!("paper"), PAPER_COLOR),
                     };
                     plot.line(
                         Line::new(name, PlotPoints::from(pts.clone()))
@@ -259,15 +263,15 @@ impl Workbench {
     }
 
     fn results_table(&self, ui: &mut Ui) {
-        ui.label("Results (Table 1)")
-            .on_hover_text("The paper's Table 1 with what railcal adds: angle from the scan normal, centre, radius and the 1σ cone of v.");
+        ui.label(tr!("Results (Table 1)"))
+            .on_hover_text(tr!("The paper's Table 1 with what railcal adds: angle from the scan normal, centre, radius and the 1σ cone of v."));
         let joint = self.analysis.joint.as_ref();
         let paper = self.analysis.paper.as_ref();
         if joint.is_none() && paper.is_none() {
             ui.label(if self.is_busy() {
-                "working…"
+                tr!("working…")
             } else {
-                "no solution yet"
+                tr!("no solution yet")
             });
             return;
         }
@@ -277,10 +281,10 @@ impl Workbench {
             .show(ui, |ui| {
                 ui.strong("");
                 if joint.is_some() {
-                    ui.strong("joint");
+                    ui.strong(tr!("joint"));
                 }
                 if paper.is_some() {
-                    ui.strong("paper");
+                    ui.strong(tr!("paper"));
                 }
                 ui.end_row();
                 for (label, tip, j, p) in result_rows(joint, paper) {
@@ -296,7 +300,10 @@ impl Workbench {
             });
         if let Some(r) = joint.or(paper) {
             ui.add_space(6.0);
-            ui.label(format!("stopped: {}", r.solution.termination));
+            ui.label(tr!(
+                "stopped: {}",
+                super::words::termination(&r.solution.termination)
+            ));
         }
         ui.add_space(10.0);
         self.diagnostics_section(ui);

@@ -3,6 +3,7 @@
 //! coloured by residual, the fitted circle and the rejected returns near the ball, and a
 //! per-stop residual bar chart (click a bar to select its stop).
 
+use crate::i18n::tr;
 use egui::{Color32, Ui};
 use egui_plot::{Bar, BarChart, Legend, MarkerShape, Plot, Points};
 
@@ -115,14 +116,13 @@ pub struct StopsPanel {
 impl Panel for StopsPanel {
     fn ui(&mut self, ui: &mut Ui, ctx: &PanelCtx<'_>, actions: &mut Vec<Action>) {
         if ctx.doc.is_none() {
-            ui.label("No session: open one (Files, Ctrl+O, or drop a file here) or capture one.");
+            ui.label(tr!(
+                "No session: open one (Files, Ctrl+O, or drop a file here) or capture one."
+            ));
             return;
         }
         if let Some(e) = &ctx.analysis.find_error {
-            ui.colored_label(
-                ui.visuals().error_fg_color,
-                format!("sphere not found: {e}"),
-            );
+            ui.colored_label(ui.visuals().error_fg_color, tr!("sphere not found: {e}"));
         }
         let Some(doc) = ctx.doc else {
             return;
@@ -133,14 +133,13 @@ impl Panel for StopsPanel {
         let mut selected = self.selected;
         let avail = ui.available_height();
         let unit = if doc.session.motion == crate::model::Motion::Continuous {
-            "revolutions (one stop each)"
+            tr!("revolutions (one stop each)")
         } else {
-            "stops"
+            tr!("stops")
         };
         ui.columns(2, |cols| {
             let left = &mut cols[0];
-            left.label(format!(
-                "{n} {unit}, {} included · click a row's number to inspect it",
+            left.label(tr!("{n} {unit}, {} included · click a row's number to inspect it",
                 doc.included_count()
             ));
             // Only the visible rows are laid out (a sweep has thousands); the header is
@@ -152,14 +151,14 @@ impl Panel for StopsPanel {
                 .show_rows(left, row_height, n + 1, |ui, visible| {
                     egui::Grid::new("stops-grid").striped(true).num_columns(8).show(ui, |ui| {
                         for (h, tip) in [
-                            ("stop", "Index of the stop in the session (0 defines the frame)."),
-                            ("rail mm", "The rail's reported position."),
-                            ("points", "Returns on the sphere found at this stop."),
-                            ("circle r mm", "Radius of the circle fitted to the stop's sphere returns."),
-                            ("h mm", "Height of the scan plane above the sphere's centre, from the solution."),
-                            ("arc °", "How much of the circle the returns cover."),
-                            ("RMS mm", "RMS residual of the stop's points under the solution."),
-                            ("use", "Include the stop in the solve (unticking re-solves)."),
+                            (tr!("stop"), tr!("Index of the stop in the session (0 defines the frame).")),
+                            (tr!("rail mm"), tr!("The rail's reported position.")),
+                            (tr!("points"), tr!("Returns on the sphere found at this stop.")),
+                            (tr!("circle r mm"), tr!("Radius of the circle fitted to the stop's sphere returns.")),
+                            (tr!("h mm"), tr!("Height of the scan plane above the sphere's centre, from the solution.")),
+                            (tr!("arc °"), tr!("How much of the circle the returns cover.")),
+                            (tr!("RMS mm"), tr!("RMS residual of the stop's points under the solution.")),
+                            (tr!("use"), tr!("Include the stop in the solve (unticking re-solves).")),
                         ] {
                             ui.strong(h).on_hover_text(tip);
                         }
@@ -182,7 +181,7 @@ impl Panel for StopsPanel {
                             let mut inc = r.included;
                             if ui
                                 .checkbox(&mut inc, "")
-                                .on_hover_text(format!("Use stop {} in the solve", r.stop))
+                                .on_hover_text(tr!("Use stop {} in the solve", r.stop))
                                 .changed()
                             {
                                 toggled = Some((r.stop, inc));
@@ -192,8 +191,8 @@ impl Panel for StopsPanel {
                     });
                 });
             left.separator();
-            left.label("RMS residual per stop (click a bar)")
-                .on_hover_text("Each bar is a stop's RMS residual under the solution; a tall bar is a stop to look at.");
+            left.label(tr!("RMS residual per stop (click a bar)"))
+                .on_hover_text(tr!("Each bar is a stop's RMS residual under the solution; a tall bar is a stop to look at."));
             let solved = ctx.analysis.best().map_or(&[][..], |r| &r.solution.stops[..]);
             let bars: Vec<Bar> = solved
                 .iter()
@@ -206,7 +205,7 @@ impl Panel for StopsPanel {
                     } else {
                         Color32::GRAY
                     };
-                    Bar::new(k as f64, s.rms_mm).width(0.8).fill(fill).name(format!("stop {k}"))
+                    Bar::new(k as f64, s.rms_mm).width(0.8).fill(fill).name(tr!("stop {k}"))
                 })
                 .collect();
             let resp = Plot::new("residual-bars")
@@ -214,10 +213,10 @@ impl Panel for StopsPanel {
                 .allow_drag(false)
                 .allow_zoom(false)
                 .allow_scroll(false)
-                .x_axis_label("stop")
-                .y_axis_label("RMS (mm)")
+                .x_axis_label(tr!("stop"))
+                .y_axis_label(tr!("RMS (mm)"))
                 .show(left, |plot| {
-                    plot.bar_chart(BarChart::new("RMS residual", bars));
+                    plot.bar_chart(BarChart::new(tr!("RMS residual"), bars));
                     plot.pointer_coordinate()
                 });
             if resp.response.clicked()
@@ -240,7 +239,9 @@ impl Panel for StopsPanel {
 impl StopsPanel {
     fn stop_detail(&self, ui: &mut Ui, ctx: &PanelCtx<'_>) {
         let Some(k) = self.selected else {
-            ui.label("Select a stop to see its scan, sphere points and fitted circle.");
+            ui.label(tr!(
+                "Select a stop to see its scan, sphere points and fitted circle."
+            ));
             return;
         };
         let Some(doc) = ctx.doc else {
@@ -293,8 +294,7 @@ impl StopsPanel {
             .filter(|(_, r)| r.abs() > outlier_limit)
             .map(|(p, _)| *p)
             .collect();
-        ui.label(format!(
-            "stop {k}: {} returns near the ball, {} on the sphere, {} rejected near it, {} beyond 3σ",
+        ui.label(tr!("stop {k}: {} returns near the ball, {} on the sphere, {} rejected near it, {} beyond 3σ",
             raw.len(),
             sphere.len(),
             rejected.len(),
@@ -308,19 +308,19 @@ impl StopsPanel {
             .data_aspect(1.0)
             .legend(Legend::default())
             .label_formatter(polar_label)
-            .x_axis_label("x (mm)")
-            .y_axis_label("y (mm)")
+            .x_axis_label(tr!("x (mm)"))
+            .y_axis_label(tr!("y (mm)"))
             .show(ui, |plot| {
                 lidar_frame(plot, 200.0);
                 let raw_pts: Vec<[f64; 2]> = raw.iter().map(|(_, p)| [p.x, p.y]).collect();
                 plot.points(
-                    Points::new("returns", raw_pts)
+                    Points::new(tr!("returns"), raw_pts)
                         .color(Color32::GRAY)
                         .radius(1.2),
                 );
                 binned_points(
                     plot,
-                    "sphere returns (by residual)",
+                    tr!("sphere returns (by residual)"),
                     &sphere,
                     &residuals,
                     (-lim, lim),
@@ -330,13 +330,13 @@ impl StopsPanel {
                 if let Some(c) = circle {
                     plot.line(circle_line(
                         &c.circle,
-                        "fitted circle",
+                        tr!("fitted circle"),
                         Color32::from_rgb(255, 140, 0),
                     ));
                 }
                 if !rejected.is_empty() {
                     plot.points(
-                        Points::new("rejected near the ball", rejected)
+                        Points::new(tr!("rejected near the ball"), rejected)
                             .shape(MarkerShape::Cross)
                             .color(Color32::from_rgb(220, 40, 40))
                             .radius(3.0),
@@ -344,7 +344,7 @@ impl StopsPanel {
                 }
                 if !outliers.is_empty() {
                     plot.points(
-                        Points::new("beyond 3σ", outliers)
+                        Points::new(tr!("beyond 3σ"), outliers)
                             .shape(MarkerShape::Circle)
                             .filled(false)
                             .color(Color32::from_rgb(220, 40, 40))

@@ -4,6 +4,7 @@
 //! values the user enters, and pass/fail against the user's tolerance. Ctrl-drag in the
 //! view fits one more plane to the points picked.
 
+use crate::i18n::tr;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -179,7 +180,7 @@ impl ValidateState {
             });
         }
         self.layers.push(CloudLayer::new(
-            format!("validation scan ({} returns; planes coloured)", cloud.len()),
+            tr!("validation scan ({} returns; planes coloured)", cloud.len()),
             pts,
             cols,
         ));
@@ -198,14 +199,14 @@ impl Workbench {
         match self.analysis.best() {
             Some(run) => {
                 self.validate.calibration = Some(ValidationCalibration {
-                    source: "the workbench's solution".into(),
+                    source: tr!("the workbench's solution").into(),
                     calibration: run.calibration(),
                 });
-                self.say(Level::Info, "validating the current solution");
+                self.say(Level::Info, tr!("validating the current solution"));
             }
             None => self.say(
                 Level::Warning,
-                "no solution yet: solve a calibration session first",
+                tr!("no solution yet: solve a calibration session first"),
             ),
         }
     }
@@ -233,10 +234,10 @@ impl Workbench {
                 });
                 self.say(
                     Level::Info,
-                    format!("calibration {} loaded for validation", path.display()),
+                    tr!("calibration {} loaded for validation", path.display()),
                 );
             }
-            Err(e) => self.say(Level::Error, format!("calibration not loaded: {e}")),
+            Err(e) => self.say(Level::Error, tr!("calibration not loaded: {e}")),
         }
     }
 
@@ -261,10 +262,10 @@ impl Workbench {
                 self.validate.picked.clear();
                 self.say(
                     Level::Info,
-                    format!("validation scan {} loaded", path.display()),
+                    tr!("validation scan {} loaded", path.display()),
                 );
             }
-            Err(e) => self.say(Level::Error, format!("validation scan not loaded: {e}")),
+            Err(e) => self.say(Level::Error, tr!("validation scan not loaded: {e}")),
         }
     }
 
@@ -274,7 +275,7 @@ impl Workbench {
         else {
             self.say(
                 Level::Warning,
-                "choose a calibration and a validation scan first",
+                tr!("choose a calibration and a validation scan first"),
             );
             return;
         };
@@ -314,7 +315,7 @@ impl Workbench {
             Ok((m, cloud)) => {
                 self.say(
                     Level::Info,
-                    format!(
+                    tr!(
                         "measured: {} planes in {} returns",
                         m.planes.len(),
                         m.points
@@ -332,7 +333,7 @@ impl Workbench {
                     view.reset(&s);
                 }
             }
-            Err(e) => self.say(Level::Error, format!("measuring failed: {e}")),
+            Err(e) => self.say(Level::Error, tr!("measuring failed: {e}")),
         }
     }
 
@@ -347,7 +348,7 @@ impl Workbench {
             .collect();
         match fit_plane(&pts) {
             Ok(p) => {
-                let text = format!(
+                let text = tr!(
                     "plane fitted to {} picked points: RMS {:.3} mm",
                     pts.len(),
                     p.rms_mm
@@ -356,10 +357,7 @@ impl Workbench {
                 self.validate.rebuild_layers();
                 self.say(Level::Info, text);
             }
-            Err(e) => self.say(
-                Level::Warning,
-                format!("no plane from the picked points: {e}"),
-            ),
+            Err(e) => self.say(Level::Warning, tr!("no plane from the picked points: {e}")),
         }
     }
 
@@ -370,51 +368,51 @@ impl Workbench {
             self.validate.max_planes = 5;
         }
         ui.horizontal(|ui| {
-            ui.label("calibration:");
+            ui.label(tr!("calibration:"));
             match &self.validate.calibration {
                 Some(c) => ui.label(format!(
                     "{} (v ± {:.4}°)",
                     c.source, c.calibration.direction_uncertainty_deg
                 )),
-                None => ui.label("none chosen"),
+                None => ui.label(tr!("none chosen")),
             };
             if ui
                 .add_enabled(
                     self.analysis.best().is_some(),
-                    egui::Button::new("Use current solution"),
+                    egui::Button::new(tr!("Use current solution")),
                 )
-                .on_hover_text("Check the calibration solved in this workbench.")
+                .on_hover_text(tr!("Check the calibration solved in this workbench."))
                 .clicked()
             {
                 self.validate_with_current_solution();
             }
             widgets::text(
                 ui,
-                "or file",
+                tr!("or file"),
                 &mut self.validate.calib_path,
                 260.0,
-                "A calibration JSON file.",
+                tr!("A calibration JSON file."),
             );
-            if ui.button("Load calibration").clicked() {
+            if ui.button(tr!("Load calibration")).clicked() {
                 let p = PathBuf::from(self.validate.calib_path.trim());
                 self.validate_calibration_file(&p);
             }
         });
         ui.horizontal(|ui| {
-            ui.label("scan of the known object:");
+            ui.label(tr!("scan of the known object:"));
             match &self.validate.session {
-                Some((p, s)) => ui.label(format!("{} ({} stops)", p.display(), s.stops.len())),
-                None => ui.label("none"),
+                Some((p, s)) => ui.label(tr!("{} ({} stops)", p.display(), s.stops.len())),
+                None => ui.label(tr!("none")),
             };
             let doc_path = self.doc.as_ref().and_then(|d| d.path.clone());
             if ui
                 .add_enabled(
                     doc_path.is_some(),
-                    egui::Button::new("Use the open session"),
+                    egui::Button::new(tr!("Use the open session")),
                 )
-                .on_hover_text(
-                    "Validate on the session open in the workbench (e.g. a box just captured).",
-                )
+                .on_hover_text(tr!(
+                    "Validate on the session open in the workbench (e.g. a box just captured)."
+                ))
                 .clicked()
                 && let Some(p) = doc_path
             {
@@ -422,22 +420,22 @@ impl Workbench {
             }
             widgets::text(
                 ui,
-                "or file",
+                tr!("or file"),
                 &mut self.validate.session_path,
                 260.0,
-                "A session file scanning a known object.",
+                tr!("A session file scanning a known object."),
             );
-            if ui.button("Load scan").clicked() {
+            if ui.button(tr!("Load scan")).clicked() {
                 let p = PathBuf::from(self.validate.session_path.trim());
                 self.validate_session_file(&p);
             }
         });
         ui.horizontal(|ui| {
-            widgets::count(ui, "planes", &mut self.validate.max_planes, 1..=20, "How many dominant planes to look for.");
+            widgets::count(ui, tr!("planes"), &mut self.validate.max_planes, 1..=20, tr!("How many dominant planes to look for."));
             let busy = self.validate.job.is_running();
             if ui
-                .add_enabled(!busy, egui::Button::new("Measure"))
-                .on_hover_text("Assemble the scan with the calibration, find the planes, and measure every pair.")
+                .add_enabled(!busy, egui::Button::new(tr!("Measure")))
+                .on_hover_text(tr!("Assemble the scan with the calibration, find the planes, and measure every pair."))
                 .clicked()
             {
                 self.start_measure();
@@ -445,11 +443,11 @@ impl Workbench {
             if busy {
                 ui.spinner();
             }
-            widgets::number(ui, "tolerance", &mut self.validate.tolerance_mm, " mm", 0.01, "A distance passes within this of its nominal value.");
-            widgets::number(ui, "and", &mut self.validate.tolerance_deg, "°", 0.01, "An angle passes within this of its nominal value.");
+            widgets::number(ui, tr!("tolerance"), &mut self.validate.tolerance_mm, " mm", 0.01, tr!("A distance passes within this of its nominal value."));
+            widgets::number(ui, tr!("and"), &mut self.validate.tolerance_deg, "°", 0.01, tr!("An angle passes within this of its nominal value."));
         });
         if self.validate.result.is_none() {
-            ui.label("Measure a scan of a box on a table (assets/box_validation.session.json is a sample) to see its planes, their angles and the box's height.");
+            ui.label(tr!("Measure a scan of a box on a table (assets/box_validation.session.json is a sample) to see its planes, their angles and the box's height."));
             return;
         }
         ui.columns(2, |cols| {
@@ -465,16 +463,23 @@ impl Workbench {
             .result
             .as_ref()
             .map_or(0, |(m, _)| m.planes.len());
-        ui.strong("Planes").on_hover_text(
-            "n·p = d in the frame of stop 0; normals point out of the side the lidar saw.",
-        );
+        ui.strong(tr!("Planes")).on_hover_text(tr!(
+            "n·p = d in the frame of stop 0; normals point out of the side the lidar saw."
+        ));
         egui::Grid::new("planes").striped(true).show(ui, |ui| {
-            for h in ["#", "normal", "d mm", "inliers", "RMS mm", "σ normal °"] {
+            for h in [
+                "#",
+                tr!("normal"),
+                tr!("d mm"),
+                tr!("inliers"),
+                tr!("RMS mm"),
+                tr!("σ normal °"),
+            ] {
                 ui.strong(h);
             }
             ui.end_row();
             for (i, p) in planes.iter().enumerate() {
-                let tag = if i >= found { " (picked)" } else { "" };
+                let tag = if i >= found { tr!(" (picked)") } else { "" };
                 ui.colored_label(plane_color(i), format!("{i}{tag}"));
                 ui.monospace(widgets::vec3(&[p.normal.x, p.normal.y, p.normal.z], 4));
                 ui.monospace(format!("{:.2}", p.offset_mm));
@@ -485,17 +490,17 @@ impl Workbench {
             }
         });
         ui.add_space(6.0);
-        ui.strong("Pairs").on_hover_text("Angle between the normals (90° for adjacent box faces, 0° for table and top); distance for near-parallel planes; ± the 1σ from the plane fits and from v's cone combined. Enter nominal values to check them.");
+        ui.strong(tr!("Pairs")).on_hover_text(tr!("Angle between the normals (90° for adjacent box faces, 0° for table and top); distance for near-parallel planes; ± the 1σ from the plane fits and from v's cone combined. Enter nominal values to check them."));
         let pairs = self.validate.pairs();
         let (tol_mm, tol_deg) = (self.validate.tolerance_mm, self.validate.tolerance_deg);
         egui::Grid::new("pairs").striped(true).show(ui, |ui| {
             for h in [
-                "pair",
-                "angle °",
-                "nominal °",
-                "distance mm",
-                "nominal mm",
-                "verdict",
+                tr!("pair"),
+                tr!("angle °"),
+                tr!("nominal °"),
+                tr!("distance mm"),
+                tr!("nominal mm"),
+                tr!("verdict"),
             ] {
                 ui.strong(h);
             }
@@ -517,7 +522,7 @@ impl Workbench {
                 };
                 if ui
                     .add(egui::TextEdit::singleline(&mut ang_text).desired_width(50.0))
-                    .on_hover_text(format!("nominal angle of pair {}–{}", p.a, p.b))
+                    .on_hover_text(tr!("nominal angle of pair {}–{}", p.a, p.b))
                     .changed()
                 {
                     ang = ang_text.trim().parse().unwrap_or(f64::NAN);
@@ -537,7 +542,7 @@ impl Workbench {
                         p.distance_mm.is_some(),
                         egui::TextEdit::singleline(&mut dist_text).desired_width(60.0),
                     )
-                    .on_hover_text(format!("nominal distance of pair {}–{}", p.a, p.b))
+                    .on_hover_text(tr!("nominal distance of pair {}–{}", p.a, p.b))
                     .changed()
                 {
                     nom.distance_mm = dist_text.trim().parse().unwrap_or(0.0);
@@ -552,9 +557,9 @@ impl Workbench {
                 if verdicts.is_empty() {
                     ui.label("");
                 } else if verdicts.iter().all(|v| *v == Verdict::Pass) {
-                    ui.colored_label(Color32::from_rgb(80, 200, 80), "PASS");
+                    ui.colored_label(Color32::from_rgb(80, 200, 80), tr!("PASS"));
                 } else {
-                    ui.colored_label(ui.visuals().error_fg_color, "FAIL");
+                    ui.colored_label(ui.visuals().error_fg_color, tr!("FAIL"));
                 }
                 self.validate.nominal.insert(key, nom);
                 ui.end_row();
@@ -563,7 +568,9 @@ impl Workbench {
     }
 
     fn validate_view(&mut self, ui: &mut Ui) {
-        ui.label("Ctrl-drag a box around points to fit one more plane to them.");
+        ui.label(tr!(
+            "Ctrl-drag a box around points to fit one more plane to them."
+        ));
         let view = self.validate.view.get_or_insert_with(View3d::new);
         let scene = Scene3d {
             layers: &self.validate.layers,

@@ -45,6 +45,7 @@
 //! assert!((centre - rect.center()).length() < 1e-3);
 //! ```
 
+use crate::i18n::tr;
 use std::fmt;
 use std::sync::Arc;
 
@@ -389,7 +390,8 @@ impl View3d {
         .max(MIN_SIZE);
         let (rect, response) = ui.allocate_exact_size(size, Sense::click_and_drag());
         let enabled = ui.is_enabled();
-        response.widget_info(|| egui::WidgetInfo::labeled(egui::Role::Canvas, enabled, "3D view"));
+        response
+            .widget_info(|| egui::WidgetInfo::labeled(egui::Role::Canvas, enabled, tr!("3D view")));
 
         if !self.framed {
             self.reset(scene);
@@ -430,7 +432,7 @@ impl View3d {
                 painter.text(
                     selection.box_rect.left_top() + vec2(3.0, 2.0),
                     Align2::LEFT_TOP,
-                    format!("{count} points"),
+                    tr!("{count} points"),
                     FontId::proportional(12.0),
                     visuals.strong_text_color(),
                 );
@@ -702,12 +704,12 @@ impl View3d {
                 .max_rect(bar)
                 .layout(Layout::right_to_left(Align::Min)),
         );
-        if bar_ui.button("Reset view").clicked() {
+        if bar_ui.button(tr!("Reset view")).clicked() {
             self.reset(scene);
         }
         let mut orthographic = self.projection == Projection::Orthographic;
         if bar_ui
-            .toggle_value(&mut orthographic, "Orthographic")
+            .toggle_value(&mut orthographic, tr!("Orthographic"))
             .changed()
         {
             self.projection = if orthographic {
@@ -963,9 +965,13 @@ fn paint_hover(
         layer.half_size_px() + 3.0,
         Stroke::new(1.5, visuals.strong_text_color()),
     );
-    let text = format!(
+    let text = tr!(
         "{} #{}\nx {:.2} mm\ny {:.2} mm\nz {:.2} mm",
-        layer.name, p.index, xyz[0], xyz[1], xyz[2]
+        layer.name,
+        p.index,
+        xyz[0],
+        xyz[1],
+        xyz[2]
     );
     let galley = painter.layout_no_wrap(text, FontId::monospace(12.0), visuals.strong_text_color());
     let pad = vec2(4.0, 3.0);
@@ -996,7 +1002,7 @@ fn paint_legend(ui: &Ui, painter: &egui::Painter, rect: Rect, scene: &Scene3d<'_
         let (text_color, tag) = if layer.visible {
             (visuals.text_color(), "")
         } else {
-            (visuals.weak_text_color(), ", hidden")
+            (visuals.weak_text_color(), tr!(", hidden"))
         };
         let n = layer.points_mm.len();
         let samples = [0, n / 2, n.saturating_sub(1)];
@@ -1014,12 +1020,12 @@ fn paint_legend(ui: &Ui, painter: &egui::Painter, rect: Rect, scene: &Scene3d<'_
             );
             used |= r;
         }
-        let text = format!("{} ({n} points{tag})", layer.name);
+        let text = tr!("{} ({n} points{tag})", layer.name);
         let at = pos2(x + 3.0 * swatch + 6.0, y);
         used |= painter.text(at, Align2::LEFT_TOP, text, font.clone(), text_color);
         y = used.max.y + 3.0;
     }
-    let axes = format!("axes: {axis_mm} mm");
+    let axes = tr!("axes: {axis_mm} mm");
     used |= painter.text(
         pos2(x, y),
         Align2::LEFT_TOP,
@@ -1037,7 +1043,9 @@ fn paint_legend(ui: &Ui, painter: &egui::Painter, rect: Rect, scene: &Scene3d<'_
             ),
         );
     }
-    let hint = "drag: orbit | right/shift-drag: pan | scroll: zoom | ctrl-drag: pick | double-click: reset";
+    let hint = tr!(
+        "drag: orbit | right/shift-drag: pan | scroll: zoom | ctrl-drag: pick | double-click: reset"
+    );
     painter.text(
         rect.left_bottom() + vec2(8.0, -6.0),
         Align2::LEFT_BOTTOM,

@@ -46,4 +46,5 @@ mod solver_props;
 mod sphere_find_props;
 mod sphere_find_samples;
 mod sphere_find_sim;
+mod ui_chinese;
 mod ui_workbench;

@@ -62,6 +62,7 @@ mod sweep;
 
 pub use sweep::run_sweep;
 
+use crate::i18n::tr;
 use nalgebra::{Matrix2, Matrix3, Point2, SMatrix, SVector, Vector2, Vector3};
 
 use super::StopPoints;
@@ -90,6 +91,16 @@ impl Verdict {
             Verdict::Ok => "ok",
             Verdict::Warn => "warn",
             Verdict::Fail => "fail",
+        }
+    }
+
+    /// The verdict as the interface shows it, in the thread's language ([`Self::as_str`]
+    /// in English).
+    pub fn label(&self) -> &'static str {
+        match self {
+            Verdict::Ok => tr!("ok"),
+            Verdict::Warn => tr!("warn"),
+            Verdict::Fail => tr!("fail"),
         }
     }
 }
@@ -238,8 +249,8 @@ impl Split {
     /// A short name.
     pub fn as_str(&self) -> &'static str {
         match self {
-            Split::OddEven => "odd/even stops",
-            Split::LowerUpper => "lower/upper travel",
+            Split::OddEven => tr!("odd/even stops"),
+            Split::LowerUpper => tr!("lower/upper travel"),
         }
     }
 }
@@ -509,34 +520,38 @@ impl Diagnostics {
                     value: "-".into(),
                     sigmas: None,
                     verdict: None,
-                    reason: format!("not available: {e}."),
+                    reason: tr!("not available: {e}."),
                 },
             }
         }
         let split = |s: &SplitHalf| {
             (
-                format!("{:.4}° apart (σ {:.4}°)", s.angle_deg, s.combined_sigma_deg),
+                tr!("{:.4}° apart (σ {:.4}°)", s.angle_deg, s.combined_sigma_deg),
                 s.sigmas,
                 s.verdict,
                 s.reason.clone(),
             )
         };
         let mut lines = vec![
-            line("leave-one-stop-out", &self.leave_one_out, |l| {
+            line(tr!("leave-one-stop-out"), &self.leave_one_out, |l| {
                 (
-                    format!("max {:.4}° (stop {})", l.max_angle_deg, l.worst_stop_index),
+                    tr!("max {:.4}° (stop {})", l.max_angle_deg, l.worst_stop_index),
                     l.sigmas,
                     l.verdict,
                     l.reason.clone(),
                 )
             }),
-            line("split half (odd/even)", &self.split_odd_even, split),
-            line("split half (lower/upper)", &self.split_lower_upper, split),
+            line(tr!("split half (odd/even)"), &self.split_odd_even, split),
+            line(
+                tr!("split half (lower/upper)"),
+                &self.split_lower_upper,
+                split,
+            ),
         ];
         if let Some(o) = &self.offset_by_speed {
-            lines.push(line("time offset by speed", o, |o| {
+            lines.push(line(tr!("time offset by speed"), o, |o| {
                 (
-                    format!(
+                    tr!(
                         "{:.1}/{:.1} ms; backlash {:+.3} ± {:.3} mm",
                         1e3 * o.offsets_s[0],
                         1e3 * o.offsets_s[1],
@@ -550,7 +565,7 @@ impl Diagnostics {
             }));
         }
         lines.extend([
-            line("rail scale", &self.rail_scale, |s| {
+            line(tr!("rail scale"), &self.rail_scale, |s| {
                 (
                     format!("{:.5} ± {:.5}", s.scale, s.sigma),
                     s.sigmas,
@@ -558,18 +573,20 @@ impl Diagnostics {
                     s.reason.clone(),
                 )
             }),
-            line("rail straightness", &self.straightness, |s| {
+            line(tr!("rail straightness"), &self.straightness, |s| {
                 (
-                    format!(
+                    tr!(
                         "bow {:.3} ± {:.3} mm, RMS {:.3} mm",
-                        s.bow_magnitude_mm, s.bow_sigma_mm, s.rms_deviation_mm
+                        s.bow_magnitude_mm,
+                        s.bow_sigma_mm,
+                        s.rms_deviation_mm
                     ),
                     s.bow_sigmas,
                     s.verdict,
                     s.reason.clone(),
                 )
             }),
-            line("range bias", &self.range_bias, |b| {
+            line(tr!("range bias"), &self.range_bias, |b| {
                 (
                     format!("{:+.3} ± {:.3} mm", b.bias_mm, b.sigma_mm),
                     b.sigmas,
@@ -577,7 +594,7 @@ impl Diagnostics {
                     b.reason.clone(),
                 )
             }),
-            line("sphere radius", &self.radius, |r| {
+            line(tr!("sphere radius"), &self.radius, |r| {
                 (
                     format!("{:.3} ± {:.3} mm", r.estimated_mm, r.sigma_mm),
                     r.sigmas,
@@ -619,21 +636,21 @@ pub fn run_all_with_progress(
         progress(name, step, TOTAL);
         step += 1;
     };
-    next("leave-one-stop-out");
+    next(tr!("leave-one-stop-out"));
     let leave_one_out = leave_one_out(stops, solution, opts);
-    next("split half (odd/even)");
+    next(tr!("split half (odd/even)"));
     let split_odd_even = split_half(stops, solution, opts, Split::OddEven);
-    next("split half (lower/upper)");
+    next(tr!("split half (lower/upper)"));
     let split_lower_upper = split_half(stops, solution, opts, Split::LowerUpper);
-    next("rail scale");
+    next(tr!("rail scale"));
     let rail_scale = rail_scale(stops, solution, opts);
-    next("rail straightness");
+    next(tr!("rail straightness"));
     let straightness = rail_straightness(stops, solution, opts);
-    next("range bias");
+    next(tr!("range bias"));
     let range_bias = range_bias(stops, solution, opts);
-    next("sphere radius");
+    next(tr!("sphere radius"));
     let radius = radius_check(stops, solution, opts);
-    progress("done", TOTAL, TOTAL);
+    progress(tr!("done"), TOTAL, TOTAL);
     Diagnostics {
         leave_one_out,
         split_odd_even,
@@ -736,7 +753,7 @@ pub fn leave_one_out(
 ) -> Result<LeaveOneOut, DiagnosticError> {
     let used = usable(stops);
     if used.len() < 4 {
-        return Err(DiagnosticError::NotEnoughData(format!(
+        return Err(DiagnosticError::NotEnoughData(tr!(
             "{} usable stops; leaving one out needs at least 4",
             used.len()
         )));
@@ -839,20 +856,20 @@ pub fn leave_one_out(
     let worst = out
         .iter()
         .max_by(|a, b| a.chi2.total_cmp(&b.chi2))
-        .ok_or_else(|| DiagnosticError::NotEnoughData("no stops".into()))?;
+        .ok_or_else(|| DiagnosticError::NotEnoughData(tr!("no stops").into()))?;
     let sigmas = stats::sigmas_from_ln_p((stats::ln_chi2_2_upper(worst.chi2) + k.ln()).min(0.0));
     let large = worst.angle_deg
         >= opts.tolerances.direction_fraction_of_sigma * solution.direction_sigma_deg;
     let verdict = opts.verdict(sigmas, large);
     let reason = match verdict {
-        Verdict::Ok => format!(
+        Verdict::Ok => tr!(
             "No single stop moves v by more than expected (worst: stop {}, {:.4}°, {:.1}σ after correcting for {} stops).",
             worst.stop_index,
             worst.angle_deg,
             sigmas,
             out.len()
         ),
-        _ => format!(
+        _ => tr!(
             "Leaving out stop {} moves v by {:.4}° ({:.1}σ after correcting for {} stops): check that stop's points.",
             worst.stop_index,
             worst.angle_deg,
@@ -885,7 +902,7 @@ pub fn split_half(
 ) -> Result<SplitHalf, DiagnosticError> {
     let mut used = usable(stops);
     if used.len() < 6 {
-        return Err(DiagnosticError::NotEnoughData(format!(
+        return Err(DiagnosticError::NotEnoughData(tr!(
             "{} usable stops; two halves need at least 6",
             used.len()
         )));
@@ -944,14 +961,14 @@ fn compare_halves(
     let large = angle >= opts.tolerances.direction_fraction_of_sigma * solution.direction_sigma_deg;
     let verdict = opts.verdict(sigmas, large);
     let reason = match (verdict, split) {
-        (Verdict::Ok, _) => format!(
+        (Verdict::Ok, _) => tr!(
             "The two halves ({}) agree: {angle:.4}° apart, {sigmas:.1}σ.",
             split.as_str()
         ),
-        (_, Split::OddEven) => format!(
+        (_, Split::OddEven) => tr!(
             "Alternate stops disagree: {angle:.4}° apart, {sigmas:.1}σ; the noise is larger than the model says or some stops are bad."
         ),
-        (_, Split::LowerUpper) => format!(
+        (_, Split::LowerUpper) => tr!(
             "The lower and upper halves of the travel disagree: {angle:.4}° apart, {sigmas:.1}σ; the rail, the ball or its radius is not what the model assumes."
         ),
     };
@@ -1068,11 +1085,12 @@ pub fn rail_scale(
     let large = (fit.scale - 1.0).abs() >= opts.tolerances.rail_scale;
     let verdict = opts.verdict(sigmas, large);
     let reason = match verdict {
-        Verdict::Ok => format!(
+        Verdict::Ok => tr!(
             "The lidar travelled {:.5} ± {:.5} mm per reported rail mm: consistent with the rail's positions.",
-            fit.scale, sigma
+            fit.scale,
+            sigma
         ),
-        _ => format!(
+        _ => tr!(
             "The lidar travelled {:.5} ± {:.5} mm per reported rail mm ({sigmas:.1}σ, {:+.2} %): check the rail's steps/mm (a wrong ball radius pulls on this too).",
             fit.scale,
             sigma,
@@ -1134,7 +1152,7 @@ pub fn rail_straightness(
     let used = usable(stops);
     let circles = stop_circles(&used, solution, opts);
     if circles.len() < 4 {
-        return Err(DiagnosticError::NotEnoughData(format!(
+        return Err(DiagnosticError::NotEnoughData(tr!(
             "{} stops with a circle; a track needs at least 4",
             circles.len()
         )));
@@ -1147,7 +1165,7 @@ pub fn rail_straightness(
     let half = 0.5 * (hi - lo);
     if half.is_nan() || half <= 0.0 {
         return Err(DiagnosticError::NotEnoughData(
-            "every stop is at one rail position".into(),
+            tr!("every stop is at one rail position").into(),
         ));
     }
     let mid = 0.5 * (hi + lo);
@@ -1198,7 +1216,7 @@ pub fn rail_straightness(
         Some((inv * rhs, inv))
     };
     let degenerate =
-        || DiagnosticError::NotEnoughData("the circle-centre track is degenerate".into());
+        || DiagnosticError::NotEnoughData(tr!("the circle-centre track is degenerate").into());
     let (line, _) = solve(4).ok_or_else(degenerate)?;
     let (quad, quad_inv) = solve(6).ok_or_else(degenerate)?;
     let mut per_stop = Vec::with_capacity(circles.len());
@@ -1256,20 +1274,20 @@ pub fn rail_straightness(
     };
     let verdict = bow_verdict.max(scatter_verdict);
     let reason = if bow_verdict >= scatter_verdict && bow_verdict != Verdict::Ok {
-        format!(
+        tr!(
             "The sphere-centre track bows {bow_magnitude_mm:.3} ± {bow_sigma_mm:.3} mm at mid travel ({bow_sigmas:.1}σ): the rail is not straight."
         )
     } else if scatter_verdict != Verdict::Ok {
-        format!(
+        tr!(
             "The circle centres scatter about a smooth track more than their noise allows (χ² {scatter_chi2:.0} for {scatter_dof}, {scatter_sigmas:.1}σ; RMS {rms:.3} mm): a wobbling rail or a noisier lidar."
         )
     } else if scatter_sigmas >= opts.warn_sigmas {
-        format!(
+        tr!(
             "No bow ({bow_magnitude_mm:.3} ± {bow_sigma_mm:.3} mm); the centres scatter somewhat more than modelled (RMS {rms:.3} mm against {:.3} mm, {scatter_sigmas:.1}σ), not enough to warn.",
             (expected_sq / k).sqrt()
         )
     } else {
-        format!(
+        tr!(
             "The sphere-centre track is straight: bow {bow_magnitude_mm:.3} ± {bow_sigma_mm:.3} mm, RMS deviation {rms:.3} mm (expected {:.3} mm).",
             (expected_sq / k).sqrt()
         )
@@ -1340,20 +1358,24 @@ pub fn range_bias(
     let large = fit.bias_mm.abs() >= opts.tolerances.range_bias_mm;
     let verdict = opts.verdict(sigmas, large);
     let reason = match verdict {
-        Verdict::Ok => format!(
+        Verdict::Ok => tr!(
             "No range bias: {:+.3} ± {sigma_mm:.3} mm with the stated radius.",
             fit.bias_mm
         ),
         // With the radius fixed, a ball larger than stated also fits as ranges reading
         // long (by several times the radius error: the bias is nearly a translation).
-        _ => format!(
+        _ => tr!(
             "Ranges read {:.3} ± {sigma_mm:.3} mm too {} ({sigmas:.1}σ), or the ball is {} than stated: the two look alike (see the radius check).",
             fit.bias_mm.abs(),
-            if fit.bias_mm > 0.0 { "long" } else { "short" },
             if fit.bias_mm > 0.0 {
-                "larger"
+                tr!("long")
             } else {
-                "smaller"
+                tr!("short")
+            },
+            if fit.bias_mm > 0.0 {
+                tr!("larger")
+            } else {
+                tr!("smaller")
             },
         ),
     };
@@ -1429,18 +1451,22 @@ fn radius_verdict(free: &Solution, stated: f64, opts: &DiagnosticOptions) -> Rad
         .any(|w| matches!(w, super::solution::SolveWarning::RadiusWeaklyDetermined));
     let verdict = opts.verdict(sigmas, deviation.abs() >= opts.tolerances.radius_mm);
     let reason = match verdict {
-        Verdict::Ok if one_sided => format!(
+        Verdict::Ok if one_sided => tr!(
             "Every stop lies on one side of the sphere centre, so the radius is weakly determined: {:.3} ± {sigma_mm:.3} mm against {stated:.3} mm stated.",
             free.sphere_radius_mm
         ),
-        Verdict::Ok => format!(
+        Verdict::Ok => tr!(
             "The ball's radius, {:.3} ± {sigma_mm:.3} mm, agrees with the stated {stated:.3} mm.",
             free.sphere_radius_mm
         ),
-        _ => format!(
+        _ => tr!(
             "The ball's radius is {:.3} ± {sigma_mm:.3} mm, not the stated {stated:.3} mm ({sigmas:.1}σ): measure the ball (ranges reading {} look similar).",
             free.sphere_radius_mm,
-            if deviation > 0.0 { "long" } else { "short" }
+            if deviation > 0.0 {
+                tr!("long")
+            } else {
+                tr!("short")
+            }
         ),
     };
     RadiusCheck {

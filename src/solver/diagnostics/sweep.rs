@@ -25,6 +25,7 @@ use super::{
     DiagnosticError, DiagnosticOptions, Diagnostics, OffsetBySpeed, Split, SplitHalf, Verdict,
     compare_halves, radius_verdict, stated_radius, stats,
 };
+use crate::i18n::tr;
 use crate::solver::continuous::{
     ContinuousData, ContinuousOptions, ContinuousSolution, OffsetChoice, TimedStopPoints,
     solve_continuous,
@@ -37,9 +38,6 @@ const STILL_MM_S: f64 = 1.0;
 /// Fewest revolutions a half needs.
 const MIN_HALF_REVOLUTIONS: usize = 3;
 
-/// Why the checks built on the stop-and-go model do not run on a sweep.
-const PER_STOP_CHECK: &str = "one rail position per stop (a revolution of a sweep is spread along the rail): run it on a stop-and-go capture of the rig";
-
 /// Runs the checks of a sweep (module docs); `progress(name, done, total)` as
 /// [`super::run_all_with_progress`].
 pub fn run_sweep(
@@ -51,31 +49,34 @@ pub fn run_sweep(
     const TOTAL: usize = 4;
     let tau = full.time_offset.offset_s;
     let revs = revolutions(data, tau);
-    progress("split half (odd/even)", 0, TOTAL);
+    progress(tr!("split half (odd/even)"), 0, TOTAL);
     let split_odd_even = split(data, &revs, full, opts, Split::OddEven);
-    progress("split half (lower/upper)", 1, TOTAL);
+    progress(tr!("split half (lower/upper)"), 1, TOTAL);
     let split_lower_upper = split(data, &revs, full, opts, Split::LowerUpper);
-    progress("time offset by speed", 2, TOTAL);
+    progress(tr!("time offset by speed"), 2, TOTAL);
     let offset_by_speed = Some(offset_by_speed(data, &revs, opts));
-    progress("sphere radius", 3, TOTAL);
+    progress(tr!("sphere radius"), 3, TOTAL);
     let radius = radius(data, full, opts);
-    progress("done", TOTAL, TOTAL);
+    progress(tr!("done"), TOTAL, TOTAL);
     Diagnostics {
         leave_one_out: Err(DiagnosticError::NotApplicable(
-            "a sweep has hundreds of revolutions, each a sliver of the ball: the split halves test the same stability".into(),
+            tr!("a sweep has hundreds of revolutions, each a sliver of the ball: the split halves test the same stability").into(),
         )),
         split_odd_even,
         split_lower_upper,
         offset_by_speed,
-        rail_scale: Err(not_here("its extended fit assumes")),
-        straightness: Err(not_here("it fits each stop's own circle, which needs")),
-        range_bias: Err(not_here("its extended fit and per-stop circles assume")),
+        rail_scale: Err(not_here(tr!("its extended fit assumes"))),
+        straightness: Err(not_here(tr!("it fits each stop's own circle, which needs"))),
+        range_bias: Err(not_here(tr!("its extended fit and per-stop circles assume"))),
         radius,
     }
 }
 
+/// Why a check built on the stop-and-go model does not run on a sweep: `what` it assumes.
 fn not_here(what: &str) -> DiagnosticError {
-    DiagnosticError::NotApplicable(format!("{what} {PER_STOP_CHECK}"))
+    DiagnosticError::NotApplicable(tr!(
+        "{what} one rail position per stop (a revolution of a sweep is spread along the rail): run it on a stop-and-go capture of the rig"
+    ))
 }
 
 /// A revolution's place on the rail: its index in `data.stops`, mean time, travel and
@@ -166,12 +167,12 @@ fn offset_by_speed(
     let median = |c: &[&Revolution]| c.get(c.len() / 2).map_or(0.0, |r| r.speed_mm_s.abs());
     let (Some(slow), Some(fast)) = (clusters.first(), clusters.last()) else {
         return Err(DiagnosticError::NotEnoughData(
-            "too few revolutions recorded at a steady speed".into(),
+            tr!("too few revolutions recorded at a steady speed").into(),
         ));
     };
     let (u_slow, u_fast) = (median(slow), median(fast));
     if clusters.len() < 2 || u_fast < SAME_SPEED_RATIO * u_slow {
-        return Err(DiagnosticError::NotApplicable(format!(
+        return Err(DiagnosticError::NotApplicable(tr!(
             "the sweep runs at one speed ({u_fast:.0} mm/s), at which backlash and latency look alike: sweep at two feeds (e.g. --sweep-feed F,2F) to tell them apart"
         )));
     }
@@ -182,7 +183,7 @@ fn offset_by_speed(
         match (sol.time_offset.estimated, sol.time_offset.uncertainty_s) {
             (true, Some(sigma)) => Ok((sol.time_offset.offset_s, sigma)),
             _ => Err(DiagnosticError::NotEnoughData(
-                "the revolutions at one speed do not determine the offset (sweep each feed there and back)".into(),
+                tr!("the revolutions at one speed do not determine the offset (sweep each feed there and back)").into(),
             )),
         }
     };
@@ -193,14 +194,14 @@ fn offset_by_speed(
     let sigmas = stats::z_score(t1 - t2, s1.hypot(s2));
     let verdict = opts.verdict(sigmas, backlash_mm.abs() >= opts.tolerances.backlash_mm);
     let reason = match verdict {
-        Verdict::Ok => format!(
+        Verdict::Ok => tr!(
             "The offset is the same at {u_slow:.0} and {u_fast:.0} mm/s ({:.1} ± {:.1} and {:.1} ± {:.1} ms): one latency, no sign of backlash.",
             1e3 * t1,
             1e3 * s1,
             1e3 * t2,
             1e3 * s2
         ),
-        _ => format!(
+        _ => tr!(
             "The offset differs between {u_slow:.0} and {u_fast:.0} mm/s ({:.1} ± {:.1} against {:.1} ± {:.1} ms, {sigmas:.1}σ): a latency does not depend on the speed, backlash does; it explains it as {backlash_mm:+.2} ± {backlash_sigma_mm:.2} mm (positions read long moving back). Assembled clouds are right only at the speed calibrated; a stop-and-go capture approaching every stop from one side avoids it.",
             1e3 * t1,
             1e3 * s1,
@@ -230,7 +231,7 @@ fn split(
 ) -> Result<SplitHalf, DiagnosticError> {
     let [a, b] = halves(revs, split);
     if a.len() < MIN_HALF_REVOLUTIONS || b.len() < MIN_HALF_REVOLUTIONS {
-        return Err(DiagnosticError::NotEnoughData(format!(
+        return Err(DiagnosticError::NotEnoughData(tr!(
             "{} and {} revolutions in the two halves ({}); each needs at least {MIN_HALF_REVOLUTIONS}",
             a.len(),
             b.len(),
