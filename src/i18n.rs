@@ -96,6 +96,14 @@ impl Language {
     }
 }
 
+impl std::str::FromStr for Language {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        Language::parse(s)
+    }
+}
+
 /// The system's interface language (the user's locale; English when it names none).
 #[must_use]
 pub fn system_language() -> Language {

@@ -12,6 +12,7 @@
 //! `--validation` a session of a known object is measured with the calibration's v and its
 //! 1-σ cone, as `railcal measure` does, and `--nominal` values are checked PASS/FAIL.
 
+use crate::i18n::{Language, tr, with_language};
 use std::fmt::Write as _;
 use std::path::PathBuf;
 
@@ -69,10 +70,18 @@ pub struct ReportArgs {
     /// Region of interest for the sphere: A0:A1:R0:R1 (degrees, mm).
     #[arg(long)]
     pub roi: Option<Roi>,
+    /// The report's language: en, or zh-Hans (简体中文).
+    #[arg(long, default_value = "en")]
+    pub lang: Language,
 }
 
-/// Runs `railcal report`.
+/// Runs `railcal report`: the report, and the notes and diagnostics in it, in `--lang`
+/// (what the terminal is told stays English).
 pub fn run(args: &ReportArgs, io: &mut Output<'_>) -> Result<(), CliError> {
+    with_language(args.lang, || report_in_language(args, io))
+}
+
+fn report_in_language(args: &ReportArgs, io: &mut Output<'_>) -> Result<(), CliError> {
     if !(args.noise_mm.is_finite() && args.noise_mm > 0.0) {
         return Err(CliError::Input(format!(
             "--noise-mm {}: must be a positive number",
@@ -136,8 +145,7 @@ pub fn run(args: &ReportArgs, io: &mut Output<'_>) -> Result<(), CliError> {
         .map(|i| stops.iter().any(|s| s.stop_index == i))
         .collect();
     if stops.len() != calibration.stops_used {
-        notes.push(format!(
-            "The calibration says it used {} stops; the sphere is found in {} stops of this session, all listed as used.",
+        notes.push(tr!("The calibration says it used {} stops; the sphere is found in {} stops of this session, all listed as used.",
             calibration.stops_used,
             stops.len()
         ));
@@ -165,17 +173,23 @@ pub fn run(args: &ReportArgs, io: &mut Output<'_>) -> Result<(), CliError> {
         None
     };
 
-    let own_label = format!("{} (calibration)", calibration.method.as_str());
+    let own_label = tr!(
+        "{} (calibration)",
+        match calibration.method {
+            Method::Joint => tr!("joint"),
+            Method::Paper => tr!("paper"),
+        }
+    );
     let mut other: Option<(String, Vec<IterationRecord>)> = None;
     if args.compare && continuous.is_some() {
-        notes.push(format!(
+        notes.push(tr!(
             "No other method is compared: {}.",
             paper_method_refusal(session)
         ));
     } else if args.compare {
         let (method, name) = match calibration.method {
-            Method::Joint => (Method::Paper, "paper"),
-            Method::Paper => (Method::Joint, "joint"),
+            Method::Joint => (Method::Paper, tr!("paper")),
+            Method::Paper => (Method::Joint, tr!("joint")),
         };
         let other_opts = CalibrateOptions {
             method,
@@ -184,11 +198,10 @@ pub fn run(args: &ReportArgs, io: &mut Output<'_>) -> Result<(), CliError> {
         };
         match pipeline::solve(session, &stops, stated_mm, &other_opts, None, &mut |_| {}) {
             Ok(s) => {
-                notes.push(format!(
-                    "The {name} curve is a re-solve of this session from scratch (known radius {stated_mm:.3} mm): v = [{:.6}, {:.6}, {:.6}], E = {:.4} mm.",
+                notes.push(tr!("The {name} curve is a re-solve of this session from scratch (known radius {stated_mm:.3} mm): v = [{:.6}, {:.6}, {:.6}], E = {:.4} mm.",
                     s.direction.x, s.direction.y, s.direction.z, s.mean_abs_residual_mm
                 ));
-                other = Some((format!("{name} (re-solved)"), s.iterations));
+                other = Some((tr!("{name} (re-solved)"), s.iterations));
             }
             Err(e) => notes.push(format!("The {name} method could not re-solve: {e}.")),
         }
@@ -219,8 +232,7 @@ pub fn run(args: &ReportArgs, io: &mut Output<'_>) -> Result<(), CliError> {
                 loaded.source
             ))
         })?;
-        notes.push(format!(
-            "The diagnostics re-solved the sweep with the continuous model: v = [{:.6}, {:.6}, {:.6}] ± {:.4}°, τ {}.",
+        notes.push(tr!("The diagnostics re-solved the sweep with the continuous model: v = [{:.6}, {:.6}, {:.6}] ± {:.4}°, τ {}.",
             sweep.solution.direction.x,
             sweep.solution.direction.y,
             sweep.solution.direction.z,
@@ -252,9 +264,8 @@ pub fn run(args: &ReportArgs, io: &mut Output<'_>) -> Result<(), CliError> {
         })?;
         let v = Vector3::from(calibration.direction);
         let apart_deg = v.angle(&solution.direction).to_degrees();
-        notes.push(format!(
-            "The diagnostics re-solved v with the joint method ({} radius), warm-started from the calibration, on the {} stops holding the sphere: v = [{:.6}, {:.6}, {:.6}] ± {:.4}°, {apart_deg:.4}° from the calibration's v.",
-            if calibration.radius_estimated { "free" } else { "known" },
+        notes.push(tr!("The diagnostics re-solved v with the joint method ({} radius), warm-started from the calibration, on the {} stops holding the sphere: v = [{:.6}, {:.6}, {:.6}] ± {:.4}°, {apart_deg:.4}° from the calibration's v.",
+            if calibration.radius_estimated { tr!("free") } else { tr!("known") },
             stops.len(),
             solution.direction.x,
             solution.direction.y,

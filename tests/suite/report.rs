@@ -428,3 +428,57 @@ fn cli_report_of_free_radius_and_paper_calibrations() {
         }
     }
 }
+
+#[test]
+fn cli_report_in_chinese_translates_the_report_and_keeps_the_numbers() {
+    let dir = tempfile::tempdir().unwrap();
+    let calib = dir.path().join("calib.json");
+    let session = data("paper_like.session.json");
+    let (code, _, err) = railcal(&[
+        "solve",
+        session.to_str().unwrap(),
+        "--out",
+        calib.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let out = dir.path().join("报告.html");
+    let (code, stdout, err) = railcal(&[
+        "report",
+        session.to_str().unwrap(),
+        "--calib",
+        calib.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--diagnostics",
+        "--lang",
+        "zh-Hans",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    // The terminal is told in English; the report is Chinese.
+    assert!(stdout.starts_with("wrote "), "{stdout}");
+    let html = std::fs::read_to_string(&out).unwrap();
+    assert!(html.contains("<html lang=\"zh-Hans\">"));
+    let zh = |en: &str| {
+        railcal::i18n::catalogue()
+            .into_iter()
+            .find(|(k, _)| k == en)
+            .map(|(_, v)| v)
+            .unwrap()
+    };
+    for en in [
+        "<h1>Calibration report</h1>\n",
+        "leave-one-stop-out",
+        "rail scale",
+    ] {
+        assert!(html.contains(zh(en).trim_end()), "{en:?} in Chinese");
+        assert!(!html.contains(en.trim_end()), "{en:?} left in English");
+    }
+    let c = files::read_calibration(&calib).unwrap();
+    let v = c.direction;
+    assert!(html.contains(&format!("[{:.6}, {:.6}, {:.6}]", v[0], v[1], v[2])));
+    assert_self_contained(&html);
+
+    let (code, _, err) = railcal(&["report", "x", "--calib", "y", "--out", "z", "--lang", "fr"]);
+    assert_eq!(code, 2);
+    assert!(err.contains("en, zh-Hans"), "{err}");
+}
