@@ -147,6 +147,10 @@ fn port_picker(ui: &mut Ui, id: &str, port: &mut String, ports: &[PortListing]) 
                 };
                 ui.selectable_value(port, value, text);
             }
+        })
+        .response
+        .widget_info(|| {
+            egui::WidgetInfo::labeled(egui::WidgetType::ComboBox, true, tr!("serial ports"))
         });
 }
 
@@ -196,13 +200,22 @@ fn lidar_settings(ui: &mut Ui, s: &mut Settings, ports: &[PortListing]) {
         return;
     }
     ui.horizontal(|ui| {
-        port_picker(ui, tr!("lidar-port"), &mut s.lidar_port, ports);
+        port_picker(ui, "lidar-port", &mut s.lidar_port, ports);
         baud_field(
             ui,
             &mut s.lidar_baud,
             0,
             tr!("0 tries the protocol's usual rates."),
         );
+        if s.lidar == LidarKind::Rplidar {
+            widgets::text(
+                ui,
+                tr!("scan mode"),
+                &mut s.rplidar_mode,
+                110.0,
+                tr!("The RPLIDAR scan mode by name (Standard, Express, Boost, Sensitivity, Stability…) or id, as the device's mode table lists them; empty uses the device's best mode."),
+            );
+        }
     });
     ui.horizontal(|ui| {
         ui.checkbox(&mut s.lidar_mirrored, tr!("mounted upside down"))
@@ -231,7 +244,7 @@ fn rail_settings(ui: &mut Ui, s: &mut Settings, ports: &[PortListing]) {
     });
     if s.rail == RailKind::Grbl {
         ui.horizontal(|ui| {
-            port_picker(ui, tr!("rail-port"), &mut s.rail_port, ports);
+            port_picker(ui, "rail-port", &mut s.rail_port, ports);
             baud_field(ui, &mut s.rail_baud, 300, tr!("GRBL's default is 115200."));
         });
         ui.horizontal(|ui| {

@@ -177,7 +177,10 @@ pub fn rig_choice(s: &Settings) -> Result<RigChoice, String> {
                 mirrored: s.lidar_mirrored,
                 angle_offset_deg: s.lidar_angle_offset_deg,
             },
-            scan_mode: ModeChoice::Best,
+            scan_mode: match s.rplidar_mode.trim() {
+                "" => ModeChoice::Best,
+                name => ModeChoice::Named(name.to_owned()),
+            },
         },
     };
     let rail = match s.rail {

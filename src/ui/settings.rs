@@ -227,6 +227,8 @@ pub struct Settings {
     pub lidar_mirrored: bool,
     /// Added to every angle, degrees.
     pub lidar_angle_offset_deg: f64,
+    /// The RPLIDAR scan mode by name or id; empty uses the device's best.
+    pub rplidar_mode: String,
     /// Rail kind.
     pub rail: RailKind,
     /// GRBL serial port.
@@ -315,6 +317,7 @@ impl Default for Settings {
             lidar_baud: 0,
             lidar_mirrored: false,
             lidar_angle_offset_deg: 0.0,
+            rplidar_mode: String::new(),
             rail: RailKind::Simulated,
             rail_port: String::new(),
             rail_baud: 115_200,

@@ -888,3 +888,34 @@ fn validate_places_a_swept_box_with_the_calibrations_offset() {
     let added = thickest_side[1].powi(2) - thickest_side[0].powi(2);
     assert!(added > 0.03, "{thickest_side:?}: {added} mm² added");
 }
+
+#[test]
+fn the_rplidar_scan_mode_setting_reaches_the_rig_choice() {
+    use railcal::device::lidar::rplidar::driver::ModeChoice;
+    use railcal::device::rig::LidarChoice;
+    use railcal::ui::settings::LidarKind;
+    let mode_of = |mode: &str| {
+        let s = Settings {
+            lidar: LidarKind::Rplidar,
+            lidar_port: "/dev/ttyUSB0".into(),
+            rplidar_mode: mode.into(),
+            ..Settings::default()
+        };
+        match railcal::ui::rig_state::rig_choice(&s).unwrap().lidar {
+            LidarChoice::Serial { scan_mode, .. } => scan_mode,
+            LidarChoice::Sim => panic!("a serial lidar"),
+        }
+    };
+    assert_eq!(mode_of(""), ModeChoice::Best);
+    assert_eq!(mode_of(" Boost "), ModeChoice::Named("Boost".into()));
+    // The field is offered for the RPLIDAR only.
+    let dir = tempfile::tempdir().unwrap();
+    let mut settings = fast_sim_settings(dir.path());
+    settings.lidar = LidarKind::Rplidar;
+    let mut h = harness(settings);
+    h.run_steps(2);
+    assert!(h.query_by_label("scan mode").is_some());
+    h.state_mut().settings.lidar = LidarKind::Ldrobot;
+    h.run_steps(2);
+    assert!(h.query_by_label("scan mode").is_none());
+}
