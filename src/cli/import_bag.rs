@@ -1,6 +1,6 @@
-//! `railcal import-bag BAG --out SESSION.json`: a rosbag2 recording (MCAP) of a rig's
-//! LaserScan and rail topics as a session, stop-and-go or continuous
-//! ([`crate::files::ros::import`]).
+//! `railcal import-bag BAG --out SESSION.json`: a rosbag2 recording (MCAP or sqlite3
+//! storage, [`crate::files::ros::bag`]) of a rig's LaserScan and rail topics as a session,
+//! stop-and-go or continuous ([`crate::files::ros::import`]).
 
 use std::fmt::Write as _;
 use std::path::PathBuf;
@@ -17,7 +17,7 @@ use crate::model::RailToward;
 /// Arguments of `railcal import-bag`.
 #[derive(Debug, Args)]
 pub struct ImportBagArgs {
-    /// The bag: a rosbag2 folder (with its .mcap files) or one .mcap file.
+    /// The bag: a rosbag2 folder (with its .mcap or .db3 files) or one .mcap or .db3 file.
     pub bag: PathBuf,
     /// Where to write the session.
     #[arg(long)]

@@ -46,7 +46,7 @@ pub enum Command {
     Assemble(assemble::AssembleArgs),
     /// Write the calibration as a URDF prismatic joint and print its ROS 2 static transform.
     ExportRos(ros::ExportRosArgs),
-    /// Turn a rosbag2 recording (MCAP) of LaserScan and rail topics into a session.
+    /// Turn a rosbag2 recording (MCAP or sqlite3) of LaserScan and rail topics into a session.
     ImportBag(import_bag::ImportBagArgs),
     /// Find the planes of a scanned object and measure their angles and distances.
     Measure(measure::MeasureArgs),
