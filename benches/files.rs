@@ -58,6 +58,7 @@ fn big_session() -> Session {
         }),
         rail: None,
         notes: None,
+        captured_utc: None,
         motion: Motion::StopAndGo,
         rail_track: None,
         stops,

@@ -223,6 +223,9 @@ pub struct Session {
     pub rail: Option<RailInfo>,
     /// Free text.
     pub notes: Option<String>,
+    /// When the capture began, RFC 3339 UTC (`2026-12-18T16:20:05Z`); a capture continued
+    /// later keeps the time it began. `None` when unknown (simulated sessions, older files).
+    pub captured_utc: Option<String>,
     /// How the rail moved. Default: stop-and-go.
     pub motion: Motion,
     /// The rail's reported track, required in a continuous session.

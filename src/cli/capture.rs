@@ -10,10 +10,11 @@
 //! (`manual`: the operator is prompted on stderr for each stop and answers on stdin,
 //! Enter = at the target or the position typed in mm; end of input cancels). The plan is
 //! checked against `--min-mm/--max-mm` before any port is opened, and the capture starts
-//! once the controller is ready with a known position. The session records the lidar's
-//! metadata (model, protocol, port and its `/dev/serial/by-id` name `port_by_id`, baud,
-//! mounting, the RPLIDAR's serial number and scan mode) and the rail's (model, axis, port,
-//! `port_by_id`, baud, feed, limits, firmware).
+//! once the controller is ready with a known position. The session records when the
+//! capture began (`captured_utc`), the lidar's metadata (model, protocol, port and its
+//! `/dev/serial/by-id` name `port_by_id`, baud, mounting, the identity an RPLIDAR or a
+//! YDLIDAR reports: model code, firmware, hardware, serial number; the RPLIDAR's scan mode)
+//! and the rail's (model, axis, port, `port_by_id`, baud, feed, limits, firmware).
 //!
 //! Exit codes: 2 bad input or an unusable port (missing, denied, busy, silent, no GRBL
 //! answer; the message names the port); 1 a run that failed or was cancelled after it

@@ -19,6 +19,25 @@ pub struct InspectArgs {
     pub roi: Option<Roi>,
 }
 
+/// The device identity recorded in a `lidar` or `rail` object (docs/formats.md, "Device
+/// metadata"), as ", firmware 1.29, serial …, port /dev/serial/by-id/…"; empty without any.
+fn identity(extra: &serde_json::Map<String, serde_json::Value>) -> String {
+    [
+        ("firmware", "firmware"),
+        ("serial_number", "serial"),
+        ("port_by_id", "port"),
+    ]
+    .iter()
+    .filter_map(|(key, label)| {
+        let v = extra.get(*key)?;
+        Some(match v.as_str() {
+            Some(text) => format!(", {label} {text}"),
+            None => format!(", {label} {v}"),
+        })
+    })
+    .collect()
+}
+
 /// Runs `railcal inspect`.
 pub fn run(args: &InspectArgs, io: &mut Output<'_>) -> Result<(), CliError> {
     let loaded = files::read_session(&args.session)?;
@@ -32,6 +51,9 @@ pub fn run(args: &InspectArgs, io: &mut Output<'_>) -> Result<(), CliError> {
     if let Some(notes) = &s.notes {
         writeln!(t, "notes          {notes}").ok();
     }
+    if let Some(when) = &s.captured_utc {
+        writeln!(t, "captured       {when}").ok();
+    }
     if let Some(l) = &s.lidar {
         let model = l.model.as_deref().unwrap_or("unknown model");
         let res = l
@@ -40,7 +62,8 @@ pub fn run(args: &InspectArgs, io: &mut Output<'_>) -> Result<(), CliError> {
         let step = l
             .angle_step_deg
             .map_or(String::new(), |a| format!(", angle step {a}°"));
-        writeln!(t, "lidar          {model}{res}{step}").ok();
+        let id = identity(&l.extra);
+        writeln!(t, "lidar          {model}{res}{step}{id}").ok();
     }
     if let Some(r) = &s.rail {
         let model = r.model.as_deref().unwrap_or("unknown model");
@@ -48,7 +71,8 @@ pub fn run(args: &InspectArgs, io: &mut Output<'_>) -> Result<(), CliError> {
             .axis
             .as_deref()
             .map_or(String::new(), |a| format!(", axis {a}"));
-        writeln!(t, "rail           {model}{axis}").ok();
+        let id = identity(&r.extra);
+        writeln!(t, "rail           {model}{axis}{id}").ok();
     }
     match s.sphere_radius_mm {
         Some(r) => writeln!(

@@ -108,6 +108,7 @@ pub fn run(args: &ScanArgs, io: &mut Output<'_>) -> Result<(), CliError> {
     let timeout = Duration::try_from_secs_f64(args.timeout_s)
         .map_err(|e| CliError::Input(format!("--timeout-s: {e}")))?;
     let mode = scan_mode_choice(args.mode.as_deref(), spec.protocol)?;
+    let captured_utc = crate::report::rfc3339_now();
     let (scans, info, summary) = match spec.protocol {
         Protocol::Sim => scan_sim(&spec, args.revolutions, mounting)?,
         Protocol::Delta | Protocol::Ld06 | Protocol::Rplidar | Protocol::Ydlidar => {
@@ -130,6 +131,7 @@ pub fn run(args: &ScanArgs, io: &mut Output<'_>) -> Result<(), CliError> {
         lidar: Some(info),
         rail: None,
         notes: Some(format!("railcal scan --lidar {}", args.lidar)),
+        captured_utc: Some(captured_utc),
         motion: crate::model::Motion::StopAndGo,
         rail_track: None,
         stops: vec![Stop {

@@ -808,6 +808,7 @@ impl Run {
             lidar: Some(self.lidar.info().clone()),
             rail: Some(self.rail.info().clone()),
             notes: self.cfg.notes.clone(),
+            captured_utc: Some(crate::report::rfc3339_now()),
             motion: crate::model::Motion::StopAndGo,
             rail_track: None,
             stops: Vec::new(),

@@ -16,9 +16,11 @@
 //!   accepted frames outnumbering the bytes skipped. Nothing at any rate:
 //!   [`PortError::NoData`]; bytes but no frames: [`PortError::NoValidFrames`]
 //!   ("no valid Delta-2 frames at 230400/115200 baud on PORT").
-//! - YDLIDAR: the motor is switched on (DTR asserted, as the YDLIDAR SDK's `startMotor`)
-//!   and `A5 60` sent at each baud rate tried (X4 128000, X2 115200, T-mini 230400); then
-//!   as Delta-2. Dropping the lidar sends `A5 65` and clears DTR.
+//! - YDLIDAR: the motor is switched on (DTR asserted, as the YDLIDAR SDK's `startMotor`),
+//!   the device info asked for (`A5 90`, waiting at most [`YD_INFO_WAIT`] for it or for
+//!   packets: an X2 streams and does not answer) and `A5 60` sent, at each baud rate tried
+//!   (X4 128000, X2 115200, T-mini 230400); then as Delta-2. Dropping the lidar sends
+//!   `A5 65` and clears DTR.
 //! - RPLIDAR runs the `rplidar` branch's [`RplidarDriver`] start sequence (STOP, flush,
 //!   GET_HEALTH, GET_INFO, the mode table, motor on, the chosen mode's scan request). DTR
 //!   motor control (A1) is applied with
@@ -48,7 +50,7 @@ use super::lidar::timing::{
     DeviceStamp, FrameStamper, ReceiptConfig, StamperStats, byte_arrival_s, byte_time_s,
     feed_located, feed_whole_located,
 };
-use super::lidar::ydlidar::{self, YdDecoder};
+use super::lidar::ydlidar::{self, YdDecoder, YdDeviceInfo, YdMessage};
 use super::lidar::{Decoder, DecoderStats, LidarSample, ScanFrame};
 use super::port::{PortError, Protocol, SerialLink, bauds_text, set_dtr_tolerant};
 use super::source::{LidarSource, Revolution, SourceCounters, SourceError};
@@ -56,6 +58,10 @@ use crate::model::{LidarInfo, Scan};
 
 /// Bytes read per chunk.
 pub const CHUNK_BYTES: usize = 512;
+/// How long a YDLIDAR is given to answer `A5 90` (device info) before the scan is started
+/// anyway: the SDK's answer arrives within a few milliseconds; this bounds what a device
+/// that does not answer (an X2 that streams, a wrong baud rate) costs.
+pub const YD_INFO_WAIT: Duration = Duration::from_millis(200);
 /// Frames needed at a baud rate before it is accepted.
 pub const MIN_DETECT_FRAMES: u64 = 3;
 /// Longest single read wait, so callers' deadlines are kept.
@@ -160,14 +166,30 @@ impl Engine {
     }
 
     /// Feeds one chunk received at `chunk.received_s`; times every return and sends
-    /// completed revolutions to `out`.
-    fn feed(&mut self, bytes: &[u8], chunk: Chunk, sink: &mut Sink<'_>) {
+    /// completed revolutions to `out`. Returns the last YDLIDAR device info in the chunk
+    /// (the RPLIDAR driver keeps its own).
+    fn feed(&mut self, bytes: &[u8], chunk: Chunk, sink: &mut Sink<'_>) -> Option<YdDeviceInfo> {
         match self {
-            Self::Delta(d) => feed_frames(d, bytes, chunk, Locate::Bytewise, |_| None, sink),
-            Self::Ld(d) => feed_frames(d, bytes, chunk, Locate::Bytewise, ld_device_stamp, sink),
+            Self::Delta(d) => {
+                feed_frames(d, bytes, chunk, Locate::Bytewise, |_| None, sink);
+                None
+            }
+            Self::Ld(d) => {
+                feed_frames(d, bytes, chunk, Locate::Bytewise, ld_device_stamp, sink);
+                None
+            }
             // Its width detection looks past a packet: fed whole, as it expects.
-            Self::Yd(d) => feed_frames(d, bytes, chunk, Locate::Whole, |_| None, sink),
-            Self::Rplidar(d) => feed_rplidar(d, bytes, chunk, sink),
+            Self::Yd(d) => feed_frames(d, bytes, chunk, Locate::Whole, |_| None, sink)
+                .into_iter()
+                .rev()
+                .find_map(|f| match f.message {
+                    YdMessage::Info(info) => Some(info),
+                    _ => None,
+                }),
+            Self::Rplidar(d) => {
+                feed_rplidar(d, bytes, chunk, sink);
+                None
+            }
         }
     }
 }
@@ -214,7 +236,8 @@ enum Locate {
     Whole,
 }
 
-/// Decodes a chunk with a frame decoder, locating each frame's end, and times its returns.
+/// Decodes a chunk with a frame decoder, locating each frame's end, and times its returns;
+/// returns the frames (for the messages that are not returns).
 fn feed_frames<D: Decoder>(
     decoder: &mut D,
     bytes: &[u8],
@@ -222,7 +245,8 @@ fn feed_frames<D: Decoder>(
     locate: Locate,
     device: impl Fn(&D::Frame) -> Option<DeviceStamp>,
     sink: &mut Sink<'_>,
-) where
+) -> Vec<D::Frame>
+where
     D::Frame: ScanFrame,
 {
     let mut frames = Vec::new();
@@ -241,6 +265,7 @@ fn feed_frames<D: Decoder>(
         );
         sink.assembler.push_frame_timed(frame, &times, sink.out);
     }
+    frames.into_iter().map(|(_, frame)| frame).collect()
 }
 
 /// Decodes a chunk with the RPLIDAR driver; the measurements completed by one byte are
@@ -296,6 +321,8 @@ pub struct SerialLidar {
     last_frames_ok: u64,
     silence: Duration,
     info: LidarInfo,
+    /// The YDLIDAR's answer to `A5 90`, when it gave one.
+    yd_info: Option<YdDeviceInfo>,
     warnings: Vec<String>,
     /// Revolutions handed out through [`LidarSource`].
     seq: u64,
@@ -348,6 +375,7 @@ impl SerialLidar {
             last_frames_ok: 0,
             silence: cfg.silence,
             info: LidarInfo::default(),
+            yd_info: None,
             warnings: Vec::new(),
             seq: 0,
         };
@@ -371,9 +399,6 @@ impl SerialLidar {
                 self.link.set_baud(baud)?;
                 self.link.clear_input()?;
             }
-            if cfg.protocol == Protocol::Ydlidar {
-                self.start_ydlidar(i == 0)?;
-            }
             self.baud = baud;
             self.engine = Engine::fresh(cfg).ok_or_else(|| PortError::Start {
                 port: cfg.port.clone(),
@@ -382,8 +407,11 @@ impl SerialLidar {
             self.assembler = RevolutionAssembler::new(cfg.mounting);
             self.stamper = fresh_stamper(cfg.protocol, &self.clock);
             self.ready.clear();
-            let deadline = Instant::now() + cfg.detect_window;
             let mut bytes_here = 0u64;
+            if cfg.protocol == Protocol::Ydlidar {
+                bytes_here += self.start_ydlidar(i == 0)?;
+            }
+            let deadline = Instant::now() + cfg.detect_window;
             while Instant::now() < deadline {
                 let wait = deadline
                     .saturating_duration_since(Instant::now())
@@ -415,15 +443,27 @@ impl SerialLidar {
         }
     }
 
-    /// YDLIDAR: motor on (DTR asserted; a refusal is warned about once) and `A5 60` (an X4
-    /// waits for it; an X2 streams anyway).
-    fn start_ydlidar(&mut self, first: bool) -> Result<(), PortError> {
+    /// YDLIDAR: motor on (DTR asserted; a refusal is warned about once), `A5 90` and a wait
+    /// of at most [`YD_INFO_WAIT`] for the first frame (the device info of an idle unit, or
+    /// packets of one that already streams), then `A5 60` (an X4 waits for it; an X2
+    /// streams anyway). Returns the bytes read meanwhile.
+    fn start_ydlidar(&mut self, first: bool) -> Result<u64, PortError> {
         if let Some(w) = set_dtr_tolerant(self.link.port_mut(), true)
             && first
         {
             self.warnings.push(w);
         }
-        self.link.write_bytes(&ydlidar::start_command())
+        self.link.write_bytes(&ydlidar::info_command())?;
+        let deadline = Instant::now() + YD_INFO_WAIT;
+        let mut bytes = 0u64;
+        while self.engine.stats().frames_ok == 0 && Instant::now() < deadline {
+            let wait = deadline
+                .saturating_duration_since(Instant::now())
+                .min(MAX_READ_WAIT);
+            bytes += self.read_chunk(wait)? as u64;
+        }
+        self.link.write_bytes(&ydlidar::start_command())?;
+        Ok(bytes)
     }
 
     /// The detection score: enough frames, and more bytes in frames than skipped.
@@ -560,7 +600,9 @@ impl SerialLidar {
                 assembler: &mut self.assembler,
                 out: &mut scans,
             };
-            self.engine.feed(bytes, chunk, &mut sink);
+            if let Some(info) = self.engine.feed(bytes, chunk, &mut sink) {
+                self.yd_info = Some(info);
+            }
             self.ready.extend(scans.into_iter().map(|s| (s, stamp)));
             let ok = self.engine.stats().frames_ok;
             if ok > self.last_frames_ok {
@@ -674,13 +716,27 @@ impl SerialLidar {
         }
         info.extra
             .insert("baud".to_owned(), serde_json::Value::from(self.baud));
-        if let Engine::Rplidar(d) = &self.engine {
-            if let Some(i) = d.info() {
-                info.extra.insert(
-                    "serial_number".to_owned(),
-                    serde_json::Value::from(i.serial_hex()),
-                );
+        // The identity the device reports (RPLIDAR GET_INFO, YDLIDAR A5 90), in the
+        // vendor SDK's own notation.
+        let identity = match &self.engine {
+            Engine::Rplidar(d) => d.info().map(|i| (i, i.firmware_text(), i.serial_hex())),
+            Engine::Yd(_) => self
+                .yd_info
+                .as_ref()
+                .map(|i| (i, ydlidar::firmware_text(i), ydlidar::serial_text(i))),
+            Engine::Delta(_) | Engine::Ld(_) => None,
+        };
+        if let Some((i, firmware, serial)) = identity {
+            for (key, value) in [
+                ("model_code", serde_json::Value::from(i.model)),
+                ("firmware", serde_json::Value::from(firmware)),
+                ("hardware", serde_json::Value::from(i.hardware)),
+                ("serial_number", serde_json::Value::from(serial)),
+            ] {
+                info.extra.insert(key.to_owned(), value);
             }
+        }
+        if let Engine::Rplidar(d) = &self.engine {
             info.extra.insert(
                 "scan_mode".to_owned(),
                 serde_json::Value::from(d.scan_mode_name()),

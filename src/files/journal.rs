@@ -329,6 +329,7 @@ mod tests {
             lidar: None,
             rail: None,
             notes: Some("journal test".into()),
+            captured_utc: Some("2026-12-18T16:20:05Z".into()),
             motion: Motion::Continuous,
             rail_track: None,
             stops: Vec::new(),

@@ -42,7 +42,7 @@ pub fn provenance_of(
 #[must_use]
 pub fn provenance_now(options: serde_json::Map<String, serde_json::Value>) -> Provenance {
     Provenance {
-        created_utc: crate::report::format_rfc3339(crate::report::unix_now()),
+        created_utc: crate::report::rfc3339_now(),
         software: format!("railcal {}", env!("CARGO_PKG_VERSION")),
         session_file: None,
         session_sha256: None,

@@ -113,6 +113,9 @@ pub fn session_to_json(s: &Session) -> String {
         field_line(&mut out, "sphere_radius_mm", &compact(&r));
     }
     field_line(&mut out, "rail_toward", &compact(s.rail_toward.as_str()));
+    if let Some(t) = &s.captured_utc {
+        field_line(&mut out, "captured_utc", &compact(t));
+    }
     if let Some(lidar) = &s.lidar {
         field_line(&mut out, "lidar", &compact(lidar));
     }
@@ -176,6 +179,7 @@ struct RawSession {
     version: Option<()>,
     sphere_radius_mm: Option<fde::Num>,
     rail_toward: Option<Toward>,
+    captured_utc: Option<Text>,
     lidar: Option<LidarInfo>,
     rail: Option<RailInfo>,
     notes: Option<Text>,
@@ -191,6 +195,7 @@ impl Object for RawSession {
             "version" => set_seeded(&mut self.version, key, ExpectVersion, map),
             "sphere_radius_mm" => set(&mut self.sphere_radius_mm, key, map),
             "rail_toward" => set(&mut self.rail_toward, key, map),
+            "captured_utc" => set(&mut self.captured_utc, key, map),
             "lidar" => set(&mut self.lidar, key, map),
             "rail" => set(&mut self.rail, key, map),
             "notes" => set(&mut self.notes, key, map),
@@ -401,6 +406,7 @@ impl RawSession {
             lidar: self.lidar,
             rail: self.rail,
             notes: self.notes.map(|t| t.0),
+            captured_utc: self.captured_utc.map(|t| t.0),
             motion: self.motion.map(|m| m.0).unwrap_or_default(),
             rail_track,
             stops,
@@ -762,6 +768,9 @@ impl Serialize for Session {
             m.serialize_entry("sphere_radius_mm", r)?;
         }
         m.serialize_entry("rail_toward", self.rail_toward.as_str())?;
+        if let Some(t) = &self.captured_utc {
+            m.serialize_entry("captured_utc", t)?;
+        }
         if let Some(l) = &self.lidar {
             m.serialize_entry("lidar", l)?;
         }

@@ -22,7 +22,9 @@ use crate::solver::measure::{Measurement, PARALLEL_TOLERANCE_DEG, Sigma};
 use crate::solver::solution::{MIN_POINTS_PER_STOP, StopResidual};
 use crate::solver::sphere_find::SphereDetection;
 
-pub use time::{civil_from_days, days_from_civil, format_rfc3339, format_utc, unix_now, utc_now};
+pub use time::{
+    civil_from_days, days_from_civil, format_rfc3339, format_utc, rfc3339_now, unix_now, utc_now,
+};
 
 use svg::{Axis, COLOURS, Chart, EXCLUDED, Swatch};
 
@@ -439,6 +441,9 @@ pub fn render_html(input: &ReportInput<'_>) -> String {
 fn setup_section(out: &mut String, input: &ReportInput<'_>, rows: &[StopRow<'_>]) {
     let s = input.session;
     out.push_str("<h2 id=\"setup\">Setup and conventions</h2>\n<table class=\"kv\">\n");
+    if let Some(when) = &s.captured_utc {
+        kv(out, "captured", &escape_html(when));
+    }
     if let Some(l) = &s.lidar {
         let mut text = escape_html(l.model.as_deref().unwrap_or("unnamed"));
         if let Some(q) = l.range_resolution_mm {

@@ -80,6 +80,11 @@ pub fn unix_now() -> i64 {
     }
 }
 
+/// The current UTC time as [`format_rfc3339`] writes it, for files.
+pub fn rfc3339_now() -> String {
+    format_rfc3339(unix_now())
+}
+
 /// The current UTC date and time as [`format_utc`] writes it.
 pub fn utc_now() -> String {
     format_utc(unix_now())

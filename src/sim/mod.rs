@@ -287,6 +287,8 @@ pub(crate) fn session_of(cfg: &SimConfig, seed: u64, stops: Vec<Stop>) -> Sessio
         } else {
             format!("{}: {} (seed {seed})", cfg.name, cfg.notes)
         }),
+        // Simulated: no capture time, so a seed always gives the same file.
+        captured_utc: None,
         motion: crate::model::Motion::StopAndGo,
         rail_track: None,
         stops,

@@ -228,6 +228,39 @@ fn inspect_reports_stops_and_the_sphere_found() {
 }
 
 #[test]
+fn inspect_shows_when_and_with_which_devices_a_session_was_captured() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("identified.session.json");
+    let mut doc: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(data("paper_like.session.json")).unwrap()).unwrap();
+    doc["captured_utc"] = "2026-12-18T16:20:05Z".into();
+    doc["lidar"]["firmware"] = "1.29".into();
+    doc["lidar"]["serial_number"] = "9ABC".into();
+    doc["lidar"]["port_by_id"] = "/dev/serial/by-id/usb-lidar".into();
+    doc["rail"]["firmware"] = "Grbl 1.1h".into();
+    std::fs::write(&path, doc.to_string()).unwrap();
+    let (code, stdout, stderr) = railcal(&["inspect", path.to_str().unwrap()]);
+    assert_eq!(code, 0, "{stderr}");
+    assert!(
+        stdout.contains("captured       2026-12-18T16:20:05Z\n"),
+        "{stdout}"
+    );
+    let lidar = stdout.lines().find(|l| l.starts_with("lidar ")).unwrap();
+    assert!(
+        lidar.ends_with(", firmware 1.29, serial 9ABC, port /dev/serial/by-id/usb-lidar"),
+        "{lidar}"
+    );
+    let rail = stdout.lines().find(|l| l.starts_with("rail ")).unwrap();
+    assert!(rail.ends_with(", firmware Grbl 1.1h"), "{rail}");
+    // Without them, nothing is said.
+    let (_, plain, _) = railcal(&["inspect", data("paper_like.session.json").to_str().unwrap()]);
+    assert!(
+        !plain.contains("captured") && !plain.contains("firmware"),
+        "{plain}"
+    );
+}
+
+#[test]
 fn the_binary_exits_with_the_documented_codes() {
     let exe = env!("CARGO_BIN_EXE_railcal");
     let ok = Command::new(exe)

@@ -97,10 +97,12 @@ fn sim_capture_end_to_end_recovers_true_direction() {
     plan.settle_s = 0.0;
     plan.steady_tolerance_mm = 1.5;
     let n = plan.stops_mm.len();
+    let before_utc = railcal::report::rfc3339_now();
     let h =
         SequencerHandle::spawn(lidar, rail, capture_cfg(plan, &out, clock), no_waker()).unwrap();
     let t0 = Instant::now();
     let (outcome, stops, events) = run_to_end(&h, Duration::from_secs(20), |_| {});
+    let after_utc = railcal::report::rfc3339_now();
     assert_eq!(outcome, Outcome::Completed, "{events:?}");
     assert_eq!(stops, n);
     eprintln!("capture of {n} stops took {:?}", t0.elapsed());
@@ -128,6 +130,12 @@ fn sim_capture_end_to_end_recovers_true_direction() {
 
     let loaded = files::read_session(&out).unwrap();
     assert_eq!(loaded.session.stops.len(), n);
+    // When it was captured (RFC 3339 of one width: text order is time order).
+    let captured = loaded.session.captured_utc.clone().unwrap();
+    assert!(
+        before_utc <= captured && captured <= after_utc,
+        "{before_utc} <= {captured} <= {after_utc}?"
+    );
     for (st, want) in loaded.session.stops.iter().zip(0..) {
         assert!((st.rail_mm - f64::from(want) * 10.0).abs() < 1e-6);
         assert_eq!(st.scans.len(), 2);
@@ -272,8 +280,11 @@ fn lidar_unplug_keeps_captured_stops_and_a_rerun_completes_the_file() {
     assert_eq!(captured_now, plan.stops_mm.len() - stops);
     let session = files::read_session(&out).unwrap().session;
     let rails: Vec<f64> = session.stops.iter().map(|s| s.rail_mm).collect();
-    // The first run's stops are kept as they were, the rest appended, none twice.
+    // The first run's stops are kept as they were, the rest appended, none twice; the
+    // capture time stays the first run's.
     assert_eq!(rails[..stops], first_run[..]);
+    assert!(on_disk.captured_utc.is_some());
+    assert_eq!(session.captured_utc, on_disk.captured_utc);
     assert_eq!(session.stops[..stops], on_disk.stops[..]);
     let mut sorted = rails.clone();
     sorted.sort_by(f64::total_cmp);

@@ -121,8 +121,18 @@ fn rplidar_start_sequence_over_pty_tolerates_dtr_and_decodes() {
         assert_matches_scene(&scan, &truth, 0.125, Mounting::default());
     }
     let info = lidar.info();
-    assert!(info.model.unwrap().starts_with("RPLIDAR"));
-    assert!(info.extra.contains_key("serial_number"));
+    assert!(info.model.as_deref().unwrap().starts_with("RPLIDAR"));
+    // The emulated A2's GET_INFO answer: model 0x28, firmware 1.29, hardware 7.
+    assert_identity(&info, 0x28, "1.29", 7);
+    assert_eq!(info.extra["serial_number"].as_str().map(str::len), Some(32));
+}
+
+/// The device identity a lidar's session metadata records.
+fn assert_identity(info: &railcal::model::LidarInfo, model_code: u8, firmware: &str, hardware: u8) {
+    let got = |key: &str| info.extra.get(key).cloned();
+    assert_eq!(got("model_code"), Some(model_code.into()), "{info:?}");
+    assert_eq!(got("firmware"), Some(firmware.into()), "{info:?}");
+    assert_eq!(got("hardware"), Some(hardware.into()), "{info:?}");
 }
 
 #[test]
@@ -326,6 +336,11 @@ fn ydlidar_x4_over_pty_needs_the_scan_command_and_decodes() {
     }
     assert_eq!(lidar.info().model.as_deref(), Some("YDLIDAR X2/X4"));
     assert!(lidar.stats().decoder.checksum_failures == 0);
+    // It answered A5 90 while idle (the emulator: model 6, firmware 1.2, hardware 1,
+    // serial bytes 0x20).
+    let info = lidar.info();
+    assert_identity(&info, 6, "1.2", 1);
+    assert_eq!(info.extra["serial_number"], "20".repeat(16).as_str());
 }
 
 #[test]
@@ -339,6 +354,7 @@ fn ydlidar_tmini_and_x2_over_pty_decode_the_scene() {
         assert_matches_scene(&scan, &truth, 0.5, Mounting::default());
     }
     assert_eq!(lidar.info().model.as_deref(), Some("YDLIDAR T-mini"));
+    assert_identity(&lidar.info(), 151, "1.2", 1);
     drop(lidar);
     let s = pty::samples(&truth);
     let emu = pty::ydlidar("emu-x2", YdModel::X2, move |_| s.clone());

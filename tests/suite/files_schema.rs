@@ -97,6 +97,39 @@ fn written_sessions_and_calibrations_validate() {
         }
     }
     assert_eq!(checked, 6);
+    // A capture (the simulated rig): the capture metadata validates too.
+    let captured = dir.path().join("captured.session.json");
+    let (code, _, stderr) = railcal(&[
+        "capture",
+        "--plan",
+        "0:20:10",
+        "--out",
+        captured.to_str().unwrap(),
+        "--sim-speed",
+        "50",
+    ]);
+    assert_eq!(code, 0, "{stderr}");
+    assert!(read_json(&captured)["captured_utc"].is_string());
+    assert_valid(&sessions, &captured);
+}
+
+/// A session with every capture metadata field of docs/formats.md filled in.
+fn session_with_identity() -> Value {
+    let mut doc = read_json(&data("paper_like.session.json"));
+    doc["captured_utc"] = json!("2026-12-18T16:20:05Z");
+    doc["lidar"] = json!({
+        "model": "RPLIDAR A2", "range_resolution_mm": 0.25, "protocol": "rplidar",
+        "port": "/dev/ttyUSB0", "port_by_id": "/dev/serial/by-id/usb-Silicon_Labs_CP2102-if00-port0",
+        "baud": 115_200, "model_code": 40, "firmware": "1.29", "hardware": 7,
+        "serial_number": "9ABCDEF0123456789ABCDEF012345678", "scan_mode": "Sensitivity",
+        "mounting": {"mirrored": false, "angle_offset_deg": 0.0}
+    });
+    doc["rail"] = json!({
+        "model": "GRBL", "axis": "Z", "port": "/dev/ttyACM0", "port_by_id": "/dev/serial/by-id/usb-Arduino-if00",
+        "baud": 115_200, "firmware": "Grbl 1.1h ['$' for help]", "feed_mm_per_min": 600.0,
+        "min_mm": 0.0, "max_mm": 500.0
+    });
+    doc
 }
 
 #[test]
@@ -133,6 +166,26 @@ fn the_schemas_reject_what_the_contract_forbids() {
     ];
     for (i, doc) in bad_sessions.iter().enumerate() {
         assert!(!sessions.is_valid(doc), "bad session {i} passed the schema");
+    }
+    // The capture metadata: each field filled in is valid, of another type it is not.
+    let identified = session_with_identity();
+    assert!(sessions.is_valid(&identified));
+    for (pointer, bad) in [
+        ("/captured_utc", json!(1_797_610_805)),
+        ("/lidar/hardware", json!("7")),
+        ("/lidar/model_code", json!(300)),
+        ("/lidar/firmware", json!(1.29)),
+        ("/lidar/baud", json!(0)),
+        (
+            "/lidar/mounting",
+            json!({"mirrored": "no", "angle_offset_deg": 0.0}),
+        ),
+        ("/rail/port_by_id", json!(false)),
+        ("/rail/feed_mm_per_min", json!("fast")),
+    ] {
+        let mut doc = identified.clone();
+        *doc.pointer_mut(pointer).unwrap() = bad;
+        assert!(!sessions.is_valid(&doc), "{pointer} passed the schema");
     }
 
     let calibrations = calibration_schema();

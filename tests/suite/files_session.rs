@@ -791,6 +791,23 @@ fn files_session_written_layout() {
 }
 
 #[test]
+fn files_session_capture_time_is_text_written_after_rail_toward() {
+    let mut v = base();
+    v["captured_utc"] = json!("2026-12-18T16:20:05Z");
+    let s = parse(&v).unwrap().session;
+    assert_eq!(s.captured_utc.as_deref(), Some("2026-12-18T16:20:05Z"));
+    let text = session_to_json(&s);
+    let lines: Vec<&str> = text.lines().collect();
+    assert_eq!(lines[4], "  \"rail_toward\": \"+z\",");
+    assert_eq!(lines[5], "  \"captured_utc\": \"2026-12-18T16:20:05Z\",");
+    assert_eq!(parse_session(text.as_bytes(), "t.json").unwrap().session, s);
+    // A file without it (older, simulated) reads as unknown.
+    assert_eq!(parse(&base()).unwrap().session.captured_utc, None);
+    v["captured_utc"] = json!(1_797_610_805);
+    expect_err(&v, "captured_utc", "expected a string, found the number");
+}
+
+#[test]
 fn files_session_write_refuses_invalid_and_leaves_nothing() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("bad.json");
@@ -866,6 +883,7 @@ fn files_session_float_values_round_trip_exactly() {
         lidar: None,
         rail: None,
         notes: None,
+        captured_utc: None,
         motion: Motion::StopAndGo,
         rail_track: None,
         stops: vec![Stop {

@@ -273,6 +273,7 @@ fn mounting_round_trips_through_session_metadata() {
         lidar: Some(info),
         rail: None,
         notes: None,
+        captured_utc: None,
         motion: Motion::StopAndGo,
         rail_track: None,
         stops: vec![Stop {

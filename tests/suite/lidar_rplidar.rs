@@ -188,6 +188,7 @@ fn ferdinand_session_decodes_to_the_documented_values() {
         (0x12, 0x34, 0x56, 0x78)
     );
     assert_eq!(info.serial_hex(), "9ABCDEF0123456789ABCDEF012345678");
+    assert_eq!(info.firmware_text(), "86.52");
     assert_eq!(info.series(), Some("A1"));
     let Ok(Event::Health(h)) = out[3] else {
         panic!("{:?}", out[3])

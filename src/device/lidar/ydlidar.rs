@@ -659,6 +659,24 @@ pub fn angle_word(vendor_deg: f64) -> u16 {
     ((q6 << 1) | 1) as u16
 }
 
+/// The bytes that ask for the device info: `A5 90` (answered while idle; an X2 that
+/// streams by itself ignores it, and prints its info only at power-up).
+pub fn info_command() -> [u8; 2] {
+    [CMD_SYNC, CMD_GET_INFO]
+}
+
+/// The firmware version as the YDLIDAR SDK prints it, "major.minor" (`1.3`).
+pub fn firmware_text(info: &YdDeviceInfo) -> String {
+    format!("{}.{}", info.firmware_major, info.firmware_minor)
+}
+
+/// The serial number as the YDLIDAR SDK prints it: each byte in hex without padding
+/// (`%01X`); the units' bytes are the digits 0-9, so this reads as the number on the label
+/// (`2020080400011111`).
+pub fn serial_text(info: &YdDeviceInfo) -> String {
+    info.serial.iter().map(|b| format!("{b:X}")).collect()
+}
+
 /// The bytes that start a scan: `A5 60` (an X2 that streams by itself ignores it).
 pub fn start_command() -> [u8; 2] {
     [CMD_SYNC, CMD_SCAN]
@@ -917,6 +935,20 @@ mod tests {
             0xAA, 0x55, 0x01, 0x01, 0x53, 0xAE, 0x53, 0xAE, 0xAB, 0x54, 0x00, 0x00,
         ];
         assert_eq!(check_code(&b, SampleWidth::Plain), 0x54AB);
+    }
+
+    #[test]
+    fn device_info_reads_as_the_sdk_prints_it() {
+        // The SDK README's S2Pro: "Firmware version: 1.3", "Serial: 2020080400011111".
+        let mut payload = [0u8; INFO_LEN];
+        payload[..4].copy_from_slice(&[4, 3, 1, 3]);
+        for (b, d) in payload[4..].iter_mut().zip(b"2020080400011111") {
+            *b = d - b'0';
+        }
+        let info = YdDeviceInfo::parse(payload);
+        assert_eq!(firmware_text(&info), "1.3");
+        assert_eq!(serial_text(&info), "2020080400011111");
+        assert_eq!(info_command(), [0xA5, 0x90]);
     }
 
     #[test]

@@ -14,6 +14,9 @@
 //! finite is an invalid return (0). The rail position is `--rail-unit` (default m, SI as ROS
 //! uses) times the sample, in mm.
 //!
+//! Capture time. The session's `captured_utc` is the first message's log time (the
+//! recorder's system clock), left out when that is before 2000 (a simulated clock).
+//!
 //! Motion. A scan is *still* when the rail, interpolated over the scan's returns and every
 //! sample within them, moves less than the standstill tolerance. Stop-and-go: consecutive
 //! still scans at one position (within the tolerance) form a stop at their mean position;
@@ -313,6 +316,18 @@ fn rail_range(samples: &[(f64, f64)], t0: f64, t1: f64) -> Option<(f64, f64)> {
     Some(inside.fold((a.min(b), a.max(b)), |(lo, hi), x| (lo.min(x), hi.max(x))))
 }
 
+/// Log times before this (2000-01-01T00:00:00Z, Unix seconds) are no wall-clock time.
+const EARLIEST_WALL_CLOCK_S: u64 = 946_684_800;
+
+/// When the recording began: the first kept message's log time, as RFC 3339 UTC. rosbag2
+/// logs the recorder's system time; a bag recorded on a simulated clock (`use_sim_time`)
+/// has times near 0, which are no date, and gives `None`.
+fn recorded_utc(bag: &Bag) -> Option<String> {
+    let first_s = bag.messages.first()?.log_time_ns / 1_000_000_000;
+    (first_s >= EARLIEST_WALL_CLOCK_S)
+        .then(|| crate::report::format_rfc3339(i64::try_from(first_s).unwrap_or(i64::MAX)))
+}
+
 /// The bag's scans and rail topic as a session.
 ///
 /// # Errors
@@ -470,6 +485,7 @@ pub fn import(bag: &Bag, opts: &ImportOptions) -> Result<(Session, ImportSummary
             "imported from a rosbag2 recording: {} and {}",
             opts.scan_topic, opts.rail_topic
         )),
+        captured_utc: recorded_utc(bag),
         motion,
         rail_track: (motion == Motion::Continuous).then(|| RailTrack {
             t_s: rail.iter().map(|s| s.0 - origin).collect(),
@@ -478,4 +494,34 @@ pub fn import(bag: &Bag, opts: &ImportOptions) -> Result<(Session, ImportSummary
         stops,
     };
     Ok((session, summary))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::files::ros::bag::BagMessage;
+
+    fn bag_at(log_time_ns: u64) -> Bag {
+        Bag {
+            topics: Vec::new(),
+            messages: vec![BagMessage {
+                topic: 0,
+                log_time_ns,
+                data: Vec::new(),
+            }],
+        }
+    }
+
+    #[test]
+    fn the_recording_time_is_the_first_log_time_on_a_wall_clock_only() {
+        // 2026-12-18T16:20:05.5Z in ns.
+        let ns = 1_797_610_805_500_000_000;
+        assert_eq!(
+            recorded_utc(&bag_at(ns)).as_deref(),
+            Some("2026-12-18T16:20:05Z")
+        );
+        // A simulated clock (100 s after its start) is no date.
+        assert_eq!(recorded_utc(&bag_at(100_002_000_000)), None);
+        assert_eq!(recorded_utc(&Bag::default()), None);
+    }
 }

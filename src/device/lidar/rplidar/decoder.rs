@@ -443,6 +443,12 @@ impl DeviceInfo {
         out
     }
 
+    /// Firmware version as the Slamtec SDK prints it, "major.minor" with two minor
+    /// digits (`1.29`, `1.05`).
+    pub fn firmware_text(&self) -> String {
+        format!("{}.{:02}", self.firmware_major, self.firmware_minor)
+    }
+
     /// Serial number as 32 upper-case hex digits (the SDK's order).
     pub fn serial_hex(&self) -> String {
         self.serial.iter().map(|b| format!("{b:02X}")).collect()
