@@ -46,4 +46,5 @@ mod solver_props;
 mod sphere_find_props;
 mod sphere_find_samples;
 mod sphere_find_sim;
+mod ui_settings_paths;
 mod ui_workbench;
