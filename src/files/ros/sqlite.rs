@@ -18,7 +18,7 @@ use std::borrow::Cow;
 use std::path::Path;
 
 use rusqlite::types::ValueRef;
-use rusqlite::{Connection, MAIN_DB, OpenFlags};
+use rusqlite::{Connection, MAIN_DB, OpenFlags, Row};
 
 use super::bag::BagBuilder;
 
@@ -125,37 +125,64 @@ fn text<'a>(v: ValueRef<'a>, at: &str, col: &str) -> Result<&'a str, String> {
     }
 }
 
+/// Column `i` of a row of `table`.
+fn value<'r>(row: &'r Row<'_>, i: usize, table: &str) -> Result<ValueRef<'r>, String> {
+    row.get_ref(i).map_err(|e| format!("table {table}: {e}"))
+}
+
+/// Runs `sql` on `table` and calls `each` with every row and where it is ("table T,
+/// row N", N the row's `rowid`, which `sql` selects as column `rowid_at`).
+fn each_row(
+    conn: &Connection,
+    table: &str,
+    sql: &str,
+    rowid_at: usize,
+    mut each: impl FnMut(&Row<'_>, &str) -> Result<(), String>,
+) -> Result<(), String> {
+    let fail = |e: rusqlite::Error| format!("table {table}: {e}");
+    let mut stmt = conn.prepare(sql).map_err(fail)?;
+    let mut rows = stmt.query([]).map_err(fail)?;
+    while let Some(row) = rows.next().map_err(fail)? {
+        let rowid = integer(
+            value(row, rowid_at, table)?,
+            &format!("table {table}"),
+            "rowid",
+        )?;
+        each(row, &format!("table {table}, row {rowid}"))?;
+    }
+    Ok(())
+}
+
 /// Reads the `topics` table into `out`; the builder index of each topic id.
 fn read_topics(conn: &Connection, out: &mut BagBuilder<'_>) -> Result<Vec<(i64, usize)>, String> {
     let cols = columns(conn, "topics")?;
-    let id = column(&cols, "topics", "id")?;
-    let name = column(&cols, "topics", "name")?;
-    let type_col = column(&cols, "topics", "type")?;
+    // Column 0 is the rowid; the table's own columns follow.
+    let id = column(&cols, "topics", "id")? + 1;
+    let name = column(&cols, "topics", "name")? + 1;
+    let type_col = column(&cols, "topics", "type")? + 1;
     let format = cols.iter().position(|c| c == "serialization_format");
-    let mut stmt = conn
-        .prepare("SELECT rowid, * FROM topics")
-        .map_err(|e| format!("table topics: {e}"))?;
-    let mut rows = stmt.query([]).map_err(|e| format!("table topics: {e}"))?;
     let mut topics = Vec::new();
-    while let Some(row) = rows.next().map_err(|e| format!("table topics: {e}"))? {
-        // Column 0 is the rowid; the table's own columns follow.
-        let value = |i: usize| row.get_ref(i).map_err(|e| format!("table topics: {e}"));
-        let at = format!(
-            "table topics, row {}",
-            integer(value(0)?, "table topics", "rowid")?
-        );
-        let topic_id = integer(value(id + 1)?, &at, "id")?;
-        let topic_name = text(value(name + 1)?, &at, "name")?;
-        let type_name = text(value(type_col + 1)?, &at, "type")?;
-        let encoding = match format {
-            Some(f) => text(value(f + 1)?, &at, "serialization_format")?,
-            None => "",
-        };
-        if topics.iter().any(|&(t, _)| t == topic_id) {
-            return Err(format!("{at}: id {topic_id} is used by an earlier row too"));
-        }
-        topics.push((topic_id, out.topic(topic_name, type_name, encoding)));
-    }
+    each_row(
+        conn,
+        "topics",
+        "SELECT rowid, * FROM topics",
+        0,
+        |row, at| {
+            let get = |i| value(row, i, "topics");
+            let topic_id = integer(get(id)?, at, "id")?;
+            let topic_name = text(get(name)?, at, "name")?;
+            let type_name = text(get(type_col)?, at, "type")?;
+            let encoding = match format {
+                Some(f) => text(get(f + 1)?, at, "serialization_format")?,
+                None => "",
+            };
+            if topics.iter().any(|&(t, _)| t == topic_id) {
+                return Err(format!("{at}: id {topic_id} is used by an earlier row too"));
+            }
+            topics.push((topic_id, out.topic(topic_name, type_name, encoding)));
+            Ok(())
+        },
+    )?;
     Ok(topics)
 }
 
@@ -177,51 +204,38 @@ fn read_messages(
             .ok_or_else(|| format!("{at}: topic_id {topic_id} is not in table topics"))
     };
     // Counts per topic id (the first row of each names a bad topic_id).
-    let mut stmt = conn
-        .prepare("SELECT topic_id, COUNT(*), MIN(rowid) FROM messages GROUP BY topic_id")
-        .map_err(|e| format!("table messages: {e}"))?;
-    let mut rows = stmt.query([]).map_err(|e| format!("table messages: {e}"))?;
+    let counts = "SELECT topic_id, COUNT(*), MIN(rowid) FROM messages GROUP BY topic_id";
     let mut kept_ids = Vec::new();
-    while let Some(row) = rows.next().map_err(|e| format!("table messages: {e}"))? {
-        let value = |i: usize| row.get_ref(i).map_err(|e| format!("table messages: {e}"));
-        let first = integer(value(2)?, "table messages", "rowid")?;
-        let at = format!("table messages, row {first}");
-        let topic_id = integer(value(0)?, &at, "topic_id")?;
-        let count = integer(value(1)?, &at, "COUNT(*)")?;
-        let index = index_of(topic_id, &at)?;
+    each_row(conn, "messages", counts, 2, |row, at| {
+        let topic_id = integer(value(row, 0, "messages")?, at, "topic_id")?;
+        let count = integer(value(row, 1, "messages")?, at, "COUNT(*)")?;
+        let index = index_of(topic_id, at)?;
         if out.keeps(index) {
             kept_ids.push(topic_id);
         } else {
             out.count_unread(index, usize::try_from(count).unwrap_or(0));
         }
-    }
+        Ok(())
+    })?;
     if kept_ids.is_empty() {
         return Ok(());
     }
     let ids: Vec<String> = kept_ids.iter().map(i64::to_string).collect();
-    let mut stmt = conn
-        .prepare(&format!(
-            "SELECT rowid, topic_id, timestamp, data FROM messages WHERE topic_id IN ({})",
-            ids.join(", ")
-        ))
-        .map_err(|e| format!("table messages: {e}"))?;
-    let mut rows = stmt.query([]).map_err(|e| format!("table messages: {e}"))?;
-    while let Some(row) = rows.next().map_err(|e| format!("table messages: {e}"))? {
-        let value = |i: usize| row.get_ref(i).map_err(|e| format!("table messages: {e}"));
-        let at = format!(
-            "table messages, row {}",
-            integer(value(0)?, "table messages", "rowid")?
-        );
-        let index = index_of(integer(value(1)?, &at, "topic_id")?, &at)?;
-        let timestamp = integer(value(2)?, &at, "timestamp")?;
+    let kept = format!(
+        "SELECT rowid, topic_id, timestamp, data FROM messages WHERE topic_id IN ({})",
+        ids.join(", ")
+    );
+    each_row(conn, "messages", &kept, 0, |row, at| {
+        let get = |i| value(row, i, "messages");
+        let index = index_of(integer(get(1)?, at, "topic_id")?, at)?;
+        let timestamp = integer(get(2)?, at, "timestamp")?;
         let log_time_ns = u64::try_from(timestamp)
             .map_err(|_| format!("{at}: timestamp {timestamp} is negative"))?;
-        let data = match value(3)? {
+        let data = match get(3)? {
             ValueRef::Blob(b) => b,
             other => return Err(format!("{at}: data is {}, not a blob", class(other))),
         };
         out.push(index, log_time_ns, Cow::Borrowed(data))
-            .map_err(|e| format!("{at}: {e}"))?;
-    }
-    Ok(())
+            .map_err(|e| format!("{at}: {e}"))
+    })
 }
