@@ -24,7 +24,9 @@ use crate::solver::measure::{Measurement, PARALLEL_TOLERANCE_DEG, Sigma};
 use crate::solver::solution::{MIN_POINTS_PER_STOP, StopResidual};
 use crate::solver::sphere_find::SphereDetection;
 
-pub use time::{civil_from_days, days_from_civil, format_rfc3339, format_utc, unix_now, utc_now};
+pub use time::{
+    civil_from_days, days_from_civil, format_rfc3339, format_utc, rfc3339_now, unix_now, utc_now,
+};
 
 use svg::{Axis, COLOURS, Chart, EXCLUDED, Swatch};
 
@@ -447,6 +449,9 @@ fn setup_section(out: &mut String, input: &ReportInput<'_>, rows: &[StopRow<'_>]
     out.push_str(tr!(
         "<h2 id=\"setup\">Setup and conventions</h2>\n<table class=\"kv\">\n"
     ));
+    if let Some(when) = &s.captured_utc {
+        kv(out, tr!("captured"), &escape_html(when));
+    }
     if let Some(l) = &s.lidar {
         let mut text = escape_html(l.model.as_deref().unwrap_or(tr!("unnamed")));
         if let Some(q) = l.range_resolution_mm {

@@ -47,4 +47,5 @@ mod sphere_find_props;
 mod sphere_find_samples;
 mod sphere_find_sim;
 mod ui_chinese;
+mod ui_settings_paths;
 mod ui_workbench;
