@@ -150,7 +150,7 @@ fn port_picker(ui: &mut Ui, id: &str, port: &mut String, ports: &[PortListing]) 
         })
         .response
         .widget_info(|| {
-            egui::WidgetInfo::labeled(egui::WidgetType::ComboBox, true, tr!("serial ports"))
+            egui::WidgetInfo::labeled(egui::Role::ComboBox, true, tr!("serial ports"))
         });
 }
 
