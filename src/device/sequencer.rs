@@ -65,6 +65,7 @@
 //! assert_eq!(session.stops.len(), 3);
 //! ```
 
+use crate::i18n::tr;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender, TryRecvError, TrySendError};
@@ -603,7 +604,7 @@ impl Run {
         };
         let outcome = match (self.compact(), outcome) {
             (Ok(()), o) => o,
-            (Err(e), Outcome::Failed(m)) => Outcome::Failed(format!("{m}; and {e}")),
+            (Err(e), Outcome::Failed(m)) => Outcome::Failed(tr!("{m}; and {e}")),
             (Err(e), _) => Outcome::Failed(e),
         };
         let stops_in_file = self.session.as_ref().map_or(0, |s| s.stops.len());
@@ -633,8 +634,7 @@ impl Run {
         let path = journal.path().to_owned();
         match self.session.as_ref().filter(|s| !s.stops.is_empty()) {
             Some(s) => journal.compact(&self.cfg.out, s).map_err(|e| {
-                format!(
-                    "the session file could not be written ({e}): everything captured is in {}; run the same capture again to fold it in",
+                tr!("the session file could not be written ({e}): everything captured is in {}; run the same capture again to fold it in",
                     path.display()
                 )
             }),
@@ -650,7 +650,7 @@ impl Run {
     fn start_journal(&mut self) -> Result<(), Abort> {
         let session = self.session_mut().clone();
         let journal = files::CaptureJournal::create(&self.cfg.out, &session)
-            .map_err(|e| Abort::Failed(format!("starting the capture journal: {e}")))?;
+            .map_err(|e| Abort::Failed(tr!("starting the capture journal: {e}")))?;
         self.journal = Some(journal);
         Ok(())
     }
@@ -681,19 +681,19 @@ impl Run {
     fn load_existing(&mut self) -> Result<(), Abort> {
         let out = &self.cfg.out;
         match files::recover(out) {
-            Ok(Some(r)) => self.emit(SequencerEvent::Warning(format!(
+            Ok(Some(r)) => self.emit(SequencerEvent::Warning(tr!(
                 "{}: folded in the journal of an interrupted capture ({} stops in the file now{})",
                 out.display(),
                 r.stops,
                 if r.dropped_torn_line {
-                    "; the record being written when it stopped was incomplete and is dropped"
+                    tr!("; the record being written when it stopped was incomplete and is dropped")
                 } else {
                     ""
                 }
             ))),
             Ok(None) => {}
             Err(e) => {
-                return Err(Abort::Failed(format!(
+                return Err(Abort::Failed(tr!(
                     "cannot fold in the journal of an interrupted capture: {e}"
                 )));
             }
@@ -702,20 +702,20 @@ impl Run {
             return Ok(());
         }
         let loaded = files::read_session(out).map_err(|e| {
-            Abort::Failed(format!(
+            Abort::Failed(tr!(
                 "cannot continue the existing session (move it away to start afresh): {e}"
             ))
         })?;
         if let (Some(a), Some(b)) = (loaded.session.sphere_radius_mm, self.cfg.sphere_radius_mm)
             && (a - b).abs() > 1e-9
         {
-            return Err(Abort::Failed(format!(
+            return Err(Abort::Failed(tr!(
                 "{}: the existing session has sphere radius {a} mm, this capture {b} mm: use another --out",
                 out.display()
             )));
         }
         if loaded.session.rail_toward != self.cfg.rail_toward {
-            return Err(Abort::Failed(format!(
+            return Err(Abort::Failed(tr!(
                 "{}: the existing session has rail_toward {}, this capture {}",
                 out.display(),
                 loaded.session.rail_toward.as_str(),
@@ -737,7 +737,7 @@ impl Run {
     fn run_plan(&mut self) -> Result<(), Abort> {
         if let Some(dir) = self.cfg.out.parent().filter(|d| !d.as_os_str().is_empty()) {
             std::fs::create_dir_all(dir)
-                .map_err(|e| Abort::Failed(format!("cannot create {}: {e}", dir.display())))?;
+                .map_err(|e| Abort::Failed(tr!("cannot create {}: {e}", dir.display())))?;
         }
         self.load_existing()?;
         if let Some(sweep) = self.cfg.plan.sweep.clone() {
@@ -773,9 +773,7 @@ impl Run {
             let (rail_mm, unsteady, scans) = self.capture_stop(i, target)?;
             let empty = scans.iter().filter(|s| s.valid_count() == 0).count();
             if let Some(w) = empty_revolutions_warning(empty, scans.len()) {
-                self.emit(SequencerEvent::Warning(format!(
-                    "stop at {rail_mm} mm: {w}"
-                )));
+                self.emit(SequencerEvent::Warning(tr!("stop at {rail_mm} mm: {w}")));
             }
             let (stops_in_file, stop) = self.append_and_save(rail_mm, scans)?;
             done_now += 1;
@@ -822,7 +820,7 @@ impl Run {
         if let Some(j) = self.journal.as_mut() {
             // Not on disk: do not pretend it is.
             j.append_stop(&stop)
-                .map_err(|e| Abort::Failed(format!("saving the stop: {e}")))?;
+                .map_err(|e| Abort::Failed(tr!("saving the stop: {e}")))?;
         }
         let session = self.session_mut();
         session.stops.push(stop.clone());
@@ -840,7 +838,7 @@ impl Run {
         ) {
             self.poll_commands()?;
             if clock.now_s() - t0 > self.cfg.plan.move_timeout_s {
-                return Err(Abort::Failed(format!(
+                return Err(Abort::Failed(tr!(
                     "the rail was still moving after {} s before the first stop",
                     self.cfg.plan.move_timeout_s
                 )));
@@ -913,7 +911,7 @@ impl Run {
                     }
                     Ok(LidarEvent::Health(h)) => {
                         if h.dropped_revolutions > self.last_dropped {
-                            self.emit(SequencerEvent::Warning(format!(
+                            self.emit(SequencerEvent::Warning(tr!(
                                 "{} lidar revolutions dropped (capture thread behind)",
                                 h.dropped_revolutions - self.last_dropped
                             )));
@@ -921,14 +919,14 @@ impl Run {
                         }
                     }
                     Ok(LidarEvent::Disconnected(why)) => {
-                        return Err(Abort::Failed(format!(
+                        return Err(Abort::Failed(tr!(
                             "the lidar was disconnected ({why}); the captured stops are saved, run the same capture again to continue"
                         )));
                     }
                     Err(TryRecvError::Empty) => break,
                     Err(TryRecvError::Disconnected) => {
                         return Err(Abort::Failed(
-                            "the lidar thread ended; the captured stops are saved".into(),
+                            tr!("the lidar thread ended; the captured stops are saved").into(),
                         ));
                     }
                 }
@@ -944,31 +942,29 @@ impl Run {
                         error,
                     }) => {
                         // The operator can retype: the prompt stays open.
-                        self.emit(SequencerEvent::Warning(format!(
+                        self.emit(SequencerEvent::Warning(tr!(
                             "position {p:?} not accepted: {error}"
                         )));
                     }
                     Ok(RailHandleEvent::Refused { command, error }) => {
-                        return Err(Abort::Failed(format!(
-                            "the rail refused {command:?}: {error}"
-                        )));
+                        return Err(Abort::Failed(tr!("the rail refused {command:?}: {error}")));
                     }
                     Ok(RailHandleEvent::Disconnected(why)) => {
-                        return Err(Abort::Failed(format!(
+                        return Err(Abort::Failed(tr!(
                             "the rail was disconnected ({why}); the captured stops are saved, run the same capture again to continue"
                         )));
                     }
                     Err(TryRecvError::Empty) => break,
                     Err(TryRecvError::Disconnected) => {
                         return Err(Abort::Failed(
-                            "the rail thread ended; the captured stops are saved".into(),
+                            tr!("the rail thread ended; the captured stops are saved").into(),
                         ));
                     }
                 }
             }
             for ev in &rail_events {
                 if let RailEvent::Alarm { code, message } = ev {
-                    return Err(Abort::Failed(format!("rail alarm {code}: {message}")));
+                    return Err(Abort::Failed(tr!("rail alarm {code}: {message}")));
                 }
             }
             if any || Instant::now() >= deadline {
@@ -1034,9 +1030,10 @@ impl Run {
                 break Some(r);
             }
             if clock.now_s() - t_steady > plan.steady_timeout_s {
-                return Err(Abort::Failed(format!(
+                return Err(Abort::Failed(tr!(
                     "the scans at {rail_mm} mm did not become steady within {} s (median |Δrange| between revolutions above {} mm): is something moving in the scene?",
-                    plan.steady_timeout_s, plan.steady_tolerance_mm
+                    plan.steady_timeout_s,
+                    plan.steady_tolerance_mm
                 )));
             }
         };
@@ -1080,10 +1077,10 @@ impl Run {
                         target_mm: t,
                         error,
                     } => {
-                        return Err(Abort::Failed(format!("the move to {t} mm failed: {error}")));
+                        return Err(Abort::Failed(tr!("the move to {t} mm failed: {error}")));
                     }
                     RailEvent::Error(e) => {
-                        return Err(Abort::Failed(format!("rail: {e}")));
+                        return Err(Abort::Failed(tr!("rail: {e}")));
                     }
                     RailEvent::AwaitingOperator { target_mm: t } => {
                         self.emit(SequencerEvent::OperatorPrompt { target_mm: t });
@@ -1092,7 +1089,7 @@ impl Run {
                 }
             }
             if clock.now_s() - t_move > timeout_s {
-                return Err(Abort::Failed(format!(
+                return Err(Abort::Failed(tr!(
                     "the move to {target_mm} mm did not finish within {timeout_s} s (rail {})",
                     self.rail.status().state
                 )));
@@ -1117,7 +1114,7 @@ impl Run {
     fn check_rail_still(&self, target_mm: f64) -> Result<(), Abort> {
         match self.rail.status().state {
             RailState::Idle => Ok(()),
-            s => Err(Abort::Failed(format!(
+            s => Err(Abort::Failed(tr!(
                 "the rail left idle ({s}) while capturing at {target_mm} mm"
             ))),
         }
@@ -1133,7 +1130,7 @@ impl Run {
                 return Ok(std::mem::take(&mut self.recent));
             }
             if clock.now_s() - *last_rev_s > self.cfg.plan.revolution_timeout_s {
-                return Err(Abort::Failed(format!(
+                return Err(Abort::Failed(tr!(
                     "no revolution from the lidar for {} s",
                     self.cfg.plan.revolution_timeout_s
                 )));

@@ -78,9 +78,15 @@ impl<C: Send + 'static, E: Send + 'static, R: Send + 'static> Worker<C, E, R> {
             events: event_tx,
             cancel: Arc::clone(&cancel),
         };
+        // What the thread reports in words is in the language of the thread that started it
+        // (the workbench's, or the command line's English).
+        let language = crate::i18n::language();
         let join = std::thread::Builder::new()
             .name(name.into())
-            .spawn(move || body(ends))?;
+            .spawn(move || {
+                crate::i18n::set_language(language);
+                body(ends)
+            })?;
         Ok(Self {
             name,
             cmd_tx: Some(cmd_tx),
@@ -198,6 +204,18 @@ mod tests {
         w.send(3).expect("queued");
         assert_eq!(w.recv_timeout(Duration::from_secs(5)), Ok(6));
         assert_eq!(w.shutdown(), Some(3));
+    }
+
+    #[test]
+    fn the_thread_speaks_the_language_of_the_thread_that_started_it() {
+        use crate::i18n::{Language, language, with_language};
+        for lang in Language::ALL {
+            let w: Worker<(), (), Language> = with_language(lang, || {
+                Worker::spawn("speaker", 1, 1, |_: WorkerEnds<(), ()>| language())
+            })
+            .expect("spawn");
+            assert_eq!(w.shutdown(), Some(lang));
+        }
     }
 
     #[test]

@@ -149,9 +149,7 @@ fn port_picker(ui: &mut Ui, id: &str, port: &mut String, ports: &[PortListing]) 
             }
         })
         .response
-        .widget_info(|| {
-            egui::WidgetInfo::labeled(egui::Role::ComboBox, true, tr!("serial ports"))
-        });
+        .widget_info(|| egui::WidgetInfo::labeled(egui::Role::ComboBox, true, tr!("serial ports")));
 }
 
 /// A baud-rate field, at least `min_baud`.

@@ -25,6 +25,7 @@
 //! ([`completed_passes`]): a pass counts when the rail went from one end to the other. An
 //! interrupted pass is swept again from its start; what it recorded stays in the file.
 
+use crate::i18n::tr;
 use std::collections::VecDeque;
 use std::sync::Arc;
 use std::time::Instant;
@@ -267,7 +268,7 @@ impl Run {
         if let Some(s) = &self.session
             && s.motion != Motion::Continuous
         {
-            return Err(Abort::Failed(format!(
+            return Err(Abort::Failed(tr!(
                 "{} is a stop-and-go session: record the continuous capture into another --out",
                 self.cfg.out.display()
             )));
@@ -354,7 +355,7 @@ impl Run {
                     break;
                 }
                 if clock.now_s() - t0 > budget_s {
-                    return Err(Abort::Failed(format!(
+                    return Err(Abort::Failed(tr!(
                         "the sweep to {target_mm} mm at {feed} mm/min did not finish within {budget_s:.0} s (rail {})",
                         self.rail.status().state
                     )));
@@ -373,7 +374,7 @@ impl Run {
         // Revolutions that began before the first report are the recording's start, not a
         // loss; one still waiting at the end is.
         if !rec.pending.is_empty() {
-            self.emit(SequencerEvent::Warning(format!(
+            self.emit(SequencerEvent::Warning(tr!(
                 "the last {} revolution(s) were not kept: no rail report came after them",
                 rec.pending.len()
             )));
@@ -453,11 +454,11 @@ impl Run {
                     done = true;
                 }
                 RailEvent::MoveFailed { target_mm, error } => {
-                    return Err(Abort::Failed(format!(
+                    return Err(Abort::Failed(tr!(
                         "the sweep to {target_mm} mm failed: {error}"
                     )));
                 }
-                RailEvent::Error(e) => return Err(Abort::Failed(format!("rail: {e}"))),
+                RailEvent::Error(e) => return Err(Abort::Failed(tr!("rail: {e}"))),
                 _ => {}
             }
         }
@@ -489,7 +490,7 @@ impl Run {
                 if !rec.warned_untimed {
                     rec.warned_untimed = true;
                     self.emit(SequencerEvent::Warning(
-                        "the lidar gives no time per return: times are taken from each revolution's receipt, spread over one revolution (less accurate)".into(),
+                        tr!("the lidar gives no time per return: times are taken from each revolution's receipt, spread over one revolution (less accurate)").into(),
                     ));
                 }
                 let end = clock.at_s(r.received);
@@ -569,7 +570,7 @@ impl Run {
         let (t_s, rail_mm): (Vec<f64>, Vec<f64>) = rec.new_track.drain(..).unzip();
         if let Some(j) = self.journal.as_mut() {
             j.append_track(&t_s, &rail_mm)
-                .map_err(|e| Abort::Failed(format!("saving the rail track: {e}")))?;
+                .map_err(|e| Abort::Failed(tr!("saving the rail track: {e}")))?;
         }
         let track = self
             .session_mut()
