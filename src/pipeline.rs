@@ -224,3 +224,23 @@ pub fn solve_continuous(
     };
     continuous::solve_continuous(data, &co, observer)
 }
+
+/// Every valid return of `session` in the frame of stop 0 with direction `v`, as cloud
+/// points: each stop at its rail position, or each return of a sweep at its own position
+/// on the rail track, shifted by the calibration's `time_offset` (eq. 8; the CLI's
+/// `assemble` and the workbench's exports).
+///
+/// # Errors
+/// A sweep whose returns cannot be placed (no track, a time outside it), in words.
+pub fn assembled_cloud(
+    session: &Session,
+    direction: &nalgebra::Vector3<f64>,
+    time_offset: Option<&crate::model::TimeOffset>,
+) -> Result<Vec<crate::files::ply::PlyPoint>, crate::solver::assemble::PlacementError> {
+    use crate::solver::assemble::{Placement, assemble_placed, placed_returns};
+    let placement = Placement::with_calibration(session, time_offset)
+        .and_then(|p| placed_returns(&session.stops, &p))?;
+    Ok(crate::files::ply::ply_points(&assemble_placed(
+        &placement, direction,
+    )))
+}

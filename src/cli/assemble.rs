@@ -12,7 +12,6 @@ use nalgebra::Vector3;
 use super::{CliError, Output, write_report};
 use crate::files;
 use crate::files::pcd::{LengthUnit, PcdEncoding};
-use crate::solver::assemble::{Placement, assemble_placed, placed_returns};
 
 /// Arguments of `railcal assemble`.
 #[derive(Debug, Args)]
@@ -99,11 +98,8 @@ pub fn run(args: &AssembleArgs, io: &mut Output<'_>) -> Result<(), CliError> {
     let [x, y, z] = calib.direction;
     let v = Vector3::new(x, y, z);
     let session = &loaded.session;
-    let placement = Placement::with_calibration(session, calib.time_offset.as_ref())
-        .and_then(|p| placed_returns(&session.stops, &p))
+    let points = crate::pipeline::assembled_cloud(session, &v, calib.time_offset.as_ref())
         .map_err(|e| CliError::Input(format!("{}: {e}", loaded.source)))?;
-    let cloud = assemble_placed(&placement, &v);
-    let points = files::ply::ply_points(&cloud);
     let encoding = if args.binary { "binary" } else { "ASCII" };
     let kind = match args.cloud_format() {
         CloudFormat::Ply => {

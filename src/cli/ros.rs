@@ -49,11 +49,9 @@ pub fn run(args: &ExportRosArgs, io: &mut Output<'_>) -> Result<(), CliError> {
     }
     if let Some(path) = &args.session {
         let loaded = files::read_session(path)?;
-        let travel = loaded.session.travel_mm();
-        let lo = travel.iter().copied().fold(f64::INFINITY, f64::min);
-        let hi = travel.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-        spec.travel_mm = (lo.min(0.0), hi.max(0.0));
-        spec.rail_zero_mm = loaded.session.stops.first().map(|s| s.rail_mm);
+        let from_session = JointSpec::for_session(&loaded.session);
+        spec.travel_mm = from_session.travel_mm;
+        spec.rail_zero_mm = from_session.rail_zero_mm;
     }
     for (flag, name) in [
         ("--rail-frame", &args.rail_frame),

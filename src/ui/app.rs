@@ -9,7 +9,7 @@ use std::time::Instant;
 use egui::{Key, KeyboardShortcut, Modifiers, Ui};
 
 use super::connect::ConnectPanel;
-use super::document::{Analysis, Document, SolveRun};
+use super::document::{Analysis, CloudFile, Document, SolveRun};
 use super::files_panel::FilesPanel;
 use super::jobs::{JobSlot, Reporter, Spawner};
 use super::live::LiveScan;
@@ -328,7 +328,8 @@ impl Workbench {
             FileAction::Open => self.open_path(path),
             FileAction::SaveSession => self.save_session_to(path),
             FileAction::ExportCalibration => self.export_calibration_to(path),
-            FileAction::ExportPly => self.export_ply_to(path),
+            FileAction::ExportCloud(format) => self.export_cloud_to(path, format),
+            FileAction::ExportUrdf => self.export_urdf_to(path),
             FileAction::Report => self.write_report_to(path),
         }
     }
@@ -447,9 +448,9 @@ impl Workbench {
         });
     }
 
-    /// Writes the session assembled with the best solution's v as a binary PLY cloud, on
-    /// the file thread.
-    pub fn export_ply_to(&mut self, path: &Path) {
+    /// Writes the session assembled with the best solution (v, and a sweep's time offset)
+    /// as a cloud file, on the file thread.
+    pub fn export_cloud_to(&mut self, path: &Path, format: CloudFile) {
         let (Some(doc), Some(run)) = (self.doc.as_ref(), self.analysis.best()) else {
             self.say(
                 Level::Warning,
@@ -458,15 +459,44 @@ impl Workbench {
             return;
         };
         let v = run.solution.direction;
+        let time_offset = run.time_offset;
         let session = Arc::clone(&doc.session);
         let path = path.to_path_buf();
         self.file_job(move || {
             FileDone::Wrote(
-                match super::document::export_ply(&path, &session, &v, true) {
+                match super::document::export_cloud(
+                    &path,
+                    &session,
+                    &v,
+                    time_offset.as_ref(),
+                    format,
+                ) {
                     Ok(n) => Ok(tr!("{n} points written to {}", path.display())),
                     Err(e) => Err(tr!("cloud not written: {e}")),
                 },
             )
+        });
+    }
+
+    /// Writes the best solution as a URDF prismatic joint (`railcal export-ros --urdf`),
+    /// its travel the session's, on the file thread.
+    pub fn export_urdf_to(&mut self, path: &Path) {
+        let (Some(doc), Some(run)) = (self.doc.as_ref(), self.analysis.best()) else {
+            self.say(
+                Level::Warning,
+                tr!("nothing to export: open a session and solve first"),
+            );
+            return;
+        };
+        let calibration = run.calibration();
+        let spec = files::ros::JointSpec::for_session(&doc.session);
+        let path = path.to_path_buf();
+        self.file_job(move || {
+            let urdf = files::ros::urdf(&calibration, &spec);
+            FileDone::Wrote(match files::write_atomic(&path, urdf.as_bytes()) {
+                Ok(()) => Ok(tr!("URDF joint written to {}", path.display())),
+                Err(e) => Err(tr!("URDF not written: {e}")),
+            })
         });
     }
 
@@ -988,7 +1018,16 @@ impl Workbench {
                     self.ask_path(FileAction::ExportCalibration);
                 }
                 if ui.button(tr!("Export PLY cloud…")).clicked() {
-                    self.ask_path(FileAction::ExportPly);
+                    self.ask_path(FileAction::ExportCloud(CloudFile::Ply));
+                }
+                if ui.button(tr!("Export PCD cloud…")).clicked() {
+                    self.ask_path(FileAction::ExportCloud(CloudFile::Pcd));
+                }
+                if ui.button(tr!("Export PointCloud2 (MCAP)…")).clicked() {
+                    self.ask_path(FileAction::ExportCloud(CloudFile::Mcap));
+                }
+                if ui.button(tr!("Export URDF joint…")).clicked() {
+                    self.ask_path(FileAction::ExportUrdf);
                 }
                 if ui.button(tr!("Write report…")).clicked() {
                     self.ask_path(FileAction::Report);

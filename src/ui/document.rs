@@ -8,11 +8,11 @@ use std::sync::Arc;
 
 use nalgebra::{Point2, Vector3};
 
-use crate::files::ply::{ply_points, write_ply};
+use crate::files::ply::write_ply;
 use crate::files::{self, FileError};
 use crate::model::{Calibration, IterationRecord, Session};
 use crate::solver::Solution;
-use crate::solver::assemble::{assemble, plane_returns};
+use crate::solver::assemble::plane_returns;
 use crate::solver::sphere_find::SphereDetection;
 
 /// The session being worked on.
@@ -176,14 +176,53 @@ pub fn point_residuals(solution: &Solution, points: &[Point2<f64>], travel_mm: f
 ///
 /// # Errors
 /// As [`files::write_ply`].
-pub fn export_ply(
+/// A cloud file the workbench writes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum CloudFile {
+    /// Binary PLY, mm, with intensity.
+    Ply,
+    /// Binary PCD, mm, with intensity (PCL, Open3D).
+    Pcd,
+    /// One ROS 2 sensor_msgs/msg/PointCloud2 in an MCAP file, metres, frame `railcal_stop0`, on
+    /// `/railcal/cloud` (RViz, Foxglove), as `railcal assemble --format mcap`.
+    Mcap,
+}
+
+/// Writes every return, assembled with `direction` (and a sweep's `time_offset`), as a
+/// cloud; the number of points.
+///
+/// # Errors
+/// A sweep whose returns cannot be placed, or the file could not be written.
+pub fn export_cloud(
     path: &Path,
     session: &Session,
     direction: &Vector3<f64>,
-    binary: bool,
-) -> Result<usize, FileError> {
-    let points = ply_points(&assemble(&session.stops, direction));
-    write_ply(path, &points, binary)?;
+    time_offset: Option<&crate::model::TimeOffset>,
+    format: CloudFile,
+) -> Result<usize, String> {
+    let points = crate::pipeline::assembled_cloud(session, direction, time_offset)
+        .map_err(|e| e.to_string())?;
+    let written = match format {
+        CloudFile::Ply => write_ply(path, &points, true),
+        CloudFile::Pcd => crate::files::pcd::write_pcd(
+            path,
+            &points,
+            crate::files::pcd::PcdEncoding::Binary,
+            crate::files::pcd::LengthUnit::Millimetres,
+        ),
+        CloudFile::Mcap => crate::files::ros::pointcloud::write_point_cloud_mcap(
+            path,
+            &points,
+            "/railcal/cloud",
+            "railcal_stop0",
+            crate::files::ros::msgs::Time::from_nanos(
+                std::time::SystemTime::now()
+                    .duration_since(std::time::UNIX_EPOCH)
+                    .map_or(0, |d| u64::try_from(d.as_nanos()).unwrap_or(0)),
+            ),
+        ),
+    };
+    written.map_err(|e| e.to_string())?;
     Ok(points.len())
 }
 

@@ -7,6 +7,7 @@ use std::path::PathBuf;
 
 use egui::Ui;
 
+use super::document::CloudFile;
 use super::panel::{Action, FileAction, Panel, PanelCtx};
 use super::widgets;
 
@@ -110,7 +111,7 @@ impl Panel for FilesPanel {
 }
 
 /// The buttons that ask a file dialog: label, tooltip, action.
-fn dialog_buttons() -> [(&'static str, &'static str, FileAction); 5] {
+fn dialog_buttons() -> [(&'static str, &'static str, FileAction); 8] {
     [
         (
             tr!("Open…"),
@@ -130,7 +131,26 @@ fn dialog_buttons() -> [(&'static str, &'static str, FileAction); 5] {
         (
             tr!("Export PLY…"),
             tr!("Write every return, assembled with the solved v, as a binary PLY cloud."),
-            FileAction::ExportPly,
+            FileAction::ExportCloud(CloudFile::Ply),
+        ),
+        (
+            tr!("Export PCD…"),
+            tr!("The same cloud as a binary PCD file (mm, with intensity) for PCL and Open3D."),
+            FileAction::ExportCloud(CloudFile::Pcd),
+        ),
+        (
+            tr!("Export PointCloud2…"),
+            tr!(
+                "The same cloud as one ROS 2 sensor_msgs/msg/PointCloud2 (m, frame railcal_stop0, topic /railcal/cloud) in an MCAP file that RViz and Foxglove open."
+            ),
+            FileAction::ExportCloud(CloudFile::Mcap),
+        ),
+        (
+            tr!("Export URDF…"),
+            tr!(
+                "The calibration as a URDF prismatic joint: axis v in the lidar frame at stop 0, joint value (rail_mm − rail_mm of stop 0) / 1000 m."
+            ),
+            FileAction::ExportUrdf,
         ),
         (
             tr!("Write report…"),
@@ -143,12 +163,18 @@ fn dialog_buttons() -> [(&'static str, &'static str, FileAction); 5] {
 }
 
 /// The buttons that use the typed path: label, action.
-fn path_buttons() -> [(&'static str, FileAction); 5] {
+fn path_buttons() -> [(&'static str, FileAction); 8] {
     [
         (tr!("Open"), FileAction::Open),
         (tr!("Save session"), FileAction::SaveSession),
         (tr!("Export calibration"), FileAction::ExportCalibration),
-        (tr!("Export PLY"), FileAction::ExportPly),
+        (tr!("Export PLY"), FileAction::ExportCloud(CloudFile::Ply)),
+        (tr!("Export PCD"), FileAction::ExportCloud(CloudFile::Pcd)),
+        (
+            tr!("Export PointCloud2"),
+            FileAction::ExportCloud(CloudFile::Mcap),
+        ),
+        (tr!("Export URDF"), FileAction::ExportUrdf),
         (tr!("Write report"), FileAction::Report),
     ]
 }

@@ -25,8 +25,10 @@ pub enum FileAction {
     SaveSession,
     /// Write the calibration JSON.
     ExportCalibration,
-    /// Write the assembled cloud as PLY.
-    ExportPly,
+    /// Write the assembled cloud (PLY, PCD or PointCloud2 in MCAP).
+    ExportCloud(super::document::CloudFile),
+    /// Write the calibration as a URDF prismatic joint.
+    ExportUrdf,
     /// Write the HTML report.
     Report,
 }

@@ -52,6 +52,7 @@ const KEPT_WORDS: &[&str] = &[
     "Language",
     "English",
     "ROI",
+    "PointCloud2",
     "TF",
     "ROS",
     "USB",

@@ -186,7 +186,8 @@ fn capture_solve_and_exclude_on_the_simulated_rig() {
     let back = railcal::files::read_calibration(&cal).unwrap();
     assert!((back.direction[0] - lib17.direction.x).abs() < 1e-12);
     let ply = dir.path().join("out.ply");
-    h.state_mut().export_ply_to(&ply);
+    h.state_mut()
+        .export_cloud_to(&ply, railcal::ui::document::CloudFile::Ply);
     step_until(&mut h, "the PLY file", |a| !a.is_busy());
     let bytes = std::fs::read(&ply).unwrap();
     assert!(
@@ -195,9 +196,37 @@ fn capture_solve_and_exclude_on_the_simulated_rig() {
             .len()
             > 1000
     );
+    let n = railcal::files::ply::read_ply(&bytes, "out.ply")
+        .unwrap()
+        .len();
+    // The same cloud as PCD and as a PointCloud2 in MCAP, and the URDF joint.
+    use railcal::ui::document::CloudFile;
+    let pcd = dir.path().join("out.pcd");
+    h.state_mut().export_cloud_to(&pcd, CloudFile::Pcd);
+    step_until(&mut h, "the PCD file", |a| !a.is_busy());
+    let pcd_bytes = std::fs::read(&pcd).unwrap();
+    let header = String::from_utf8_lossy(&pcd_bytes[..300.min(pcd_bytes.len())]).to_string();
+    assert!(header.contains(&format!("POINTS {n}\n")), "{header}");
+    assert!(header.contains("DATA binary"), "{header}");
+    let mcap = dir.path().join("out.mcap");
+    h.state_mut().export_cloud_to(&mcap, CloudFile::Mcap);
+    step_until(&mut h, "the MCAP file", |a| !a.is_busy());
+    let bag = railcal::files::ros::bag::read_bag(&mcap, &["/railcal/cloud"]).unwrap();
+    let cloud = railcal::files::ros::msgs::PointCloud2::decode(&bag.messages[0].data).unwrap();
+    assert_eq!(cloud.width as usize, n);
+    assert_eq!(cloud.header.frame_id, "railcal_stop0");
+    let urdf_path = dir.path().join("rail.urdf");
+    h.state_mut().export_urdf_to(&urdf_path);
+    step_until(&mut h, "the URDF file", |a| !a.is_busy());
+    let urdf = std::fs::read_to_string(&urdf_path).unwrap();
+    assert!(urdf.contains("type=\"prismatic\""), "{urdf}");
+    let axis = format!("{:.9}", lib17.direction.x);
+    assert!(urdf.contains(&axis[..8]), "axis v in {urdf}");
     click_tab(&mut h, Tab::Files);
-    // Both exports are in the log (the newest also in the status line).
-    assert!(h.query_all_by_label_contains("written to").count() >= 2);
+    // The exports are in the log (the newest also in the status line).
+    assert!(h.query_all_by_label_contains("written to").count() >= 5);
+    assert!(h.query_by_label("Export URDF…").is_some());
+    assert!(h.query_by_label("Export PCD…").is_some());
 }
 
 #[test]

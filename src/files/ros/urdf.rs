@@ -101,6 +101,20 @@ impl JointSpec {
             velocity_m_s: 0.1,
         }
     }
+
+    /// Default names, the session's travel (from stop 0, widened to hold 0) and its stop-0
+    /// reading as the joint's zero.
+    #[must_use]
+    pub fn for_session(session: &crate::model::Session) -> JointSpec {
+        let travel = session.travel_mm();
+        let lo = travel.iter().copied().fold(f64::INFINITY, f64::min);
+        let hi = travel.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        JointSpec {
+            travel_mm: (lo.min(0.0), hi.max(0.0)),
+            rail_zero_mm: session.stops.first().map(|s| s.rail_mm),
+            ..JointSpec::with_travel(0.0, 0.0)
+        }
+    }
 }
 
 /// Escapes text for an XML attribute or comment (`--` cannot appear in a comment).
