@@ -432,15 +432,7 @@ fn cli_report_of_free_radius_and_paper_calibrations() {
 #[test]
 fn cli_report_in_chinese_translates_the_report_and_keeps_the_numbers() {
     let dir = tempfile::tempdir().unwrap();
-    let calib = dir.path().join("calib.json");
-    let session = data("paper_like.session.json");
-    let (code, _, err) = railcal(&[
-        "solve",
-        session.to_str().unwrap(),
-        "--out",
-        calib.to_str().unwrap(),
-    ]);
-    assert_eq!(code, 0, "{err}");
+    let (session, calib) = solved_paper_like(dir.path());
     let out = dir.path().join("报告.html");
     let (code, stdout, err) = railcal(&[
         "report",

@@ -135,6 +135,15 @@ fn look_at_every_tab(
     }
 }
 
+/// The workbench, headless (its first frame installs the fonts: egui's own and the
+/// bundled CJK subset, never the machine's).
+fn harness(settings: Settings) -> Harness<'static, Workbench> {
+    let app = Workbench::new(settings, None, no_waker());
+    Harness::builder()
+        .with_size([1400.0, 900.0])
+        .build_ui_state(|ui, app: &mut Workbench| app.show(ui), app)
+}
+
 fn step_until(h: &mut Harness<'_, Workbench>, what: &str, done: impl Fn(&Workbench) -> bool) {
     let start = Instant::now();
     while !done(h.state()) {
@@ -158,12 +167,7 @@ fn every_panel_in_chinese_has_every_glyph_and_no_english_left() {
         capture_dir: dir.path().to_path_buf(),
         ..Settings::default()
     };
-    let app = Workbench::new(settings, None, no_waker());
-    let mut h = Harness::builder()
-        .with_size([1400.0, 900.0])
-        .build_ui_state(|ui, app: &mut Workbench| app.show(ui), app);
-    // A bare machine's fonts: no system CJK font.
-    railcal::ui::fonts::install(&h.ctx, false);
+    let mut h = harness(settings);
     h.run_steps(2);
     let (mut missing, mut english) = (BTreeSet::new(), BTreeSet::new());
     look_at_every_tab(&mut h, &mut missing, &mut english);
@@ -223,24 +227,23 @@ fn the_language_menu_switches_the_interface_and_keeps_the_choice() {
         capture_dir: dir.path().to_path_buf(),
         ..Settings::default()
     };
-    let app = Workbench::new(settings, None, no_waker());
-    let mut h = Harness::builder()
-        .with_size([1400.0, 900.0])
-        .build_ui_state(|ui, app: &mut Workbench| app.show(ui), app);
+    let mut h = harness(settings);
     h.run_steps(2);
     assert!(h.query_by_label("Connect devices").is_some());
-    h.get_by_label("语言 Language").click();
-    h.run();
-    h.get_by_label("简体中文").click();
-    h.run_steps(2);
+    choose_language(&mut h, "简体中文");
     assert_eq!(h.state().settings.language, Some(Language::ZhHans));
     assert!(h.query_by_label("Connect devices").is_none());
     let chinese = with_language(Language::ZhHans, || tr!("Connect devices"));
     assert!(h.query_by_label(chinese).is_some());
     // And back.
+    choose_language(&mut h, "English");
+    assert!(h.query_by_label("Connect devices").is_some());
+}
+
+/// Picks `name` in the language menu.
+fn choose_language(h: &mut Harness<'_, Workbench>, name: &str) {
     h.get_by_label("语言 Language").click();
     h.run();
-    h.get_by_label("English").click();
+    h.get_by_label(name).click();
     h.run_steps(2);
-    assert!(h.query_by_label("Connect devices").is_some());
 }
