@@ -479,7 +479,8 @@ impl Workbench {
     }
 
     /// Writes the best solution as a URDF prismatic joint (`railcal export-ros --urdf`),
-    /// its travel the session's, on the file thread.
+    /// its travel the session's, on the file thread, and logs its `static_transform_publisher`
+    /// command.
     pub fn export_urdf_to(&mut self, path: &Path) {
         let (Some(doc), Some(run)) = (self.doc.as_ref(), self.analysis.best()) else {
             self.say(
@@ -493,8 +494,12 @@ impl Workbench {
         let path = path.to_path_buf();
         self.file_job(move || {
             let urdf = files::ros::urdf(&calibration, &spec);
+            let tf = files::ros::static_transform_command(&calibration, &spec);
             FileDone::Wrote(match files::write_atomic(&path, urdf.as_bytes()) {
-                Ok(()) => Ok(tr!("URDF joint written to {}", path.display())),
+                Ok(()) => Ok(tr!(
+                    "URDF joint written to {}; the same rail frame as a static transform: {tf}",
+                    path.display()
+                )),
                 Err(e) => Err(tr!("URDF not written: {e}")),
             })
         });

@@ -222,6 +222,8 @@ fn capture_solve_and_exclude_on_the_simulated_rig() {
     assert!(urdf.contains("type=\"prismatic\""), "{urdf}");
     let axis = format!("{:.9}", lib17.direction.x);
     assert!(urdf.contains(&axis[..8]), "axis v in {urdf}");
+    let said = &h.state().last_status().unwrap().text;
+    assert!(said.contains("static_transform_publisher"), "{said}");
     click_tab(&mut h, Tab::Files);
     // The exports are in the log (the newest also in the status line).
     assert!(h.query_all_by_label_contains("written to").count() >= 5);
