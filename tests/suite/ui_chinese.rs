@@ -5,16 +5,16 @@
 
 use std::collections::BTreeSet;
 use std::path::Path;
-use std::time::{Duration, Instant};
 
 use egui_kittest::Harness;
 use egui_kittest::kittest::{NodeT, Queryable};
 
-use railcal::device::source::no_waker;
 use railcal::i18n::{Language, tr, with_language};
 use railcal::ui::rig_state::RigState;
 use railcal::ui::settings::{MethodSetting, Settings};
 use railcal::ui::{Tab, Workbench};
+
+use crate::common::ui::{harness, step_until};
 
 /// Words that stay as they are in every language: units, product and format names,
 /// symbols' names, key names.
@@ -133,28 +133,6 @@ fn look_at_every_tab(
             }
         }
     }
-}
-
-/// The workbench, headless (its first frame installs the fonts: egui's own and the
-/// bundled CJK subset, never the machine's).
-fn harness(settings: Settings) -> Harness<'static, Workbench> {
-    let app = Workbench::new(settings, None, no_waker());
-    Harness::builder()
-        .with_size([1400.0, 900.0])
-        .build_ui_state(|ui, app: &mut Workbench| app.show(ui), app)
-}
-
-fn step_until(h: &mut Harness<'_, Workbench>, what: &str, done: impl Fn(&Workbench) -> bool) {
-    let start = Instant::now();
-    while !done(h.state()) {
-        assert!(
-            start.elapsed() < Duration::from_secs(60),
-            "timed out waiting for {what}"
-        );
-        h.step();
-        std::thread::sleep(Duration::from_millis(5));
-    }
-    h.step();
 }
 
 #[test]

@@ -4,7 +4,7 @@
 #![allow(clippy::unwrap_used)]
 
 use std::path::Path;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use egui::accesskit::Role;
 use egui_kittest::Harness;
@@ -17,27 +17,7 @@ use railcal::ui::rig_state::RigState;
 use railcal::ui::settings::{CaptureMode, Settings};
 use railcal::ui::{Tab, Workbench};
 
-fn harness(settings: Settings) -> Harness<'static, Workbench> {
-    let app = Workbench::new(settings, None, no_waker());
-    Harness::builder()
-        .with_size([1400.0, 900.0])
-        .build_ui_state(|ui, app: &mut Workbench| app.show(ui), app)
-}
-
-/// Steps frames until `done` holds (workers run on their own threads meanwhile).
-fn step_until(h: &mut Harness<'_, Workbench>, what: &str, done: impl Fn(&Workbench) -> bool) {
-    let start = Instant::now();
-    while !done(h.state()) {
-        assert!(
-            start.elapsed() < Duration::from_secs(60),
-            "timed out waiting for {what}; status: {:?}",
-            h.state().status.iter().map(|s| &s.text).collect::<Vec<_>>()
-        );
-        h.step();
-        std::thread::sleep(Duration::from_millis(5));
-    }
-    h.step();
-}
+use crate::common::ui::{harness, step_until};
 
 fn fast_sim_settings(dir: &Path) -> Settings {
     Settings {
