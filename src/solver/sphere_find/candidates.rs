@@ -362,7 +362,7 @@ pub(crate) struct Consensus {
     pub stops: usize,
     /// Number of stops whose scans see through where the ball would be.
     pub contradicted: usize,
-    /// Every hypothesis found had a constant-radius profile (a pole); this is the best.
+    /// The hypothesis has a constant-radius profile (a pole): no sphere-like one was found.
     pub flat: bool,
     /// Every minimal hypothesis drawn that was not pole-like: (candidate, candidate,
     /// stops supporting it), to measure what chance alignments reach.
@@ -433,11 +433,39 @@ fn distinct_travel(obs: &[CircleObs], tol: f64) -> usize {
     count
 }
 
+/// The score a hypothesis must beat to be taken: the best's, or zero before there is one
+/// (a penalised score at or below zero means the scans contradict the ball at least as
+/// often as candidates support it, whatever else is found).
+fn bar_of(best: &Option<(f64, Hypothesis)>) -> f64 {
+    best.as_ref().map_or(0.0, |b| b.0)
+}
+
+/// The best-scoring hypothesis that the free-space check refuted: reported only when no
+/// other was found, so that the error can say what the scans contradict.
+#[derive(Default)]
+struct Refuted(Option<(f64, Hypothesis)>);
+
+impl Refuted {
+    fn consider(&mut self, score: f64, h: Hypothesis) {
+        if self.0.as_ref().is_none_or(|b| score > b.0) {
+            self.0 = Some((score, h));
+        }
+    }
+}
+
 /// Robust search for the hypothesis most stops agree on. `stop_count` is the number of
 /// stops; candidates carry their stop position. `contradicted(h, limit)` counts the stops
 /// whose scans see through where `h`'s ball would be, exactly when fewer than `limit` and
 /// `limit` otherwise (a hypothesis is only charged as much as decides whether it wins).
+/// The result is the best sphere-like hypothesis, else the best pole-like one, each with a
+/// penalised score above zero; when there is neither (the free-space check refutes every
+/// hypothesis, as in a scene whose only round object is a ball of another radius), the
+/// refuted one that scored best, so that the caller can say what the scans contradict.
 /// `None` when no pair of candidates at two rail positions gives a valid hypothesis.
+///
+/// Score zero is the bar before anything is found: a hypothesis is never charged for more
+/// stops than its score plus one, so one that the scans contradict at many stops costs a
+/// few stops' worth of free-space checks, not the whole session's.
 ///
 /// A pair drawn again (random draws) gives the same hypothesis, score and support: it is
 /// counted among the draws again but not re-evaluated (it cannot beat the best, which
@@ -476,6 +504,7 @@ pub(crate) fn consensus(
         .collect();
     let mut compatible: Vec<usize> = Vec::new();
     let mut best_flat: Option<(f64, Hypothesis)> = None;
+    let mut refuted = Refuted::default();
     // (pair, support) of every minimal hypothesis, to measure chance alignments.
     let mut drawn_support: Vec<(usize, usize, usize)> = Vec::new();
     // Random draws evaluated so far: the support of each, when it counts as chance.
@@ -541,19 +570,15 @@ pub(crate) fn consensus(
         // A pole-like minimal hypothesis is refined only when it beats the best pole-like
         // one as well: in a room of poles and legs, refining every one of them (while no
         // sphere-like one is known) would dominate the cost.
-        let worth = best.as_ref().is_none_or(|b| s > b.0)
-            && (chance_like || best_flat.as_ref().is_none_or(|b| s > b.0));
+        let worth = s > bar_of(&best) && (chance_like || s > bar_of(&best_flat));
         if worth {
             // Judged on free space first: a minimal hypothesis that the scans contradict at
-            // more stops than it could gain over the best is not refined (another ball,
-            // of another radius, gives many such).
-            if let Some((b, _)) = best
-                && s > b
-            {
-                let limit = (s - b).ceil() as usize + 1;
-                if contradicted(&h, limit) >= limit {
-                    continue;
-                }
+            // more stops than it could gain over the best (or, before there is one, than
+            // it scores) is not refined (another ball, of another radius, gives many such).
+            let limit = (s - bar_of(&best)).ceil() as usize + 1;
+            if contradicted(&h, limit) >= limit {
+                refuted.consider(s, h);
+                continue;
             }
             // Local optimisation: re-estimate on the inliers with a looser tolerance,
             // then with the nominal one, keeping whatever scores best.
@@ -565,38 +590,43 @@ pub(crate) fn consensus(
             let flat = profile_is_flat(&h_lo, &inlier_obs, p.radius_mm, p.sigma_radius_mm).0;
             // Each stop that contradicts it (free space) costs as much as a perfect
             // supporting stop earns; counted only as far as it can still win.
-            let bar = if flat { &best_flat } else { &best }.as_ref().map(|b| b.0);
-            let limit = match bar {
-                None => usize::MAX,
-                Some(b) if s_lo > b => (s_lo - b).ceil() as usize + 1,
-                Some(_) => continue,
-            };
-            let charged = contradicted(&h_lo, limit);
-            if charged >= limit {
-                continue; // At least s_lo − bar + 1 stops contradict it: it cannot win.
-            }
-            let penalised = s_lo - charged as f64;
-            if flat {
-                if best_flat.as_ref().is_none_or(|b| penalised > b.0) {
-                    best_flat = Some((penalised, h_lo));
-                }
+            let bar = bar_of(if flat { &best_flat } else { &best });
+            if s_lo <= bar {
                 continue;
             }
-            if best.as_ref().is_none_or(|b| penalised > b.0) {
-                best = Some((penalised, h_lo));
-                if !exhaustive {
-                    let support = inlier_obs.len();
-                    // P(good pair) ≈ P(first is an inlier) · P(the drawn stop has one);
-                    // the track filter makes the second pick nearly sure.
-                    let good = (support as f64 / n as f64)
-                        * (support as f64 / occupied.len().max(1) as f64);
-                    needed = adaptive_draws(good);
-                }
+            let limit = (s_lo - bar).ceil() as usize + 1;
+            let charged = contradicted(&h_lo, limit);
+            let penalised = s_lo - charged as f64;
+            if charged >= limit || penalised <= bar {
+                // At least s_lo − bar stops contradict it: it cannot win.
+                refuted.consider(s_lo, h_lo);
+                continue;
+            }
+            if flat {
+                best_flat = Some((penalised, h_lo));
+                continue;
+            }
+            best = Some((penalised, h_lo));
+            if !exhaustive {
+                let support = inlier_obs.len();
+                // P(good pair) ≈ P(first is an inlier) · P(the drawn stop has one);
+                // the track filter makes the second pick nearly sure.
+                let good = (support as f64 / n as f64)
+                    * (support as f64 / occupied.len().max(1) as f64);
+                needed = adaptive_draws(good);
             }
         }
     }
-    let flat = best.is_none();
-    let (_, h) = best.or(best_flat)?;
+    let (h, flat) = match (best, best_flat, refuted.0) {
+        (Some((_, h)), _, _) => (h, false),
+        (None, Some((_, h)), _) => (h, true),
+        (None, None, Some((_, h))) => {
+            score(&h, cands, &by_stop, p, &mut inliers);
+            let obs: Vec<CircleObs> = inliers.iter().flatten().map(|&i| cands[i]).collect();
+            (h, profile_is_flat(&h, &obs, p.radius_mm, p.sigma_radius_mm).0)
+        }
+        (None, None, None) => return None,
+    };
     score(&h, cands, &by_stop, p, &mut inliers);
     let used: Vec<CircleObs> = inliers.iter().flatten().map(|&i| cands[i]).collect();
     Some(Consensus {
@@ -742,5 +772,35 @@ mod tests {
             let i = i.expect("inlier");
             assert!(obs[i].radius_mm != 60.0, "stop {k} took the pole");
         }
+    }
+
+    #[test]
+    fn hypotheses_the_scans_contradict_everywhere_are_charged_only_what_decides() {
+        let t = truth();
+        let mut obs = Vec::new();
+        let mut stop = Vec::new();
+        for k in 0..35 {
+            if let Some(o) = slice(&t, 5.0 * k as f64) {
+                obs.push(o);
+                stop.push(k);
+            }
+        }
+        assert_eq!(obs.len(), 35, "every stop sees the ball");
+        // Free space refutes every hypothesis at every stop (a ball that is not there).
+        let limits = std::cell::RefCell::new(Vec::new());
+        let everywhere = |_: &Hypothesis, limit: usize| {
+            limits.borrow_mut().push(limit);
+            limit.min(35)
+        };
+        let c = consensus(&obs, &stop, 35, &params(), &everywhere).expect("consensus");
+        // The refuted hypothesis is still reported, with its full count, for the error.
+        assert_eq!((c.stops, c.contradicted, c.flat), (35, 35, false));
+        assert!((c.hypothesis.center - t.center).norm() < 1e-3);
+        let limits = limits.into_inner();
+        let (last, during) = limits.split_last().expect("free space was checked");
+        assert_eq!(*last, usize::MAX, "the reported count is complete");
+        assert!(during.len() >= 100, "vacuous: {} checks", during.len());
+        // No hypothesis scores more than 35, so none is charged more than 37 stops.
+        assert!(during.iter().all(|&l| l <= 37), "{during:?}");
     }
 }
