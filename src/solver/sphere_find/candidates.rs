@@ -20,7 +20,8 @@ use rand_chacha::ChaCha20Rng;
 
 use crate::solver::circle::{Circle, fit_taubin};
 
-use super::segment::{PreparedScan, Segment};
+use super::prepared::PreparedScan;
+use super::segment::Segment;
 
 /// Limits a segment's circle must meet to be a candidate.
 #[derive(Debug, Clone, Copy)]
@@ -65,7 +66,7 @@ pub(crate) struct CandidateStats {
 
 /// Tests one segment; returns its (possibly trimmed) candidate.
 pub(crate) fn candidate_from_segment(
-    scan: &PreparedScan,
+    scan: &PreparedScan<'_>,
     seg: &Segment,
     stop: usize,
     travel_mm: f64,

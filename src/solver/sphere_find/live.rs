@@ -4,7 +4,8 @@
 use nalgebra::Point2;
 
 use super::candidates::{CandidateStats, candidate_from_segment};
-use super::segment::{self, prepare_scan};
+use super::prepared::prepare_scan;
+use super::segment;
 use super::{FindOptions, search_params};
 use crate::model::Scan;
 use crate::solver::circle::Circle;
@@ -25,7 +26,7 @@ pub fn live_circles(scan: &Scan, radius_mm: f64, opts: &FindOptions) -> Vec<Live
     if !(radius_mm.is_finite() && radius_mm > 0.0) {
         return Vec::new();
     }
-    let (prep, _) = prepare_scan(scan, 0, opts.roi.as_ref());
+    let (prep, _) = prepare_scan(scan, 0, opts.roi.as_ref(), &mut Vec::new());
     let model_sigma = opts.noise.range_sigma_mm(1.0).max(1e-6);
     let sigma = segment::estimate_range_sigma_mm(&[&prep], 0.1 * radius_mm)
         .filter(|s| s.is_finite())

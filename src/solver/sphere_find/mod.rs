@@ -70,6 +70,7 @@
 
 mod candidates;
 mod live;
+mod prepared;
 mod roi;
 mod segment;
 mod select;
@@ -92,7 +93,8 @@ use candidates::{
     Candidate, CandidateLimits, CandidateStats, CircleObs, ConsensusParams, Hypothesis,
     candidate_from_segment, consensus, fit_hypothesis,
 };
-use segment::{PreparedScan, SegmentParams, prepare_scan};
+use prepared::{PreparedScan, prepare_scan};
+use segment::SegmentParams;
 use select::{SelectParams, Selection, chosen_points, reselect};
 
 /// Seed of the consistency search's sampling: the result is deterministic for an input.
@@ -332,10 +334,11 @@ pub fn find_sphere(
     // model) so a lidar noisier than configured is not mistaken for clutter.
     let mut prepared: Vec<Vec<PreparedScan>> = Vec::with_capacity(stops.len());
     let mut rejections: Vec<Rejections> = vec![Rejections::default(); stops.len()];
+    let mut scratch = Vec::new();
     for (k, stop) in stops.iter().enumerate() {
         let mut list = Vec::with_capacity(stop.scans.len());
         for (s, scan) in stop.scans.iter().enumerate() {
-            let (prep, counts) = prepare_scan(scan, s, opts.roi.as_ref());
+            let (prep, counts) = prepare_scan(scan, s, opts.roi.as_ref(), &mut scratch);
             rejections[k].invalid += counts.invalid;
             rejections[k].outside_roi += counts.outside_roi;
             list.push(prep);
@@ -609,7 +612,7 @@ pub fn find_sphere(
         let returns: Vec<(usize, usize)> = sel
             .chosen
             .iter()
-            .map(|&(s, pos)| (prepared[k][s].scan_index, prepared[k][s].index[pos]))
+            .map(|&(s, pos)| (prepared[k][s].scan_index, prepared[k][s].index(pos)))
             .collect();
         let circle = if points_mm.len() >= 3 {
             fit_circle(&points_mm).ok()
@@ -716,7 +719,7 @@ pub fn find_sphere(
 
 /// Every selected point, grouped per stop, as the solvers take them.
 fn selection_points(
-    prepared: &[Vec<PreparedScan>],
+    prepared: &[Vec<PreparedScan<'_>>],
     travel: &[f64],
     sel: &Selection,
 ) -> Vec<StopPoints> {

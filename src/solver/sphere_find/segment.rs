@@ -1,6 +1,6 @@
-//! Per-scan preparation and segmentation.
+//! Segmentation of prepared scans, and the range noise estimated from them.
 //!
-//! A scan's valid returns are ordered by angle and cut into segments where the range jumps
+//! A scan's valid returns, in angle order, are cut into segments where the range jumps
 //! (Borges & Aldon's adaptive breakpoint detector, 2004) or where more returns are
 //! missing than a dropout or two explains. The last and the first segment are joined
 //! across the 0/360° seam when they are continuous there.
@@ -12,145 +12,7 @@
 
 use std::f64::consts::TAU;
 
-use crate::model::Scan;
-
-use super::roi::Roi;
-
-/// One scan's valid returns inside the region of interest, ordered by angle.
-#[derive(Debug, Clone, Default)]
-pub(crate) struct PreparedScan {
-    /// Index of the scan in its stop.
-    pub scan_index: usize,
-    /// Index of each return in the scan's arrays.
-    pub index: Vec<usize>,
-    /// Beam angle, radians in [0, 2π), non-decreasing.
-    pub angle_rad: Vec<f64>,
-    /// Range, mm (finite, > 0).
-    pub range_mm: Vec<f64>,
-    /// cos θ of each return: computed once, as every hypothesis looks at the beams.
-    pub cos_t: Vec<f64>,
-    /// sin θ of each return.
-    pub sin_t: Vec<f64>,
-    /// Angular step between neighbouring returns (median), radians; 0 if unknown.
-    pub step_rad: f64,
-}
-
-impl PreparedScan {
-    /// A prepared scan of returns already ordered by angle (`angle_rad` in [0, 2π),
-    /// non-decreasing), with their trigonometry.
-    pub fn new(
-        scan_index: usize,
-        index: Vec<usize>,
-        angle_rad: Vec<f64>,
-        range_mm: Vec<f64>,
-        step_rad: f64,
-    ) -> PreparedScan {
-        let (sin_t, cos_t) = angle_rad.iter().map(|a| a.sin_cos()).unzip();
-        PreparedScan {
-            scan_index,
-            index,
-            angle_rad,
-            range_mm,
-            cos_t,
-            sin_t,
-            step_rad,
-        }
-    }
-
-    /// Number of returns.
-    pub fn len(&self) -> usize {
-        self.range_mm.len()
-    }
-
-    /// The return at position `i` in the lidar plane: (ρ cos θ, ρ sin θ).
-    pub fn point(&self, i: usize) -> nalgebra::Point2<f64> {
-        let r = self.range_mm[i];
-        nalgebra::Point2::new(r * self.cos_t[i], r * self.sin_t[i])
-    }
-}
-
-/// Counts of returns a scan's preparation set aside.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
-pub(crate) struct PrepareCounts {
-    /// Returns with a zero, negative or non-finite range or a non-finite angle.
-    pub invalid: usize,
-    /// Valid returns outside the region of interest.
-    pub outside_roi: usize,
-}
-
-/// Collects a scan's valid returns (inside `roi` when given), ordered by angle.
-pub(crate) fn prepare_scan(
-    scan: &Scan,
-    scan_index: usize,
-    roi: Option<&Roi>,
-) -> (PreparedScan, PrepareCounts) {
-    let n = scan.angle_deg.len().min(scan.range_mm.len());
-    let mut counts = PrepareCounts {
-        invalid: scan.angle_deg.len().max(scan.range_mm.len()) - n,
-        outside_roi: 0,
-    };
-    let mut rows: Vec<(f64, f64, usize)> = Vec::with_capacity(n);
-    for i in 0..n {
-        let (a, r) = (scan.angle_deg[i], scan.range_mm[i]);
-        if !(r.is_finite() && r > 0.0 && a.is_finite()) {
-            counts.invalid += 1;
-            continue;
-        }
-        if roi.is_some_and(|roi| !roi.contains(a, r)) {
-            counts.outside_roi += 1;
-            continue;
-        }
-        let mut t = a.to_radians();
-        if !(0.0..TAU).contains(&t) {
-            t = t.rem_euclid(TAU);
-            if t >= TAU {
-                t = 0.0;
-            }
-        }
-        rows.push((t, r, i));
-    }
-    order_by_angle(&mut rows);
-    let angle_rad: Vec<f64> = rows.iter().map(|r| r.0).collect();
-    let step_rad = median_step(&angle_rad);
-    let prepared = PreparedScan::new(
-        scan_index,
-        rows.iter().map(|r| r.2).collect(),
-        angle_rad,
-        rows.iter().map(|r| r.1).collect(),
-        step_rad,
-    );
-    (prepared, counts)
-}
-
-/// Sorts by angle; a revolution that merely starts at a random angle (one wrap) is rotated
-/// in O(n) instead of sorted.
-fn order_by_angle(rows: &mut [(f64, f64, usize)]) {
-    let n = rows.len();
-    if n < 2 {
-        return;
-    }
-    let descents: Vec<usize> = (1..n).filter(|&i| rows[i].0 < rows[i - 1].0).collect();
-    match descents.as_slice() {
-        [] => {}
-        [at] if rows[n - 1].0 <= rows[0].0 => rows.rotate_left(*at),
-        _ => rows.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.2.cmp(&b.2))),
-    }
-}
-
-/// Median of the positive differences of sorted angles (0 when there are none).
-fn median_step(angles: &[f64]) -> f64 {
-    let mut diffs: Vec<f64> = angles
-        .windows(2)
-        .map(|w| w[1] - w[0])
-        .filter(|d| *d > 1e-9)
-        .collect();
-    if diffs.is_empty() {
-        return 0.0;
-    }
-    let mid = diffs.len() / 2;
-    let (_, m, _) = diffs.select_nth_unstable_by(mid, f64::total_cmp);
-    *m
-}
+use super::prepared::PreparedScan;
 
 /// Parameters of the segmenter.
 #[derive(Debug, Clone, Copy)]
@@ -246,31 +108,33 @@ fn continuous(r1: f64, r2: f64, dphi_rad: f64, step_rad: f64, p: &SegmentParams)
 }
 
 /// Cuts a prepared scan into segments (see the module docs), joining across the seam.
-pub(crate) fn segment(scan: &PreparedScan, p: &SegmentParams) -> Vec<Segment> {
+pub(crate) fn segment(scan: &PreparedScan<'_>, p: &SegmentParams) -> Vec<Segment> {
     let n = scan.len();
     if n == 0 {
         return Vec::new();
     }
-    let (a, r) = (&scan.angle_rad, &scan.range_mm);
     let test = Breakpoints::new(p, scan.step_rad);
     let mut segments = Vec::new();
     let mut start = 0;
+    let (mut a_prev, mut r_prev) = (scan.angle_rad(0), scan.range_mm(0));
     for i in 1..n {
-        if !test.continuous(r[i - 1], r[i], a[i] - a[i - 1]) {
+        let (a, r) = (scan.angle_rad(i), scan.range_mm(i));
+        if !test.continuous(r_prev, r, a - a_prev) {
             segments.push(Segment {
                 start,
                 len: i - start,
             });
             start = i;
         }
+        (a_prev, r_prev) = (a, r);
     }
     segments.push(Segment {
         start,
         len: n - start,
     });
     if segments.len() > 1 {
-        let seam_gap = a[0] + TAU - a[n - 1];
-        if test.continuous(r[n - 1], r[0], seam_gap) {
+        let seam_gap = scan.angle_rad(0) + TAU - scan.angle_rad(n - 1);
+        if test.continuous(scan.range_mm(n - 1), scan.range_mm(0), seam_gap) {
             let first = segments.remove(0);
             if let Some(last) = segments.last_mut() {
                 last.len += first.len;
@@ -283,6 +147,8 @@ pub(crate) fn segment(scan: &PreparedScan, p: &SegmentParams) -> Vec<Segment> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::model::Scan;
+    use crate::solver::sphere_find::prepared::prepare_scan;
 
     const STEP_DEG: f64 = 0.72;
 
@@ -309,30 +175,16 @@ mod tests {
         }
     }
 
-    fn segment_angles(scan: &PreparedScan, s: &Segment) -> Vec<f64> {
+    fn segment_angles(scan: &PreparedScan<'_>, s: &Segment) -> Vec<f64> {
         s.positions(scan.len())
-            .map(|i| scan.angle_rad[i].to_degrees())
+            .map(|i| scan.angle_rad(i).to_degrees())
             .collect()
     }
 
     #[test]
-    fn rotated_revolution_is_ordered_and_step_estimated() {
-        let scan = revolution(123.4, |_| 1000.0);
-        let (prep, counts) = prepare_scan(&scan, 0, None);
-        assert_eq!(counts, PrepareCounts::default());
-        assert_eq!(prep.len(), 500);
-        assert!(prep.angle_rad.windows(2).all(|w| w[0] <= w[1]));
-        assert!((prep.step_rad.to_degrees() - STEP_DEG).abs() < 1e-9);
-        // Original indices follow the rotation.
-        assert_eq!(
-            prep.index[0],
-            scan.angle_deg.iter().position(|&a| a < 0.5).expect("0")
-        );
-    }
-
-    #[test]
     fn constant_range_ring_is_one_segment() {
-        let (prep, _) = prepare_scan(&revolution(17.0, |_| 800.0), 0, None);
+        let scan = revolution(17.0, |_| 800.0);
+        let (prep, _) = prepare_scan(&scan, 0, None, &mut Vec::new());
         let segs = segment(&prep, &params());
         assert_eq!(segs, vec![Segment { start: 0, len: 500 }]);
     }
@@ -348,14 +200,14 @@ mod tests {
                 2000.0
             }
         });
-        let (prep, _) = prepare_scan(&scan, 0, None);
+        let (prep, _) = prepare_scan(&scan, 0, None, &mut Vec::new());
         let segs = segment(&prep, &params());
         assert_eq!(segs.len(), 2, "{segs:?}");
         let total: usize = segs.iter().map(|s| s.len).sum();
         assert_eq!(total, prep.len());
         let near = segs
             .iter()
-            .find(|s| prep.range_mm[s.start] == 500.0)
+            .find(|s| prep.range_mm(s.start) == 500.0)
             .expect("near segment");
         let angles = segment_angles(&prep, near);
         assert!(angles.len() >= 27 && angles.len() <= 29, "{}", angles.len());
@@ -376,7 +228,7 @@ mod tests {
         for i in 278..283 {
             scan.range_mm[i] = if i == 280 { f64::NAN } else { 0.0 };
         }
-        let (prep, counts) = prepare_scan(&scan, 0, None);
+        let (prep, counts) = prepare_scan(&scan, 0, None, &mut Vec::new());
         assert_eq!(counts.invalid, 7);
         let segs = segment(&prep, &params());
         assert_eq!(
@@ -411,20 +263,9 @@ mod tests {
     }
 
     #[test]
-    fn roi_and_odd_inputs() {
-        let scan = revolution(0.0, |a| {
-            if (40.0..50.0).contains(&a) {
-                300.0
-            } else {
-                900.0
-            }
-        });
-        let roi: Roi = "30:60:0:500".parse().expect("roi");
-        let (prep, counts) = prepare_scan(&scan, 0, Some(&roi));
-        assert!(prep.range_mm.iter().all(|&r| r == 300.0));
-        assert_eq!(counts.outside_roi + prep.len(), 500);
+    fn empty_and_single_return_scans() {
         let empty = Scan::default();
-        let (prep, _) = prepare_scan(&empty, 0, None);
+        let (prep, _) = prepare_scan(&empty, 0, None, &mut Vec::new());
         assert!(segment(&prep, &params()).is_empty());
         let one = Scan {
             angle_deg: vec![5.0],
@@ -432,19 +273,11 @@ mod tests {
             intensity: None,
             t_s: None,
         };
-        let (prep, _) = prepare_scan(&one, 0, None);
+        let (prep, _) = prepare_scan(&one, 0, None, &mut Vec::new());
         assert_eq!(
             segment(&prep, &params()),
             vec![Segment { start: 0, len: 1 }]
         );
-        let mismatched = Scan {
-            angle_deg: vec![1.0, 2.0, 3.0],
-            range_mm: vec![10.0],
-            intensity: None,
-            t_s: None,
-        };
-        let (prep, counts) = prepare_scan(&mismatched, 0, None);
-        assert_eq!((prep.len(), counts.invalid), (1, 2));
     }
 }
 
@@ -454,26 +287,27 @@ mod tests {
 /// (= 0.6745·√6, the median of |N(0, 6σ²)| in σ). Surface curvature and quantisation
 /// inflate it slightly; the caller floors it by the noise model. `None` with too few
 /// triples.
-pub(crate) fn estimate_range_sigma_mm(scans: &[&PreparedScan], max_jump_mm: f64) -> Option<f64> {
+pub(crate) fn estimate_range_sigma_mm(scans: &[&PreparedScan<'_>], max_jump_mm: f64) -> Option<f64> {
     // Subsample big sessions: about 200k triples are plenty for a median.
     let total: usize = scans.iter().map(|s| s.len()).sum();
     let stride = (total / 200_000).max(1);
     let mut second: Vec<f64> = Vec::with_capacity(total / stride + 1);
     for scan in scans {
-        let (a, r) = (&scan.angle_rad, &scan.range_mm);
         let step = scan.step_rad;
         if step <= 0.0 {
             continue;
         }
         let one_step = |d: f64| (d - step).abs() <= 0.25 * step;
+        let (a, r) = (|i| scan.angle_rad(i), |i| scan.range_mm(i));
         let mut i = 1;
-        while i + 1 < r.len() {
-            let (d1, d2) = (r[i] - r[i - 1], r[i + 1] - r[i]);
-            let limit = max_jump_mm.min(0.05 * r[i]);
-            if one_step(a[i] - a[i - 1])
-                && one_step(a[i + 1] - a[i])
-                && d1.abs() <= limit
+        while i + 1 < scan.len() {
+            let (r0, r1, r2) = (r(i - 1), r(i), r(i + 1));
+            let (d1, d2) = (r1 - r0, r2 - r1);
+            let limit = max_jump_mm.min(0.05 * r1);
+            if d1.abs() <= limit
                 && d2.abs() <= limit
+                && one_step(a(i) - a(i - 1))
+                && one_step(a(i + 1) - a(i))
             {
                 second.push((d2 - d1).abs());
             }
@@ -491,6 +325,8 @@ pub(crate) fn estimate_range_sigma_mm(scans: &[&PreparedScan], max_jump_mm: f64)
 #[cfg(test)]
 mod noise_tests {
     use super::*;
+    use crate::model::Scan;
+    use crate::solver::sphere_find::prepared::prepare_scan;
     use rand::SeedableRng;
     use rand_chacha::ChaCha20Rng;
     use rand_distr::{Distribution, Normal};
@@ -508,15 +344,15 @@ mod noise_tests {
                 .iter()
                 .map(|a| 1500.0 / a.cos() + noise.sample(&mut rng))
                 .collect();
-            let scan = PreparedScan::new(
-                0,
-                (0..n).collect(),
-                angle_rad.iter().map(|a| a.rem_euclid(TAU)).collect(),
+            let scan = Scan {
+                angle_deg: angle_rad.iter().map(|a| a.to_degrees()).collect(),
                 range_mm,
-                step * 0.5,
-            );
-            // Not sorted across the seam, but the triples only look at neighbours.
-            let est = estimate_range_sigma_mm(&[&scan], 50.0).expect("estimate");
+                intensity: None,
+                t_s: None,
+            };
+            let (prep, _) = prepare_scan(&scan, 0, None, &mut Vec::new());
+            assert!((prep.step_rad - 0.5 * step).abs() < 1e-9);
+            let est = estimate_range_sigma_mm(&[&prep], 50.0).expect("estimate");
             assert!(
                 (est / sigma - 1.0).abs() < 0.15,
                 "sigma {sigma}: estimated {est}"

@@ -16,7 +16,7 @@ use nalgebra::Point2;
 use crate::solver::noise::RangeNoise;
 
 use super::candidates::Hypothesis;
-use super::segment::PreparedScan;
+use super::prepared::PreparedScan;
 
 /// Settings of the re-selection.
 #[derive(Debug, Clone, Copy)]
@@ -56,11 +56,12 @@ pub(crate) struct Selection {
     pub scale: f64,
 }
 
-/// A return examined near the ball.
+/// A return examined near the ball (positions as `u32`, as the prepared scans keep them:
+/// the re-selection holds one for each return in every stop's window).
 struct Eval {
-    stop: usize,
-    scan: usize,
-    pos: usize,
+    stop: u32,
+    scan: u32,
+    pos: u32,
     /// Residual over its model σ.
     z: f64,
     residual_mm: f64,
@@ -75,25 +76,6 @@ fn wrap_pi(a: f64) -> f64 {
     (a + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI
 }
 
-/// Position ranges of the sorted angles (in [0, 2π)) within `half` of `centre`: one range,
-/// or two when the window wraps through the seam.
-fn angle_window(angles: &[f64], centre: f64, half: f64) -> [(usize, usize); 2] {
-    use std::f64::consts::TAU;
-    let n = angles.len();
-    if half >= std::f64::consts::PI {
-        return [(0, n), (0, 0)];
-    }
-    let lo = (centre - half).rem_euclid(TAU);
-    let hi = lo + 2.0 * half;
-    let first_at_or_above = |x: f64| angles.partition_point(|&a| a < x);
-    let first_above = |x: f64| angles.partition_point(|&a| a <= x);
-    if hi < TAU {
-        [(first_at_or_above(lo), first_above(hi)), (0, 0)]
-    } else {
-        [(first_at_or_above(lo), n), (0, first_above(hi - TAU))]
-    }
-}
-
 fn median(v: &mut [f64]) -> Option<f64> {
     if v.is_empty() {
         return None;
@@ -105,7 +87,7 @@ fn median(v: &mut [f64]) -> Option<f64> {
 
 /// Re-selects the sphere's returns in every stop given a hypothesis.
 pub(crate) fn reselect(
-    scans: &[Vec<PreparedScan>],
+    scans: &[Vec<PreparedScan<'_>>],
     travel_mm: &[f64],
     h: &Hypothesis,
     p: &SelectParams,
@@ -136,53 +118,57 @@ pub(crate) fn reselect(
             // Beyond the edge by up to 1.5 angular steps counts as the silhouette.
             let step = scan.step_rad.max(1e-4);
             let window = if full_window {
-                [(0, n), (0, 0)]
+                [0..n, 0..0]
             } else {
-                angle_window(&scan.angle_rad, phi_c, half + 2.0 * step)
+                scan.angle_window(phi_c, half + 2.0 * step)
             };
-            for pos in window.into_iter().flat_map(|(a, b)| a..b) {
-                let rho = scan.range_mm[pos];
-                let (sin_t, cos_t) = (scan.sin_t[pos], scan.cos_t[pos]);
-                let t = c.x * cos_t + c.y * sin_t;
-                let b2 = (c_norm2 - t * t).max(0.0);
-                let hits = t > 0.0 && b2 < r * r;
-                let cos_i = if hits {
-                    ((r * r - b2).sqrt() / r).min(1.0)
-                } else {
-                    0.0
-                };
-                let px = rho * cos_t - c.x;
-                let py = rho * sin_t - c.y;
-                let e = (px * px + py * py + c.z * c.z).sqrt() - r;
-                let g = p.noise.geometric_sigma_mm(cos_i);
-                let sigma = (g * g + floor_sigma * floor_sigma).sqrt();
-                let beyond_mm = b2.sqrt() - r;
-                let edge = t > 0.0
-                    && (cos_i < p.silhouette_cos)
-                    && beyond_mm <= 1.5 * step * t + 3.0 * sigma0;
-                let before_background = edge && n >= 2 && {
-                    let prev = (pos + n - 1) % n;
-                    let next = (pos + 1) % n;
-                    let off_prev = wrap_pi(scan.angle_rad[prev] - phi_c).abs();
-                    let off_next = wrap_pi(scan.angle_rad[next] - phi_c).abs();
-                    let out = if off_prev > off_next { prev } else { next };
-                    let dphi = wrap_pi(scan.angle_rad[out] - scan.angle_rad[pos]).abs();
-                    let jump = if dphi < p.lambda_rad {
-                        rho * dphi.sin() / (p.lambda_rad - dphi).sin() + 3.0 * sigma0
+            for range in window {
+                scan.for_each_trig(range, |pos, cos_t, sin_t| {
+                    let rho = scan.range_mm(pos);
+                    let t = c.x * cos_t + c.y * sin_t;
+                    let b2 = (c_norm2 - t * t).max(0.0);
+                    let hits = t > 0.0 && b2 < r * r;
+                    let cos_i = if hits {
+                        ((r * r - b2).sqrt() / r).min(1.0)
                     } else {
-                        f64::INFINITY
+                        0.0
                     };
-                    scan.range_mm[out] > rho + jump
-                };
-                evals.push(Eval {
-                    stop: k,
-                    scan: s,
-                    pos,
-                    z: e / sigma,
-                    residual_mm: e,
-                    visible: t > 0.0 && rho <= t + 3.0 * sigma0,
-                    edge,
-                    before_background,
+                    let px = rho * cos_t - c.x;
+                    let py = rho * sin_t - c.y;
+                    let e = (px * px + py * py + c.z * c.z).sqrt() - r;
+                    let g = p.noise.geometric_sigma_mm(cos_i);
+                    let sigma = (g * g + floor_sigma * floor_sigma).sqrt();
+                    let beyond_mm = b2.sqrt() - r;
+                    let edge = t > 0.0
+                        && (cos_i < p.silhouette_cos)
+                        && beyond_mm <= 1.5 * step * t + 3.0 * sigma0;
+                    let before_background = edge && n >= 2 && {
+                        let prev = (pos + n - 1) % n;
+                        let next = (pos + 1) % n;
+                        let angle = |i| scan.angle_rad(i);
+                        let off_prev = wrap_pi(angle(prev) - phi_c).abs();
+                        let off_next = wrap_pi(angle(next) - phi_c).abs();
+                        let out = if off_prev > off_next { prev } else { next };
+                        let dphi = wrap_pi(angle(out) - angle(pos)).abs();
+                        let jump = if dphi < p.lambda_rad {
+                            rho * dphi.sin() / (p.lambda_rad - dphi).sin() + 3.0 * sigma0
+                        } else {
+                            f64::INFINITY
+                        };
+                        scan.range_mm(out) > rho + jump
+                    };
+                    // Lossless: positions fit u32 (the prepared scan keeps them so), and
+                    // 2³² stops or scans in a stop would not fit in memory (≥ 96 B each).
+                    evals.push(Eval {
+                        stop: k as u32,
+                        scan: s as u32,
+                        pos: pos as u32,
+                        z: e / sigma,
+                        residual_mm: e,
+                        visible: t > 0.0 && rho <= t + 3.0 * sigma0,
+                        edge,
+                        before_background,
+                    });
                 });
             }
         }
@@ -209,9 +195,9 @@ pub(crate) fn reselect(
     let gate = p.gate_sigmas * scale;
     let mut stops: Vec<StopSelection> = vec![StopSelection::default(); scans.len()];
     for e in &evals {
-        let sel = &mut stops[e.stop];
+        let sel = &mut stops[e.stop as usize];
         if e.visible && (e.z - offset).abs() <= gate {
-            sel.chosen.push((e.scan, e.pos));
+            sel.chosen.push((e.scan as usize, e.pos as usize));
         } else if e.edge
             && (e.residual_mm.abs() <= near_mm || (e.residual_mm > 0.0 && e.before_background))
         {
@@ -231,7 +217,7 @@ pub(crate) fn reselect(
 }
 
 /// The selected points of one stop in its lidar plane.
-pub(crate) fn chosen_points(scans: &[PreparedScan], chosen: &[(usize, usize)]) -> Vec<Point2<f64>> {
+pub(crate) fn chosen_points(scans: &[PreparedScan<'_>], chosen: &[(usize, usize)]) -> Vec<Point2<f64>> {
     chosen.iter().map(|&(s, pos)| scans[s].point(pos)).collect()
 }
 
@@ -244,7 +230,7 @@ pub(crate) fn chosen_points(scans: &[PreparedScan], chosen: &[(usize, usize)]) -
 /// from the sphere, which matches at all of them. Only the beams in the ball core's
 /// angular window are looked at (binary search), with the scan's cached trigonometry.
 fn sees_through(
-    stop_scans: &[PreparedScan],
+    stop_scans: &[PreparedScan<'_>],
     h: &Hypothesis,
     travel_mm: f64,
     radius_mm: f64,
@@ -266,20 +252,19 @@ fn sees_through(
     let half = (in_plane2.sqrt() / dist_xy).min(1.0).asin();
     let (mut through, mut total) = (0usize, 0usize);
     for scan in stop_scans {
-        for pos in angle_window(&scan.angle_rad, phi_c, half)
-            .into_iter()
-            .flat_map(|(a, b)| a..b)
-        {
-            let t = c.x * scan.cos_t[pos] + c.y * scan.sin_t[pos];
-            let b2 = c_norm2 - t * t;
-            if t <= 0.0 || b2 > core2 {
-                continue;
-            }
-            let predicted = t - (r * r - b2).sqrt();
-            total += 1;
-            if scan.range_mm[pos] > predicted + margin_mm {
-                through += 1;
-            }
+        for range in scan.angle_window(phi_c, half) {
+            scan.for_each_trig(range, |pos, cos_t, sin_t| {
+                let t = c.x * cos_t + c.y * sin_t;
+                let b2 = c_norm2 - t * t;
+                if t <= 0.0 || b2 > core2 {
+                    return;
+                }
+                let predicted = t - (r * r - b2).sqrt();
+                total += 1;
+                if scan.range_mm(pos) > predicted + margin_mm {
+                    through += 1;
+                }
+            });
         }
     }
     through >= 3 && 2 * through > total
@@ -287,7 +272,7 @@ fn sees_through(
 
 /// Stops that contradict a hypothesis by the free-space check ([`sees_through`]).
 pub(crate) fn contradicted_stops(
-    scans: &[Vec<PreparedScan>],
+    scans: &[Vec<PreparedScan<'_>>],
     travel_mm: &[f64],
     h: &Hypothesis,
     radius_mm: f64,
@@ -304,7 +289,7 @@ const COARSE_STRIDE: usize = 8;
 /// the rest), so a hypothesis that sees through the scans at many stops, which cannot
 /// win, is dropped after a few of them.
 pub(crate) fn contradicted_stops_up_to(
-    scans: &[Vec<PreparedScan>],
+    scans: &[Vec<PreparedScan<'_>>],
     travel_mm: &[f64],
     h: &Hypothesis,
     radius_mm: f64,
@@ -329,6 +314,8 @@ pub(crate) fn contradicted_stops_up_to(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::model::Scan;
+    use crate::solver::sphere_find::prepared::prepare_scan;
     use nalgebra::{Point3, Vector3};
 
     const R: f64 = 100.0;
@@ -346,36 +333,43 @@ mod tests {
 
     /// A ball of radius R centred at (0, 600, h) in front of a wall at y = 1500, one exact
     /// revolution; the true ball returns' positions are returned too.
-    fn scene(h: f64) -> (PreparedScan, Vec<usize>) {
+    fn scene(h: f64) -> (Scan, Vec<usize>) {
         let n = (360.0 / STEP_DEG) as usize;
         let c = Vector3::new(0.0, 600.0, h);
-        let (mut angle_rad, mut range_mm, mut ball) = (Vec::new(), Vec::new(), Vec::new());
+        let (mut angle_deg, mut range_mm, mut ball) = (Vec::new(), Vec::new(), Vec::new());
         for i in 0..n {
-            let a = (i as f64 * STEP_DEG).to_radians();
-            let (s, co) = a.sin_cos();
+            let a_deg = i as f64 * STEP_DEG;
+            let (s, co) = a_deg.to_radians().sin_cos();
             let t = c.x * co + c.y * s;
             let b2 = c.norm_squared() - t * t;
             let wall = if s > 0.05 { 1500.0 / s } else { 0.0 };
             let r = if t > 0.0 && b2 < R * R {
-                ball.push(angle_rad.len());
+                ball.push(angle_deg.len());
                 t - (R * R - b2).sqrt()
             } else {
                 wall
             };
             if r > 0.0 {
-                angle_rad.push(a);
+                angle_deg.push(a_deg);
                 range_mm.push(r);
             }
         }
-        let len = range_mm.len();
-        let scan = PreparedScan::new(
-            0,
-            (0..len).collect(),
-            angle_rad,
+        let scan = Scan {
+            angle_deg,
             range_mm,
-            STEP_DEG.to_radians(),
-        );
+            intensity: None,
+            t_s: None,
+        };
         (scan, ball)
+    }
+
+    /// The scan prepared: its returns are in angle order already, so positions are the
+    /// scan's indices.
+    fn prepared(scan: &Scan) -> PreparedScan<'_> {
+        let (prep, counts) = prepare_scan(scan, 0, None, &mut Vec::new());
+        assert_eq!((prep.len(), counts.invalid), (scan.range_mm.len(), 0));
+        assert!((prep.step_rad - STEP_DEG.to_radians()).abs() < 1e-12);
+        prep
     }
 
     fn truth(h: f64) -> Hypothesis {
@@ -388,6 +382,7 @@ mod tests {
     #[test]
     fn exact_ball_is_selected_and_the_rest_is_background() {
         let (scan, ball) = scene(30.0);
+        let scan = prepared(&scan);
         let total = scan.len();
         let sel = reselect(&[vec![scan]], &[0.0], &truth(30.0), &params());
         let s = &sel.stops[0];
@@ -411,6 +406,7 @@ mod tests {
         // Outlier: a return in the middle of the ball 12 mm behind the surface.
         let mid = ball[ball.len() / 2];
         scan.range_mm[mid] += 12.0;
+        let scan = prepared(&scan);
         let total = scan.len();
         let sel = reselect(&[vec![scan]], &[0.0], &truth(0.0), &params());
         let s = &sel.stops[0];
@@ -428,7 +424,7 @@ mod tests {
     #[test]
     fn free_space_contradicts_a_ball_where_the_scan_sees_through() {
         let (scan, _) = scene(0.0);
-        let scans = vec![vec![scan]];
+        let scans = vec![vec![prepared(&scan)]];
         let margin = 10.0;
         assert_eq!(
             contradicted_stops(&scans, &[0.0], &truth(0.0), R, margin),
@@ -458,18 +454,5 @@ mod tests {
             direction: Vector3::z(),
         };
         assert_eq!(contradicted_stops(&scans, &[0.0], &around, R, margin), 1);
-    }
-
-    #[test]
-    fn angle_windows_wrap_through_the_seam() {
-        let angles: Vec<f64> = (0..360).map(|i| (i as f64).to_radians()).collect();
-        let w = angle_window(&angles, 0.0, 5.5f64.to_radians());
-        let mut got: Vec<usize> = w.into_iter().flat_map(|(a, b)| a..b).collect();
-        got.sort_unstable();
-        let mut want: Vec<usize> = (0..=5).chain(355..360).collect();
-        want.sort_unstable();
-        assert_eq!(got, want);
-        let w = angle_window(&angles, 90f64.to_radians(), 2.5f64.to_radians());
-        assert_eq!(w, [(88, 93), (0, 0)]);
     }
 }

@@ -1,0 +1,384 @@
+//! A scan as the sphere finder reads it: its valid returns (inside the region of interest)
+//! in angle order, read in place from the session's arrays.
+//!
+//! Nothing per return is copied: a prepared scan holds the position of each valid return
+//! in the scan's arrays (4 bytes a return), and reads the angle and range from the
+//! session. The angle θ is the scan's `angle_deg` in radians, taken into [0, 2π). The
+//! trigonometry (cos θ, sin θ) is computed once per block of [`TRIG_BLOCK`] returns, when
+//! something first looks at a return of the block: the candidates' arcs, the windows the
+//! hypotheses and the re-selection look into. Walls and the floor, most of a scan, are
+//! only segmented, which needs neither.
+
+use std::cell::OnceCell;
+use std::f64::consts::{PI, TAU};
+use std::ops::Range;
+
+use nalgebra::Point2;
+
+use crate::model::Scan;
+
+use super::roi::Roi;
+
+/// Returns per block of trigonometry computed together.
+const TRIG_BLOCK: usize = 64;
+
+/// Most returns a scan may have: positions are kept as `u32`. A scan with more (over 4·10⁹
+/// returns, 64 GB of angles and ranges) has the rest counted invalid.
+const MAX_RETURNS: usize = u32::MAX as usize;
+
+/// One scan's valid returns inside the region of interest, ordered by angle.
+#[derive(Debug, Clone)]
+pub(crate) struct PreparedScan<'a> {
+    /// Index of the scan in its stop.
+    pub scan_index: usize,
+    /// Angular step between neighbouring returns (median), radians; 0 if unknown.
+    pub step_rad: f64,
+    /// The scan's angles, degrees (all of them; `order` says which are read).
+    angle_deg: &'a [f64],
+    /// The scan's ranges, mm.
+    range_mm: &'a [f64],
+    /// Index in the scan's arrays of each valid return, in angle order (non-decreasing
+    /// θ, ties in the scan's order).
+    order: Vec<u32>,
+    /// (cos θ, sin θ) of the returns of each block, once computed.
+    trig: Box<[OnceCell<Box<[(f64, f64)]>>]>,
+}
+
+/// θ in [0, 2π) for an angle in degrees (finite).
+fn angle_rad_of(angle_deg: f64) -> f64 {
+    let t = angle_deg.to_radians();
+    if (0.0..TAU).contains(&t) {
+        return t;
+    }
+    let t = t.rem_euclid(TAU);
+    // rem_euclid may round up to TAU itself for tiny negative angles.
+    if t >= TAU { 0.0 } else { t }
+}
+
+impl<'a> PreparedScan<'a> {
+    /// A prepared scan over `angle_deg` and `range_mm` of the returns at `order` (indices
+    /// into both, already in angle order), with its angular step estimated.
+    fn new(
+        scan_index: usize,
+        angle_deg: &'a [f64],
+        range_mm: &'a [f64],
+        order: Vec<u32>,
+        scratch: &mut Vec<f64>,
+    ) -> PreparedScan<'a> {
+        let blocks = order.len().div_ceil(TRIG_BLOCK);
+        let mut prepared = PreparedScan {
+            scan_index,
+            step_rad: 0.0,
+            angle_deg,
+            range_mm,
+            order,
+            trig: (0..blocks).map(|_| OnceCell::new()).collect(),
+        };
+        prepared.step_rad = prepared.median_step(scratch);
+        prepared
+    }
+
+    /// Number of returns.
+    pub fn len(&self) -> usize {
+        self.order.len()
+    }
+
+    /// Index of the return at position `pos` in the scan's arrays.
+    pub fn index(&self, pos: usize) -> usize {
+        self.order[pos] as usize
+    }
+
+    /// Range of the return at `pos`, mm (finite, > 0).
+    pub fn range_mm(&self, pos: usize) -> f64 {
+        self.range_mm[self.index(pos)]
+    }
+
+    /// Beam angle of the return at `pos`, radians in [0, 2π), non-decreasing in `pos`.
+    pub fn angle_rad(&self, pos: usize) -> f64 {
+        angle_rad_of(self.angle_deg[self.index(pos)])
+    }
+
+    /// The (cos θ, sin θ) of block `b`, computed on first use.
+    fn trig_block(&self, b: usize) -> &[(f64, f64)] {
+        self.trig[b].get_or_init(|| {
+            let end = self.len().min((b + 1) * TRIG_BLOCK);
+            (b * TRIG_BLOCK..end)
+                .map(|pos| {
+                    let (s, c) = self.angle_rad(pos).sin_cos();
+                    (c, s)
+                })
+                .collect()
+        })
+    }
+
+    /// (cos θ, sin θ) of the return at `pos`.
+    pub fn cos_sin(&self, pos: usize) -> (f64, f64) {
+        self.trig_block(pos / TRIG_BLOCK)[pos % TRIG_BLOCK]
+    }
+
+    /// Calls `f(pos, cos θ, sin θ)` for every position of `range` in order (clamped to
+    /// the scan), looking each block's trigonometry up once.
+    pub fn for_each_trig(&self, range: Range<usize>, mut f: impl FnMut(usize, f64, f64)) {
+        let end = range.end.min(self.len());
+        let mut pos = range.start;
+        while pos < end {
+            let b = pos / TRIG_BLOCK;
+            let base = b * TRIG_BLOCK;
+            let block = self.trig_block(b);
+            let stop = end.min(base + block.len());
+            for (p, &(c, s)) in (pos..stop).zip(&block[pos - base..stop - base]) {
+                f(p, c, s);
+            }
+            pos = stop;
+        }
+    }
+
+    /// The return at position `pos` in the lidar plane: (ρ cos θ, ρ sin θ).
+    pub fn point(&self, pos: usize) -> Point2<f64> {
+        let r = self.range_mm(pos);
+        let (c, s) = self.cos_sin(pos);
+        Point2::new(r * c, r * s)
+    }
+
+    /// The first position whose angle is not below `angle` (`len()` when none): the
+    /// angles are sorted, so a binary search.
+    fn first_at_or_above(&self, angle: f64) -> usize {
+        self.partition_point(|a| a < angle)
+    }
+
+    /// The first position whose angle is above `angle`.
+    fn first_above(&self, angle: f64) -> usize {
+        self.partition_point(|a| a <= angle)
+    }
+
+    /// The first position whose angle fails `below` (which holds for a prefix).
+    fn partition_point(&self, below: impl Fn(f64) -> bool) -> usize {
+        let (mut lo, mut hi) = (0, self.len());
+        while lo < hi {
+            let mid = lo + (hi - lo) / 2;
+            if below(self.angle_rad(mid)) {
+                lo = mid + 1;
+            } else {
+                hi = mid;
+            }
+        }
+        lo
+    }
+
+    /// Position ranges of the returns whose angle lies within `half` of `centre`: one
+    /// range, or two when the window wraps through the seam (the second is empty
+    /// otherwise).
+    pub fn angle_window(&self, centre: f64, half: f64) -> [Range<usize>; 2] {
+        let n = self.len();
+        if half >= PI {
+            return [0..n, 0..0];
+        }
+        let lo = (centre - half).rem_euclid(TAU);
+        let hi = lo + 2.0 * half;
+        if hi < TAU {
+            [self.first_at_or_above(lo)..self.first_above(hi), 0..0]
+        } else {
+            [self.first_at_or_above(lo)..n, 0..self.first_above(hi - TAU)]
+        }
+    }
+
+    /// Median of the positive differences of the sorted angles (0 when there are none);
+    /// `scratch` is reused between scans.
+    fn median_step(&self, scratch: &mut Vec<f64>) -> f64 {
+        scratch.clear();
+        let mut last = None;
+        for pos in 0..self.len() {
+            let a = self.angle_rad(pos);
+            if let Some(prev) = last {
+                let d = a - prev;
+                if d > 1e-9 {
+                    scratch.push(d);
+                }
+            }
+            last = Some(a);
+        }
+        if scratch.is_empty() {
+            return 0.0;
+        }
+        let mid = scratch.len() / 2;
+        let (_, m, _) = scratch.select_nth_unstable_by(mid, f64::total_cmp);
+        *m
+    }
+}
+
+/// Counts of returns a scan's preparation set aside.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub(crate) struct PrepareCounts {
+    /// Returns with a zero, negative or non-finite range or a non-finite angle.
+    pub invalid: usize,
+    /// Valid returns outside the region of interest.
+    pub outside_roi: usize,
+}
+
+/// The scan's valid returns (inside `roi` when given), ordered by angle. `scratch` is a
+/// buffer reused between scans.
+pub(crate) fn prepare_scan<'a>(
+    scan: &'a Scan,
+    scan_index: usize,
+    roi: Option<&Roi>,
+    scratch: &mut Vec<f64>,
+) -> (PreparedScan<'a>, PrepareCounts) {
+    let total = scan.angle_deg.len().max(scan.range_mm.len());
+    let n = scan.angle_deg.len().min(scan.range_mm.len()).min(MAX_RETURNS);
+    let mut counts = PrepareCounts {
+        invalid: total - n,
+        outside_roi: 0,
+    };
+    let (angle_deg, range_mm) = (&scan.angle_deg[..n], &scan.range_mm[..n]);
+    let mut order: Vec<u32> = Vec::with_capacity(n);
+    for (i, (&a, &r)) in angle_deg.iter().zip(range_mm).enumerate() {
+        if !(r.is_finite() && r > 0.0 && a.is_finite()) {
+            counts.invalid += 1;
+            continue;
+        }
+        if roi.is_some_and(|roi| !roi.contains(a, r)) {
+            counts.outside_roi += 1;
+            continue;
+        }
+        // Lossless: i < n ≤ MAX_RETURNS = u32::MAX.
+        order.push(i as u32);
+    }
+    order_by_angle(&mut order, angle_deg);
+    let prepared = PreparedScan::new(scan_index, angle_deg, range_mm, order, scratch);
+    (prepared, counts)
+}
+
+/// Sorts return indices by angle (ties in index order); a revolution that merely starts
+/// at a random angle (one wrap) is rotated in O(n) instead of sorted.
+fn order_by_angle(order: &mut [u32], angle_deg: &[f64]) {
+    let angle = |i: u32| angle_rad_of(angle_deg[i as usize]);
+    let n = order.len();
+    if n < 2 {
+        return;
+    }
+    let mut descents = (1..n).filter(|&i| angle(order[i]) < angle(order[i - 1]));
+    match (descents.next(), descents.next()) {
+        (None, _) => {}
+        (Some(at), None) if angle(order[n - 1]) <= angle(order[0]) => order.rotate_left(at),
+        _ => order.sort_by(|&a, &b| angle(a).total_cmp(&angle(b)).then(a.cmp(&b))),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const STEP_DEG: f64 = 0.72;
+
+    /// A full revolution of 500 returns at 1000 mm starting at `start_deg`.
+    fn revolution(start_deg: f64) -> Scan {
+        let angle_deg: Vec<f64> = (0..500)
+            .map(|i| (start_deg + i as f64 * STEP_DEG).rem_euclid(360.0))
+            .collect();
+        Scan {
+            range_mm: vec![1000.0; angle_deg.len()],
+            angle_deg,
+            intensity: None,
+            t_s: None,
+        }
+    }
+
+    #[test]
+    fn rotated_revolution_is_ordered_and_step_estimated() {
+        let scan = revolution(123.4);
+        let (prep, counts) = prepare_scan(&scan, 0, None, &mut Vec::new());
+        assert_eq!(counts, PrepareCounts::default());
+        assert_eq!(prep.len(), 500);
+        assert!((1..500).all(|i| prep.angle_rad(i - 1) <= prep.angle_rad(i)));
+        assert!((prep.step_rad.to_degrees() - STEP_DEG).abs() < 1e-9);
+        // Original indices follow the rotation.
+        assert_eq!(
+            prep.index(0),
+            scan.angle_deg.iter().position(|&a| a < 0.5).expect("0")
+        );
+    }
+
+    #[test]
+    fn shuffled_returns_are_sorted_with_ties_in_scan_order() {
+        let scan = Scan {
+            angle_deg: vec![30.0, 10.0, 350.0, 5.0, 720.0, 10.0],
+            range_mm: vec![1.0, 2.0, 3.0, 0.0, 5.0, 6.0],
+            intensity: None,
+            t_s: None,
+        };
+        let (prep, counts) = prepare_scan(&scan, 0, None, &mut Vec::new());
+        assert_eq!(counts.invalid, 1);
+        // 720° is 0°; the two 10° returns keep the scan's order.
+        let order: Vec<usize> = (0..prep.len()).map(|p| prep.index(p)).collect();
+        assert_eq!(order, vec![4, 1, 5, 0, 2]);
+        assert_eq!(prep.angle_rad(0), 0.0);
+        assert_eq!(prep.range_mm(4), 3.0);
+    }
+
+    #[test]
+    fn trigonometry_and_points_match_the_angles() {
+        let scan = revolution(200.0);
+        let (prep, _) = prepare_scan(&scan, 3, None, &mut Vec::new());
+        assert_eq!(prep.scan_index, 3);
+        let mut seen = 0;
+        prep.for_each_trig(60..200, |pos, c, s| {
+            let (sin, cos) = prep.angle_rad(pos).sin_cos();
+            assert_eq!((c, s), (cos, sin), "at {pos}");
+            assert_eq!(prep.cos_sin(pos), (cos, sin));
+            let p = prep.point(pos);
+            assert_eq!((p.x, p.y), (1000.0 * cos, 1000.0 * sin));
+            assert_eq!(pos, 60 + seen);
+            seen += 1;
+        });
+        assert_eq!(seen, 140);
+        // A range past the end is clamped.
+        let mut tail = 0;
+        prep.for_each_trig(490..600, |_, _, _| tail += 1);
+        assert_eq!(tail, 10);
+    }
+
+    #[test]
+    fn angle_windows_wrap_through_the_seam() {
+        let scan = Scan {
+            angle_deg: (0..360).map(f64::from).collect(),
+            range_mm: vec![1.0; 360],
+            intensity: None,
+            t_s: None,
+        };
+        let (prep, _) = prepare_scan(&scan, 0, None, &mut Vec::new());
+        let w = prep.angle_window(0.0, 5.5f64.to_radians());
+        let mut got: Vec<usize> = w.into_iter().flatten().collect();
+        got.sort_unstable();
+        let mut want: Vec<usize> = (0..=5).chain(355..360).collect();
+        want.sort_unstable();
+        assert_eq!(got, want);
+        let w = prep.angle_window(90f64.to_radians(), 2.5f64.to_radians());
+        assert_eq!(w, [88..93, 0..0]);
+        assert_eq!(prep.angle_window(1.0, PI), [0..360, 0..0]);
+    }
+
+    #[test]
+    fn region_of_interest_and_odd_inputs() {
+        let mut scan = revolution(0.0);
+        for (a, r) in scan.angle_deg.iter().zip(scan.range_mm.iter_mut()) {
+            if (40.0..50.0).contains(a) {
+                *r = 300.0;
+            }
+        }
+        let roi: Roi = "30:60:0:500".parse().expect("roi");
+        let (prep, counts) = prepare_scan(&scan, 0, Some(&roi), &mut Vec::new());
+        assert!((0..prep.len()).all(|p| prep.range_mm(p) == 300.0));
+        assert_eq!(counts.outside_roi + prep.len(), 500);
+        let empty = Scan::default();
+        let (prep, _) = prepare_scan(&empty, 0, None, &mut Vec::new());
+        assert_eq!((prep.len(), prep.step_rad), (0, 0.0));
+        let mismatched = Scan {
+            angle_deg: vec![1.0, 2.0, 3.0],
+            range_mm: vec![10.0],
+            intensity: None,
+            t_s: None,
+        };
+        let (prep, counts) = prepare_scan(&mismatched, 0, None, &mut Vec::new());
+        assert_eq!((prep.len(), counts.invalid), (1, 2));
+    }
+}
