@@ -612,8 +612,8 @@ pub(crate) fn consensus(
                 let support = inlier_obs.len();
                 // P(good pair) ≈ P(first is an inlier) · P(the drawn stop has one);
                 // the track filter makes the second pick nearly sure.
-                let good = (support as f64 / n as f64)
-                    * (support as f64 / occupied.len().max(1) as f64);
+                let good =
+                    (support as f64 / n as f64) * (support as f64 / occupied.len().max(1) as f64);
                 needed = adaptive_draws(good);
             }
         }
@@ -624,7 +624,10 @@ pub(crate) fn consensus(
         (None, None, Some((_, h))) => {
             score(&h, cands, &by_stop, p, &mut inliers);
             let obs: Vec<CircleObs> = inliers.iter().flatten().map(|&i| cands[i]).collect();
-            (h, profile_is_flat(&h, &obs, p.radius_mm, p.sigma_radius_mm).0)
+            (
+                h,
+                profile_is_flat(&h, &obs, p.radius_mm, p.sigma_radius_mm).0,
+            )
         }
         (None, None, None) => return None,
     };

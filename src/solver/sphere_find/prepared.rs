@@ -11,7 +11,7 @@
 
 use std::cell::OnceCell;
 use std::f64::consts::{PI, TAU};
-use std::ops::Range;
+use std::ops::{ControlFlow, Range};
 
 use nalgebra::Point2;
 
@@ -119,6 +119,19 @@ impl<'a> PreparedScan<'a> {
     /// Calls `f(pos, cos θ, sin θ)` for every position of `range` in order (clamped to
     /// the scan), looking each block's trigonometry up once.
     pub fn for_each_trig(&self, range: Range<usize>, mut f: impl FnMut(usize, f64, f64)) {
+        let flow: ControlFlow<()> = self.try_for_each_trig(range, |pos, c, s| {
+            f(pos, c, s);
+            ControlFlow::Continue(())
+        });
+        debug_assert!(flow.is_continue());
+    }
+
+    /// [`for_each_trig`](Self::for_each_trig) until `f` breaks, with what it broke with.
+    pub fn try_for_each_trig<B>(
+        &self,
+        range: Range<usize>,
+        mut f: impl FnMut(usize, f64, f64) -> ControlFlow<B>,
+    ) -> ControlFlow<B> {
         let end = range.end.min(self.len());
         let mut pos = range.start;
         while pos < end {
@@ -127,10 +140,11 @@ impl<'a> PreparedScan<'a> {
             let block = self.trig_block(b);
             let stop = end.min(base + block.len());
             for (p, &(c, s)) in (pos..stop).zip(&block[pos - base..stop - base]) {
-                f(p, c, s);
+                f(p, c, s)?;
             }
             pos = stop;
         }
+        ControlFlow::Continue(())
     }
 
     /// The return at position `pos` in the lidar plane: (ρ cos θ, ρ sin θ).
@@ -140,23 +154,61 @@ impl<'a> PreparedScan<'a> {
         Point2::new(r * c, r * s)
     }
 
-    /// The first position whose angle is not below `angle` (`len()` when none): the
-    /// angles are sorted, so a binary search.
+    /// The first position whose angle is not below `angle` (`len()` when none).
     fn first_at_or_above(&self, angle: f64) -> usize {
-        self.partition_point(|a| a < angle)
+        self.partition_point(angle, |a| a < angle)
     }
 
     /// The first position whose angle is above `angle`.
     fn first_above(&self, angle: f64) -> usize {
-        self.partition_point(|a| a <= angle)
+        self.partition_point(angle, |a| a <= angle)
     }
 
-    /// The first position whose angle fails `below` (which holds for a prefix).
-    fn partition_point(&self, below: impl Fn(f64) -> bool) -> usize {
-        let (mut lo, mut hi) = (0, self.len());
+    /// The first position whose angle fails `below` (which holds for a prefix of the
+    /// sorted angles), near `angle`. A revolution's returns are about one step apart, so
+    /// the search starts where `angle` would be at that step and gallops from there:
+    /// O(log e) probes for a guess e returns off (dropouts, a region of interest), instead
+    /// of a binary search's O(log n) over the whole scan. The result is the same.
+    fn partition_point(&self, angle: f64, below: impl Fn(f64) -> bool) -> usize {
+        let n = self.len();
+        let test = |i: usize| below(self.angle_rad(i));
+        let guess = if n > 0 && self.step_rad > 0.0 {
+            let g = ((angle - self.angle_rad(0)) / self.step_rad).round();
+            if g.is_nan() {
+                0
+            } else {
+                g.clamp(0.0, n as f64) as usize
+            }
+        } else {
+            n / 2
+        };
+        // Bracket the answer p in [lo, hi]: test holds below lo, fails at hi (or hi = n).
+        let (mut lo, mut hi);
+        let mut step = 1;
+        if guess < n && test(guess) {
+            lo = guess + 1;
+            hi = lo;
+            while hi < n && test(hi) {
+                lo = hi + 1;
+                hi = (lo + step).min(n);
+                step *= 2;
+            }
+        } else {
+            hi = guess;
+            lo = 0;
+            while hi > 0 {
+                let probe = hi.saturating_sub(step);
+                if test(probe) {
+                    lo = probe + 1;
+                    break;
+                }
+                hi = probe;
+                step *= 2;
+            }
+        }
         while lo < hi {
             let mid = lo + (hi - lo) / 2;
-            if below(self.angle_rad(mid)) {
+            if test(mid) {
                 lo = mid + 1;
             } else {
                 hi = mid;
@@ -224,7 +276,11 @@ pub(crate) fn prepare_scan<'a>(
     scratch: &mut Vec<f64>,
 ) -> (PreparedScan<'a>, PrepareCounts) {
     let total = scan.angle_deg.len().max(scan.range_mm.len());
-    let n = scan.angle_deg.len().min(scan.range_mm.len()).min(MAX_RETURNS);
+    let n = scan
+        .angle_deg
+        .len()
+        .min(scan.range_mm.len())
+        .min(MAX_RETURNS);
     let mut counts = PrepareCounts {
         invalid: total - n,
         outside_roi: 0,
@@ -355,6 +411,36 @@ mod tests {
         let w = prep.angle_window(90f64.to_radians(), 2.5f64.to_radians());
         assert_eq!(w, [88..93, 0..0]);
         assert_eq!(prep.angle_window(1.0, PI), [0..360, 0..0]);
+    }
+
+    #[test]
+    fn the_galloping_search_agrees_with_a_binary_search() {
+        // Uneven steps, a gap, repeated angles and a seam: guesses are off by a lot.
+        let mut angle_deg: Vec<f64> = (0..400).map(|i| f64::from(i) * 0.7).collect();
+        angle_deg.extend((0..50).map(|i| 300.0 + f64::from(i) * 0.05));
+        angle_deg.extend([10.0, 10.0, 10.0, 359.999]);
+        let scan = Scan {
+            range_mm: vec![1.0; angle_deg.len()],
+            angle_deg,
+            intensity: None,
+            t_s: None,
+        };
+        let mut one = scan.clone();
+        one.angle_deg.truncate(1);
+        one.range_mm.truncate(1);
+        for scan in [&scan, &one, &Scan::default()] {
+            let (prep, _) = prepare_scan(scan, 0, None, &mut Vec::new());
+            let angles: Vec<f64> = (0..prep.len()).map(|p| prep.angle_rad(p)).collect();
+            for k in -20..800 {
+                let x = (f64::from(k) * 0.5).to_radians();
+                assert_eq!(
+                    prep.first_at_or_above(x),
+                    angles.partition_point(|&a| a < x),
+                    "{x}"
+                );
+                assert_eq!(prep.first_above(x), angles.partition_point(|&a| a <= x));
+            }
+        }
     }
 
     #[test]

@@ -287,7 +287,10 @@ mod tests {
 /// (= 0.6745·√6, the median of |N(0, 6σ²)| in σ). Surface curvature and quantisation
 /// inflate it slightly; the caller floors it by the noise model. `None` with too few
 /// triples.
-pub(crate) fn estimate_range_sigma_mm(scans: &[&PreparedScan<'_>], max_jump_mm: f64) -> Option<f64> {
+pub(crate) fn estimate_range_sigma_mm(
+    scans: &[&PreparedScan<'_>],
+    max_jump_mm: f64,
+) -> Option<f64> {
     // Subsample big sessions: about 200k triples are plenty for a median.
     let total: usize = scans.iter().map(|s| s.len()).sum();
     let stride = (total / 200_000).max(1);

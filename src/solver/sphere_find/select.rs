@@ -11,6 +11,8 @@
 //! model. A return is selected when it is on the visible side (before the beam's closest
 //! approach) and |e − median e| ≤ κ σ.
 
+use std::ops::{ControlFlow, Range};
+
 use nalgebra::Point2;
 
 use crate::solver::noise::RangeNoise;
@@ -217,7 +219,10 @@ pub(crate) fn reselect(
 }
 
 /// The selected points of one stop in its lidar plane.
-pub(crate) fn chosen_points(scans: &[PreparedScan<'_>], chosen: &[(usize, usize)]) -> Vec<Point2<f64>> {
+pub(crate) fn chosen_points(
+    scans: &[PreparedScan<'_>],
+    chosen: &[(usize, usize)],
+) -> Vec<Point2<f64>> {
     chosen.iter().map(|&(s, pos)| scans[s].point(pos)).collect()
 }
 
@@ -228,13 +233,16 @@ pub(crate) fn chosen_points(scans: &[PreparedScan<'_>], chosen: &[(usize, usize)
 /// see through (at least 3), or when the lidar is inside the ball. This is what tells a
 /// pole of another radius, which matches the known-radius slice profile at a few stops,
 /// from the sphere, which matches at all of them. Only the beams in the ball core's
-/// angular window are looked at (binary search), with the scan's cached trigonometry.
+/// angular window are looked at (found by [`PreparedScan::angle_window`]), with the scan's
+/// cached trigonometry, and only until the beams left could not change the verdict.
+/// `windows` is a buffer reused between stops.
 fn sees_through(
     stop_scans: &[PreparedScan<'_>],
     h: &Hypothesis,
     travel_mm: f64,
     radius_mm: f64,
     margin_mm: f64,
+    windows: &mut Vec<(usize, Range<usize>)>,
 ) -> bool {
     let r = radius_mm;
     let core2 = 0.75 * r * r; // b ≤ r·sin 60°, i.e. cos ι ≥ ½
@@ -250,24 +258,43 @@ fn sees_through(
     let dist_xy = c.x.hypot(c.y);
     let phi_c = c.y.atan2(c.x);
     let half = (in_plane2.sqrt() / dist_xy).min(1.0).asin();
-    let (mut through, mut total) = (0usize, 0usize);
-    for scan in stop_scans {
-        for range in scan.angle_window(phi_c, half) {
-            scan.for_each_trig(range, |pos, cos_t, sin_t| {
-                let t = c.x * cos_t + c.y * sin_t;
-                let b2 = c_norm2 - t * t;
-                if t <= 0.0 || b2 > core2 {
-                    return;
-                }
-                let predicted = t - (r * r - b2).sqrt();
-                total += 1;
-                if scan.range_mm(pos) > predicted + margin_mm {
-                    through += 1;
-                }
-            });
+    windows.clear();
+    for (s, scan) in stop_scans.iter().enumerate() {
+        windows.extend(scan.angle_window(phi_c, half).map(|w| (s, w)));
+    }
+    // The verdict is decided once the beams left cannot change it: `through` of the
+    // beams looked at returned from behind the ball, `held` at or before its surface, and
+    // at most `left` more can do either.
+    let mut left: usize = windows.iter().map(|(_, w)| w.len()).sum();
+    let (mut through, mut held) = (0usize, 0usize);
+    for (s, w) in windows.iter() {
+        let scan = &stop_scans[*s];
+        let verdict = scan.try_for_each_trig(w.clone(), |pos, cos_t, sin_t| {
+            left -= 1;
+            let t = c.x * cos_t + c.y * sin_t;
+            let b2 = c_norm2 - t * t;
+            if t <= 0.0 || b2 > core2 {
+                return ControlFlow::Continue(());
+            }
+            let predicted = t - (r * r - b2).sqrt();
+            if scan.range_mm(pos) > predicted + margin_mm {
+                through += 1;
+            } else {
+                held += 1;
+            }
+            if through + left <= held {
+                ControlFlow::Break(false)
+            } else if through >= 3 && through > held + left {
+                ControlFlow::Break(true)
+            } else {
+                ControlFlow::Continue(())
+            }
+        });
+        if let ControlFlow::Break(seen_through) = verdict {
+            return seen_through;
         }
     }
-    through >= 3 && 2 * through > total
+    through >= 3 && through > held
 }
 
 /// Stops that contradict a hypothesis by the free-space check ([`sees_through`]).
@@ -300,11 +327,19 @@ pub(crate) fn contradicted_stops_up_to(
     let coarse = (0..n).step_by(COARSE_STRIDE);
     let fine = (0..n).filter(|k| k % COARSE_STRIDE != 0);
     let mut count = 0;
+    let mut windows = Vec::new();
     for k in coarse.chain(fine) {
         if count >= limit {
             break;
         }
-        if sees_through(&scans[k], h, travel_mm[k], radius_mm, margin_mm) {
+        if sees_through(
+            &scans[k],
+            h,
+            travel_mm[k],
+            radius_mm,
+            margin_mm,
+            &mut windows,
+        ) {
             count += 1;
         }
     }
@@ -454,5 +489,56 @@ mod tests {
             direction: Vector3::z(),
         };
         assert_eq!(contradicted_stops(&scans, &[0.0], &around, R, margin), 1);
+    }
+
+    /// The free-space verdict counted over every core beam, as the module defines it.
+    fn sees_through_naive(scan: &PreparedScan<'_>, h: &Hypothesis, margin: f64) -> bool {
+        let c = h.center;
+        if c.coords.norm_squared() <= R * R {
+            return true;
+        }
+        let (mut through, mut total) = (0, 0);
+        for pos in 0..scan.len() {
+            let (cos_t, sin_t) = scan.cos_sin(pos);
+            let t = c.x * cos_t + c.y * sin_t;
+            let b2 = c.coords.norm_squared() - t * t;
+            if t > 0.0 && b2 <= 0.75 * R * R {
+                total += 1;
+                if scan.range_mm(pos) > t - (R * R - b2).sqrt() + margin {
+                    through += 1;
+                }
+            }
+        }
+        through >= 3 && 2 * through > total
+    }
+
+    #[test]
+    fn free_space_verdicts_decided_early_are_those_of_every_beam() {
+        let (mut scan, ball) = scene(20.0);
+        // Make the ball's middle see through, so that some verdicts are close.
+        for &i in &ball[ball.len() / 3..ball.len() / 2] {
+            scan.range_mm[i] += 200.0;
+        }
+        let prep = prepared(&scan);
+        let scans = vec![vec![prep.clone()]];
+        let (mut contradicted, mut held) = (0, 0);
+        for dx in -12..=12 {
+            for dy in -12..=12 {
+                for z in [-90.0, 0.0, 40.0] {
+                    let h = Hypothesis {
+                        center: Point3::new(f64::from(dx) * 15.0, 600.0 + f64::from(dy) * 15.0, z),
+                        direction: Vector3::z(),
+                    };
+                    let naive = sees_through_naive(&prep, &h, 10.0);
+                    let fast = contradicted_stops(&scans, &[0.0], &h, R, 10.0) == 1;
+                    assert_eq!(fast, naive, "{h:?}");
+                    if naive { contradicted += 1 } else { held += 1 }
+                }
+            }
+        }
+        assert!(
+            contradicted > 100 && held > 100,
+            "vacuous: {contradicted} / {held}"
+        );
     }
 }
