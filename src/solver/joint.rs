@@ -39,7 +39,8 @@ pub use super::geometry::{Loss, ResidualModel};
 use super::initial::closed_form_on;
 use super::noise::RangeNoise;
 use super::solution::{
-    Assembly, Convergence, Solution, SolveError, Termination, assemble, record, usable_stops,
+    Assembly, Convergence, Solution, SolveError, Termination, apply_rail_toward, assemble, record,
+    usable_stops,
 };
 use crate::model::{IterationRecord, Method, RailToward};
 
@@ -178,6 +179,35 @@ pub fn solve_with_observer(
         radius_mm: init.radius_mm,
     };
     finish(usable, start, opts, observer)
+}
+
+/// The joint estimate alone (closed-form start, Levenberg-Marquardt, the sign
+/// `rail_toward` asks for), for callers that need the sphere and not its statistics: no
+/// covariance, residual statistics or warnings are computed ([`solve`] spends about a
+/// fifth of a small problem's time on them). The sphere finder's preliminary fits use it.
+///
+/// # Errors
+/// As [`solve_with_observer`], and a non-finite or non-positive-radius result; not the
+/// statistics' errors (a singular covariance).
+pub(crate) fn fit(stops: &[StopPoints], opts: &JointOptions) -> Result<RailSphere, SolveError> {
+    check_options(opts)?;
+    let usable = usable_stops(stops)?;
+    let radius = (!opts.free_radius).then_some(opts.radius_mm);
+    let init = closed_form_on(&usable.stops, usable.points, radius, opts.rail_toward)?;
+    let start = RailSphere {
+        center_mm: init.center_mm,
+        direction: init.direction,
+        radius_mm: init.radius_mm,
+    };
+    let (model, _, _) = levenberg_marquardt(&usable.stops, start, opts, &mut |_| {});
+    let model = apply_rail_toward(model, opts.rail_toward);
+    if !model.is_finite() || model.radius_mm <= 0.0 {
+        return Err(SolveError::NonFiniteResult(format!(
+            "centre {:?}, direction {:?}, radius {}",
+            model.center_mm, model.direction, model.radius_mm
+        )));
+    }
+    Ok(model)
 }
 
 /// Joint solve started from `start` instead of the closed form: a warm start from the
@@ -430,6 +460,30 @@ mod tests {
             assert!(sol.rms_residual_mm < 1e-8);
             assert_eq!(sol.radius_estimated, free);
         }
+    }
+
+    #[test]
+    fn the_bare_fit_is_the_solutions_sphere() {
+        let mut rng = ChaCha20Rng::seed_from_u64(7);
+        let stops = Scene::paper_like().scan(&mut rng);
+        for (free, rail_toward) in [
+            (false, RailToward::PlusZ),
+            (true, RailToward::PlusZ),
+            (false, RailToward::MinusZ),
+        ] {
+            let opts = JointOptions {
+                free_radius: free,
+                rail_toward,
+                loss: Loss::Huber { scale_mm: 1.6 },
+                ..JointOptions::with_radius(114.0)
+            };
+            let sol = solve(&stops, &opts).expect("solve");
+            let model = fit(&stops, &opts).expect("fit");
+            assert_eq!(model.center_mm, sol.sphere_center_mm);
+            assert_eq!(model.direction, sol.direction);
+            assert_eq!(model.radius_mm, sol.sphere_radius_mm);
+        }
+        assert!(fit(&stops[..1], &JointOptions::with_radius(114.0)).is_err());
     }
 
     #[test]

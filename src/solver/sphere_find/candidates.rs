@@ -231,15 +231,16 @@ fn circle_error_at(c: &Point3<f64>, obs: &CircleObs, radius_mm: f64) -> f64 {
 /// radii about the sphere's slice profile ρ̂_k = √(r_B² − h_k²) and about their mean (a
 /// pole or cylinder along the same track). The profile is "flat", i.e. it does not tell a
 /// sphere from a pole, unless the constant radius fits clearly worse:
-/// RSS_const > 4 RSS_sphere + n σ_ρ².
-pub(crate) fn profile_is_flat(
+/// RSS_const > 4 RSS_sphere + n σ_ρ². `obs` is gone through twice (the mean first), so
+/// that the consistency search can pass its inliers without collecting them.
+pub(crate) fn profile_is_flat<'a>(
     h: &Hypothesis,
-    obs: &[CircleObs],
+    obs: impl Iterator<Item = &'a CircleObs> + Clone,
     radius_mm: f64,
     sigma_radius_mm: f64,
 ) -> (bool, f64, f64) {
-    let n = obs.len().max(1) as f64;
-    let mean = obs.iter().map(|o| o.radius_mm).sum::<f64>() / n;
+    let n = obs.clone().count().max(1) as f64;
+    let mean = obs.clone().map(|o| o.radius_mm).sum::<f64>() / n;
     let (mut rss_sphere, mut rss_const) = (0.0, 0.0);
     for o in obs {
         let hz = h.center_at(o.travel_mm).z;
@@ -420,6 +421,14 @@ fn score(
     total
 }
 
+/// The candidates that a hypothesis's per-stop inliers name, in stop order.
+fn inlier_obs<'a>(
+    cands: &'a [CircleObs],
+    inliers: &'a [Option<usize>],
+) -> impl Iterator<Item = &'a CircleObs> + Clone + 'a {
+    inliers.iter().flatten().map(move |&k| &cands[k])
+}
+
 fn distinct_travel(obs: &[CircleObs], tol: f64) -> usize {
     let mut d: Vec<f64> = obs.iter().map(|o| o.travel_mm).collect();
     d.sort_by(f64::total_cmp);
@@ -558,10 +567,14 @@ pub(crate) fn consensus(
         let s = score(&h, cands, &by_stop, p, &mut inliers);
         let support = inliers.iter().flatten().count();
         // Pole-like (constant radius) alignments are systematic, not chance: not counted.
-        let chance_like = support < 3 || {
-            let obs: Vec<CircleObs> = inliers.iter().flatten().map(|&k| cands[k]).collect();
-            !profile_is_flat(&h, &obs, p.radius_mm, p.sigma_radius_mm).0
-        };
+        let chance_like = support < 3
+            || !profile_is_flat(
+                &h,
+                inlier_obs(cands, &inliers),
+                p.radius_mm,
+                p.sigma_radius_mm,
+            )
+            .0;
         if chance_like {
             drawn_support.push((i, j, support));
         }
@@ -587,8 +600,13 @@ pub(crate) fn consensus(
             // A hypothesis whose circles keep a constant radius is a pole mimicking the
             // known-radius profile over a band of stops: kept aside, never taken.
             score(&h_lo, cands, &by_stop, p, &mut inliers);
-            let inlier_obs: Vec<CircleObs> = inliers.iter().flatten().map(|&i| cands[i]).collect();
-            let flat = profile_is_flat(&h_lo, &inlier_obs, p.radius_mm, p.sigma_radius_mm).0;
+            let flat = profile_is_flat(
+                &h_lo,
+                inlier_obs(cands, &inliers),
+                p.radius_mm,
+                p.sigma_radius_mm,
+            )
+            .0;
             // Each stop that contradicts it (free space) costs as much as a perfect
             // supporting stop earns; counted only as far as it can still win.
             let bar = bar_of(if flat { &best_flat } else { &best });
@@ -609,7 +627,7 @@ pub(crate) fn consensus(
             }
             best = Some((penalised, h_lo));
             if !exhaustive {
-                let support = inlier_obs.len();
+                let support = inliers.iter().flatten().count();
                 // P(good pair) ≈ P(first is an inlier) · P(the drawn stop has one);
                 // the track filter makes the second pick nearly sure.
                 let good =
@@ -623,10 +641,10 @@ pub(crate) fn consensus(
         (None, Some((_, h)), _) => (h, true),
         (None, None, Some((_, h))) => {
             score(&h, cands, &by_stop, p, &mut inliers);
-            let obs: Vec<CircleObs> = inliers.iter().flatten().map(|&i| cands[i]).collect();
+            let obs = inlier_obs(cands, &inliers);
             (
                 h,
-                profile_is_flat(&h, &obs, p.radius_mm, p.sigma_radius_mm).0,
+                profile_is_flat(&h, obs, p.radius_mm, p.sigma_radius_mm).0,
             )
         }
         (None, None, None) => return None,

@@ -82,7 +82,7 @@ use nalgebra::{Point2, Point3, Vector3};
 use crate::model::{RailToward, Stop};
 use crate::solver::StopPoints;
 use crate::solver::circle::{CircleFit, fit_circle};
-use crate::solver::geometry::Loss;
+use crate::solver::geometry::{Loss, RailSphere};
 use crate::solver::joint::{self, JointOptions};
 use crate::solver::noise::RangeNoise;
 
@@ -533,7 +533,7 @@ pub fn find_sphere(
         .collect();
     let (_, rss_sphere, rss_const) = candidates::profile_is_flat(
         &cons.hypothesis,
-        &inlier_obs,
+        inlier_obs.iter(),
         radius_mm,
         consensus_params.sigma_radius_mm,
     );
@@ -573,6 +573,7 @@ pub fn find_sphere(
         })
         .collect();
     let surface_tolerance = opts.radius_tolerance.max(0.0);
+    let mut fits = None;
     if let Some((h, r)) = preliminary_fit(
         &seed_points,
         hyp,
@@ -580,6 +581,7 @@ pub fn find_sphere(
         &noise,
         rail_toward,
         surface_tolerance,
+        &mut fits,
     ) {
         hyp = h;
         select_params.radius_mm = r;
@@ -594,7 +596,11 @@ pub fn find_sphere(
             &noise,
             rail_toward,
             surface_tolerance,
+            &mut fits,
         ) {
+            // The same sphere again (the same returns were selected): re-selecting would
+            // select them again, and so would every later round.
+            Some((h, r)) if h == hyp && r == select_params.radius_mm => break,
             Some((h, r)) => {
                 hyp = h;
                 select_params.radius_mm = r;
@@ -735,6 +741,19 @@ fn selection_points(
         .collect()
 }
 
+/// The joint fits of one set of preliminary points, kept so that a round of re-selection
+/// that selects the same returns again (most rounds, once the selection has settled) does
+/// not solve them again: only the choice between them, which depends on the current
+/// hypothesis, is made again.
+struct PreliminaryFits {
+    /// The (thinned) points they were fitted to.
+    points: Vec<StopPoints>,
+    /// The fit with the known radius; `None` when it failed.
+    fixed: Option<RailSphere>,
+    /// The fit with the radius free, once asked for; `None` inside when it failed.
+    free: Option<Option<RailSphere>>,
+}
+
 /// Preliminary sphere from stops' points, and the radius of the surface to select on:
 /// the joint solver (closed-form start, Levenberg-Marquardt, Huber loss at 2 σ so a stray
 /// return cannot drag it) with the known radius, then with the radius free; the free
@@ -742,7 +761,7 @@ fn selection_points(
 /// ball's label is rarely exact, and a wrong radius pushes its silhouette returns out of
 /// the gate). If the solver fails, the per-stop circles' least-squares track and radius
 /// profile of the consistency step. Fits that swing the direction by more than 10° from
-/// `current` are refused.
+/// `current` are refused. `fits` keeps the solver's fits of the last points given.
 fn preliminary_fit(
     stops: &[StopPoints],
     current: Hypothesis,
@@ -750,6 +769,7 @@ fn preliminary_fit(
     noise: &RangeNoise,
     rail_toward: RailToward,
     radius_tolerance: f64,
+    fits: &mut Option<PreliminaryFits>,
 ) -> Option<(Hypothesis, f64)> {
     let sigma = noise.range_sigma_mm(1.0).max(1e-6);
     // The preliminary sphere only has to be good to a fraction of the gate: thin dense
@@ -769,9 +789,9 @@ fn preliminary_fit(
         })
         .collect();
     let known = params.radius_mm;
-    let accept = |sol: &crate::solver::Solution| -> Option<(Hypothesis, f64)> {
+    let accept = |sol: &RailSphere| -> Option<(Hypothesis, f64)> {
         let h = Hypothesis {
-            center: sol.sphere_center_mm,
+            center: sol.center_mm,
             direction: sol.direction,
         };
         let finite = h
@@ -779,13 +799,13 @@ fn preliminary_fit(
             .coords
             .iter()
             .chain(h.direction.iter())
-            .chain(std::iter::once(&sol.sphere_radius_mm))
+            .chain(std::iter::once(&sol.radius_mm))
             .all(|x| x.is_finite());
         // A fit that swings the rail direction far from the consistency step's has locked
         // onto something else (a few grazing slices admit odd spheres).
         let swing = h.direction.angle(&current.direction);
         (finite && h.direction.xy().norm() <= params.max_vxy && swing <= MAX_PRELIMINARY_SWING_RAD)
-            .then_some((h, sol.sphere_radius_mm))
+            .then_some((h, sol.radius_mm))
     };
     let joint_opts = JointOptions {
         loss: Loss::Huber {
@@ -795,17 +815,26 @@ fn preliminary_fit(
         max_iterations: 30,
         ..JointOptions::with_radius(known)
     };
-    let fixed = joint::solve(&usable, &joint_opts)
-        .ok()
-        .and_then(|s| accept(&s));
+    let fits = match fits {
+        Some(f) if f.points == usable => f,
+        _ => fits.insert(PreliminaryFits {
+            fixed: joint::fit(&usable, &joint_opts).ok(),
+            free: None,
+            points: usable,
+        }),
+    };
+    let fixed = fits.fixed.as_ref().and_then(accept);
     if let Some((h_fixed, _)) = fixed {
         let free_opts = JointOptions {
             free_radius: true,
             ..joint_opts
         };
-        let free = joint::solve(&usable, &free_opts)
-            .ok()
-            .and_then(|s| accept(&s));
+        let points = &fits.points;
+        let free = fits
+            .free
+            .get_or_insert_with(|| joint::fit(points, &free_opts).ok())
+            .as_ref()
+            .and_then(accept);
         if let Some((h, r)) = free
             && (r - known).abs() <= radius_tolerance * known
             && h.direction.angle(&h_fixed.direction) <= MAX_PRELIMINARY_SWING_RAD
@@ -814,7 +843,8 @@ fn preliminary_fit(
         }
         return fixed;
     }
-    let obs: Vec<CircleObs> = usable
+    let obs: Vec<CircleObs> = fits
+        .points
         .iter()
         .filter(|s| s.points_mm.len() >= 5)
         .filter_map(|s| {
