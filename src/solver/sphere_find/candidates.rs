@@ -464,9 +464,11 @@ impl Refuted {
 }
 
 /// Robust search for the hypothesis most stops agree on. `stop_count` is the number of
-/// stops; candidates carry their stop position. `contradicted(h, limit)` counts the stops
-/// whose scans see through where `h`'s ball would be, exactly when fewer than `limit` and
-/// `limit` otherwise (a hypothesis is only charged as much as decides whether it wins).
+/// stops; candidates carry their stop position. `contradicted(h, limit, inliers)` counts
+/// the stops whose scans see through where `h`'s ball would be, exactly when fewer than
+/// `limit` and `limit` otherwise (a hypothesis is only charged as much as decides whether
+/// it wins); `inliers` are `h`'s consistent candidates per stop, for it to look where a
+/// contradiction is likeliest first.
 /// The result is the best sphere-like hypothesis, else the best pole-like one, each with a
 /// penalised score above zero; when there is neither (the free-space check refutes every
 /// hypothesis, as in a scene whose only round object is a ball of another radius), the
@@ -485,7 +487,7 @@ pub(crate) fn consensus(
     cand_stop: &[usize],
     stop_count: usize,
     p: &ConsensusParams,
-    contradicted: &dyn Fn(&Hypothesis, usize) -> usize,
+    contradicted: &dyn Fn(&Hypothesis, usize, &[Option<usize>]) -> usize,
 ) -> Option<Consensus> {
     let mut by_stop: Vec<Vec<usize>> = vec![Vec::new(); stop_count];
     for (i, &s) in cand_stop.iter().enumerate() {
@@ -590,7 +592,7 @@ pub(crate) fn consensus(
             // more stops than it could gain over the best (or, before there is one, than
             // it scores) is not refined (another ball, of another radius, gives many such).
             let limit = (s - bar_of(&best)).ceil() as usize + 1;
-            if contradicted(&h, limit) >= limit {
+            if contradicted(&h, limit, &inliers) >= limit {
                 refuted.consider(s, h);
                 continue;
             }
@@ -614,7 +616,7 @@ pub(crate) fn consensus(
                 continue;
             }
             let limit = (s_lo - bar).ceil() as usize + 1;
-            let charged = contradicted(&h_lo, limit);
+            let charged = contradicted(&h_lo, limit, &inliers);
             let penalised = s_lo - charged as f64;
             if charged >= limit || penalised <= bar {
                 // At least s_lo − bar stops contradict it: it cannot win.
@@ -655,7 +657,7 @@ pub(crate) fn consensus(
         draws: drawn_support,
         flat,
         hypothesis: h,
-        contradicted: contradicted(&h, usize::MAX),
+        contradicted: contradicted(&h, usize::MAX, &inliers),
         stops: used.len(),
         distinct_travel: distinct_travel(&used, p.min_pair_travel_mm.clamp(1e-6, 1e-3)),
         inlier_of_stop: inliers,
@@ -787,7 +789,7 @@ mod tests {
             });
             stop.push(k);
         }
-        let c = consensus(&obs, &stop, 35, &params(), &|_, _| 0).expect("consensus");
+        let c = consensus(&obs, &stop, 35, &params(), &|_, _, _| 0).expect("consensus");
         assert_eq!(c.stops, 35);
         assert!((c.hypothesis.center - t.center).norm() < 1e-3);
         for (k, i) in c.inlier_of_stop.iter().enumerate() {
@@ -810,7 +812,7 @@ mod tests {
         assert_eq!(obs.len(), 35, "every stop sees the ball");
         // Free space refutes every hypothesis at every stop (a ball that is not there).
         let limits = std::cell::RefCell::new(Vec::new());
-        let everywhere = |_: &Hypothesis, limit: usize| {
+        let everywhere = |_: &Hypothesis, limit: usize, _: &[Option<usize>]| {
             limits.borrow_mut().push(limit);
             limit.min(35)
         };

@@ -417,7 +417,7 @@ pub fn find_sphere(
         .collect();
     let cand_stop: Vec<usize> = cands.iter().map(|c| c.stop).collect();
     let free_space_margin_mm = 2.0 * consensus_params.tolerance_mm;
-    let contradicted = |h: &Hypothesis, limit: usize| {
+    let contradicted = |h: &Hypothesis, limit: usize, inliers: &[Option<usize>]| {
         select::contradicted_stops_up_to(
             &prepared,
             &travel,
@@ -425,6 +425,7 @@ pub fn find_sphere(
             radius_mm,
             free_space_margin_mm,
             limit,
+            |k| inliers.get(k).is_some_and(Option::is_some),
         )
     };
     let Some(cons) = consensus(

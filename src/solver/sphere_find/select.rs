@@ -305,16 +305,28 @@ pub(crate) fn contradicted_stops(
     radius_mm: f64,
     margin_mm: f64,
 ) -> usize {
-    contradicted_stops_up_to(scans, travel_mm, h, radius_mm, margin_mm, usize::MAX)
+    contradicted_stops_up_to(
+        scans,
+        travel_mm,
+        h,
+        radius_mm,
+        margin_mm,
+        usize::MAX,
+        |_| false,
+    )
 }
 
 /// Stride of the first pass of [`contradicted_stops_up_to`].
 const COARSE_STRIDE: usize = 8;
 
 /// [`contradicted_stops`], counted only up to `limit`: the result is exact when below
-/// `limit`, and `limit` otherwise. The stops are visited coarse to fine (every 8th, then
-/// the rest), so a hypothesis that sees through the scans at many stops, which cannot
-/// win, is dropped after a few of them.
+/// `limit`, and `limit` otherwise, whatever the order the stops are visited in. They are
+/// visited in the order likeliest to reach `limit` soon, so that a hypothesis that
+/// cannot win is dropped after a few: first the stops where it was not `seen` (no
+/// candidate circle there agrees with it: where a ball that is not there is seen
+/// through), then those where it was (where its ball is seen, and seldom contradicted);
+/// each group coarse to fine (every 8th stop, then the rest), as contradictions cluster
+/// along the rail.
 pub(crate) fn contradicted_stops_up_to(
     scans: &[Vec<PreparedScan<'_>>],
     travel_mm: &[f64],
@@ -322,13 +334,18 @@ pub(crate) fn contradicted_stops_up_to(
     radius_mm: f64,
     margin_mm: f64,
     limit: usize,
+    seen: impl Fn(usize) -> bool,
 ) -> usize {
     let n = scans.len().min(travel_mm.len());
-    let coarse = (0..n).step_by(COARSE_STRIDE);
-    let fine = (0..n).filter(|k| k % COARSE_STRIDE != 0);
+    let coarse_to_fine = |group: bool| {
+        let seen = &seen;
+        let coarse = (0..n).step_by(COARSE_STRIDE);
+        let fine = (0..n).filter(|k| k % COARSE_STRIDE != 0);
+        coarse.chain(fine).filter(move |&k| seen(k) == group)
+    };
     let mut count = 0;
     let mut windows = Vec::new();
-    for k in coarse.chain(fine) {
+    for k in coarse_to_fine(false).chain(coarse_to_fine(true)) {
         if count >= limit {
             break;
         }
