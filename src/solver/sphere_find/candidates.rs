@@ -78,13 +78,21 @@ pub(crate) fn candidate_from_segment(
         return None;
     }
     stats.segments += 1;
-    let first = scan.point(seg.start);
-    let last = scan.point((seg.start + seg.len - 1) % n);
+    // Most segments (walls, floor) are wider than the ball: their ends tell, without
+    // computing the trigonometry of the blocks they lie in.
+    let first = scan.point_uncached(seg.start);
+    let last = scan.point_uncached((seg.start + seg.len - 1) % n);
     if (last - first).norm() > 2.0 * limits.max_radius_mm {
         stats.too_wide += 1;
         return None;
     }
-    let mut points: Vec<Point2<f64>> = seg.positions(n).map(|i| scan.point(i)).collect();
+    let mut points: Vec<Point2<f64>> = Vec::with_capacity(seg.len);
+    for range in seg.ranges(n) {
+        scan.for_each_trig(range, |pos, c, s| {
+            let r = scan.range_mm(pos);
+            points.push(Point2::new(r * c, r * s));
+        });
+    }
     let Ok(taubin) = fit_taubin(&points) else {
         stats.too_large += 1;
         return None;

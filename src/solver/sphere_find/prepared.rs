@@ -57,25 +57,23 @@ fn angle_rad_of(angle_deg: f64) -> f64 {
 
 impl<'a> PreparedScan<'a> {
     /// A prepared scan over `angle_deg` and `range_mm` of the returns at `order` (indices
-    /// into both, already in angle order), with its angular step estimated.
+    /// into both, already in angle order), with its angular step.
     fn new(
         scan_index: usize,
         angle_deg: &'a [f64],
         range_mm: &'a [f64],
         order: Vec<u32>,
-        scratch: &mut Vec<f64>,
+        step_rad: f64,
     ) -> PreparedScan<'a> {
         let blocks = order.len().div_ceil(TRIG_BLOCK);
-        let mut prepared = PreparedScan {
+        PreparedScan {
             scan_index,
-            step_rad: 0.0,
+            step_rad,
             angle_deg,
             range_mm,
             order,
             trig: (0..blocks).map(|_| OnceCell::new()).collect(),
-        };
-        prepared.step_rad = prepared.median_step(scratch);
-        prepared
+        }
     }
 
     /// Number of returns.
@@ -151,6 +149,14 @@ impl<'a> PreparedScan<'a> {
     pub fn point(&self, pos: usize) -> Point2<f64> {
         let r = self.range_mm(pos);
         let (c, s) = self.cos_sin(pos);
+        Point2::new(r * c, r * s)
+    }
+
+    /// [`point`](Self::point) with its own trigonometry, for a look at one return that
+    /// should not make its block's computed (a segment's ends, to tell its width).
+    pub fn point_uncached(&self, pos: usize) -> Point2<f64> {
+        let r = self.range_mm(pos);
+        let (s, c) = self.angle_rad(pos).sin_cos();
         Point2::new(r * c, r * s)
     }
 
@@ -233,29 +239,6 @@ impl<'a> PreparedScan<'a> {
             [self.first_at_or_above(lo)..n, 0..self.first_above(hi - TAU)]
         }
     }
-
-    /// Median of the positive differences of the sorted angles (0 when there are none);
-    /// `scratch` is reused between scans.
-    fn median_step(&self, scratch: &mut Vec<f64>) -> f64 {
-        scratch.clear();
-        let mut last = None;
-        for pos in 0..self.len() {
-            let a = self.angle_rad(pos);
-            if let Some(prev) = last {
-                let d = a - prev;
-                if d > 1e-9 {
-                    scratch.push(d);
-                }
-            }
-            last = Some(a);
-        }
-        if scratch.is_empty() {
-            return 0.0;
-        }
-        let mid = scratch.len() / 2;
-        let (_, m, _) = scratch.select_nth_unstable_by(mid, f64::total_cmp);
-        *m
-    }
 }
 
 /// Counts of returns a scan's preparation set aside.
@@ -267,8 +250,14 @@ pub(crate) struct PrepareCounts {
     pub outside_roi: usize,
 }
 
-/// The scan's valid returns (inside `roi` when given), ordered by angle. `scratch` is a
-/// buffer reused between scans.
+/// The scan's valid returns (inside `roi` when given), ordered by angle, and the angular
+/// step: the median of the positive differences between neighbours in angle order.
+/// `scratch` is a buffer reused between scans.
+///
+/// One pass over the scan: a revolution is recorded in angle order from some start angle,
+/// so its returns in angle order are the scan's rotated at its one descent, and the
+/// differences between neighbours are the scan's own plus the one across the seam. Only
+/// a scan out of order in other ways is sorted, and its differences taken again.
 pub(crate) fn prepare_scan<'a>(
     scan: &'a Scan,
     scan_index: usize,
@@ -287,6 +276,10 @@ pub(crate) fn prepare_scan<'a>(
     };
     let (angle_deg, range_mm) = (&scan.angle_deg[..n], &scan.range_mm[..n]);
     let mut order: Vec<u32> = Vec::with_capacity(n);
+    scratch.clear();
+    // Positions (in `order`) where the angle falls: the first, and whether more.
+    let (mut descent, mut descents) = (0, 0usize);
+    let (mut first, mut last) = (0.0, f64::NAN);
     for (i, (&a, &r)) in angle_deg.iter().zip(range_mm).enumerate() {
         if !(r.is_finite() && r > 0.0 && a.is_finite()) {
             counts.invalid += 1;
@@ -296,28 +289,53 @@ pub(crate) fn prepare_scan<'a>(
             counts.outside_roi += 1;
             continue;
         }
+        let t = angle_rad_of(a);
+        if order.is_empty() {
+            first = t;
+        } else {
+            let d = t - last;
+            if d < 0.0 {
+                if descents == 0 {
+                    descent = order.len();
+                }
+                descents += 1;
+            }
+            if d > 1e-9 {
+                scratch.push(d);
+            }
+        }
+        last = t;
         // Lossless: i < n ≤ MAX_RETURNS = u32::MAX.
         order.push(i as u32);
     }
-    order_by_angle(&mut order, angle_deg);
-    let prepared = PreparedScan::new(scan_index, angle_deg, range_mm, order, scratch);
+    match descents {
+        0 => {}
+        1 if last <= first => {
+            order.rotate_left(descent);
+            if first - last > 1e-9 {
+                scratch.push(first - last);
+            }
+        }
+        _ => {
+            let angle = |i: u32| angle_rad_of(angle_deg[i as usize]);
+            order.sort_by(|&a, &b| angle(a).total_cmp(&angle(b)).then(a.cmp(&b)));
+            scratch.clear();
+            scratch.extend(
+                order
+                    .windows(2)
+                    .map(|w| angle(w[1]) - angle(w[0]))
+                    .filter(|d| *d > 1e-9),
+            );
+        }
+    }
+    let step_rad = if scratch.is_empty() {
+        0.0
+    } else {
+        let mid = scratch.len() / 2;
+        *scratch.select_nth_unstable_by(mid, f64::total_cmp).1
+    };
+    let prepared = PreparedScan::new(scan_index, angle_deg, range_mm, order, step_rad);
     (prepared, counts)
-}
-
-/// Sorts return indices by angle (ties in index order); a revolution that merely starts
-/// at a random angle (one wrap) is rotated in O(n) instead of sorted.
-fn order_by_angle(order: &mut [u32], angle_deg: &[f64]) {
-    let angle = |i: u32| angle_rad_of(angle_deg[i as usize]);
-    let n = order.len();
-    if n < 2 {
-        return;
-    }
-    let mut descents = (1..n).filter(|&i| angle(order[i]) < angle(order[i - 1]));
-    match (descents.next(), descents.next()) {
-        (None, _) => {}
-        (Some(at), None) if angle(order[n - 1]) <= angle(order[0]) => order.rotate_left(at),
-        _ => order.sort_by(|&a, &b| angle(a).total_cmp(&angle(b)).then(a.cmp(&b))),
-    }
 }
 
 #[cfg(test)]

@@ -36,10 +36,15 @@ pub(crate) struct Segment {
 }
 
 impl Segment {
-    /// Positions of the segment's returns in a scan of `n` returns.
-    pub fn positions(&self, n: usize) -> impl Iterator<Item = usize> + '_ {
-        let start = self.start;
-        (0..self.len).map(move |j| (start + j) % n.max(1))
+    /// The segment's positions in a scan of `n` returns (`len` ≤ `n`) as ranges, in
+    /// order: one, or two when it wraps through the seam.
+    pub fn ranges(&self, n: usize) -> [std::ops::Range<usize>; 2] {
+        let end = self.start + self.len;
+        if end <= n {
+            [self.start..end, 0..0]
+        } else {
+            [self.start..n, 0..end - n]
+        }
     }
 }
 
@@ -85,9 +90,14 @@ impl<'a> Breakpoints<'a> {
         }
         let mut cached = None;
         if step > 0.0 {
-            let m = (dphi_rad / step).round();
-            if m >= 1.0 && (dphi_rad - m * step).abs() <= 1e-6 * step {
-                cached = self.ratio.get(m as usize - 1).copied();
+            if (dphi_rad - step).abs() <= 1e-6 * step {
+                // Neighbours one step apart, nearly every pair: no division or rounding.
+                cached = self.ratio.first().copied();
+            } else {
+                let m = (dphi_rad / step).round();
+                if m >= 1.0 && (dphi_rad - m * step).abs() <= 1e-6 * step {
+                    cached = self.ratio.get(m as usize - 1).copied();
+                }
             }
         }
         let ratio = match cached {
@@ -176,7 +186,9 @@ mod tests {
     }
 
     fn segment_angles(scan: &PreparedScan<'_>, s: &Segment) -> Vec<f64> {
-        s.positions(scan.len())
+        s.ranges(scan.len())
+            .into_iter()
+            .flatten()
             .map(|i| scan.angle_rad(i).to_degrees())
             .collect()
     }
