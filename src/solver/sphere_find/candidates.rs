@@ -490,11 +490,18 @@ impl Refuted {
 /// A pair drawn again (random draws) gives the same hypothesis, score and support: it is
 /// counted among the draws again but not re-evaluated (it cannot beat the best, which
 /// only grows).
+///
+/// Random draws stop once a pair from the best hypothesis's inliers has been drawn with
+/// probability 1 − 10⁻⁴ (Fischler & Bolles' adaptive count), or from the inliers of any
+/// object seen at `interest` stops when the caller needs no smaller one (0: it needs any):
+/// with nothing found, the search for a second ball that only matters when seen at half the
+/// ball's stops need not draw `max_hypotheses` pairs to be sure there is none.
 pub(crate) fn consensus(
     cands: &[CircleObs],
     cand_stop: &[usize],
     stop_count: usize,
     p: &ConsensusParams,
+    interest: usize,
     contradicted: &dyn Fn(&Hypothesis, usize, &[Option<usize>]) -> usize,
 ) -> Option<Consensus> {
     let mut by_stop: Vec<Vec<usize>> = vec![Vec::new(); stop_count];
@@ -529,9 +536,19 @@ pub(crate) fn consensus(
     let mut drawn_support: Vec<(usize, usize, usize)> = Vec::new();
     // Random draws evaluated so far: the support of each, when it counts as chance.
     let mut seen: HashMap<(usize, usize), Option<usize>> = HashMap::new();
-    // Random draws stop early once the best hypothesis's support makes an all-inlier pair
-    // certain enough to have been drawn (Fischler & Bolles' adaptive count).
-    let mut needed = draws;
+    // Random draws stop early once the best hypothesis's support (or the support of
+    // interest) makes an all-inlier pair certain enough to have been drawn.
+    // P(good pair) ≈ P(first is an inlier) · P(the drawn stop has one); the track filter
+    // makes the second pick nearly sure.
+    let needed_for = |support: usize| {
+        let support = support.max(interest) as f64;
+        adaptive_draws((support / n as f64) * (support / occupied.len().max(1) as f64))
+    };
+    let mut needed = if interest > 0 && !exhaustive {
+        needed_for(0)
+    } else {
+        draws
+    };
     let mut drawn = 0usize;
     while drawn < draws.min(needed) {
         drawn += 1;
@@ -637,12 +654,7 @@ pub(crate) fn consensus(
             }
             best = Some((penalised, h_lo));
             if !exhaustive {
-                let support = inliers.iter().flatten().count();
-                // P(good pair) ≈ P(first is an inlier) · P(the drawn stop has one);
-                // the track filter makes the second pick nearly sure.
-                let good =
-                    (support as f64 / n as f64) * (support as f64 / occupied.len().max(1) as f64);
-                needed = adaptive_draws(good);
+                needed = needed_for(inliers.iter().flatten().count());
             }
         }
     }
@@ -670,6 +682,19 @@ pub(crate) fn consensus(
         distinct_travel: distinct_travel(&used, p.min_pair_travel_mm.clamp(1e-6, 1e-3)),
         inlier_of_stop: inliers,
     })
+}
+
+/// The most stops any minimal hypothesis drawn from candidates unrelated to an object
+/// (`related`) reached: what [`chance_support`] cannot exceed, whatever else is found
+/// related too (0 without such draws).
+pub(crate) fn chance_ceiling(draws: &[(usize, usize, usize)], related: &[bool]) -> usize {
+    let unrelated = |i: usize| !related.get(i).copied().unwrap_or(true);
+    draws
+        .iter()
+        .filter(|(i, j, _)| unrelated(*i) && unrelated(*j))
+        .map(|t| t.2)
+        .max()
+        .unwrap_or(0)
 }
 
 /// Stops that chance alignments of clutter reach: the 95th percentile of the support of
@@ -797,7 +822,7 @@ mod tests {
             });
             stop.push(k);
         }
-        let c = consensus(&obs, &stop, 35, &params(), &|_, _, _| 0).expect("consensus");
+        let c = consensus(&obs, &stop, 35, &params(), 0, &|_, _, _| 0).expect("consensus");
         assert_eq!(c.stops, 35);
         assert!((c.hypothesis.center - t.center).norm() < 1e-3);
         for (k, i) in c.inlier_of_stop.iter().enumerate() {
@@ -824,7 +849,7 @@ mod tests {
             limits.borrow_mut().push(limit);
             limit.min(35)
         };
-        let c = consensus(&obs, &stop, 35, &params(), &everywhere).expect("consensus");
+        let c = consensus(&obs, &stop, 35, &params(), 0, &everywhere).expect("consensus");
         // The refuted hypothesis is still reported, with its full count, for the error.
         assert_eq!((c.stops, c.contradicted, c.flat), (35, 35, false));
         assert!((c.hypothesis.center - t.center).norm() < 1e-3);
@@ -834,5 +859,57 @@ mod tests {
         assert!(during.len() >= 100, "vacuous: {} checks", during.len());
         // No hypothesis scores more than 35, so none is charged more than 37 stops.
         assert!(during.iter().all(|&l| l <= 37), "{during:?}");
+    }
+
+    #[test]
+    fn a_search_for_objects_seen_at_many_stops_draws_only_what_finding_one_needs() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = ChaCha20Rng::seed_from_u64(9);
+        let t = truth();
+        // Four clutter objects seen at each of 35 stops as circles of random radii (140
+        // candidates: random draws, each pair on an object giving a hypothesis that a few
+        // stops agree with by chance).
+        let places: Vec<Point2<f64>> = (0..4)
+            .map(|_| {
+                Point2::new(
+                    rng.random_range(-900.0..900.0),
+                    rng.random_range(200.0..1500.0),
+                )
+            })
+            .collect();
+        let mut junk = Vec::new();
+        let mut junk_stop = Vec::new();
+        for k in 0..35 {
+            for &center in &places {
+                junk.push(CircleObs {
+                    travel_mm: 5.0 * k as f64,
+                    center,
+                    radius_mm: rng.random_range(20.0..110.0),
+                });
+                junk_stop.push(k);
+            }
+        }
+        let nothing = |_: &Hypothesis, _: usize, _: &[Option<usize>]| 0;
+        let drawn = |interest: usize| {
+            consensus(&junk, &junk_stop, 35, &params(), interest, &nothing)
+                .map_or(0, |c| c.draws.len())
+        };
+        let (all, some) = (drawn(0), drawn(18));
+        // An object at 18 of the 35 stops would have been drawn within the fewest draws
+        // (200); without that bound, the search keeps drawing for the clutter's best.
+        assert!(some <= 200, "{some} draws");
+        assert!(all >= 3 * some, "{all} against {some} draws");
+        // With the ball among the clutter, a search for 18 stops still finds it whole.
+        let mut obs = junk.clone();
+        let mut stop = junk_stop.clone();
+        for k in 0..35 {
+            if let Some(o) = slice(&t, 5.0 * k as f64) {
+                obs.push(o);
+                stop.push(k);
+            }
+        }
+        let c = consensus(&obs, &stop, 35, &params(), 18, &nothing).expect("consensus");
+        assert_eq!(c.stops, 35);
+        assert!((c.hypothesis.center - t.center).norm() < 1e-3);
     }
 }

@@ -433,6 +433,7 @@ pub fn find_sphere(
         &cand_stop,
         stops.len(),
         &consensus_params,
+        0,
         &contradicted,
     ) else {
         return Err(FindError::NoSphere(format!(
@@ -453,11 +454,21 @@ pub fn find_sphere(
     let rest: Vec<usize> = (0..cands.len()).filter(|&i| !taken[i]).collect();
     let rest_obs: Vec<CircleObs> = rest.iter().map(|&i| obs[i]).collect();
     let rest_stop: Vec<usize> = rest.iter().map(|&i| cand_stop[i]).collect();
+    // The rival matters to the acceptance test below only through the chance alignments
+    // it removes, which cannot matter when the ball beats every alignment of the rest by 2
+    // stops; then it matters only when seen at half the ball's stops (the warning), and
+    // the search need only be sure to have drawn such a one.
+    let interest = if cons.stops >= candidates::chance_ceiling(&cons.draws, &taken) + 2 {
+        cons.stops.div_ceil(2)
+    } else {
+        0
+    };
     let rival = consensus(
         &rest_obs,
         &rest_stop,
         stops.len(),
         &consensus_params,
+        interest,
         &contradicted,
     )
     .filter(|r| {
