@@ -517,9 +517,12 @@ pub(crate) fn consensus(
     let mut rng = ChaCha20Rng::seed_from_u64(p.seed);
     let mut best: Option<(f64, Hypothesis)> = None;
     let mut inliers = Vec::with_capacity(stop_count);
-    // Exhaustive over pairs when that is cheap, otherwise random pairs.
+    // Exhaustive over pairs when that is cheap, otherwise random pairs; random too when
+    // only an object seen at `interest` stops matters and fewer draws than there are pairs
+    // find one (the adaptive count needs random draws).
     let pairs_total = n * (n - 1) / 2;
-    let exhaustive = pairs_total <= p.max_hypotheses;
+    let exhaustive =
+        pairs_total <= p.max_hypotheses && (interest == 0 || pairs_total <= MIN_ADAPTIVE_DRAWS);
     let draws = if exhaustive {
         pairs_total
     } else {
@@ -714,14 +717,16 @@ pub(crate) fn chance_support(draws: &[(usize, usize, usize)], related: &[bool]) 
     Some(junk[(junk.len() * 95 / 100).min(junk.len() - 1)])
 }
 
+/// Fewest random draws a search makes.
+const MIN_ADAPTIVE_DRAWS: usize = 200;
+
 /// Random pairs needed to draw one all-inlier pair with probability 1 − 10⁻⁴ when a draw
 /// is all-inlier with probability `good` (never fewer than 200).
 fn adaptive_draws(good: f64) -> usize {
-    const MIN_DRAWS: usize = 200;
     let w2 = good.clamp(1e-6, 1.0 - 1e-12);
     let n = (1e-4f64).ln() / (1.0 - w2).ln();
     if n.is_finite() {
-        (n.ceil() as usize).max(MIN_DRAWS)
+        (n.ceil() as usize).max(MIN_ADAPTIVE_DRAWS)
     } else {
         usize::MAX
     }
