@@ -20,7 +20,7 @@ use crate::model::Scan;
 use super::roi::Roi;
 
 /// Returns per block of trigonometry computed together.
-const TRIG_BLOCK: usize = 64;
+const TRIG_BLOCK: usize = 16;
 
 /// Most returns a scan may have: positions are kept as `u32`. A scan with more (over 4·10⁹
 /// returns, 64 GB of angles and ranges) has the rest counted invalid.
