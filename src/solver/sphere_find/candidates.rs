@@ -451,6 +451,10 @@ fn distinct_travel(obs: &[CircleObs], tol: f64) -> usize {
     count
 }
 
+/// The free-space count [`consensus`] charges hypotheses with: `(h, limit, inliers)` →
+/// the stops contradicting `h`, exact below `limit` (see there).
+pub(crate) type Contradicted<'a> = dyn Fn(&Hypothesis, usize, &[Option<usize>]) -> usize + 'a;
+
 /// The score a hypothesis must beat to be taken: the best's, or zero before there is one
 /// (a penalised score at or below zero means the scans contradict the ball at least as
 /// often as candidates support it, whatever else is found).
@@ -502,7 +506,7 @@ pub(crate) fn consensus(
     stop_count: usize,
     p: &ConsensusParams,
     interest: usize,
-    contradicted: &dyn Fn(&Hypothesis, usize, &[Option<usize>]) -> usize,
+    contradicted: &Contradicted<'_>,
 ) -> Option<Consensus> {
     let mut by_stop: Vec<Vec<usize>> = vec![Vec::new(); stop_count];
     for (i, &s) in cand_stop.iter().enumerate() {

@@ -32,7 +32,9 @@
 //!    n (σ/2)²) is a pole and never taken. The best must reach `min_stops` (3) stops at
 //!    ≥ 2 rail positions and beat by 2 stops what chance alignments of unrelated clutter
 //!    reach (95th percentile of the support of minimal hypotheses drawn from candidates
-//!    unrelated to it or to a second sphere-like object, which is reported as a warning).
+//!    unrelated to it or to a second sphere-like object, which is reported as a warning
+//!    when seen at half the ball's stops; when the ball beats every alignment of the rest
+//!    by 2 stops, the search for it stops once such a one would have been drawn).
 //! 4. **Preliminary fit and re-selection**: the joint solver (known radius, Huber at 2 σ;
 //!    then with the radius free, used if within 5 % of the label) fits the consistent
 //!    candidates' points; every return of every stop is then re-examined near the
@@ -52,21 +54,24 @@
 //! With a region of interest only the returns inside it are considered; the consistency,
 //! pole and residual checks still run.
 //!
-//! Cost: preparing and segmenting is O(n) per scan (plus O(n log n) only for scans that
-//! are not one rotated revolution), and each return's cos θ and sin θ are computed there
-//! once. The consistency search costs O(H (K + C)) for H hypotheses (all pairs when at
-//! most `max_hypotheses`, else at most that many random pairs, fewer by the adaptive
-//! count; a pair drawn again is not re-evaluated), K stops and C candidates: the score
-//! passes over a candidate whose centre is far off the predicted one with a comparison;
-//! pole-like hypotheses are refined only when they beat the best pole-like one; the
-//! free-space check looks only at the beams in each stop's core window (binary search),
-//! visits the stops coarse to fine and stops counting once the hypothesis cannot win.
-//! The re-selection looks only at beams in each stop's predicted angular window.
-//! `examples/find_scaling` (release, one core) measures 87–222 ns per valid return over
-//! 35–1200 stops × 500–2000 rays in a closed room with a thin pole, with legs walking past
-//! or a wall behind the ball; a room of poles and table legs costs up to 500 ns at 500
-//! rays, and a second ball of another radius 300–1000 ns (its hypotheses are sphere-like,
-//! so they are refined and checked).
+//! Cost: a prepared scan reads the session's angles and ranges in place (it keeps 4
+//! bytes a return, the positions of its valid returns in angle order), found in one pass
+//! (plus O(n log n) only for scans that are not one rotated revolution); cos θ and sin θ
+//! are computed once per block of 16 returns when something first looks into the block
+//! (candidate arcs, and the windows of the free-space checks and the re-selection), so
+//! walls and floor, which are only segmented, need none. The consistency search costs
+//! O(H (K + C)) for H hypotheses (all pairs when at most `max_hypotheses`, else at most
+//! that many random pairs, fewer by the adaptive count; a pair drawn again is not
+//! re-evaluated), K stops and C candidates: the score passes over a candidate whose
+//! centre is far off the predicted one with a comparison; pole-like hypotheses are
+//! refined only when they beat the best pole-like one; a hypothesis is charged for free
+//! space only as far as decides whether it can win (never more stops than its score plus
+//! one, the bar being zero before anything is taken), visiting first the stops where no
+//! candidate agrees with it; each stop's check looks only at the beams of the ball core's
+//! window and stops once the beams left cannot change its verdict. The preliminary fits
+//! are solved once per set of points (a round that selects the same returns again reuses
+//! them), and the re-selection looks only at beams in each stop's predicted window.
+//! `examples/find_scaling` (release, one core) measures FIND_SCALING_FIGURES.
 
 mod candidates;
 mod live;

@@ -22,6 +22,9 @@ use super::roi::Roi;
 /// Returns per block of trigonometry computed together.
 const TRIG_BLOCK: usize = 16;
 
+/// (cos θ, sin θ) of a block's returns, computed on first use.
+type TrigBlock = OnceCell<Box<[(f64, f64)]>>;
+
 /// Most returns a scan may have: positions are kept as `u32`. A scan with more (over 4·10⁹
 /// returns, 64 GB of angles and ranges) has the rest counted invalid.
 const MAX_RETURNS: usize = u32::MAX as usize;
@@ -41,7 +44,7 @@ pub(crate) struct PreparedScan<'a> {
     /// θ, ties in the scan's order).
     order: Vec<u32>,
     /// (cos θ, sin θ) of the returns of each block, once computed.
-    trig: Box<[OnceCell<Box<[(f64, f64)]>>]>,
+    trig: Box<[TrigBlock]>,
 }
 
 /// θ in [0, 2π) for an angle in degrees (finite).
