@@ -171,14 +171,22 @@ pub fn solve_with_observer(
 ) -> Result<Solution, SolveError> {
     check_options(opts)?;
     let usable = usable_stops(stops)?;
+    let start = closed_form_start(&usable, opts)?;
+    finish(usable, start, opts, observer)
+}
+
+/// The closed-form estimate the solver starts from (with the known radius unless free).
+fn closed_form_start(
+    usable: &super::solution::Usable<'_>,
+    opts: &JointOptions,
+) -> Result<RailSphere, SolveError> {
     let radius = (!opts.free_radius).then_some(opts.radius_mm);
     let init = closed_form_on(&usable.stops, usable.points, radius, opts.rail_toward)?;
-    let start = RailSphere {
+    Ok(RailSphere {
         center_mm: init.center_mm,
         direction: init.direction,
         radius_mm: init.radius_mm,
-    };
-    finish(usable, start, opts, observer)
+    })
 }
 
 /// The joint estimate alone (closed-form start, Levenberg-Marquardt, the sign
@@ -192,13 +200,7 @@ pub fn solve_with_observer(
 pub(crate) fn fit(stops: &[StopPoints], opts: &JointOptions) -> Result<RailSphere, SolveError> {
     check_options(opts)?;
     let usable = usable_stops(stops)?;
-    let radius = (!opts.free_radius).then_some(opts.radius_mm);
-    let init = closed_form_on(&usable.stops, usable.points, radius, opts.rail_toward)?;
-    let start = RailSphere {
-        center_mm: init.center_mm,
-        direction: init.direction,
-        radius_mm: init.radius_mm,
-    };
+    let start = closed_form_start(&usable, opts)?;
     let (model, _, _) = levenberg_marquardt(&usable.stops, start, opts, &mut |_| {});
     let model = apply_rail_toward(model, opts.rail_toward);
     if !model.is_finite() || model.radius_mm <= 0.0 {

@@ -812,17 +812,25 @@ mod tests {
         assert!((h2.center - t.center).norm() < 1e-6, "{:?}", h2.center);
     }
 
-    #[test]
-    fn a_pole_of_constant_radius_loses_to_the_sphere() {
-        let t = truth();
+    /// The ball's slices at 35 stops 5 mm apart, and their stops.
+    fn ball_slices(t: &Hypothesis) -> (Vec<CircleObs>, Vec<usize>) {
         let mut obs = Vec::new();
         let mut stop = Vec::new();
         for k in 0..35 {
-            let d = 5.0 * k as f64;
-            if let Some(o) = slice(&t, d) {
+            if let Some(o) = slice(t, 5.0 * k as f64) {
                 obs.push(o);
                 stop.push(k);
             }
+        }
+        (obs, stop)
+    }
+
+    #[test]
+    fn a_pole_of_constant_radius_loses_to_the_sphere() {
+        let t = truth();
+        let (mut obs, mut stop) = ball_slices(&t);
+        for k in 0..35 {
+            let d = 5.0 * k as f64;
             // A 60 mm pole elsewhere, seen at every stop, on the same kind of track.
             obs.push(CircleObs {
                 travel_mm: d,
@@ -843,14 +851,7 @@ mod tests {
     #[test]
     fn hypotheses_the_scans_contradict_everywhere_are_charged_only_what_decides() {
         let t = truth();
-        let mut obs = Vec::new();
-        let mut stop = Vec::new();
-        for k in 0..35 {
-            if let Some(o) = slice(&t, 5.0 * k as f64) {
-                obs.push(o);
-                stop.push(k);
-            }
-        }
+        let (obs, stop) = ball_slices(&t);
         assert_eq!(obs.len(), 35, "every stop sees the ball");
         // Free space refutes every hypothesis at every stop (a ball that is not there).
         let limits = std::cell::RefCell::new(Vec::new());
@@ -909,14 +910,9 @@ mod tests {
         assert!(some <= 200, "{some} draws");
         assert!(all >= 3 * some, "{all} against {some} draws");
         // With the ball among the clutter, a search for 18 stops still finds it whole.
-        let mut obs = junk.clone();
-        let mut stop = junk_stop.clone();
-        for k in 0..35 {
-            if let Some(o) = slice(&t, 5.0 * k as f64) {
-                obs.push(o);
-                stop.push(k);
-            }
-        }
+        let (mut obs, mut stop) = ball_slices(&t);
+        obs.extend(&junk);
+        stop.extend(&junk_stop);
         let c = consensus(&obs, &stop, 35, &params(), 18, &nothing).expect("consensus");
         assert_eq!(c.stops, 35);
         assert!((c.hypothesis.center - t.center).norm() < 1e-3);
