@@ -8,11 +8,14 @@
 //! - `find`: `pipeline::find` on the session read from the file, and per valid return;
 //! - `solve`: the real command line `railcal solve FILE --out CALIB` run in-process (read,
 //!   find, solve, write);
-//! - times are the mean CPU time of the (single) thread over at least 3 runs and 0.3 s,
-//!   from /proc/thread-self/schedstat, so that other work on a shared machine does not
-//!   count (its cache pressure still does);
+//! - times are CPU time of the (single) thread, from /proc/thread-self/schedstat, so that
+//!   other work on a shared machine does not count: the least mean of 5 batches of at
+//!   least 3 runs and 60 ms each (the scheduler's clock advances in ticks, so short runs
+//!   are pooled; other work's cache pressure still slows a batch, and the least is the one
+//!   it slowed least);
 //! - `peak`: the child's VmHWM (/proc/self/status) after the first `solve`, against the
-//!   file's size; `start` is its resident size before reading anything (the program).
+//!   file's size; `start` is its resident size before reading anything (the program), and
+//!   `(peak − start) / file` what reading and solving the session added, against its size.
 //!
 //! Everything runs on one thread. Quote it from a release build:
 //!
@@ -42,8 +45,10 @@ const SCENES: &[&str] = &[
 const STOPS: &[usize] = &[35, 300, 1200];
 const RAYS: &[usize] = &[500, 2000];
 const REPEATS: usize = 3;
-/// Least CPU time a measurement pools.
-const MIN_CPU: Duration = Duration::from_millis(300);
+/// Least CPU time a batch pools.
+const MIN_CPU: Duration = Duration::from_millis(60);
+/// Batches a measurement takes the least of.
+const BATCHES: usize = 5;
 
 /// A line of /proc/self/status in kB ("VmHWM", "VmRSS"), or 0 where there is none.
 fn status_kb(field: &str) -> u64 {
@@ -98,19 +103,24 @@ fn cli_solve(session: &Path, calib: &Path) -> Result<(), String> {
     }
 }
 
-/// Runs `f` at least `REPEATS` times and for at least `MIN_CPU` of CPU time; the mean
-/// CPU time of a run (the scheduler's clock advances in ticks, so short runs are pooled).
+/// The least over `BATCHES` batches of the mean CPU time of a run of `f`, each batch at
+/// least `REPEATS` runs and `MIN_CPU` of CPU time.
 fn mean_cpu(mut f: impl FnMut() -> Result<(), String>) -> Result<Duration, String> {
-    let start = cpu_time();
-    let mut runs = 0u32;
-    loop {
-        f()?;
-        runs += 1;
-        let spent = cpu_time().saturating_sub(start);
-        if runs as usize >= REPEATS && spent >= MIN_CPU {
-            return Ok(spent / runs);
+    let mut least = Duration::MAX;
+    for _ in 0..BATCHES {
+        let start = cpu_time();
+        let mut runs = 0u32;
+        loop {
+            f()?;
+            runs += 1;
+            let spent = cpu_time().saturating_sub(start);
+            if runs as usize >= REPEATS && spent >= MIN_CPU {
+                least = least.min(spent / runs);
+                break;
+            }
         }
     }
+    Ok(least)
 }
 
 /// The child: measures one session file and prints
@@ -219,20 +229,19 @@ fn main() {
     };
     println!(
         "| scene | stops x rays | file | valid returns | stops found | find | find per return | \
-         whole solve | peak memory (start) | peak / file |"
+         whole solve | peak memory (start) | peak / file | (peak − start) / file |"
     );
-    println!("|---|---|---|---|---|---|---|---|---|---|");
-    let mut per_return: Vec<f64> = Vec::new();
+    println!("|---|---|---|---|---|---|---|---|---|---|---|");
+    let mut rows: Vec<Row> = Vec::new();
     for name in SCENES {
         for &stops in STOPS.iter().filter(|&&s| !quick || s <= 300) {
             for &rays in RAYS {
                 match measure(dir.path(), name, stops, rays) {
                     Ok(r) => {
-                        let ns = r.find_s * 1e9 / r.valid.max(1) as f64;
-                        per_return.push(ns);
+                        let ns = ns_per_return(&r);
                         println!(
                             "| {} | {} x {} | {:.1} MB | {} | {} | {:.1} ms | {ns:.0} ns | \
-                             {:.0} ms | {:.0} MB ({:.0} MB) | {:.2} |",
+                             {:.0} ms | {:.0} MB ({:.0} MB) | {:.2} | {:.2} |",
                             r.scene,
                             r.stops,
                             r.rays,
@@ -244,18 +253,57 @@ fn main() {
                             r.peak_mb,
                             r.start_mb,
                             r.peak_mb / r.file_mb,
+                            (r.peak_mb - r.start_mb) / r.file_mb,
                         );
+                        rows.push(r);
                     }
                     Err(e) => println!("| {name} | {stops} x {rays} | failed: {e} |"),
                 }
             }
         }
     }
-    let lo = per_return.iter().copied().fold(f64::INFINITY, f64::min);
-    let hi = per_return.iter().copied().fold(0.0, f64::max);
+    summary(&rows);
+}
+
+fn ns_per_return(r: &Row) -> f64 {
+    r.find_s * 1e9 / r.valid.max(1) as f64
+}
+
+/// The figures issue 10's targets are about: the spread of the time per return, the
+/// slowest whole solve at 300 and 1200 stops of 2000 rays, and the memory against the file.
+fn summary(rows: &[Row]) {
+    let range = |v: &mut dyn Iterator<Item = f64>| {
+        v.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), x| {
+            (lo.min(x), hi.max(x))
+        })
+    };
+    let (lo, hi) = range(&mut rows.iter().map(ns_per_return));
     println!();
     println!(
         "find per valid return: {lo:.0} to {hi:.0} ns ({:.2}x)",
         hi / lo
     );
+    for stops in [300, 1200] {
+        let slowest = rows
+            .iter()
+            .filter(|r| r.stops == stops && r.rays == 2000)
+            .max_by(|a, b| a.solve_s.total_cmp(&b.solve_s));
+        if let Some(r) = slowest {
+            println!(
+                "slowest whole solve at {stops} x 2000: {:.0} ms ({})",
+                r.solve_s * 1e3,
+                r.scene
+            );
+        }
+    }
+    for (what, big) in [("files of 10 MB and more", true), ("smaller files", false)] {
+        let mut of = rows.iter().filter(|r| (r.file_mb >= 10.0) == big);
+        let (plo, phi) = range(&mut of.clone().map(|r| r.peak_mb / r.file_mb));
+        let (alo, ahi) = range(&mut of.by_ref().map(|r| (r.peak_mb - r.start_mb) / r.file_mb));
+        if plo.is_finite() {
+            println!(
+                "{what}: peak / file {plo:.2} to {phi:.2}, (peak − start) / file {alo:.2} to {ahi:.2}"
+            );
+        }
+    }
 }
