@@ -20,7 +20,8 @@ use rand_chacha::ChaCha20Rng;
 
 use crate::solver::circle::{Circle, fit_taubin};
 
-use super::segment::{PreparedScan, Segment};
+use super::prepared::PreparedScan;
+use super::segment::Segment;
 
 /// Limits a segment's circle must meet to be a candidate.
 #[derive(Debug, Clone, Copy)]
@@ -65,7 +66,7 @@ pub(crate) struct CandidateStats {
 
 /// Tests one segment; returns its (possibly trimmed) candidate.
 pub(crate) fn candidate_from_segment(
-    scan: &PreparedScan,
+    scan: &PreparedScan<'_>,
     seg: &Segment,
     stop: usize,
     travel_mm: f64,
@@ -77,13 +78,21 @@ pub(crate) fn candidate_from_segment(
         return None;
     }
     stats.segments += 1;
-    let first = scan.point(seg.start);
-    let last = scan.point((seg.start + seg.len - 1) % n);
+    // Most segments (walls, floor) are wider than the ball: their ends tell, without
+    // computing the trigonometry of the blocks they lie in.
+    let first = scan.point_uncached(seg.start);
+    let last = scan.point_uncached((seg.start + seg.len - 1) % n);
     if (last - first).norm() > 2.0 * limits.max_radius_mm {
         stats.too_wide += 1;
         return None;
     }
-    let mut points: Vec<Point2<f64>> = seg.positions(n).map(|i| scan.point(i)).collect();
+    let mut points: Vec<Point2<f64>> = Vec::with_capacity(seg.len);
+    for range in seg.ranges(n) {
+        scan.for_each_trig(range, |pos, c, s| {
+            let r = scan.range_mm(pos);
+            points.push(Point2::new(r * c, r * s));
+        });
+    }
     let Ok(taubin) = fit_taubin(&points) else {
         stats.too_large += 1;
         return None;
@@ -230,15 +239,16 @@ fn circle_error_at(c: &Point3<f64>, obs: &CircleObs, radius_mm: f64) -> f64 {
 /// radii about the sphere's slice profile ρ̂_k = √(r_B² − h_k²) and about their mean (a
 /// pole or cylinder along the same track). The profile is "flat", i.e. it does not tell a
 /// sphere from a pole, unless the constant radius fits clearly worse:
-/// RSS_const > 4 RSS_sphere + n σ_ρ².
-pub(crate) fn profile_is_flat(
+/// RSS_const > 4 RSS_sphere + n σ_ρ². `obs` is gone through twice (the mean first), so
+/// that the consistency search can pass its inliers without collecting them.
+pub(crate) fn profile_is_flat<'a>(
     h: &Hypothesis,
-    obs: &[CircleObs],
+    obs: impl Iterator<Item = &'a CircleObs> + Clone,
     radius_mm: f64,
     sigma_radius_mm: f64,
 ) -> (bool, f64, f64) {
-    let n = obs.len().max(1) as f64;
-    let mean = obs.iter().map(|o| o.radius_mm).sum::<f64>() / n;
+    let n = obs.clone().count().max(1) as f64;
+    let mean = obs.clone().map(|o| o.radius_mm).sum::<f64>() / n;
     let (mut rss_sphere, mut rss_const) = (0.0, 0.0);
     for o in obs {
         let hz = h.center_at(o.travel_mm).z;
@@ -362,7 +372,7 @@ pub(crate) struct Consensus {
     pub stops: usize,
     /// Number of stops whose scans see through where the ball would be.
     pub contradicted: usize,
-    /// Every hypothesis found had a constant-radius profile (a pole); this is the best.
+    /// The hypothesis has a constant-radius profile (a pole): no sphere-like one was found.
     pub flat: bool,
     /// Every minimal hypothesis drawn that was not pole-like: (candidate, candidate,
     /// stops supporting it), to measure what chance alignments reach.
@@ -419,6 +429,14 @@ fn score(
     total
 }
 
+/// The candidates that a hypothesis's per-stop inliers name, in stop order.
+fn inlier_obs<'a>(
+    cands: &'a [CircleObs],
+    inliers: &'a [Option<usize>],
+) -> impl Iterator<Item = &'a CircleObs> + Clone + 'a {
+    inliers.iter().flatten().map(move |&k| &cands[k])
+}
+
 fn distinct_travel(obs: &[CircleObs], tol: f64) -> usize {
     let mut d: Vec<f64> = obs.iter().map(|o| o.travel_mm).collect();
     d.sort_by(f64::total_cmp);
@@ -433,21 +451,62 @@ fn distinct_travel(obs: &[CircleObs], tol: f64) -> usize {
     count
 }
 
+/// The free-space count [`consensus`] charges hypotheses with: `(h, limit, inliers)` →
+/// the stops contradicting `h`, exact below `limit` (see there).
+pub(crate) type Contradicted<'a> = dyn Fn(&Hypothesis, usize, &[Option<usize>]) -> usize + 'a;
+
+/// The score a hypothesis must beat to be taken: the best's, or zero before there is one
+/// (a penalised score at or below zero means the scans contradict the ball at least as
+/// often as candidates support it, whatever else is found).
+fn bar_of(best: &Option<(f64, Hypothesis)>) -> f64 {
+    best.as_ref().map_or(0.0, |b| b.0)
+}
+
+/// The best-scoring hypothesis that the free-space check refuted: reported only when no
+/// other was found, so that the error can say what the scans contradict.
+#[derive(Default)]
+struct Refuted(Option<(f64, Hypothesis)>);
+
+impl Refuted {
+    fn consider(&mut self, score: f64, h: Hypothesis) {
+        if self.0.as_ref().is_none_or(|b| score > b.0) {
+            self.0 = Some((score, h));
+        }
+    }
+}
+
 /// Robust search for the hypothesis most stops agree on. `stop_count` is the number of
-/// stops; candidates carry their stop position. `contradicted(h, limit)` counts the stops
-/// whose scans see through where `h`'s ball would be, exactly when fewer than `limit` and
-/// `limit` otherwise (a hypothesis is only charged as much as decides whether it wins).
+/// stops; candidates carry their stop position. `contradicted(h, limit, inliers)` counts
+/// the stops whose scans see through where `h`'s ball would be, exactly when fewer than
+/// `limit` and `limit` otherwise (a hypothesis is only charged as much as decides whether
+/// it wins); `inliers` are `h`'s consistent candidates per stop, for it to look where a
+/// contradiction is likeliest first.
+/// The result is the best sphere-like hypothesis, else the best pole-like one, each with a
+/// penalised score above zero; when there is neither (the free-space check refutes every
+/// hypothesis, as in a scene whose only round object is a ball of another radius), the
+/// refuted one that scored best, so that the caller can say what the scans contradict.
 /// `None` when no pair of candidates at two rail positions gives a valid hypothesis.
+///
+/// Score zero is the bar before anything is found: a hypothesis is never charged for more
+/// stops than its score plus one, so one that the scans contradict at many stops costs a
+/// few stops' worth of free-space checks, not the whole session's.
 ///
 /// A pair drawn again (random draws) gives the same hypothesis, score and support: it is
 /// counted among the draws again but not re-evaluated (it cannot beat the best, which
 /// only grows).
+///
+/// Random draws stop once a pair from the best hypothesis's inliers has been drawn with
+/// probability 1 − 10⁻⁴ (Fischler & Bolles' adaptive count), or from the inliers of any
+/// object seen at `interest` stops when the caller needs no smaller one (0: it needs any):
+/// with nothing found, the search for a second ball that only matters when seen at half the
+/// ball's stops need not draw `max_hypotheses` pairs to be sure there is none.
 pub(crate) fn consensus(
     cands: &[CircleObs],
     cand_stop: &[usize],
     stop_count: usize,
     p: &ConsensusParams,
-    contradicted: &dyn Fn(&Hypothesis, usize) -> usize,
+    interest: usize,
+    contradicted: &Contradicted<'_>,
 ) -> Option<Consensus> {
     let mut by_stop: Vec<Vec<usize>> = vec![Vec::new(); stop_count];
     for (i, &s) in cand_stop.iter().enumerate() {
@@ -462,9 +521,12 @@ pub(crate) fn consensus(
     let mut rng = ChaCha20Rng::seed_from_u64(p.seed);
     let mut best: Option<(f64, Hypothesis)> = None;
     let mut inliers = Vec::with_capacity(stop_count);
-    // Exhaustive over pairs when that is cheap, otherwise random pairs.
+    // Exhaustive over pairs when that is cheap, otherwise random pairs; random too when
+    // only an object seen at `interest` stops matters and fewer draws than there are pairs
+    // find one (the adaptive count needs random draws).
     let pairs_total = n * (n - 1) / 2;
-    let exhaustive = pairs_total <= p.max_hypotheses;
+    let exhaustive =
+        pairs_total <= p.max_hypotheses && (interest == 0 || pairs_total <= MIN_ADAPTIVE_DRAWS);
     let draws = if exhaustive {
         pairs_total
     } else {
@@ -476,13 +538,24 @@ pub(crate) fn consensus(
         .collect();
     let mut compatible: Vec<usize> = Vec::new();
     let mut best_flat: Option<(f64, Hypothesis)> = None;
+    let mut refuted = Refuted::default();
     // (pair, support) of every minimal hypothesis, to measure chance alignments.
     let mut drawn_support: Vec<(usize, usize, usize)> = Vec::new();
     // Random draws evaluated so far: the support of each, when it counts as chance.
     let mut seen: HashMap<(usize, usize), Option<usize>> = HashMap::new();
-    // Random draws stop early once the best hypothesis's support makes an all-inlier pair
-    // certain enough to have been drawn (Fischler & Bolles' adaptive count).
-    let mut needed = draws;
+    // Random draws stop early once the best hypothesis's support (or the support of
+    // interest) makes an all-inlier pair certain enough to have been drawn.
+    // P(good pair) ≈ P(first is an inlier) · P(the drawn stop has one); the track filter
+    // makes the second pick nearly sure.
+    let needed_for = |support: usize| {
+        let support = support.max(interest) as f64;
+        adaptive_draws((support / n as f64) * (support / occupied.len().max(1) as f64))
+    };
+    let mut needed = if interest > 0 && !exhaustive {
+        needed_for(0)
+    } else {
+        draws
+    };
     let mut drawn = 0usize;
     while drawn < draws.min(needed) {
         drawn += 1;
@@ -528,10 +601,14 @@ pub(crate) fn consensus(
         let s = score(&h, cands, &by_stop, p, &mut inliers);
         let support = inliers.iter().flatten().count();
         // Pole-like (constant radius) alignments are systematic, not chance: not counted.
-        let chance_like = support < 3 || {
-            let obs: Vec<CircleObs> = inliers.iter().flatten().map(|&k| cands[k]).collect();
-            !profile_is_flat(&h, &obs, p.radius_mm, p.sigma_radius_mm).0
-        };
+        let chance_like = support < 3
+            || !profile_is_flat(
+                &h,
+                inlier_obs(cands, &inliers),
+                p.radius_mm,
+                p.sigma_radius_mm,
+            )
+            .0;
         if chance_like {
             drawn_support.push((i, j, support));
         }
@@ -541,19 +618,15 @@ pub(crate) fn consensus(
         // A pole-like minimal hypothesis is refined only when it beats the best pole-like
         // one as well: in a room of poles and legs, refining every one of them (while no
         // sphere-like one is known) would dominate the cost.
-        let worth = best.as_ref().is_none_or(|b| s > b.0)
-            && (chance_like || best_flat.as_ref().is_none_or(|b| s > b.0));
+        let worth = s > bar_of(&best) && (chance_like || s > bar_of(&best_flat));
         if worth {
             // Judged on free space first: a minimal hypothesis that the scans contradict at
-            // more stops than it could gain over the best is not refined (another ball,
-            // of another radius, gives many such).
-            if let Some((b, _)) = best
-                && s > b
-            {
-                let limit = (s - b).ceil() as usize + 1;
-                if contradicted(&h, limit) >= limit {
-                    continue;
-                }
+            // more stops than it could gain over the best (or, before there is one, than
+            // it scores) is not refined (another ball, of another radius, gives many such).
+            let limit = (s - bar_of(&best)).ceil() as usize + 1;
+            if contradicted(&h, limit, &inliers) >= limit {
+                refuted.consider(s, h);
+                continue;
             }
             // Local optimisation: re-estimate on the inliers with a looser tolerance,
             // then with the nominal one, keeping whatever scores best.
@@ -561,53 +634,74 @@ pub(crate) fn consensus(
             // A hypothesis whose circles keep a constant radius is a pole mimicking the
             // known-radius profile over a band of stops: kept aside, never taken.
             score(&h_lo, cands, &by_stop, p, &mut inliers);
-            let inlier_obs: Vec<CircleObs> = inliers.iter().flatten().map(|&i| cands[i]).collect();
-            let flat = profile_is_flat(&h_lo, &inlier_obs, p.radius_mm, p.sigma_radius_mm).0;
+            let flat = profile_is_flat(
+                &h_lo,
+                inlier_obs(cands, &inliers),
+                p.radius_mm,
+                p.sigma_radius_mm,
+            )
+            .0;
             // Each stop that contradicts it (free space) costs as much as a perfect
             // supporting stop earns; counted only as far as it can still win.
-            let bar = if flat { &best_flat } else { &best }.as_ref().map(|b| b.0);
-            let limit = match bar {
-                None => usize::MAX,
-                Some(b) if s_lo > b => (s_lo - b).ceil() as usize + 1,
-                Some(_) => continue,
-            };
-            let charged = contradicted(&h_lo, limit);
-            if charged >= limit {
-                continue; // At least s_lo − bar + 1 stops contradict it: it cannot win.
-            }
-            let penalised = s_lo - charged as f64;
-            if flat {
-                if best_flat.as_ref().is_none_or(|b| penalised > b.0) {
-                    best_flat = Some((penalised, h_lo));
-                }
+            let bar = bar_of(if flat { &best_flat } else { &best });
+            if s_lo <= bar {
                 continue;
             }
-            if best.as_ref().is_none_or(|b| penalised > b.0) {
-                best = Some((penalised, h_lo));
-                if !exhaustive {
-                    let support = inlier_obs.len();
-                    // P(good pair) ≈ P(first is an inlier) · P(the drawn stop has one);
-                    // the track filter makes the second pick nearly sure.
-                    let good = (support as f64 / n as f64)
-                        * (support as f64 / occupied.len().max(1) as f64);
-                    needed = adaptive_draws(good);
-                }
+            let limit = (s_lo - bar).ceil() as usize + 1;
+            let charged = contradicted(&h_lo, limit, &inliers);
+            let penalised = s_lo - charged as f64;
+            if charged >= limit || penalised <= bar {
+                // At least s_lo − bar stops contradict it: it cannot win.
+                refuted.consider(s_lo, h_lo);
+                continue;
+            }
+            if flat {
+                best_flat = Some((penalised, h_lo));
+                continue;
+            }
+            best = Some((penalised, h_lo));
+            if !exhaustive {
+                needed = needed_for(inliers.iter().flatten().count());
             }
         }
     }
-    let flat = best.is_none();
-    let (_, h) = best.or(best_flat)?;
+    let (h, flat) = match (best, best_flat, refuted.0) {
+        (Some((_, h)), _, _) => (h, false),
+        (None, Some((_, h)), _) => (h, true),
+        (None, None, Some((_, h))) => {
+            score(&h, cands, &by_stop, p, &mut inliers);
+            let obs = inlier_obs(cands, &inliers);
+            (
+                h,
+                profile_is_flat(&h, obs, p.radius_mm, p.sigma_radius_mm).0,
+            )
+        }
+        (None, None, None) => return None,
+    };
     score(&h, cands, &by_stop, p, &mut inliers);
     let used: Vec<CircleObs> = inliers.iter().flatten().map(|&i| cands[i]).collect();
     Some(Consensus {
         draws: drawn_support,
         flat,
         hypothesis: h,
-        contradicted: contradicted(&h, usize::MAX),
+        contradicted: contradicted(&h, usize::MAX, &inliers),
         stops: used.len(),
         distinct_travel: distinct_travel(&used, p.min_pair_travel_mm.clamp(1e-6, 1e-3)),
         inlier_of_stop: inliers,
     })
+}
+
+/// The most stops any minimal hypothesis drawn from candidates unrelated to an object
+/// (`related`) reached: what [`chance_support`] cannot exceed, whatever else is found
+/// related too (0 without such draws).
+pub(crate) fn chance_ceiling(draws: &[(usize, usize, usize)], related: &[bool]) -> usize {
+    let unrelated = |i: usize| !related.get(i).copied().unwrap_or(true);
+    draws
+        .iter()
+        .filter(|(i, j, _)| unrelated(*i) && unrelated(*j))
+        .map(|t| t.2)
+        .max()
+        .unwrap_or(0)
 }
 
 /// Stops that chance alignments of clutter reach: the 95th percentile of the support of
@@ -627,14 +721,16 @@ pub(crate) fn chance_support(draws: &[(usize, usize, usize)], related: &[bool]) 
     Some(junk[(junk.len() * 95 / 100).min(junk.len() - 1)])
 }
 
+/// Fewest random draws a search makes.
+const MIN_ADAPTIVE_DRAWS: usize = 200;
+
 /// Random pairs needed to draw one all-inlier pair with probability 1 − 10⁻⁴ when a draw
 /// is all-inlier with probability `good` (never fewer than 200).
 fn adaptive_draws(good: f64) -> usize {
-    const MIN_DRAWS: usize = 200;
     let w2 = good.clamp(1e-6, 1.0 - 1e-12);
     let n = (1e-4f64).ln() / (1.0 - w2).ln();
     if n.is_finite() {
-        (n.ceil() as usize).max(MIN_DRAWS)
+        (n.ceil() as usize).max(MIN_ADAPTIVE_DRAWS)
     } else {
         usize::MAX
     }
@@ -716,17 +812,25 @@ mod tests {
         assert!((h2.center - t.center).norm() < 1e-6, "{:?}", h2.center);
     }
 
-    #[test]
-    fn a_pole_of_constant_radius_loses_to_the_sphere() {
-        let t = truth();
+    /// The ball's slices at 35 stops 5 mm apart, and their stops.
+    fn ball_slices(t: &Hypothesis) -> (Vec<CircleObs>, Vec<usize>) {
         let mut obs = Vec::new();
         let mut stop = Vec::new();
         for k in 0..35 {
-            let d = 5.0 * k as f64;
-            if let Some(o) = slice(&t, d) {
+            if let Some(o) = slice(t, 5.0 * k as f64) {
                 obs.push(o);
                 stop.push(k);
             }
+        }
+        (obs, stop)
+    }
+
+    #[test]
+    fn a_pole_of_constant_radius_loses_to_the_sphere() {
+        let t = truth();
+        let (mut obs, mut stop) = ball_slices(&t);
+        for k in 0..35 {
+            let d = 5.0 * k as f64;
             // A 60 mm pole elsewhere, seen at every stop, on the same kind of track.
             obs.push(CircleObs {
                 travel_mm: d,
@@ -735,12 +839,82 @@ mod tests {
             });
             stop.push(k);
         }
-        let c = consensus(&obs, &stop, 35, &params(), &|_, _| 0).expect("consensus");
+        let c = consensus(&obs, &stop, 35, &params(), 0, &|_, _, _| 0).expect("consensus");
         assert_eq!(c.stops, 35);
         assert!((c.hypothesis.center - t.center).norm() < 1e-3);
         for (k, i) in c.inlier_of_stop.iter().enumerate() {
             let i = i.expect("inlier");
             assert!(obs[i].radius_mm != 60.0, "stop {k} took the pole");
         }
+    }
+
+    #[test]
+    fn hypotheses_the_scans_contradict_everywhere_are_charged_only_what_decides() {
+        let t = truth();
+        let (obs, stop) = ball_slices(&t);
+        assert_eq!(obs.len(), 35, "every stop sees the ball");
+        // Free space refutes every hypothesis at every stop (a ball that is not there).
+        let limits = std::cell::RefCell::new(Vec::new());
+        let everywhere = |_: &Hypothesis, limit: usize, _: &[Option<usize>]| {
+            limits.borrow_mut().push(limit);
+            limit.min(35)
+        };
+        let c = consensus(&obs, &stop, 35, &params(), 0, &everywhere).expect("consensus");
+        // The refuted hypothesis is still reported, with its full count, for the error.
+        assert_eq!((c.stops, c.contradicted, c.flat), (35, 35, false));
+        assert!((c.hypothesis.center - t.center).norm() < 1e-3);
+        let limits = limits.into_inner();
+        let (last, during) = limits.split_last().expect("free space was checked");
+        assert_eq!(*last, usize::MAX, "the reported count is complete");
+        assert!(during.len() >= 100, "vacuous: {} checks", during.len());
+        // No hypothesis scores more than 35, so none is charged more than 37 stops.
+        assert!(during.iter().all(|&l| l <= 37), "{during:?}");
+    }
+
+    #[test]
+    fn a_search_for_objects_seen_at_many_stops_draws_only_what_finding_one_needs() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = ChaCha20Rng::seed_from_u64(9);
+        let t = truth();
+        // Four clutter objects seen at each of 35 stops as circles of random radii (140
+        // candidates: random draws, each pair on an object giving a hypothesis that a few
+        // stops agree with by chance).
+        let places: Vec<Point2<f64>> = (0..4)
+            .map(|_| {
+                Point2::new(
+                    rng.random_range(-900.0..900.0),
+                    rng.random_range(200.0..1500.0),
+                )
+            })
+            .collect();
+        let mut junk = Vec::new();
+        let mut junk_stop = Vec::new();
+        for k in 0..35 {
+            for &center in &places {
+                junk.push(CircleObs {
+                    travel_mm: 5.0 * k as f64,
+                    center,
+                    radius_mm: rng.random_range(20.0..110.0),
+                });
+                junk_stop.push(k);
+            }
+        }
+        let nothing = |_: &Hypothesis, _: usize, _: &[Option<usize>]| 0;
+        let drawn = |interest: usize| {
+            consensus(&junk, &junk_stop, 35, &params(), interest, &nothing)
+                .map_or(0, |c| c.draws.len())
+        };
+        let (all, some) = (drawn(0), drawn(18));
+        // An object at 18 of the 35 stops would have been drawn within the fewest draws
+        // (200); without that bound, the search keeps drawing for the clutter's best.
+        assert!(some <= 200, "{some} draws");
+        assert!(all >= 3 * some, "{all} against {some} draws");
+        // With the ball among the clutter, a search for 18 stops still finds it whole.
+        let (mut obs, mut stop) = ball_slices(&t);
+        obs.extend(&junk);
+        stop.extend(&junk_stop);
+        let c = consensus(&obs, &stop, 35, &params(), 18, &nothing).expect("consensus");
+        assert_eq!(c.stops, 35);
+        assert!((c.hypothesis.center - t.center).norm() < 1e-3);
     }
 }

@@ -32,7 +32,9 @@
 //!    n (σ/2)²) is a pole and never taken. The best must reach `min_stops` (3) stops at
 //!    ≥ 2 rail positions and beat by 2 stops what chance alignments of unrelated clutter
 //!    reach (95th percentile of the support of minimal hypotheses drawn from candidates
-//!    unrelated to it or to a second sphere-like object, which is reported as a warning).
+//!    unrelated to it or to a second sphere-like object, which is reported as a warning
+//!    when seen at half the ball's stops; when the ball beats every alignment of the rest
+//!    by 2 stops, the search for it stops once such a one would have been drawn).
 //! 4. **Preliminary fit and re-selection**: the joint solver (known radius, Huber at 2 σ;
 //!    then with the radius free, used if within 5 % of the label) fits the consistent
 //!    candidates' points; every return of every stop is then re-examined near the
@@ -52,24 +54,28 @@
 //! With a region of interest only the returns inside it are considered; the consistency,
 //! pole and residual checks still run.
 //!
-//! Cost: preparing and segmenting is O(n) per scan (plus O(n log n) only for scans that
-//! are not one rotated revolution), and each return's cos θ and sin θ are computed there
-//! once. The consistency search costs O(H (K + C)) for H hypotheses (all pairs when at
-//! most `max_hypotheses`, else at most that many random pairs, fewer by the adaptive
-//! count; a pair drawn again is not re-evaluated), K stops and C candidates: the score
-//! passes over a candidate whose centre is far off the predicted one with a comparison;
-//! pole-like hypotheses are refined only when they beat the best pole-like one; the
-//! free-space check looks only at the beams in each stop's core window (binary search),
-//! visits the stops coarse to fine and stops counting once the hypothesis cannot win.
-//! The re-selection looks only at beams in each stop's predicted angular window.
-//! `examples/find_scaling` (release, one core) measures 87–222 ns per valid return over
-//! 35–1200 stops × 500–2000 rays in a closed room with a thin pole, with legs walking past
-//! or a wall behind the ball; a room of poles and table legs costs up to 500 ns at 500
-//! rays, and a second ball of another radius 300–1000 ns (its hypotheses are sphere-like,
-//! so they are refined and checked).
+//! Cost: a prepared scan reads the session's angles and ranges in place (it keeps 4
+//! bytes a return, the positions of its valid returns in angle order), found in one pass
+//! (plus O(n log n) only for scans that are not one rotated revolution); cos θ and sin θ
+//! are computed once per block of 16 returns when something first looks into the block
+//! (candidate arcs, and the windows of the free-space checks and the re-selection), so
+//! walls and floor, which are only segmented, need none. The consistency search costs
+//! O(H (K + C)) for H hypotheses (all pairs when at most `max_hypotheses`, else at most
+//! that many random pairs, fewer by the adaptive count; a pair drawn again is not
+//! re-evaluated), K stops and C candidates: the score passes over a candidate whose
+//! centre is far off the predicted one with a comparison; pole-like hypotheses are
+//! refined only when they beat the best pole-like one; a hypothesis is charged for free
+//! space only as far as decides whether it can win (never more stops than its score plus
+//! one, the bar being zero before anything is taken), visiting first the stops where no
+//! candidate agrees with it; each stop's check looks only at the beams of the ball core's
+//! window and stops once the beams left cannot change its verdict. The preliminary fits
+//! are solved once per set of points (a round that selects the same returns again reuses
+//! them), and the re-selection looks only at beams in each stop's predicted window.
+//! `examples/find_scaling` (release, one core) measures FIND_SCALING_FIGURES.
 
 mod candidates;
 mod live;
+mod prepared;
 mod roi;
 mod segment;
 mod select;
@@ -81,7 +87,7 @@ use nalgebra::{Point2, Point3, Vector3};
 use crate::model::{RailToward, Stop};
 use crate::solver::StopPoints;
 use crate::solver::circle::{CircleFit, fit_circle};
-use crate::solver::geometry::Loss;
+use crate::solver::geometry::{Loss, RailSphere};
 use crate::solver::joint::{self, JointOptions};
 use crate::solver::noise::RangeNoise;
 
@@ -92,7 +98,8 @@ use candidates::{
     Candidate, CandidateLimits, CandidateStats, CircleObs, ConsensusParams, Hypothesis,
     candidate_from_segment, consensus, fit_hypothesis,
 };
-use segment::{PreparedScan, SegmentParams, prepare_scan};
+use prepared::{PreparedScan, prepare_scan};
+use segment::SegmentParams;
 use select::{SelectParams, Selection, chosen_points, reselect};
 
 /// Seed of the consistency search's sampling: the result is deterministic for an input.
@@ -332,10 +339,11 @@ pub fn find_sphere(
     // model) so a lidar noisier than configured is not mistaken for clutter.
     let mut prepared: Vec<Vec<PreparedScan>> = Vec::with_capacity(stops.len());
     let mut rejections: Vec<Rejections> = vec![Rejections::default(); stops.len()];
+    let mut scratch = Vec::new();
     for (k, stop) in stops.iter().enumerate() {
         let mut list = Vec::with_capacity(stop.scans.len());
         for (s, scan) in stop.scans.iter().enumerate() {
-            let (prep, counts) = prepare_scan(scan, s, opts.roi.as_ref());
+            let (prep, counts) = prepare_scan(scan, s, opts.roi.as_ref(), &mut scratch);
             rejections[k].invalid += counts.invalid;
             rejections[k].outside_roi += counts.outside_roi;
             list.push(prep);
@@ -414,7 +422,7 @@ pub fn find_sphere(
         .collect();
     let cand_stop: Vec<usize> = cands.iter().map(|c| c.stop).collect();
     let free_space_margin_mm = 2.0 * consensus_params.tolerance_mm;
-    let contradicted = |h: &Hypothesis, limit: usize| {
+    let contradicted = |h: &Hypothesis, limit: usize, inliers: &[Option<usize>]| {
         select::contradicted_stops_up_to(
             &prepared,
             &travel,
@@ -422,6 +430,7 @@ pub fn find_sphere(
             radius_mm,
             free_space_margin_mm,
             limit,
+            |k| inliers.get(k).is_some_and(Option::is_some),
         )
     };
     let Some(cons) = consensus(
@@ -429,6 +438,7 @@ pub fn find_sphere(
         &cand_stop,
         stops.len(),
         &consensus_params,
+        0,
         &contradicted,
     ) else {
         return Err(FindError::NoSphere(format!(
@@ -449,11 +459,21 @@ pub fn find_sphere(
     let rest: Vec<usize> = (0..cands.len()).filter(|&i| !taken[i]).collect();
     let rest_obs: Vec<CircleObs> = rest.iter().map(|&i| obs[i]).collect();
     let rest_stop: Vec<usize> = rest.iter().map(|&i| cand_stop[i]).collect();
+    // The rival matters to the acceptance test below only through the chance alignments
+    // it removes, which cannot matter when the ball beats every alignment of the rest by 2
+    // stops; then it matters only when seen at half the ball's stops (the warning), and
+    // the search need only be sure to have drawn such a one.
+    let interest = if cons.stops >= candidates::chance_ceiling(&cons.draws, &taken) + 2 {
+        cons.stops.div_ceil(2)
+    } else {
+        0
+    };
     let rival = consensus(
         &rest_obs,
         &rest_stop,
         stops.len(),
         &consensus_params,
+        interest,
         &contradicted,
     )
     .filter(|r| {
@@ -530,7 +550,7 @@ pub fn find_sphere(
         .collect();
     let (_, rss_sphere, rss_const) = candidates::profile_is_flat(
         &cons.hypothesis,
-        &inlier_obs,
+        inlier_obs.iter(),
         radius_mm,
         consensus_params.sigma_radius_mm,
     );
@@ -570,6 +590,7 @@ pub fn find_sphere(
         })
         .collect();
     let surface_tolerance = opts.radius_tolerance.max(0.0);
+    let mut fits = None;
     if let Some((h, r)) = preliminary_fit(
         &seed_points,
         hyp,
@@ -577,6 +598,7 @@ pub fn find_sphere(
         &noise,
         rail_toward,
         surface_tolerance,
+        &mut fits,
     ) {
         hyp = h;
         select_params.radius_mm = r;
@@ -591,7 +613,11 @@ pub fn find_sphere(
             &noise,
             rail_toward,
             surface_tolerance,
+            &mut fits,
         ) {
+            // The same sphere again (the same returns were selected): re-selecting would
+            // select them again, and so would every later round.
+            Some((h, r)) if h == hyp && r == select_params.radius_mm => break,
             Some((h, r)) => {
                 hyp = h;
                 select_params.radius_mm = r;
@@ -609,7 +635,7 @@ pub fn find_sphere(
         let returns: Vec<(usize, usize)> = sel
             .chosen
             .iter()
-            .map(|&(s, pos)| (prepared[k][s].scan_index, prepared[k][s].index[pos]))
+            .map(|&(s, pos)| (prepared[k][s].scan_index, prepared[k][s].index(pos)))
             .collect();
         let circle = if points_mm.len() >= 3 {
             fit_circle(&points_mm).ok()
@@ -716,7 +742,7 @@ pub fn find_sphere(
 
 /// Every selected point, grouped per stop, as the solvers take them.
 fn selection_points(
-    prepared: &[Vec<PreparedScan>],
+    prepared: &[Vec<PreparedScan<'_>>],
     travel: &[f64],
     sel: &Selection,
 ) -> Vec<StopPoints> {
@@ -732,6 +758,19 @@ fn selection_points(
         .collect()
 }
 
+/// The joint fits of one set of preliminary points, kept so that a round of re-selection
+/// that selects the same returns again (most rounds, once the selection has settled) does
+/// not solve them again: only the choice between them, which depends on the current
+/// hypothesis, is made again.
+struct PreliminaryFits {
+    /// The (thinned) points they were fitted to.
+    points: Vec<StopPoints>,
+    /// The fit with the known radius; `None` when it failed.
+    fixed: Option<RailSphere>,
+    /// The fit with the radius free, once asked for; `None` inside when it failed.
+    free: Option<Option<RailSphere>>,
+}
+
 /// Preliminary sphere from stops' points, and the radius of the surface to select on:
 /// the joint solver (closed-form start, Levenberg-Marquardt, Huber loss at 2 σ so a stray
 /// return cannot drag it) with the known radius, then with the radius free; the free
@@ -739,7 +778,7 @@ fn selection_points(
 /// ball's label is rarely exact, and a wrong radius pushes its silhouette returns out of
 /// the gate). If the solver fails, the per-stop circles' least-squares track and radius
 /// profile of the consistency step. Fits that swing the direction by more than 10° from
-/// `current` are refused.
+/// `current` are refused. `fits` keeps the solver's fits of the last points given.
 fn preliminary_fit(
     stops: &[StopPoints],
     current: Hypothesis,
@@ -747,6 +786,7 @@ fn preliminary_fit(
     noise: &RangeNoise,
     rail_toward: RailToward,
     radius_tolerance: f64,
+    fits: &mut Option<PreliminaryFits>,
 ) -> Option<(Hypothesis, f64)> {
     let sigma = noise.range_sigma_mm(1.0).max(1e-6);
     // The preliminary sphere only has to be good to a fraction of the gate: thin dense
@@ -766,9 +806,9 @@ fn preliminary_fit(
         })
         .collect();
     let known = params.radius_mm;
-    let accept = |sol: &crate::solver::Solution| -> Option<(Hypothesis, f64)> {
+    let accept = |sol: &RailSphere| -> Option<(Hypothesis, f64)> {
         let h = Hypothesis {
-            center: sol.sphere_center_mm,
+            center: sol.center_mm,
             direction: sol.direction,
         };
         let finite = h
@@ -776,13 +816,13 @@ fn preliminary_fit(
             .coords
             .iter()
             .chain(h.direction.iter())
-            .chain(std::iter::once(&sol.sphere_radius_mm))
+            .chain(std::iter::once(&sol.radius_mm))
             .all(|x| x.is_finite());
         // A fit that swings the rail direction far from the consistency step's has locked
         // onto something else (a few grazing slices admit odd spheres).
         let swing = h.direction.angle(&current.direction);
         (finite && h.direction.xy().norm() <= params.max_vxy && swing <= MAX_PRELIMINARY_SWING_RAD)
-            .then_some((h, sol.sphere_radius_mm))
+            .then_some((h, sol.radius_mm))
     };
     let joint_opts = JointOptions {
         loss: Loss::Huber {
@@ -792,17 +832,26 @@ fn preliminary_fit(
         max_iterations: 30,
         ..JointOptions::with_radius(known)
     };
-    let fixed = joint::solve(&usable, &joint_opts)
-        .ok()
-        .and_then(|s| accept(&s));
+    let fits = match fits {
+        Some(f) if f.points == usable => f,
+        _ => fits.insert(PreliminaryFits {
+            fixed: joint::fit(&usable, &joint_opts).ok(),
+            free: None,
+            points: usable,
+        }),
+    };
+    let fixed = fits.fixed.as_ref().and_then(accept);
     if let Some((h_fixed, _)) = fixed {
         let free_opts = JointOptions {
             free_radius: true,
             ..joint_opts
         };
-        let free = joint::solve(&usable, &free_opts)
-            .ok()
-            .and_then(|s| accept(&s));
+        let points = &fits.points;
+        let free = fits
+            .free
+            .get_or_insert_with(|| joint::fit(points, &free_opts).ok())
+            .as_ref()
+            .and_then(accept);
         if let Some((h, r)) = free
             && (r - known).abs() <= radius_tolerance * known
             && h.direction.angle(&h_fixed.direction) <= MAX_PRELIMINARY_SWING_RAD
@@ -811,7 +860,8 @@ fn preliminary_fit(
         }
         return fixed;
     }
-    let obs: Vec<CircleObs> = usable
+    let obs: Vec<CircleObs> = fits
+        .points
         .iter()
         .filter(|s| s.points_mm.len() >= 5)
         .filter_map(|s| {
