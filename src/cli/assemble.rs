@@ -99,13 +99,13 @@ pub fn run(args: &AssembleArgs, io: &mut Output<'_>) -> Result<(), CliError> {
     let v = Vector3::new(x, y, z);
     let session = &loaded.session;
     let points = crate::pipeline::assembled_cloud(session, &v, calib.time_offset.as_ref())
-        .map_err(|e| CliError::Input(format!("{}: {e}", loaded.source)))?;
+        .map_err(|e| CliError::input_from(&loaded.source, e))?;
     let encoding = if args.binary { "binary" } else { "ASCII" };
     let kind = match args.cloud_format() {
         CloudFormat::Ply => {
             if args.units != UnitArg::Mm {
-                return Err(CliError::Input(
-                    "--units m: PLY clouds are written in mm; use --format pcd for metres".into(),
+                return Err(CliError::input(
+                    "--units m: PLY clouds are written in mm; use --format pcd for metres",
                 ));
             }
             files::ply::write_ply(&args.out, &points, args.binary)?;

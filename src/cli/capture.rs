@@ -334,7 +334,7 @@ fn parse_vec3(s: &str) -> Result<[f64; 3], String> {
 
 /// Runs `railcal capture`.
 pub fn run(args: &CaptureArgs, io: &mut Output<'_>) -> Result<(), CliError> {
-    let input = |s: String| CliError::Input(s);
+    let input = |s: String| CliError::input(s);
     if args.revolutions == 0 {
         return Err(input("--revolutions: must be >= 1".into()));
     }
@@ -396,8 +396,8 @@ pub fn run(args: &CaptureArgs, io: &mut Output<'_>) -> Result<(), CliError> {
         check_plan(&plan, limits)?;
     }
     let rig = rig::connect(&choice, no_waker()).map_err(|e| match e {
-        RigError::Input(m) => CliError::Input(m),
-        RigError::Device(m) => CliError::Device(m),
+        RigError::Input(m) => CliError::input(m),
+        RigError::Device(m) => CliError::device(m),
     })?;
     if choice.configured_limits().is_none() {
         check_plan(&plan, rig.rail.limits())?;
@@ -502,19 +502,19 @@ pub fn run(args: &CaptureArgs, io: &mut Output<'_>) -> Result<(), CliError> {
             .ok();
         }
         Outcome::Cancelled if interrupted => {
-            return Err(CliError::Interrupted(format!(
+            return Err(CliError::interrupted(format!(
                 "interrupted; {stops_in_file} {noun} are in {}: run the same command again to resume",
                 args.out.display()
             )));
         }
         Outcome::Cancelled => {
-            return Err(CliError::Device(format!(
+            return Err(CliError::device(format!(
                 "capture cancelled; {stops_in_file} {noun} are in {}",
                 args.out.display()
             )));
         }
         Outcome::Failed(why) => {
-            return Err(CliError::Device(format!(
+            return Err(CliError::device(format!(
                 "capture stopped: {why} ({stops_in_file} {noun} are in {})",
                 args.out.display()
             )));
@@ -534,7 +534,7 @@ pub fn run(args: &CaptureArgs, io: &mut Output<'_>) -> Result<(), CliError> {
 /// Refuses a plan with a stop outside the rail's travel (before anything moves).
 fn check_plan(plan: &CapturePlan, limits: TravelLimits) -> Result<(), CliError> {
     match plan.first_outside(limits) {
-        Some(t) => Err(CliError::Input(format!(
+        Some(t) => Err(CliError::input(format!(
             "stop {t} mm is outside the rail's travel [{}, {}] mm (--min-mm/--max-mm)",
             limits.min_mm, limits.max_mm
         ))),
@@ -546,8 +546,8 @@ fn check_plan(plan: &CapturePlan, limits: TravelLimits) -> Result<(), CliError> 
 fn rig_choice(args: &CaptureArgs) -> Result<RigChoice, CliError> {
     let lidar = match &args.lidar {
         LidarSpec::Sim if args.mode.is_some() => {
-            return Err(CliError::Input(
-                "--mode: scan modes are an RPLIDAR setting; the simulated lidar has none".into(),
+            return Err(CliError::input(
+                "--mode: scan modes are an RPLIDAR setting; the simulated lidar has none",
             ));
         }
         LidarSpec::Sim => LidarChoice::Sim,

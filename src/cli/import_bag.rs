@@ -72,13 +72,13 @@ pub enum MotionArg {
 /// Runs `railcal import-bag`.
 pub fn run(args: &ImportBagArgs, io: &mut Output<'_>) -> Result<(), CliError> {
     if !(args.standstill_mm.is_finite() && args.standstill_mm >= 0.0) {
-        return Err(CliError::Input(format!(
+        return Err(CliError::input(format!(
             "--standstill-mm {}: must be a number >= 0",
             args.standstill_mm
         )));
     }
     let bag = read_bag(&args.bag, &[&args.scan_topic, &args.rail_topic])
-        .map_err(|e| CliError::Input(e.to_string()))?;
+        .map_err(|e| CliError::Input(super::Failure::from_error(e)))?;
     let mut opts = ImportOptions::new(&args.scan_topic, &args.rail_topic);
     opts.joint.clone_from(&args.joint);
     opts.rail_mm_per_unit = match args.rail_unit {
@@ -94,7 +94,7 @@ pub fn run(args: &ImportBagArgs, io: &mut Output<'_>) -> Result<(), CliError> {
     opts.sphere_radius_mm = args.sphere_radius_mm;
     opts.rail_toward = args.rail_toward;
     let (session, summary) =
-        import(&bag, &opts).map_err(|e| CliError::Input(format!("{}: {e}", args.bag.display())))?;
+        import(&bag, &opts).map_err(|e| CliError::input_from(args.bag.display(), e))?;
     files::write_session(&args.out, &session)?;
     let mut t = String::new();
     writeln!(t, "{}: {summary}", args.bag.display()).ok();

@@ -148,10 +148,10 @@ fn json_doc(m: &Measurement) -> JsonDoc {
 /// Runs `railcal measure`.
 pub fn run(args: &MeasureArgs, io: &mut Output<'_>) -> Result<(), CliError> {
     if args.planes == 0 {
-        return Err(CliError::Input("--planes 0: must be at least 1".into()));
+        return Err(CliError::input("--planes 0: must be at least 1"));
     }
     if !(args.noise_mm.is_finite() && args.noise_mm > 0.0) {
-        return Err(CliError::Input(format!(
+        return Err(CliError::input(format!(
             "--noise-mm {}: must be a positive number",
             args.noise_mm
         )));
@@ -175,8 +175,8 @@ pub fn run(args: &MeasureArgs, io: &mut Output<'_>) -> Result<(), CliError> {
     } else if let Some((path, c)) = &calib {
         (c.direction, path.display().to_string())
     } else {
-        return Err(CliError::Input(
-            "--calib: required (or --naive, or --direction X,Y,Z)".into(),
+        return Err(CliError::input(
+            "--calib: required (or --naive, or --direction X,Y,Z)",
         ));
     };
     let sigma_deg = match (&calib, args.naive) {
@@ -207,7 +207,7 @@ pub fn run(args: &MeasureArgs, io: &mut Output<'_>) -> Result<(), CliError> {
     };
     let offset = match args.time_offset_ms {
         Some(ms) if !ms.is_finite() => {
-            return Err(CliError::Input(format!(
+            return Err(CliError::input(format!(
                 "--time-offset-ms {ms}: must be a finite number"
             )));
         }
@@ -220,17 +220,17 @@ pub fn run(args: &MeasureArgs, io: &mut Output<'_>) -> Result<(), CliError> {
     };
     let cloud = Placement::with_calibration(session, offset.as_ref())
         .and_then(|p| RailCloud::from_session(session, &p))
-        .map_err(|e| CliError::Input(format!("{}: {e}", loaded.source)))?;
+        .map_err(|e| CliError::input_from(&loaded.source, e))?;
     let v = Vector3::from(direction);
     let m = measure_cloud(&cloud, &v, &opts).map_err(|e| match e {
         MeasureError::BadDirection(_) | MeasureError::BadSigma(_) => {
-            CliError::Input(format!("{source}: {e}"))
+            CliError::input_from(&source, e)
         }
-        _ => CliError::Solve(format!("{}: {e}", loaded.source)),
+        _ => CliError::solve_from(&loaded.source, e),
     })?;
     if args.json {
         let text = serde_json::to_string_pretty(&json_doc(&m))
-            .map_err(|e| CliError::Input(format!("encoding the report: {e}")))?;
+            .map_err(|e| CliError::input_from("encoding the report", e))?;
         return write_report(io, &format!("{text}\n"));
     }
     let mut text = human(&m, &loaded.source, session.stops.len(), &source);

@@ -84,17 +84,74 @@ pub struct WorkbenchArgs {
 #[derive(Debug, thiserror::Error)]
 pub enum CliError {
     /// Bad input or usage: exit code 2.
-    #[error("{0}")]
-    Input(String),
+    #[error(transparent)]
+    Input(Failure),
     /// The solve failed on valid input: exit code 1.
-    #[error("{0}")]
-    Solve(String),
+    #[error(transparent)]
+    Solve(Failure),
     /// A device failed on valid input (rail alarm, rejected command): exit code 1.
-    #[error("{0}")]
-    Device(String),
+    #[error(transparent)]
+    Device(Failure),
     /// Interrupted by the user (Ctrl-C): exit code 130, as shells report SIGINT.
-    #[error("{0}")]
-    Interrupted(String),
+    #[error(transparent)]
+    Interrupted(Failure),
+}
+
+/// The error a library call returned, boxed so that a [`Failure`] can keep any of them.
+pub type BoxedError = Box<dyn std::error::Error + Send + Sync + 'static>;
+
+/// What failed: what the command was doing and, when a library call failed, that error,
+/// kept as the [`source`](std::error::Error::source) so that callers of [`run`]'s pieces
+/// can tell a file error from a solver error without parsing text. Shown as
+/// "context: source", the way [`crate::files::FileError`] shows its I/O errors.
+#[derive(Debug)]
+pub struct Failure {
+    context: String,
+    source: Option<BoxedError>,
+}
+
+impl Failure {
+    /// A failure of the command itself (a bad flag value, an unusable plan).
+    pub fn new(message: impl Into<String>) -> Self {
+        Failure {
+            context: message.into(),
+            source: None,
+        }
+    }
+
+    /// `error` is the whole story (it names its file and field itself).
+    pub fn from_error(error: impl Into<BoxedError>) -> Self {
+        Failure {
+            context: String::new(),
+            source: Some(error.into()),
+        }
+    }
+
+    /// `error` happened while doing `context` (a file name, "finding the sphere").
+    pub fn caused_by(context: impl std::fmt::Display, error: impl Into<BoxedError>) -> Self {
+        Failure {
+            context: context.to_string(),
+            source: Some(error.into()),
+        }
+    }
+}
+
+impl std::fmt::Display for Failure {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match &self.source {
+            Some(e) if self.context.is_empty() => write!(f, "{e}"),
+            Some(e) => write!(f, "{}: {e}", self.context),
+            None => f.write_str(&self.context),
+        }
+    }
+}
+
+impl std::error::Error for Failure {
+    fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
+        self.source
+            .as_deref()
+            .map(|e| e as &(dyn std::error::Error + 'static))
+    }
 }
 
 impl CliError {
@@ -106,11 +163,42 @@ impl CliError {
             CliError::Interrupted(_) => 130,
         }
     }
+
+    /// Bad input or usage.
+    pub fn input(message: impl Into<String>) -> Self {
+        CliError::Input(Failure::new(message))
+    }
+
+    /// Bad input: `error` came from reading or parsing `context` (usually the file).
+    pub fn input_from(context: impl std::fmt::Display, error: impl Into<BoxedError>) -> Self {
+        CliError::Input(Failure::caused_by(context, error))
+    }
+
+    /// The solve failed.
+    pub fn solve(message: impl Into<String>) -> Self {
+        CliError::Solve(Failure::new(message))
+    }
+
+    /// The solve failed: `error` came from doing `context`.
+    pub fn solve_from(context: impl std::fmt::Display, error: impl Into<BoxedError>) -> Self {
+        CliError::Solve(Failure::caused_by(context, error))
+    }
+
+    /// A device failed.
+    pub fn device(message: impl Into<String>) -> Self {
+        CliError::Device(Failure::new(message))
+    }
+
+    /// The user interrupted.
+    pub fn interrupted(message: impl Into<String>) -> Self {
+        CliError::Interrupted(Failure::new(message))
+    }
 }
 
 impl From<crate::files::FileError> for CliError {
     fn from(e: crate::files::FileError) -> Self {
-        CliError::Input(e.to_string())
+        // The file error names the file and the field itself: it is the whole message.
+        CliError::Input(Failure::from_error(e))
     }
 }
 
@@ -201,8 +289,8 @@ where
         Some(Command::Capture(args)) => capture::run(&args, io),
         Some(Command::Completions(args)) => shell::completions(&args, io),
         Some(Command::Man(args)) => shell::man(&args, io),
-        Some(Command::Workbench(args)) => crate::ui::run(args.session).map_err(CliError::Input),
-        None => crate::ui::run(None).map_err(CliError::Input),
+        Some(Command::Workbench(args)) => crate::ui::run(args.session).map_err(CliError::input),
+        None => crate::ui::run(None).map_err(CliError::input),
     };
     match result {
         Ok(()) => 0,
@@ -217,5 +305,58 @@ where
 fn write_report(io: &mut Output<'_>, text: &str) -> Result<(), CliError> {
     io.out
         .write_all(text.as_bytes())
-        .map_err(|e| CliError::Input(format!("writing the report: {e}")))
+        .map_err(|e| CliError::input_from("writing the report", e))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::files::FileError;
+    use std::error::Error as _;
+
+    fn solve_error(argv: &[&str]) -> CliError {
+        let Ok(Cli {
+            command: Some(Command::Solve(args)),
+        }) = Cli::try_parse_from(argv)
+        else {
+            panic!("{argv:?} does not parse as a solve");
+        };
+        let (mut out, mut err) = (Vec::new(), Vec::new());
+        let mut io = Output {
+            out: &mut out,
+            err: &mut err,
+            err_is_terminal: false,
+        };
+        solve::run(&args, &mut io).expect_err("the solve should fail")
+    }
+
+    #[test]
+    fn a_file_error_is_kept_as_the_source_of_the_cli_error() {
+        let e = solve_error(&["railcal", "solve", "/nonexistent/railcal/session.json"]);
+        assert_eq!(e.exit_code(), 2);
+        let source = e.source().and_then(|s| s.downcast_ref::<FileError>());
+        assert!(
+            matches!(source, Some(FileError::Io { .. })),
+            "source: {source:?}"
+        );
+        // The message is the file error's own, which names the file.
+        assert_eq!(e.to_string(), source.map(ToString::to_string).unwrap());
+        assert!(e.to_string().contains("/nonexistent/railcal/session.json"));
+    }
+
+    #[test]
+    fn a_failure_shows_its_context_then_its_cause_and_keeps_the_cause() {
+        let io = std::io::Error::other("disk on fire");
+        let e = CliError::input_from("writing the report", io);
+        assert_eq!(e.to_string(), "writing the report: disk on fire");
+        let cause = e.source().and_then(|s| s.downcast_ref::<std::io::Error>());
+        assert_eq!(
+            cause.map(ToString::to_string).as_deref(),
+            Some("disk on fire")
+        );
+        let plain = CliError::solve("no stops");
+        assert_eq!(plain.to_string(), "no stops");
+        assert!(plain.source().is_none());
+        assert_eq!(plain.exit_code(), 1);
+    }
 }

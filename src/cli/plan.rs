@@ -134,7 +134,7 @@ pub struct PlanArgs {
 
 /// Runs `railcal plan`.
 pub fn run(args: &PlanArgs, io: &mut Output<'_>) -> Result<(), CliError> {
-    let input = CliError::Input;
+    let input = CliError::input;
     if args.target_deg.is_none() && args.stops.is_none() && !args.sweep {
         return Err(input(
             "plan: give --stops N (a plan to evaluate), --sweep (a sweep to evaluate) and/or --target-deg DEG (a plan to suggest)"
@@ -232,7 +232,7 @@ pub fn run(args: &PlanArgs, io: &mut Output<'_>) -> Result<(), CliError> {
 /// `railcal plan --sweep`: the proposed sweep's bound and, with a target, the quickest
 /// sweep reaching it.
 fn write_sweep_plans(t: &mut String, args: &PlanArgs, spec: &PlanSpec) -> Result<(), CliError> {
-    let input = CliError::Input;
+    let input = CliError::input;
     if let Some(f) = args
         .sweep_feed
         .iter()

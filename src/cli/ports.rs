@@ -11,7 +11,7 @@ pub struct PortsArgs {}
 
 /// Runs `railcal ports`.
 pub fn run(_args: &PortsArgs, io: &mut Output<'_>) -> Result<(), CliError> {
-    let list = ports::list_ports().map_err(CliError::Input)?;
+    let list = ports::list_ports().map_err(CliError::input)?;
     let mut text = String::new();
     if list.is_empty() {
         text.push_str(

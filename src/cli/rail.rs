@@ -64,7 +64,7 @@ impl GrblArgs {
     /// Invalid limits (input error).
     pub fn limits(&self) -> Result<TravelLimits, CliError> {
         TravelLimits::new(self.min_mm, self.max_mm)
-            .map_err(|e| CliError::Input(format!("--min-mm/--max-mm: {e}")))
+            .map_err(|e| CliError::input_from("--min-mm/--max-mm", e))
     }
 
     /// The GRBL configuration these options describe.
@@ -78,7 +78,7 @@ impl GrblArgs {
             .next()
             .filter(|_| self.axis.chars().count() == 1)
             .and_then(|c| Axis::from_letter(c.to_ascii_uppercase()))
-            .ok_or_else(|| CliError::Input(format!("--axis {}: one of X Y Z A B C", self.axis)))?;
+            .ok_or_else(|| CliError::input(format!("--axis {}: one of X Y Z A B C", self.axis)))?;
         let cfg = GrblConfig {
             axis,
             feed_mm_per_min: self.feed,
@@ -129,7 +129,7 @@ const HARD_CAP: Duration = Duration::from_secs(300);
 
 /// A rail failure (exit code 1).
 fn failed(msg: String) -> CliError {
-    CliError::Device(msg)
+    CliError::device(msg)
 }
 
 /// The GRBL logic over a serial link.
@@ -198,17 +198,17 @@ impl Rig {
 }
 
 fn link_lost(e: PortError) -> CliError {
-    CliError::Input(e.to_string())
+    CliError::Input(super::Failure::from_error(e))
 }
 
 /// Maps a refused command: bad targets are input errors, everything else a rail failure.
 fn refused(e: RailError, port: &str) -> CliError {
     match e {
         RailError::OutOfTravel { .. } | RailError::InvalidTarget { .. } => {
-            CliError::Input(e.to_string())
+            CliError::Input(super::Failure::from_error(e))
         }
         RailError::NotConnected | RailError::Disconnected => {
-            CliError::Input(format!("{e} ({port})"))
+            CliError::input(format!("{e} ({port})"))
         }
         other => failed(format!("{other} ({port})")),
     }
@@ -222,7 +222,7 @@ fn failure_event(ev: &RailEvent, port: &str) -> Option<CliError> {
         ))),
         RailEvent::Error(
             e @ (RailError::NoBanner { .. } | RailError::NoStatus { .. } | RailError::Disconnected),
-        ) => Some(CliError::Input(format!("{e} ({port})"))),
+        ) => Some(CliError::input(format!("{e} ({port})"))),
         RailEvent::Error(e) => Some(failed(format!("{e} ({port})"))),
         _ => None,
     }
@@ -230,24 +230,25 @@ fn failure_event(ev: &RailEvent, port: &str) -> Option<CliError> {
 
 /// Runs `railcal rail`.
 pub fn run(args: &RailArgs, io: &mut Output<'_>) -> Result<(), CliError> {
-    let spec = DeviceSpec::parse(&args.rail).map_err(|e| CliError::Input(format!("--rail {e}")))?;
+    let spec = DeviceSpec::parse(&args.rail).map_err(|e| CliError::input(format!("--rail {e}")))?;
     if spec.protocol != Protocol::Grbl {
-        return Err(CliError::Input(format!(
+        return Err(CliError::input(format!(
             "--rail {}: only grbl:PORT is supported here",
             args.rail
         )));
     }
     let cfg = args.grbl.config()?;
     let (axis, limits) = (cfg.axis, cfg.limits);
-    let rail = GrblRail::new(cfg).map_err(|e| CliError::Input(e.to_string()))?;
+    let rail = GrblRail::new(cfg).map_err(|e| CliError::Input(super::Failure::from_error(e)))?;
     // Out-of-travel absolute targets are refused before the port is even opened.
     if let RailAction::Move { mm } = args.action {
         limits
             .check(mm)
-            .map_err(|e| CliError::Input(e.to_string()))?;
+            .map_err(|e| CliError::Input(super::Failure::from_error(e)))?;
     }
     let baud = spec.baud.unwrap_or(115_200);
-    let link = SerialLink::open(&spec.port, baud).map_err(|e| CliError::Input(e.to_string()))?;
+    let link = SerialLink::open(&spec.port, baud)
+        .map_err(|e| CliError::Input(super::Failure::from_error(e)))?;
     let port = spec.port.clone();
     let mut rig = Rig {
         link,
@@ -319,7 +320,7 @@ pub fn run(args: &RailArgs, io: &mut Output<'_>) -> Result<(), CliError> {
             let target = p + mm;
             limits
                 .check(target)
-                .map_err(|e| CliError::Input(format!("jog {mm} mm from {p:.3} mm: {e}")))?;
+                .map_err(|e| CliError::input(format!("jog {mm} mm from {p:.3} mm: {e}")))?;
             do_move(&mut rig, target, &port, axis)?
         }
     };

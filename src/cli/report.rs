@@ -83,13 +83,13 @@ pub fn run(args: &ReportArgs, io: &mut Output<'_>) -> Result<(), CliError> {
 
 fn report_in_language(args: &ReportArgs, io: &mut Output<'_>) -> Result<(), CliError> {
     if !(args.noise_mm.is_finite() && args.noise_mm > 0.0) {
-        return Err(CliError::Input(format!(
+        return Err(CliError::input(format!(
             "--noise-mm {}: must be a positive number",
             args.noise_mm
         )));
     }
     if args.planes == 0 {
-        return Err(CliError::Input("--planes 0: must be at least 1".into()));
+        return Err(CliError::input("--planes 0: must be at least 1"));
     }
     let loaded = files::read_session(&args.session)?;
     for w in &loaded.warnings {
@@ -121,7 +121,7 @@ fn report_in_language(args: &ReportArgs, io: &mut Output<'_>) -> Result<(), CliE
         ..CalibrateOptions::default()
     };
     let detection = pipeline::find(session, calibration.sphere_radius_mm, &opts)
-        .map_err(|e| CliError::Solve(format!("{}: finding the sphere: {e}", loaded.source)))?;
+        .map_err(|e| CliError::solve_from(format!("{}: finding the sphere", loaded.source), e))?;
     let stops = detection.stop_points();
     let model = RailSphere::from_calibration(&calibration);
     let continuous = pipeline::continuous_data(session, &detection, None);
@@ -129,7 +129,7 @@ fn report_in_language(args: &ReportArgs, io: &mut Output<'_>) -> Result<(), CliE
         Some(data) => {
             let tau_s = calibration.time_offset.map_or(0.0, |t| t.offset_s);
             stop_residuals_at(data, &model, tau_s)
-                .map_err(|e| CliError::Solve(format!("{}: {e}", loaded.source)))?
+                .map_err(|e| CliError::solve_from(&loaded.source, e))?
         }
         None => stop_residuals(&stops, &model),
     };
@@ -227,7 +227,7 @@ fn report_in_language(args: &ReportArgs, io: &mut Output<'_>) -> Result<(), CliE
             &mut |_| {},
         )
         .map_err(|e| {
-            CliError::Solve(format!(
+            CliError::solve(format!(
                 "{}: re-solving for the diagnostics: {e}",
                 loaded.source
             ))
@@ -257,7 +257,7 @@ fn report_in_language(args: &ReportArgs, io: &mut Output<'_>) -> Result<(), CliE
             None,
         );
         let solution = joint::solve_from(&stops, &model, &joint_opts).map_err(|e| {
-            CliError::Solve(format!(
+            CliError::solve(format!(
                 "{}: re-solving for the diagnostics: {e}",
                 loaded.source
             ))
@@ -295,12 +295,12 @@ fn report_in_language(args: &ReportArgs, io: &mut Output<'_>) -> Result<(), CliE
             let placement =
                 Placement::with_calibration(&box_session.session, calibration.time_offset.as_ref())
                     .and_then(|p| RailCloud::from_session(&box_session.session, &p))
-                    .map_err(|e| CliError::Input(format!("{}: {e}", box_session.source)))?;
+                    .map_err(|e| CliError::input_from(&box_session.source, e))?;
             let m = measure_cloud(&placement, &v, &mopts).map_err(|e| match e {
                 MeasureError::BadDirection(_) | MeasureError::BadSigma(_) => {
-                    CliError::Input(format!("{calib_source}: {e}"))
+                    CliError::input_from(&calib_source, e)
                 }
-                _ => CliError::Solve(format!("{}: {e}", box_session.source)),
+                _ => CliError::solve_from(&box_session.source, e),
             })?;
             Some((box_session.source, m))
         }

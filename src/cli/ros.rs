@@ -58,7 +58,7 @@ pub fn run(args: &ExportRosArgs, io: &mut Output<'_>) -> Result<(), CliError> {
         ("--lidar-frame", &args.lidar_frame),
     ] {
         if name.is_empty() || name.chars().any(|c| c.is_whitespace()) {
-            return Err(CliError::Input(format!(
+            return Err(CliError::input(format!(
                 "{flag} {name:?}: a frame name must be non-empty and without spaces"
             )));
         }

@@ -65,11 +65,11 @@ pub(super) fn scan_mode_choice(
 ) -> Result<ModeChoice, CliError> {
     match mode.map(str::trim) {
         None => Ok(ModeChoice::Best),
-        Some("") => Err(CliError::Input(
-            "--mode: empty; name a scan mode (e.g. Standard, Boost) or its id".into(),
+        Some("") => Err(CliError::input(
+            "--mode: empty; name a scan mode (e.g. Standard, Boost) or its id",
         )),
         Some(m) if protocol == Protocol::Rplidar => Ok(ModeChoice::Named(m.to_owned())),
-        Some(m) => Err(CliError::Input(format!(
+        Some(m) => Err(CliError::input(format!(
             "--mode {m}: scan modes are an RPLIDAR setting; the {} lidar has none",
             protocol.as_str()
         ))),
@@ -79,12 +79,12 @@ pub(super) fn scan_mode_choice(
 /// Runs `railcal scan`.
 pub fn run(args: &ScanArgs, io: &mut Output<'_>) -> Result<(), CliError> {
     let spec =
-        DeviceSpec::parse(&args.lidar).map_err(|e| CliError::Input(format!("--lidar {e}")))?;
+        DeviceSpec::parse(&args.lidar).map_err(|e| CliError::input(format!("--lidar {e}")))?;
     if args.revolutions == 0 {
-        return Err(CliError::Input("--revolutions: must be at least 1".into()));
+        return Err(CliError::input("--revolutions: must be at least 1"));
     }
     if !(args.timeout_s.is_finite() && args.timeout_s > 0.0) {
-        return Err(CliError::Input(format!(
+        return Err(CliError::input(format!(
             "--timeout-s {}: must be a positive number",
             args.timeout_s
         )));
@@ -92,7 +92,7 @@ pub fn run(args: &ScanArgs, io: &mut Output<'_>) -> Result<(), CliError> {
     if let Some(r) = args.sphere_radius_mm
         && !(r.is_finite() && r > 0.0)
     {
-        return Err(CliError::Input(format!(
+        return Err(CliError::input(format!(
             "--sphere-radius-mm {r}: must be a positive number"
         )));
     }
@@ -101,12 +101,12 @@ pub fn run(args: &ScanArgs, io: &mut Output<'_>) -> Result<(), CliError> {
         angle_offset_deg: args.angle_offset_deg,
     };
     if !mounting.is_valid() {
-        return Err(CliError::Input(
-            "--angle-offset-deg: must be a finite number".into(),
+        return Err(CliError::input(
+            "--angle-offset-deg: must be a finite number",
         ));
     }
     let timeout = Duration::try_from_secs_f64(args.timeout_s)
-        .map_err(|e| CliError::Input(format!("--timeout-s: {e}")))?;
+        .map_err(|e| CliError::input_from("--timeout-s", e))?;
     let mode = scan_mode_choice(args.mode.as_deref(), spec.protocol)?;
     let captured_utc = crate::report::rfc3339_now();
     let (scans, info, summary) = match spec.protocol {
@@ -115,7 +115,7 @@ pub fn run(args: &ScanArgs, io: &mut Output<'_>) -> Result<(), CliError> {
             scan_serial(&spec, args.revolutions, (mounting, mode), timeout, io)?
         }
         Protocol::Grbl => {
-            return Err(CliError::Input(format!(
+            return Err(CliError::input(format!(
                 "--lidar {}: grbl is a rail controller, not a lidar",
                 args.lidar
             )));
@@ -172,13 +172,13 @@ fn scan_sim(
     };
     let cfg = sim::scenario(name).ok_or_else(|| {
         let names: Vec<&str> = sim::SCENARIOS.iter().map(|(n, _)| *n).collect();
-        CliError::Input(format!(
+        CliError::input(format!(
             "--lidar sim:{name}: unknown scenario; choose one of {}",
             names.join(", ")
         ))
     })?;
     let mut lidar = sim::VirtualLidar::new(&cfg, 1)
-        .map_err(|e| CliError::Input(format!("--lidar sim:{name}: {e}")))?;
+        .map_err(|e| CliError::input(format!("--lidar sim:{name}: {e}")))?;
     let scans = (0..n)
         .map(|_| {
             let mut s = lidar.revolution(0.0);
@@ -217,7 +217,8 @@ fn scan_serial(
     let per_baud = timeout / u32::try_from(cfg.bauds.len().max(1)).unwrap_or(1);
     cfg.detect_window = per_baud.min(Duration::from_secs(3));
     cfg.silence = timeout.min(Duration::from_secs(2));
-    let mut lidar = SerialLidar::open(&cfg).map_err(|e| CliError::Input(e.to_string()))?;
+    let mut lidar =
+        SerialLidar::open(&cfg).map_err(|e| CliError::Input(super::Failure::from_error(e)))?;
     for w in lidar.warnings() {
         writeln!(io.err, "railcal: warning: {w}").ok();
     }
@@ -226,7 +227,7 @@ fn scan_serial(
         let left = timeout.saturating_sub(started.elapsed());
         if left.is_zero() {
             let s = lidar.stats();
-            return Err(CliError::Input(format!(
+            return Err(CliError::input(format!(
                 "only {} of {n} complete revolutions within {:.1} s on {} ({} frames ok, {} bytes skipped)",
                 scans.len(),
                 timeout.as_secs_f64(),
@@ -240,7 +241,7 @@ fn scan_serial(
             Ok(Some((scan, _))) => scans.push(scan.without_times()),
             Ok(None) => {}
             Err(e) => {
-                return Err(CliError::Input(format!(
+                return Err(CliError::input(format!(
                     "{e} (after {} of {n} revolutions)",
                     scans.len()
                 )));

@@ -46,7 +46,7 @@ pub fn man(args: &ManArgs, io: &mut Output<'_>) -> Result<(), CliError> {
             std::fs::create_dir_all(dir)
                 .and_then(|()| clap_mangen::generate_to(cmd, dir))
                 .map_err(|e| {
-                    CliError::Input(format!(
+                    CliError::input(format!(
                         "writing the manual pages into {}: {e}",
                         dir.display()
                     ))
@@ -64,7 +64,7 @@ pub fn man(args: &ManArgs, io: &mut Output<'_>) -> Result<(), CliError> {
             let mut page = Vec::new();
             clap_mangen::Man::new(cmd)
                 .render(&mut page)
-                .map_err(|e| CliError::Input(format!("writing the manual: {e}")))?;
+                .map_err(|e| CliError::input_from("writing the manual", e))?;
             write_all(io, &page)
         }
     }
@@ -82,5 +82,5 @@ fn page_count(cmd: &clap::Command) -> usize {
 fn write_all(io: &mut Output<'_>, bytes: &[u8]) -> Result<(), CliError> {
     io.out
         .write_all(bytes)
-        .map_err(|e| CliError::Input(format!("writing to stdout: {e}")))
+        .map_err(|e| CliError::input_from("writing to stdout", e))
 }

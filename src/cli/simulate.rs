@@ -42,7 +42,7 @@ pub fn run(args: &SimulateArgs, io: &mut Output<'_>) -> Result<(), CliError> {
     }
     let simulated = if let Some(config) = continuous_scenario(&args.scenario) {
         try_simulate_continuous(&config, args.seed)
-            .map_err(|e| CliError::Input(format!("--scenario {}: {e}", args.scenario)))?
+            .map_err(|e| CliError::input(format!("--scenario {}: {e}", args.scenario)))?
     } else if let Some(config) = sim::scenario(&args.scenario) {
         sim::simulate(&config, args.seed)
     } else {
@@ -51,19 +51,19 @@ pub fn run(args: &SimulateArgs, io: &mut Output<'_>) -> Result<(), CliError> {
             .chain(CONTINUOUS_SCENARIOS)
             .map(|(n, _)| *n)
             .collect();
-        return Err(CliError::Input(format!(
+        return Err(CliError::input(format!(
             "--scenario {}: unknown scenario; choose one of {}",
             args.scenario,
             names.join(", ")
         )));
     };
     let Some(out) = &args.out else {
-        return Err(CliError::Input("--out: required".into()));
+        return Err(CliError::input("--out: required"));
     };
     let (session, truth) = simulated;
     files::write_session(out, &session)?;
     let truth_json = serde_json::to_string_pretty(&truth)
-        .map_err(|e| CliError::Input(format!("encoding the truth: {e}")))?;
+        .map_err(|e| CliError::input_from("encoding the truth", e))?;
     match &args.truth {
         Some(path) => {
             files::write_atomic(path, format!("{truth_json}\n").as_bytes())?;

@@ -18,13 +18,19 @@ use crate::solver::noise::RangeNoise;
 use crate::solver::paper::Exclude;
 use crate::solver::sphere_find::{Roi, SphereDetection};
 
-/// Solver choice on the command line.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum MethodArg {
-    /// Joint maximum-likelihood fit of centre and direction (default).
-    Joint,
-    /// The paper's alternating method (Liu et al. 2025), the baseline.
-    Paper,
+/// The solver is chosen on the command line by its file name (`--method joint|paper`).
+impl ValueEnum for Method {
+    fn value_variants<'a>() -> &'a [Self] {
+        &[Method::Joint, Method::Paper]
+    }
+
+    fn to_possible_value(&self) -> Option<clap::builder::PossibleValue> {
+        let help = match self {
+            Method::Joint => "Joint maximum-likelihood fit of centre and direction (default)",
+            Method::Paper => "The paper's alternating method (Liu et al. 2025), the baseline",
+        };
+        Some(clap::builder::PossibleValue::new(self.as_str()).help(help))
+    }
 }
 
 /// Robust loss choice on the command line.
@@ -44,8 +50,8 @@ pub struct SolveArgs {
     /// The session file.
     pub session: PathBuf,
     /// Which solver.
-    #[arg(long, value_enum, default_value_t = MethodArg::Joint)]
-    pub method: MethodArg,
+    #[arg(long, value_enum, default_value_t = Method::Joint)]
+    pub method: Method,
     /// Estimate the sphere radius too (joint method).
     #[arg(long)]
     pub free_radius: bool,
@@ -91,10 +97,7 @@ pub struct SolveArgs {
 fn options_record(args: &SolveArgs, radius_mm: f64) -> serde_json::Map<String, serde_json::Value> {
     use serde_json::Value;
     let mut m = serde_json::Map::new();
-    let method = match args.method {
-        MethodArg::Joint => "joint",
-        MethodArg::Paper => "paper",
-    };
+    let method = args.method.as_str();
     let loss = match args.loss {
         LossArg::None => "none",
         LossArg::Huber => "huber",
@@ -132,20 +135,20 @@ pub fn run(args: &SolveArgs, io: &mut Output<'_>) -> Result<(), CliError> {
     let radius_mm = match args.sphere_radius_mm {
         Some(r) if r.is_finite() && r > 0.0 => r,
         Some(r) => {
-            return Err(CliError::Input(format!(
+            return Err(CliError::input(format!(
                 "--sphere-radius-mm {r}: must be a positive number"
             )));
         }
         None => loaded.require_sphere_radius()?,
     };
     if !(args.loss_scale_mm.is_finite() && args.loss_scale_mm > 0.0) {
-        return Err(CliError::Input(format!(
+        return Err(CliError::input(format!(
             "--loss-scale-mm {}: must be a positive number",
             args.loss_scale_mm
         )));
     }
     if !(args.noise_mm.is_finite() && args.noise_mm > 0.0) {
-        return Err(CliError::Input(format!(
+        return Err(CliError::input(format!(
             "--noise-mm {}: must be a positive number",
             args.noise_mm
         )));
@@ -164,23 +167,18 @@ pub fn run(args: &SolveArgs, io: &mut Output<'_>) -> Result<(), CliError> {
         (Some(n), _) => Exclude::NearestCount(n),
         (None, Some(h)) if h.is_finite() && h >= 0.0 => Exclude::AbsHBelowMm(h),
         (None, Some(h)) => {
-            return Err(CliError::Input(format!(
+            return Err(CliError::input(format!(
                 "--exclude-h-below-mm {h}: must be a number >= 0"
             )));
         }
         (None, None) => Exclude::PaperFraction,
     };
-    let method = match args.method {
-        MethodArg::Joint => Method::Joint,
-        MethodArg::Paper => {
-            if args.free_radius || args.loss != LossArg::None {
-                return Err(CliError::Input(
-                    "--method paper: the paper's method has a known radius and no robust loss; drop --free-radius and --loss".into(),
-                ));
-            }
-            Method::Paper
-        }
-    };
+    let method = args.method;
+    if method == Method::Paper && (args.free_radius || args.loss != LossArg::None) {
+        return Err(CliError::input(
+            "--method paper: the paper's method has a known radius and no robust loss; drop --free-radius and --loss",
+        ));
+    }
     let opts = CalibrateOptions {
         method,
         free_radius: args.free_radius,
@@ -190,27 +188,27 @@ pub fn run(args: &SolveArgs, io: &mut Output<'_>) -> Result<(), CliError> {
         exclude,
         max_iterations: args.max_iterations,
     };
-    if args.diagnostics && args.method != MethodArg::Joint {
-        return Err(CliError::Input(
-            "--diagnostics: the checks re-solve with the joint method; drop --method paper".into(),
+    if args.diagnostics && args.method != Method::Joint {
+        return Err(CliError::input(
+            "--diagnostics: the checks re-solve with the joint method; drop --method paper",
         ));
     }
     let continuous = session.motion == Motion::Continuous;
-    if continuous && args.method == MethodArg::Paper {
-        return Err(CliError::Input(format!(
+    if continuous && args.method == Method::Paper {
+        return Err(CliError::input(format!(
             "--method paper: {}",
             paper_method_refusal(session)
         )));
     }
     let detection = pipeline::find(session, radius_mm, &opts)
-        .map_err(|e| CliError::Solve(format!("{}: finding the sphere: {e}", loaded.source)))?;
+        .map_err(|e| CliError::solve_from(format!("{}: finding the sphere", loaded.source), e))?;
     let stops = detection.stop_points();
-    let solve_error = |e| CliError::Solve(format!("{}: solving: {e}", loaded.source));
+    let solve_error = |e| CliError::solve_from(format!("{}: solving", loaded.source), e);
     // A sweep's data and solution, kept for its diagnostics.
     let mut sweep_run = None;
     let (solution, calibration) = if continuous {
         let data = pipeline::continuous_data(session, &detection, None).ok_or_else(|| {
-            CliError::Solve(format!(
+            CliError::solve(format!(
                 "{}: a found sphere return has no time in the continuous session",
                 loaded.source
             ))
@@ -351,7 +349,7 @@ fn summary(
         LossArg::Cauchy => format!("Cauchy loss, scale {} mm", args.loss_scale_mm),
     };
     let method = match args.method {
-        MethodArg::Joint => format!(
+        Method::Joint => format!(
             "joint ({}, {loss})",
             if args.free_radius {
                 "free radius"
@@ -359,7 +357,7 @@ fn summary(
                 "known radius"
             }
         ),
-        MethodArg::Paper => "paper (Liu et al. 2025, eq. 3-11)".to_string(),
+        Method::Paper => "paper (Liu et al. 2025, eq. 3-11)".to_string(),
     };
     writeln!(t, "method                 {method}").ok();
     writeln!(
@@ -369,9 +367,9 @@ fn summary(
     )
     .ok();
     let caveat = match args.method {
-        MethodArg::Joint => "",
+        Method::Joint => "",
         // The covariance describes the local fit at the paper's estimate, not its bias.
-        MethodArg::Paper => " (local fit only: excludes the paper method's bias)",
+        Method::Paper => " (local fit only: excludes the paper method's bias)",
     };
     writeln!(
         t,
