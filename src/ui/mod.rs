@@ -7,6 +7,7 @@
 
 pub mod app;
 mod capture;
+pub mod checklist;
 pub mod colormap;
 mod connect;
 pub mod document;
