@@ -111,7 +111,7 @@ impl Panel for FilesPanel {
 }
 
 /// The buttons that ask a file dialog: label, tooltip, action.
-fn dialog_buttons() -> [(&'static str, &'static str, FileAction); 8] {
+pub(super) fn dialog_buttons() -> [(&'static str, &'static str, FileAction); 8] {
     [
         (
             tr!("Open…"),

@@ -18,6 +18,7 @@ pub mod live;
 pub mod panel;
 mod planning;
 mod plots;
+pub mod review;
 pub mod rig_state;
 pub mod scene;
 pub mod settings;

@@ -481,9 +481,33 @@ pub struct Diagnostics {
     pub radius: Result<RadiusCheck, DiagnosticError>,
 }
 
+/// Which check a [`CheckSummary`] is (so a front end can add its own advice to a line
+/// without matching on its translated name).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Check {
+    /// [`leave_one_out`].
+    LeaveOneOut,
+    /// [`split_half`] with [`Split::OddEven`].
+    SplitOddEven,
+    /// [`split_half`] with [`Split::LowerUpper`].
+    SplitLowerUpper,
+    /// The time offset at two speeds (sweeps).
+    OffsetBySpeed,
+    /// [`rail_scale`].
+    RailScale,
+    /// [`rail_straightness`].
+    Straightness,
+    /// [`range_bias`].
+    RangeBias,
+    /// [`radius_check`].
+    Radius,
+}
+
 /// One line of a diagnostics table.
 #[derive(Debug, Clone, PartialEq)]
 pub struct CheckSummary {
+    /// Which check.
+    pub kind: Check,
     /// The check's name.
     pub name: &'static str,
     /// The figure with its 1-σ and unit, formatted ("1.0102 ± 0.0011").
@@ -500,7 +524,7 @@ impl Diagnostics {
     /// One line per check, in a fixed order.
     pub fn summaries(&self) -> Vec<CheckSummary> {
         fn line<T>(
-            name: &'static str,
+            (kind, name): (Check, &'static str),
             r: &Result<T, DiagnosticError>,
             f: impl Fn(&T) -> (String, f64, Verdict, String),
         ) -> CheckSummary {
@@ -508,6 +532,7 @@ impl Diagnostics {
                 Ok(x) => {
                     let (value, sigmas, verdict, reason) = f(x);
                     CheckSummary {
+                        kind,
                         name,
                         value,
                         sigmas: Some(sigmas),
@@ -516,6 +541,7 @@ impl Diagnostics {
                     }
                 }
                 Err(e) => CheckSummary {
+                    kind,
                     name,
                     value: "-".into(),
                     sigmas: None,
@@ -533,68 +559,92 @@ impl Diagnostics {
             )
         };
         let mut lines = vec![
-            line(tr!("leave-one-stop-out"), &self.leave_one_out, |l| {
-                (
-                    tr!("max {:.4}° (stop {})", l.max_angle_deg, l.worst_stop_index),
-                    l.sigmas,
-                    l.verdict,
-                    l.reason.clone(),
-                )
-            }),
-            line(tr!("split half (odd/even)"), &self.split_odd_even, split),
             line(
-                tr!("split half (lower/upper)"),
+                (Check::LeaveOneOut, tr!("leave-one-stop-out")),
+                &self.leave_one_out,
+                |l| {
+                    (
+                        tr!("max {:.4}° (stop {})", l.max_angle_deg, l.worst_stop_index),
+                        l.sigmas,
+                        l.verdict,
+                        l.reason.clone(),
+                    )
+                },
+            ),
+            line(
+                (Check::SplitOddEven, tr!("split half (odd/even)")),
+                &self.split_odd_even,
+                split,
+            ),
+            line(
+                (Check::SplitLowerUpper, tr!("split half (lower/upper)")),
                 &self.split_lower_upper,
                 split,
             ),
         ];
         if let Some(o) = &self.offset_by_speed {
-            lines.push(line(tr!("time offset by speed"), o, |o| {
-                (
-                    tr!(
-                        "{:.1}/{:.1} ms; backlash {:+.3} ± {:.3} mm",
-                        1e3 * o.offsets_s[0],
-                        1e3 * o.offsets_s[1],
-                        o.backlash_mm,
-                        o.backlash_sigma_mm
-                    ),
-                    o.sigmas,
-                    o.verdict,
-                    o.reason.clone(),
-                )
-            }));
+            lines.push(line(
+                (Check::OffsetBySpeed, tr!("time offset by speed")),
+                o,
+                |o| {
+                    (
+                        tr!(
+                            "{:.1}/{:.1} ms; backlash {:+.3} ± {:.3} mm",
+                            1e3 * o.offsets_s[0],
+                            1e3 * o.offsets_s[1],
+                            o.backlash_mm,
+                            o.backlash_sigma_mm
+                        ),
+                        o.sigmas,
+                        o.verdict,
+                        o.reason.clone(),
+                    )
+                },
+            ));
         }
         lines.extend([
-            line(tr!("rail scale"), &self.rail_scale, |s| {
-                (
-                    format!("{:.5} ± {:.5}", s.scale, s.sigma),
-                    s.sigmas,
-                    s.verdict,
-                    s.reason.clone(),
-                )
-            }),
-            line(tr!("rail straightness"), &self.straightness, |s| {
-                (
-                    tr!(
-                        "bow {:.3} ± {:.3} mm, RMS {:.3} mm",
-                        s.bow_magnitude_mm,
-                        s.bow_sigma_mm,
-                        s.rms_deviation_mm
-                    ),
-                    s.bow_sigmas,
-                    s.verdict,
-                    s.reason.clone(),
-                )
-            }),
-            line(tr!("range bias"), &self.range_bias, |b| {
-                (
-                    format!("{:+.3} ± {:.3} mm", b.bias_mm, b.sigma_mm),
-                    b.sigmas,
-                    b.verdict,
-                    b.reason.clone(),
-                )
-            }),
-            line(tr!("sphere radius"), &self.radius, |r| {
+            line(
+                (Check::RailScale, tr!("rail scale")),
+                &self.rail_scale,
+                |s| {
+                    (
+                        format!("{:.5} ± {:.5}", s.scale, s.sigma),
+                        s.sigmas,
+                        s.verdict,
+                        s.reason.clone(),
+                    )
+                },
+            ),
+            line(
+                (Check::Straightness, tr!("rail straightness")),
+                &self.straightness,
+                |s| {
+                    (
+                        tr!(
+                            "bow {:.3} ± {:.3} mm, RMS {:.3} mm",
+                            s.bow_magnitude_mm,
+                            s.bow_sigma_mm,
+                            s.rms_deviation_mm
+                        ),
+                        s.bow_sigmas,
+                        s.verdict,
+                        s.reason.clone(),
+                    )
+                },
+            ),
+            line(
+                (Check::RangeBias, tr!("range bias")),
+                &self.range_bias,
+                |b| {
+                    (
+                        format!("{:+.3} ± {:.3} mm", b.bias_mm, b.sigma_mm),
+                        b.sigmas,
+                        b.verdict,
+                        b.reason.clone(),
+                    )
+                },
+            ),
+            line((Check::Radius, tr!("sphere radius")), &self.radius, |r| {
                 (
                     format!("{:.3} ± {:.3} mm", r.estimated_mm, r.sigma_mm),
                     r.sigmas,
