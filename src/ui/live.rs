@@ -1,20 +1,27 @@
 //! The Live scan panel: the latest revolution in the lidar's x-y plane (equal aspect),
 //! coloured by intensity, older revolutions fading; the ball's slice found in it and its
-//! circle; drag to set the region of interest the sphere search uses.
+//! circle; drag to set the region of interest the sphere search uses. The plot frames the
+//! ball once it is found ([`super::framing`]), everything on "Fit all".
 
 use crate::i18n::tr;
 use std::collections::VecDeque;
 use std::sync::Arc;
 
 use egui::{Color32, Ui};
-use egui_plot::{Legend, Line, Plot, PlotPoints, Points};
+use egui_plot::{Legend, Line, Plot, PlotBounds, PlotPoints, Points};
 
+use super::framing::{self, Bounds2, Framing};
 use super::panel::{Action, Panel, PanelCtx, RigPhase};
 use super::plots::{binned_points, circle_line, lidar_frame, polar_label, viridis_bins};
 use super::settings::Settings;
 use crate::device::source::{LidarHealth, Revolution};
 use crate::solver::assemble::plane_returns;
+use crate::solver::circle::Circle;
 use crate::solver::sphere_find::{FindOptions, LiveCircle, Roi, live_circles};
+
+/// The plot keeps framing the ball through this many revolutions without it (a grazing
+/// slice the finder misses now and then), then frames everything: a second at 10 rev/s.
+pub const BALL_HOLD_REVOLUTIONS: u64 = 10;
 
 /// The live view's state.
 #[derive(Debug, Default)]
@@ -37,6 +44,16 @@ pub struct LiveScan {
     pub revolutions_seen: u64,
     /// The newest revolution has not been searched for the ball yet.
     pub circle_stale: bool,
+    /// The last ball slice seen and the revolution count when it was.
+    pub last_ball: Option<(Circle, u64)>,
+    /// What the plot frames.
+    pub framing: Framing,
+    /// The ball frame last set ([`Framing::Ball`]); `None` until one is set.
+    pub ball_frame: Option<Bounds2>,
+    /// "Fit all" asked for and not yet applied.
+    pub fit_all_pending: bool,
+    /// The plot's bounds as drawn in the last frame, `[min, max]` mm.
+    pub shown_bounds: Option<Bounds2>,
 }
 
 impl LiveScan {
@@ -70,6 +87,44 @@ impl LiveScan {
             .history
             .back()
             .and_then(|r| live_circles(&r.scan, radius_mm, &opts).into_iter().next());
+        if let Some(c) = &self.circle {
+            self.last_ball = Some((c.circle, self.revolutions_seen));
+        }
+    }
+
+    /// The ball the plot frames: the last slice seen within [`BALL_HOLD_REVOLUTIONS`].
+    #[must_use]
+    pub fn framed_ball(&self) -> Option<Circle> {
+        self.last_ball
+            .filter(|(_, seen)| {
+                self.revolutions_seen.saturating_sub(*seen) <= BALL_HOLD_REVOLUTIONS
+            })
+            .map(|(c, _)| c)
+    }
+
+    /// The bounds to set on the plot this frame, if any (`Some(None)`: back to fitting
+    /// everything), per [`Self::framing`].
+    fn bounds_to_set(&mut self, radius_mm: f64) -> Option<Option<Bounds2>> {
+        match self.framing {
+            Framing::Free => None,
+            Framing::All => std::mem::take(&mut self.fit_all_pending).then_some(None),
+            Framing::Ball => match self.framed_ball() {
+                Some(c) => {
+                    let centre = [c.center_mm.x, c.center_mm.y];
+                    let keep = self
+                        .ball_frame
+                        .is_some_and(|b| framing::still_frames(&b, centre, radius_mm));
+                    if keep {
+                        return None;
+                    }
+                    let b = framing::ball_bounds(centre, radius_mm);
+                    self.ball_frame = Some(b);
+                    Some(Some(b))
+                }
+                // The ball went away: fit everything, until it comes back.
+                None => self.ball_frame.take().map(|_| None),
+            },
+        }
     }
 
     /// Forgets everything received.
@@ -79,6 +134,9 @@ impl LiveScan {
         self.circle = None;
         self.revolutions_seen = 0;
         self.circle_stale = false;
+        self.last_ball = None;
+        self.ball_frame = None;
+        self.shown_bounds = None;
     }
 }
 
@@ -158,6 +216,12 @@ impl Panel for LiveScan {
             if let Some(roi) = self.roi {
                 ui.label(tr!("region {roi} (deg:deg:mm:mm)"));
             }
+            ui.separator();
+            let ball_known = self.framed_ball().is_some();
+            if framing::framing_buttons_ui(ui, &mut self.framing, ball_known) {
+                self.ball_frame = None;
+                self.fit_all_pending = self.framing == Framing::All;
+            }
         });
         if settings != *ctx.settings {
             actions.push(Action::SetSettings(Box::new(settings.clone())));
@@ -169,6 +233,7 @@ impl Panel for LiveScan {
         let circle = self.circle.clone();
         let roi = self.roi;
         let history: Vec<Arc<Revolution>> = self.history.iter().cloned().collect();
+        let set_bounds = self.bounds_to_set(ctx.radius_mm());
         let response = Plot::new("live-scan")
             .data_aspect(1.0)
             .legend(Legend::default())
@@ -178,6 +243,11 @@ impl Panel for LiveScan {
             .x_axis_label(tr!("x (mm)"))
             .y_axis_label(tr!("y (mm)"))
             .show(ui, |plot| {
+                match set_bounds {
+                    Some(Some(b)) => plot.set_plot_bounds(PlotBounds::from_min_max(b[0], b[1])),
+                    Some(None) => plot.set_auto_bounds(true),
+                    None => {}
+                }
                 lidar_frame(plot, 300.0);
                 let n = history.len();
                 for (age, rev) in history.iter().enumerate().take(n.saturating_sub(1)) {
@@ -242,7 +312,15 @@ impl Panel for LiveScan {
                     }
                 }
             });
+        let shown = response.transform.bounds();
+        self.shown_bounds = Some([shown.min(), shown.max()]);
         let resp = response.response;
+        if resp.double_clicked() {
+            // The plot itself goes back to fitting everything.
+            self.framing = Framing::All;
+        } else if framing::user_moved(ui, &resp, !roi_mode) {
+            self.framing = Framing::Free;
+        }
         self.roi_drag_start = drag_start;
         self.roi_drag_now = drag_now;
         if roi_mode && resp.drag_stopped() {

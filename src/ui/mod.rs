@@ -13,6 +13,7 @@ mod connect;
 pub mod document;
 pub mod files_panel;
 pub mod fonts;
+pub mod framing;
 pub mod jobs;
 pub mod live;
 pub mod panel;

@@ -1,6 +1,7 @@
 //! The 3D view panel: the session assembled into one cloud with the calibrated v (or the
 //! naive v = (0,0,1), to see the difference), the sphere points coloured by residual, and
-//! the fitted sphere. Orbit, pan, zoom and reset are the [`View3d`] widget's.
+//! the fitted sphere. Orbit, pan, zoom and reset are the [`View3d`] widget's; the view
+//! frames the fitted sphere by default ([`super::framing`]), everything on "Fit all".
 
 use crate::i18n::tr;
 use egui::{Color32, Ui};
@@ -8,6 +9,7 @@ use nalgebra::Vector3;
 
 use super::colormap;
 use super::document::point_residuals;
+use super::framing::{self, BALL_FRAME_RADII, Framing};
 use super::panel::{Action, Panel, PanelCtx};
 use super::view3d::{CloudLayer, Scene3d, SphereOverlay, View3d};
 use crate::solver::assemble::{
@@ -29,8 +31,13 @@ pub struct SceneView {
     pub built: bool,
     /// Assemble with v = (0,0,1) instead of the solution's v.
     pub naive: bool,
-    /// The camera has been framed on the data once.
-    pub framed: bool,
+    /// What the camera frames.
+    pub framing: Framing,
+    /// The fitted sphere's centre and radius, mm, when there is a solution.
+    pub ball_mm: Option<([f32; 3], f32)>,
+    /// The camera frames again at the next draw (the scene was rebuilt, or a framing
+    /// button was clicked).
+    pub reframe: bool,
 }
 
 impl Default for SceneView {
@@ -49,7 +56,9 @@ impl SceneView {
             spheres: Vec::new(),
             built: false,
             naive: false,
-            framed: false,
+            framing: Framing::Ball,
+            ball_mm: None,
+            reframe: true,
         }
     }
 
@@ -127,6 +136,9 @@ impl SceneView {
         scene.layers.clear();
         scene.spheres.clear();
         scene.built = true;
+        scene.ball_mm = None;
+        // A new scene is framed anew, unless the user has moved the camera.
+        scene.reframe |= scene.framing != Framing::Free;
         let Some(doc) = ctx.doc else {
             return;
         };
@@ -182,8 +194,12 @@ impl SceneView {
                 point_size: 3.0,
                 visible: true,
             });
+            let c = r.solution.sphere_center_mm;
+            scene.ball_mm = Some((
+                [c.x as f32, c.y as f32, c.z as f32],
+                r.solution.sphere_radius_mm as f32,
+            ));
             if !scene.naive {
-                let c = r.solution.sphere_center_mm;
                 scene.spheres.push(SphereOverlay {
                     center_mm: [c.x as f32, c.y as f32, c.z as f32],
                     radius_mm: r.solution.sphere_radius_mm as f32,
@@ -204,7 +220,6 @@ impl Panel for SceneView {
             self.build_scene(ctx);
         }
         let mut rebuild = false;
-        let mut reset = !self.framed;
         ui.horizontal(|ui| {
             let has_solution = ctx.analysis.best().is_some();
             let mut naive = self.naive;
@@ -221,8 +236,9 @@ impl Panel for SceneView {
             for l in &mut self.layers {
                 ui.checkbox(&mut l.visible, l.name.clone());
             }
-            if ui.button(tr!("Reset view")).on_hover_text(tr!("Frame the whole cloud (or double-click the view).")).clicked() {
-                reset = true;
+            ui.separator();
+            if framing::framing_buttons_ui(ui, &mut self.framing, self.ball_mm.is_some()) {
+                self.reframe = true;
             }
         });
         ui.label(tr!("Drag to orbit, right-drag or shift-drag to pan, scroll to zoom."))
@@ -236,11 +252,25 @@ impl Panel for SceneView {
             spheres: &scene.spheres,
             polygons: &[],
         };
-        if reset {
-            scene.view.reset(&s3);
-            scene.framed = true;
+        if std::mem::take(&mut scene.reframe) {
+            match (scene.framing, scene.ball_mm) {
+                (Framing::Ball, Some((centre, radius))) => {
+                    scene.view.reset(&s3);
+                    scene
+                        .view
+                        .frame_sphere(centre, BALL_FRAME_RADII as f32 * radius);
+                }
+                (Framing::Free, _) => {}
+                _ => scene.view.reset(&s3),
+            }
         }
-        scene.view.show(ui, &s3);
+        let shown = scene.view.show(ui, &s3).response;
+        if shown.double_clicked() {
+            // The widget itself frames everything.
+            scene.framing = Framing::All;
+        } else if framing::user_moved(ui, &shown, true) {
+            scene.framing = Framing::Free;
+        }
     }
 }
 

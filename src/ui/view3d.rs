@@ -356,18 +356,30 @@ impl View3d {
                     0.5 * (hi[1] - lo[1]),
                     0.5 * (hi[2] - lo[2]),
                 ];
-                self.target_mm = [lo[0] + half[0], lo[1] + half[1], lo[2] + half[2]];
-                let radius_mm = norm(half).max(MIN_FRAME_RADIUS_MM);
-                let half_fov = 0.5 * self.clamped_fov_rad();
-                self.distance_mm = (FRAME_MARGIN * radius_mm / half_fov.sin())
-                    .clamp(MIN_DISTANCE_MM, MAX_DISTANCE_MM);
-                self.framed = true;
+                let centre = [lo[0] + half[0], lo[1] + half[1], lo[2] + half[2]];
+                self.frame_sphere(centre, norm(half));
             }
             None => {
                 self.target_mm = [0.0; 3];
                 self.distance_mm = DEFAULT_DISTANCE_MM;
             }
         }
+    }
+
+    /// Looks at the sphere of `radius_mm` about `center_mm` from the current direction: the
+    /// target goes to the centre and the distance is set so the sphere, plus a 10 % margin,
+    /// fits the shorter side of the widget in either projection (radii below 1 mm count
+    /// as 1 mm). A non-finite centre or radius changes nothing.
+    pub fn frame_sphere(&mut self, center_mm: [f32; 3], radius_mm: f32) {
+        if !(center_mm.iter().all(|v| v.is_finite()) && radius_mm.is_finite()) {
+            return;
+        }
+        self.target_mm = center_mm;
+        let radius_mm = radius_mm.abs().max(MIN_FRAME_RADIUS_MM);
+        let half_fov = 0.5 * self.clamped_fov_rad();
+        self.distance_mm =
+            (FRAME_MARGIN * radius_mm / half_fov.sin()).clamp(MIN_DISTANCE_MM, MAX_DISTANCE_MM);
+        self.framed = true;
     }
 
     /// Projects a world point (mm) to the screen for a widget occupying `rect`; `None`
