@@ -366,6 +366,13 @@ fn with_todo(mut i: Item, todo: impl Into<String>) -> Item {
     i
 }
 
+fn not_connected(kind: ItemKind, title: &str, todo: &str) -> Item {
+    with_todo(
+        item(kind, ItemState::Problem, title, tr!("not connected").into()),
+        todo,
+    )
+}
+
 /// Whether `h`'s checksum failures are within [`MAX_CHECKSUM_FAILURE_FRACTION`].
 #[must_use]
 pub fn checksums_healthy(h: &LidarHealth) -> bool {
@@ -378,13 +385,9 @@ pub fn checksums_healthy(h: &LidarHealth) -> bool {
 fn lidar_item(h: Option<&LidarHealth>) -> Item {
     let title = tr!("Lidar healthy");
     let Some(h) = h else {
-        return with_todo(
-            item(
-                ItemKind::Lidar,
-                ItemState::Problem,
-                title,
-                tr!("not connected").into(),
-            ),
+        return not_connected(
+            ItemKind::Lidar,
+            title,
             tr!("Connect the lidar in Connect (the simulated rig works without hardware)."),
         );
     };
@@ -426,15 +429,7 @@ fn rail_item(f: &RigFacts<'_>) -> Item {
         tr!(", travel {:.1} to {:.1} mm", l.min_mm, l.max_mm)
     });
     let Some((state, position)) = f.rail else {
-        return with_todo(
-            item(
-                ItemKind::Rail,
-                ItemState::Problem,
-                title,
-                tr!("not connected").into(),
-            ),
-            tr!("Connect the rail in Connect."),
-        );
+        return not_connected(ItemKind::Rail, title, tr!("Connect the rail in Connect."));
     };
     let at = position.map_or(String::new(), |p| tr!(" at {p:.2} mm"));
     let figures = format!("{}{at}{limits_text}", super::words::rail_state(state));
