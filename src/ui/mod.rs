@@ -7,16 +7,19 @@
 
 pub mod app;
 mod capture;
+pub mod checklist;
 pub mod colormap;
 mod connect;
 pub mod document;
 pub mod files_panel;
 pub mod fonts;
+pub mod framing;
 pub mod jobs;
 pub mod live;
 pub mod panel;
 mod planning;
 mod plots;
+pub mod review;
 pub mod rig_state;
 pub mod scene;
 pub mod settings;
