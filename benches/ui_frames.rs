@@ -15,9 +15,13 @@ use egui_kittest::Harness;
 use railcal::device::source::{Revolution, no_waker};
 use railcal::model::Scan;
 use railcal::sim;
+use railcal::ui::Workbench;
 use railcal::ui::document::Document;
+use railcal::ui::live::LiveScan;
+use railcal::ui::scene::SceneView;
 use railcal::ui::settings::Settings;
-use railcal::ui::{Tab, Workbench};
+use railcal::ui::solve::SolvePanel;
+use railcal::ui::stops::StopsPanel;
 
 fn harness(app: Workbench) -> Harness<'static, Workbench> {
     Harness::builder()
@@ -127,27 +131,32 @@ fn main() {
     for seq in 0..8 {
         let rev = live_revolution(seq);
         let s = settings.clone();
-        h.state_mut().live.push(rev, &s);
+        if let Some(live) = h.state_mut().panel_mut::<LiveScan>() {
+            live.push(rev, &s);
+        }
     }
-    h.state_mut().stops.selected = Some(17);
+    if let Some(stops) = h.state_mut().panel_mut::<StopsPanel>() {
+        stops.selected = Some(17);
+    }
     println!("workbench frame CPU time (headless egui_kittest step, 1600×1000)");
     println!(
         "live scan {} rays × {} revolutions shown, {} stops",
         h.state()
-            .live
-            .history
-            .back()
+            .panel::<LiveScan>()
+            .and_then(|l| l.history.back())
             .map_or(0, |r| r.scan.range_mm.len()),
-        h.state().live.history.len(),
+        h.state().panel::<LiveScan>().map_or(0, |l| l.history.len()),
         h.state().doc.as_ref().map_or(0, |d| d.session.stops.len())
     );
-    for tab in Tab::ALL {
-        h.state_mut().tab = tab;
+    for id in h.state().panels.ids() {
+        h.state_mut().show_panel(id);
         time_frames(&mut h, 5);
-        let extra = if tab == Tab::View3d {
+        let extra = if id == SceneView::ID {
             format!(
                 " ({} points in the 3D view)",
-                h.state().view3d.point_count()
+                h.state()
+                    .panel::<SceneView>()
+                    .map_or(0, SceneView::point_count)
             )
         } else {
             String::new()
@@ -155,14 +164,14 @@ fn main() {
         let (med, p95, max) = stats(time_frames(&mut h, 60));
         println!(
             "  {:<10} median {med:6.2} ms  p95 {p95:6.2} ms  max {max:6.2} ms{extra}",
-            tab.title()
+            h.state().panels.title(id).unwrap_or_default()
         );
     }
 
     // The big case: frames keep coming while the worker threads find and solve it.
     let big = sim::scenario("big").expect("big scenario");
     let (session, _) = sim::simulate(&big, 7);
-    h.state_mut().tab = Tab::Solve;
+    h.state_mut().show_panel(SolvePanel::ID);
     let t0 = Instant::now();
     h.state_mut()
         .set_document(Document::new(session, None, Vec::new()));
@@ -194,7 +203,7 @@ fn huge_case(h: &mut Harness<'_, Workbench>) {
     railcal::files::write_session(&path, &session).expect("write the huge session");
     let bytes = std::fs::metadata(&path).map_or(0, |m| m.len());
     drop(session);
-    h.state_mut().tab = Tab::Solve;
+    h.state_mut().show_panel(SolvePanel::ID);
     let t0 = Instant::now();
     h.state_mut().open_path(&path);
     let mut cpu = Vec::new();

@@ -1,5 +1,11 @@
 //! The workbench's state and frame loop: panels as tabs, a menu bar, a status line, and
 //! the background work (devices, capture, sphere finding, solving) polled every frame.
+//! The panels ([`super::registry`]) draw from a [`PanelCtx`] and push [`Action`]s, applied
+//! here after drawing; the devices are driven in `app/rig.rs`, the diagnostics and the
+//! validation in `app/analysis.rs`.
+
+mod analysis;
+mod rig;
 
 use crate::i18n::{Language, tr};
 use std::path::{Path, PathBuf};
@@ -8,17 +14,15 @@ use std::time::Instant;
 
 use egui::{Key, KeyboardShortcut, Modifiers, Ui};
 
-use super::connect::ConnectPanel;
 use super::document::{Analysis, CloudFile, Document, SolveRun};
-use super::files_panel::FilesPanel;
 use super::jobs::{JobSlot, Reporter, Spawner};
 use super::live::LiveScan;
-use super::panel::{Action, FileAction, Panel, PanelCtx, RigPhase, RigView};
+use super::panel::{Action, Event, FileAction, Panel, PanelCtx, PanelId, RigPhase, RigView, Work};
+use super::registry::Panels;
 use super::rig_state::RigState;
-use super::scene::SceneView;
 use super::settings::{LossSetting, MethodSetting, Settings};
 pub use super::status::{Level, StatusEntry};
-use super::stops::StopsPanel;
+use super::validation::{MeasuredScan, Validation};
 use crate::device::source::Waker;
 use crate::files;
 use crate::model::Method;
@@ -28,54 +32,25 @@ use crate::solver::continuous::OffsetChoice;
 use crate::solver::joint::Loss;
 use crate::solver::sphere_find::{Roi, SphereDetection};
 
-/// The panels, one tab each.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-pub enum Tab {
-    /// Lidar and rail connection, live health.
-    Connect,
-    /// The current revolution.
-    Live,
-    /// The capture plan and its run.
-    Capture,
-    /// Per-stop sphere fits.
-    Stops,
-    /// Solver options, the error chart and the results table.
-    Solve,
-    /// The assembled cloud.
-    View3d,
-    /// Measuring a known object with a calibration.
-    Validate,
-    /// Open, save, export, recent files.
-    Files,
-}
-
-impl Tab {
-    /// All tabs, in order.
-    pub const ALL: [Tab; 8] = [
-        Tab::Connect,
-        Tab::Live,
-        Tab::Capture,
-        Tab::Stops,
-        Tab::Solve,
-        Tab::View3d,
-        Tab::Validate,
-        Tab::Files,
-    ];
-
-    /// The tab's title.
-    #[must_use]
-    pub fn title(self) -> &'static str {
-        match self {
-            Tab::Connect => tr!("Connect"),
-            Tab::Live => tr!("Live scan"),
-            Tab::Capture => tr!("Capture"),
-            Tab::Stops => tr!("Stops"),
-            Tab::Solve => tr!("Solve"),
-            Tab::View3d => tr!("3D view"),
-            Tab::Validate => tr!("Validate"),
-            Tab::Files => tr!("Files"),
+/// The context the panels draw from: the workbench's fields, lent (a macro, not a
+/// method, so that the panels can be borrowed beside it).
+macro_rules! panel_ctx {
+    ($app:ident, $rig:expr, $work:expr) => {
+        PanelCtx {
+            settings: &$app.settings,
+            doc: $app.doc.as_ref(),
+            analysis: &$app.analysis,
+            status: &$app.status,
+            recent_exist: &$app.recent_exist.0,
+            recent_checked_s: $app.recent_exist.1.map(|t| t.elapsed().as_secs_f64()),
+            rig: $rig,
+            work: $work,
+            live_curve: &$app.live_curve,
+            validation: &$app.validation,
+            resume_offer: $app.resume_offer.as_deref(),
+            jobs: &$app.jobs,
         }
-    }
+    };
 }
 
 /// The result of a sphere search.
@@ -98,38 +73,28 @@ pub struct Workbench {
     pub settings: Settings,
     /// Where the settings are saved (`None`: not saved, e.g. in tests).
     pub settings_path: Option<PathBuf>,
-    /// The panel shown.
-    pub tab: Tab,
+    /// The panels, and the one shown.
+    pub panels: Panels,
     /// The devices.
     pub rig: RigState,
-    /// The live scan view.
-    pub live: LiveScan,
     /// The open session.
     pub doc: Option<Document>,
     /// What has been worked out from it.
     pub analysis: Analysis,
-    /// The Stops panel.
-    pub stops: StopsPanel,
-    /// The 3D view's camera and cached cloud.
-    pub view3d: SceneView,
-    /// The Connect panel.
-    pub connect_panel: ConnectPanel,
-    /// The Capture panel's go-to target, mm.
-    pub goto_mm: f64,
-    /// The Validate panel.
-    pub validate: super::validate::ValidateState,
-    /// The capture planner and the diagnostics.
-    pub planning: super::planning::PlanningState,
+    /// The validation of a calibration on a known object.
+    pub validation: Validation,
     /// Status log, newest last.
     pub status: Vec<StatusEntry>,
     /// Error curves of the solve in progress, per method.
     pub live_curve: Vec<(Method, IterationRecord)>,
-    /// The Files panel.
-    pub files: FilesPanel,
-    /// Text of the ROI field.
-    pub roi_input: String,
     pub(super) find_job: JobSlot<FindDone>,
     pub(super) solve_job: JobSlot<SolveDone, (Method, IterationRecord)>,
+    /// The diagnostics of a joint solution, tagged with the generation they belong to.
+    diagnostics_job: JobSlot<(u64, crate::solver::diagnostics::Diagnostics)>,
+    /// Which solution the diagnostics belong to.
+    diagnostics_generation: u64,
+    /// Measuring the validation scan.
+    measure_job: JobSlot<Result<MeasuredScan, String>>,
     pub(super) dialog_job: JobSlot<DialogResult>,
     /// Reading and writing files (one at a time, never on the UI thread).
     pub(super) file_job: JobSlot<FileDone>,
@@ -188,23 +153,18 @@ impl Workbench {
         let mut app = Self {
             settings,
             settings_path,
-            tab: Tab::Connect,
+            panels: Panels::default(),
             rig: RigState::Disconnected,
-            live: LiveScan::default(),
             doc: None,
             analysis: Analysis::default(),
-            stops: StopsPanel::default(),
-            view3d: SceneView::new(),
-            connect_panel: ConnectPanel::default(),
-            goto_mm: 0.0,
-            validate: super::validate::ValidateState::default(),
-            planning: super::planning::PlanningState::default(),
+            validation: Validation::default(),
             status: Vec::new(),
             live_curve: Vec::new(),
-            files: FilesPanel::default(),
-            roi_input: String::new(),
             find_job: JobSlot::new(),
             solve_job: JobSlot::new(),
+            diagnostics_job: JobSlot::new(),
+            diagnostics_generation: 0,
+            measure_job: JobSlot::new(),
             dialog_job: JobSlot::new(),
             file_job: JobSlot::new(),
             settings_job: JobSlot::new(),
@@ -337,7 +297,7 @@ impl Workbench {
     /// The devices as panels see them.
     #[must_use]
     pub fn rig_view(&self) -> RigView {
-        use super::rig_state::RigState;
+        let health = self.lidar_health();
         RigView {
             phase: match self.rig {
                 RigState::Disconnected => RigPhase::Disconnected,
@@ -345,9 +305,43 @@ impl Workbench {
                 RigState::Connected(..) => RigPhase::Connected,
                 RigState::Capturing(_) => RigPhase::Capturing,
             },
-            lidar_health: self.live.health,
+            lidar_health: health,
             rail: self.rail_line(),
+            limits: self.rig.meta().map(|m| m.limits),
+            revolutions_per_s: self.rig.revolutions_per_s(health),
+            capture: match &self.rig {
+                RigState::Capturing(run) => Some(run.status.clone()),
+                _ => None,
+            },
         }
+    }
+
+    /// The background work, as panels see it.
+    #[must_use]
+    pub fn work(&self) -> Work {
+        Work {
+            finding: self.find_job.is_running(),
+            solving: self.solve_job.is_running(),
+            files: self.is_busy_with_files(),
+            diagnosing: self.diagnostics_job.is_running(),
+            measuring: self.measure_job.is_running(),
+        }
+    }
+
+    /// Shows the panel `id` (`false` when there is none).
+    pub fn show_panel(&mut self, id: PanelId) -> bool {
+        self.panels.show(id)
+    }
+
+    /// The panel of type `T`.
+    #[must_use]
+    pub fn panel<T: Panel>(&self) -> Option<&T> {
+        self.panels.get::<T>()
+    }
+
+    /// The panel of type `T`, to change.
+    pub fn panel_mut<T: Panel>(&mut self) -> Option<&mut T> {
+        self.panels.get_mut::<T>()
     }
 
     /// Applies what the panels asked for while drawing.
@@ -362,6 +356,25 @@ impl Workbench {
             Action::Disconnect => self.disconnect(),
             Action::SetIncluded(stop, included) => self.set_included(stop, included),
             Action::SetRoi(roi) => self.set_roi(roi),
+            Action::Solve => self.start_solve(),
+            Action::CancelSolve => self.cancel_solve(),
+            Action::StartCapture => self.start_capture(),
+            Action::ResumeCapture => self.resume_capture(),
+            Action::DismissResume => self.dismiss_resume(),
+            Action::Capture(cmd) => self.capture_command(cmd),
+            Action::Rail(cmd) => self.rail_command(cmd),
+            Action::ValidateSolution => self.validate_with_current_solution(),
+            Action::ReadValidationCalibration(path) => self.validate_calibration_file(&path),
+            Action::ReadValidationScan(path) => self.validate_session_file(&path),
+            Action::Measure { max_planes } => self.start_measure(max_planes),
+            Action::PickPlane(indices) => self.add_picked_plane(&indices),
+            Action::SetNominal(pair, nominal) => {
+                self.validation.nominal.insert(pair, nominal);
+            }
+            Action::SetTolerances { mm, deg } => {
+                self.validation.tolerance_mm = mm;
+                self.validation.tolerance_deg = deg;
+            }
         }
     }
 
@@ -395,10 +408,9 @@ impl Workbench {
 
     /// Makes `doc` the document and analyses it.
     pub fn set_document(&mut self, doc: Document) {
-        self.stops.selected = None;
         self.doc = Some(doc);
         self.analysis = Analysis::default();
-        self.view3d.invalidate();
+        self.panels.tell(Event::DocumentReplaced);
         self.start_find();
     }
 
@@ -581,7 +593,7 @@ impl Workbench {
             FileDone::Wrote(Ok(text)) => self.say(Level::Info, text),
             FileDone::Wrote(Err(text)) => self.say(Level::Error, text),
             FileDone::ValidationCalibration(path, r) => self.validation_calibration_read(&path, r),
-            FileDone::ValidationSession(path, r) => self.validation_session_read(&path, r),
+            FileDone::ValidationSession(path, r) => self.validation_session_read(path, r),
         }
     }
 
@@ -651,7 +663,7 @@ impl Workbench {
                 (_, LossSetting::Huber) => Loss::Huber { scale_mm },
                 (_, LossSetting::Cauchy) => Loss::Cauchy { scale_mm },
             },
-            roi: self.live.roi,
+            roi: self.panels.get::<LiveScan>().and_then(|l| l.roi),
             noise_mm: s.noise_mm.max(1e-3),
             ..CalibrateOptions::default()
         }
@@ -813,8 +825,9 @@ impl Workbench {
 
     /// Sets (or clears) the region of interest and searches again.
     pub fn set_roi(&mut self, roi: Option<Roi>) {
-        self.live.roi = roi;
-        self.roi_input = roi.map_or_else(String::new, |r| r.to_string());
+        if let Some(live) = self.panels.get_mut::<LiveScan>() {
+            live.roi = roi;
+        }
         if self.doc.is_some() {
             self.start_find();
         }
@@ -855,7 +868,7 @@ impl Workbench {
     /// Takes in a finished solve of the current data.
     fn take_solve(&mut self, done: SolveDone) {
         self.analysis.clear_solutions();
-        self.view3d.invalidate();
+        self.panels.tell(Event::DataChanged);
         let mut errors = Vec::new();
         for (joint, result) in [(true, done.joint), (false, done.paper)] {
             let name = if joint { tr!("joint") } else { tr!("paper") };
@@ -894,12 +907,25 @@ impl Workbench {
     /// tests call it to step the app without a window.
     pub fn poll(&mut self) {
         self.poll_rig();
-        self.live.update_circle(self.settings.sphere_radius_mm);
+        let radius_mm = self.settings.sphere_radius_mm;
+        if let Some(live) = self.panels.get_mut::<LiveScan>() {
+            live.update_circle(radius_mm);
+        }
         self.poll_analysis();
-        self.poll_validate();
-        self.poll_planning();
+        self.poll_validation();
+        self.poll_diagnostics();
         self.poll_dialog();
         self.poll_files();
+        if self.settings.unfinished_capture.is_none() {
+            self.resume_offer = None;
+        }
+        let mut actions = Vec::new();
+        let (rig, work) = (self.rig_view(), self.work());
+        let ctx = panel_ctx!(self, rig, work);
+        self.panels.poll(&ctx, &mut actions);
+        for a in actions {
+            self.apply(a);
+        }
     }
 
     // ---- frame -------------------------------------------------------------------
@@ -922,37 +948,10 @@ impl Workbench {
         egui::Panel::top("menu").show(ui, |ui| self.menu_bar(ui));
         egui::Panel::bottom("status").show(ui, |ui| self.status_line(ui));
         let mut actions = Vec::new();
+        let (rig, work) = (self.rig_view(), self.work());
         egui::CentralPanel::default().show(ui, |ui| {
-            let ctx = PanelCtx {
-                settings: &self.settings,
-                doc: self.doc.as_ref(),
-                analysis: &self.analysis,
-                status: &self.status,
-                recent_exist: &self.recent_exist.0,
-                recent_checked_s: self.recent_exist.1.map(|t| t.elapsed().as_secs_f64()),
-                rig: self.rig_view(),
-                jobs: &self.jobs,
-            };
-            // The panels that own their state draw from the context...
-            let panel: Option<&mut dyn Panel> = match self.tab {
-                Tab::Connect => Some(&mut self.connect_panel),
-                Tab::Live => Some(&mut self.live),
-                Tab::Stops => Some(&mut self.stops),
-                Tab::View3d => Some(&mut self.view3d),
-                Tab::Files => Some(&mut self.files),
-                _ => None,
-            };
-            if let Some(panel) = panel {
-                panel.ui(ui, &ctx, &mut actions);
-                return;
-            }
-            // ...the others are still drawn as parts of the workbench.
-            match self.tab {
-                Tab::Capture => self.capture_panel(ui),
-                Tab::Solve => self.solve_panel(ui),
-                Tab::Validate => self.validate_panel(ui),
-                Tab::Connect | Tab::Live | Tab::Stops | Tab::View3d | Tab::Files => {}
-            }
+            let ctx = panel_ctx!(self, rig, work);
+            self.panels.ui(ui, &ctx, &mut actions);
         });
         for a in actions {
             self.apply(a);
@@ -961,7 +960,7 @@ impl Workbench {
             || self.is_busy()
             || self.dialog_job.is_running()
             || self.recent_job.is_running()
-            || self.validate.job.is_running()
+            || self.measure_job.is_running()
             || self.is_planning()
         {
             // Device threads wake us on events; this keeps ETA and rates ticking.
@@ -1052,9 +1051,7 @@ impl Workbench {
             });
             self.language_menu(ui);
             ui.separator();
-            for tab in Tab::ALL {
-                ui.selectable_value(&mut self.tab, tab, tab.title());
-            }
+            self.panels.tabs_ui(ui);
             ui.separator();
             ui.label(self.rig.summary());
         });
@@ -1118,7 +1115,7 @@ impl Workbench {
     /// Writes the calibration report (one self-contained HTML file) of the open session
     /// and its best solution, with the diagnostics and the validation when they exist.
     pub fn write_report_to(&mut self, path: &std::path::Path) {
-        use crate::report::{self, NominalCheck, NominalKind, ReportInput, ValidationInput};
+        use crate::report::{self, ReportInput, ValidationInput};
         let (Some(doc), Some(run)) = (self.doc.as_ref(), self.analysis.best()) else {
             self.say(
                 Level::Warning,
@@ -1142,37 +1139,20 @@ impl Workbench {
         if let Some((name, r)) = other {
             curves.push((name, &r.curve));
         }
-        let mut nominal = Vec::new();
-        for (&(a, b), n) in &self.validate.nominal {
-            if let Some(deg) = n.angle_deg {
-                nominal.push(NominalCheck {
-                    a,
-                    b,
-                    kind: NominalKind::AngleDeg,
-                    nominal: deg,
-                    tolerance: self.validate.tolerance_deg,
-                });
-            }
-            if n.distance_mm > 0.0 {
-                nominal.push(NominalCheck {
-                    a,
-                    b,
-                    kind: NominalKind::DistanceMm,
-                    nominal: n.distance_mm,
-                    tolerance: self.validate.tolerance_mm,
-                });
-            }
-        }
         let validation_source = self
-            .validate
+            .validation
             .session
             .as_ref()
             .map_or_else(String::new, |(p, _)| p.display().to_string());
-        let validation = self.validate.result.as_ref().map(|(m, _)| ValidationInput {
-            source: &validation_source,
-            measurement: m,
-            nominal,
-        });
+        let validation = self
+            .validation
+            .result
+            .as_ref()
+            .map(|(m, _)| ValidationInput {
+                source: &validation_source,
+                measurement: m,
+                nominal: self.validation.checks(),
+            });
         let title = doc.title();
         let notes: Vec<String> =
             super::document::support_warnings(run, detection, self.settings.noise_mm);
@@ -1186,7 +1166,7 @@ impl Workbench {
             stop_residuals: &residuals,
             included: &doc.included,
             iterations: &curves,
-            diagnostics: self.planning.diagnostics.as_ref(),
+            diagnostics: self.analysis.diagnostics.as_ref(),
             validation,
             notes,
             software_version: env!("CARGO_PKG_VERSION"),

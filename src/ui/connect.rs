@@ -5,7 +5,7 @@ use crate::i18n::tr;
 use egui::Ui;
 
 use super::jobs::{JobSlot, Reporter};
-use super::panel::{Action, Panel, PanelCtx, RigPhase};
+use super::panel::{Action, Panel, PanelCtx, PanelId, RigPhase};
 use super::settings::{LidarKind, RailKind, Settings};
 use super::widgets;
 use crate::device::ports::{PortListing, list_ports};
@@ -59,7 +59,20 @@ impl ConnectPanel {
     }
 }
 
+impl ConnectPanel {
+    /// The panel's id.
+    pub const ID: PanelId = PanelId("connect");
+}
+
 impl Panel for ConnectPanel {
+    fn id(&self) -> PanelId {
+        Self::ID
+    }
+
+    fn title(&self) -> &'static str {
+        tr!("Connect")
+    }
+
     fn ui(&mut self, ui: &mut Ui, ctx: &PanelCtx<'_>, actions: &mut Vec<Action>) {
         match self.ports_job.poll() {
             Some(listing) => self.ports.take(listing.and_then(|l| l)),

@@ -13,6 +13,7 @@ use crate::files::{self, FileError};
 use crate::model::{Calibration, IterationRecord, Session};
 use crate::solver::Solution;
 use crate::solver::assemble::plane_returns;
+use crate::solver::diagnostics::Diagnostics;
 use crate::solver::sphere_find::SphereDetection;
 
 /// The session being worked on.
@@ -130,6 +131,10 @@ pub struct Analysis {
     pub paper: Option<SolveRun>,
     /// Why the last solve failed, if it did.
     pub solve_error: Option<String>,
+    /// The diagnostics of the joint solution (the Solve panel and the report show them).
+    pub diagnostics: Option<Diagnostics>,
+    /// Why the diagnostics' thread died, if it did.
+    pub diagnostics_error: Option<String>,
 }
 
 impl Analysis {

@@ -8,7 +8,7 @@ use std::path::PathBuf;
 use egui::Ui;
 
 use super::document::CloudFile;
-use super::panel::{Action, FileAction, Panel, PanelCtx};
+use super::panel::{Action, FileAction, Panel, PanelCtx, PanelId};
 use super::widgets;
 
 /// Seconds between checks of which recent files are still there.
@@ -21,7 +21,20 @@ pub struct FilesPanel {
     pub path_input: String,
 }
 
+impl FilesPanel {
+    /// The panel's id.
+    pub const ID: PanelId = PanelId("files");
+}
+
 impl Panel for FilesPanel {
+    fn id(&self) -> PanelId {
+        Self::ID
+    }
+
+    fn title(&self) -> &'static str {
+        tr!("Files")
+    }
+
     fn ui(&mut self, ui: &mut Ui, ctx: &PanelCtx<'_>, actions: &mut Vec<Action>) {
         ui.heading(tr!("Session"));
         match ctx.doc {

@@ -9,7 +9,7 @@ use std::sync::Arc;
 use egui::{Color32, Ui};
 use egui_plot::{Legend, Line, Plot, PlotPoints, Points};
 
-use super::panel::{Action, Panel, PanelCtx, RigPhase};
+use super::panel::{Action, Panel, PanelCtx, PanelId, RigPhase};
 use super::plots::{binned_points, circle_line, lidar_frame, polar_label, viridis_bins};
 use super::settings::Settings;
 use crate::device::source::{LidarHealth, Revolution};
@@ -130,7 +130,20 @@ pub fn roi_outline(roi: &Roi) -> Vec<[f64; 2]> {
     pts
 }
 
+impl LiveScan {
+    /// The panel's id.
+    pub const ID: PanelId = PanelId("live");
+}
+
 impl Panel for LiveScan {
+    fn id(&self) -> PanelId {
+        Self::ID
+    }
+
+    fn title(&self) -> &'static str {
+        tr!("Live scan")
+    }
+
     fn ui(&mut self, ui: &mut Ui, ctx: &PanelCtx<'_>, actions: &mut Vec<Action>) {
         let mut settings = ctx.settings.clone();
         ui.horizontal(|ui| {

@@ -1,34 +1,37 @@
 //! The egui workbench: panels and app state, talking to worker threads over channels.
 //!
 //! [`app::Workbench`] holds the state and draws one frame ([`app::Workbench::show`]); each
-//! panel is an `impl Workbench` block in its own module. Devices run on their own threads
-//! ([`crate::device`]), the sphere search and the solver on job threads ([`jobs`]); the UI
-//! polls them every frame and never waits.
+//! panel is a struct in its own module that owns its state, draws from a read-only
+//! [`panel::PanelCtx`] and asks for changes with [`panel::Action`]s; [`registry`] lists
+//! them. Devices run on their own threads ([`crate::device`]), the sphere search and the
+//! solver on job threads ([`jobs`]); the UI polls them every frame and never waits.
 
 pub mod app;
-mod capture;
+pub mod capture;
 pub mod colormap;
-mod connect;
+pub mod connect;
 pub mod document;
 pub mod files_panel;
 pub mod fonts;
 pub mod jobs;
 pub mod live;
 pub mod panel;
-mod planning;
+pub mod planning;
 mod plots;
+pub mod registry;
 pub mod rig_state;
 pub mod scene;
 pub mod settings;
-mod solve;
+pub mod solve;
 pub mod status;
 pub mod stops;
 pub mod validate;
+pub mod validation;
 pub mod view3d;
 mod widgets;
 pub mod words;
 
-pub use app::{Tab, Workbench};
+pub use app::Workbench;
 pub use connect::PortList;
 pub use solve::result_rows;
 
@@ -82,7 +85,7 @@ pub fn run(open: Option<PathBuf>) -> Result<(), String> {
             match open {
                 Some(p) => {
                     app.open_path(&p);
-                    app.tab = Tab::Solve;
+                    app.show_panel(solve::SolvePanel::ID);
                 }
                 None => app.connect(),
             }

@@ -2,8 +2,7 @@
 //! planned stops, [`crate::solver::planner`]) and a suggested plan that reaches a target;
 //! for a sweep, σ(v) and σ(τ) of the lidar–rail time offset
 //! ([`crate::solver::sweep_planner`]) and the quickest sweep that reaches the target.
-//! After a solve: the diagnostics of the calibration data ([`crate::solver::diagnostics`]).
-//! All run on worker threads.
+//! Part of the Capture panel; its jobs are its own, on worker threads.
 //!
 //! The sweep planner simulates the sweep on the rig the stop planner's [`PlanSpec`]
 //! describes ([`sweep_planner::sweep_config`]: the ball at the ball distance, its equator
@@ -13,15 +12,13 @@
 use crate::i18n::tr;
 use egui::Ui;
 
-use super::app::{Level, Workbench};
 use super::jobs::{JobSlot, Reporter};
-use super::settings::{CaptureMode, SweepSettings};
+use super::panel::{Action, PanelCtx};
+use super::settings::{CaptureMode, Settings, SweepSettings};
+use super::status::Level;
 use super::widgets;
 use crate::device::sequencer::SweepPlan;
-use crate::model::Method;
-use crate::pipeline;
 use crate::sim::continuous::{ContinuousConfig, Sweep};
-use crate::solver::diagnostics::{self, DiagnosticOptions, Diagnostics, Verdict};
 use crate::solver::planner::{self, Plan, PlanPrediction, PlanSpec, SuggestLimits, Suggestion};
 use crate::solver::sweep_planner::{self, SweepPrediction, SweepSuggestion};
 
@@ -34,7 +31,7 @@ const SWEEP_REPORT_HZ: f64 = 20.0;
 
 /// The planner's inputs and results.
 #[derive(Default)]
-pub struct PlanningState {
+pub struct Planner {
     /// Approximate in-plane range to the ball's centre, mm (0: not set).
     pub distance_mm: f64,
     /// Rail position where the scan plane cuts the ball's equator, mm.
@@ -45,26 +42,20 @@ pub struct PlanningState {
     pub prediction: Option<Result<PlanPrediction, String>>,
     /// The suggestion.
     pub suggestion: Option<Result<Suggestion, String>>,
-    pub(super) predict_job: JobSlot<Result<PlanPrediction, String>>,
-    pub(super) suggest_job: JobSlot<Result<Suggestion, String>>,
+    predict_job: JobSlot<Result<PlanPrediction, String>>,
+    suggest_job: JobSlot<Result<Suggestion, String>>,
     /// The prediction for the current sweep.
     pub sweep_prediction: Option<Result<SweepPrediction, String>>,
     /// The quickest sweep reaching the target.
     pub sweep_suggestion: Option<Result<SweepSuggestion, String>>,
-    pub(super) sweep_predict_job: JobSlot<Result<SweepPrediction, String>>,
-    pub(super) sweep_suggest_job: JobSlot<Result<SweepSuggestion, String>>,
-    /// The diagnostics of the current joint solution.
-    pub diagnostics: Option<Diagnostics>,
-    pub(super) diagnostics_job: JobSlot<(u64, Diagnostics)>,
-    /// Which solution the diagnostics belong to.
-    pub(super) diagnostics_generation: u64,
+    sweep_predict_job: JobSlot<Result<SweepPrediction, String>>,
+    sweep_suggest_job: JobSlot<Result<SweepSuggestion, String>>,
 }
 
-impl Workbench {
-    fn plan_spec(&self) -> PlanSpec {
-        let s = &self.settings;
-        let p = &self.planning;
-        let (lo, hi) = match self.rig_limits() {
+impl Planner {
+    fn plan_spec(&self, ctx: &PanelCtx<'_>, s: &Settings) -> PlanSpec {
+        let p = self;
+        let (lo, hi) = match ctx.rig.limits {
             Some(l) => (l.min_mm, l.max_mm),
             None => (
                 s.plan_start_mm.min(s.plan_end_mm),
@@ -79,7 +70,7 @@ impl Workbench {
     }
 
     /// The simulated rig and sweep the sweep planner predicts (module docs).
-    fn sweep_config(&self, plan: &SweepPlan) -> ContinuousConfig {
+    fn sweep_config(&self, ctx: &PanelCtx<'_>, s: &Settings, plan: &SweepPlan) -> ContinuousConfig {
         let sweep = Sweep {
             start_mm: plan.from_mm,
             end_mm: plan.to_mm,
@@ -87,7 +78,7 @@ impl Workbench {
             feeds_mm_s: plan.feeds_mm_per_min.iter().map(|f| f / 60.0).collect(),
             accel_mm_s2: SWEEP_RAMP_MM_S2,
             run_up: false,
-            revolutions_per_s: self.revolutions_per_s(),
+            revolutions_per_s: ctx.rig.revolutions_per_s,
             report_hz: SWEEP_REPORT_HZ,
             report_jitter_s: 0.0,
             report_drop_prob: 0.0,
@@ -95,79 +86,75 @@ impl Workbench {
             exact_track: false,
             clock_origin_s: 0.0,
         };
-        sweep_planner::sweep_config(&self.plan_spec(), sweep)
+        sweep_planner::sweep_config(&self.plan_spec(ctx, s), sweep)
     }
 
     /// Predicts σ(v) and σ(τ) of the settings' sweep on a worker thread.
-    pub fn start_predict_sweep(&mut self) {
-        let plan = match self.settings.sweep.plan() {
+    fn start_predict_sweep(&mut self, ctx: &PanelCtx<'_>, s: &Settings, actions: &mut Vec<Action>) {
+        let plan = match s.sweep.plan() {
             Ok(p) => p,
             Err(e) => {
-                self.planning.sweep_prediction = Some(Err(e));
+                self.sweep_prediction = Some(Err(e));
                 return;
             }
         };
-        let cfg = self.sweep_config(&plan);
-        let job = self.planning.sweep_predict_job.start(
-            &self.jobs,
-            "sweep-planner",
-            move |_: &Reporter<()>, _| {
-                sweep_planner::predict_sweep(&cfg).map_err(|e| e.to_string())
-            },
-        );
+        let cfg = self.sweep_config(ctx, s, &plan);
+        let job =
+            self.sweep_predict_job
+                .start(ctx.jobs, "sweep-planner", move |_: &Reporter<()>, _| {
+                    sweep_planner::predict_sweep(&cfg).map_err(|e| e.to_string())
+                });
         if let Err(e) = job {
-            self.say(Level::Error, e);
+            actions.push(Action::Say(Level::Error, e));
         }
     }
 
     /// Searches for the quickest sweep over the settings' span reaching the target cone on
     /// a worker thread.
-    pub fn start_suggest_sweep(&mut self) {
-        let plan = match self.settings.sweep.plan() {
+    fn start_suggest_sweep(&mut self, ctx: &PanelCtx<'_>, s: &Settings, actions: &mut Vec<Action>) {
+        let plan = match s.sweep.plan() {
             Ok(p) => p,
             Err(e) => {
-                self.planning.sweep_suggestion = Some(Err(e));
+                self.sweep_suggestion = Some(Err(e));
                 return;
             }
         };
-        let cfg = self.sweep_config(&plan);
-        let target = self.planning.target_deg;
-        let job = self.planning.sweep_suggest_job.start(
-            &self.jobs,
-            "sweep-planner",
-            move |_: &Reporter<()>, _| {
-                sweep_planner::suggest_sweep(&cfg, target, None).map_err(|e| e.to_string())
-            },
-        );
+        let cfg = self.sweep_config(ctx, s, &plan);
+        let target = self.target_deg;
+        let job =
+            self.sweep_suggest_job
+                .start(ctx.jobs, "sweep-planner", move |_: &Reporter<()>, _| {
+                    sweep_planner::suggest_sweep(&cfg, target, None).map_err(|e| e.to_string())
+                });
         if let Err(e) = job {
-            self.say(Level::Error, e);
+            actions.push(Action::Say(Level::Error, e));
         }
     }
 
     /// Fills the planner's distance and equator from the current solution (or defaults).
-    fn planner_defaults(&mut self) {
-        if self.planning.target_deg > 0.0 {
+    fn defaults(&mut self, ctx: &PanelCtx<'_>, s: &Settings) {
+        if self.target_deg > 0.0 {
             return;
         }
-        self.planning.target_deg = 0.1;
-        self.planning.distance_mm = 600.0;
-        self.planning.equator_mm = 0.5 * (self.settings.plan_start_mm + self.settings.plan_end_mm);
-        if let (Some(run), Some(doc)) = (self.analysis.best(), self.doc.as_ref()) {
+        self.target_deg = 0.1;
+        self.distance_mm = 600.0;
+        self.equator_mm = 0.5 * (s.plan_start_mm + s.plan_end_mm);
+        if let (Some(run), Some(doc)) = (ctx.analysis.best(), ctx.doc) {
             let c = run.solution.sphere_center_mm;
             let v = run.solution.direction;
-            self.planning.distance_mm = c.x.hypot(c.y);
+            self.distance_mm = c.x.hypot(c.y);
             if v.z.abs() > 1e-6
                 && let Some(s0) = doc.session.stops.first()
             {
-                self.planning.equator_mm = s0.rail_mm + c.z / v.z;
+                self.equator_mm = s0.rail_mm + c.z / v.z;
             }
         }
     }
 
     /// Predicts the cone of v for the settings' plan on a worker thread.
-    pub fn start_predict(&mut self) {
-        let spec = self.plan_spec();
-        let plan = match self.settings.plan() {
+    fn start_predict(&mut self, ctx: &PanelCtx<'_>, s: &Settings, actions: &mut Vec<Action>) {
+        let spec = self.plan_spec(ctx, s);
+        let plan = match s.plan() {
             Ok(p) => Plan {
                 first_rail_mm: p.stops_mm.first().copied().unwrap_or(0.0),
                 last_rail_mm: p.stops_mm.last().copied().unwrap_or(0.0),
@@ -175,124 +162,76 @@ impl Workbench {
                 revolutions_per_stop: p.revolutions_per_stop,
             },
             Err(e) => {
-                self.planning.prediction = Some(Err(e));
+                self.prediction = Some(Err(e));
                 return;
             }
         };
-        let job =
-            self.planning
-                .predict_job
-                .start(&self.jobs, "planner", move |_: &Reporter<()>, _| {
-                    planner::predict(&spec, &plan).map_err(|e| e.to_string())
-                });
+        let job = self
+            .predict_job
+            .start(ctx.jobs, "planner", move |_: &Reporter<()>, _| {
+                planner::predict(&spec, &plan).map_err(|e| e.to_string())
+            });
         if let Err(e) = job {
-            self.say(Level::Error, e);
+            actions.push(Action::Say(Level::Error, e));
         }
     }
 
     /// Searches for the cheapest plan reaching the target cone on a worker thread.
-    pub fn start_suggest(&mut self) {
-        let spec = self.plan_spec();
-        let target = self.planning.target_deg;
-        let job =
-            self.planning
-                .suggest_job
-                .start(&self.jobs, "planner", move |_: &Reporter<()>, _| {
-                    planner::suggest_plan(&spec, target, &SuggestLimits::default())
-                        .map_err(|e| e.to_string())
-                });
+    fn start_suggest(&mut self, ctx: &PanelCtx<'_>, s: &Settings, actions: &mut Vec<Action>) {
+        let spec = self.plan_spec(ctx, s);
+        let target = self.target_deg;
+        let job = self
+            .suggest_job
+            .start(ctx.jobs, "planner", move |_: &Reporter<()>, _| {
+                planner::suggest_plan(&spec, target, &SuggestLimits::default())
+                    .map_err(|e| e.to_string())
+            });
         if let Err(e) = job {
-            self.say(Level::Error, e);
+            actions.push(Action::Say(Level::Error, e));
         }
     }
 
-    /// Runs the diagnostics of the current joint solution on a worker thread.
-    pub fn start_diagnostics(&mut self) {
-        let (Some(doc), Some(det), Some(run)) = (
-            self.doc.as_ref(),
-            self.analysis.detection.as_ref(),
-            self.analysis.joint.as_ref(),
-        ) else {
-            return;
-        };
-        let stops = crate::pipeline::included_points(det, Some(&doc.included));
-        let solution = run.solution.clone();
-        let radius = self.analysis.radius_mm.unwrap_or_else(|| self.radius_mm());
-        let opts = self.calibrate_options(Method::Joint);
-        let session = std::sync::Arc::clone(&doc.session);
-        let generation = self.generation;
-        let job = self.planning.diagnostics_job.start(
-            &self.jobs,
-            "diagnostics",
-            move |_: &Reporter<()>, cancel| {
-                let joint = pipeline::joint_options(
-                    &session,
-                    radius,
-                    &opts,
-                    Some(std::sync::Arc::clone(cancel)),
-                );
-                (
-                    generation,
-                    diagnostics::run_all(&stops, &solution, &DiagnosticOptions::new(joint)),
-                )
-            },
-        );
-        if let Err(e) = job {
-            self.say(Level::Error, e);
+    /// Takes in what the planner's jobs sent; a dead planner thread is an error of the
+    /// result it owed.
+    pub fn poll(&mut self) {
+        if let Some(r) = self.predict_job.poll() {
+            self.prediction = Some(r.and_then(|r| r));
+        }
+        if let Some(r) = self.suggest_job.poll() {
+            self.suggestion = Some(r.and_then(|r| r));
+        }
+        if let Some(r) = self.sweep_predict_job.poll() {
+            self.sweep_prediction = Some(r.and_then(|r| r));
+        }
+        if let Some(r) = self.sweep_suggest_job.poll() {
+            self.sweep_suggestion = Some(r.and_then(|r| r));
         }
     }
 
-    pub(super) fn poll_planning(&mut self) {
-        // A dead planner thread is an error of the result it owed.
-        if let Some(r) = self.planning.predict_job.poll() {
-            self.planning.prediction = Some(r.and_then(|r| r));
-        }
-        if let Some(r) = self.planning.suggest_job.poll() {
-            self.planning.suggestion = Some(r.and_then(|r| r));
-        }
-        if let Some(r) = self.planning.sweep_predict_job.poll() {
-            self.planning.sweep_prediction = Some(r.and_then(|r| r));
-        }
-        if let Some(r) = self.planning.sweep_suggest_job.poll() {
-            self.planning.sweep_suggestion = Some(r.and_then(|r| r));
-        }
-        match self.planning.diagnostics_job.poll() {
-            Some(Ok((generation, d))) if generation == self.generation => {
-                self.planning.diagnostics = Some(d);
-                self.planning.diagnostics_generation = generation;
-            }
-            Some(Err(e)) => self.say(Level::Error, e),
-            Some(Ok(_)) | None => {}
-        }
-        // A new joint solution gets its diagnostics.
-        if self.analysis.joint.is_some()
-            && !self.planning.diagnostics_job.is_running()
-            && self.planning.diagnostics_generation != self.generation
-            && !self.is_busy()
-        {
-            self.planning.diagnostics = None;
-            self.planning.diagnostics_generation = self.generation;
-            self.start_diagnostics();
-        }
-    }
-
-    /// Whether a planner or diagnostics job is running.
+    /// Whether a planner job is running.
     #[must_use]
-    pub fn is_planning(&self) -> bool {
-        self.planning.predict_job.is_running()
-            || self.planning.suggest_job.is_running()
-            || self.planning.sweep_predict_job.is_running()
-            || self.planning.sweep_suggest_job.is_running()
-            || self.planning.diagnostics_job.is_running()
+    pub fn is_running(&self) -> bool {
+        self.predict_job.is_running()
+            || self.suggest_job.is_running()
+            || self.sweep_predict_job.is_running()
+            || self.sweep_suggest_job.is_running()
     }
 
-    pub(super) fn planner_section(&mut self, ui: &mut Ui) {
-        self.planner_defaults();
+    /// The planner's inputs, buttons and results; "use the suggestion" edits `s`, the
+    /// settings being edited.
+    pub fn ui(
+        &mut self,
+        ui: &mut Ui,
+        ctx: &PanelCtx<'_>,
+        s: &mut Settings,
+        actions: &mut Vec<Action>,
+    ) {
+        self.defaults(ctx, s);
         ui.horizontal(|ui| {
             widgets::number(
                 ui,
                 tr!("ball distance"),
-                &mut self.planning.distance_mm,
+                &mut self.distance_mm,
                 " mm",
                 5.0,
                 tr!("Approximate range from the lidar to the ball's centre, in the scan plane."),
@@ -300,7 +239,7 @@ impl Workbench {
             widgets::number(
                 ui,
                 tr!("equator at rail"),
-                &mut self.planning.equator_mm,
+                &mut self.equator_mm,
                 " mm",
                 1.0,
                 tr!("The rail position where the scan plane passes through the ball's centre."),
@@ -308,36 +247,36 @@ impl Workbench {
             widgets::number(
                 ui,
                 tr!("target cone"),
-                &mut self.planning.target_deg,
+                &mut self.target_deg,
                 "°",
                 0.005,
                 tr!("The 1σ cone of v the calibration should reach."),
             );
         });
-        if self.settings.capture_mode == CaptureMode::Sweep {
-            self.sweep_planner_section(ui);
+        if s.capture_mode == CaptureMode::Sweep {
+            self.sweep_ui(ui, ctx, s, actions);
             return;
         }
         ui.horizontal(|ui| {
             if ui
-                .add_enabled(!self.planning.predict_job.is_running(), egui::Button::new(tr!("Predict this plan")))
+                .add_enabled(!self.predict_job.is_running(), egui::Button::new(tr!("Predict this plan")))
                 .on_hover_text(tr!("The Cramér-Rao bound of the planned stops: the smallest 1σ cone of v any unbiased solver can reach with them."))
                 .clicked()
             {
-                self.start_predict();
+                self.start_predict(ctx, s, actions);
             }
             if ui
-                .add_enabled(!self.planning.suggest_job.is_running(), egui::Button::new(tr!("Suggest a plan")))
+                .add_enabled(!self.suggest_job.is_running(), egui::Button::new(tr!("Suggest a plan")))
                 .on_hover_text(tr!("The quickest plan (stops, span, revolutions) whose predicted cone reaches the target."))
                 .clicked()
             {
-                self.start_suggest();
+                self.start_suggest(ctx, s, actions);
             }
-            if self.planning.predict_job.is_running() || self.planning.suggest_job.is_running() {
+            if self.predict_job.is_running() || self.suggest_job.is_running() {
                 ui.spinner();
             }
         });
-        match &self.planning.prediction {
+        match &self.prediction {
             Some(Ok(p)) => {
                 ui.label(tr!("predicted 1σ cone of v for this plan: {:.4}° (known radius {:.4}°, free radius {:.4}°)",
                     p.direction_sigma_deg, p.known_radius_sigma_deg, p.free_radius_sigma_deg
@@ -349,13 +288,13 @@ impl Workbench {
             None => {}
         }
         let mut apply: Option<Plan> = None;
-        match &self.planning.suggestion {
-            Some(Ok(s)) => {
-                let p = &s.prediction.plan;
-                let text = if s.reached {
-                    tr!("suggested: {}", s.message)
+        match &self.suggestion {
+            Some(Ok(suggestion)) => {
+                let p = &suggestion.prediction.plan;
+                let text = if suggestion.reached {
+                    tr!("suggested: {}", suggestion.message)
                 } else {
-                    tr!("the target cannot be reached: {}", s.message)
+                    tr!("the target cannot be reached: {}", suggestion.message)
                 };
                 ui.label(text);
                 if ui.button(tr!("Use the suggested plan")).clicked() {
@@ -368,25 +307,29 @@ impl Workbench {
             None => {}
         }
         if let Some(p) = apply {
-            let s = &mut self.settings;
             s.plan_by_count = true;
             s.plan_count = p.stops;
             s.plan_start_mm = p.first_rail_mm;
             s.plan_end_mm = p.last_rail_mm;
             s.plan_revolutions = p.revolutions_per_stop;
-            self.planning.prediction = None;
-            self.say(
+            self.prediction = None;
+            actions.push(Action::Say(
                 Level::Info,
-                tr!("the suggested plan is now the capture plan"),
-            );
+                tr!("the suggested plan is now the capture plan").into(),
+            ));
         }
     }
 
-    fn sweep_planner_section(&mut self, ui: &mut Ui) {
-        let p = &self.planning;
+    fn sweep_ui(
+        &mut self,
+        ui: &mut Ui,
+        ctx: &PanelCtx<'_>,
+        s: &mut Settings,
+        actions: &mut Vec<Action>,
+    ) {
         let (predicting, suggesting) = (
-            p.sweep_predict_job.is_running(),
-            p.sweep_suggest_job.is_running(),
+            self.sweep_predict_job.is_running(),
+            self.sweep_suggest_job.is_running(),
         );
         ui.horizontal(|ui| {
             if ui
@@ -394,20 +337,20 @@ impl Workbench {
                 .on_hover_text(tr!("The Cramér-Rao bounds of the sweep: the smallest σ(v) and σ(τ) (the lidar–rail time offset) any unbiased solver can reach with it, from a noise-free simulation of the sweep on this rig."))
                 .clicked()
             {
-                self.start_predict_sweep();
+                self.start_predict_sweep(ctx, s, actions);
             }
             if ui
                 .add_enabled(!suggesting, egui::Button::new(tr!("Suggest a sweep")))
                 .on_hover_text(tr!("The quickest sweep over this span (there and back, one feed) whose predicted σ(v) reaches the target cone."))
                 .clicked()
             {
-                self.start_suggest_sweep();
+                self.start_suggest_sweep(ctx, s, actions);
             }
             if predicting || suggesting {
                 ui.spinner();
             }
         });
-        match &self.planning.sweep_prediction {
+        match &self.sweep_prediction {
             Some(Ok(p)) => {
                 let tau = p.time_offset_sigma_s.map_or_else(
                     || tr!("σ(τ) not determined (one pass at one speed): held at 0").to_owned(),
@@ -426,11 +369,11 @@ impl Workbench {
             None => {}
         }
         let mut apply: Option<SweepSettings> = None;
-        match &self.planning.sweep_suggestion {
-            Some(Ok(s)) => {
-                if s.reached {
-                    ui.label(tr!("suggested: {}", s.message));
-                    let w = &s.prediction.sweep;
+        match &self.sweep_suggestion {
+            Some(Ok(suggestion)) => {
+                if suggestion.reached {
+                    ui.label(tr!("suggested: {}", suggestion.message));
+                    let w = &suggestion.prediction.sweep;
                     if ui.button(tr!("Use the suggested sweep")).clicked() {
                         apply = Some(SweepSettings {
                             from_mm: w.start_mm,
@@ -438,11 +381,11 @@ impl Workbench {
                             feed_mm_per_min: w.feeds_mm_s.first().copied().unwrap_or(20.0) * 60.0,
                             alternate: false,
                             passes: w.passes,
-                            ..self.settings.sweep.clone()
+                            ..s.sweep.clone()
                         });
                     }
                 } else {
-                    ui.label(tr!("the target cannot be reached: {}", s.message));
+                    ui.label(tr!("the target cannot be reached: {}", suggestion.message));
                 }
             }
             Some(Err(e)) => {
@@ -451,63 +394,12 @@ impl Workbench {
             None => {}
         }
         if let Some(sweep) = apply {
-            self.settings.sweep = sweep;
-            self.planning.sweep_prediction = None;
-            self.say(
+            s.sweep = sweep;
+            self.sweep_prediction = None;
+            actions.push(Action::Say(
                 Level::Info,
-                tr!("the suggested sweep is now the capture plan"),
-            );
-        }
-    }
-
-    pub(super) fn diagnostics_section(&self, ui: &mut Ui) {
-        ui.label(tr!("Diagnostics")).on_hover_text(tr!("Checks of the calibration data itself: do subsets agree, is the rail's scale right, is it straight, do the ranges read true, is the ball the stated size?"));
-        let Some(d) = &self.planning.diagnostics else {
-            if self.planning.diagnostics_job.is_running() {
-                ui.horizontal(|ui| {
-                    ui.spinner();
-                    ui.label(tr!("running the diagnostics…"));
-                });
-            } else if let Some(e) = self.planning.diagnostics_job.died() {
-                ui.colored_label(ui.visuals().error_fg_color, e);
-            } else {
-                ui.label(tr!("solve with the joint method to run them"));
-            }
-            return;
-        };
-        egui::Grid::new("diagnostics")
-            .striped(true)
-            .num_columns(4)
-            .show(ui, |ui| {
-                for h in [tr!("check"), tr!("value"), tr!("evidence"), tr!("verdict")] {
-                    ui.strong(h);
-                }
-                ui.end_row();
-                for s in d.summaries() {
-                    ui.label(s.name).on_hover_text(&s.reason);
-                    ui.monospace(&s.value).on_hover_text(&s.reason);
-                    ui.label(s.sigmas.map_or_else(|| "–".into(), |z| format!("{z:.1}σ")));
-                    let (text, color) = match s.verdict {
-                        Some(Verdict::Ok) => (tr!("ok"), egui::Color32::from_rgb(80, 200, 80)),
-                        Some(Verdict::Warn) => (tr!("warn"), ui.visuals().warn_fg_color),
-                        Some(Verdict::Fail) => (tr!("FAIL"), ui.visuals().error_fg_color),
-                        None => (tr!("n/a"), ui.visuals().weak_text_color()),
-                    };
-                    ui.colored_label(color, text).on_hover_text(&s.reason);
-                    ui.end_row();
-                }
-            });
-        ui.label(tr!(
-            "overall: {} (hover a row for its reason)",
-            d.worst().label()
-        ));
-    }
-
-    fn rig_limits(&self) -> Option<crate::device::rail::TravelLimits> {
-        match &self.rig {
-            super::rig_state::RigState::Connected(_, meta) => Some(meta.limits),
-            super::rig_state::RigState::Capturing(run) => Some(run.meta.limits),
-            _ => None,
+                tr!("the suggested sweep is now the capture plan").into(),
+            ));
         }
     }
 }

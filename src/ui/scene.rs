@@ -8,7 +8,7 @@ use nalgebra::Vector3;
 
 use super::colormap;
 use super::document::point_residuals;
-use super::panel::{Action, Panel, PanelCtx};
+use super::panel::{Action, Event, Panel, PanelCtx, PanelId};
 use super::view3d::{CloudLayer, Scene3d, SphereOverlay, View3d};
 use crate::solver::assemble::{
     Placement, assemble, assemble_placed, placed_returns, to_frame0, travel_on_track,
@@ -40,6 +40,9 @@ impl Default for SceneView {
 }
 
 impl SceneView {
+    /// The panel's id.
+    pub const ID: PanelId = PanelId("view3d");
+
     /// An empty view.
     #[must_use]
     pub fn new() -> Self {
@@ -195,6 +198,19 @@ impl SceneView {
 }
 
 impl Panel for SceneView {
+    fn id(&self) -> PanelId {
+        Self::ID
+    }
+
+    fn title(&self) -> &'static str {
+        tr!("3D view")
+    }
+
+    /// Whatever happened, the cloud is rebuilt when next shown.
+    fn on_event(&mut self, _event: Event) {
+        self.invalidate();
+    }
+
     fn ui(&mut self, ui: &mut Ui, ctx: &PanelCtx<'_>, _actions: &mut Vec<Action>) {
         if ctx.doc.is_none() {
             ui.label(tr!("No session: open or capture one first."));

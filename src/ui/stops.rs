@@ -8,7 +8,7 @@ use egui::{Color32, Ui};
 use egui_plot::{Bar, BarChart, Legend, MarkerShape, Plot, Points};
 
 use super::document::{Analysis, Document, point_residuals, stop_returns};
-use super::panel::{Action, Panel, PanelCtx};
+use super::panel::{Action, Event, Panel, PanelCtx, PanelId};
 use super::plots::{binned_points, circle_line, diverging_bins, lidar_frame, polar_label};
 
 /// One row of the stops table.
@@ -113,7 +113,26 @@ pub struct StopsPanel {
     pub selected: Option<usize>,
 }
 
+impl StopsPanel {
+    /// The panel's id.
+    pub const ID: PanelId = PanelId("stops");
+}
+
 impl Panel for StopsPanel {
+    fn id(&self) -> PanelId {
+        Self::ID
+    }
+
+    fn title(&self) -> &'static str {
+        tr!("Stops")
+    }
+
+    fn on_event(&mut self, event: Event) {
+        if event == Event::DocumentReplaced {
+            self.selected = None;
+        }
+    }
+
     fn ui(&mut self, ui: &mut Ui, ctx: &PanelCtx<'_>, actions: &mut Vec<Action>) {
         if ctx.doc.is_none() {
             ui.label(tr!(

@@ -10,9 +10,12 @@ use egui_kittest::Harness;
 use egui_kittest::kittest::{NodeT, Queryable};
 
 use railcal::i18n::{Language, tr, with_language};
+use railcal::ui::Workbench;
+use railcal::ui::capture::CapturePanel;
+use railcal::ui::connect::ConnectPanel;
+use railcal::ui::live::LiveScan;
 use railcal::ui::rig_state::RigState;
 use railcal::ui::settings::{MethodSetting, Settings};
-use railcal::ui::{Tab, Workbench};
 
 use crate::common::ui::{harness, step_until};
 
@@ -113,8 +116,8 @@ fn look_at_every_tab(
     missing: &mut BTreeSet<char>,
     english: &mut BTreeSet<(String, String)>,
 ) {
-    for tab in Tab::ALL {
-        h.state_mut().tab = tab;
+    for id in h.state().panels.ids() {
+        h.state_mut().show_panel(id);
         h.run_steps(2);
         let seen = texts(h);
         let ctx = h.ctx.clone();
@@ -151,16 +154,18 @@ fn every_panel_in_chinese_has_every_glyph_and_no_english_left() {
     look_at_every_tab(&mut h, &mut missing, &mut english);
 
     // Capture on the simulated rig, driven by the Chinese buttons.
-    h.state_mut().tab = Tab::Connect;
+    h.state_mut().show_panel(ConnectPanel::ID);
     h.run_steps(1);
     h.get_by_label(with_language(Language::ZhHans, || tr!("Connect devices")))
         .click();
     step_until(&mut h, "the rig", |a| {
         matches!(a.rig, RigState::Connected(..))
     });
-    step_until(&mut h, "live revolutions", |a| a.live.revolutions_seen > 2);
+    step_until(&mut h, "live revolutions", |a| {
+        a.panel::<LiveScan>().unwrap().revolutions_seen > 2
+    });
     look_at_every_tab(&mut h, &mut missing, &mut english);
-    h.state_mut().tab = Tab::Capture;
+    h.state_mut().show_panel(CapturePanel::ID);
     h.run_steps(1);
     h.get_by_label(with_language(Language::ZhHans, || tr!("Start capture")))
         .click();

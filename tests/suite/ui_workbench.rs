@@ -13,9 +13,18 @@ use egui_kittest::kittest::Queryable;
 use railcal::device::source::no_waker;
 use railcal::model::Motion;
 use railcal::pipeline::{self, CalibrateOptions};
+use railcal::ui::Workbench;
+use railcal::ui::capture::CapturePanel;
+use railcal::ui::files_panel::FilesPanel;
+use railcal::ui::live::LiveScan;
+use railcal::ui::panel::PanelId;
+use railcal::ui::planning::Planner;
 use railcal::ui::rig_state::RigState;
+use railcal::ui::scene::SceneView;
 use railcal::ui::settings::{CaptureMode, Settings};
-use railcal::ui::{Tab, Workbench};
+use railcal::ui::solve::SolvePanel;
+use railcal::ui::stops::StopsPanel;
+use railcal::ui::validate::ValidatePanel;
 
 use crate::common::ui::{harness, step_until};
 
@@ -48,10 +57,17 @@ fn start_capturing(h: &mut Harness<'_, Workbench>, label: &str) {
     });
 }
 
-fn click_tab(h: &mut Harness<'_, Workbench>, tab: Tab) {
-    h.get_by_label(tab.title()).click();
+/// Clicks the tab of the panel `id`.
+fn click_tab(h: &mut Harness<'_, Workbench>, id: PanelId) {
+    let title = h.state().panels.title(id).unwrap();
+    h.get_by_label(title).click();
     h.step();
-    assert_eq!(h.state().tab, tab);
+    assert_eq!(h.state().panels.shown(), Some(id));
+}
+
+/// The Capture panel's planner.
+fn planner(a: &Workbench) -> &Planner {
+    &a.panel::<CapturePanel>().unwrap().planner
 }
 
 #[test]
@@ -62,11 +78,13 @@ fn capture_solve_and_exclude_on_the_simulated_rig() {
     step_until(&mut h, "the rig to connect", |a| {
         matches!(a.rig, RigState::Connected(..))
     });
-    step_until(&mut h, "live revolutions", |a| a.live.revolutions_seen > 2);
-    click_tab(&mut h, Tab::Live);
+    step_until(&mut h, "live revolutions", |a| {
+        a.panel::<LiveScan>().unwrap().revolutions_seen > 2
+    });
+    click_tab(&mut h, LiveScan::ID);
     assert!(h.query_by_label_contains("valid returns").is_some());
 
-    click_tab(&mut h, Tab::Capture);
+    click_tab(&mut h, CapturePanel::ID);
     h.get_by_label("Start capture").click();
     step_until(&mut h, "the capture to start", |a| {
         matches!(a.rig, RigState::Capturing(_))
@@ -109,7 +127,7 @@ fn capture_solve_and_exclude_on_the_simulated_rig() {
         lib.direction
     );
 
-    click_tab(&mut h, Tab::Solve);
+    click_tab(&mut h, SolvePanel::ID);
     let shown = format!(
         "[{:.6}, {:.6}, {:.6}]",
         lib.direction.x, lib.direction.y, lib.direction.z
@@ -126,7 +144,7 @@ fn capture_solve_and_exclude_on_the_simulated_rig() {
     assert!(h.query_by_label_contains("Iteration error").is_some());
 
     // Exclude stop 3 in the Stops panel: the app re-solves without it.
-    click_tab(&mut h, Tab::Stops);
+    click_tab(&mut h, StopsPanel::ID);
     let boxes: Vec<_> = h.get_all_by_role(Role::CheckBox).collect();
     assert_eq!(boxes.len(), 18, "one include box per stop");
     boxes[3].click();
@@ -148,16 +166,16 @@ fn capture_solve_and_exclude_on_the_simulated_rig() {
     // Select a stop: its scan and circle are shown.
     h.get_by_label("5").click();
     h.step();
-    assert_eq!(h.state().stops.selected, Some(5));
+    assert_eq!(h.state().panel::<StopsPanel>().unwrap().selected, Some(5));
     assert!(h.query_by_label_contains("stop 5:").is_some());
 
     // The 3D view and the files panel render with data.
-    click_tab(&mut h, Tab::View3d);
+    click_tab(&mut h, SceneView::ID);
     h.step();
-    assert!(h.state().view3d.point_count() > 1000);
+    assert!(h.state().panel::<SceneView>().unwrap().point_count() > 1000);
     h.get_by_label("naive v = (0, 0, 1)").click();
     h.step();
-    assert!(h.state().view3d.naive);
+    assert!(h.state().panel::<SceneView>().unwrap().naive);
 
     // Export the calibration and the cloud through the app's own file actions.
     let cal = dir.path().join("out.calib.json");
@@ -204,7 +222,7 @@ fn capture_solve_and_exclude_on_the_simulated_rig() {
     assert!(urdf.contains(&axis[..8]), "axis v in {urdf}");
     let said = &h.state().last_status().unwrap().text;
     assert!(said.contains("static_transform_publisher"), "{said}");
-    click_tab(&mut h, Tab::Files);
+    click_tab(&mut h, FilesPanel::ID);
     // The exports are in the log (the newest also in the status line).
     assert!(h.query_all_by_label_contains("written to").count() >= 5);
     assert!(h.query_by_label("Export URDF…").is_some());
@@ -226,8 +244,8 @@ fn a_bad_file_shows_its_error_and_keeps_the_open_session() {
     step_until(&mut h, "the solve of the good file", |a| {
         !a.is_busy() && a.analysis.joint.is_some()
     });
-    click_tab(&mut h, Tab::Files);
-    h.state_mut().files.path_input = bad.display().to_string();
+    click_tab(&mut h, FilesPanel::ID);
+    h.state_mut().panel_mut::<FilesPanel>().unwrap().path_input = bad.display().to_string();
     h.step();
     h.get_by_label("Open").click();
     h.step();
@@ -250,8 +268,8 @@ fn a_bad_file_shows_its_error_and_keeps_the_open_session() {
 fn every_panel_renders_with_and_without_a_session() {
     let dir = tempfile::tempdir().unwrap();
     let mut h = harness(fast_sim_settings(dir.path()));
-    for tab in Tab::ALL {
-        click_tab(&mut h, tab);
+    for id in h.state().panels.ids() {
+        click_tab(&mut h, id);
         h.run_steps(2);
     }
     let good = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/cluttered.session.json");
@@ -264,11 +282,11 @@ fn every_panel_renders_with_and_without_a_session() {
     step_until(&mut h, "both solves", |a| {
         !a.is_busy() && a.analysis.joint.is_some() && a.analysis.paper.is_some()
     });
-    for tab in Tab::ALL {
-        click_tab(&mut h, tab);
+    for id in h.state().panels.ids() {
+        click_tab(&mut h, id);
         h.run_steps(2);
     }
-    click_tab(&mut h, Tab::Solve);
+    click_tab(&mut h, SolvePanel::ID);
     assert!(h.query_all_by_label("paper").count() >= 1);
     assert!(h.query_all_by_label("joint").count() >= 1);
 }
@@ -293,7 +311,7 @@ fn validate_measures_the_box_and_checks_nominal_values() {
     let dir = tempfile::tempdir().unwrap();
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let mut h = harness(fast_sim_settings(dir.path()));
-    click_tab(&mut h, Tab::Validate);
+    click_tab(&mut h, ValidatePanel::ID);
     h.state_mut()
         .validate_calibration_file(&root.join("assets/box_validation.calib.json"));
     step_until(&mut h, "the calibration to load", |a| !a.is_busy());
@@ -301,8 +319,8 @@ fn validate_measures_the_box_and_checks_nominal_values() {
         .validate_session_file(&root.join("assets/box_validation.session.json"));
     step_until(&mut h, "the scan to load", |a| !a.is_busy());
     h.get_by_label("Measure").click();
-    step_until(&mut h, "the measurement", |a| a.validate.result.is_some());
-    let pairs = h.state().validate.pairs();
+    step_until(&mut h, "the measurement", |a| a.validation.result.is_some());
+    let pairs = h.state().validation.pairs();
     let height = pairs
         .iter()
         .find_map(|p| p.distance_mm)
@@ -317,8 +335,8 @@ fn validate_measures_the_box_and_checks_nominal_values() {
         .find(|p| p.distance_mm.is_some())
         .map(|p| (p.a, p.b))
         .unwrap();
-    use railcal::ui::validate::Nominal;
-    h.state_mut().validate.nominal.insert(
+    use railcal::ui::validation::Nominal;
+    h.state_mut().validation.nominal.insert(
         (a, b),
         Nominal {
             distance_mm: 220.0,
@@ -327,7 +345,7 @@ fn validate_measures_the_box_and_checks_nominal_values() {
     );
     h.run_steps(2);
     assert!(h.query_by_label("PASS").is_some());
-    h.state_mut().validate.nominal.insert(
+    h.state_mut().validation.nominal.insert(
         (a, b),
         Nominal {
             distance_mm: 221.0,
@@ -349,9 +367,9 @@ fn the_planner_and_the_diagnostics_are_shown() {
         !a.is_busy() && a.analysis.joint.is_some()
     });
     step_until(&mut h, "the diagnostics", |a| {
-        a.planning.diagnostics.is_some()
+        a.analysis.diagnostics.is_some()
     });
-    click_tab(&mut h, Tab::Solve);
+    click_tab(&mut h, SolvePanel::ID);
     for check in [
         "rail scale",
         "range bias",
@@ -361,12 +379,12 @@ fn the_planner_and_the_diagnostics_are_shown() {
         assert!(h.query_by_label(check).is_some(), "{check} shown");
     }
     assert!(h.query_by_label_contains("overall: ok").is_some());
-    click_tab(&mut h, Tab::Capture);
+    click_tab(&mut h, CapturePanel::ID);
     h.get_by_label("Predict this plan").click();
     step_until(&mut h, "the prediction", |a| {
-        a.planning.prediction.is_some()
+        planner(a).prediction.is_some()
     });
-    let p = h.state().planning.prediction.clone().unwrap().unwrap();
+    let p = planner(h.state()).prediction.clone().unwrap().unwrap();
     assert!(
         p.direction_sigma_deg > 0.01 && p.direction_sigma_deg < 1.0,
         "{p:?}"
@@ -386,11 +404,11 @@ fn the_report_button_writes_a_self_contained_report() {
     h.state_mut()
         .open_path(&root.join("tests/data/paper_like.session.json"));
     step_until(&mut h, "both solves and the diagnostics", |a| {
-        !a.is_busy() && a.analysis.paper.is_some() && a.planning.diagnostics.is_some()
+        !a.is_busy() && a.analysis.paper.is_some() && a.analysis.diagnostics.is_some()
     });
     let out = dir.path().join("report.html");
-    click_tab(&mut h, Tab::Files);
-    h.state_mut().files.path_input = out.display().to_string();
+    click_tab(&mut h, FilesPanel::ID);
+    h.state_mut().panel_mut::<FilesPanel>().unwrap().path_input = out.display().to_string();
     h.step();
     h.get_by_label("Write report").click();
     h.step();
@@ -425,7 +443,7 @@ fn an_unfinished_capture_is_offered_for_resuming_and_completes_in_the_same_file(
     step_until(&mut h, "the rig", |a| {
         matches!(a.rig, RigState::Connected(..))
     });
-    click_tab(&mut h, Tab::Capture);
+    click_tab(&mut h, CapturePanel::ID);
     h.get_by_label("Start capture").click();
     step_until(&mut h, "three stops", |a| {
         a.doc.as_ref().is_some_and(|d| d.session.stops.len() >= 3)
@@ -468,11 +486,13 @@ fn dragging_in_the_live_scan_sets_the_region_of_interest() {
     let dir = tempfile::tempdir().unwrap();
     let mut h = harness(fast_sim_settings(dir.path()));
     h.get_by_label("Connect devices").click();
-    step_until(&mut h, "live revolutions", |a| a.live.revolutions_seen > 2);
-    click_tab(&mut h, Tab::Live);
+    step_until(&mut h, "live revolutions", |a| {
+        a.panel::<LiveScan>().unwrap().revolutions_seen > 2
+    });
+    click_tab(&mut h, LiveScan::ID);
     h.get_by_label("Draw region").click();
     h.step();
-    assert!(h.state().live.roi_mode);
+    assert!(h.state().panel::<LiveScan>().unwrap().roi_mode);
     // Drag across the middle of the plot, in small steps as a hand would.
     let (a, b) = (egui::pos2(500.0, 300.0), egui::pos2(800.0, 550.0));
     h.hover_at(a);
@@ -485,16 +505,24 @@ fn dragging_in_the_live_scan_sets_the_region_of_interest() {
     }
     h.drop_at(b);
     h.run_steps(3);
-    let roi = h.state().live.roi.expect("a region was set");
+    let roi = h
+        .state()
+        .panel::<LiveScan>()
+        .unwrap()
+        .roi
+        .expect("a region was set");
     assert!(
         roi.range_max_mm > roi.range_min_mm && roi.angle_span_deg() > 0.1,
         "{roi:?}"
     );
-    assert!(!h.state().live.roi_mode, "drawing ends with the drag");
+    assert!(
+        !h.state().panel::<LiveScan>().unwrap().roi_mode,
+        "drawing ends with the drag"
+    );
     assert!(h.query_by_label_contains("(deg:deg:mm:mm)").is_some());
     h.get_by_label("Clear region").click();
     h.step();
-    assert!(h.state().live.roi.is_none());
+    assert!(h.state().panel::<LiveScan>().unwrap().roi.is_none());
 }
 
 /// Whether the button labelled `label` can be clicked.
@@ -515,18 +543,18 @@ fn a_worker_that_panics_shows_its_error_and_gives_its_button_back() {
         !a.is_busy() && a.analysis.joint.is_some()
     });
     step_until(&mut h, "the diagnostics to die", |a| !a.is_planning());
-    click_tab(&mut h, Tab::Solve);
+    click_tab(&mut h, SolvePanel::ID);
     // In the diagnostics section and on the status line.
     assert_eq!(
         h.query_all_by_label_contains("the diagnostics thread failed")
             .count(),
         2
     );
-    assert!(h.state().planning.diagnostics.is_none());
+    assert!(h.state().analysis.diagnostics.is_none());
 
     // The planner thread dies: its error shows where the prediction goes, and the
     // button works again.
-    click_tab(&mut h, Tab::Capture);
+    click_tab(&mut h, CapturePanel::ID);
     h.state().jobs.panic_next("planner");
     h.get_by_label("Predict this plan").click();
     h.step();
@@ -538,7 +566,7 @@ fn a_worker_that_panics_shows_its_error_and_gives_its_button_back() {
     assert!(button_enabled(&h, "Predict this plan"));
     h.get_by_label("Predict this plan").click();
     step_until(&mut h, "the second prediction", |a| {
-        matches!(a.planning.prediction, Some(Ok(_)))
+        matches!(planner(a).prediction, Some(Ok(_)))
     });
     assert!(
         h.query_by_label_contains("predicted 1σ cone of v")
@@ -607,7 +635,7 @@ fn a_continuous_sweep_is_solved_with_its_time_offset_and_exported_with_it() {
         .time_offset
         .expect("a sweep's solve estimates the offset");
     assert!((offset.offset_s - 0.020).abs() < 1e-5, "{offset:?}");
-    click_tab(&mut h, Tab::Solve);
+    click_tab(&mut h, SolvePanel::ID);
     assert!(
         h.query_by_label_contains("+20.000").is_some(),
         "the offset is shown"
@@ -631,7 +659,7 @@ fn a_sweep_captured_on_the_simulated_rig_opens_as_a_continuous_session_and_solve
     settings.sweep.to_mm = 170.0;
     settings.sweep.passes = 2;
     let mut h = connected(settings);
-    click_tab(&mut h, Tab::Capture);
+    click_tab(&mut h, CapturePanel::ID);
     h.get_by_label("Sweep").click();
     h.step();
     assert_eq!(h.state().settings.capture_mode, CaptureMode::Sweep);
@@ -644,11 +672,9 @@ fn a_sweep_captured_on_the_simulated_rig_opens_as_a_continuous_session_and_solve
     // The planner predicts the sweep's σ(v) and σ(τ) on a worker.
     h.get_by_label("Predict this sweep").click();
     step_until(&mut h, "the sweep's prediction", |a| {
-        a.planning.sweep_prediction.is_some()
+        planner(a).sweep_prediction.is_some()
     });
-    let p = h
-        .state()
-        .planning
+    let p = planner(h.state())
         .sweep_prediction
         .clone()
         .unwrap()
@@ -700,13 +726,13 @@ fn a_sweep_captured_on_the_simulated_rig_opens_as_a_continuous_session_and_solve
         (tau.offset_s - truth).abs() < 4.0 * sigma,
         "{tau} vs the rig's {truth} s"
     );
-    click_tab(&mut h, Tab::Solve);
+    click_tab(&mut h, SolvePanel::ID);
     assert!(
         h.query_by_label_contains(&tau.to_string()).is_some(),
         "τ {tau} is shown"
     );
     // The Stops panel lists the revolutions (only the visible rows are laid out).
-    click_tab(&mut h, Tab::Stops);
+    click_tab(&mut h, StopsPanel::ID);
     assert!(
         h.query_by_label_contains(&format!("{revolutions} revolutions"))
             .is_some()
@@ -720,13 +746,13 @@ fn a_sweep_captured_on_the_simulated_rig_opens_as_a_continuous_session_and_solve
 
 /// Whether the capture's progress counts passes.
 fn h_progress_shows_passes(a: &Workbench) -> bool {
-    matches!(&a.rig, RigState::Capturing(run) if run.continuous && run.progress.is_some())
+    matches!(&a.rig, RigState::Capturing(run) if run.status.continuous && run.status.progress.is_some())
 }
 
 /// The capture's progress, while capturing.
 fn progress(a: &Workbench) -> Option<railcal::device::sequencer::Progress> {
     match &a.rig {
-        RigState::Capturing(run) => run.progress,
+        RigState::Capturing(run) => run.status.progress,
         _ => None,
     }
 }
@@ -740,7 +766,7 @@ fn a_sweep_pauses_at_the_end_of_a_pass_and_an_interrupted_sweep_resumes_in_the_s
     settings.capture_mode = CaptureMode::Sweep;
     settings.sweep.passes = 3;
     let mut h = connected(settings);
-    click_tab(&mut h, Tab::Capture);
+    click_tab(&mut h, CapturePanel::ID);
     h.get_by_label("Start capture").click();
     let last_mm = |a: &Workbench| {
         a.doc
@@ -860,18 +886,18 @@ fn validate_places_a_swept_box_with_the_calibrations_offset() {
     for offset_s in [0.020, 0.0] {
         let (scan, calib) = swept_box_files(dir.path(), offset_s);
         let mut h = harness(fast_sim_settings(dir.path()));
-        click_tab(&mut h, Tab::Validate);
+        click_tab(&mut h, ValidatePanel::ID);
         h.state_mut().validate_calibration_file(&calib);
         step_until(&mut h, "the calibration to load", |a| !a.is_busy());
         h.state_mut().validate_session_file(&scan);
         step_until(&mut h, "the scan to load", |a| !a.is_busy());
         h.get_by_label("Measure").click();
-        step_until(&mut h, "the measurement", |a| a.validate.result.is_some());
-        let (m, _) = h.state().validate.result.clone().unwrap();
+        step_until(&mut h, "the measurement", |a| a.validation.result.is_some());
+        let (m, _) = h.state().validation.result.clone().unwrap();
         // The table and the box top (other parallel pairs: the walls).
         let height = h
             .state()
-            .validate
+            .validation
             .pairs()
             .iter()
             .filter_map(|p| p.distance_mm)
