@@ -1,36 +1,34 @@
 //! The workbench's state and frame loop: panels as tabs, a menu bar, a status line, and
 //! the background work (devices, capture, sphere finding, solving) polled every frame.
 //! The panels ([`super::registry`]) draw from a [`PanelCtx`] and push [`Action`]s, applied
-//! here after drawing; the devices are driven in `app/rig.rs`, the diagnostics and the
-//! validation in `app/analysis.rs`.
+//! here after drawing; the devices are driven in `app/rig.rs`, the sphere search, the solve,
+//! the diagnostics and the validation in `app/analysis.rs`, the files in `app/file_work.rs`.
 
 mod analysis;
+mod file_work;
 mod rig;
 
+use analysis::{FindDone, SolveDone};
+use file_work::{DialogResult, FileDone};
+
 use crate::i18n::{Language, tr};
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::Instant;
 
 use egui::{Key, KeyboardShortcut, Modifiers, Ui};
 
-use super::document::{Analysis, CloudFile, Document, SolveRun};
-use super::jobs::{JobSlot, Reporter, Spawner};
+use super::document::{Analysis, CloudFile, Document};
+use super::jobs::{JobSlot, Spawner};
 use super::live::LiveScan;
 use super::panel::{Action, Event, FileAction, Panel, PanelCtx, PanelId, RigPhase, RigView, Work};
 use super::registry::Panels;
 use super::rig_state::RigState;
-use super::settings::{LossSetting, MethodSetting, Settings};
+use super::settings::Settings;
 pub use super::status::{Level, StatusEntry};
 use super::validation::{MeasuredScan, Validation};
 use crate::device::source::Waker;
-use crate::files;
-use crate::model::Method;
-use crate::model::{IterationRecord, Session};
-use crate::pipeline::{self, CalibrateOptions};
-use crate::solver::continuous::OffsetChoice;
-use crate::solver::joint::Loss;
-use crate::solver::sphere_find::{Roi, SphereDetection};
+use crate::model::{IterationRecord, Method};
 
 /// The context the panels draw from: the workbench's fields, lent (a macro, not a
 /// method, so that the panels can be borrowed beside it).
@@ -53,20 +51,6 @@ macro_rules! panel_ctx {
     };
 }
 
-/// The result of a sphere search.
-pub(super) struct FindDone {
-    generation: u64,
-    radius_mm: f64,
-    result: Result<SphereDetection, String>,
-}
-
-/// The result of a solve.
-pub(super) struct SolveDone {
-    generation: u64,
-    joint: Option<Result<SolveRun, String>>,
-    paper: Option<Result<SolveRun, String>>,
-}
-
 /// The workbench.
 pub struct Workbench {
     /// What is remembered between runs.
@@ -87,26 +71,26 @@ pub struct Workbench {
     pub status: Vec<StatusEntry>,
     /// Error curves of the solve in progress, per method.
     pub live_curve: Vec<(Method, IterationRecord)>,
-    pub(super) find_job: JobSlot<FindDone>,
-    pub(super) solve_job: JobSlot<SolveDone, (Method, IterationRecord)>,
+    find_job: JobSlot<FindDone>,
+    solve_job: JobSlot<SolveDone, (Method, IterationRecord)>,
     /// The diagnostics of a joint solution, tagged with the generation they belong to.
     diagnostics_job: JobSlot<(u64, crate::solver::diagnostics::Diagnostics)>,
     /// Which solution the diagnostics belong to.
     diagnostics_generation: u64,
     /// Measuring the validation scan.
     measure_job: JobSlot<Result<MeasuredScan, String>>,
-    pub(super) dialog_job: JobSlot<DialogResult>,
+    dialog_job: JobSlot<DialogResult>,
     /// Reading and writing files (one at a time, never on the UI thread).
-    pub(super) file_job: JobSlot<FileDone>,
+    file_job: JobSlot<FileDone>,
     /// Writing the settings.
     settings_job: JobSlot<Result<(), String>>,
     /// Checking which recent files (and the unfinished capture) still exist.
     recent_job: JobSlot<Vec<(PathBuf, bool)>>,
     /// The last answer of that check, and when it was asked.
-    pub(super) recent_exist: (Vec<(PathBuf, bool)>, Option<Instant>),
+    recent_exist: (Vec<(PathBuf, bool)>, Option<Instant>),
     /// Bumped whenever the data or the options change; stale results are dropped.
-    pub(super) generation: u64,
-    pub(super) waker: Waker,
+    generation: u64,
+    waker: Waker,
     /// Starts the background jobs.
     pub jobs: Spawner,
     /// The offer to resume an unfinished capture is showing.
@@ -118,23 +102,6 @@ pub struct Workbench {
     /// The CJK font installed, once the first frame has installed the fonts.
     pub fonts: Option<super::fonts::CjkFont>,
 }
-
-/// What a file worker did.
-pub(super) enum FileDone {
-    /// A session was read.
-    Opened(PathBuf, Result<Document, String>),
-    /// The session was written.
-    Saved(PathBuf, Arc<Session>, Result<(), String>),
-    /// Something else was written: what to say, or why not.
-    Wrote(Result<String, String>),
-    /// The Validate panel's calibration was read.
-    ValidationCalibration(PathBuf, Result<crate::model::Calibration, String>),
-    /// The Validate panel's scan was read.
-    ValidationSession(PathBuf, Result<Session, String>),
-}
-
-/// A file dialog's answer: the action it was for and the path chosen (`None`: none).
-pub(super) type DialogResult = (FileAction, Option<PathBuf>);
 
 /// Keyboard shortcuts.
 pub const OPEN: KeyboardShortcut = KeyboardShortcut::new(Modifiers::COMMAND, Key::O);
@@ -228,72 +195,6 @@ impl Workbench {
         self.status.last()
     }
 
-    /// Saves the settings (if they have a path) on a worker thread; failures go to the
-    /// status line.
-    pub fn save_settings(&mut self) {
-        let Some(path) = self.settings_path.clone() else {
-            return;
-        };
-        let settings = self.settings.clone();
-        if let Err(e) =
-            self.settings_job
-                .start(&self.jobs, "settings", move |_: &Reporter<()>, _| {
-                    settings.save(&path)
-                })
-        {
-            self.say(Level::Warning, tr!("settings not saved: {e}"));
-        }
-    }
-
-    /// Waits up to `limit` for the settings being written (at exit, and in tests): `true`
-    /// when none is being written any more.
-    pub fn flush_settings(&mut self, limit: std::time::Duration) -> bool {
-        let t0 = Instant::now();
-        while self.settings_job.is_running() && t0.elapsed() < limit {
-            std::thread::sleep(std::time::Duration::from_millis(2));
-            self.poll_files();
-        }
-        !self.settings_job.is_running()
-    }
-
-    // ---- files -------------------------------------------------------------------
-
-    /// Runs `work` on the file thread; refused (with a message) while another file job
-    /// runs, so nothing a user asked for is dropped unseen.
-    pub(super) fn file_job(&mut self, work: impl FnOnce() -> FileDone + Send + 'static) {
-        if self.file_job.is_running() {
-            self.say(
-                Level::Warning,
-                tr!("still busy with the last file: try again when it is done"),
-            );
-            return;
-        }
-        if let Err(e) = self
-            .file_job
-            .start(&self.jobs, "files", move |_: &Reporter<()>, _| work())
-        {
-            self.say(Level::Error, e);
-        }
-    }
-
-    /// Whether a file is being read or written.
-    #[must_use]
-    pub fn is_busy_with_files(&self) -> bool {
-        self.file_job.is_running() || self.settings_job.is_running()
-    }
-
-    /// Does a file action with `path`.
-    pub fn file_action(&mut self, action: FileAction, path: &Path) {
-        match action {
-            FileAction::Open => self.open_path(path),
-            FileAction::SaveSession => self.save_session_to(path),
-            FileAction::ExportCalibration => self.export_calibration_to(path),
-            FileAction::ExportCloud(format) => self.export_cloud_to(path, format),
-            FileAction::ExportUrdf => self.export_urdf_to(path),
-            FileAction::Report => self.write_report_to(path),
-        }
-    }
-
     /// The devices as panels see them.
     #[must_use]
     pub fn rig_view(&self) -> RigView {
@@ -378,529 +279,12 @@ impl Workbench {
         }
     }
 
-    /// Opens a session file on the file thread: then replaces the document and starts
-    /// finding the sphere.
-    pub fn open_path(&mut self, path: &Path) {
-        let path = path.to_path_buf();
-        self.say(Level::Info, tr!("opening {}…", path.display()));
-        self.file_job(move || {
-            let doc = Document::open(&path).map_err(|e| e.to_string());
-            FileDone::Opened(path, doc)
-        });
-    }
-
-    /// Takes in an opened session.
-    fn opened(&mut self, path: &Path, doc: Document) {
-        let n = doc.session.stops.len();
-        for w in &doc.warnings {
-            self.say(Level::Warning, w.clone());
-        }
-        self.say(Level::Info, tr!("opened {} ({n} stops)", path.display()));
-        self.settings.remember(path);
-        self.resume_offer = self
-            .settings
-            .unfinished_capture
-            .as_ref()
-            .filter(|u| u.path == path)
-            .map(|u| u.path.clone());
-        self.set_document(doc);
-    }
-
     /// Makes `doc` the document and analyses it.
     pub fn set_document(&mut self, doc: Document) {
         self.doc = Some(doc);
         self.analysis = Analysis::default();
         self.panels.tell(Event::DocumentReplaced);
         self.start_find();
-    }
-
-    /// Saves the session to `path` on the file thread.
-    pub fn save_session_to(&mut self, path: &Path) {
-        let Some(doc) = self.doc.as_ref() else {
-            self.say(Level::Warning, tr!("no session to save"));
-            return;
-        };
-        let session = Arc::clone(&doc.session);
-        let path = path.to_path_buf();
-        self.file_job(move || {
-            let r = files::write_session(&path, &session).map_err(|e| e.to_string());
-            FileDone::Saved(path, session, r)
-        });
-    }
-
-    /// Writes the best solution's calibration JSON to `path` on the file thread.
-    pub fn export_calibration_to(&mut self, path: &Path) {
-        let Some(run) = self.analysis.best() else {
-            self.say(Level::Warning, tr!("nothing to export: solve first"));
-            return;
-        };
-        let mut cal = run.calibration();
-        let session_path = self.doc.as_ref().and_then(|d| d.path.clone());
-        let path = path.to_path_buf();
-        self.file_job(move || {
-            let mut options = serde_json::Map::new();
-            options.insert("method".into(), cal.method.as_str().into());
-            options.insert("sphere_radius_mm".into(), cal.sphere_radius_mm.into());
-            options.insert("free_radius".into(), cal.radius_estimated.into());
-            options.insert("made_in".into(), "workbench".into());
-            // The session file is hashed here, on the file thread.
-            cal.provenance = Some(match &session_path {
-                Some(p) => files::provenance::provenance_of(p, options.clone())
-                    .unwrap_or_else(|_| files::provenance::provenance_now(options)),
-                None => files::provenance::provenance_now(options),
-            });
-            FileDone::Wrote(match files::write_calibration(&path, &cal) {
-                Ok(()) => Ok(tr!(
-                    "calibration ({} method) written to {}",
-                    cal.method.as_str(),
-                    path.display()
-                )),
-                Err(e) => Err(tr!("calibration not written: {e}")),
-            })
-        });
-    }
-
-    /// Writes the session assembled with the best solution (v, and a sweep's time offset)
-    /// as a cloud file, on the file thread.
-    pub fn export_cloud_to(&mut self, path: &Path, format: CloudFile) {
-        let (Some(doc), Some(run)) = (self.doc.as_ref(), self.analysis.best()) else {
-            self.say(
-                Level::Warning,
-                tr!("nothing to export: open a session and solve first"),
-            );
-            return;
-        };
-        let v = run.solution.direction;
-        let time_offset = run.time_offset;
-        let session = Arc::clone(&doc.session);
-        let path = path.to_path_buf();
-        self.file_job(move || {
-            FileDone::Wrote(
-                match super::document::export_cloud(
-                    &path,
-                    &session,
-                    &v,
-                    time_offset.as_ref(),
-                    format,
-                ) {
-                    Ok(n) => Ok(tr!("{n} points written to {}", path.display())),
-                    Err(e) => Err(tr!("cloud not written: {e}")),
-                },
-            )
-        });
-    }
-
-    /// Writes the best solution as a URDF prismatic joint (`railcal export-ros --urdf`),
-    /// its travel the session's, on the file thread, and logs its `static_transform_publisher`
-    /// command.
-    pub fn export_urdf_to(&mut self, path: &Path) {
-        let (Some(doc), Some(run)) = (self.doc.as_ref(), self.analysis.best()) else {
-            self.say(
-                Level::Warning,
-                tr!("nothing to export: open a session and solve first"),
-            );
-            return;
-        };
-        let calibration = run.calibration();
-        let spec = files::ros::JointSpec::for_session(&doc.session);
-        let path = path.to_path_buf();
-        self.file_job(move || {
-            let urdf = files::ros::urdf(&calibration, &spec);
-            let tf = files::ros::static_transform_command(&calibration, &spec);
-            FileDone::Wrote(match files::write_atomic(&path, urdf.as_bytes()) {
-                Ok(()) => Ok(tr!(
-                    "URDF joint written to {}; the same rail frame as a static transform: {tf}",
-                    path.display()
-                )),
-                Err(e) => Err(tr!("URDF not written: {e}")),
-            })
-        });
-    }
-
-    /// Asks the file thread which recent files (and the unfinished capture) exist.
-    pub(super) fn check_recent_files(&mut self) {
-        if self.recent_job.is_running() {
-            return;
-        }
-        let mut paths = self.settings.recent_files.clone();
-        paths.extend(
-            self.settings
-                .unfinished_capture
-                .as_ref()
-                .map(|u| u.path.clone()),
-        );
-        self.recent_exist.1 = Some(Instant::now());
-        if let Err(e) =
-            self.recent_job
-                .start(&self.jobs, "recent-files", move |_: &Reporter<()>, _| {
-                    paths
-                        .into_iter()
-                        .map(|p| {
-                            let e = p.exists();
-                            (p, e)
-                        })
-                        .collect()
-                })
-        {
-            self.say(Level::Warning, e);
-        }
-    }
-
-    fn poll_files(&mut self) {
-        if let Some(Err(e)) = self.settings_job.poll().map(|r| r.and_then(|r| r)) {
-            self.say(Level::Warning, tr!("settings not saved: {e}"));
-        }
-        match self.recent_job.poll() {
-            Some(Ok(found)) => {
-                let first_check = self.recent_exist.0.is_empty();
-                self.recent_exist.0 = found;
-                if first_check && self.doc.is_none() && !self.rig.is_active() {
-                    self.resume_offer = self
-                        .settings
-                        .unfinished_capture
-                        .as_ref()
-                        .map(|u| u.path.clone())
-                        .filter(|p| super::panel::was_there(&self.recent_exist.0, p));
-                }
-            }
-            Some(Err(e)) => self.say(Level::Warning, e),
-            None => {}
-        }
-        let done = match self.file_job.poll() {
-            None => return,
-            Some(Ok(done)) => done,
-            Some(Err(e)) => {
-                self.say(Level::Error, e);
-                return;
-            }
-        };
-        match done {
-            FileDone::Opened(path, Ok(doc)) => self.opened(&path, doc),
-            FileDone::Opened(_, Err(e)) => self.say(Level::Error, tr!("cannot open: {e}")),
-            FileDone::Saved(path, session, Ok(())) => {
-                if let Some(doc) = self
-                    .doc
-                    .as_mut()
-                    .filter(|d| Arc::ptr_eq(&d.session, &session))
-                {
-                    doc.path = Some(path.clone());
-                    doc.dirty = false;
-                }
-                self.settings.remember(&path);
-                self.say(Level::Info, tr!("saved {}", path.display()));
-            }
-            FileDone::Saved(_, _, Err(e)) => self.say(Level::Error, tr!("not saved: {e}")),
-            FileDone::Wrote(Ok(text)) => self.say(Level::Info, text),
-            FileDone::Wrote(Err(text)) => self.say(Level::Error, text),
-            FileDone::ValidationCalibration(path, r) => self.validation_calibration_read(&path, r),
-            FileDone::ValidationSession(path, r) => self.validation_session_read(path, r),
-        }
-    }
-
-    /// Opens a native file dialog on a worker thread (never blocks a frame); without a
-    /// desktop portal it answers "no dialog" and the path field in Files is the way.
-    pub(super) fn ask_path(&mut self, action: FileAction) {
-        let save = action.writes();
-        if self.dialog_job.is_running() {
-            return;
-        }
-        let start_dir = self
-            .doc
-            .as_ref()
-            .and_then(|d| d.path.as_ref())
-            .and_then(|p| p.parent().map(Path::to_path_buf));
-        let job = self
-            .dialog_job
-            .start(&self.jobs, "file-dialog", move |_: &Reporter<()>, _| {
-                let mut dialog = rfd::FileDialog::new();
-                if let Some(d) = start_dir {
-                    dialog = dialog.set_directory(d);
-                }
-                let path = if save {
-                    dialog.save_file()
-                } else {
-                    dialog
-                        .add_filter(tr!("railcal session"), &["json"])
-                        .add_filter(tr!("any file"), &["*"])
-                        .pick_file()
-                };
-                (action, path)
-            });
-        if let Err(e) = job {
-            self.say(Level::Error, tr!("no file dialog: {e}"));
-        }
-    }
-
-    fn poll_dialog(&mut self) {
-        let result = match self.dialog_job.poll() {
-            None => return,
-            Some(Ok(r)) => r,
-            Some(Err(e)) => {
-                self.say(Level::Error, e);
-                return;
-            }
-        };
-        let no_dialog =
-            tr!("no file chosen (without a desktop file dialog, type the path in Files)");
-        match result {
-            (action, Some(p)) => self.file_action(action, &p),
-            (_, None) => self.say(Level::Info, no_dialog),
-        }
-    }
-
-    // ---- analysis ----------------------------------------------------------------
-
-    /// The options of the Solve panel, for one method.
-    #[must_use]
-    pub fn calibrate_options(&self, method: Method) -> CalibrateOptions {
-        let s = &self.settings;
-        let scale_mm = s.loss_scale_mm.max(1e-3);
-        CalibrateOptions {
-            method,
-            free_radius: s.free_radius && method == Method::Joint,
-            loss: match (method, s.loss) {
-                (Method::Paper, _) | (_, LossSetting::None) => Loss::None,
-                (_, LossSetting::Huber) => Loss::Huber { scale_mm },
-                (_, LossSetting::Cauchy) => Loss::Cauchy { scale_mm },
-            },
-            roi: self.panels.get::<LiveScan>().and_then(|l| l.roi),
-            noise_mm: s.noise_mm.max(1e-3),
-            ..CalibrateOptions::default()
-        }
-    }
-
-    /// The sphere radius to use: the session's, else the settings'.
-    #[must_use]
-    pub fn radius_mm(&self) -> f64 {
-        self.doc
-            .as_ref()
-            .and_then(|d| d.session.sphere_radius_mm)
-            .unwrap_or(self.settings.sphere_radius_mm)
-    }
-
-    /// Finds the sphere in the document on a worker thread (then solves).
-    pub fn start_find(&mut self) {
-        self.generation += 1;
-        self.solve_job.clear();
-        let Some(doc) = self.doc.as_ref() else {
-            return;
-        };
-        let session: Arc<Session> = Arc::clone(&doc.session);
-        let radius_mm = self.radius_mm();
-        let opts = self.calibrate_options(Method::Joint);
-        let generation = self.generation;
-        let job = self
-            .find_job
-            .start(&self.jobs, "find-sphere", move |_: &Reporter<()>, _| {
-                let result = pipeline::find(&session, radius_mm, &opts).map_err(|e| e.to_string());
-                FindDone {
-                    generation,
-                    radius_mm,
-                    result,
-                }
-            });
-        if let Err(e) = job {
-            self.say(Level::Error, e);
-        }
-    }
-
-    /// Solves with the Solve panel's options on the solver thread.
-    pub fn start_solve(&mut self) {
-        self.generation += 1;
-        let (Some(doc), Some(det)) = (self.doc.as_ref(), self.analysis.detection.as_ref()) else {
-            if !self.find_job.is_running() {
-                self.say(
-                    Level::Warning,
-                    tr!("nothing to solve: open or capture a session first"),
-                );
-            }
-            return;
-        };
-        let stops = crate::pipeline::included_points(det, Some(&doc.included));
-        // A sweep: every return at its own time on the rail track, the offset estimated.
-        let sweep = crate::pipeline::continuous_data(&doc.session, det, Some(&doc.included));
-        let session: Arc<Session> = Arc::clone(&doc.session);
-        let radius_mm = self.analysis.radius_mm.unwrap_or_else(|| self.radius_mm());
-        let methods: Vec<Method> = match self.settings.method {
-            MethodSetting::Joint => vec![Method::Joint],
-            MethodSetting::Paper => vec![Method::Paper],
-            MethodSetting::Both => vec![Method::Joint, Method::Paper],
-        };
-        let options: Vec<CalibrateOptions> =
-            methods.iter().map(|m| self.calibrate_options(*m)).collect();
-        let generation = self.generation;
-        self.live_curve.clear();
-        let job = self.solve_job.start(
-            &self.jobs,
-            "solver",
-            move |rep: &Reporter<(Method, IterationRecord)>, cancel| {
-                let mut done = SolveDone {
-                    generation,
-                    joint: None,
-                    paper: None,
-                };
-                for opts in options {
-                    let t0 = Instant::now();
-                    let mut curve = Vec::new();
-                    let method = opts.method;
-                    let mut observe = |rec: &IterationRecord| {
-                        curve.push(rec.clone());
-                        rep.report((method, rec.clone()));
-                    };
-                    let solved = match &sweep {
-                        Some(data) => pipeline::solve_continuous(
-                            &session,
-                            data,
-                            radius_mm,
-                            &opts,
-                            OffsetChoice::Estimate,
-                            Some(Arc::clone(cancel)),
-                            &mut observe,
-                        )
-                        .map(|s| (s.solution, Some(s.time_offset))),
-                        None => pipeline::solve(
-                            &session,
-                            &stops,
-                            radius_mm,
-                            &opts,
-                            Some(Arc::clone(cancel)),
-                            &mut observe,
-                        )
-                        .map(|s| (s, None)),
-                    };
-                    let result = solved
-                        .map(|(solution, time_offset)| SolveRun {
-                            solution,
-                            curve,
-                            elapsed_s: t0.elapsed().as_secs_f64(),
-                            stops_used: stops.iter().map(|s| s.stop_index).collect(),
-                            time_offset,
-                        })
-                        .map_err(|e| e.to_string());
-                    match method {
-                        Method::Joint => done.joint = Some(result),
-                        Method::Paper => done.paper = Some(result),
-                    }
-                }
-                done
-            },
-        );
-        if let Err(e) = job {
-            self.say(Level::Error, e);
-        }
-    }
-
-    /// Whether a solve is running.
-    #[must_use]
-    pub fn is_solving(&self) -> bool {
-        self.solve_job.is_running()
-    }
-
-    /// Whether anything is still being worked out (file, sphere search or solve).
-    #[must_use]
-    pub fn is_busy(&self) -> bool {
-        self.find_job.is_running() || self.solve_job.is_running() || self.is_busy_with_files()
-    }
-
-    /// Cancels the running solve.
-    pub fn cancel_solve(&mut self) {
-        if self.solve_job.is_running() {
-            self.say(Level::Info, tr!("solve cancelled"));
-        }
-        self.solve_job.clear();
-    }
-
-    /// Includes or excludes a stop and re-solves.
-    pub fn set_included(&mut self, stop: usize, included: bool) {
-        let Some(doc) = self.doc.as_mut() else {
-            return;
-        };
-        if let Some(flag) = doc.included.get_mut(stop)
-            && *flag != included
-        {
-            *flag = included;
-            self.start_solve();
-        }
-    }
-
-    /// Sets (or clears) the region of interest and searches again.
-    pub fn set_roi(&mut self, roi: Option<Roi>) {
-        if let Some(live) = self.panels.get_mut::<LiveScan>() {
-            live.roi = roi;
-        }
-        if self.doc.is_some() {
-            self.start_find();
-        }
-    }
-
-    fn poll_analysis(&mut self) {
-        match self.find_job.poll() {
-            Some(Ok(done)) if done.generation == self.generation => match done.result {
-                Ok(det) => {
-                    self.analysis.detection = Some(det);
-                    self.analysis.radius_mm = Some(done.radius_mm);
-                    self.analysis.find_error = None;
-                    self.start_solve();
-                }
-                Err(e) => {
-                    self.say(Level::Error, tr!("sphere not found: {e}"));
-                    self.analysis.detection = None;
-                    self.analysis.find_error = Some(e);
-                }
-            },
-            Some(Err(e)) => {
-                self.say(Level::Error, e.clone());
-                self.analysis.find_error = Some(e);
-            }
-            Some(Ok(_)) | None => {}
-        }
-        self.live_curve.extend(self.solve_job.progress());
-        match self.solve_job.poll() {
-            Some(Ok(done)) if done.generation == self.generation => self.take_solve(done),
-            Some(Err(e)) => {
-                self.say(Level::Error, e.clone());
-                self.analysis.solve_error = Some(e);
-            }
-            Some(Ok(_)) | None => {}
-        }
-    }
-
-    /// Takes in a finished solve of the current data.
-    fn take_solve(&mut self, done: SolveDone) {
-        self.analysis.clear_solutions();
-        self.panels.tell(Event::DataChanged);
-        let mut errors = Vec::new();
-        for (joint, result) in [(true, done.joint), (false, done.paper)] {
-            let name = if joint { tr!("joint") } else { tr!("paper") };
-            match result {
-                Some(Ok(run)) => {
-                    let s = &run.solution;
-                    let text = tr!(
-                        "{name} solve: v = [{:.6}, {:.6}, {:.6}] ± {:.4}°, E = {:.4} mm ({} stops, {:.1} ms)",
-                        s.direction.x,
-                        s.direction.y,
-                        s.direction.z,
-                        s.direction_sigma_deg,
-                        s.mean_abs_residual_mm,
-                        s.stops_used,
-                        run.elapsed_s * 1e3
-                    );
-                    self.say(Level::Info, text);
-                    if joint {
-                        self.analysis.joint = Some(run);
-                    } else {
-                        self.analysis.paper = Some(run);
-                    }
-                }
-                Some(Err(e)) => errors.push(tr!("{name} solve failed: {e}")),
-                None => {}
-            }
-        }
-        if !errors.is_empty() {
-            let text = errors.join("; ");
-            self.say(Level::Error, text.clone());
-            self.analysis.solve_error = Some(text);
-        }
     }
 
     /// Takes in everything the workers have reported. Called at the start of every frame;
@@ -1107,78 +491,6 @@ impl Workbench {
                     ui.label(tr!("ready"));
                 }
             }
-        });
-    }
-}
-
-impl Workbench {
-    /// Writes the calibration report (one self-contained HTML file) of the open session
-    /// and its best solution, with the diagnostics and the validation when they exist.
-    pub fn write_report_to(&mut self, path: &std::path::Path) {
-        use crate::report::{self, ReportInput, ValidationInput};
-        let (Some(doc), Some(run)) = (self.doc.as_ref(), self.analysis.best()) else {
-            self.say(
-                Level::Warning,
-                tr!("nothing to report: open a session and solve first"),
-            );
-            return;
-        };
-        let calibration = run.calibration();
-        let detection = self.analysis.detection.as_ref();
-        let residuals = detection.map_or_else(
-            || run.solution.stops.clone(),
-            |d| crate::solver::solution::stop_residuals(&d.stop_points(), &run.solution.model()),
-        );
-        let method = calibration.method.as_str();
-        let mut curves: Vec<(&str, &[crate::model::IterationRecord])> = vec![(method, &run.curve)];
-        // The best run is the joint one when both ran: the paper's curve goes beside it.
-        let other = match (&self.analysis.joint, &self.analysis.paper) {
-            (Some(_), Some(p)) => Some((tr!("paper"), p)),
-            _ => None,
-        };
-        if let Some((name, r)) = other {
-            curves.push((name, &r.curve));
-        }
-        let validation_source = self
-            .validation
-            .session
-            .as_ref()
-            .map_or_else(String::new, |(p, _)| p.display().to_string());
-        let validation = self
-            .validation
-            .result
-            .as_ref()
-            .map(|(m, _)| ValidationInput {
-                source: &validation_source,
-                measurement: m,
-                nominal: self.validation.checks(),
-            });
-        let title = doc.title();
-        let notes: Vec<String> =
-            super::document::support_warnings(run, detection, self.settings.noise_mm);
-        let input = ReportInput {
-            session_source: &title,
-            session: &doc.session,
-            calibration_source: tr!("solved in the workbench"),
-            calibration: &calibration,
-            radius_sigma_mm: run.solution.radius_sigma_mm,
-            detection,
-            stop_residuals: &residuals,
-            included: &doc.included,
-            iterations: &curves,
-            diagnostics: self.analysis.diagnostics.as_ref(),
-            validation,
-            notes,
-            software_version: env!("CARGO_PKG_VERSION"),
-            generated_at: report::utc_now(),
-        };
-        let html = report::render_html(&input);
-        let path = path.to_path_buf();
-        self.file_job(move || {
-            FileDone::Wrote(match report::write_report(&path, &html) {
-                Ok(()) => Ok(tr!("report written to {}", path.display())),
-                Err(e) => Err(tr!("report not written: {e}")),
-            })
         });
     }
 }

@@ -150,7 +150,11 @@ mod tests {
             assert!(panels.title(id).is_some_and(|t| !t.is_empty()), "{id:?}");
         }
         assert!(!panels.show(PanelId("no such panel")));
-        assert_eq!(panels.shown(), ids.last().copied(), "an unknown id changes nothing");
+        assert_eq!(
+            panels.shown(),
+            ids.last().copied(),
+            "an unknown id changes nothing"
+        );
         assert!(panels.get::<SolvePanel>().is_some());
         if let Some(stops) = panels.get_mut::<StopsPanel>() {
             stops.selected = Some(3);

@@ -1,20 +1,297 @@
-//! What the workbench works out beside the solve: the diagnostics of every new joint
-//! solution ([`crate::solver::diagnostics`]), and the validation of a calibration on a
-//! known object (its files read on the file thread, its measurement on a worker).
+//! What the workbench works out, each on a worker thread: the sphere in the document, the
+//! solve (then the diagnostics of every new joint solution,
+//! [`crate::solver::diagnostics`]), and the validation of a calibration on a known object
+//! (its files read on the file thread, its measurement on a worker).
 
 use crate::i18n::tr;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
+use std::time::Instant;
 
-use super::{FileDone, Level, Workbench};
+use super::file_work::FileDone;
+use super::{Level, Workbench};
 use crate::files;
-use crate::model::{Calibration, Method, Session};
-use crate::pipeline;
+use crate::model::{Calibration, IterationRecord, Method, Session};
+use crate::pipeline::{self, CalibrateOptions};
+use crate::solver::continuous::OffsetChoice;
 use crate::solver::diagnostics::{self, DiagnosticOptions};
+use crate::solver::joint::Loss;
+use crate::solver::sphere_find::{Roi, SphereDetection};
+use crate::ui::document::SolveRun;
 use crate::ui::jobs::Reporter;
+use crate::ui::live::LiveScan;
+use crate::ui::panel::Event;
+use crate::ui::settings::{LossSetting, MethodSetting};
 use crate::ui::validation::ValidationCalibration;
 
+/// The result of a sphere search.
+pub(super) struct FindDone {
+    generation: u64,
+    radius_mm: f64,
+    result: Result<SphereDetection, String>,
+}
+
+/// The result of a solve.
+pub(super) struct SolveDone {
+    generation: u64,
+    joint: Option<Result<SolveRun, String>>,
+    paper: Option<Result<SolveRun, String>>,
+}
+
 impl Workbench {
+    /// The options of the Solve panel, for one method.
+    #[must_use]
+    pub fn calibrate_options(&self, method: Method) -> CalibrateOptions {
+        let s = &self.settings;
+        let scale_mm = s.loss_scale_mm.max(1e-3);
+        CalibrateOptions {
+            method,
+            free_radius: s.free_radius && method == Method::Joint,
+            loss: match (method, s.loss) {
+                (Method::Paper, _) | (_, LossSetting::None) => Loss::None,
+                (_, LossSetting::Huber) => Loss::Huber { scale_mm },
+                (_, LossSetting::Cauchy) => Loss::Cauchy { scale_mm },
+            },
+            roi: self.panels.get::<LiveScan>().and_then(|l| l.roi),
+            noise_mm: s.noise_mm.max(1e-3),
+            ..CalibrateOptions::default()
+        }
+    }
+
+    /// The sphere radius to use: the session's, else the settings'.
+    #[must_use]
+    pub fn radius_mm(&self) -> f64 {
+        self.doc
+            .as_ref()
+            .and_then(|d| d.session.sphere_radius_mm)
+            .unwrap_or(self.settings.sphere_radius_mm)
+    }
+
+    /// Finds the sphere in the document on a worker thread (then solves).
+    pub fn start_find(&mut self) {
+        self.generation += 1;
+        self.solve_job.clear();
+        let Some(doc) = self.doc.as_ref() else {
+            return;
+        };
+        let session: Arc<Session> = Arc::clone(&doc.session);
+        let radius_mm = self.radius_mm();
+        let opts = self.calibrate_options(Method::Joint);
+        let generation = self.generation;
+        let job = self
+            .find_job
+            .start(&self.jobs, "find-sphere", move |_: &Reporter<()>, _| {
+                let result = pipeline::find(&session, radius_mm, &opts).map_err(|e| e.to_string());
+                FindDone {
+                    generation,
+                    radius_mm,
+                    result,
+                }
+            });
+        if let Err(e) = job {
+            self.say(Level::Error, e);
+        }
+    }
+
+    /// Solves with the Solve panel's options on the solver thread.
+    pub fn start_solve(&mut self) {
+        self.generation += 1;
+        let (Some(doc), Some(det)) = (self.doc.as_ref(), self.analysis.detection.as_ref()) else {
+            if !self.find_job.is_running() {
+                self.say(
+                    Level::Warning,
+                    tr!("nothing to solve: open or capture a session first"),
+                );
+            }
+            return;
+        };
+        let stops = crate::pipeline::included_points(det, Some(&doc.included));
+        // A sweep: every return at its own time on the rail track, the offset estimated.
+        let sweep = crate::pipeline::continuous_data(&doc.session, det, Some(&doc.included));
+        let session: Arc<Session> = Arc::clone(&doc.session);
+        let radius_mm = self.analysis.radius_mm.unwrap_or_else(|| self.radius_mm());
+        let methods: Vec<Method> = match self.settings.method {
+            MethodSetting::Joint => vec![Method::Joint],
+            MethodSetting::Paper => vec![Method::Paper],
+            MethodSetting::Both => vec![Method::Joint, Method::Paper],
+        };
+        let options: Vec<CalibrateOptions> =
+            methods.iter().map(|m| self.calibrate_options(*m)).collect();
+        let generation = self.generation;
+        self.live_curve.clear();
+        let job = self.solve_job.start(
+            &self.jobs,
+            "solver",
+            move |rep: &Reporter<(Method, IterationRecord)>, cancel| {
+                let mut done = SolveDone {
+                    generation,
+                    joint: None,
+                    paper: None,
+                };
+                for opts in options {
+                    let t0 = Instant::now();
+                    let mut curve = Vec::new();
+                    let method = opts.method;
+                    let mut observe = |rec: &IterationRecord| {
+                        curve.push(rec.clone());
+                        rep.report((method, rec.clone()));
+                    };
+                    let solved = match &sweep {
+                        Some(data) => pipeline::solve_continuous(
+                            &session,
+                            data,
+                            radius_mm,
+                            &opts,
+                            OffsetChoice::Estimate,
+                            Some(Arc::clone(cancel)),
+                            &mut observe,
+                        )
+                        .map(|s| (s.solution, Some(s.time_offset))),
+                        None => pipeline::solve(
+                            &session,
+                            &stops,
+                            radius_mm,
+                            &opts,
+                            Some(Arc::clone(cancel)),
+                            &mut observe,
+                        )
+                        .map(|s| (s, None)),
+                    };
+                    let result = solved
+                        .map(|(solution, time_offset)| SolveRun {
+                            solution,
+                            curve,
+                            elapsed_s: t0.elapsed().as_secs_f64(),
+                            stops_used: stops.iter().map(|s| s.stop_index).collect(),
+                            time_offset,
+                        })
+                        .map_err(|e| e.to_string());
+                    match method {
+                        Method::Joint => done.joint = Some(result),
+                        Method::Paper => done.paper = Some(result),
+                    }
+                }
+                done
+            },
+        );
+        if let Err(e) = job {
+            self.say(Level::Error, e);
+        }
+    }
+
+    /// Whether a solve is running.
+    #[must_use]
+    pub fn is_solving(&self) -> bool {
+        self.solve_job.is_running()
+    }
+
+    /// Whether anything is still being worked out (file, sphere search or solve).
+    #[must_use]
+    pub fn is_busy(&self) -> bool {
+        self.find_job.is_running() || self.solve_job.is_running() || self.is_busy_with_files()
+    }
+
+    /// Cancels the running solve.
+    pub fn cancel_solve(&mut self) {
+        if self.solve_job.is_running() {
+            self.say(Level::Info, tr!("solve cancelled"));
+        }
+        self.solve_job.clear();
+    }
+
+    /// Includes or excludes a stop and re-solves.
+    pub fn set_included(&mut self, stop: usize, included: bool) {
+        let Some(doc) = self.doc.as_mut() else {
+            return;
+        };
+        if let Some(flag) = doc.included.get_mut(stop)
+            && *flag != included
+        {
+            *flag = included;
+            self.start_solve();
+        }
+    }
+
+    /// Sets (or clears) the region of interest and searches again.
+    pub fn set_roi(&mut self, roi: Option<Roi>) {
+        if let Some(live) = self.panels.get_mut::<LiveScan>() {
+            live.roi = roi;
+        }
+        if self.doc.is_some() {
+            self.start_find();
+        }
+    }
+
+    pub(super) fn poll_analysis(&mut self) {
+        match self.find_job.poll() {
+            Some(Ok(done)) if done.generation == self.generation => match done.result {
+                Ok(det) => {
+                    self.analysis.detection = Some(det);
+                    self.analysis.radius_mm = Some(done.radius_mm);
+                    self.analysis.find_error = None;
+                    self.start_solve();
+                }
+                Err(e) => {
+                    self.say(Level::Error, tr!("sphere not found: {e}"));
+                    self.analysis.detection = None;
+                    self.analysis.find_error = Some(e);
+                }
+            },
+            Some(Err(e)) => {
+                self.say(Level::Error, e.clone());
+                self.analysis.find_error = Some(e);
+            }
+            Some(Ok(_)) | None => {}
+        }
+        self.live_curve.extend(self.solve_job.progress());
+        match self.solve_job.poll() {
+            Some(Ok(done)) if done.generation == self.generation => self.take_solve(done),
+            Some(Err(e)) => {
+                self.say(Level::Error, e.clone());
+                self.analysis.solve_error = Some(e);
+            }
+            Some(Ok(_)) | None => {}
+        }
+    }
+
+    /// Takes in a finished solve of the current data.
+    fn take_solve(&mut self, done: SolveDone) {
+        self.analysis.clear_solutions();
+        self.panels.tell(Event::DataChanged);
+        let mut errors = Vec::new();
+        for (joint, result) in [(true, done.joint), (false, done.paper)] {
+            let name = if joint { tr!("joint") } else { tr!("paper") };
+            match result {
+                Some(Ok(run)) => {
+                    let s = &run.solution;
+                    let text = tr!(
+                        "{name} solve: v = [{:.6}, {:.6}, {:.6}] ± {:.4}°, E = {:.4} mm ({} stops, {:.1} ms)",
+                        s.direction.x,
+                        s.direction.y,
+                        s.direction.z,
+                        s.direction_sigma_deg,
+                        s.mean_abs_residual_mm,
+                        s.stops_used,
+                        run.elapsed_s * 1e3
+                    );
+                    self.say(Level::Info, text);
+                    if joint {
+                        self.analysis.joint = Some(run);
+                    } else {
+                        self.analysis.paper = Some(run);
+                    }
+                }
+                Some(Err(e)) => errors.push(tr!("{name} solve failed: {e}")),
+                None => {}
+            }
+        }
+        if !errors.is_empty() {
+            let text = errors.join("; ");
+            self.say(Level::Error, text.clone());
+            self.analysis.solve_error = Some(text);
+        }
+    }
+
     /// Runs the diagnostics of the current joint solution on a worker thread.
     pub fn start_diagnostics(&mut self) {
         let (Some(doc), Some(det), Some(run)) = (
