@@ -10,16 +10,26 @@ use egui::accesskit::Role;
 use egui_kittest::kittest::Queryable;
 
 use railcal::solver::assemble::plane_returns;
+use railcal::ui::Workbench;
 use railcal::ui::framing::{Bounds2, Framing};
+use railcal::ui::live::LiveScan;
 use railcal::ui::rig_state::RigState;
+use railcal::ui::scene::SceneView;
 use railcal::ui::settings::Settings;
-use railcal::ui::{Tab, Workbench};
 
-use crate::common::ui::{harness, step_until};
+use crate::common::ui::{click_tab, harness, step_until};
+
+fn live(a: &Workbench) -> &LiveScan {
+    a.panel::<LiveScan>().unwrap()
+}
+
+fn scene(a: &Workbench) -> &SceneView {
+    a.panel::<SceneView>().unwrap()
+}
 
 /// The box of the newest revolution's returns, mm.
 fn newest_scan_box(a: &Workbench) -> Bounds2 {
-    let rev = a.live.history.back().unwrap();
+    let rev = live(a).history.back().unwrap();
     plane_returns(&rev.scan).fold(
         [[f64::INFINITY; 2], [f64::NEG_INFINITY; 2]],
         |[lo, hi], (_, p, _)| {
@@ -41,12 +51,12 @@ fn size(b: &Bounds2) -> f64 {
 
 /// The shown bounds hold the ball's slice and are much smaller than the room.
 fn frames_the_ball(a: &Workbench) -> bool {
-    let (Some(shown), Some(c)) = (a.live.shown_bounds, a.live.framed_ball()) else {
+    let (Some(shown), Some(c)) = (live(a).shown_bounds, live(a).framed_ball()) else {
         return false;
     };
     let (x, y, r) = (c.center_mm.x, c.center_mm.y, c.radius_mm);
     let slice = [[x - r, y - r], [x + r, y + r]];
-    a.live.framing == Framing::Ball
+    live(a).framing == Framing::Ball
         && contains_box(&shown, &slice)
         && size(&shown) < 0.5 * size(&newest_scan_box(a))
 }
@@ -63,16 +73,16 @@ fn the_live_scan_frames_the_ball_and_fit_all_shows_the_whole_scan() {
     step_until(&mut h, "the rig to connect", |a| {
         matches!(a.rig, RigState::Connected(..))
     });
-    h.get_by_label(Tab::Live.title()).click();
+    click_tab(&mut h, LiveScan::ID);
     // Before the ball is seen the plot fits everything, as it always did.
     step_until(&mut h, "the ball framed", frames_the_ball);
-    let ball = h.state().live.shown_bounds.unwrap();
+    let ball = live(h.state()).shown_bounds.unwrap();
 
     h.get_by_label("Fit all").click();
     h.run_steps(3);
     let a = h.state();
-    assert_eq!(a.live.framing, Framing::All);
-    let shown = a.live.shown_bounds.unwrap();
+    assert_eq!(live(a).framing, Framing::All);
+    let shown = live(a).shown_bounds.unwrap();
     let scan = newest_scan_box(a);
     assert!(contains_box(&shown, &scan), "{shown:?} holds {scan:?}?");
     assert!(
@@ -92,13 +102,13 @@ fn the_3d_view_frames_the_fitted_sphere_and_keeps_the_users_zoom() {
     step_until(&mut h, "the solve", |a| {
         !a.is_busy() && a.analysis.joint.is_some()
     });
-    h.get_by_label(Tab::View3d.title()).click();
+    click_tab(&mut h, SceneView::ID);
     h.run_steps(3);
     let sphere = h.state().analysis.joint.as_ref().unwrap().solution.clone();
     let a = h.state();
-    assert_eq!(a.view3d.framing, Framing::Ball);
+    assert_eq!(scene(a).framing, Framing::Ball);
     let c = sphere.sphere_center_mm;
-    let t = a.view3d.view.target_mm;
+    let t = scene(a).view.target_mm;
     let off = ((f64::from(t[0]) - c.x).powi(2)
         + (f64::from(t[1]) - c.y).powi(2)
         + (f64::from(t[2]) - c.z).powi(2))
@@ -107,7 +117,7 @@ fn the_3d_view_frames_the_fitted_sphere_and_keeps_the_users_zoom() {
         off < 1e-2,
         "the camera looks at the sphere centre: {off} mm off"
     );
-    let ball_distance = a.view3d.view.distance_mm;
+    let ball_distance = scene(a).view.distance_mm;
     // The ball, plus its margin, fills the view: a few ball radii away.
     assert!(
         f64::from(ball_distance) < 10.0 * sphere.sphere_radius_mm,
@@ -116,8 +126,8 @@ fn the_3d_view_frames_the_fitted_sphere_and_keeps_the_users_zoom() {
 
     h.get_by_label("Fit all").click();
     h.run_steps(2);
-    let all_distance = h.state().view3d.view.distance_mm;
-    assert_eq!(h.state().view3d.framing, Framing::All);
+    let all_distance = scene(h.state()).view.distance_mm;
+    assert_eq!(scene(h.state()).framing, Framing::All);
     assert!(
         all_distance > 2.0 * ball_distance,
         "{all_distance} against {ball_distance}"
@@ -125,21 +135,21 @@ fn the_3d_view_frames_the_fitted_sphere_and_keeps_the_users_zoom() {
 
     h.get_by_label("Frame ball").click();
     h.run_steps(2);
-    assert!((h.state().view3d.view.distance_mm - ball_distance).abs() < 1e-3);
+    assert!((scene(h.state()).view.distance_mm - ball_distance).abs() < 1e-3);
 
     // The user zooms: the view is theirs, and a rebuilt scene does not snap back.
     h.get_by_role_and_label(Role::Canvas, "3D view").hover();
     h.run_steps(1);
     h.event(Event::Zoom(2.0));
     h.run_steps(2);
-    let zoomed = h.state().view3d.view.distance_mm;
-    assert_eq!(h.state().view3d.framing, Framing::Free);
+    let zoomed = scene(h.state()).view.distance_mm;
+    assert_eq!(scene(h.state()).framing, Framing::Free);
     assert!(
         (zoomed - ball_distance / 2.0).abs() < 1e-2 * ball_distance,
         "{zoomed}"
     );
     h.get_by_label("naive v = (0, 0, 1)").click();
     h.run_steps(2);
-    assert!(h.state().view3d.naive);
-    assert_eq!(h.state().view3d.view.distance_mm, zoomed);
+    assert!(scene(h.state()).naive);
+    assert_eq!(scene(h.state()).view.distance_mm, zoomed);
 }

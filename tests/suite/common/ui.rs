@@ -3,9 +3,11 @@
 use std::time::{Duration, Instant};
 
 use egui_kittest::Harness;
+use egui_kittest::kittest::Queryable;
 
 use railcal::device::source::no_waker;
 use railcal::ui::Workbench;
+use railcal::ui::panel::PanelId;
 use railcal::ui::settings::Settings;
 
 /// The workbench, headless; its first frame installs its fonts (egui's own and the bundled
@@ -30,4 +32,12 @@ pub fn step_until(h: &mut Harness<'_, Workbench>, what: &str, done: impl Fn(&Wor
         std::thread::sleep(Duration::from_millis(5));
     }
     h.step();
+}
+
+/// Clicks the tab of panel `id` and checks it is shown.
+pub fn click_tab(h: &mut Harness<'_, Workbench>, id: PanelId) {
+    let title = h.state().panels.title(id).expect("a registered panel");
+    h.get_by_label(title).click();
+    h.step();
+    assert_eq!(h.state().panels.shown(), Some(id));
 }
