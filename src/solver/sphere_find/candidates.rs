@@ -297,19 +297,25 @@ pub(crate) fn fit_hypothesis(
     }
     let vz = p.vz_sign * (1.0 - s2).max(0.0).sqrt();
     let r = p.radius_mm;
-    let cost = |cz: f64| -> f64 {
-        obs.iter()
-            .map(|o| {
-                let h = cz - o.travel_mm * vz;
-                ((o.radius_mm * o.radius_mm + h * h).sqrt() - r).powi(2)
-            })
-            .sum()
+    // The cost at cz, or a partial sum at or above `bound` once it is clear that the cost
+    // is not below it: the terms are non-negative and rounding is monotone, so a partial
+    // sum never exceeds the whole, and `cost < bound` is decided exactly as in full.
+    let cost = |cz: f64, bound: f64| -> f64 {
+        let mut sum = 0.0;
+        for o in obs {
+            let h = cz - o.travel_mm * vz;
+            sum += ((o.radius_mm * o.radius_mm + h * h).sqrt() - r).powi(2);
+            if sum >= bound {
+                break;
+            }
+        }
+        sum
     };
     // Global scan: every sign choice of every observation's h_k (subsampled when many).
     let stride = (n / 32).max(1);
     let mut best = (f64::INFINITY, 0.0);
     let mut consider = |cz: f64| {
-        let c = cost(cz);
+        let c = cost(cz, best.0);
         if c < best.0 {
             best = (c, cz);
         }
@@ -342,7 +348,7 @@ pub(crate) fn fit_hypothesis(
         let mut improved = false;
         for _ in 0..8 {
             let trial = cz + step;
-            let c = cost(trial);
+            let c = cost(trial, cur_cost);
             if c < cur_cost {
                 cz = trial;
                 cur_cost = c;
