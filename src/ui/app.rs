@@ -20,7 +20,7 @@ use egui::{Key, KeyboardShortcut, Modifiers, Ui};
 
 use super::document::{Analysis, CloudFile, Document};
 use super::jobs::{JobSlot, Spawner};
-use super::live::LiveScan;
+use super::live_feed::LiveFeed;
 use super::panel::{Action, Event, FileAction, Panel, PanelCtx, PanelId, RigPhase, RigView, Work};
 use super::registry::Panels;
 use super::rig_state::RigState;
@@ -42,6 +42,7 @@ macro_rules! panel_ctx {
             recent_exist: &$app.recent_exist.0,
             recent_checked_s: $app.recent_exist.1.map(|t| t.elapsed().as_secs_f64()),
             rig: $rig,
+            live: &$app.live,
             work: $work,
             live_curve: &$app.live_curve,
             validation: &$app.validation,
@@ -61,6 +62,8 @@ pub struct Workbench {
     pub panels: Panels,
     /// The devices.
     pub rig: RigState,
+    /// What the lidar sends, and the ball found in it.
+    pub live: LiveFeed,
     /// The open session.
     pub doc: Option<Document>,
     /// What has been worked out from it.
@@ -122,6 +125,7 @@ impl Workbench {
             settings_path,
             panels: Panels::default(),
             rig: RigState::Disconnected,
+            live: LiveFeed::default(),
             doc: None,
             analysis: Analysis::default(),
             validation: Validation::default(),
@@ -291,10 +295,7 @@ impl Workbench {
     /// tests call it to step the app without a window.
     pub fn poll(&mut self) {
         self.poll_rig();
-        let radius_mm = self.settings.sphere_radius_mm;
-        if let Some(live) = self.panels.get_mut::<LiveScan>() {
-            live.update_circle(radius_mm);
-        }
+        self.live.update_circle(self.settings.sphere_radius_mm);
         self.poll_analysis();
         self.poll_validation();
         self.poll_diagnostics();

@@ -4,48 +4,29 @@
 //! ball once it is found ([`super::framing`]), everything on "Fit all".
 
 use crate::i18n::tr;
-use std::collections::VecDeque;
 use std::sync::Arc;
 
 use egui::{Color32, Ui};
 use egui_plot::{Legend, Line, Plot, PlotBounds, PlotPoints, Points};
 
 use super::framing::{self, Bounds2, Framing};
+use super::live_feed::LiveFeed;
 use super::panel::{Action, Panel, PanelCtx, PanelId, RigPhase};
 use super::plots::{binned_points, circle_line, lidar_frame, polar_label, viridis_bins};
-use super::settings::Settings;
-use crate::device::source::{LidarHealth, Revolution};
+use crate::device::source::Revolution;
 use crate::solver::assemble::plane_returns;
-use crate::solver::circle::Circle;
-use crate::solver::sphere_find::{FindOptions, LiveCircle, Roi, live_circles};
+use crate::solver::sphere_find::Roi;
 
-/// The plot keeps framing the ball through this many revolutions without it (a grazing
-/// slice the finder misses now and then), then frames everything: a second at 10 rev/s.
-pub const BALL_HOLD_REVOLUTIONS: u64 = 10;
-
-/// The live view's state.
+/// The live view's state: what it frames and the region being drawn (the feed itself is
+/// the workbench's, [`LiveFeed`]).
 #[derive(Debug, Default)]
 pub struct LiveScan {
-    /// The latest revolutions, oldest first.
-    pub history: VecDeque<Arc<Revolution>>,
-    /// Latest health figures of the lidar.
-    pub health: Option<LidarHealth>,
-    /// The ball's slice in the latest revolution, if one is seen.
-    pub circle: Option<LiveCircle>,
-    /// The region of interest (also used by the sphere search).
-    pub roi: Option<Roi>,
     /// Drawing a region: the drag's start, in plot coordinates.
     pub roi_drag_start: Option<[f64; 2]>,
     /// The pointer while drawing a region.
     pub roi_drag_now: Option<[f64; 2]>,
     /// Dragging draws a region instead of panning.
     pub roi_mode: bool,
-    /// Revolutions received since connecting.
-    pub revolutions_seen: u64,
-    /// The newest revolution has not been searched for the ball yet.
-    pub circle_stale: bool,
-    /// The last ball slice seen and the revolution count when it was.
-    pub last_ball: Option<(Circle, u64)>,
     /// What the plot frames.
     pub framing: Framing,
     /// The ball frame last set ([`Framing::Ball`]); `None` until one is set.
@@ -57,58 +38,13 @@ pub struct LiveScan {
 }
 
 impl LiveScan {
-    /// Takes a new revolution (its ball slice is looked for once per frame, in
-    /// [`LiveScan::update_circle`], however many revolutions arrive meanwhile).
-    pub fn push(&mut self, r: Arc<Revolution>, settings: &Settings) {
-        let keep = if settings.live_decay {
-            settings.live_history.clamp(1, 50)
-        } else {
-            1
-        };
-        self.history.push_back(r);
-        while self.history.len() > keep {
-            self.history.pop_front();
-        }
-        self.revolutions_seen += 1;
-        self.circle_stale = true;
-    }
-
-    /// Looks for the ball's slice in the newest revolution if it has not been yet.
-    pub fn update_circle(&mut self, radius_mm: f64) {
-        if !self.circle_stale {
-            return;
-        }
-        self.circle_stale = false;
-        let opts = FindOptions {
-            roi: self.roi,
-            ..FindOptions::default()
-        };
-        self.circle = self
-            .history
-            .back()
-            .and_then(|r| live_circles(&r.scan, radius_mm, &opts).into_iter().next());
-        if let Some(c) = &self.circle {
-            self.last_ball = Some((c.circle, self.revolutions_seen));
-        }
-    }
-
-    /// The ball the plot frames: the last slice seen within [`BALL_HOLD_REVOLUTIONS`].
-    #[must_use]
-    pub fn framed_ball(&self) -> Option<Circle> {
-        self.last_ball
-            .filter(|(_, seen)| {
-                self.revolutions_seen.saturating_sub(*seen) <= BALL_HOLD_REVOLUTIONS
-            })
-            .map(|(c, _)| c)
-    }
-
     /// The bounds to set on the plot this frame, if any (`Some(None)`: back to fitting
     /// everything), per [`Self::framing`].
-    fn bounds_to_set(&mut self, radius_mm: f64) -> Option<Option<Bounds2>> {
+    fn bounds_to_set(&mut self, feed: &LiveFeed, radius_mm: f64) -> Option<Option<Bounds2>> {
         match self.framing {
             Framing::Free => None,
             Framing::All => std::mem::take(&mut self.fit_all_pending).then_some(None),
-            Framing::Ball => match self.framed_ball() {
+            Framing::Ball => match feed.framed_ball() {
                 Some(c) => {
                     let centre = [c.center_mm.x, c.center_mm.y];
                     let keep = self
@@ -127,14 +63,8 @@ impl LiveScan {
         }
     }
 
-    /// Forgets everything received.
+    /// Forgets the frame set for the feed that was (a new connection frames anew).
     pub fn clear(&mut self) {
-        self.history.clear();
-        self.health = None;
-        self.circle = None;
-        self.revolutions_seen = 0;
-        self.circle_stale = false;
-        self.last_ball = None;
         self.ball_frame = None;
         self.shown_bounds = None;
     }
@@ -220,17 +150,17 @@ impl Panel for LiveScan {
             ui.toggle_value(&mut self.roi_mode, tr!("Draw region"))
                 .on_hover_text(tr!("Drag in the plot from one corner of the region to the other: the sphere search then looks only there."));
             if ui
-                .add_enabled(self.roi.is_some(), egui::Button::new(tr!("Clear region")))
+                .add_enabled(ctx.live.roi.is_some(), egui::Button::new(tr!("Clear region")))
                 .on_hover_text(tr!("Search the whole scan again."))
                 .clicked()
             {
                 actions.push(Action::SetRoi(None));
             }
-            if let Some(roi) = self.roi {
+            if let Some(roi) = ctx.live.roi {
                 ui.label(tr!("region {roi} (deg:deg:mm:mm)"));
             }
             ui.separator();
-            let ball_known = self.framed_ball().is_some();
+            let ball_known = ctx.live.framed_ball().is_some();
             if framing::framing_buttons_ui(ui, &mut self.framing, ball_known) {
                 self.ball_frame = None;
                 self.fit_all_pending = self.framing == Framing::All;
@@ -240,13 +170,14 @@ impl Panel for LiveScan {
             actions.push(Action::SetSettings(Box::new(settings.clone())));
         }
         self.live_summary(ui, ctx);
-        let newest = self.history.back().cloned();
+        let feed = ctx.live;
+        let newest = feed.history.back().cloned();
         let roi_mode = self.roi_mode;
         let (mut drag_start, mut drag_now) = (self.roi_drag_start, self.roi_drag_now);
-        let circle = self.circle.clone();
-        let roi = self.roi;
-        let history: Vec<Arc<Revolution>> = self.history.iter().cloned().collect();
-        let set_bounds = self.bounds_to_set(ctx.radius_mm());
+        let circle = feed.circle.clone();
+        let roi = feed.roi;
+        let history: Vec<Arc<Revolution>> = feed.history.iter().cloned().collect();
+        let set_bounds = self.bounds_to_set(feed, ctx.radius_mm());
         let response = Plot::new("live-scan")
             .data_aspect(1.0)
             .legend(Legend::default())
@@ -357,7 +288,7 @@ impl Panel for LiveScan {
 
 impl LiveScan {
     fn live_summary(&self, ui: &mut Ui, ctx: &PanelCtx<'_>) {
-        ui.horizontal(|ui| match (&self.health, self.history.back()) {
+        ui.horizontal(|ui| match (&ctx.live.health, ctx.live.history.back()) {
             (_, None) if ctx.rig.phase == RigPhase::Disconnected => {
                 ui.label(tr!("Not connected: connect a lidar in Connect (the simulated rig works without hardware)."));
             }
@@ -381,7 +312,7 @@ impl LiveScan {
                         .on_hover_text(tr!("Revolutions per second over the last second."));
                 }
                 ui.separator();
-                match &self.circle {
+                match &ctx.live.circle {
                     Some(c) => ui.label(tr!("ball slice: {} returns, circle r = {:.1} mm at ({:.0}, {:.0}) mm",
                         c.points_mm.len(),
                         c.circle.radius_mm,

@@ -17,6 +17,7 @@ pub mod fonts;
 pub mod framing;
 pub mod jobs;
 pub mod live;
+pub mod live_feed;
 pub mod panel;
 pub mod planning;
 mod plots;

@@ -14,6 +14,7 @@ use egui::Ui;
 
 use super::document::{Analysis, Document};
 use super::jobs::Spawner;
+use super::live_feed::LiveFeed;
 use super::rig_state::CaptureStatus;
 use super::settings::Settings;
 use super::status::{Level, StatusEntry};
@@ -188,6 +189,8 @@ pub struct PanelCtx<'a> {
     pub recent_checked_s: Option<f64>,
     /// The devices.
     pub rig: RigView,
+    /// What the lidar sends, and the ball found in it.
+    pub live: &'a LiveFeed,
     /// The background work running.
     pub work: Work,
     /// Error curves of the solve in progress, per method.

@@ -13,7 +13,6 @@ use railcal::i18n::{Language, tr, with_language};
 use railcal::ui::Workbench;
 use railcal::ui::capture::CapturePanel;
 use railcal::ui::connect::ConnectPanel;
-use railcal::ui::live::LiveScan;
 use railcal::ui::rig_state::RigState;
 use railcal::ui::settings::{MethodSetting, Settings};
 
@@ -161,9 +160,7 @@ fn every_panel_in_chinese_has_every_glyph_and_no_english_left() {
     step_until(&mut h, "the rig", |a| {
         matches!(a.rig, RigState::Connected(..))
     });
-    step_until(&mut h, "live revolutions", |a| {
-        a.panel::<LiveScan>().unwrap().revolutions_seen > 2
-    });
+    step_until(&mut h, "live revolutions", |a| a.live.revolutions_seen > 2);
     look_at_every_tab(&mut h, &mut missing, &mut english);
     h.state_mut().show_panel(CapturePanel::ID);
     h.run_steps(1);

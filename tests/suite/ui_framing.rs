@@ -29,7 +29,7 @@ fn scene(a: &Workbench) -> &SceneView {
 
 /// The box of the newest revolution's returns, mm.
 fn newest_scan_box(a: &Workbench) -> Bounds2 {
-    let rev = live(a).history.back().unwrap();
+    let rev = a.live.history.back().unwrap();
     plane_returns(&rev.scan).fold(
         [[f64::INFINITY; 2], [f64::NEG_INFINITY; 2]],
         |[lo, hi], (_, p, _)| {
@@ -51,7 +51,7 @@ fn size(b: &Bounds2) -> f64 {
 
 /// The shown bounds hold the ball's slice and are much smaller than the room.
 fn frames_the_ball(a: &Workbench) -> bool {
-    let (Some(shown), Some(c)) = (live(a).shown_bounds, live(a).framed_ball()) else {
+    let (Some(shown), Some(c)) = (live(a).shown_bounds, a.live.framed_ball()) else {
         return false;
     };
     let (x, y, r) = (c.center_mm.x, c.center_mm.y, c.radius_mm);

@@ -69,9 +69,7 @@ fn capture_solve_and_exclude_on_the_simulated_rig() {
     step_until(&mut h, "the rig to connect", |a| {
         matches!(a.rig, RigState::Connected(..))
     });
-    step_until(&mut h, "live revolutions", |a| {
-        a.panel::<LiveScan>().unwrap().revolutions_seen > 2
-    });
+    step_until(&mut h, "live revolutions", |a| a.live.revolutions_seen > 2);
     click_tab(&mut h, LiveScan::ID);
     assert!(h.query_by_label_contains("valid returns").is_some());
 
@@ -477,9 +475,7 @@ fn dragging_in_the_live_scan_sets_the_region_of_interest() {
     let dir = tempfile::tempdir().unwrap();
     let mut h = harness(fast_sim_settings(dir.path()));
     h.get_by_label("Connect devices").click();
-    step_until(&mut h, "live revolutions", |a| {
-        a.panel::<LiveScan>().unwrap().revolutions_seen > 2
-    });
+    step_until(&mut h, "live revolutions", |a| a.live.revolutions_seen > 2);
     click_tab(&mut h, LiveScan::ID);
     h.get_by_label("Draw region").click();
     h.step();
@@ -496,12 +492,7 @@ fn dragging_in_the_live_scan_sets_the_region_of_interest() {
     }
     h.drop_at(b);
     h.run_steps(3);
-    let roi = h
-        .state()
-        .panel::<LiveScan>()
-        .unwrap()
-        .roi
-        .expect("a region was set");
+    let roi = h.state().live.roi.expect("a region was set");
     assert!(
         roi.range_max_mm > roi.range_min_mm && roi.angle_span_deg() > 0.1,
         "{roi:?}"
@@ -513,7 +504,7 @@ fn dragging_in_the_live_scan_sets_the_region_of_interest() {
     assert!(h.query_by_label_contains("(deg:deg:mm:mm)").is_some());
     h.get_by_label("Clear region").click();
     h.step();
-    assert!(h.state().panel::<LiveScan>().unwrap().roi.is_none());
+    assert!(h.state().live.roi.is_none());
 }
 
 /// Whether the button labelled `label` can be clicked.

@@ -19,7 +19,6 @@ use crate::solver::joint::Loss;
 use crate::solver::sphere_find::{Roi, SphereDetection};
 use crate::ui::document::SolveRun;
 use crate::ui::jobs::Reporter;
-use crate::ui::live::LiveScan;
 use crate::ui::panel::Event;
 use crate::ui::settings::{LossSetting, MethodSetting};
 use crate::ui::validation::ValidationCalibration;
@@ -52,7 +51,7 @@ impl Workbench {
                 (_, LossSetting::Huber) => Loss::Huber { scale_mm },
                 (_, LossSetting::Cauchy) => Loss::Cauchy { scale_mm },
             },
-            roi: self.panels.get::<LiveScan>().and_then(|l| l.roi),
+            roi: self.live.roi,
             noise_mm: s.noise_mm.max(1e-3),
             ..CalibrateOptions::default()
         }
@@ -214,9 +213,7 @@ impl Workbench {
 
     /// Sets (or clears) the region of interest and searches again.
     pub fn set_roi(&mut self, roi: Option<Roi>) {
-        if let Some(live) = self.panels.get_mut::<LiveScan>() {
-            live.roi = roi;
-        }
+        self.live.roi = roi;
         if self.doc.is_some() {
             self.start_find();
         }

@@ -62,8 +62,9 @@ impl Workbench {
             run.handle.send(SequencerCommand::Cancel).ok();
         }
         self.rig = RigState::Disconnected;
-        if let Some(live) = self.panels.get_mut::<LiveScan>() {
-            live.clear();
+        self.live.clear();
+        if let Some(view) = self.panels.get_mut::<LiveScan>() {
+            view.clear();
         }
         self.say(Level::Info, tr!("disconnected"));
     }
@@ -318,9 +319,7 @@ impl Workbench {
         let RigState::Connected(rig, _) = &mut self.rig else {
             return;
         };
-        let Some(live) = self.panels.get_mut::<LiveScan>() else {
-            return;
-        };
+        let live = &mut self.live;
         let mut lost: Option<String> = None;
         let mut messages: Vec<(Level, String)> = Vec::new();
         while let Ok(ev) = rig.lidar.try_recv() {
@@ -368,9 +367,7 @@ impl Workbench {
         let RigState::Capturing(run) = &mut self.rig else {
             return;
         };
-        let Some(live) = self.panels.get_mut::<LiveScan>() else {
-            return;
-        };
+        let live = &mut self.live;
         let mut finished: Option<(Outcome, usize)> = None;
         let mut stops: Vec<Stop> = std::mem::take(&mut run.pending);
         let mut messages: Vec<(Level, String)> = Vec::new();
@@ -565,7 +562,7 @@ impl Workbench {
     /// The health figures of the lidar, when connected.
     #[must_use]
     pub fn lidar_health(&self) -> Option<LidarHealth> {
-        self.panels.get::<LiveScan>().and_then(|l| l.health)
+        self.live.health
     }
 
     /// The rail's state and position, when connected.
