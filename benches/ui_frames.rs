@@ -17,7 +17,6 @@ use railcal::model::Scan;
 use railcal::sim;
 use railcal::ui::Workbench;
 use railcal::ui::document::Document;
-use railcal::ui::live::LiveScan;
 use railcal::ui::scene::SceneView;
 use railcal::ui::settings::Settings;
 use railcal::ui::solve::SolvePanel;
@@ -131,9 +130,7 @@ fn main() {
     for seq in 0..8 {
         let rev = live_revolution(seq);
         let s = settings.clone();
-        if let Some(live) = h.state_mut().panel_mut::<LiveScan>() {
-            live.push(rev, &s);
-        }
+        h.state_mut().live.push(rev, &s);
     }
     if let Some(stops) = h.state_mut().panel_mut::<StopsPanel>() {
         stops.selected = Some(17);
@@ -142,10 +139,11 @@ fn main() {
     println!(
         "live scan {} rays × {} revolutions shown, {} stops",
         h.state()
-            .panel::<LiveScan>()
-            .and_then(|l| l.history.back())
+            .live
+            .history
+            .back()
             .map_or(0, |r| r.scan.range_mm.len()),
-        h.state().panel::<LiveScan>().map_or(0, |l| l.history.len()),
+        h.state().live.history.len(),
         h.state().doc.as_ref().map_or(0, |d| d.session.stops.len())
     );
     for id in h.state().panels.ids() {

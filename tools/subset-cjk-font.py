@@ -48,7 +48,9 @@ def main():
         chars.update(zh)
     chars.update(gb2312_level1())
     ranges = [(0x3000, 0x303F), (0xFF00, 0xFFEF), (0x2000, 0x206F), (0x2190, 0x21FF),
-              (0x2200, 0x22FF), (0x0370, 0x03FF), (0x00A0, 0x00FF)]
+              (0x2200, 0x22FF), (0x0370, 0x03FF), (0x00A0, 0x00FF),
+              # The check mark of the Guide's checklist (egui's fonts have none).
+              (0x2713, 0x2713)]
     for lo, hi in ranges:
         chars.update(chr(c) for c in range(lo, hi + 1))
     chars = {c for c in chars if ord(c) > 0x7F}

@@ -18,6 +18,7 @@ use std::time::Instant;
 
 use egui::{Key, KeyboardShortcut, Modifiers, Ui};
 
+use super::capture::CapturePanel;
 use super::document::{Analysis, CloudFile, Document};
 use super::jobs::{JobSlot, Spawner};
 use super::live_feed::LiveFeed;
@@ -268,6 +269,14 @@ impl Workbench {
             Action::DismissResume => self.dismiss_resume(),
             Action::Capture(cmd) => self.capture_command(cmd),
             Action::Rail(cmd) => self.rail_command(cmd),
+            Action::SetPlannerInputs {
+                distance_mm,
+                equator_mm,
+            } => {
+                if let Some(capture) = self.panels.get_mut::<CapturePanel>() {
+                    capture.planner.set_inputs(distance_mm, equator_mm);
+                }
+            }
             Action::ValidateSolution => self.validate_with_current_solution(),
             Action::ReadValidationCalibration(path) => self.validate_calibration_file(&path),
             Action::ReadValidationScan(path) => self.validate_session_file(&path),

@@ -7,6 +7,7 @@ use egui::Ui;
 
 use super::panel::{Action, Panel, PanelCtx, PanelId, RigPhase};
 use super::planning::Planner;
+use super::rig_state::CaptureStatus;
 use super::settings::{CaptureMode, Settings};
 use super::status::Level;
 use super::widgets;
@@ -334,102 +335,9 @@ impl CapturePanel {
 
     fn run_controls(&mut self, ui: &mut Ui, ctx: &PanelCtx<'_>, actions: &mut Vec<Action>) {
         let connected = ctx.rig.phase == RigPhase::Connected;
-        let mut command: Option<SequencerCommand> = None;
-        let mut confirm: Option<Option<f64>> = None;
         let mut start = false;
         match &ctx.rig.capture {
-            Some(run) => {
-                let (resume_tip, pause_tip, cancel_tip) = if run.continuous {
-                    (
-                        tr!("Continue with the next pass."),
-                        tr!(
-                            "Pause at the end of the current pass (nothing is recorded while paused)."
-                        ),
-                        tr!(
-                            "End the run now; the revolutions captured stay on disk, and resuming sweeps the interrupted pass again. (Ctrl+Enter)"
-                        ),
-                    )
-                } else {
-                    (
-                        tr!("Continue with the next stop."),
-                        tr!("Pause before the next move."),
-                        tr!(
-                            "End the run after the current move; captured stops stay on disk. (Ctrl+Enter)"
-                        ),
-                    )
-                };
-                ui.horizontal(|ui| {
-                    if run.paused {
-                        if ui.button(tr!("Resume")).on_hover_text(resume_tip).clicked() {
-                            command = Some(SequencerCommand::Resume);
-                        }
-                    } else if ui.button(tr!("Pause")).on_hover_text(pause_tip).clicked() {
-                        command = Some(SequencerCommand::Pause);
-                    }
-                    if ui.button(tr!("Cancel")).on_hover_text(cancel_tip).clicked() {
-                        command = Some(SequencerCommand::Cancel);
-                    }
-                    if ui
-                        .button(tr!("Stop now"))
-                        .on_hover_text(tr!("Feed-hold the rail at once, then end the run."))
-                        .clicked()
-                    {
-                        command = Some(SequencerCommand::StopNow);
-                    }
-                });
-                if let Some(p) = run.progress {
-                    let frac = if p.total > 0 {
-                        p.done as f32 / p.total as f32
-                    } else {
-                        0.0
-                    };
-                    let phase = if run.paused
-                        && run.continuous
-                        && p.phase != crate::device::sequencer::Phase::Paused
-                    {
-                        tr!("pausing at the end of the pass")
-                    } else {
-                        super::words::phase(p.phase)
-                    };
-                    let eta = p.eta_s.map_or_else(
-                        || tr!("ETA after the first {}", run.unit()),
-                        |s| tr!("ETA {}", widgets::duration(s / run.clock_speed)),
-                    );
-                    let current = p.current.map_or(p.done, |c| c + 1).min(p.total);
-                    let revolutions = if run.continuous {
-                        tr!(" · {} revolutions captured", run.stops_in_file)
-                    } else {
-                        String::new()
-                    };
-                    ui.add(egui::ProgressBar::new(frac).text(tr!(
-                        "{} {current} of {}{revolutions} · {phase} · {eta}",
-                        run.unit(),
-                        p.total
-                    )));
-                }
-                ui.label(tr!(
-                    "saving every {} to {}",
-                    if run.continuous {
-                        tr!("revolution")
-                    } else {
-                        tr!("stop")
-                    },
-                    run.out.display()
-                ));
-                if let Some(target) = run.prompt_mm {
-                    egui::Frame::group(ui.style()).show(ui, |ui| {
-                        ui.label(tr!("Move the carriage to {target:.2} mm, then confirm."));
-                        ui.horizontal(|ui| {
-                            widgets::text(ui, tr!("actual position (mm, empty = at target)"), &mut self.prompt_input, 80.0, tr!("Type where the carriage really is if it is not exactly at the target."));
-                            if ui.button(tr!("Confirm position")).clicked() {
-                                let typed = self.prompt_input.trim();
-                                confirm = Some(if typed.is_empty() { None } else { typed.parse::<f64>().ok() });
-                                self.prompt_input.clear();
-                            }
-                        });
-                    });
-                }
-            }
+            Some(run) => run_ui(ui, run, &mut self.prompt_input, actions),
             None => {
                 ui.horizontal(|ui| {
                     if ui
@@ -448,15 +356,122 @@ impl CapturePanel {
                 });
             }
         }
-        if let Some(c) = command {
-            actions.push(Action::Capture(c));
-        }
-        if let Some(c) = confirm {
-            actions.push(Action::Capture(SequencerCommand::ConfirmRail(c)));
-        }
         if start {
             actions.push(Action::StartCapture);
         }
+    }
+}
+
+/// A capture in progress: pause, resume, cancel and stop now, the progress with its ETA,
+/// and a manual rail's prompt to move the carriage and confirm (`prompt_input` holds the
+/// position typed). Shared by the Capture panel and the Guide.
+pub fn run_ui(
+    ui: &mut Ui,
+    run: &CaptureStatus,
+    prompt_input: &mut String,
+    actions: &mut Vec<Action>,
+) {
+    let mut command: Option<SequencerCommand> = None;
+    let mut confirm: Option<Option<f64>> = None;
+    let (resume_tip, pause_tip, cancel_tip) = if run.continuous {
+        (
+            tr!("Continue with the next pass."),
+            tr!("Pause at the end of the current pass (nothing is recorded while paused)."),
+            tr!(
+                "End the run now; the revolutions captured stay on disk, and resuming sweeps the interrupted pass again. (Ctrl+Enter)"
+            ),
+        )
+    } else {
+        (
+            tr!("Continue with the next stop."),
+            tr!("Pause before the next move."),
+            tr!("End the run after the current move; captured stops stay on disk. (Ctrl+Enter)"),
+        )
+    };
+    ui.horizontal(|ui| {
+        if run.paused {
+            if ui.button(tr!("Resume")).on_hover_text(resume_tip).clicked() {
+                command = Some(SequencerCommand::Resume);
+            }
+        } else if ui.button(tr!("Pause")).on_hover_text(pause_tip).clicked() {
+            command = Some(SequencerCommand::Pause);
+        }
+        if ui.button(tr!("Cancel")).on_hover_text(cancel_tip).clicked() {
+            command = Some(SequencerCommand::Cancel);
+        }
+        if ui
+            .button(tr!("Stop now"))
+            .on_hover_text(tr!("Feed-hold the rail at once, then end the run."))
+            .clicked()
+        {
+            command = Some(SequencerCommand::StopNow);
+        }
+    });
+    if let Some(p) = run.progress {
+        let frac = if p.total > 0 {
+            p.done as f32 / p.total as f32
+        } else {
+            0.0
+        };
+        let phase =
+            if run.paused && run.continuous && p.phase != crate::device::sequencer::Phase::Paused {
+                tr!("pausing at the end of the pass")
+            } else {
+                super::words::phase(p.phase)
+            };
+        let eta = p.eta_s.map_or_else(
+            || tr!("ETA after the first {}", run.unit()),
+            |s| tr!("ETA {}", widgets::duration(s / run.clock_speed)),
+        );
+        let current = p.current.map_or(p.done, |c| c + 1).min(p.total);
+        let revolutions = if run.continuous {
+            tr!(" · {} revolutions captured", run.stops_in_file)
+        } else {
+            String::new()
+        };
+        ui.add(egui::ProgressBar::new(frac).text(tr!(
+            "{} {current} of {}{revolutions} · {phase} · {eta}",
+            run.unit(),
+            p.total
+        )));
+    }
+    ui.label(tr!(
+        "saving every {} to {}",
+        if run.continuous {
+            tr!("revolution")
+        } else {
+            tr!("stop")
+        },
+        run.out.display()
+    ));
+    if let Some(target) = run.prompt_mm {
+        egui::Frame::group(ui.style()).show(ui, |ui| {
+            ui.label(tr!("Move the carriage to {target:.2} mm, then confirm."));
+            ui.horizontal(|ui| {
+                widgets::text(
+                    ui,
+                    tr!("actual position (mm, empty = at target)"),
+                    prompt_input,
+                    80.0,
+                    tr!("Type where the carriage really is if it is not exactly at the target."),
+                );
+                if ui.button(tr!("Confirm position")).clicked() {
+                    let typed = prompt_input.trim();
+                    confirm = Some(if typed.is_empty() {
+                        None
+                    } else {
+                        typed.parse::<f64>().ok()
+                    });
+                    prompt_input.clear();
+                }
+            });
+        });
+    }
+    if let Some(c) = command {
+        actions.push(Action::Capture(c));
+    }
+    if let Some(c) = confirm {
+        actions.push(Action::Capture(SequencerCommand::ConfirmRail(c)));
     }
 }
 

@@ -688,14 +688,15 @@ fn prediction_item(f: &RigFacts<'_>) -> Item {
 /// The mark and colour of a state.
 fn mark(state: ItemState, ui: &Ui) -> (&'static str, Color32) {
     match state {
-        ItemState::Done => ("✔", Color32::from_rgb(60, 170, 80)),
+        ItemState::Done => ("✓", Color32::from_rgb(60, 170, 80)),
         ItemState::Waiting => ("…", ui.visuals().weak_text_color()),
-        ItemState::Problem => ("✖", ui.visuals().error_fg_color),
+        ItemState::Problem => ("×", ui.visuals().error_fg_color),
     }
 }
 
-/// Draws a list of items: a mark, the title and figures, and what to do below.
-pub fn checklist_ui(ui: &mut Ui, items: &[Item]) {
+/// Draws a list of items: a mark, the title and figures, what to do below them, and under
+/// that whatever `fix` draws for the item (the buttons that do it).
+pub fn checklist_ui(ui: &mut Ui, items: &[Item], mut fix: impl FnMut(&mut Ui, &Item)) {
     for i in items {
         let (m, color) = mark(i.state, ui);
         ui.horizontal_wrapped(|ui| {
@@ -703,11 +704,12 @@ pub fn checklist_ui(ui: &mut Ui, items: &[Item]) {
             ui.label(RichText::new(&i.title).strong());
             ui.label(&i.figures);
         });
-        if let Some(t) = &i.todo {
-            ui.indent(("checklist-todo", i.kind as u8), |ui| {
+        ui.indent(("checklist-todo", i.kind as u8), |ui| {
+            if let Some(t) = &i.todo {
                 ui.label(RichText::new(t).color(color));
-            });
-        }
+            }
+            fix(ui, i);
+        });
     }
 }
 

@@ -91,33 +91,15 @@ impl Panel for ConnectPanel {
         }
         ui.add_space(8.0);
         ui.horizontal(|ui| {
-            match ctx.rig.phase {
-                RigPhase::Disconnected => {
-                    if ui
-                        .button(tr!("Connect devices"))
-                        .on_hover_text(tr!("Open the ports and start reading the lidar and the rail."))
-                        .clicked()
-                    {
-                        actions.push(Action::Connect);
-                    }
-                }
-                RigPhase::Connecting => {
-                    ui.spinner();
-                    ui.label(tr!("connecting…"));
-                }
-                RigPhase::Connected | RigPhase::Capturing => {
-                    if ui
-                        .button(tr!("Disconnect"))
-                        .on_hover_text(tr!("Stop reading the devices (a running capture is cancelled; its stops are on disk)."))
-                        .clicked()
-                    {
-                        actions.push(Action::Disconnect);
-                    }
-                }
-            }
+            connection_ui(ui, ctx, actions);
             if ui
-                .add_enabled(!self.ports_job.is_running(), egui::Button::new(tr!("Refresh ports")))
-                .on_hover_text(tr!("List the serial ports again (after plugging a device in)."))
+                .add_enabled(
+                    !self.ports_job.is_running(),
+                    egui::Button::new(tr!("Refresh ports")),
+                )
+                .on_hover_text(tr!(
+                    "List the serial ports again (after plugging a device in)."
+                ))
                 .clicked()
             {
                 self.refresh(ctx, actions);
@@ -138,6 +120,37 @@ impl Panel for ConnectPanel {
                 ui.label(crate::device::ports::format_listing(p));
             }
         });
+    }
+}
+
+/// Connect, or the connection under way, or Disconnect: by where the devices are. Shared by
+/// the Connect panel and the Guide.
+pub fn connection_ui(ui: &mut Ui, ctx: &PanelCtx<'_>, actions: &mut Vec<Action>) {
+    match ctx.rig.phase {
+        RigPhase::Disconnected => {
+            if ui
+                .button(tr!("Connect devices"))
+                .on_hover_text(tr!(
+                    "Open the ports and start reading the lidar and the rail."
+                ))
+                .clicked()
+            {
+                actions.push(Action::Connect);
+            }
+        }
+        RigPhase::Connecting => {
+            ui.spinner();
+            ui.label(tr!("connecting…"));
+        }
+        RigPhase::Connected | RigPhase::Capturing => {
+            if ui
+                .button(tr!("Disconnect"))
+                .on_hover_text(tr!("Stop reading the devices (a running capture is cancelled; its stops are on disk)."))
+                .clicked()
+            {
+                actions.push(Action::Disconnect);
+            }
+        }
     }
 }
 

@@ -15,6 +15,7 @@ pub mod document;
 pub mod files_panel;
 pub mod fonts;
 pub mod framing;
+pub mod guide;
 pub mod jobs;
 pub mod live;
 pub mod live_feed;

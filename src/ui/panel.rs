@@ -86,6 +86,14 @@ pub enum Action {
     Capture(SequencerCommand),
     /// Send a command to the rail (jog, go to, home, stop) when connected.
     Rail(RailCommand),
+    /// Put the ball's distance and its equator's rail position (read off the live ball)
+    /// into the Capture panel's planner.
+    SetPlannerInputs {
+        /// In-plane range from the lidar to the ball's centre, mm.
+        distance_mm: f64,
+        /// The rail position of the ball's equator, mm.
+        equator_mm: f64,
+    },
     /// Validate the best solution of the open session.
     ValidateSolution,
     /// Read the calibration to validate from a file.

@@ -26,6 +26,8 @@ use crate::solver::sweep_planner::{self, SweepPrediction, SweepSuggestion};
 /// plan --sweep`'s default; GRBL's `$12x` on a real rail): ramps are a small part of a
 /// sweep, so the prediction barely depends on it.
 pub const SWEEP_RAMP_MM_S2: f64 = 500.0;
+/// The target cone until the operator sets one, degrees.
+pub const DEFAULT_TARGET_DEG: f64 = 0.1;
 /// Rail status reports per second during a sweep (the sequencer polls GRBL at 20 Hz).
 const SWEEP_REPORT_HZ: f64 = 20.0;
 
@@ -52,21 +54,55 @@ pub struct Planner {
     sweep_suggest_job: JobSlot<Result<SweepSuggestion, String>>,
 }
 
+/// The rig the planner predicts for: the settings' ball and noise, the ball `distance_mm`
+/// from the lidar with its equator at rail position `equator_mm`, over the rail's travel
+/// (the plan's span when the rail's limits are not known).
+#[must_use]
+pub fn plan_spec(ctx: &PanelCtx<'_>, s: &Settings, distance_mm: f64, equator_mm: f64) -> PlanSpec {
+    let (lo, hi) = match ctx.rig.limits {
+        Some(l) => (l.min_mm, l.max_mm),
+        None => (
+            s.plan_start_mm.min(s.plan_end_mm),
+            s.plan_start_mm.max(s.plan_end_mm),
+        ),
+    };
+    let mut spec = PlanSpec::new(s.sphere_radius_mm, distance_mm, lo, hi);
+    spec.equator_rail_mm = Some(equator_mm);
+    spec.noise.sigma_mm = s.noise_mm.max(1e-3);
+    spec.free_radius = s.free_radius;
+    spec
+}
+
+/// The settings' stop-and-go plan as the planner counts it.
+///
+/// # Errors
+/// Why the settings give no plan (the message of [`Settings::plan`]).
+pub fn stop_plan(s: &Settings) -> Result<Plan, String> {
+    s.plan().map(|p| Plan {
+        first_rail_mm: p.stops_mm.first().copied().unwrap_or(0.0),
+        last_rail_mm: p.stops_mm.last().copied().unwrap_or(0.0),
+        stops: p.stops_mm.len(),
+        revolutions_per_stop: p.revolutions_per_stop,
+    })
+}
+
 impl Planner {
     fn plan_spec(&self, ctx: &PanelCtx<'_>, s: &Settings) -> PlanSpec {
-        let p = self;
-        let (lo, hi) = match ctx.rig.limits {
-            Some(l) => (l.min_mm, l.max_mm),
-            None => (
-                s.plan_start_mm.min(s.plan_end_mm),
-                s.plan_start_mm.max(s.plan_end_mm),
-            ),
-        };
-        let mut spec = PlanSpec::new(s.sphere_radius_mm, p.distance_mm, lo, hi);
-        spec.equator_rail_mm = Some(p.equator_mm);
-        spec.noise.sigma_mm = s.noise_mm.max(1e-3);
-        spec.free_radius = s.free_radius;
-        spec
+        plan_spec(ctx, s, self.distance_mm, self.equator_mm)
+    }
+
+    /// Takes the ball's distance and its equator's rail position (read off the live ball),
+    /// forgetting the predictions made for the old ones.
+    pub fn set_inputs(&mut self, distance_mm: f64, equator_mm: f64) {
+        if self.target_deg <= 0.0 {
+            self.target_deg = DEFAULT_TARGET_DEG;
+        }
+        self.distance_mm = distance_mm;
+        self.equator_mm = equator_mm;
+        self.prediction = None;
+        self.suggestion = None;
+        self.sweep_prediction = None;
+        self.sweep_suggestion = None;
     }
 
     /// The simulated rig and sweep the sweep planner predicts (module docs).
@@ -136,7 +172,7 @@ impl Planner {
         if self.target_deg > 0.0 {
             return;
         }
-        self.target_deg = 0.1;
+        self.target_deg = DEFAULT_TARGET_DEG;
         self.distance_mm = 600.0;
         self.equator_mm = 0.5 * (s.plan_start_mm + s.plan_end_mm);
         if let (Some(run), Some(doc)) = (ctx.analysis.best(), ctx.doc) {
@@ -154,13 +190,8 @@ impl Planner {
     /// Predicts the cone of v for the settings' plan on a worker thread.
     fn start_predict(&mut self, ctx: &PanelCtx<'_>, s: &Settings, actions: &mut Vec<Action>) {
         let spec = self.plan_spec(ctx, s);
-        let plan = match s.plan() {
-            Ok(p) => Plan {
-                first_rail_mm: p.stops_mm.first().copied().unwrap_or(0.0),
-                last_rail_mm: p.stops_mm.last().copied().unwrap_or(0.0),
-                stops: p.stops_mm.len(),
-                revolutions_per_stop: p.revolutions_per_stop,
-            },
+        let plan = match stop_plan(s) {
+            Ok(p) => p,
             Err(e) => {
                 self.prediction = Some(Err(e));
                 return;

@@ -9,6 +9,7 @@ use egui::Ui;
 use super::capture::CapturePanel;
 use super::connect::ConnectPanel;
 use super::files_panel::FilesPanel;
+use super::guide::GuidePanel;
 use super::live::LiveScan;
 use super::panel::{Action, Event, Panel, PanelCtx, PanelId};
 use super::scene::SceneView;
@@ -20,6 +21,7 @@ use super::validate::ValidatePanel;
 #[must_use]
 pub fn all() -> Vec<Box<dyn Panel>> {
     vec![
+        Box::new(GuidePanel::default()),
         Box::new(ConnectPanel::default()),
         Box::new(LiveScan::default()),
         Box::new(CapturePanel::default()),
@@ -143,7 +145,7 @@ mod tests {
         assert_eq!(ids.len(), all().len());
         let unique: HashSet<PanelId> = ids.iter().copied().collect();
         assert_eq!(unique.len(), ids.len(), "{ids:?}");
-        assert_eq!(panels.shown(), Some(ConnectPanel::ID), "the first is shown");
+        assert_eq!(panels.shown(), Some(GuidePanel::ID), "the first is shown");
         for &id in &ids {
             assert!(panels.show(id));
             assert_eq!(panels.shown(), Some(id));

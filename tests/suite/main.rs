@@ -48,5 +48,6 @@ mod sphere_find_samples;
 mod sphere_find_sim;
 mod ui_chinese;
 mod ui_framing;
+mod ui_guide;
 mod ui_settings_paths;
 mod ui_workbench;

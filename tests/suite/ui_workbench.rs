@@ -25,7 +25,7 @@ use railcal::ui::solve::SolvePanel;
 use railcal::ui::stops::StopsPanel;
 use railcal::ui::validate::ValidatePanel;
 
-use crate::common::ui::{click_tab, harness, step_until};
+use crate::common::ui::{button_enabled, click_tab, harness, step_until};
 
 fn fast_sim_settings(dir: &Path) -> Settings {
     Settings {
@@ -507,12 +507,6 @@ fn dragging_in_the_live_scan_sets_the_region_of_interest() {
     assert!(h.state().live.roi.is_none());
 }
 
-/// Whether the button labelled `label` can be clicked.
-fn button_enabled(h: &Harness<'_, Workbench>, label: &str) -> bool {
-    use egui_kittest::kittest::NodeT;
-    !h.get_by_label(label).accesskit_node().is_disabled()
-}
-
 #[test]
 fn a_worker_that_panics_shows_its_error_and_gives_its_button_back() {
     let dir = tempfile::tempdir().unwrap();
@@ -933,6 +927,7 @@ fn the_rplidar_scan_mode_setting_reaches_the_rig_choice() {
     settings.lidar = LidarKind::Rplidar;
     let mut h = harness(settings);
     h.run_steps(2);
+    click_tab(&mut h, railcal::ui::connect::ConnectPanel::ID);
     assert!(h.query_by_label("scan mode").is_some());
     h.state_mut().settings.lidar = LidarKind::Ldrobot;
     h.run_steps(2);

@@ -34,6 +34,12 @@ pub fn step_until(h: &mut Harness<'_, Workbench>, what: &str, done: impl Fn(&Wor
     h.step();
 }
 
+/// Whether the button labelled `label` can be clicked.
+pub fn button_enabled(h: &Harness<'_, Workbench>, label: &str) -> bool {
+    use egui_kittest::kittest::NodeT;
+    !h.get_by_label(label).accesskit_node().is_disabled()
+}
+
 /// Clicks the tab of panel `id` and checks it is shown.
 pub fn click_tab(h: &mut Harness<'_, Workbench>, id: PanelId) {
     let title = h.state().panels.title(id).expect("a registered panel");
