@@ -38,6 +38,12 @@ use crate::device::rail_driver::RailCommand;
 use crate::device::sequencer::CapturePlan;
 use crate::solver::planner::{self, PlanPrediction};
 
+/// A prediction whose ball distance or equator candidates have since moved by more than
+/// this is made again, mm: a step of the default plan (5 mm) moves a stop across the ball's
+/// edge, less than that barely changes which stops see the ball. The track changes only
+/// when the rail has stood at a new position, so this never re-predicts on noise alone.
+pub const PREDICTION_STALE_MM: f64 = 5.0;
+
 /// The planner's prediction for one plan and the inputs it was made with.
 #[derive(Debug, Clone)]
 pub struct Prediction {
@@ -102,12 +108,22 @@ impl GuidePanel {
         self.still = Some((rail_mm, since, recorded || record));
     }
 
-    /// The prediction, if it is for `plan` and for as many equator candidates as are known
-    /// now (a settled side makes the worse-of-two prediction stale).
-    fn current_prediction(&self, plan: &CapturePlan, candidates: usize) -> Option<&Prediction> {
-        self.prediction
-            .as_ref()
-            .filter(|p| p.plan == *plan && p.candidates_mm.len() == candidates)
+    /// The prediction, if it is for `plan` and for the ball as the track sees it now: as
+    /// many equator candidates (a settled side makes the worse-of-two prediction stale),
+    /// each and the ball's distance within [`PREDICTION_STALE_MM`].
+    fn current_prediction(&self, plan: &CapturePlan, radius_mm: f64) -> Option<&Prediction> {
+        let inputs = planner_inputs(&self.track, radius_mm)?;
+        let candidates = inputs.equator.candidates_mm();
+        let near = |a: f64, b: f64| (a - b).abs() <= PREDICTION_STALE_MM;
+        self.prediction.as_ref().filter(|p| {
+            p.plan == *plan
+                && near(p.distance_mm, inputs.distance_mm)
+                && p.candidates_mm.len() == candidates.len()
+                && p.candidates_mm
+                    .iter()
+                    .zip(&candidates)
+                    .all(|(a, b)| near(*a, *b))
+        })
     }
 
     /// Starts the prediction of `plan` for the live ball (every equator candidate).
@@ -270,14 +286,11 @@ impl Panel for GuidePanel {
         let Ok(plan) = ctx.settings.plan() else {
             return;
         };
-        let candidates = self
-            .track
-            .equator(ctx.settings.sphere_radius_mm)
-            .candidates_mm()
-            .len();
-        if candidates > 0
+        let radius_mm = ctx.settings.sphere_radius_mm;
+        let known = !self.track.equator(radius_mm).candidates_mm().is_empty();
+        if known
             && !self.predict_job.is_running()
-            && self.current_prediction(&plan, candidates).is_none()
+            && self.current_prediction(&plan, radius_mm).is_none()
         {
             self.start_predict(ctx, &plan, actions);
         }
@@ -323,11 +336,10 @@ impl GuidePanel {
     ) -> bool {
         let radius_mm = ctx.settings.sphere_radius_mm;
         let plan = ctx.settings.plan();
-        let candidates = self.track.equator(radius_mm).candidates_mm().len();
         let prediction = plan
             .as_ref()
             .ok()
-            .and_then(|p| self.current_prediction(p, candidates));
+            .and_then(|p| self.current_prediction(p, radius_mm));
         let capturing = ctx.rig.phase == RigPhase::Capturing;
         let facts = RigFacts {
             lidar: ctx.rig.lidar_health.as_ref(),
@@ -562,6 +574,14 @@ fn review_step(ui: &mut Ui, ctx: &PanelCtx<'_>, actions: &mut Vec<Action>) {
         });
         return;
     }
+    if ctx.work.diagnosing {
+        // The verdict waits for them: without them the review could only say "ok".
+        ui.horizontal(|ui| {
+            ui.spinner();
+            ui.label(tr!("running the diagnostics…"));
+        });
+        return;
+    }
     let included = doc.included.iter().filter(|i| **i).count();
     let r = review(
         ctx.analysis,
@@ -569,12 +589,6 @@ fn review_step(ui: &mut Ui, ctx: &PanelCtx<'_>, actions: &mut Vec<Action>) {
         (included, doc.included.len()),
         ctx.settings.noise_mm,
     );
-    if ctx.work.diagnosing {
-        ui.horizontal(|ui| {
-            ui.spinner();
-            ui.label(tr!("running the diagnostics…"));
-        });
-    }
     if let Some(e) = &ctx.analysis.diagnostics_error {
         ui.colored_label(
             ui.visuals().error_fg_color,
