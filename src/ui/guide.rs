@@ -627,6 +627,33 @@ mod tests {
     }
 
     #[test]
+    fn while_the_side_is_open_the_worse_of_the_two_equators_is_predicted() {
+        let stops = planner::Plan {
+            first_rail_mm: 0.0,
+            last_rail_mm: 170.0,
+            stops: 35,
+            revolutions_per_stop: 1,
+        };
+        let spec = |e: f64| {
+            let mut s = planner::PlanSpec::new(114.0, 600.0, -200.0, 400.0);
+            s.equator_rail_mm = Some(e);
+            (s, e)
+        };
+        // The plan spans the ball around 85 mm; around −85 mm only its first stops cut it.
+        let (inside, _) = worst_prediction(&[spec(85.0)], &stops).unwrap();
+        let (worse, e) = worst_prediction(&[spec(85.0), spec(-85.0)], &stops).unwrap();
+        assert_eq!(e, -85.0);
+        assert!(
+            worse.direction_sigma_deg > inside.direction_sigma_deg,
+            "{} > {}?",
+            worse.direction_sigma_deg,
+            inside.direction_sigma_deg
+        );
+        assert!(worse.stops_seeing_ball < inside.stops_seeing_ball);
+        assert!(worst_prediction(&[], &stops).is_err());
+    }
+
+    #[test]
     fn the_next_position_heads_for_the_plan_and_stays_inside_the_travel() {
         let l = TravelLimits::new(0.0, 200.0).ok();
         assert_eq!(next_position_mm(0.0, 85.0, 100.0, l), 25.0);
