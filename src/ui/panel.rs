@@ -14,6 +14,7 @@ use egui::Ui;
 
 use super::document::{Analysis, Document};
 use super::jobs::Spawner;
+use super::live_feed::LiveFeed;
 use super::rig_state::CaptureStatus;
 use super::settings::Settings;
 use super::status::{Level, StatusEntry};
@@ -85,6 +86,14 @@ pub enum Action {
     Capture(SequencerCommand),
     /// Send a command to the rail (jog, go to, home, stop) when connected.
     Rail(RailCommand),
+    /// Put the ball's distance and its equator's rail position (read off the live ball)
+    /// into the Capture panel's planner.
+    SetPlannerInputs {
+        /// In-plane range from the lidar to the ball's centre, mm.
+        distance_mm: f64,
+        /// The rail position of the ball's equator, mm.
+        equator_mm: f64,
+    },
     /// Validate the best solution of the open session.
     ValidateSolution,
     /// Read the calibration to validate from a file.
@@ -188,6 +197,8 @@ pub struct PanelCtx<'a> {
     pub recent_checked_s: Option<f64>,
     /// The devices.
     pub rig: RigView,
+    /// What the lidar sends, and the ball found in it.
+    pub live: &'a LiveFeed,
     /// The background work running.
     pub work: Work,
     /// Error curves of the solve in progress, per method.
