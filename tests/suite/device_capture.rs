@@ -16,6 +16,11 @@ use railcal::files;
 use railcal::model::RailToward;
 
 const SPEED: f64 = 50.0;
+/// The clock of the test whose accuracy depends on the settle guard seeing the sway as it
+/// was: at 50x a 20 ms pause of a loaded machine's scheduler is a second of rig time, and a
+/// sway can pass unseen between two revolutions (it failed at 3.5σ with other builds
+/// running); at 10x the same pause is 0.2 s.
+const SETTLE_SPEED: f64 = 10.0;
 
 fn rig(clock: Clock, seed: u64) -> (LidarHandle, RailHandle, SimRigControl, SimRigConfig) {
     let cfg = SimRigConfig {
@@ -86,7 +91,7 @@ fn solve(path: &Path) -> railcal::model::Calibration {
 fn sim_capture_end_to_end_recovers_true_direction() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("s.json");
-    let clock = Clock::scaled(SPEED);
+    let clock = Clock::scaled(SETTLE_SPEED);
     let (lidar, rail, _control, rig_cfg) = rig(clock, 7);
     let mut plan = CapturePlan::from_range(0.0, 170.0, 10.0).unwrap();
     plan.revolutions_per_stop = 2;
