@@ -61,6 +61,10 @@ pub const FORGIVEN_CHECKSUM_FAILURES: u64 = 1;
 /// Rail positions closer than this are one position, mm: a standing rail's reports move by
 /// the controller's resolution (GRBL reports 0.001 mm).
 pub const SAME_POSITION_MM: f64 = 0.05;
+/// An equator pinned within this (2σ of the fit) is found even when the newest slice is too
+/// near it to tell its two sides apart, mm: the planner's cone barely moves over a few mm of
+/// equator, and the Guide predicts again only when the equator moves further (5 mm).
+pub const SIDE_IRRELEVANT_MM: f64 = 5.0;
 /// Slices kept by a [`BallTrack`] (the newest; one per rail position).
 pub const MAX_SLICES: usize = 64;
 
@@ -237,8 +241,10 @@ pub fn equator_from_slices(slices: &[BallSlice], radius_mm: f64) -> Equator {
     };
     match fit_equator_mm(slices) {
         // The candidates are 2d apart: the fit picks one when it is within 2σ of one and
-        // further than that from the other.
-        Some((e, sigma)) if 2.0 * sigma < offset_mm => Equator::Found {
+        // further than that from the other. With the newest slice at the equator (d near
+        // 0) the two candidates are one place, and a fit pinned within
+        // [`SIDE_IRRELEVANT_MM`] is found whatever side it is on.
+        Some((e, sigma)) if 2.0 * sigma < offset_mm.max(SIDE_IRRELEVANT_MM) => Equator::Found {
             rail_mm: e,
             sigma_mm: sigma,
             positions: slices.len(),
@@ -492,6 +498,15 @@ fn ball_item(f: &RigFacts<'_>) -> Item {
                 s.circle.radius_mm,
                 f.radius_mm
             ),
+        ),
+        (None, true) => with_todo(
+            item(
+                ItemKind::Ball,
+                ItemState::Waiting,
+                title,
+                tr!("the ball is in view; its slice is kept once the rail stands still at a known position").into(),
+            ),
+            tr!("Let the rail stand still. A manual rail reports no position until its first stop is confirmed: start the capture anyway."),
         ),
         _ => {
             let state = if f.lidar.is_some_and(|h| h.revolutions_per_s > 0.0) {
@@ -784,6 +799,29 @@ mod tests {
             track(150.0, &[100.0, 120.0]).equator(R),
             Equator::EitherSide { .. }
         ));
+    }
+
+    #[test]
+    fn the_equator_is_found_when_the_newest_slice_is_on_it() {
+        // The newest slice at the equator: its two candidates coincide, and the fit of the
+        // three positions pins the equator exactly.
+        let t = track(100.0, &[60.0, 80.0, 100.0]);
+        let Equator::Found { rail_mm, .. } = t.equator(R) else {
+            panic!("{:?}", t.equator(R));
+        };
+        assert!((rail_mm - 100.0).abs() < 1e-9, "{rail_mm}");
+        // A fit that does not pin it within SIDE_IRRELEVANT_MM stays open.
+        let mut t = BallTrack::default();
+        for (k, noise) in [3.0, -3.0, 3.0].iter().enumerate() {
+            let mut s = slice(100.0, 99.0 + 0.5 * k as f64);
+            s.circle.radius_mm += noise;
+            t.push(s);
+        }
+        assert!(
+            matches!(t.equator(R), Equator::EitherSide { .. }),
+            "{:?}",
+            t.equator(R)
+        );
     }
 
     #[test]

@@ -149,6 +149,9 @@ impl Analysis {
         self.joint = None;
         self.paper = None;
         self.solve_error = None;
+        // The diagnostics judged the solution being dropped: never show them beside another.
+        self.diagnostics = None;
+        self.diagnostics_error = None;
     }
 }
 

@@ -36,7 +36,7 @@ use super::status::Level;
 use crate::device::rail::RailState;
 use crate::device::rail_driver::RailCommand;
 use crate::device::sequencer::CapturePlan;
-use crate::solver::planner::{self, PlanPrediction};
+use crate::solver::planner::{self, PlanPrediction, PlanSpec};
 
 /// A prediction whose ball distance or equator candidates have since moved by more than
 /// this is made again, mm: a step of the default plan (5 mm) moves a stop across the ball's
@@ -53,6 +53,9 @@ pub struct Prediction {
     pub distance_mm: f64,
     /// The equator positions predicted for (two while the side is not settled), mm.
     pub candidates_mm: Vec<f64>,
+    /// Everything else it depends on: the planner's spec with the ball's distance and
+    /// equator left out (radius, noise, free radius, travel), see [`rig_key`].
+    pub rig_key: PlanSpec,
     /// The worst of their predictions and the equator it was for, or why there is none.
     pub result: Result<(PlanPrediction, f64), String>,
 }
@@ -73,8 +76,8 @@ pub struct GuidePanel {
     /// The rail standing still: its position, the revolution count when it was first seen
     /// there, and whether this standing's slice is recorded.
     still: Option<(f64, u64, bool)>,
-    /// The prediction being made: the plan, the distance and the candidates it is for.
-    predicting: Option<(CapturePlan, f64, Vec<f64>)>,
+    /// The prediction being made: what it is for, its result still to come.
+    predicting: Option<Prediction>,
     predict_job: JobSlot<Result<(PlanPrediction, f64), String>>,
 }
 
@@ -111,12 +114,14 @@ impl GuidePanel {
     /// The prediction, if it is for `plan` and for the ball as the track sees it now: as
     /// many equator candidates (a settled side makes the worse-of-two prediction stale),
     /// each and the ball's distance within [`PREDICTION_STALE_MM`].
-    fn current_prediction(&self, plan: &CapturePlan, radius_mm: f64) -> Option<&Prediction> {
-        let inputs = planner_inputs(&self.track, radius_mm)?;
+    fn current_prediction(&self, ctx: &PanelCtx<'_>, plan: &CapturePlan) -> Option<&Prediction> {
+        let inputs = planner_inputs(&self.track, ctx.settings.sphere_radius_mm)?;
         let candidates = inputs.equator.candidates_mm();
         let near = |a: f64, b: f64| (a - b).abs() <= PREDICTION_STALE_MM;
+        let key = rig_key(ctx);
         self.prediction.as_ref().filter(|p| {
             p.plan == *plan
+                && p.rig_key == key
                 && near(p.distance_mm, inputs.distance_mm)
                 && p.candidates_mm.len() == candidates.len()
                 && p.candidates_mm
@@ -139,6 +144,7 @@ impl GuidePanel {
             plan: plan.clone(),
             distance_mm: inputs.distance_mm,
             candidates_mm: candidates.clone(),
+            rig_key: rig_key(ctx),
             result,
         };
         if ctx.settings.capture_mode == CaptureMode::Sweep {
@@ -168,24 +174,32 @@ impl GuidePanel {
                 worst_prediction(&specs, &stops)
             });
         match job {
-            Ok(_) => self.predicting = Some((plan.clone(), inputs.distance_mm, candidates)),
-            Err(e) => actions.push(Action::Say(Level::Error, e)),
+            Ok(_) => self.predicting = Some(record(Err(String::new()))),
+            // Kept as the prediction, so that the next frame does not try (and say) it again.
+            Err(e) => {
+                actions.push(Action::Say(Level::Error, e.clone()));
+                self.prediction = Some(record(Err(e)));
+            }
         }
     }
 
     /// Takes in the prediction when it is made.
     fn poll_prediction(&mut self) {
         if let Some(r) = self.predict_job.poll()
-            && let Some((plan, distance_mm, candidates_mm)) = self.predicting.take()
+            && let Some(made) = self.predicting.take()
         {
             self.prediction = Some(Prediction {
-                plan,
-                distance_mm,
-                candidates_mm,
                 result: r.and_then(|r| r),
+                ..made
             });
         }
     }
+}
+
+/// What a prediction depends on besides the plan and the live ball: the planner's spec
+/// with the ball's distance and equator left out.
+fn rig_key(ctx: &PanelCtx<'_>) -> PlanSpec {
+    super::planning::plan_spec(ctx, ctx.settings, 0.0, 0.0)
 }
 
 /// What the buttons under the items asked of the panel itself.
@@ -288,9 +302,7 @@ impl Panel for GuidePanel {
         };
         let radius_mm = ctx.settings.sphere_radius_mm;
         let known = !self.track.equator(radius_mm).candidates_mm().is_empty();
-        if known
-            && !self.predict_job.is_running()
-            && self.current_prediction(&plan, radius_mm).is_none()
+        if known && !self.predict_job.is_running() && self.current_prediction(ctx, &plan).is_none()
         {
             self.start_predict(ctx, &plan, actions);
         }
@@ -339,7 +351,7 @@ impl GuidePanel {
         let prediction = plan
             .as_ref()
             .ok()
-            .and_then(|p| self.current_prediction(p, radius_mm));
+            .and_then(|p| self.current_prediction(ctx, p));
         let capturing = ctx.rig.phase == RigPhase::Capturing;
         let facts = RigFacts {
             lidar: ctx.rig.lidar_health.as_ref(),
@@ -574,8 +586,12 @@ fn review_step(ui: &mut Ui, ctx: &PanelCtx<'_>, actions: &mut Vec<Action>) {
         });
         return;
     }
-    if ctx.work.diagnosing {
-        // The verdict waits for them: without them the review could only say "ok".
+    let a = ctx.analysis;
+    let diagnostics_due =
+        a.joint.is_some() && a.diagnostics.is_none() && a.diagnostics_error.is_none();
+    if ctx.work.diagnosing || diagnostics_due {
+        // The verdict waits for them (a joint solution always gets them; they may start a
+        // frame or two late while a file is written): without them it is "not checked".
         ui.horizontal(|ui| {
             ui.spinner();
             ui.label(tr!("running the diagnostics…"));

@@ -177,7 +177,8 @@ impl Panel for LiveScan {
         let circle = feed.circle.clone();
         let roi = feed.roi;
         let history: Vec<Arc<Revolution>> = feed.history.iter().cloned().collect();
-        let set_bounds = self.bounds_to_set(feed, ctx.radius_mm());
+        // The radius the live ball is searched with (the settings'), not an open session's.
+        let set_bounds = self.bounds_to_set(feed, ctx.settings.sphere_radius_mm);
         let response = Plot::new("live-scan")
             .data_aspect(1.0)
             .legend(Legend::default())

@@ -20,8 +20,10 @@ use crate::solver::diagnostics::{Check, Diagnostics, Verdict};
 /// The review of one solve.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Review {
-    /// The overall verdict: the worst check's, `Fail` when there is no result.
-    pub verdict: Verdict,
+    /// The overall verdict: the worst check's, `Fail` when there is no result, `None` when
+    /// there is a result but no diagnostics of it (a paper-method solution, or they failed
+    /// or have not run): a result nothing has checked is not "ok".
+    pub verdict: Option<Verdict>,
     /// The result in a few lines (v and its cone, E, stops used, the solver's stop), or why
     /// there is none.
     pub result: Vec<String>,
@@ -155,7 +157,7 @@ pub fn review(
             ),
         };
         return Review {
-            verdict: Verdict::Fail,
+            verdict: Some(Verdict::Fail),
             result: vec![why],
             warnings: Vec::new(),
             checks: Vec::new(),
@@ -173,7 +175,7 @@ pub fn review(
         }
     }
     Review {
-        verdict: diagnostics.map_or(Verdict::Ok, Diagnostics::worst),
+        verdict: diagnostics.map(Diagnostics::worst),
         result: result_lines(run, included, total),
         warnings: support_warnings(run, analysis.detection.as_ref(), noise_mm),
         checks,
@@ -190,11 +192,11 @@ pub fn review_ui(ui: &mut Ui, r: &Review, actions: &mut Vec<Action>) {
         Some(Verdict::Fail) => ui.visuals().error_fg_color,
         None => ui.visuals().weak_text_color(),
     };
-    ui.label(
-        RichText::new(tr!("Overall: {}", r.verdict.label()))
-            .strong()
-            .color(color(Some(r.verdict), ui)),
-    );
+    let overall = match r.verdict {
+        Some(v) => tr!("Overall: {}", v.label()),
+        None => tr!("Overall: not checked (no diagnostics of this result)").to_owned(),
+    };
+    ui.label(RichText::new(overall).strong().color(color(r.verdict, ui)));
     for l in &r.result {
         ui.label(l);
     }
@@ -269,7 +271,7 @@ mod tests {
     fn a_clean_session_reads_as_a_result_with_nothing_to_redo() {
         let (a, d) = analysed("paper-like");
         let r = review(&a, Some(&d), (35, 35), 0.8);
-        assert_eq!(r.verdict, d.worst());
+        assert_eq!(r.verdict, Some(d.worst()));
         assert!(r.result[0].starts_with("v = ("), "{}", r.result[0]);
         assert!(r.result[1].starts_with("E = "), "{}", r.result[1]);
         assert_eq!(r.checks.len(), d.summaries().len());
@@ -283,7 +285,16 @@ mod tests {
         let doubtful = r.checks.iter().filter(|c| c.redo.is_some()).count();
         assert_eq!(r.redo.is_empty(), doubtful == 0, "{:?}", r.redo);
         assert!(r.redo.len() <= doubtful);
-        assert_ne!(r.verdict, Verdict::Fail, "{:?}", r.checks);
+        assert_ne!(r.verdict, Some(Verdict::Fail), "{:?}", r.checks);
+    }
+
+    #[test]
+    fn a_result_without_diagnostics_is_not_checked_rather_than_ok() {
+        let (a, _) = analysed("paper-like");
+        let r = review(&a, None, (35, 35), 0.8);
+        assert_eq!(r.verdict, None);
+        assert!(r.checks.is_empty() && r.redo.is_empty());
+        assert!(r.result[0].starts_with("v = ("), "{}", r.result[0]);
     }
 
     #[test]
@@ -294,7 +305,7 @@ mod tests {
             Some(Verdict::Fail)
         );
         let r = review(&a, Some(&d), (35, 35), 0.8);
-        assert_eq!(r.verdict, Verdict::Fail);
+        assert_eq!(r.verdict, Some(Verdict::Fail));
         let line = r
             .checks
             .iter()
@@ -314,7 +325,7 @@ mod tests {
             ..Analysis::default()
         };
         let r = review(&a, None, (0, 10), 0.8);
-        assert_eq!(r.verdict, Verdict::Fail);
+        assert_eq!(r.verdict, Some(Verdict::Fail));
         assert!(r.result[0].contains("fewer than 3"));
         assert_eq!(r.redo.len(), 1);
         let none = review(&Analysis::default(), None, (0, 0), 0.8);

@@ -198,11 +198,13 @@ impl SceneView {
                 visible: true,
             });
             let c = r.solution.sphere_center_mm;
-            scene.ball_mm = Some((
-                [c.x as f32, c.y as f32, c.z as f32],
-                r.solution.sphere_radius_mm as f32,
-            ));
+            // The fitted centre is where the ball is in the cloud assembled with the fitted
+            // v; the naive cloud puts it elsewhere, so that one is framed whole.
             if !scene.naive {
+                scene.ball_mm = Some((
+                    [c.x as f32, c.y as f32, c.z as f32],
+                    r.solution.sphere_radius_mm as f32,
+                ));
                 scene.spheres.push(SphereOverlay {
                     center_mm: [c.x as f32, c.y as f32, c.z as f32],
                     radius_mm: r.solution.sphere_radius_mm as f32,

@@ -230,12 +230,16 @@ impl Workbench {
                 }
                 Err(e) => {
                     self.say(Level::Error, tr!("sphere not found: {e}"));
+                    // The solutions were of points this search no longer finds.
                     self.analysis.detection = None;
+                    self.analysis.clear_solutions();
                     self.analysis.find_error = Some(e);
                 }
             },
             Some(Err(e)) => {
                 self.say(Level::Error, e.clone());
+                self.analysis.detection = None;
+                self.analysis.clear_solutions();
                 self.analysis.find_error = Some(e);
             }
             Some(Ok(_)) | None => {}
