@@ -801,6 +801,26 @@ mod tests {
         ));
     }
 
+    /// Three slices of a ball with its equator at `e`, `step` mm apart from `first`, their
+    /// radii off by ±`noise` mm.
+    fn noisy_track(e: f64, first: f64, step: f64, noise: f64) -> BallTrack {
+        let mut t = BallTrack::default();
+        for (k, sign) in [1.0, -1.0, 1.0].iter().enumerate() {
+            let mut s = slice(e, first + step * k as f64);
+            s.circle.radius_mm += sign * noise;
+            t.push(s);
+        }
+        t
+    }
+
+    fn assert_open(t: &BallTrack) {
+        assert!(
+            matches!(t.equator(R), Equator::EitherSide { .. }),
+            "{:?}",
+            t.equator(R)
+        );
+    }
+
     #[test]
     fn the_equator_is_found_when_the_newest_slice_is_on_it() {
         // The newest slice at the equator: its two candidates coincide, and the fit of the
@@ -811,17 +831,7 @@ mod tests {
         };
         assert!((rail_mm - 100.0).abs() < 1e-9, "{rail_mm}");
         // A fit that does not pin it within SIDE_IRRELEVANT_MM stays open.
-        let mut t = BallTrack::default();
-        for (k, noise) in [3.0, -3.0, 3.0].iter().enumerate() {
-            let mut s = slice(100.0, 99.0 + 0.5 * k as f64);
-            s.circle.radius_mm += noise;
-            t.push(s);
-        }
-        assert!(
-            matches!(t.equator(R), Equator::EitherSide { .. }),
-            "{:?}",
-            t.equator(R)
-        );
+        assert_open(&noisy_track(100.0, 99.0, 0.5, 3.0));
     }
 
     #[test]
@@ -831,17 +841,7 @@ mod tests {
         assert_eq!(t.slices().len(), 1);
         // Three positions 0.2 mm apart, the slice radii off by ±0.5 mm: the fit cannot
         // tell the two candidates (100 mm apart) apart.
-        let mut t = BallTrack::default();
-        for (k, noise) in [0.5, -0.5, 0.5].iter().enumerate() {
-            let mut s = slice(150.0, 100.0 + 0.2 * k as f64);
-            s.circle.radius_mm += noise;
-            t.push(s);
-        }
-        assert!(
-            matches!(t.equator(R), Equator::EitherSide { .. }),
-            "{:?}",
-            t.equator(R)
-        );
+        assert_open(&noisy_track(150.0, 100.0, 0.2, 0.5));
     }
 
     #[test]
