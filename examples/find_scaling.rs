@@ -13,6 +13,9 @@
 //!   least 3 runs and 60 ms each (the scheduler's clock advances in ticks, so short runs
 //!   are pooled; other work's cache pressure still slows a batch, and the least is the one
 //!   it slowed least);
+//! - `peak heap`: the most the child's heap held during the first `solve` (a counting
+//!   allocator around the system's: the data the solve keeps, whatever pages of the
+//!   program's code it touches), against the file's size;
 //! - `peak`: the child's VmHWM (/proc/self/status) after the first `solve`, against the
 //!   file's size; `start` is its resident size before reading anything (the program), and
 //!   `(peak − start) / file` what reading and solving the session added, against its size.
@@ -24,14 +27,58 @@
 //! cargo run --release --example find_scaling -- --quick # 35 and 300 stops only
 //! ```
 
+use std::alloc::{GlobalAlloc, Layout, System};
 use std::path::{Path, PathBuf};
 use std::process::Command;
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 
 use railcal::cli::{Output, run};
 use railcal::files::{read_session, write_session};
 use railcal::pipeline::{self, CalibrateOptions};
 use railcal::sim::{densified, scenario, simulate};
+
+/// The system allocator, counting the bytes it holds now and at most (for `peak heap`).
+struct Counting;
+
+static HELD: AtomicUsize = AtomicUsize::new(0);
+static MOST_HELD: AtomicUsize = AtomicUsize::new(0);
+
+fn held(grow: usize) {
+    let now = HELD.fetch_add(grow, Ordering::Relaxed) + grow;
+    MOST_HELD.fetch_max(now, Ordering::Relaxed);
+}
+
+// SAFETY: every call is passed on to the system allocator unchanged; only counters move.
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        // SAFETY: the caller's contract for `alloc` is passed on as it is.
+        let p = unsafe { System.alloc(layout) };
+        if !p.is_null() {
+            held(layout.size());
+        }
+        p
+    }
+
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        // SAFETY: the caller's contract for `dealloc` is passed on as it is.
+        unsafe { System.dealloc(ptr, layout) };
+        HELD.fetch_sub(layout.size(), Ordering::Relaxed);
+    }
+
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        // SAFETY: the caller's contract for `realloc` is passed on as it is.
+        let p = unsafe { System.realloc(ptr, layout, new_size) };
+        if !p.is_null() {
+            HELD.fetch_sub(layout.size(), Ordering::Relaxed);
+            held(new_size);
+        }
+        p
+    }
+}
+
+#[global_allocator]
+static ALLOCATOR: Counting = Counting;
 
 /// The scenes measured: the paper-like reference and the stress scenarios.
 const SCENES: &[&str] = &[
@@ -124,11 +171,14 @@ fn mean_cpu(mut f: impl FnMut() -> Result<(), String>) -> Result<Duration, Strin
 }
 
 /// The child: measures one session file and prints
-/// `start_kb peak_kb valid_returns find_s solve_s stops_found`.
+/// `start_kb peak_kb heap_kb valid_returns find_s solve_s stops_found`.
 fn child(session: &Path, calib: &Path) -> Result<(), String> {
     let start_kb = status_kb("VmRSS:");
+    let heap_before = HELD.load(Ordering::Relaxed);
+    MOST_HELD.store(heap_before, Ordering::Relaxed);
     cli_solve(session, calib)?;
     let peak_kb = status_kb("VmHWM:");
+    let heap_kb = (MOST_HELD.load(Ordering::Relaxed) - heap_before) as f64 / 1e3;
     let solve = mean_cpu(|| cli_solve(session, calib))?;
     let loaded = read_session(session).map_err(|e| e.to_string())?;
     let s = &loaded.session;
@@ -142,7 +192,7 @@ fn child(session: &Path, calib: &Path) -> Result<(), String> {
         Ok(())
     })?;
     println!(
-        "{start_kb} {peak_kb} {valid} {} {} {found}",
+        "{start_kb} {peak_kb} {heap_kb} {valid} {} {} {found}",
         find.as_secs_f64(),
         solve.as_secs_f64()
     );
@@ -157,6 +207,7 @@ struct Row {
     file_mb: f64,
     start_mb: f64,
     peak_mb: f64,
+    heap_mb: f64,
     valid: usize,
     find_s: f64,
     solve_s: f64,
@@ -191,7 +242,7 @@ fn measure(dir: &Path, name: &str, stops: usize, rays: usize) -> Result<Row, Str
         .split_whitespace()
         .map(|x| x.parse().unwrap_or(f64::NAN))
         .collect();
-    let [start_kb, peak_kb, valid, find_s, solve_s, found] = f[..] else {
+    let [start_kb, peak_kb, heap_kb, valid, find_s, solve_s, found] = f[..] else {
         return Err(format!("{name} {stops}x{rays}: child printed {text:?}"));
     };
     Ok(Row {
@@ -201,6 +252,7 @@ fn measure(dir: &Path, name: &str, stops: usize, rays: usize) -> Result<Row, Str
         file_mb,
         start_mb: start_kb / 1e3,
         peak_mb: peak_kb / 1e3,
+        heap_mb: heap_kb / 1e3,
         valid: valid as usize,
         find_s,
         solve_s,
@@ -229,9 +281,9 @@ fn main() {
     };
     println!(
         "| scene | stops x rays | file | valid returns | stops found | find | find per return | \
-         whole solve | peak memory (start) | peak / file | (peak − start) / file |"
+         whole solve | peak memory (start) | peak / file | (peak − start) / file | peak heap / file |"
     );
-    println!("|---|---|---|---|---|---|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|---|");
     let mut rows: Vec<Row> = Vec::new();
     for name in SCENES {
         for &stops in STOPS.iter().filter(|&&s| !quick || s <= 300) {
@@ -241,7 +293,7 @@ fn main() {
                         let ns = ns_per_return(&r);
                         println!(
                             "| {} | {} x {} | {:.1} MB | {} | {} | {:.1} ms | {ns:.0} ns | \
-                             {:.0} ms | {:.0} MB ({:.0} MB) | {:.2} | {:.2} |",
+                             {:.0} ms | {:.0} MB ({:.0} MB) | {:.2} | {:.2} | {:.2} |",
                             r.scene,
                             r.stops,
                             r.rays,
@@ -254,6 +306,7 @@ fn main() {
                             r.start_mb,
                             r.peak_mb / r.file_mb,
                             (r.peak_mb - r.start_mb) / r.file_mb,
+                            r.heap_mb / r.file_mb,
                         );
                         rows.push(r);
                     }
@@ -296,6 +349,8 @@ fn summary(rows: &[Row]) {
             );
         }
     }
+    let (hlo, hhi) = range(&mut rows.iter().map(|r| r.heap_mb / r.file_mb));
+    println!("every file: peak heap / file {hlo:.2} to {hhi:.2}");
     for (what, big) in [("files of 10 MB and more", true), ("smaller files", false)] {
         let mut of = rows.iter().filter(|r| (r.file_mb >= 10.0) == big);
         let (plo, phi) = range(&mut of.clone().map(|r| r.peak_mb / r.file_mb));

@@ -71,7 +71,7 @@
 //! window and stops once the beams left cannot change its verdict. The preliminary fits
 //! are solved once per set of points (a round that selects the same returns again reuses
 //! them), and the re-selection looks only at beams in each stop's predicted window.
-//! `examples/find_scaling` (release, one core) measures it: 49–146 ns per valid return
+//! `examples/find_scaling` (release, one core) measures it: about 50–150 ns per valid return
 //! from 35 × 500 to 1200 × 2000 over six cluttered scenes, the dearest being the smallest
 //! sessions, whose consistency search and preliminary fits are a fixed cost (README).
 
