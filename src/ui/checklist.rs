@@ -531,7 +531,7 @@ fn ball_item(f: &RigFacts<'_>) -> Item {
 }
 
 /// The plan's rail positions: its stops, or a sweep's two ends.
-fn plan_positions(plan: &CapturePlan) -> Vec<f64> {
+pub fn plan_positions(plan: &CapturePlan) -> Vec<f64> {
     match &plan.sweep {
         Some(s) => vec![s.from_mm, s.to_mm],
         None => plan.stops_mm.clone(),

@@ -153,6 +153,14 @@ impl Analysis {
         self.diagnostics = None;
         self.diagnostics_error = None;
     }
+
+    /// The sphere search failed with `error`: nothing is found, and the solutions (of
+    /// points this search no longer finds) go with it.
+    pub fn find_failed(&mut self, error: String) {
+        self.detection = None;
+        self.clear_solutions();
+        self.find_error = Some(error);
+    }
 }
 
 /// A stop's raw returns in its lidar plane, mm (every valid return of every revolution),

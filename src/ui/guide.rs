@@ -251,18 +251,10 @@ fn next_position_mm(
 
 /// The middle of a plan's rail positions, mm.
 fn plan_mid_mm(plan: &CapturePlan) -> f64 {
-    match &plan.sweep {
-        Some(s) => 0.5 * (s.from_mm + s.to_mm),
-        None => {
-            let lo = plan.stops_mm.iter().copied().fold(f64::INFINITY, f64::min);
-            let hi = plan
-                .stops_mm
-                .iter()
-                .copied()
-                .fold(f64::NEG_INFINITY, f64::max);
-            0.5 * (lo + hi)
-        }
-    }
+    let pos = checklist::plan_positions(plan);
+    let lo = pos.iter().copied().fold(f64::INFINITY, f64::min);
+    let hi = pos.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    0.5 * (lo + hi)
 }
 
 /// Where the calibration is written beside the session `path`: `x.session.json` →
@@ -417,15 +409,6 @@ impl GuidePanel {
             actions.push(Action::Rail(RailCommand::Home));
         }
         match item.kind {
-            ItemKind::Ball
-                if item.state != ItemState::Done
-                    && ctx.live.circle.is_some()
-                    && ctx.rig.rail.is_some_and(|(_, p)| p.is_none()) =>
-            {
-                ui.label(tr!(
-                    "The ball is in view; its slices count once the rail's position is known."
-                ));
-            }
             ItemKind::Equator => {
                 if !self.track.slices().is_empty()
                     && ui

@@ -230,17 +230,12 @@ impl Workbench {
                 }
                 Err(e) => {
                     self.say(Level::Error, tr!("sphere not found: {e}"));
-                    // The solutions were of points this search no longer finds.
-                    self.analysis.detection = None;
-                    self.analysis.clear_solutions();
-                    self.analysis.find_error = Some(e);
+                    self.analysis.find_failed(e);
                 }
             },
             Some(Err(e)) => {
                 self.say(Level::Error, e.clone());
-                self.analysis.detection = None;
-                self.analysis.clear_solutions();
-                self.analysis.find_error = Some(e);
+                self.analysis.find_failed(e);
             }
             Some(Ok(_)) | None => {}
         }
