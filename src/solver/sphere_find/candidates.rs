@@ -380,12 +380,39 @@ pub(crate) struct Consensus {
     pub contradicted: usize,
     /// The hypothesis has a constant-radius profile (a pole): no sphere-like one was found.
     pub flat: bool,
-    /// Every minimal hypothesis drawn that was not pole-like: (candidate, candidate,
-    /// stops supporting it), to measure what chance alignments reach.
-    pub draws: Vec<(usize, usize, usize)>,
+    /// Every minimal hypothesis drawn, to measure what chance alignments reach (see
+    /// [`resolve_chance`]).
+    pub draws: Vec<Draw>,
     /// Number of distinct rail positions among them.
     pub distinct_travel: usize,
 }
+
+/// A minimal hypothesis drawn by the consistency search: the pair of candidates it came
+/// from and what it says about chance alignments.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) struct Draw {
+    /// The two candidates.
+    pub pair: (usize, usize),
+    /// Its support, when known.
+    pub chance: Chance,
+}
+
+/// What a minimal hypothesis tells about chance alignments of clutter.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Chance {
+    /// A chance-like alignment (not pole-like, or fewer than 3 stops) of this many stops.
+    Support(usize),
+    /// A pole-like alignment: systematic, not chance; or no hypothesis after all.
+    Systematic,
+    /// Not scored in full: it was seen early that it could not beat the best, which is all
+    /// the search needs. [`resolve_chance`] scores it when the chance statistics need it.
+    Unscored,
+}
+
+/// Relative margin on a score's upper bound: a sum of n terms of at most 1 each, added in
+/// floating point, exceeds its exact value by at most n ε of it, far below 10⁻⁹ for any
+/// session that fits in memory.
+const BOUND_MARGIN: f64 = 1e-9;
 
 /// MSAC score and per-stop best inliers of a hypothesis.
 ///
@@ -400,12 +427,30 @@ fn score(
     p: &ConsensusParams,
     inliers: &mut Vec<Option<usize>>,
 ) -> f64 {
+    score_above(h, cands, by_stop, p, inliers, f64::NEG_INFINITY).unwrap_or(0.0)
+}
+
+/// [`score`], or `None` as soon as the score cannot exceed `bar` (each stop adds at most
+/// 1): a hypothesis that cannot beat the best is left after the stops that tell, usually a
+/// few (`inliers` is then incomplete).
+fn score_above(
+    h: &Hypothesis,
+    cands: &[CircleObs],
+    by_stop: &[Vec<usize>],
+    p: &ConsensusParams,
+    inliers: &mut Vec<Option<usize>>,
+    bar: f64,
+) -> Option<f64> {
     let t2 = p.tolerance_mm * p.tolerance_mm;
     let reach = p.tolerance_mm * (1.0 + 1e-9);
     let mut total = 0.0;
     inliers.clear();
     let mut at: Option<(f64, Point3<f64>)> = None;
-    for list in by_stop {
+    for (k, list) in by_stop.iter().enumerate() {
+        let left = (by_stop.len() - k) as f64;
+        if (total + left) * (1.0 + BOUND_MARGIN) <= bar {
+            return None;
+        }
         let mut best: Option<(f64, usize)> = None;
         for &i in list {
             let o = &cands[i];
@@ -432,7 +477,7 @@ fn score(
         }
         inliers.push(best.map(|b| b.1));
     }
-    total
+    Some(total)
 }
 
 /// The candidates that a hypothesis's per-stop inliers name, in stop order.
@@ -514,12 +559,7 @@ pub(crate) fn consensus(
     interest: usize,
     contradicted: &Contradicted<'_>,
 ) -> Option<Consensus> {
-    let mut by_stop: Vec<Vec<usize>> = vec![Vec::new(); stop_count];
-    for (i, &s) in cand_stop.iter().enumerate() {
-        if let Some(list) = by_stop.get_mut(s) {
-            list.push(i);
-        }
-    }
+    let by_stop = stop_lists(cand_stop, stop_count);
     let n = cands.len();
     if n < 2 {
         return None;
@@ -545,10 +585,10 @@ pub(crate) fn consensus(
     let mut compatible: Vec<usize> = Vec::new();
     let mut best_flat: Option<(f64, Hypothesis)> = None;
     let mut refuted = Refuted::default();
-    // (pair, support) of every minimal hypothesis, to measure chance alignments.
-    let mut drawn_support: Vec<(usize, usize, usize)> = Vec::new();
-    // Random draws evaluated so far: the support of each, when it counts as chance.
-    let mut seen: HashMap<(usize, usize), Option<usize>> = HashMap::new();
+    // Every minimal hypothesis, to measure chance alignments.
+    let mut drawn: Vec<Draw> = Vec::new();
+    // Random draws evaluated so far, and what each says about chance.
+    let mut seen: HashMap<(usize, usize), Chance> = HashMap::new();
     // Random draws stop early once the best hypothesis's support (or the support of
     // interest) makes an all-inlier pair certain enough to have been drawn.
     // P(good pair) ≈ P(first is an inlier) · P(the drawn stop has one); the track filter
@@ -562,9 +602,9 @@ pub(crate) fn consensus(
     } else {
         draws
     };
-    let mut drawn = 0usize;
-    while drawn < draws.min(needed) {
-        drawn += 1;
+    let mut made = 0usize;
+    while made < draws.min(needed) {
+        made += 1;
         let (i, j) = if exhaustive {
             match pair_iter.next() {
                 Some(ij) => ij,
@@ -593,33 +633,39 @@ pub(crate) fn consensus(
             continue;
         }
         if !exhaustive && let Some(&chance) = seen.get(&(i, j)) {
-            if let Some(support) = chance {
-                drawn_support.push((i, j, support));
-            }
+            drawn.push(Draw {
+                pair: (i, j),
+                chance,
+            });
             continue;
         }
         let Some(h) = fit_hypothesis(&[cands[i], cands[j]], p, None) else {
             if !exhaustive {
-                seen.insert((i, j), None);
+                seen.insert((i, j), Chance::Systematic);
             }
             continue;
         };
-        let s = score(&h, cands, &by_stop, p, &mut inliers);
-        let support = inliers.iter().flatten().count();
-        // Pole-like (constant radius) alignments are systematic, not chance: not counted.
-        let chance_like = support < 3
-            || !profile_is_flat(
-                &h,
-                inlier_obs(cands, &inliers),
-                p.radius_mm,
-                p.sigma_radius_mm,
-            )
-            .0;
-        if chance_like {
-            drawn_support.push((i, j, support));
-        }
+        // Only a hypothesis that scores above the best is taken further: one that cannot
+        // is left once that is clear, and what it says about chance is found later, and
+        // only if the statistics need it.
+        let Some(s) = score_above(&h, cands, &by_stop, p, &mut inliers, bar_of(&best)) else {
+            drawn.push(Draw {
+                pair: (i, j),
+                chance: Chance::Unscored,
+            });
+            if !exhaustive {
+                seen.insert((i, j), Chance::Unscored);
+            }
+            continue;
+        };
+        let chance = chance_of(&h, cands, &inliers, p);
+        let chance_like = chance != Chance::Systematic;
+        drawn.push(Draw {
+            pair: (i, j),
+            chance,
+        });
         if !exhaustive {
-            seen.insert((i, j), chance_like.then_some(support));
+            seen.insert((i, j), chance);
         }
         // A pole-like minimal hypothesis is refined only when it beats the best pole-like
         // one as well: in a room of poles and legs, refining every one of them (while no
@@ -687,7 +733,7 @@ pub(crate) fn consensus(
     score(&h, cands, &by_stop, p, &mut inliers);
     let used: Vec<CircleObs> = inliers.iter().flatten().map(|&i| cands[i]).collect();
     Some(Consensus {
-        draws: drawn_support,
+        draws: drawn,
         flat,
         hypothesis: h,
         contradicted: contradicted(&h, usize::MAX, &inliers),
@@ -697,29 +743,102 @@ pub(crate) fn consensus(
     })
 }
 
+/// What a minimal hypothesis with these per-stop inliers says about chance: pole-like
+/// (constant radius) alignments are systematic, not chance, and are not counted.
+fn chance_of(
+    h: &Hypothesis,
+    cands: &[CircleObs],
+    inliers: &[Option<usize>],
+    p: &ConsensusParams,
+) -> Chance {
+    let support = inliers.iter().flatten().count();
+    let flat = || {
+        profile_is_flat(
+            h,
+            inlier_obs(cands, inliers),
+            p.radius_mm,
+            p.sigma_radius_mm,
+        )
+        .0
+    };
+    if support < 3 || !flat() {
+        Chance::Support(support)
+    } else {
+        Chance::Systematic
+    }
+}
+
+/// Scores the draws left [`Chance::Unscored`] by [`consensus`] whose two candidates are
+/// both unrelated to the objects found (`related`, by candidate): the only draws the
+/// chance statistics look at. A clean scene, where every pair is on the ball, scores none.
+/// `cands`, `cand_stop`, `stop_count` and `p` are those the search was given.
+pub(crate) fn resolve_chance(
+    draws: &mut [Draw],
+    cands: &[CircleObs],
+    cand_stop: &[usize],
+    stop_count: usize,
+    p: &ConsensusParams,
+    related: &[bool],
+) {
+    let unrelated = |i: usize| !related.get(i).copied().unwrap_or(true);
+    let wanted =
+        |d: &Draw| d.chance == Chance::Unscored && unrelated(d.pair.0) && unrelated(d.pair.1);
+    if !draws.iter().any(wanted) {
+        return;
+    }
+    let by_stop = stop_lists(cand_stop, stop_count);
+    let mut inliers = Vec::with_capacity(stop_count);
+    let mut known: HashMap<(usize, usize), Chance> = HashMap::new();
+    for d in draws.iter_mut().filter(|d| wanted(d)) {
+        d.chance = *known.entry(d.pair).or_insert_with(|| {
+            let (i, j) = d.pair;
+            match fit_hypothesis(&[cands[i], cands[j]], p, None) {
+                Some(h) => {
+                    score(&h, cands, &by_stop, p, &mut inliers);
+                    chance_of(&h, cands, &inliers, p)
+                }
+                None => Chance::Systematic,
+            }
+        });
+    }
+}
+
+/// The candidates of each stop, by index.
+fn stop_lists(cand_stop: &[usize], stop_count: usize) -> Vec<Vec<usize>> {
+    let mut by_stop: Vec<Vec<usize>> = vec![Vec::new(); stop_count];
+    for (i, &s) in cand_stop.iter().enumerate() {
+        if let Some(list) = by_stop.get_mut(s) {
+            list.push(i);
+        }
+    }
+    by_stop
+}
+
+/// The supports of the chance-like draws from candidates unrelated to any object found
+/// (`related`), as scored ([`resolve_chance`] first, with `related` or fewer objects).
+fn unrelated_support<'a>(
+    draws: &'a [Draw],
+    related: &'a [bool],
+) -> impl Iterator<Item = usize> + 'a {
+    let unrelated = |i: usize| !related.get(i).copied().unwrap_or(true);
+    draws.iter().filter_map(move |d| match d.chance {
+        Chance::Support(s) if unrelated(d.pair.0) && unrelated(d.pair.1) => Some(s),
+        _ => None,
+    })
+}
+
 /// The most stops any minimal hypothesis drawn from candidates unrelated to an object
 /// (`related`) reached: what [`chance_support`] cannot exceed, whatever else is found
 /// related too (0 without such draws).
-pub(crate) fn chance_ceiling(draws: &[(usize, usize, usize)], related: &[bool]) -> usize {
-    let unrelated = |i: usize| !related.get(i).copied().unwrap_or(true);
-    draws
-        .iter()
-        .filter(|(i, j, _)| unrelated(*i) && unrelated(*j))
-        .map(|t| t.2)
-        .max()
-        .unwrap_or(0)
+pub(crate) fn chance_ceiling(draws: &[Draw], related: &[bool]) -> usize {
+    unrelated_support(draws, related).max().unwrap_or(0)
 }
 
 /// Stops that chance alignments of clutter reach: the 95th percentile of the support of
 /// minimal hypotheses drawn from candidates unrelated to any object found (`related`);
 /// `None` when fewer than 20 such draws were made (a clean scene).
-pub(crate) fn chance_support(draws: &[(usize, usize, usize)], related: &[bool]) -> Option<usize> {
-    let unrelated = |i: usize| !related.get(i).copied().unwrap_or(true);
-    let mut junk: Vec<usize> = draws
-        .iter()
-        .filter(|(i, j, _)| unrelated(*i) && unrelated(*j))
-        .map(|t| t.2)
-        .collect();
+pub(crate) fn chance_support(draws: &[Draw], related: &[bool]) -> Option<usize> {
+    let mut junk: Vec<usize> = unrelated_support(draws, related).collect();
     if junk.len() < 20 {
         return None;
     }
@@ -875,6 +994,57 @@ mod tests {
         assert!(during.len() >= 100, "vacuous: {} checks", during.len());
         // No hypothesis scores more than 35, so none is charged more than 37 stops.
         assert!(during.iter().all(|&l| l <= 37), "{during:?}");
+    }
+
+    #[test]
+    fn draws_left_unscored_are_scored_as_in_full_when_the_chance_statistics_need_them() {
+        let t = truth();
+        let (mut obs, mut stop) = ball_slices(&t);
+        // Clutter: a pole of another radius and stray circles, so that some pairs are
+        // chance alignments.
+        for k in 0..35 {
+            let d = 5.0 * k as f64;
+            obs.push(CircleObs {
+                travel_mm: d,
+                center: Point2::new(-300.0 - 0.05 * d, 700.0 + 0.03 * d),
+                radius_mm: 45.0 + (k % 7) as f64,
+            });
+            stop.push(k);
+        }
+        let p = params();
+        let c = consensus(&obs, &stop, 35, &p, 0, &|_, _, _| 0).expect("consensus");
+        let unscored = c
+            .draws
+            .iter()
+            .filter(|d| d.chance == Chance::Unscored)
+            .count();
+        assert!(
+            unscored * 2 > c.draws.len(),
+            "{unscored} of {} unscored",
+            c.draws.len()
+        );
+        let mut draws = c.draws.clone();
+        resolve_chance(&mut draws, &obs, &stop, 35, &p, &vec![false; obs.len()]);
+        let by_stop = stop_lists(&stop, 35);
+        let mut inliers = Vec::new();
+        for (before, after) in c.draws.iter().zip(&draws) {
+            let (i, j) = after.pair;
+            let h = fit_hypothesis(&[obs[i], obs[j]], &p, None).expect("drawn pairs fit");
+            score(&h, &obs, &by_stop, &p, &mut inliers);
+            let full = chance_of(&h, &obs, &inliers, &p);
+            assert_eq!(after.chance, full, "pair {:?}", after.pair);
+            if before.chance != Chance::Unscored {
+                assert_eq!(
+                    before.chance, full,
+                    "pair {:?} scored in the search",
+                    after.pair
+                );
+            }
+        }
+        // Related draws are left as they are: nothing is scored that is not needed.
+        let mut draws = c.draws.clone();
+        resolve_chance(&mut draws, &obs, &stop, 35, &p, &vec![true; obs.len()]);
+        assert_eq!(draws, c.draws);
     }
 
     #[test]

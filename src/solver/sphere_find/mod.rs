@@ -63,7 +63,9 @@
 //! O(H (K + C)) for H hypotheses (all pairs when at most `max_hypotheses`, else at most
 //! that many random pairs, fewer by the adaptive count; a pair drawn again is not
 //! re-evaluated), K stops and C candidates: the score passes over a candidate whose
-//! centre is far off the predicted one with a comparison; pole-like hypotheses are
+//! centre is far off the predicted one with a comparison, and stops once the hypothesis
+//! cannot beat the best (what such a draw says about chance alignments is scored later,
+//! and only when both its candidates are unrelated to the ball); pole-like hypotheses are
 //! refined only when they beat the best pole-like one; a hypothesis is charged for free
 //! space only as far as decides whether it can win (never more stops than its score plus
 //! one, the bar being zero before anything is taken), visiting first the stops where no
@@ -435,7 +437,7 @@ pub fn find_sphere(
             |k| inliers.get(k).is_some_and(Option::is_some),
         )
     };
-    let Some(cons) = consensus(
+    let Some(mut cons) = consensus(
         &obs,
         &cand_stop,
         stops.len(),
@@ -458,6 +460,16 @@ pub fn find_sphere(
         .iter()
         .map(|o| related_to(&cons.hypothesis, o))
         .collect();
+    // The chance statistics look only at draws unrelated to the ball (and to a rival,
+    // which is unrelated to the ball as well).
+    candidates::resolve_chance(
+        &mut cons.draws,
+        &obs,
+        &cand_stop,
+        stops.len(),
+        &consensus_params,
+        &taken,
+    );
     let rest: Vec<usize> = (0..cands.len()).filter(|&i| !taken[i]).collect();
     let rest_obs: Vec<CircleObs> = rest.iter().map(|&i| obs[i]).collect();
     let rest_stop: Vec<usize> = rest.iter().map(|&i| cand_stop[i]).collect();
