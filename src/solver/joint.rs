@@ -189,18 +189,37 @@ fn closed_form_start(
     })
 }
 
-/// The joint estimate alone (closed-form start, Levenberg-Marquardt, the sign
-/// `rail_toward` asks for), for callers that need the sphere and not its statistics: no
-/// covariance, residual statistics or warnings are computed ([`solve`] spends about a
-/// fifth of a small problem's time on them). The sphere finder's preliminary fits use it.
+/// The joint estimate alone (Levenberg-Marquardt from `start`, else from the closed form;
+/// the sign `rail_toward` asks for), for callers that need the sphere and not its
+/// statistics: no covariance, residual statistics or warnings are computed ([`solve`]
+/// spends about a fifth of a small problem's time on them). The sphere finder's
+/// preliminary fits use it, each started from the fit of nearly the same points before it
+/// (or of the same points with the radius known), which saves a few iterations and gives
+/// the same minimum to the solver's tolerances. With a known radius the start's radius is
+/// replaced by `opts.radius_mm`.
 ///
 /// # Errors
 /// As [`solve_with_observer`], and a non-finite or non-positive-radius result; not the
 /// statistics' errors (a singular covariance).
-pub(crate) fn fit(stops: &[StopPoints], opts: &JointOptions) -> Result<RailSphere, SolveError> {
+pub(crate) fn fit(
+    stops: &[StopPoints],
+    start: Option<&RailSphere>,
+    opts: &JointOptions,
+) -> Result<RailSphere, SolveError> {
     check_options(opts)?;
     let usable = usable_stops(stops)?;
-    let start = closed_form_start(&usable, opts)?;
+    let start = match start {
+        Some(s) if s.is_finite() && s.direction.norm() > 0.0 => RailSphere {
+            center_mm: s.center_mm,
+            direction: s.direction.normalize(),
+            radius_mm: if opts.free_radius {
+                s.radius_mm
+            } else {
+                opts.radius_mm
+            },
+        },
+        _ => closed_form_start(&usable, opts)?,
+    };
     let (model, _, _) = levenberg_marquardt(&usable.stops, start, opts, &mut |_| {});
     let model = apply_rail_toward(model, opts.rail_toward);
     if !model.is_finite() || model.radius_mm <= 0.0 {
@@ -436,6 +455,7 @@ pub(crate) fn levenberg_marquardt(
 mod tests {
     use super::*;
     use crate::sim::synth::{Scene, angle_between};
+    use nalgebra::Vector3;
     use rand::SeedableRng;
     use rand_chacha::ChaCha20Rng;
 
@@ -480,12 +500,31 @@ mod tests {
                 ..JointOptions::with_radius(114.0)
             };
             let sol = solve(&stops, &opts).expect("solve");
-            let model = fit(&stops, &opts).expect("fit");
+            let model = fit(&stops, None, &opts).expect("fit");
             assert_eq!(model.center_mm, sol.sphere_center_mm);
             assert_eq!(model.direction, sol.direction);
             assert_eq!(model.radius_mm, sol.sphere_radius_mm);
+            // Started from a sphere 2 mm and 1° off (the radius 3 mm off, replaced when
+            // known), the fit reaches the same minimum.
+            let tilt = nalgebra::Rotation3::from_axis_angle(&Vector3::x_axis(), 1f64.to_radians());
+            let start = RailSphere {
+                center_mm: model.center_mm + Vector3::new(2.0, -1.0, 1.0),
+                direction: tilt * model.direction,
+                radius_mm: model.radius_mm + 3.0,
+            };
+            let warm = fit(&stops, Some(&start), &opts).expect("warm fit");
+            let dc = (warm.center_mm - model.center_mm).norm();
+            let dv = (warm.direction - model.direction).norm();
+            let dr = (warm.radius_mm - model.radius_mm).abs();
+            let sc = sol.covariance.parameters[(0, 0)].sqrt();
+            let sv = sol.covariance.direction_tangent[(0, 0)].sqrt();
+            // The same minimum to the solver's tolerance: within 10⁻⁴ standard deviations.
+            let tolerance = JointOptions::default().tolerances.step_sigma;
+            assert!(dc <= tolerance * sc, "{free}: centre {dc:e} mm (σ {sc:e})");
+            assert!(dv <= tolerance * sv, "{free}: direction {dv:e} (σ {sv:e})");
+            assert!(dr <= tolerance * sc, "{free}: radius {dr:e} mm");
         }
-        assert!(fit(&stops[..1], &JointOptions::with_radius(114.0)).is_err());
+        assert!(fit(&stops[..1], None, &JointOptions::with_radius(114.0)).is_err());
     }
 
     #[test]

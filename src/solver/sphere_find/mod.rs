@@ -783,6 +783,8 @@ struct PreliminaryFits {
     fixed: Option<RailSphere>,
     /// The fit with the radius free, once asked for; `None` inside when it failed.
     free: Option<Option<RailSphere>>,
+    /// The free fit of the points before, to start this one's from.
+    last_free: Option<RailSphere>,
 }
 
 /// Preliminary sphere from stops' points, and the radius of the surface to select on:
@@ -848,11 +850,18 @@ fn preliminary_fit(
     };
     let fits = match fits {
         Some(f) if f.points == usable => f,
-        _ => fits.insert(PreliminaryFits {
-            fixed: joint::fit(&usable, &joint_opts).ok(),
-            free: None,
-            points: usable,
-        }),
+        _ => {
+            // The last points' fits start these: the points differ in a few returns.
+            let last = fits.take();
+            let warm = last.as_ref().and_then(|f| f.fixed.as_ref());
+            let fixed = joint::fit(&usable, warm, &joint_opts).ok();
+            fits.insert(PreliminaryFits {
+                fixed,
+                free: None,
+                last_free: last.and_then(|f| f.free.flatten()),
+                points: usable,
+            })
+        }
     };
     let fixed = fits.fixed.as_ref().and_then(accept);
     if let Some((h_fixed, _)) = fixed {
@@ -861,9 +870,11 @@ fn preliminary_fit(
             ..joint_opts
         };
         let points = &fits.points;
+        // Started from the last points' free fit, else from this fixed one.
+        let warm = fits.last_free.as_ref().or(fits.fixed.as_ref());
         let free = fits
             .free
-            .get_or_insert_with(|| joint::fit(points, &free_opts).ok())
+            .get_or_insert_with(|| joint::fit(points, warm, &free_opts).ok())
             .as_ref()
             .and_then(accept);
         if let Some((h, r)) = free
