@@ -1,9 +1,10 @@
 //! Prints a digest of what the sphere finder selects and the v solved from it, for every
 //! sample session (tests/data, assets, and the directories given as arguments) and every
 //! named scenario (seed 11), plus two dense scenes: one line per case with the stops
-//! found, the points, a hash of the selected (stop, scan, return) keys and v to the last
-//! bit. Run it before and after a change to the finder and `diff` the outputs: equal
-//! lines mean the same returns were found and the same v solved.
+//! found, the points, a hash of the selected (stop, scan, return) keys, a hash of the
+//! stops' fitted circles to the last bit, and v to the last bit. Run it before and after a
+//! change to the finder and `diff` the outputs: equal lines mean the same returns were
+//! found, the same circles fitted and the same v solved.
 //!
 //! ```sh
 //! cargo run --release --example find_digest -- /work/shared/data > before.txt
@@ -30,11 +31,21 @@ fn digest(name: &str, session: &Session) -> String {
         Err(e) => return format!("{name}: find error: {e}"),
     };
     let mut hasher = DefaultHasher::new();
+    let mut circles = DefaultHasher::new();
     let mut points = 0;
     for s in &det.stops {
         for &(scan, i) in &s.returns {
             (s.stop_index, scan, i).hash(&mut hasher);
             points += 1;
+        }
+        if let Some(fit) = &s.circle {
+            let c = &fit.circle;
+            (
+                c.center_mm.x.to_bits(),
+                c.center_mm.y.to_bits(),
+                c.radius_mm.to_bits(),
+            )
+                .hash(&mut circles);
         }
     }
     let stops = det.stop_points();
@@ -43,9 +54,10 @@ fn digest(name: &str, session: &Session) -> String {
         Err(e) => format!("solve error: {e}"),
     };
     format!(
-        "{name}: stops {} points {points} keys {:016x} v {v} warnings {}",
+        "{name}: stops {} points {points} keys {:016x} circles {:016x} v {v} warnings {}",
         det.stops_found(),
         hasher.finish(),
+        circles.finish(),
         det.warnings.len()
     )
 }

@@ -156,26 +156,15 @@ pub fn fit_taubin(points: &[Point2<f64>]) -> Result<Circle, CircleError> {
 }
 
 /// Geometric (orthogonal-distance) refinement by Levenberg-Marquardt in (c_x, c_y, r).
-/// Returns `initial` unchanged when no step lowers the cost.
+/// Returns `initial` unchanged when no step lowers the cost. Each trial's cost and normal
+/// equations come from one pass over the points, so that an accepted step (most of them)
+/// starts the next iteration without another.
 pub fn refine_geometric(points: &[Point2<f64>], initial: Circle) -> Circle {
-    let cost = |c: &Circle| -> f64 { points.iter().map(|p| c.residual_mm(p).powi(2)).sum() };
     let mut current = initial;
-    let mut current_cost = cost(&current);
+    let mut at_current = geometric_normal_equations(points, &current);
     let mut lambda = 1e-3;
     for _ in 0..100 {
-        let mut jtj = Matrix3::<f64>::zeros();
-        let mut jte = Vector3::<f64>::zeros();
-        for p in points {
-            let d = p - current.center_mm;
-            let dist = d.norm();
-            if dist <= 0.0 {
-                continue;
-            }
-            // ∂e/∂(c_x, c_y, r) = (−d_x/‖d‖, −d_y/‖d‖, −1).
-            let row = Vector3::new(-d.x / dist, -d.y / dist, -1.0);
-            jtj += row * row.transpose();
-            jte += row * (dist - current.radius_mm);
-        }
+        let (jtj, jte) = (at_current.jtj, at_current.jte);
         let mut improved = false;
         for _ in 0..10 {
             let mut damped = jtj;
@@ -190,11 +179,11 @@ pub fn refine_geometric(points: &[Point2<f64>], initial: Circle) -> Circle {
                 center_mm: current.center_mm + Vector2::new(step.x, step.y),
                 radius_mm: current.radius_mm + step.z,
             };
-            let trial_cost = cost(&trial);
-            if trial_cost.is_finite() && trial_cost <= current_cost {
+            let at_trial = geometric_normal_equations(points, &trial);
+            if at_trial.cost.is_finite() && at_trial.cost <= at_current.cost {
                 let relative_step = step.norm() / (1.0 + current.radius_mm.abs());
                 current = trial;
-                current_cost = trial_cost;
+                at_current = at_trial;
                 lambda = (lambda * 0.3).max(1e-12);
                 improved = relative_step > 1e-13;
                 break;
@@ -206,6 +195,34 @@ pub fn refine_geometric(points: &[Point2<f64>], initial: Circle) -> Circle {
         }
     }
     current
+}
+
+/// The sum of squared geometric residuals of a circle and its Gauss-Newton normal
+/// equations in (c_x, c_y, r).
+struct GeometricNormal {
+    cost: f64,
+    jtj: Matrix3<f64>,
+    jte: Vector3<f64>,
+}
+
+fn geometric_normal_equations(points: &[Point2<f64>], c: &Circle) -> GeometricNormal {
+    let mut cost = 0.0;
+    let mut jtj = Matrix3::<f64>::zeros();
+    let mut jte = Vector3::<f64>::zeros();
+    for p in points {
+        let d = p - c.center_mm;
+        let dist = d.norm();
+        let e = dist - c.radius_mm;
+        cost += e * e;
+        if dist <= 0.0 {
+            continue;
+        }
+        // ∂e/∂(c_x, c_y, r) = (−d_x/‖d‖, −d_y/‖d‖, −1).
+        let row = Vector3::new(-d.x / dist, -d.y / dist, -1.0);
+        jtj += row * row.transpose();
+        jte += row * e;
+    }
+    GeometricNormal { cost, jtj, jte }
 }
 
 /// Angular coverage of points around a centre: 360° minus the largest angular gap.

@@ -567,12 +567,12 @@ pub(crate) fn consensus(
     let mut rng = ChaCha20Rng::seed_from_u64(p.seed);
     let mut best: Option<(f64, Hypothesis)> = None;
     let mut inliers = Vec::with_capacity(stop_count);
-    // Exhaustive over pairs when that is cheap, otherwise random pairs; random too when
-    // only an object seen at `interest` stops matters and fewer draws than there are pairs
-    // find one (the adaptive count needs random draws).
+    // Exhaustive over pairs when there are no more than the fewest random draws, otherwise
+    // random pairs with the adaptive count: enumerating all C² pairs, each scored over K
+    // stops, would make a small session (35 stops, 595 pairs) dearer per return than a
+    // large one, which draws a few hundred.
     let pairs_total = n * (n - 1) / 2;
-    let exhaustive =
-        pairs_total <= p.max_hypotheses && (interest == 0 || pairs_total <= MIN_ADAPTIVE_DRAWS);
+    let exhaustive = pairs_total <= MIN_ADAPTIVE_DRAWS;
     let draws = if exhaustive {
         pairs_total
     } else {

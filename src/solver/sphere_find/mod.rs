@@ -21,7 +21,7 @@
 //! 3. **Consistency across stops**: a sphere's slices have centres m_k = (c − d_k v)_xy on a
 //!    straight track linear in d_k and radii with ρ_k² + (c_z − d_k v_z)² = r_B².
 //!    Hypotheses (c, v) come from pairs of candidates at rail positions ≥ max(0.02 r_B,
-//!    4 σ) apart: all pairs when there are at most `max_hypotheses`, else seeded random
+//!    4 σ) apart: all pairs when there are at most 200, else seeded random
 //!    pairs (the second from a random other stop, among candidates within
 //!    |Δd| sin(tilt) plus 2T of the first: same track) with Fischler & Bolles' adaptive count. Each is
 //!    scored MSAC-style (Σ over stops of 1 − e²/T², T = max(6 σ, 0.04 r_B), e the circle's
@@ -60,8 +60,8 @@
 //! are computed once per block of 16 returns when something first looks into the block
 //! (candidate arcs, and the windows of the free-space checks and the re-selection), so
 //! walls and floor, which are only segmented, need none. The consistency search costs
-//! O(H (K + C)) for H hypotheses (all pairs when at most `max_hypotheses`, else at most
-//! that many random pairs, fewer by the adaptive count; a pair drawn again is not
+//! O(H (K + C)) for H hypotheses (all pairs when at most 200, else at most
+//! `max_hypotheses` random pairs, fewer by the adaptive count; a pair drawn again is not
 //! re-evaluated), K stops and C candidates: the score passes over a candidate whose
 //! centre is far off the predicted one with a comparison, and stops once the hypothesis
 //! cannot beat the best (what such a draw says about chance alignments is scored later,
