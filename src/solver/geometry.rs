@@ -678,27 +678,33 @@ pub fn normal_equations(
     let mut cost = 0.0;
     let mut weighted_sq = 0.0;
     let mut i = 0usize;
+    let mut add = |e: f64, g: Vector6<f64>, w: f64, rho: f64| {
+        // Symmetric rank-1 update, lower triangle only; mirrored below.
+        for c in 0..6 {
+            let wg = w * g[c];
+            for r in c..6 {
+                jtwj[(r, c)] += wg * g[r];
+            }
+        }
+        gradient += g * (w * e);
+        cost += rho;
+        weighted_sq += w * e * e;
+    };
     for s in stops {
         for p in &s.points_mm {
-            let pn = noise
-                .and_then(|w| w.get(i))
-                .copied()
-                .unwrap_or(PointNoise::UNIT);
-            i += 1;
-            let (e, g) = term_with(model, basis, p, s.travel_mm, &pn);
-            let w_noise = pn.weight;
-            let t = pn.loss_scale;
-            let w = w_noise * loss.irls_weight(t * e);
-            // Symmetric rank-1 update, lower triangle only; mirrored below.
-            for c in 0..6 {
-                let wg = w * g[c];
-                for r in c..6 {
-                    jtwj[(r, c)] += wg * g[r];
-                }
+            if let Some(noise) = noise {
+                let pn = noise.get(i).copied().unwrap_or(PointNoise::UNIT);
+                let (e, g) = term_with(model, basis, p, s.travel_mm, &pn);
+                let w_noise = pn.weight;
+                let t = pn.loss_scale;
+                let w = w_noise * loss.irls_weight(t * e);
+                add(e, g, w, w_noise * loss.rho(t * e) / (t * t));
+            } else {
+                // Unit statistics: the same sums without multiplying and dividing by 1.
+                let (e, g) = geometric_term(model, basis, p, s.travel_mm);
+                add(e, g, loss.irls_weight(e), loss.rho(e));
             }
-            gradient += g * (w * e);
-            cost += w_noise * loss.rho(t * e) / (t * t);
-            weighted_sq += w * e * e;
+            i += 1;
         }
     }
     for c in 0..6 {
@@ -736,20 +742,22 @@ pub fn cost(
     let mut i = 0usize;
     for s in stops {
         for p in &s.points_mm {
-            let pn = noise
-                .and_then(|w| w.get(i))
-                .copied()
-                .unwrap_or(PointNoise::UNIT);
-            i += 1;
             let geometric = model.residual_mm(p, s.travel_mm);
             sum_abs += geometric.abs();
-            let e = if pn.beam_cos > 0.0 {
-                residual_with(model, p, s.travel_mm, &pn)
+            if let Some(noise) = noise {
+                let pn = noise.get(i).copied().unwrap_or(PointNoise::UNIT);
+                let e = if pn.beam_cos > 0.0 {
+                    residual_with(model, p, s.travel_mm, &pn)
+                } else {
+                    geometric - pn.offset_mm
+                };
+                let t = pn.loss_scale;
+                total += pn.weight * loss.rho(t * e) / (t * t);
             } else {
-                geometric - pn.offset_mm
-            };
-            let t = pn.loss_scale;
-            total += pn.weight * loss.rho(t * e) / (t * t);
+                // Unit statistics, as in `normal_equations`.
+                total += loss.rho(geometric);
+            }
+            i += 1;
         }
     }
     (total, if i == 0 { 0.0 } else { sum_abs / i as f64 })
