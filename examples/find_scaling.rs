@@ -8,11 +8,12 @@
 //! - `find`: `pipeline::find` on the session read from the file, and per valid return;
 //! - `solve`: the real command line `railcal solve FILE --out CALIB` run in-process (read,
 //!   find, solve, write);
-//! - times are CPU time of the (single) thread, from /proc/thread-self/schedstat, so that
-//!   other work on a shared machine does not count: the least mean of 5 batches of at
-//!   least 3 runs and 60 ms each (the scheduler's clock advances in ticks, so short runs
-//!   are pooled; other work's cache pressure still slows a batch, and the least is the one
-//!   it slowed least);
+//! - times are CPU time of the (single) thread (`CLOCK_THREAD_CPUTIME_ID`), so that other
+//!   work on a shared machine does not count: the least mean of 5 batches of at least 3
+//!   runs and 60 ms each (other work's cache pressure still slows a batch, and the least is
+//!   the one it slowed least), and the least of 3 rounds over the whole table (`--rounds N`): the
+//!   shared machine has slow spells of tens of seconds, which a round robin lets every
+//!   case be measured outside of;
 //! - `peak heap`: the most the child's heap held during the first `solve` (a counting
 //!   allocator around the system's: the data the solve keeps, whatever pages of the
 //!   program's code it touches), against the file's size;
@@ -92,6 +93,8 @@ const SCENES: &[&str] = &[
 const STOPS: &[usize] = &[35, 300, 1200];
 const RAYS: &[usize] = &[500, 2000];
 const REPEATS: usize = 3;
+/// Rounds over the whole table (`--rounds N`).
+const ROUNDS: usize = 3;
 /// Least CPU time a batch pools.
 const MIN_CPU: Duration = Duration::from_millis(60);
 /// Batches a measurement takes the least of.
@@ -110,17 +113,23 @@ fn status_kb(field: &str) -> u64 {
         .unwrap_or(0)
 }
 
-/// CPU time this thread has run, from /proc/thread-self/schedstat (nanoseconds on the
-/// CPU); the wall clock where that file is missing.
+/// CPU time this thread has run: `clock_gettime(CLOCK_THREAD_CPUTIME_ID)`, which brings
+/// the thread's runtime up to date when read (/proc/thread-self/schedstat advances in
+/// scheduler ticks of a few ms on this machine's kernel, a coarse clock for runs of a few
+/// ms); the wall clock where it fails.
 fn cpu_time() -> Duration {
     static START: std::sync::OnceLock<Instant> = std::sync::OnceLock::new();
-    std::fs::read_to_string("/proc/thread-self/schedstat")
-        .ok()
-        .and_then(|s| s.split_whitespace().next()?.parse::<u64>().ok())
-        .map_or_else(
-            || START.get_or_init(Instant::now).elapsed(),
-            Duration::from_nanos,
-        )
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `ts` is a valid, writable timespec for the call to fill in.
+    let ok = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) } == 0;
+    if ok {
+        Duration::new(ts.tv_sec as u64, ts.tv_nsec as u32)
+    } else {
+        START.get_or_init(Instant::now).elapsed()
+    }
 }
 
 /// `railcal solve SESSION --out CALIB` in-process.
@@ -214,23 +223,49 @@ struct Row {
     found: usize,
 }
 
-fn measure(dir: &Path, name: &str, stops: usize, rays: usize) -> Result<Row, String> {
+/// One case of the table: its session written to a file, before it is measured.
+struct Case {
+    scene: String,
+    stops: usize,
+    rays: usize,
+    session: PathBuf,
+    calib: PathBuf,
+    file_mb: f64,
+}
+
+/// Simulates a case and writes its session to `dir`.
+fn prepare(dir: &Path, name: &str, stops: usize, rays: usize) -> Result<Case, String> {
     let base = scenario(name).ok_or_else(|| format!("no scenario {name}"))?;
     let cfg = densified(&base, stops, rays);
     let (session, _) = simulate(&cfg, 1);
     let path: PathBuf = dir.join(format!("{name}-{stops}x{rays}.session.json"));
     write_session(&path, &session).map_err(|e| e.to_string())?;
-    drop(session);
-    let calib = dir.join(format!("{name}-{stops}x{rays}.calib.json"));
     let file_mb = std::fs::metadata(&path).map_err(|e| e.to_string())?.len() as f64 / 1e6;
+    Ok(Case {
+        scene: name.to_owned(),
+        stops,
+        rays,
+        calib: dir.join(format!("{name}-{stops}x{rays}.calib.json")),
+        session: path,
+        file_mb,
+    })
+}
+
+/// Measures a case in a child process of its own.
+fn measure(case: &Case) -> Result<Row, String> {
+    let Case {
+        scene: name,
+        stops,
+        rays,
+        ..
+    } = case;
     let exe = std::env::current_exe().map_err(|e| e.to_string())?;
     let out = Command::new(exe)
         .arg("--child")
-        .arg(&path)
-        .arg(&calib)
+        .arg(&case.session)
+        .arg(&case.calib)
         .output()
         .map_err(|e| e.to_string())?;
-    std::fs::remove_file(&path).ok(); // The temporary directory goes anyway.
     if !out.status.success() {
         return Err(format!(
             "{name} {stops}x{rays}: {}",
@@ -246,10 +281,10 @@ fn measure(dir: &Path, name: &str, stops: usize, rays: usize) -> Result<Row, Str
         return Err(format!("{name} {stops}x{rays}: child printed {text:?}"));
     };
     Ok(Row {
-        scene: name.to_owned(),
-        stops,
-        rays,
-        file_mb,
+        scene: name.clone(),
+        stops: *stops,
+        rays: *rays,
+        file_mb: case.file_mb,
         start_mb: start_kb / 1e3,
         peak_mb: peak_kb / 1e3,
         heap_mb: heap_kb / 1e3,
@@ -258,6 +293,24 @@ fn measure(dir: &Path, name: &str, stops: usize, rays: usize) -> Result<Row, Str
         solve_s,
         found: found as usize,
     })
+}
+
+/// `measure` over `rounds` rounds of every case in turn, each case's times the least it
+/// took in a round: the shared machine slows for spells of tens of seconds, and a round
+/// robin lets every case be measured outside them, where measuring each case's batches
+/// back to back would put whole cases inside one (memory is the same in every round).
+fn measure_rounds(cases: &[Case], rounds: usize) -> Vec<Result<Row, String>> {
+    let mut rows: Vec<Result<Row, String>> = cases.iter().map(measure).collect();
+    for round in 1..rounds {
+        eprintln!("find_scaling: round {} of {rounds}", round + 1);
+        for (row, case) in rows.iter_mut().zip(cases) {
+            if let (Ok(best), Ok(again)) = (row.as_mut(), measure(case)) {
+                best.find_s = best.find_s.min(again.find_s);
+                best.solve_s = best.solve_s.min(again.solve_s);
+            }
+        }
+    }
+    rows
 }
 
 fn main() {
@@ -272,6 +325,13 @@ fn main() {
         return;
     }
     let quick = args.iter().any(|a| a == "--quick");
+    let rounds = args
+        .iter()
+        .position(|a| a == "--rounds")
+        .and_then(|i| args.get(i + 1))
+        .and_then(|r| r.parse::<usize>().ok())
+        .unwrap_or(ROUNDS)
+        .max(1);
     let dir = match tempfile::tempdir() {
         Ok(d) => d,
         Err(e) => {
@@ -279,40 +339,54 @@ fn main() {
             std::process::exit(1);
         }
     };
+    let mut cases = Vec::new();
+    for name in SCENES {
+        for &stops in STOPS.iter().filter(|&&s| !quick || s <= 300) {
+            for &rays in RAYS {
+                match prepare(dir.path(), name, stops, rays) {
+                    Ok(c) => cases.push(c),
+                    Err(e) => println!("| {name} | {stops} x {rays} | failed: {e} |"),
+                }
+            }
+        }
+    }
+    eprintln!(
+        "find_scaling: {} cases written, round 1 of {rounds}",
+        cases.len()
+    );
     println!(
         "| scene | stops x rays | file | valid returns | stops found | find | find per return | \
          whole solve | peak memory (start) | peak / file | (peak − start) / file | peak heap / file |"
     );
     println!("|---|---|---|---|---|---|---|---|---|---|---|---|");
     let mut rows: Vec<Row> = Vec::new();
-    for name in SCENES {
-        for &stops in STOPS.iter().filter(|&&s| !quick || s <= 300) {
-            for &rays in RAYS {
-                match measure(dir.path(), name, stops, rays) {
-                    Ok(r) => {
-                        let ns = ns_per_return(&r);
-                        println!(
-                            "| {} | {} x {} | {:.1} MB | {} | {} | {:.1} ms | {ns:.0} ns | \
-                             {:.0} ms | {:.0} MB ({:.0} MB) | {:.2} | {:.2} | {:.2} |",
-                            r.scene,
-                            r.stops,
-                            r.rays,
-                            r.file_mb,
-                            r.valid,
-                            r.found,
-                            r.find_s * 1e3,
-                            r.solve_s * 1e3,
-                            r.peak_mb,
-                            r.start_mb,
-                            r.peak_mb / r.file_mb,
-                            (r.peak_mb - r.start_mb) / r.file_mb,
-                            r.heap_mb / r.file_mb,
-                        );
-                        rows.push(r);
-                    }
-                    Err(e) => println!("| {name} | {stops} x {rays} | failed: {e} |"),
-                }
+    for (row, case) in measure_rounds(&cases, rounds).into_iter().zip(&cases) {
+        match row {
+            Ok(r) => {
+                let ns = ns_per_return(&r);
+                println!(
+                    "| {} | {} x {} | {:.1} MB | {} | {} | {:.1} ms | {ns:.0} ns | \
+                     {:.0} ms | {:.0} MB ({:.0} MB) | {:.2} | {:.2} | {:.2} |",
+                    r.scene,
+                    r.stops,
+                    r.rays,
+                    r.file_mb,
+                    r.valid,
+                    r.found,
+                    r.find_s * 1e3,
+                    r.solve_s * 1e3,
+                    r.peak_mb,
+                    r.start_mb,
+                    r.peak_mb / r.file_mb,
+                    (r.peak_mb - r.start_mb) / r.file_mb,
+                    r.heap_mb / r.file_mb,
+                );
+                rows.push(r);
             }
+            Err(e) => println!(
+                "| {} | {} x {} | failed: {e} |",
+                case.scene, case.stops, case.rays
+            ),
         }
     }
     summary(&rows);

@@ -427,12 +427,13 @@ fn score(
     p: &ConsensusParams,
     inliers: &mut Vec<Option<usize>>,
 ) -> f64 {
-    score_above(h, cands, by_stop, p, inliers, f64::NEG_INFINITY).unwrap_or(0.0)
+    score_above(h, cands, by_stop, p, inliers, f64::NEG_INFINITY, 0).unwrap_or(0.0)
 }
 
 /// [`score`], or `None` as soon as the score cannot exceed `bar` (each stop adds at most
-/// 1): a hypothesis that cannot beat the best is left after the stops that tell, usually a
-/// few (`inliers` is then incomplete).
+/// one) or fewer than `min_support` stops can have an inlier: a hypothesis that cannot
+/// beat the best, or that the caller does not need, is left after the stops that tell,
+/// usually a few (`inliers` is then incomplete).
 fn score_above(
     h: &Hypothesis,
     cands: &[CircleObs],
@@ -440,15 +441,17 @@ fn score_above(
     p: &ConsensusParams,
     inliers: &mut Vec<Option<usize>>,
     bar: f64,
+    min_support: usize,
 ) -> Option<f64> {
     let t2 = p.tolerance_mm * p.tolerance_mm;
     let reach = p.tolerance_mm * (1.0 + 1e-9);
     let mut total = 0.0;
+    let mut support = 0;
     inliers.clear();
     let mut at: Option<(f64, Point3<f64>)> = None;
     for (k, list) in by_stop.iter().enumerate() {
-        let left = (by_stop.len() - k) as f64;
-        if (total + left) * (1.0 + BOUND_MARGIN) <= bar {
+        let left = by_stop.len() - k;
+        if (total + left as f64) * (1.0 + BOUND_MARGIN) <= bar || support + left < min_support {
             return None;
         }
         let mut best: Option<(f64, usize)> = None;
@@ -474,10 +477,11 @@ fn score_above(
         }
         if let Some((e2, _)) = best {
             total += 1.0 - e2 / t2;
+            support += 1;
         }
         inliers.push(best.map(|b| b.1));
     }
-    Some(total)
+    (support >= min_support).then_some(total)
 }
 
 /// The candidates that a hypothesis's per-stop inliers name, in stop order.
@@ -550,7 +554,10 @@ impl Refuted {
 /// probability 1 − 10⁻⁴ (Fischler & Bolles' adaptive count), or from the inliers of any
 /// object seen at `interest` stops when the caller needs no smaller one (0: it needs any):
 /// with nothing found, the search for a second ball that only matters when seen at half the
-/// ball's stops need not draw `max_hypotheses` pairs to be sure there is none.
+/// ball's stops need not draw `max_hypotheses` pairs to be sure there is none. Such a
+/// caller is given only hypotheses seen at `interest` stops or more: one seen at fewer is
+/// neither refined nor charged for free space (which in clutter, or for a ball of another
+/// radius that free space refutes at every draw, is most of the search's cost).
 pub(crate) fn consensus(
     cands: &[CircleObs],
     cand_stop: &[usize],
@@ -645,10 +652,18 @@ pub(crate) fn consensus(
             }
             continue;
         };
-        // Only a hypothesis that scores above the best is taken further: one that cannot
-        // is left once that is clear, and what it says about chance is found later, and
-        // only if the statistics need it.
-        let Some(s) = score_above(&h, cands, &by_stop, p, &mut inliers, bar_of(&best)) else {
+        // Only a hypothesis that scores above the best, and is seen at `interest` stops, is
+        // taken further: one that is not is left once that is clear, and what it says
+        // about chance is found later, and only if the statistics need it.
+        let Some(s) = score_above(
+            &h,
+            cands,
+            &by_stop,
+            p,
+            &mut inliers,
+            bar_of(&best),
+            interest,
+        ) else {
             drawn.push(Draw {
                 pair: (i, j),
                 chance: Chance::Unscored,
@@ -686,6 +701,9 @@ pub(crate) fn consensus(
             // A hypothesis whose circles keep a constant radius is a pole mimicking the
             // known-radius profile over a band of stops: kept aside, never taken.
             score(&h_lo, cands, &by_stop, p, &mut inliers);
+            if inliers.iter().flatten().count() < interest {
+                continue;
+            }
             let flat = profile_is_flat(
                 &h_lo,
                 inlier_obs(cands, &inliers),
@@ -1045,6 +1063,31 @@ mod tests {
         let mut draws = c.draws.clone();
         resolve_chance(&mut draws, &obs, &stop, 35, &p, &vec![true; obs.len()]);
         assert_eq!(draws, c.draws);
+    }
+
+    #[test]
+    fn a_search_for_objects_seen_at_many_stops_takes_none_seen_at_fewer() {
+        let t = truth();
+        let (obs, stop) = ball_slices(&t);
+        // The ball seen at 10 of the 35 stops only.
+        let (obs, stop): (Vec<CircleObs>, Vec<usize>) =
+            obs.into_iter().zip(stop).filter(|(_, k)| *k < 10).unzip();
+        let charged = std::cell::Cell::new(0);
+        let nothing = |_: &Hypothesis, _: usize, _: &[Option<usize>]| {
+            charged.set(charged.get() + 1);
+            0
+        };
+        let any = consensus(&obs, &stop, 35, &params(), 0, &nothing).expect("found");
+        assert_eq!(any.stops, 10);
+        assert!(charged.get() > 0);
+        charged.set(0);
+        // A caller that needs an object at 18 stops gets none, and nothing was charged for
+        // free space.
+        assert!(consensus(&obs, &stop, 35, &params(), 18, &nothing).is_none());
+        assert_eq!(charged.get(), 0);
+        // At 10 stops it is found as before.
+        let ten = consensus(&obs, &stop, 35, &params(), 10, &nothing).expect("found");
+        assert_eq!(ten.stops, 10);
     }
 
     #[test]
