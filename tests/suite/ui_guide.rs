@@ -9,10 +9,12 @@ use std::sync::Arc;
 
 use egui_kittest::kittest::Queryable;
 
+use railcal::device::rail_driver::RailCommand;
 use railcal::ui::Workbench;
 use railcal::ui::capture::CapturePanel;
 use railcal::ui::checklist::{Equator, ItemKind, ItemState};
 use railcal::ui::guide::GuidePanel;
+use railcal::ui::panel::Action;
 use railcal::ui::rig_state::RigState;
 use railcal::ui::settings::{LidarKind, RailKind, Settings};
 
@@ -86,6 +88,26 @@ fn the_guided_calibration_runs_from_connect_to_the_calibration_file_on_the_simul
         });
     }
     assert!(moves >= 1, "one rail position cannot tell the side");
+    // The item is done, too, when the side is still open but both candidates are inside
+    // the plan (which one then does not matter): from two positions, if the second was
+    // near the equator. A third position settles it, which the prediction below takes.
+    let mut extra = [40.0, 130.0, 85.0].into_iter();
+    while !matches!(guide(h.state()).track.equator(114.0), Equator::Found { .. }) {
+        let used: Vec<f64> = guide(h.state())
+            .track
+            .slices()
+            .iter()
+            .map(|s| s.rail_mm)
+            .collect();
+        let target = extra
+            .find(|t| used.iter().all(|u| (u - t).abs() > 5.0))
+            .expect("settled within three more rail positions");
+        h.state_mut()
+            .apply(Action::Rail(RailCommand::MoveTo(target)));
+        step_until(&mut h, "a slice from another rail position", |a| {
+            guide(a).track.slices().len() > used.len()
+        });
+    }
     let Equator::Found {
         rail_mm, positions, ..
     } = guide(h.state()).track.equator(114.0)
