@@ -113,6 +113,10 @@ const CONSENSUS_SEED: u64 = 0x5EED_5F1E;
 const MAX_PRELIMINARY_SWING_RAD: f64 = 10.0 * std::f64::consts::PI / 180.0;
 /// About how many points the preliminary sphere fit uses (dense sessions are thinned).
 const PRELIMINARY_POINTS: usize = 4000;
+/// The preliminary fits stop once a step is within this many standard deviations of their
+/// estimate (the solver's default is 10⁻⁴): the sphere they give places a gate 4 σ wide,
+/// and 1 % of the estimate's own uncertainty moves it by far less than a point's noise.
+const PRELIMINARY_STEP_SIGMA: f64 = 1e-2;
 
 /// Settings of the sphere finder. `Default` suits a Delta-2-class lidar and a ball of
 /// any size; only `roi` and `noise` normally need setting.
@@ -846,6 +850,10 @@ fn preliminary_fit(
         },
         rail_toward,
         max_iterations: 30,
+        tolerances: joint::Tolerances {
+            step_sigma: PRELIMINARY_STEP_SIGMA,
+            ..joint::Tolerances::default()
+        },
         ..JointOptions::with_radius(known)
     };
     let fits = match fits {
