@@ -968,20 +968,31 @@ mod tests {
         (obs, stop)
     }
 
-    #[test]
-    fn a_pole_of_constant_radius_loses_to_the_sphere() {
-        let t = truth();
-        let (mut obs, mut stop) = ball_slices(&t);
+    /// The ball's slices ([`ball_slices`]) and a pole's circles at every stop, centred at
+    /// (−300, 700) + d·`slope`, of radius `radius(k)` at stop k.
+    fn ball_and_pole(
+        t: &Hypothesis,
+        slope: (f64, f64),
+        radius: impl Fn(usize) -> f64,
+    ) -> (Vec<CircleObs>, Vec<usize>) {
+        let (mut obs, mut stop) = ball_slices(t);
         for k in 0..35 {
             let d = 5.0 * k as f64;
-            // A 60 mm pole elsewhere, seen at every stop, on the same kind of track.
             obs.push(CircleObs {
                 travel_mm: d,
-                center: Point2::new(-300.0 - 0.064 * d, 700.0 + 0.0778 * d),
-                radius_mm: 60.0,
+                center: Point2::new(-300.0 + slope.0 * d, 700.0 + slope.1 * d),
+                radius_mm: radius(k),
             });
             stop.push(k);
         }
+        (obs, stop)
+    }
+
+    #[test]
+    fn a_pole_of_constant_radius_loses_to_the_sphere() {
+        let t = truth();
+        // A 60 mm pole elsewhere, seen at every stop, on the same kind of track.
+        let (obs, stop) = ball_and_pole(&t, (-0.064, 0.0778), |_| 60.0);
         let c = consensus(&obs, &stop, 35, &params(), 0, &|_, _, _| 0).expect("consensus");
         assert_eq!(c.stops, 35);
         assert!((c.hypothesis.center - t.center).norm() < 1e-3);
@@ -1017,18 +1028,9 @@ mod tests {
     #[test]
     fn draws_left_unscored_are_scored_as_in_full_when_the_chance_statistics_need_them() {
         let t = truth();
-        let (mut obs, mut stop) = ball_slices(&t);
-        // Clutter: a pole of another radius and stray circles, so that some pairs are
-        // chance alignments.
-        for k in 0..35 {
-            let d = 5.0 * k as f64;
-            obs.push(CircleObs {
-                travel_mm: d,
-                center: Point2::new(-300.0 - 0.05 * d, 700.0 + 0.03 * d),
-                radius_mm: 45.0 + (k % 7) as f64,
-            });
-            stop.push(k);
-        }
+        // Clutter: a pole of another radius, its circles' radii scattered, so that some
+        // pairs are chance alignments.
+        let (obs, stop) = ball_and_pole(&t, (-0.05, 0.03), |k| 45.0 + (k % 7) as f64);
         let p = params();
         let c = consensus(&obs, &stop, 35, &p, 0, &|_, _, _| 0).expect("consensus");
         let unscored = c

@@ -72,10 +72,12 @@
 //! candidate agrees with it; each stop's check looks only at the beams of the ball core's
 //! window and stops once the beams left cannot change its verdict. The preliminary fits
 //! are solved once per set of points (a round that selects the same returns again reuses
-//! them), and the re-selection looks only at beams in each stop's predicted window.
-//! `examples/find_scaling` (release, one core) measures it: about 50–150 ns per valid return
-//! from 35 × 500 to 1200 × 2000 over six cluttered scenes, the dearest being the smallest
-//! sessions, whose consistency search and preliminary fits are a fixed cost (README).
+//! them), each started from the fit before it and stopped at 1 % of a standard deviation,
+//! and the re-selection looks only at beams in each stop's predicted window.
+//! `examples/find_scaling` (release, one core) measures it: about 53–119 ns per valid
+//! return from 35 × 500 to 1200 × 2000 over six cluttered scenes, the dearest being the
+//! smallest sessions with a second round object, whose searches cost per stop rather than
+//! per return (README).
 
 mod candidates;
 mod live;
