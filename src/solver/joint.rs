@@ -208,17 +208,9 @@ pub(crate) fn fit(
 ) -> Result<RailSphere, SolveError> {
     check_options(opts)?;
     let usable = usable_stops(stops)?;
-    let start = match start {
-        Some(s) if s.is_finite() && s.direction.norm() > 0.0 => RailSphere {
-            center_mm: s.center_mm,
-            direction: s.direction.normalize(),
-            radius_mm: if opts.free_radius {
-                s.radius_mm
-            } else {
-                opts.radius_mm
-            },
-        },
-        _ => closed_form_start(&usable, opts)?,
+    let start = match start.and_then(|s| warm_start(s, opts)) {
+        Some(s) => s,
+        None => closed_form_start(&usable, opts)?,
     };
     let (model, _, _) = levenberg_marquardt(&usable.stops, start, opts, &mut |_| {});
     let model = apply_rail_toward(model, opts.rail_toward);
@@ -243,24 +235,30 @@ pub fn solve_from(
     opts: &JointOptions,
 ) -> Result<Solution, SolveError> {
     check_options(opts)?;
-    let radius_mm = if opts.free_radius {
-        start.radius_mm
-    } else {
-        opts.radius_mm
-    };
-    let start = RailSphere {
-        center_mm: start.center_mm,
-        direction: start.direction.try_normalize(1e-12).unwrap_or_default(),
-        radius_mm,
-    };
-    if !start.is_finite() || start.direction == nalgebra::Vector3::zeros() || radius_mm <= 0.0 {
+    let Some(start) = warm_start(start, opts) else {
         return Err(SolveError::InvalidOption(format!(
-            "warm start: centre {:?}, direction {:?}, radius {radius_mm} mm",
-            start.center_mm, start.direction
+            "warm start: centre {:?}, direction {:?}, radius {} mm",
+            start.center_mm, start.direction, start.radius_mm
         )));
-    }
+    };
     let usable = usable_stops(stops)?;
     finish(usable, start, opts, &mut |_| {})
+}
+
+/// `start` made a start for `opts`: the direction normalised, the radius replaced by
+/// `opts.radius_mm` when known; `None` when it is not finite, has no direction or no
+/// positive radius.
+fn warm_start(start: &RailSphere, opts: &JointOptions) -> Option<RailSphere> {
+    let start = RailSphere {
+        center_mm: start.center_mm,
+        direction: start.direction.try_normalize(1e-12)?,
+        radius_mm: if opts.free_radius {
+            start.radius_mm
+        } else {
+            opts.radius_mm
+        },
+    };
+    (start.is_finite() && start.radius_mm > 0.0).then_some(start)
 }
 
 /// The option checks shared by both entry points.

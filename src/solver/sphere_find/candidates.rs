@@ -798,9 +798,7 @@ pub(crate) fn resolve_chance(
     p: &ConsensusParams,
     related: &[bool],
 ) {
-    let unrelated = |i: usize| !related.get(i).copied().unwrap_or(true);
-    let wanted =
-        |d: &Draw| d.chance == Chance::Unscored && unrelated(d.pair.0) && unrelated(d.pair.1);
+    let wanted = |d: &Draw| d.chance == Chance::Unscored && unrelated(d, related);
     if !draws.iter().any(wanted) {
         return;
     }
@@ -821,6 +819,13 @@ pub(crate) fn resolve_chance(
     }
 }
 
+/// Whether neither candidate of a draw is related to an object found (`related`, by
+/// candidate; one beyond it counts as related).
+fn unrelated(d: &Draw, related: &[bool]) -> bool {
+    let free = |i: usize| !related.get(i).copied().unwrap_or(true);
+    free(d.pair.0) && free(d.pair.1)
+}
+
 /// The candidates of each stop, by index.
 fn stop_lists(cand_stop: &[usize], stop_count: usize) -> Vec<Vec<usize>> {
     let mut by_stop: Vec<Vec<usize>> = vec![Vec::new(); stop_count];
@@ -838,9 +843,8 @@ fn unrelated_support<'a>(
     draws: &'a [Draw],
     related: &'a [bool],
 ) -> impl Iterator<Item = usize> + 'a {
-    let unrelated = |i: usize| !related.get(i).copied().unwrap_or(true);
     draws.iter().filter_map(move |d| match d.chance {
-        Chance::Support(s) if unrelated(d.pair.0) && unrelated(d.pair.1) => Some(s),
+        Chance::Support(s) if unrelated(d, related) => Some(s),
         _ => None,
     })
 }
